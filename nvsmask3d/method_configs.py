@@ -1,0 +1,62 @@
+"""The ``nvsmask3d`` method for ``ns-train`` (entry point ``nerfstudio.method_configs``).
+
+Keep this module light: every ``ns-*`` command imports it. Class paths and ``method_name`` are part of every saved
+``config.yml``; renaming them breaks loading old checkpoints.
+"""
+
+from __future__ import annotations
+
+from nerfstudio.configs.base_config import ViewerConfig
+from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
+from nerfstudio.engine.optimizers import AdamOptimizerConfig
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.engine.trainer import TrainerConfig
+from nerfstudio.plugins.types import MethodSpecification
+
+from nvsmask3d.data.replica import ReplicaDataParserConfig
+from nvsmask3d.model import NVSMask3DModelConfig
+from nvsmask3d.pipeline import NVSMask3DPipelineConfig
+
+
+def _adam(lr: float) -> dict:
+    return {"optimizer": AdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": None}
+
+
+def make_trainer_config(max_num_iterations: int = 10000) -> TrainerConfig:
+    """The nvsmask3d trainer config: splatfacto's optimisers minus the frozen means, 10k steps as in the paper."""
+    return TrainerConfig(
+        method_name="nvsmask3d",
+        steps_per_eval_image=100,
+        steps_per_eval_batch=0,
+        steps_per_save=2000,
+        steps_per_eval_all_images=1000,
+        max_num_iterations=max_num_iterations,
+        mixed_precision=False,
+        pipeline=NVSMask3DPipelineConfig(
+            datamanager=FullImageDatamanagerConfig(dataparser=ReplicaDataParserConfig(), cache_images_type="uint8"),
+            model=NVSMask3DModelConfig(),
+        ),
+        optimizers={
+            # No "means" group: the means are frozen (Gaussian i = point i).
+            "features_dc": _adam(0.0025),
+            "features_rest": _adam(0.0025 / 20),
+            "opacities": _adam(0.05),
+            "scales": _adam(0.005),
+            "quats": _adam(0.001),
+            # Present for splatfacto compatibility; the camera optimizer is off so this group is empty.
+            "camera_opt": {
+                "optimizer": AdamOptimizerConfig(lr=1e-4, eps=1e-15),
+                "scheduler": ExponentialDecaySchedulerConfig(
+                    lr_final=5e-7, max_steps=30000, warmup_steps=1000, lr_pre_warmup=0
+                ),
+            },
+        },
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 15),
+        vis="viewer",
+    )
+
+
+nvsmask3d_method = MethodSpecification(
+    config=make_trainer_config(),
+    description="NVSMask3D: open-vocabulary 3D instance segmentation with hard visual prompts on anchored 3D Gaussians",
+)

@@ -1,0 +1,332 @@
+"""The NVSMask3D scene representation: splatfacto with one frozen Gaussian per input point.
+
+Gaussian i is point i of the dataparser's point cloud (file order) and therefore row i of every instance mask,
+so the same masks that select points select Gaussians. Means are never optimised, and nothing densifies, culls,
+prunes or resets opacities, so the Gaussian count and order never change.
+
+Differences from ``SplatfactoModel`` are all made through its hooks:
+- ``populate_modules``: our own initialisation (no hard-coded CUDA, colours from the points unpermuted, means
+  frozen, no densification strategy, LPIPS built lazily so training works offline);
+- ``get_gaussian_param_groups``: leaves out ``means``;
+- ``get_training_callbacks``: drops the strategy's post-backward refinement;
+- ``get_outputs``: renders through an injectable rasterizer (gsplat on CUDA, our torch reference elsewhere).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Literal, Optional, Type, Union
+
+import torch
+from nerfstudio.cameras.cameras import Cameras
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
+from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig, get_viewmat
+from torch import Tensor, nn
+from torch.nn import Parameter
+
+from nvsmask3d.console import CONSOLE
+
+# splatfacto's eval background (viser's default background colour); also used for segmented-Gaussian prompts.
+EVAL_BACKGROUND = (0.1490, 0.1647, 0.2157)
+
+
+@dataclass
+class NVSMask3DModelConfig(SplatfactoModelConfig):
+    """Splatfacto with anchored Gaussians: one Gaussian per input point, means frozen, no densification."""
+
+    _target: Type = field(default_factory=lambda: NVSMask3DModel)
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
+    """Render backend: gsplat's CUDA rasterizer, our torch reference rasterizer (CPU or GPU), or auto (gsplat when
+    CUDA is available, torch otherwise)."""
+    stop_split_at: int = 0
+    """Refinement is off: no split, duplicate, cull or opacity reset, so Gaussian i stays point i."""
+    use_scale_regularization: bool = True
+    """Penalise needle-like Gaussians (as the NVSMask3D authors train)."""
+    init_opacity: float = 0.1
+    """Initial opacity of every Gaussian (stored as its logit)."""
+    min_init_scale: float = 1e-4
+    """Lower bound (metres) for the initial scale, so duplicate points do not start with log(0)."""
+    compute_lpips: bool = True
+    """Report LPIPS in image metrics. Its AlexNet weights come from the PyTorch hub; when they cannot be loaded
+    (offline), LPIPS is reported as NaN with one notice instead of failing."""
+
+
+class LazyLPIPS(nn.Module):
+    """LPIPS that is only built when first used, and degrades to NaN when its weights are unavailable."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        super().__init__()
+        # A plain dict keeps the metric out of the state dict, so checkpoints do not depend on it.
+        self._cache: Dict[str, Optional[nn.Module]] = {}
+        self.enabled = enabled
+
+    def forward(self, a: Tensor, b: Tensor) -> Tensor:
+        if not self.enabled:
+            return torch.tensor(float("nan"))
+        if "metric" not in self._cache:
+            try:
+                from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
+
+                self._cache["metric"] = LearnedPerceptualImagePatchSimilarity(normalize=True).to(a.device)
+            except Exception as err:  # offline: the AlexNet backbone cannot be downloaded
+                CONSOLE.print(
+                    f"[yellow]LPIPS is unavailable ({type(err).__name__}: {str(err).splitlines()[0][:100]}); "
+                    "reporting NaN. Put torchvision's alexnet weights in the torch hub cache to enable it."
+                )
+                self._cache["metric"] = None
+        metric = self._cache["metric"]
+        if metric is None:
+            return torch.tensor(float("nan"))
+        return metric.to(a.device)(a, b)
+
+
+class NVSMask3DModel(SplatfactoModel):
+    """Splatfacto with Gaussian i anchored at point i (see the module docstring)."""
+
+    config: NVSMask3DModelConfig
+
+    def __init__(self, *args, rasterize_fn: Optional[Callable] = None, **kwargs) -> None:
+        self._injected_rasterize_fn = rasterize_fn
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------ set-up
+    def populate_modules(self) -> None:
+        if self.seed_points is None or self.seed_points[0].shape[0] == 0:
+            raise ValueError(
+                "nvsmask3d needs the scene's point cloud (one Gaussian per point): the dataparser gave no "
+                "points3D_xyz. Use an nvsmask3d-* dataparser."
+            )
+        if self.config.use_bilateral_grid:
+            raise ValueError("nvsmask3d does not support the bilateral grid (use_bilateral_grid must be False).")
+        points = self.seed_points[0].detach().float().cpu()
+        colors = self.seed_points[1].detach().cpu()
+        assert points.ndim == 2 and points.shape[1] == 3, points.shape
+        assert colors.shape == points.shape, (colors.shape, points.shape)
+        num_points = points.shape[0]
+
+        # Means are a Parameter (so checkpoints, exporters and the viewer see splatfacto's layout) that never
+        # receives gradients and has no optimizer.
+        means = Parameter(points.clone(), requires_grad=False)
+        if num_points > 1:
+            distances, _ = self.k_nearest_sklearn(points, min(3, num_points - 1))
+            avg_dist = torch.from_numpy(distances).mean(dim=-1, keepdim=True)
+        else:
+            avg_dist = torch.ones(1, 1) * 0.01
+        avg_dist = avg_dist.clamp_min(self.config.min_init_scale)
+        scales = Parameter(torch.log(avg_dist.repeat(1, 3)))
+        # Isotropic initial scales make the initial rotation irrelevant: identity keeps init deterministic.
+        quats = Parameter(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(num_points, 1))
+        dim_sh = (self.config.sh_degree + 1) ** 2
+        rgb = colors.float() / 255.0
+        shs = torch.zeros(num_points, dim_sh, 3)
+        if self.config.sh_degree > 0:
+            shs[:, 0, :] = RGB2SH(rgb)
+        else:
+            shs[:, 0, :] = torch.logit(rgb, eps=1e-10)
+        opacities = Parameter(torch.full((num_points, 1), math.log(self.config.init_opacity / (1 - self.config.init_opacity))))
+        self.gauss_params = torch.nn.ParameterDict(
+            {
+                "means": means,
+                "scales": scales,
+                "quats": quats,
+                "features_dc": Parameter(shs[:, 0, :].clone()),
+                "features_rest": Parameter(shs[:, 1:, :].clone()),
+                "opacities": opacities,
+            }
+        )
+        self.camera_optimizer = self.config.camera_optimizer.setup(num_cameras=self.num_train_data, device="cpu")
+
+        from pytorch_msssim import SSIM
+        from torchmetrics.image import PeakSignalNoiseRatio
+
+        self.psnr = PeakSignalNoiseRatio(data_range=1.0)
+        self.ssim = SSIM(data_range=1.0, size_average=True, channel=3)
+        self.lpips = LazyLPIPS(enabled=self.config.compute_lpips)
+        self.step = 0
+        self.crop_box = None
+        self.background_color = torch.tensor(EVAL_BACKGROUND)
+        if self.config.background_color != "random":
+            from nerfstudio.utils.colors import get_color
+
+            self.background_color = get_color(self.config.background_color)
+        # No densification strategy: splatfacto's refinement would reorder and resize the Gaussians.
+        self.strategy = None
+        self.info: Dict = {}
+        self._rasterize_fn: Optional[Callable] = self._injected_rasterize_fn
+
+    @property
+    def rasterize_fn(self) -> Callable:
+        """The rasterizer in use (``gsplat.rasterization``-compatible), resolved on first use."""
+        if self._rasterize_fn is None:
+            from nvsmask3d.render import get_rasterizer
+
+            self._rasterize_fn = get_rasterizer(self.config.rasterizer)
+        return self._rasterize_fn
+
+    def load_state_dict(self, dict, **kwargs):  # type: ignore[override]
+        result = super().load_state_dict(dict, **kwargs)
+        # splatfacto's loader recreates every Gaussian parameter as trainable: freeze the means again.
+        self.gauss_params["means"].requires_grad_(False)
+        return result
+
+    def get_gaussian_param_groups(self) -> Dict[str, List[Parameter]]:
+        return {name: [self.gauss_params[name]] for name in ["scales", "quats", "features_dc", "features_rest", "opacities"]}
+
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        # Only the step bookkeeping; splatfacto's second callback runs the densification strategy.
+        return [
+            TrainingCallback(
+                [TrainingCallbackLocation.BEFORE_TRAIN_ITERATION],
+                self.step_cb,
+                args=[training_callback_attributes.optimizers],
+            )
+        ]
+
+    def step_post_backward(self, step):  # pragma: no cover - never registered, kept inert for safety
+        return None
+
+    # --------------------------------------------------------------- rendering
+    def _sh_degree_now(self) -> Optional[int]:
+        if self.config.sh_degree == 0:
+            return None
+        if not self.training:
+            return self.config.sh_degree
+        return min(self.step // self.config.sh_degree_interval, self.config.sh_degree)
+
+    def rasterize(
+        self,
+        camera_to_worlds: Tensor,
+        Ks: Tensor,
+        width: int,
+        height: int,
+        point_mask: Optional[Tensor] = None,
+        render_mode: str = "RGB+ED",
+        backgrounds: Optional[Tensor] = None,
+        sh_degree: Optional[int] = -1,
+    ):
+        """Rasterize the Gaussians (or a subset) for a batch of pinhole cameras of one size.
+
+        Args:
+            camera_to_worlds: [C, 3, 4] OpenGL camera-to-world (nerfstudio convention).
+            Ks: [C, 3, 3] intrinsics at (width, height).
+            point_mask: optional [N] bool over the points/Gaussians: render only these.
+            render_mode: gsplat render mode ("RGB", "RGB+ED", ...).
+            backgrounds: optional [C, 3] colours composited by the rasterizer.
+            sh_degree: SH degree to evaluate; -1 means the model's current degree.
+
+        Returns:
+            (render [C, H, W, D], alpha [C, H, W, 1], info dict) as gsplat's ``rasterization``.
+        """
+        assert camera_to_worlds.ndim == 3 and camera_to_worlds.shape[1:] == (3, 4), camera_to_worlds.shape
+        assert Ks.shape == (camera_to_worlds.shape[0], 3, 3), Ks.shape
+        p = self.gauss_params
+        if point_mask is not None:
+            assert point_mask.shape == (self.num_points,) and point_mask.dtype == torch.bool, point_mask.shape
+            sel = point_mask.to(self.device)
+            means, quats, scales = p["means"][sel], p["quats"][sel], p["scales"][sel]
+            opacities, dc, rest = p["opacities"][sel], p["features_dc"][sel], p["features_rest"][sel]
+        else:
+            means, quats, scales = p["means"], p["quats"], p["scales"]
+            opacities, dc, rest = p["opacities"], p["features_dc"], p["features_rest"]
+        degree = self._sh_degree_now() if sh_degree == -1 else sh_degree
+        colors = torch.cat((dc[:, None, :], rest), dim=1)
+        if self.config.sh_degree == 0:
+            colors = torch.sigmoid(colors).squeeze(1)
+            degree = None
+        viewmats = get_viewmat(camera_to_worlds.to(self.device))
+        return self.rasterize_fn(
+            means=means,
+            quats=quats,
+            scales=torch.exp(scales),
+            opacities=torch.sigmoid(opacities).squeeze(-1),
+            colors=colors,
+            viewmats=viewmats,
+            Ks=Ks.to(self.device),
+            width=int(width),
+            height=int(height),
+            packed=False,
+            near_plane=0.01,
+            far_plane=1e10,
+            render_mode=render_mode,
+            sh_degree=degree,
+            sparse_grad=False,
+            absgrad=False,
+            rasterize_mode=self.config.rasterize_mode,
+            backgrounds=backgrounds,
+        )
+
+    def get_outputs(self, camera: Cameras) -> Dict[str, Union[Tensor, List]]:
+        """Render one camera (splatfacto's output dictionary: rgb, depth, accumulation, background)."""
+        if not isinstance(camera, Cameras):
+            raise TypeError(f"get_outputs expects a Cameras object, got {type(camera).__name__}")
+        if self.training:
+            assert camera.shape[0] == 1, "Only one camera at a time"
+            camera_to_worlds = self.camera_optimizer.apply_to_camera(camera)
+        else:
+            camera_to_worlds = camera.camera_to_worlds
+        point_mask = None
+        if self.crop_box is not None and not self.training:
+            point_mask = self.crop_box.within(self.means).squeeze(-1)
+            if not bool(point_mask.any()):
+                return self.get_empty_outputs(int(camera.width.item()), int(camera.height.item()), self.background_color)
+
+        scale = self._get_downscale_factor()
+        camera.rescale_output_resolution(1 / scale)
+        Ks = camera.get_intrinsics_matrices()
+        W, H = int(camera.width.item()), int(camera.height.item())
+        camera.rescale_output_resolution(scale)
+        self.last_size = (H, W)
+
+        render_mode = "RGB+ED" if (self.config.output_depth_during_training or not self.training) else "RGB"
+        render, alpha, self.info = self.rasterize(
+            camera_to_worlds.reshape(-1, 3, 4)[:1], Ks.reshape(-1, 3, 3)[:1], W, H, point_mask, render_mode
+        )
+        background = self._get_background_color()
+        rgb = torch.clamp(render[..., :3] + (1 - alpha) * background, 0.0, 1.0)
+        depth = None
+        if render_mode == "RGB+ED":
+            depth = render[..., 3:4]
+            depth = torch.where(alpha > 0, depth, depth.detach().max()).squeeze(0)
+        if not self.training:
+            background = background.expand(H, W, 3)
+        return {"rgb": rgb.squeeze(0), "depth": depth, "accumulation": alpha.squeeze(0), "background": background}
+
+    @torch.no_grad()
+    def render_subset(
+        self,
+        cameras: Cameras,
+        point_mask: Optional[Tensor] = None,
+        background: Optional[Tensor] = None,
+    ) -> Dict[str, Tensor]:
+        """Render cameras of one size from only the Gaussians selected by ``point_mask`` (all when None).
+
+        Used for segmented-Gaussian prompts and occlusion tests: the mask is over the input points, so an
+        instance mask renders exactly that instance.
+
+        Args:
+            cameras: C cameras sharing width and height.
+            point_mask: [N] bool over the points, or None for the whole scene.
+            background: [3] colour behind the Gaussians (default: splatfacto's eval background).
+
+        Returns:
+            rgb [C, H, W, 3], depth [C, H, W, 1] (expected depth, 0 where nothing was hit), alpha [C, H, W, 1].
+        """
+        widths, heights = cameras.width.reshape(-1), cameras.height.reshape(-1)
+        if not (bool((widths == widths[0]).all()) and bool((heights == heights[0]).all())):
+            raise ValueError("render_subset renders cameras of one size at a time")
+        W, H = int(widths[0]), int(heights[0])
+        c2w = cameras.camera_to_worlds.reshape(-1, 3, 4)
+        Ks = cameras.get_intrinsics_matrices().reshape(-1, 3, 3)
+        bg = (self.background_color if background is None else background).to(self.device).float()
+        if point_mask is not None and not bool(point_mask.any()):
+            C = c2w.shape[0]
+            return {
+                "rgb": bg.expand(C, H, W, 3).clone(),
+                "depth": torch.zeros(C, H, W, 1, device=self.device),
+                "alpha": torch.zeros(C, H, W, 1, device=self.device),
+            }
+        render, alpha, _ = self.rasterize(c2w, Ks, W, H, point_mask, "RGB+ED", sh_degree=-1)
+        rgb = torch.clamp(render[..., :3] + (1 - alpha) * bg, 0.0, 1.0)
+        depth = torch.where(alpha > 0, render[..., 3:4], torch.zeros_like(alpha))
+        return {"rgb": rgb, "depth": depth, "alpha": alpha}

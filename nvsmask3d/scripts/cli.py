@@ -1,0 +1,48 @@
+"""The ``nvsmask3d`` command: one console script with tyro subcommands."""
+
+from __future__ import annotations
+
+import sys
+from typing import Union
+
+import tyro
+from typing_extensions import Annotated
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.demo.scene import DemoSceneConfig
+from nvsmask3d.scripts.demo import Demo
+
+
+def _demo_scene(config: DemoSceneConfig) -> None:
+    from nvsmask3d.demo.scene import generate_demo_scene
+
+    path = generate_demo_scene(config)
+    CONSOLE.print(f"Demo scene written to {path}")
+    CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
+
+
+Commands = Union[
+    Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
+    Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
+]
+
+
+def run(command) -> None:
+    """Run a parsed subcommand; a user's mistake becomes one red line and exit status 2."""
+    try:
+        if isinstance(command, DemoSceneConfig):
+            _demo_scene(command)
+        else:
+            command.main()
+    except UserInputError as err:
+        CONSOLE.print(f"[bold red]error:[/bold red] {err}")
+        sys.exit(2)
+
+
+def entrypoint() -> None:
+    tyro.extras.set_accent_color("bright_yellow")
+    run(tyro.cli(Commands))
+
+
+if __name__ == "__main__":
+    entrypoint()

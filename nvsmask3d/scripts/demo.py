@@ -1,0 +1,76 @@
+"""``nvsmask3d demo``: make the demo scene when absent, train nvsmask3d on it and report held-out PSNR."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+import torch
+
+from nvsmask3d.console import CONSOLE
+
+
+@dataclass
+class Demo:
+    """Train nvsmask3d on the embedded demo scene and report PSNR on held-out frames."""
+
+    data: Path = Path("data/demo")
+    """Dataset root of the demo scene (OpenYOLO3D Replica layout); generated there when absent."""
+    scene: str = "demo"
+    """Scene name inside the root."""
+    output_dir: Path = Path("outputs")
+    """Where nerfstudio writes the run (config.yml, checkpoint)."""
+    steps: Optional[int] = None
+    """Training steps; default 3000 with a GPU, 1500 on CPU."""
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
+    """Render backend (auto: gsplat when CUDA is available)."""
+    width: Optional[int] = None
+    """Frame width when the scene is generated; default 640 with a GPU, 160 on CPU (height is 3/4 of it)."""
+    eval_interval: int = 8
+    """Every n-th demo frame is held out of training and used for the PSNR."""
+    seed: int = 0
+    """Seed of the generated scene."""
+
+    def main(self) -> None:
+        from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
+        from nvsmask3d.scripts.train_utils import build_trainer_config, train
+
+        cuda = torch.cuda.is_available() and self.rasterizer != "torch"
+        scene_dir = self.data / self.scene
+        t0 = time.perf_counter()
+        if not scene_dir.exists():
+            width = self.width or (640 if cuda else 160)
+            CONSOLE.rule(f"Generating the demo scene ({width}x{width * 3 // 4}) in {self.data}")
+            generate_demo_scene(
+                DemoSceneConfig(output=self.data, scene=self.scene, width=width, height=width * 3 // 4, seed=self.seed)
+            )
+        else:
+            CONSOLE.print(f"Using the existing demo scene {scene_dir}")
+        t_scene = time.perf_counter() - t0
+        steps = self.steps or (3000 if cuda else 1500)
+        CONSOLE.rule(f"Training nvsmask3d for {steps} steps on {'GPU (gsplat)' if cuda else 'CPU (torch rasterizer)'}")
+        config = build_trainer_config(
+            self.data,
+            self.scene,
+            self.output_dir,
+            steps,
+            rasterizer=self.rasterizer,
+            device_type="cuda" if cuda else "cpu",
+            eval_interval=self.eval_interval,
+        )
+        t1 = time.perf_counter()
+        trainer = train(config)
+        t_train = time.perf_counter() - t1
+        pipeline = trainer.pipeline
+        pipeline.eval()
+        metrics = pipeline.get_average_eval_image_metrics()
+        n_eval = len(pipeline.datamanager.eval_dataset)
+        CONSOLE.rule("Demo results")
+        CONSOLE.print(f"scene: {t_scene:.1f} s, training: {t_train:.1f} s ({steps} steps)")
+        CONSOLE.print(f"PSNR on {n_eval} held-out frames: [bold]{metrics['psnr']:.2f} dB[/bold], SSIM {metrics['ssim']:.3f}")
+        config_path = config.get_base_dir() / "config.yml"
+        CONSOLE.print("Next:")
+        CONSOLE.print(f"  ns-viewer --load-config {config_path}")
+        CONSOLE.print(f"  ns-train nvsmask3d --data {scene_dir}     # the same scene through nerfstudio's CLI")

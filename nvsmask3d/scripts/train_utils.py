@@ -1,0 +1,69 @@
+"""Training nvsmask3d in-process (what ``ns-train nvsmask3d`` does), for the demo and the tests."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+import torch
+
+from nvsmask3d.console import CONSOLE
+
+
+def build_trainer_config(
+    data_root: Path,
+    sequence: str,
+    output_dir: Path,
+    steps: int,
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto",
+    device_type: Optional[Literal["cpu", "cuda"]] = None,
+    eval_interval: int = 0,
+    experiment_name: Optional[str] = None,
+    timestamp: Optional[str] = None,
+):
+    """The ``nvsmask3d`` TrainerConfig pointed at a Replica-layout scene, with short-run settings.
+
+    Full-resolution training from step 0 (no coarse-to-fine: short runs would never reach full resolution), no
+    viewer, one checkpoint at the end.
+    """
+    from nvsmask3d.method_configs import make_trainer_config
+
+    config = make_trainer_config(max_num_iterations=steps)
+    if device_type is None:
+        device_type = "cuda" if torch.cuda.is_available() else "cpu"
+    config.machine.device_type = device_type
+    config.vis = "tensorboard"
+    config.output_dir = Path(output_dir)
+    config.experiment_name = experiment_name or sequence
+    if timestamp is not None:
+        config.timestamp = timestamp
+    config.steps_per_save = steps
+    config.save_only_latest_checkpoint = True
+    config.steps_per_eval_image = steps + 1
+    config.steps_per_eval_all_images = steps + 1
+    dataparser = config.pipeline.datamanager.dataparser
+    dataparser.data = Path(data_root)
+    dataparser.sequence = sequence
+    dataparser.eval_interval = eval_interval
+    model = config.pipeline.model
+    model.rasterizer = rasterizer
+    model.num_downscales = 0
+    return config
+
+
+def train(config) -> "object":
+    """Run nerfstudio's Trainer for ``config`` in this process and return it (its pipeline holds the model)."""
+    seed = config.machine.seed
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    if config.timestamp in ("", "{timestamp}"):
+        config.set_timestamp()
+    config.save_config()
+    trainer = config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    trainer.train()
+    CONSOLE.log(f"Checkpoint written under {trainer.checkpoint_dir}")
+    return trainer
