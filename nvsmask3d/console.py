@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from rich.console import Console
 
 CONSOLE = Console(width=120)
@@ -12,3 +14,24 @@ class UserInputError(ValueError):
 
     Command-line entry points print its message as one line and exit with status 2, without a traceback.
     """
+
+
+_previous_hook = sys.__excepthook__
+
+
+def _user_error_hook(exc_type, exc, tb) -> None:
+    if issubclass(exc_type, UserInputError):
+        CONSOLE.print(f"[bold red]error:[/bold red] {exc}")
+        return
+    _previous_hook(exc_type, exc, tb)
+
+
+def install_user_error_hook() -> None:
+    """Make an uncaught ``UserInputError`` print one line instead of a traceback (also under ``ns-train``).
+
+    Other exceptions go to the previously installed hook unchanged. Idempotent.
+    """
+    global _previous_hook
+    if sys.excepthook is not _user_error_hook:
+        _previous_hook = sys.excepthook
+        sys.excepthook = _user_error_hook

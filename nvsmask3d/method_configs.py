@@ -13,6 +13,7 @@ from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.engine.trainer import TrainerConfig
 from nerfstudio.plugins.types import MethodSpecification
 
+from nvsmask3d.console import install_user_error_hook
 from nvsmask3d.data.replica import ReplicaDataParserConfig
 from nvsmask3d.model import NVSMask3DModelConfig
 from nvsmask3d.pipeline import NVSMask3DPipelineConfig
@@ -60,3 +61,6 @@ nvsmask3d_method = MethodSpecification(
     config=make_trainer_config(),
     description="NVSMask3D: open-vocabulary 3D instance segmentation with hard visual prompts on anchored 3D Gaussians",
 )
+
+# `ns-train nvsmask3d ...` with a wrong path prints one line, not a traceback.
+install_user_error_hook()
