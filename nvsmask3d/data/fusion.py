@@ -1,0 +1,250 @@
+"""RGB-D back-projection and voxel downsampling: builds a scene point cloud when no mesh is available.
+
+Plain numpy; no nerfstudio import. Conventions: OpenCV camera axes (x right, y down, z forward), pixel (u, v)
+with integer coordinates at pixel centres, so a camera point (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy.
+World = the dataset's (mesh) frame in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+
+_KEY_BITS = 21  # bits per voxel coordinate in the packed int64 key
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)  # voxel coordinates must lie in [-2^20, 2^20)
+
+
+def scale_intrinsics(K: np.ndarray, from_size: Tuple[int, int], to_size: Tuple[int, int]) -> np.ndarray:
+    """Rescale a camera matrix from one image resolution to another (pixel-centre convention).
+
+    Args:
+        K: [3, 3] camera matrix at ``from_size``.
+        from_size: (width, height) the matrix is given for.
+        to_size: (width, height) wanted.
+
+    Returns:
+        [3, 3] float64 camera matrix for ``to_size``.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    assert K.shape == (3, 3), K.shape
+    sx = to_size[0] / from_size[0]
+    sy = to_size[1] / from_size[1]
+    out = K.copy()
+    out[0, 0] *= sx
+    out[1, 1] *= sy
+    out[0, 1] *= sx
+    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
+def backproject_depth(
+    depth: np.ndarray,
+    K: np.ndarray,
+    c2w: np.ndarray,
+    pixel_stride: int = 1,
+    max_depth: Optional[float] = None,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Back-project the valid pixels of a metric depth map to world points.
+
+    Args:
+        depth: [H, W] depth in metres along the optical axis (0, negative or non-finite: no measurement).
+        K: [3, 3] camera matrix at the depth map's resolution.
+        c2w: [4, 4] (or [3, 4]) camera-to-world, OpenCV camera axes.
+        pixel_stride: use every ``pixel_stride``-th pixel in both directions.
+        max_depth: ignore depths beyond this (metres); None keeps all.
+
+    Returns:
+        xyz: [M, 3] float64 world points, row-major pixel order; pix: [M, 2] int64 (u, v) of their pixels.
+    """
+    depth = np.asarray(depth)
+    assert depth.ndim == 2, depth.shape
+    K = np.asarray(K, dtype=np.float64)
+    c2w = np.asarray(c2w, dtype=np.float64)
+    assert K.shape == (3, 3), K.shape
+    assert c2w.shape in ((4, 4), (3, 4)), c2w.shape
+    assert pixel_stride >= 1, pixel_stride
+    vs = np.arange(0, depth.shape[0], pixel_stride)
+    us = np.arange(0, depth.shape[1], pixel_stride)
+    z = depth[np.ix_(vs, us)].astype(np.float64)  # [h, w]
+    valid = np.isfinite(z) & (z > 0)
+    if max_depth is not None:
+        valid &= z <= max_depth
+    vi, ui = np.nonzero(valid)
+    u = us[ui]
+    v = vs[vi]
+    z = z[vi, ui]
+    fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    y_cam = (v - cy) / fy * z
+    x_cam = ((u - cx) - skew * (v - cy) / fy) / fx * z
+    cam = np.stack([x_cam, y_cam, z], axis=1)  # [M, 3]
+    xyz = cam @ c2w[:3, :3].T + c2w[:3, 3]
+    pix = np.stack([u, v], axis=1).astype(np.int64)
+    return xyz, pix
+
+
+class VoxelAccumulator:
+    """Running per-voxel average of points and colours, fed frame by frame with bounded memory.
+
+    Each voxel of side ``voxel_size`` (world-aligned grid, voxel (i, j, k) = floor(xyz / voxel_size)) becomes one
+    point: the mean of its points' xyz and the rounded mean of their rgb. The output order is the increasing
+    order of (i, j, k), lexicographic: deterministic and independent of how the input is split into calls.
+    """
+
+    def __init__(self, voxel_size: float):
+        if not voxel_size > 0:
+            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        self.voxel_size = float(voxel_size)
+        self._keys: List[np.ndarray] = []
+        self._sums: List[np.ndarray] = []  # [V, 6] float64: x y z r g b
+        self._counts: List[np.ndarray] = []
+
+    def _pack(self, xyz: np.ndarray) -> np.ndarray:
+        ijk = np.floor(xyz / self.voxel_size).astype(np.int64)
+        if ijk.size and (ijk.min() < -_KEY_OFFSET or ijk.max() >= _KEY_OFFSET):
+            raise ValueError(
+                f"points span more than {2 * _KEY_OFFSET} voxels of {self.voxel_size} m per axis; "
+                "use a larger voxel size"
+            )
+        ijk = ijk + _KEY_OFFSET
+        return (ijk[:, 0] << (2 * _KEY_BITS)) | (ijk[:, 1] << _KEY_BITS) | ijk[:, 2]
+
+    @staticmethod
+    def _reduce(keys: np.ndarray, values: np.ndarray, counts: np.ndarray):
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        sums = np.stack(
+            [np.bincount(inverse, weights=values[:, c], minlength=len(uniq)) for c in range(values.shape[1])], axis=1
+        )
+        cnt = np.bincount(inverse, weights=counts, minlength=len(uniq))
+        return uniq, sums, cnt
+
+    def add(self, xyz: np.ndarray, rgb: np.ndarray) -> None:
+        """Add points.
+
+        Args:
+            xyz: [M, 3] world points.
+            rgb: [M, 3] colours (0..255).
+        """
+        xyz = np.asarray(xyz, dtype=np.float64)
+        rgb = np.asarray(rgb, dtype=np.float64)
+        assert xyz.ndim == 2 and xyz.shape[1] == 3, xyz.shape
+        assert rgb.shape == xyz.shape, (rgb.shape, xyz.shape)
+        if len(xyz) == 0:
+            return
+        keys = self._pack(xyz)
+        keys, sums, counts = self._reduce(keys, np.concatenate([xyz, rgb], axis=1), np.ones(len(keys)))
+        self._keys.append(keys)
+        self._sums.append(sums)
+        self._counts.append(counts)
+
+    def __len__(self) -> int:
+        """Number of input points added so far."""
+        return int(sum(float(c.sum()) for c in self._counts))
+
+    def result(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The downsampled cloud.
+
+        Returns:
+            xyz: [V, 3] float32 voxel means; rgb: [V, 3] uint8 rounded mean colours.
+        """
+        if not self._keys:
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+        _, sums, counts = self._reduce(
+            np.concatenate(self._keys), np.concatenate(self._sums), np.concatenate(self._counts)
+        )
+        mean = sums / counts[:, None]
+        xyz = mean[:, :3].astype(np.float32)
+        rgb = np.clip(np.round(mean[:, 3:]), 0, 255).astype(np.uint8)
+        return xyz, rgb
+
+
+def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_size: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Average points and colours per voxel (see :class:`VoxelAccumulator`).
+
+    Args:
+        xyz: [M, 3] points.
+        rgb: [M, 3] colours (0..255).
+        voxel_size: voxel side in metres.
+
+    Returns:
+        xyz: [V, 3] float32; rgb: [V, 3] uint8, in increasing voxel order.
+    """
+    acc = VoxelAccumulator(voxel_size)
+    acc.add(xyz, rgb)
+    return acc.result()
+
+
+@dataclass
+class RGBDFrame:
+    """One RGB-D frame to fuse."""
+
+    rgb_path: Path
+    """Colour image."""
+    depth_path: Path
+    """16-bit depth PNG (raw value / depth_scale = metres)."""
+    K: np.ndarray
+    """[3, 3] camera matrix at the colour image's resolution."""
+    c2w: np.ndarray
+    """[4, 4] camera-to-world, OpenCV axes."""
+
+
+def fuse_rgbd(
+    frames: Sequence[RGBDFrame],
+    depth_scale: float,
+    voxel_size: float,
+    pixel_stride: int = 1,
+    max_depth: Optional[float] = None,
+    show_progress: bool = True,
+) -> Tuple[np.ndarray, np.ndarray]:
+    """Back-project every frame's depth map, colour the points from its image, and voxel-average them.
+
+    Depth maps may have another resolution than the colour images: the camera matrix is rescaled to the depth
+    map, and each depth pixel takes the colour of the colour pixel that covers its centre.
+
+    Args:
+        frames: the frames to fuse.
+        depth_scale: depth PNG value per metre.
+        voxel_size: voxel side in metres.
+        pixel_stride: use every ``pixel_stride``-th depth pixel in both directions.
+        max_depth: ignore depths beyond this (metres); None keeps all.
+        show_progress: show a progress bar.
+
+    Returns:
+        xyz: [V, 3] float32; rgb: [V, 3] uint8, deterministic order (increasing voxel index).
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from nvsmask3d.console import CONSOLE
+    from nvsmask3d.data.io import read_depth_png, read_rgb
+
+    acc = VoxelAccumulator(voxel_size)
+    progress = Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=CONSOLE,
+        transient=True,
+        disable=not show_progress,
+    )
+    with progress:
+        for frame in progress.track(frames, description="Fusing RGB-D frames"):
+            raw = read_depth_png(frame.depth_path)
+            rgb = read_rgb(frame.rgb_path)
+            h_d, w_d = raw.shape
+            h_c, w_c = rgb.shape[:2]
+            K_d = scale_intrinsics(frame.K, (w_c, h_c), (w_d, h_d)) if (w_d, h_d) != (w_c, h_c) else frame.K
+            depth = raw.astype(np.float64) / depth_scale
+            xyz, pix = backproject_depth(depth, K_d, frame.c2w, pixel_stride=pixel_stride, max_depth=max_depth)
+            if (w_d, h_d) == (w_c, h_c):
+                colours = rgb[pix[:, 1], pix[:, 0]]
+            else:
+                uc = np.clip(((pix[:, 0] + 0.5) * (w_c / w_d)).astype(np.int64), 0, w_c - 1)
+                vc = np.clip(((pix[:, 1] + 0.5) * (h_c / h_d)).astype(np.int64), 0, h_c - 1)
+                colours = rgb[vc, uc]
+            acc.add(xyz, colours)
+    return acc.result()

@@ -1,0 +1,287 @@
+"""Small readers and writers for scene data: PLY points, depth PNGs, poses and intrinsics.
+
+Plain numpy (plus plyfile, Pillow and OpenCV, imported where used); no nerfstudio import. Every reader raises
+:class:`nvsmask3d.console.UserInputError` with one line naming the file and what was expected.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from nvsmask3d.console import UserInputError
+
+# OpenCV camera axes (x right, y down, z forward) -> OpenGL/nerfstudio axes (x right, y up, z backward):
+# flip the camera's y and z axes, i.e. right-multiply camera-to-world by diag(1, -1, -1, 1).
+_CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def opencv_c2w_to_opengl(c2w: np.ndarray) -> np.ndarray:
+    """Convert OpenCV camera-to-world poses to OpenGL (nerfstudio) camera-to-world.
+
+    Args:
+        c2w: [..., 4, 4] or [..., 3, 4] camera-to-world, OpenCV camera axes.
+
+    Returns:
+        The same shape, OpenGL camera axes (camera y and z columns negated); the camera centre is unchanged.
+    """
+    c2w = np.asarray(c2w, dtype=np.float64)
+    assert c2w.shape[-2:] in ((4, 4), (3, 4)), c2w.shape
+    return c2w @ _CV_TO_GL  # [..., R, 4] @ [4, 4]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# PLY points
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
+    """Read the vertices of a PLY file (point cloud or mesh) in file order.
+
+    Faces, normals and other properties are ignored; nothing is sorted, deduplicated or shuffled.
+
+    Args:
+        path: the .ply file.
+
+    Returns:
+        xyz: [N, 3] float32 positions; rgb: [N, 3] uint8 colours (mid grey where the file has none).
+    """
+    from plyfile import PlyData, PlyElementParseError, PlyParseError
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: PLY file not found")
+    try:
+        try:
+            # Triangle faces can be memory-mapped instead of parsed one by one (a big speed-up on meshes).
+            ply = PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3, "vertex_index": 3}})
+        except PlyElementParseError:
+            ply = PlyData.read(str(path))  # polygon faces of other sizes: slow generic path
+    except (PlyParseError, ValueError, OSError, EOFError) as err:
+        raise UserInputError(f"{path}: not a readable PLY file ({err})") from None
+    if "vertex" not in ply:
+        raise UserInputError(f"{path}: PLY file has no 'vertex' element")
+    vertex = ply["vertex"].data
+    names = vertex.dtype.names or ()
+    if not {"x", "y", "z"} <= set(names):
+        raise UserInputError(f"{path}: PLY vertices lack x, y, z properties (found: {', '.join(names)})")
+    xyz = np.stack([np.asarray(vertex[k], dtype=np.float32) for k in ("x", "y", "z")], axis=1)
+    colour_keys = next(
+        (keys for keys in (("red", "green", "blue"), ("r", "g", "b")) if set(keys) <= set(names)),
+        None,
+    )
+    if colour_keys is None:
+        rgb = np.full((len(xyz), 3), 128, dtype=np.uint8)
+    else:
+        cols = np.stack([np.asarray(vertex[k]) for k in colour_keys], axis=1)
+        if np.issubdtype(cols.dtype, np.floating):
+            scale = 255.0 if cols.size and float(np.nanmax(cols)) <= 1.0 else 1.0
+            cols = np.round(np.nan_to_num(cols.astype(np.float64)) * scale)
+        rgb = np.clip(cols, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(xyz), np.ascontiguousarray(rgb)
+
+
+def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
+    """Write a binary little-endian PLY point cloud (x, y, z float32; red, green, blue uint8), atomically.
+
+    The file is written to a temporary name in the same folder and renamed into place, so readers never see a
+    half-written file and a failure leaves nothing behind. The parent folder must exist.
+
+    Args:
+        path: destination .ply file.
+        xyz: [N, 3] positions.
+        rgb: [N, 3] uint8 colours.
+    """
+    from plyfile import PlyData, PlyElement
+
+    xyz = np.asarray(xyz)
+    rgb = np.asarray(rgb)
+    assert xyz.ndim == 2 and xyz.shape[1] == 3, xyz.shape
+    assert rgb.shape == xyz.shape, (rgb.shape, xyz.shape)
+    vertex = np.empty(
+        len(xyz),
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")],
+    )
+    for i, key in enumerate(("x", "y", "z")):
+        vertex[key] = xyz[:, i].astype(np.float32)
+    for i, key in enumerate(("red", "green", "blue")):
+        vertex[key] = rgb[:, i].astype(np.uint8)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(handle)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Images and depth maps
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def image_size(path: Path, what: str = "image") -> Tuple[int, int]:
+    """(width, height) of an image, read from its header only (no decoding).
+
+    Args:
+        path: image file (JPEG, PNG, ...).
+        what: word used in the error message ("image", "depth map").
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as img:
+            return int(img.size[0]), int(img.size[1])
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as err:
+        raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """Decode an 8-bit colour image as [H, W, 3] uint8 RGB."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UserInputError(f"{path}: unreadable image (expected an 8-bit colour JPEG or PNG)")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def read_depth_png(path: Path) -> np.ndarray:
+    """Read a single-channel 16-bit depth PNG as [H, W] uint16 raw values (divide by the depth scale for metres)."""
+    import cv2
+
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise UserInputError(f"{path}: unreadable depth map (expected a 16-bit single-channel PNG)")
+    if depth.ndim != 2 or depth.dtype not in (np.uint16, np.uint8):
+        raise UserInputError(
+            f"{path}: depth map must be a single-channel 16-bit PNG, got {depth.dtype} with shape {depth.shape}"
+        )
+    return depth.astype(np.uint16, copy=False)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Poses and intrinsics
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _load_numbers(path: Path, what: str) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: {what} file not found")
+    try:
+        with open(path, "r", encoding="utf-8") as handle:
+            rows = [line.split() for line in handle if line.strip() and not line.lstrip().startswith("#")]
+        values = [[float(v) for v in row] for row in rows]
+    except (ValueError, UnicodeDecodeError) as err:
+        raise UserInputError(f"{path}: {what} must be whitespace-separated numbers ({err})") from None
+    if not values or len({len(row) for row in values}) != 1:
+        raise UserInputError(f"{path}: {what} must be a table of numbers with the same count on every line")
+    return np.asarray(values, dtype=np.float64)
+
+
+def read_pose_txt(path: Path) -> np.ndarray:
+    """Read a 4x4 pose matrix (4 lines of 4 numbers; 3 lines of 4 also accepted). May contain inf/nan.
+
+    Returns:
+        [4, 4] float64.
+    """
+    mat = _load_numbers(path, "pose")
+    if mat.shape == (3, 4):
+        mat = np.concatenate([mat, [[0.0, 0.0, 0.0, 1.0]]], axis=0)
+    if mat.shape != (4, 4):
+        raise UserInputError(f"{path}: pose must be a 4x4 matrix, got {mat.shape[0]}x{mat.shape[1]}")
+    return mat
+
+
+def read_trajectory_txt(path: Path) -> np.ndarray:
+    """Read a NICE-SLAM style trajectory: one row-major 4x4 matrix (16 numbers) per line.
+
+    Returns:
+        [N, 4, 4] float64 (may contain inf/nan; callers decide what to do with those).
+    """
+    mat = _load_numbers(path, "trajectory")
+    if mat.shape[1] != 16:
+        raise UserInputError(f"{path}: trajectory lines must hold 16 numbers (a row-major 4x4), got {mat.shape[1]}")
+    return mat.reshape(-1, 4, 4)
+
+
+def read_intrinsics_txt(path: Path) -> np.ndarray:
+    """Read a camera matrix from text: 3x3, or 4x4 (top-left 3x3 used).
+
+    Returns:
+        [3, 3] float64 K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].
+    """
+    mat = _load_numbers(path, "intrinsics")
+    if mat.shape not in ((3, 3), (4, 4)):
+        raise UserInputError(f"{path}: intrinsics must be a 3x3 or 4x4 matrix, got {mat.shape[0]}x{mat.shape[1]}")
+    K = mat[:3, :3].copy()
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise UserInputError(f"{path}: intrinsics need finite, positive focal lengths (got fx={K[0, 0]}, fy={K[1, 1]})")
+    return K
+
+
+def read_cam_params_json(path: Path) -> Dict[str, float]:
+    """Read a NICE-SLAM ``cam_params.json`` (``{"camera": {w, h, fx, fy, cx, cy, scale}}``).
+
+    Returns:
+        dict with float values for the keys w, h, fx, fy, cx, cy and (if present) scale.
+    """
+    try:
+        with open(path, "r", encoding="utf-8") as handle:
+            cam = json.load(handle)["camera"]
+        out = {k: float(cam[k]) for k in ("w", "h", "fx", "fy", "cx", "cy")}
+        if "scale" in cam:
+            out["scale"] = float(cam["scale"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise UserInputError(
+            f'{path}: expected JSON {{"camera": {{"w", "h", "fx", "fy", "cx", "cy", "scale"}}}} ({type(err).__name__}: {err})'
+        ) from None
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Numbered files
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def numbered_files(folder: Path, pattern: str) -> List[Tuple[int, Path]]:
+    """Files of ``folder`` whose name fully matches ``pattern`` (a regex with one group of digits), sorted by number.
+
+    Sorting is numeric, so ``10.jpg`` comes after ``9.jpg``.
+
+    Returns:
+        [(number, path), ...] in increasing number order.
+    """
+    regex = re.compile(pattern, re.IGNORECASE)
+    found: List[Tuple[int, Path]] = []
+    for entry in Path(folder).iterdir():
+        match = regex.fullmatch(entry.name)
+        if match and entry.is_file():
+            found.append((int(match.group(1)), entry))
+    found.sort(key=lambda item: (item[0], item[1].name))
+    numbers = [n for n, _ in found]
+    if len(set(numbers)) != len(numbers):
+        dup = next(n for n in numbers if numbers.count(n) > 1)
+        names = [p.name for n, p in found if n == dup]
+        raise UserInputError(f"{folder}: several files have frame number {dup}: {', '.join(names)}")
+    return found
+
+
+def format_frames(names: Sequence[str], limit: int = 20) -> str:
+    """Comma-separated names, shortened to ``limit`` entries with a count of the rest."""
+    names = list(names)
+    if len(names) <= limit:
+        return ", ".join(names)
+    return ", ".join(names[:limit]) + f" and {len(names) - limit} more"

@@ -1,0 +1,474 @@
+"""Replica dataparser (``nvsmask3d-replica``): the OpenYOLO3D and NICE-SLAM releases, detected automatically.
+
+World frame = the mesh frame in metres, untouched (no auto-orientation, centring or scaling), so sensor depth,
+mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world.
+
+Layouts (``<scene>`` is the scene folder, ``<root>`` its parent):
+
+- OpenYOLO3D: ``<scene>/color/<i>.jpg``, ``depth/<i>.png``, ``poses/<i>.txt`` (4x4 camera-to-world, OpenCV),
+  ``intrinsics.txt`` (3x3 or 4x4), ``<scene>_mesh.ply``; frame numbers without zero padding, sorted numerically.
+- NICE-SLAM: ``<scene>/results/frame%06d.jpg``, ``depth%06d.png``, ``<scene>/traj.txt`` (row-major 4x4 per line,
+  line k = k-th frame), ``cam_params.json`` in the scene folder or its parent, ``<scene>_mesh.ply`` in either.
+
+Points: the mesh vertices in file order; without a mesh, the training frames fused into a voxel-averaged cloud
+that is cached as PLY under ``points_dir`` (file name keyed by a hash of everything that determines it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple, Type
+
+import numpy as np
+import torch
+
+from nerfstudio.cameras.cameras import Cameras, CameraType
+from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
+from nerfstudio.data.scene_box import SceneBox
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data import io as dio
+
+LAYOUT_OPENYOLO3D = "openyolo3d"
+LAYOUT_NICESLAM = "nice-slam"
+DEFAULT_DEPTH_SCALE = 6553.5
+_FUSION_CACHE_VERSION = 1
+
+
+@dataclass
+class ReplicaDataParserConfig(DataParserConfig):
+    """Replica scenes (OpenYOLO3D or NICE-SLAM release, detected automatically), world = mesh frame in metres."""
+
+    _target: Type = field(default_factory=lambda: ReplicaDataParser)
+    """Target class to instantiate."""
+    data: Path = Path("data/replica")
+    """Dataset root holding scene folders (then pass --sequence), or one scene folder directly."""
+    sequence: Optional[str] = None
+    """Scene name under the dataset root (office0..4, room0..2); may be omitted when --data is a scene folder."""
+    depth_scale: Optional[float] = None
+    """Depth PNG value per metre. None: the dataset's own (cam_params.json 'scale' for NICE-SLAM, else 6553.5)."""
+    frame_stride: int = 1
+    """Use every N-th frame of the sequence (applied first, before the train/eval split)."""
+    eval_interval: int = 0
+    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
+    N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
+    voxel_size: float = 0.02
+    """Voxel side in metres for fusing RGB-D frames into a point cloud (only used when the scene has no mesh)."""
+    fusion_pixel_stride: int = 1
+    """Back-project every N-th depth pixel in both directions when fusing (1: every pixel)."""
+    fusion_max_depth: Optional[float] = None
+    """Ignore depths beyond this many metres when fusing; None keeps all."""
+    points_dir: Optional[Path] = None
+    """Folder for fused point clouds. None: outputs/<scene>/ relative to the working directory."""
+    proposals_path: Optional[Path] = None
+    """3D mask proposals (torch .pt, point order of the scene cloud). None: <root>/replica_masks/<scene>.pt if it exists."""
+    gt_path: Optional[Path] = None
+    """Instance ground truth (one label_id*1000+instance per point). None: <root>/ground_truth/<scene>.txt if it exists."""
+    scene_box_margin: float = 0.1
+    """Margin in metres added on every side of the points' bounding box to form the scene box."""
+
+
+@dataclass
+class ReplicaScene:
+    """A scanned, validated Replica scene (frames after stride with finite poses)."""
+
+    scene_dir: Path
+    scene_name: str
+    root: Path
+    layout: str
+    frame_indices: List[int]
+    """Dataset frame number of each kept frame."""
+    image_paths: List[Path]
+    depth_paths: List[Path]
+    c2w_cv: np.ndarray
+    """[N, 4, 4] camera-to-world, OpenCV axes."""
+    K: np.ndarray
+    """[3, 3] camera matrix at the colour image resolution."""
+    image_size: Tuple[int, int]
+    """(width, height) of the colour images."""
+    depth_size: Tuple[int, int]
+    """(width, height) of the depth maps."""
+    depth_scale: float
+    mesh_path: Optional[Path]
+
+
+def detect_layout(folder: Path) -> Optional[str]:
+    """The Replica layout of a scene folder, or None when it does not look like one."""
+    folder = Path(folder)
+    if (folder / "color").is_dir() or (folder / "poses").is_dir():
+        return LAYOUT_OPENYOLO3D
+    if (folder / "results").is_dir() or (folder / "traj.txt").is_file():
+        return LAYOUT_NICESLAM
+    return None
+
+
+def list_scenes(root: Path) -> List[str]:
+    """Names of the sub-folders of ``root`` that look like Replica scenes, sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and detect_layout(p) is not None)
+
+
+def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Path:
+    """The scene folder for ``--data`` and ``--sequence`` (see :class:`ReplicaDataParserConfig`)."""
+    data = Path(data)
+    if not data.is_dir():
+        raise UserInputError(f"{data}: dataset folder not found (expected a Replica root or a scene folder)")
+    if detect_layout(data) is not None and (sequence is None or sequence == data.name):
+        return data
+    if sequence is None:
+        scenes = list_scenes(data)
+        if scenes:
+            raise UserInputError(
+                f"{data}: is a dataset root, not a scene folder; pass --sequence, one of: {', '.join(scenes)}"
+            )
+        raise UserInputError(
+            f"{data}: no Replica scene here (expected color/, depth/, poses/ (OpenYOLO3D) or results/, traj.txt "
+            "(NICE-SLAM), or scene folders holding them)"
+        )
+    scene = data / sequence
+    if not scene.is_dir() or detect_layout(scene) is None:
+        scenes = list_scenes(data)
+        found = ", ".join(scenes) if scenes else "none"
+        raise UserInputError(f"{scene}: no such Replica scene; scenes in {data}: {found}")
+    return scene
+
+
+def _require(path: Path, what: str, is_dir: bool) -> None:
+    ok = path.is_dir() if is_dir else path.is_file()
+    if not ok:
+        raise UserInputError(f"{path}: missing ({what})")
+
+
+def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]]]) -> None:
+    """All lists must hold the same frame numbers; else one line naming the counts and a mismatch."""
+    sets = [set(n for n, _ in items) for _, items in named]
+    if all(s == sets[0] for s in sets[1:]):
+        return
+    counts = ", ".join(f"{len(items)} {label}" for label, items in named)
+    union = set().union(*sets)
+    for (label, _), s in zip(named, sets):
+        missing = sorted(union - s)
+        if missing:
+            raise UserInputError(
+                f"{scene}: frame counts differ ({counts}); {label} lacks frame(s) {dio.format_frames(map(str, missing), 10)}"
+            )
+
+
+def _stride_positions(n: int, stride: int) -> List[int]:
+    return list(range(0, n, stride))
+
+
+def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[float] = None) -> ReplicaScene:
+    """Find, validate and read the frames, poses and intrinsics of one Replica scene.
+
+    The stride is applied to the sorted frame list first; frames among those whose pose is not finite are
+    then dropped with one warning naming them.
+    """
+    scene_dir = Path(scene_dir)
+    layout = detect_layout(scene_dir)
+    name = scene_dir.name
+    if frame_stride < 1:
+        raise UserInputError(f"{scene_dir}: frame_stride must be >= 1, got {frame_stride}")
+
+    if layout == LAYOUT_OPENYOLO3D:
+        color_dir, depth_dir, pose_dir = scene_dir / "color", scene_dir / "depth", scene_dir / "poses"
+        intr_path = scene_dir / "intrinsics.txt"
+        expected = "an OpenYOLO3D Replica scene needs color/, depth/, poses/ and intrinsics.txt"
+        for path, is_dir in ((color_dir, True), (depth_dir, True), (pose_dir, True), (intr_path, False)):
+            _require(path, expected, is_dir)
+        images = dio.numbered_files(color_dir, r"(\d+)\.(?:jpg|jpeg|png)")
+        depths = dio.numbered_files(depth_dir, r"(\d+)\.png")
+        poses = dio.numbered_files(pose_dir, r"(\d+)\.txt")
+        if not images:
+            raise UserInputError(f"{color_dir}: no images (expected <frame number>.jpg)")
+        _check_frame_sets(scene_dir, [("images", images), ("depth maps", depths), ("poses", poses)])
+        K = dio.read_intrinsics_txt(intr_path)
+        K_size: Optional[Tuple[int, int]] = None  # intrinsics are for the colour images
+        dataset_scale = DEFAULT_DEPTH_SCALE
+        positions = _stride_positions(len(images), frame_stride)
+        c2w = np.stack([dio.read_pose_txt(poses[i][1]) for i in positions])
+        pose_names = [f"poses/{poses[i][1].name}" for i in positions]
+        mesh_candidates = [scene_dir / f"{name}_mesh.ply"]
+    elif layout == LAYOUT_NICESLAM:
+        results, traj_path = scene_dir / "results", scene_dir / "traj.txt"
+        expected = "a NICE-SLAM Replica scene needs results/ and traj.txt"
+        _require(results, expected, True)
+        _require(traj_path, expected, False)
+        images = dio.numbered_files(results, r"frame(\d+)\.(?:jpg|jpeg|png)")
+        depths = dio.numbered_files(results, r"depth(\d+)\.png")
+        if not images:
+            raise UserInputError(f"{results}: no images (expected frame%06d.jpg)")
+        _check_frame_sets(scene_dir, [("images", images), ("depth maps", depths)])
+        traj = dio.read_trajectory_txt(traj_path)
+        if len(traj) != len(images):
+            raise UserInputError(
+                f"{traj_path}: {len(traj)} poses but {len(images)} images in {results} (expected one line per frame)"
+            )
+        cam_candidates = [scene_dir / "cam_params.json", scene_dir.parent / "cam_params.json"]
+        cam_path = next((p for p in cam_candidates if p.is_file()), None)
+        if cam_path is None:
+            raise UserInputError(f"{cam_candidates[0]}: missing (also looked in {cam_candidates[1]})")
+        cam = dio.read_cam_params_json(cam_path)
+        K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
+        K_size = (int(round(cam["w"])), int(round(cam["h"])))
+        dataset_scale = cam.get("scale", DEFAULT_DEPTH_SCALE)
+        positions = _stride_positions(len(images), frame_stride)
+        c2w = traj[positions]
+        pose_names = [f"traj.txt line {i + 1} (frame {images[i][0]})" for i in positions]
+        mesh_candidates = [scene_dir / f"{name}_mesh.ply", scene_dir.parent / f"{name}_mesh.ply"]
+    else:
+        raise UserInputError(f"{scene_dir}: not a Replica scene folder (no color/ + poses/, nor results/ + traj.txt)")
+
+    # Non-finite poses (some Replica releases have inf rows): drop those frames, warn once.
+    finite = np.isfinite(c2w).all(axis=(1, 2))
+    if not finite.any():
+        raise UserInputError(f"{scene_dir}: every selected frame has a non-finite pose ({len(finite)} frames)")
+    if not finite.all():
+        bad = [pose_names[k] for k in np.flatnonzero(~finite)]
+        CONSOLE.print(
+            f"[bold yellow]Warning:[/bold yellow] {scene_dir}: dropping {len(bad)} frame(s) with non-finite poses: "
+            f"{dio.format_frames(bad, 50)}",
+            soft_wrap=True,
+            highlight=False,
+        )
+    keep = [p for p, ok in zip(positions, finite) if ok]
+    c2w = c2w[finite]
+
+    image_paths = [images[i][1] for i in keep]
+    depth_paths = [depths[i][1] for i in keep]
+    frame_indices = [images[i][0] for i in keep]
+
+    # Sizes from the headers; every used image and depth map must be readable and share its kind's size.
+    size = dio.image_size(image_paths[0])
+    for path in image_paths[1:]:
+        if dio.image_size(path) != size:
+            raise UserInputError(f"{path}: image size {dio.image_size(path)} differs from {image_paths[0]}'s {size}")
+    depth_size = dio.image_size(depth_paths[0], "depth map")
+    for path in depth_paths[1:]:
+        if dio.image_size(path, "depth map") != depth_size:
+            raise UserInputError(f"{path}: depth map size differs from {depth_paths[0]}'s {depth_size}")
+    if K_size is not None and K_size != size:
+        from nvsmask3d.data.fusion import scale_intrinsics
+
+        CONSOLE.log(f"{scene_dir}: intrinsics are for {K_size[0]}x{K_size[1]}, images are {size[0]}x{size[1]}: rescaled")
+        K = scale_intrinsics(K, K_size, size)
+
+    scale = float(depth_scale) if depth_scale is not None else float(dataset_scale)
+    if not scale > 0:
+        raise UserInputError(f"{scene_dir}: depth scale must be positive, got {scale}")
+    mesh_path = next((p for p in mesh_candidates if p.is_file()), None)
+    return ReplicaScene(
+        scene_dir=scene_dir,
+        scene_name=name,
+        root=scene_dir.parent,
+        layout=layout,
+        frame_indices=frame_indices,
+        image_paths=image_paths,
+        depth_paths=depth_paths,
+        c2w_cv=c2w,
+        K=K,
+        image_size=size,
+        depth_size=depth_size,
+        depth_scale=scale,
+        mesh_path=mesh_path,
+    )
+
+
+def split_positions(n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
+    """Train and eval positions among ``n`` frames (see ``ReplicaDataParserConfig.eval_interval``)."""
+    all_pos = list(range(n))
+    if eval_interval == 0:
+        return all_pos, all_pos
+    train = [i for i in all_pos if i % eval_interval != 0]
+    evals = [i for i in all_pos if i % eval_interval == 0]
+    return train, evals
+
+
+def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: ReplicaDataParserConfig) -> Path:
+    """Cache file of the fused cloud: keyed by everything that determines its points."""
+    key: Dict[str, Any] = {
+        "version": _FUSION_CACHE_VERSION,
+        "scene": str(scene.scene_dir.resolve()),
+        "layout": scene.layout,
+        "frames": [scene.frame_indices[i] for i in train_pos],
+        "images": [scene.image_paths[i].name for i in train_pos],
+        "depths": [scene.depth_paths[i].name for i in train_pos],
+        "frame_stride": config.frame_stride,
+        "depth_scale": scene.depth_scale,
+        "voxel_size": config.voxel_size,
+        "pixel_stride": config.fusion_pixel_stride,
+        "max_depth": config.fusion_max_depth,
+        "K": scene.K.tolist(),
+        "poses": hashlib.sha256(np.ascontiguousarray(scene.c2w_cv[train_pos]).tobytes()).hexdigest(),
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    points_dir = config.points_dir if config.points_dir is not None else Path("outputs") / scene.scene_name
+    return Path(points_dir) / f"{scene.scene_name}_fused_{digest}.ply"
+
+
+def load_or_fuse_points(
+    scene: ReplicaScene, train_pos: List[int], config: ReplicaDataParserConfig
+) -> Tuple[np.ndarray, np.ndarray, Path, str]:
+    """The scene's points: mesh vertices, or the (cached) fusion of the training frames.
+
+    Returns:
+        xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they come from, and "mesh" or "fused".
+    """
+    if scene.mesh_path is not None:
+        xyz, rgb = dio.read_ply_points(scene.mesh_path)
+        if len(xyz) == 0:
+            raise UserInputError(f"{scene.mesh_path}: mesh has no vertices (expected the scene point cloud)")
+        return xyz, rgb, scene.mesh_path, "mesh"
+
+    if not config.voxel_size > 0:
+        raise UserInputError(f"{scene.scene_dir}: voxel_size must be positive, got {config.voxel_size}")
+    if config.fusion_pixel_stride < 1:
+        raise UserInputError(f"{scene.scene_dir}: fusion_pixel_stride must be >= 1, got {config.fusion_pixel_stride}")
+    path = fused_points_path(scene, train_pos, config)
+    if path.is_file():
+        CONSOLE.log(f"Reusing fused point cloud {path}")
+    else:
+        from nvsmask3d.data.fusion import RGBDFrame, fuse_rgbd
+
+        start = time.perf_counter()
+        frames = [
+            RGBDFrame(scene.image_paths[i], scene.depth_paths[i], scene.K, scene.c2w_cv[i]) for i in train_pos
+        ]
+        xyz, rgb = fuse_rgbd(
+            frames,
+            depth_scale=scene.depth_scale,
+            voxel_size=config.voxel_size,
+            pixel_stride=config.fusion_pixel_stride,
+            max_depth=config.fusion_max_depth,
+        )
+        if len(xyz) == 0:
+            raise UserInputError(
+                f"{scene.scene_dir}: fusing {len(frames)} RGB-D frames gave an empty point cloud "
+                f"(no valid depth; check the depth maps and depth_scale={scene.depth_scale})"
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        dio.write_ply_points(path, xyz, rgb)
+        CONSOLE.log(
+            f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {config.voxel_size} m) "
+            f"in {time.perf_counter() - start:.1f} s: {path}"
+        )
+    # Always read back from the file, so the points are bit-identical on every run.
+    xyz, rgb = dio.read_ply_points(path)
+    if len(xyz) == 0:
+        raise UserInputError(f"{path}: cached point cloud is empty (delete it to fuse again)")
+    return xyz, rgb, path, "fused"
+
+
+@dataclass
+class ReplicaDataParser(DataParser):
+    """Replica dataparser: see the module docstring."""
+
+    config: ReplicaDataParserConfig
+
+    def __init__(self, config: ReplicaDataParserConfig):
+        super().__init__(config=config)
+        self._cache: Dict[str, Any] = {}
+
+    def _scene_and_points(self):
+        key = repr(self.config)
+        if self._cache.get("key") != key:
+            cfg = self.config
+            if cfg.eval_interval < 0 or cfg.eval_interval == 1:
+                raise UserInputError(
+                    f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, got {cfg.eval_interval}"
+                )
+            scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
+            scene = scan_scene(scene_dir, frame_stride=cfg.frame_stride, depth_scale=cfg.depth_scale)
+            train_pos, eval_pos = split_positions(len(scene.frame_indices), cfg.eval_interval)
+            if not train_pos or not eval_pos:
+                raise UserInputError(
+                    f"{scene_dir}: {len(scene.frame_indices)} usable frame(s) leave no "
+                    f"{'training' if not train_pos else 'eval'} frames with eval_interval={cfg.eval_interval}"
+                )
+            proposals = self._optional_file(cfg.proposals_path, scene.root / "replica_masks" / f"{scene.scene_name}.pt")
+            gt = self._optional_file(cfg.gt_path, scene.root / "ground_truth" / f"{scene.scene_name}.txt")
+            xyz, rgb, points_path, source = load_or_fuse_points(scene, train_pos, cfg)
+            self._cache = dict(
+                key=key,
+                scene=scene,
+                train=train_pos,
+                eval=eval_pos,
+                xyz=xyz,
+                rgb=rgb,
+                points_path=points_path,
+                source=source,
+                proposals=proposals,
+                gt=gt,
+            )
+            CONSOLE.log(
+                f"Replica scene {scene.scene_name} ({scene.layout}): {len(scene.frame_indices)} frames "
+                f"({len(train_pos)} train, {len(eval_pos)} eval), {scene.image_size[0]}x{scene.image_size[1]}, "
+                f"{len(xyz)} points from {source}"
+            )
+        return self._cache
+
+    @staticmethod
+    def _optional_file(given: Optional[Path], default: Path) -> Optional[Path]:
+        if given is not None:
+            given = Path(given)
+            if not given.is_file():
+                raise UserInputError(f"{given}: file not found")
+            return given
+        return default if default.is_file() else None
+
+    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r} (expected train, val or test)")
+        state = self._scene_and_points()
+        scene: ReplicaScene = state["scene"]
+        pos = state["train"] if split == "train" else state["eval"]
+
+        c2w_gl = dio.opencv_c2w_to_opengl(scene.c2w_cv[pos])[:, :3, :]  # [n, 3, 4]
+        n = len(pos)
+        K = scene.K
+        cameras = Cameras(
+            camera_to_worlds=torch.from_numpy(c2w_gl).float(),
+            fx=torch.full((n, 1), float(K[0, 0])),
+            fy=torch.full((n, 1), float(K[1, 1])),
+            cx=torch.full((n, 1), float(K[0, 2])),
+            cy=torch.full((n, 1), float(K[1, 2])),
+            width=torch.full((n, 1), scene.image_size[0], dtype=torch.long),
+            height=torch.full((n, 1), scene.image_size[1], dtype=torch.long),
+            camera_type=CameraType.PERSPECTIVE,
+        )
+
+        xyz: np.ndarray = state["xyz"]
+        rgb: np.ndarray = state["rgb"]
+        margin = float(self.config.scene_box_margin)
+        lo = xyz.min(axis=0) - margin
+        hi = xyz.max(axis=0) + margin
+        scene_box = SceneBox(aabb=torch.from_numpy(np.stack([lo, hi]).astype(np.float32)))
+
+        metadata = {
+            "points3D_xyz": torch.from_numpy(xyz.copy()),  # [N, 3] float32, file order
+            "points3D_rgb": torch.from_numpy(rgb.copy()),  # [N, 3] uint8
+            "depth_filenames": [scene.depth_paths[i] for i in pos],
+            "depth_unit_scale_factor": 1.0 / scene.depth_scale,
+            "depth_size": scene.depth_size,
+            "points_path": state["points_path"],
+            "points_source": state["source"],
+            "proposals_path": state["proposals"],
+            "gt_path": state["gt"],
+            "frame_indices": [scene.frame_indices[i] for i in pos],
+            "scene_name": scene.scene_name,
+            "layout": scene.layout,
+        }
+        return DataparserOutputs(
+            image_filenames=[scene.image_paths[i] for i in pos],
+            cameras=cameras,
+            scene_box=scene_box,
+            dataparser_scale=1.0,
+            dataparser_transform=torch.eye(4)[:3, :],
+            metadata=metadata,
+        )
