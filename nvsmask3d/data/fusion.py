@@ -91,16 +91,22 @@ class VoxelAccumulator:
 
     Each voxel of side ``voxel_size`` (world-aligned grid, voxel (i, j, k) = floor(xyz / voxel_size)) becomes one
     point: the mean of its points' xyz and the rounded mean of their rgb. The output order is the increasing
-    order of (i, j, k), lexicographic: deterministic and independent of how the input is split into calls.
+    order of (i, j, k), lexicographic. The same inputs in the same calls give bit-identical results; splitting
+    the input differently changes only the float summation order (last-bit differences).
+
+    Each call is reduced to per-voxel sums at once; partial sums are merged whenever they exceed
+    ``compact_rows`` rows, so memory stays proportional to the number of occupied voxels, not of input points.
     """
 
-    def __init__(self, voxel_size: float):
+    def __init__(self, voxel_size: float, compact_rows: int = 4_000_000):
         if not voxel_size > 0:
             raise ValueError(f"voxel_size must be positive, got {voxel_size}")
         self.voxel_size = float(voxel_size)
+        self.compact_rows = int(compact_rows)
         self._keys: List[np.ndarray] = []
         self._sums: List[np.ndarray] = []  # [V, 6] float64: x y z r g b
         self._counts: List[np.ndarray] = []
+        self._compacted_rows = 0  # rows of the first (merged) block
 
     def _pack(self, xyz: np.ndarray) -> np.ndarray:
         ijk = np.floor(xyz / self.voxel_size).astype(np.int64)
@@ -140,6 +146,16 @@ class VoxelAccumulator:
         self._keys.append(keys)
         self._sums.append(sums)
         self._counts.append(counts)
+        pending = sum(len(k) for k in self._keys)
+        if pending > max(self.compact_rows, 2 * self._compacted_rows):
+            self._compact()
+
+    def _compact(self) -> None:
+        keys, sums, counts = self._reduce(
+            np.concatenate(self._keys), np.concatenate(self._sums), np.concatenate(self._counts)
+        )
+        self._keys, self._sums, self._counts = [keys], [sums], [counts]
+        self._compacted_rows = len(keys)
 
     def __len__(self) -> int:
         """Number of input points added so far."""
@@ -153,9 +169,8 @@ class VoxelAccumulator:
         """
         if not self._keys:
             return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-        _, sums, counts = self._reduce(
-            np.concatenate(self._keys), np.concatenate(self._sums), np.concatenate(self._counts)
-        )
+        self._compact()
+        sums, counts = self._sums[0], self._counts[0]
         mean = sums / counts[:, None]
         xyz = mean[:, :3].astype(np.float32)
         rgb = np.clip(np.round(mean[:, 3:]), 0, 255).astype(np.uint8)

@@ -246,7 +246,8 @@ def read_cam_params_json(path: Path) -> Dict[str, float]:
             out["scale"] = float(cam["scale"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise UserInputError(
-            f'{path}: expected JSON {{"camera": {{"w", "h", "fx", "fy", "cx", "cy", "scale"}}}} ({type(err).__name__}: {err})'
+            f'{path}: expected JSON {{"camera": {{"w", "h", "fx", "fy", "cx", "cy", "scale"}}}} '
+            f"({type(err).__name__}: {err})"
         ) from None
     return out
 

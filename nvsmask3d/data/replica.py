@@ -25,10 +25,10 @@ from typing import Any, Dict, List, Optional, Tuple, Type
 
 import numpy as np
 import torch
-
 from nerfstudio.cameras.cameras import Cameras, CameraType
 from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
 from nerfstudio.data.scene_box import SceneBox
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
@@ -56,8 +56,9 @@ class ReplicaDataParserConfig(DataParserConfig):
     eval_interval: int = 0
     """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
     N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
-    voxel_size: float = 0.02
-    """Voxel side in metres for fusing RGB-D frames into a point cloud (only used when the scene has no mesh)."""
+    voxel_size: float = 0.01
+    """Voxel side in metres for fusing RGB-D frames into a point cloud (only used when the scene has no mesh);
+    1 cm is about the vertex density of the Replica meshes."""
     fusion_pixel_stride: int = 1
     """Back-project every N-th depth pixel in both directions when fusing (1: every pixel)."""
     fusion_max_depth: Optional[float] = None
@@ -65,9 +66,11 @@ class ReplicaDataParserConfig(DataParserConfig):
     points_dir: Optional[Path] = None
     """Folder for fused point clouds. None: outputs/<scene>/ relative to the working directory."""
     proposals_path: Optional[Path] = None
-    """3D mask proposals (torch .pt, point order of the scene cloud). None: <root>/replica_masks/<scene>.pt if it exists."""
+    """3D mask proposals (torch .pt, in the point order of the scene cloud).
+    None: <root>/replica_masks/<scene>.pt if that exists."""
     gt_path: Optional[Path] = None
-    """Instance ground truth (one label_id*1000+instance per point). None: <root>/ground_truth/<scene>.txt if it exists."""
+    """Instance ground truth (one label_id*1000+instance per point).
+    None: <root>/ground_truth/<scene>.txt if that exists."""
     scene_box_margin: float = 0.1
     """Margin in metres added on every side of the points' bounding box to form the scene box."""
 
@@ -156,7 +159,8 @@ def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]
         missing = sorted(union - s)
         if missing:
             raise UserInputError(
-                f"{scene}: frame counts differ ({counts}); {label} lacks frame(s) {dio.format_frames(map(str, missing), 10)}"
+                f"{scene}: frame counts differ ({counts}); "
+                f"{label} lacks frame(s) {dio.format_frames(map(str, missing), 10)}"
             )
 
 
@@ -232,8 +236,8 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     if not finite.all():
         bad = [pose_names[k] for k in np.flatnonzero(~finite)]
         CONSOLE.print(
-            f"[bold yellow]Warning:[/bold yellow] {scene_dir}: dropping {len(bad)} frame(s) with non-finite poses: "
-            f"{dio.format_frames(bad, 50)}",
+            f"[bold yellow]Warning:[/bold yellow] {escape(str(scene_dir))}: dropping {len(bad)} frame(s) with "
+            f"non-finite poses: {escape(dio.format_frames(bad, 50))}",
             soft_wrap=True,
             highlight=False,
         )
@@ -256,7 +260,10 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     if K_size is not None and K_size != size:
         from nvsmask3d.data.fusion import scale_intrinsics
 
-        CONSOLE.log(f"{scene_dir}: intrinsics are for {K_size[0]}x{K_size[1]}, images are {size[0]}x{size[1]}: rescaled")
+        CONSOLE.log(
+            f"{escape(str(scene_dir))}: intrinsics are for {K_size[0]}x{K_size[1]}, "
+            f"images are {size[0]}x{size[1]}: rescaled"
+        )
         K = scale_intrinsics(K, K_size, size)
 
     scale = float(depth_scale) if depth_scale is not None else float(dataset_scale)
@@ -332,7 +339,7 @@ def load_or_fuse_points(
         raise UserInputError(f"{scene.scene_dir}: fusion_pixel_stride must be >= 1, got {config.fusion_pixel_stride}")
     path = fused_points_path(scene, train_pos, config)
     if path.is_file():
-        CONSOLE.log(f"Reusing fused point cloud {path}")
+        CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
     else:
         from nvsmask3d.data.fusion import RGBDFrame, fuse_rgbd
 
@@ -356,7 +363,7 @@ def load_or_fuse_points(
         dio.write_ply_points(path, xyz, rgb)
         CONSOLE.log(
             f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {config.voxel_size} m) "
-            f"in {time.perf_counter() - start:.1f} s: {path}"
+            f"in {time.perf_counter() - start:.1f} s: {escape(str(path))}"
         )
     # Always read back from the file, so the points are bit-identical on every run.
     xyz, rgb = dio.read_ply_points(path)
@@ -381,7 +388,8 @@ class ReplicaDataParser(DataParser):
             cfg = self.config
             if cfg.eval_interval < 0 or cfg.eval_interval == 1:
                 raise UserInputError(
-                    f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, got {cfg.eval_interval}"
+                    f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, "
+                    f"got {cfg.eval_interval}"
                 )
             scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
             scene = scan_scene(scene_dir, frame_stride=cfg.frame_stride, depth_scale=cfg.depth_scale)

@@ -1,0 +1,414 @@
+"""Plain readers for the ScanNet++ release: COLMAP text models, nerfstudio transforms, iPhone poses.
+
+numpy only (OpenCV imported where used), no nerfstudio. Every reader raises
+:class:`nvsmask3d.console.UserInputError` with one line naming the file and what was expected.
+
+Conventions:
+
+- COLMAP ``images.txt`` holds world-to-camera poses (``QW QX QY QZ TX TY TZ``, Hamilton quaternion, OpenCV camera
+  axes); the world is the ScanNet++ mesh frame in metres.
+- ScanNet++'s nerfstudio JSONs (``dslr/nerfstudio/transforms*.json``) store ``transform_matrix`` as OpenGL
+  camera-to-world in a *permuted* world: ``T = A @ c2w_gl`` where ``A`` is the JSON's ``applied_transform`` when it
+  has one, else nerfstudio's legacy COLMAP convention ``A = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]`` (x and y swapped,
+  z negated; this is what the ScanNet++ files use). :func:`nerfstudio_to_opencv_c2w` undoes it.
+- ``iphone/pose_intrinsic_imu.json`` maps ``frame_%06d`` to ``intrinsic`` (3x3 at the RGB resolution),
+  ``aligned_pose`` (4x4 camera-to-world, OpenCV axes, mesh frame) and ``pose`` (not aligned to the mesh: unused).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from nvsmask3d.console import UserInputError
+
+LEGACY_APPLIED_TRANSFORM = np.array([[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0]])
+"""nerfstudio's world permutation for COLMAP data written before ``applied_transform`` existed (ScanNet++'s)."""
+
+_CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+COLMAP_CAMERA_PARAMS = {
+    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+    "PINHOLE": ("fx", "fy", "cx", "cy"),
+    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
+    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+    "OPENCV_FISHEYE": ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"),
+    "FULL_OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+}
+"""Parameter names of the COLMAP camera models we can read."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Rotations
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def qvec_to_rotmat(qvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion ``(w, x, y, z)`` (normalised first).
+
+    Args:
+        qvec: [..., 4].
+
+    Returns:
+        [..., 3, 3] float64.
+    """
+    q = np.asarray(qvec, dtype=np.float64)
+    assert q.shape[-1] == 4, q.shape
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def rotmat_to_qvec(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a rotation matrix (Shepperd's method, stable everywhere).
+
+    Args:
+        R: [3, 3] rotation.
+
+    Returns:
+        [4] float64.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    assert R.shape == (3, 3), R.shape
+    tr = np.trace(R)
+    # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 to divide by.
+    cands = np.array([tr, R[0, 0], R[1, 1], R[2, 2]])
+    k = int(np.argmax(cands))
+    if k == 0:
+        s = 2.0 * np.sqrt(max(1.0 + tr, 0.0))
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif k == 1:
+        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif k == 2:
+        s = 2.0 * np.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def w2c_to_c2w(qvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """Camera-to-world 4x4 (same camera axes) of a COLMAP world-to-camera pose ``x_cam = R(q) x_world + t``."""
+    R = qvec_to_rotmat(qvec)
+    t = np.asarray(tvec, dtype=np.float64).reshape(3)
+    c2w = np.eye(4)
+    c2w[:3, :3] = R.T
+    c2w[:3, 3] = -R.T @ t
+    return c2w
+
+
+def c2w_to_w2c_qt(c2w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """COLMAP ``(qvec, tvec)`` world-to-camera of a camera-to-world 4x4 (inverse of :func:`w2c_to_c2w`)."""
+    c2w = np.asarray(c2w, dtype=np.float64)
+    R = c2w[:3, :3].T
+    t = -R @ c2w[:3, 3]
+    return rotmat_to_qvec(R), t
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# COLMAP text model
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ColmapCamera:
+    """One line of COLMAP ``cameras.txt``."""
+
+    camera_id: int
+    model: str
+    width: int
+    height: int
+    params: np.ndarray
+    """[P] float64 in COLMAP's order for the model (see ``COLMAP_CAMERA_PARAMS``)."""
+
+    def K(self) -> np.ndarray:
+        """[3, 3] camera matrix."""
+        p = self.params
+        if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+            fx = fy = p[0]
+            cx, cy = p[1], p[2]
+        else:
+            fx, fy, cx, cy = p[0], p[1], p[2], p[3]
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    def distortion(self) -> np.ndarray:
+        """Distortion coefficients after the intrinsics (empty for pinhole models)."""
+        n = 3 if self.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") else 4
+        return np.asarray(self.params[n:], dtype=np.float64)
+
+
+@dataclass
+class ColmapImage:
+    """One image record of COLMAP ``images.txt`` (its 2D points line is skipped)."""
+
+    image_id: int
+    qvec: np.ndarray
+    """[4] world-to-camera rotation (w, x, y, z)."""
+    tvec: np.ndarray
+    """[3] world-to-camera translation."""
+    camera_id: int
+    name: str
+
+    def c2w(self) -> np.ndarray:
+        """[4, 4] camera-to-world, OpenCV camera axes."""
+        return w2c_to_c2w(self.qvec, self.tvec)
+
+
+def _read_lines(path: Path, what: str) -> List[str]:
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: {what} not found")
+    try:
+        return path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
+
+
+def read_colmap_cameras_txt(path: Path) -> Dict[int, ColmapCamera]:
+    """Read COLMAP ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line, ``#`` comments.
+
+    Returns:
+        camera id -> :class:`ColmapCamera`.
+    """
+    cameras: Dict[int, ColmapCamera] = {}
+    for lineno, line in enumerate(_read_lines(path, "COLMAP cameras file"), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        try:
+            cam_id, model, width, height = int(parts[0]), parts[1], int(parts[2]), int(parts[3])
+            params = np.array([float(v) for v in parts[4:]], dtype=np.float64)
+        except (ValueError, IndexError):
+            raise UserInputError(
+                f"{path}: line {lineno} is not 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...': {line[:80]!r}"
+            ) from None
+        expected = COLMAP_CAMERA_PARAMS.get(model)
+        if expected is None:
+            raise UserInputError(
+                f"{path}: line {lineno}: camera model {model} is not supported (expected one of "
+                f"{', '.join(COLMAP_CAMERA_PARAMS)})"
+            )
+        if len(params) != len(expected):
+            raise UserInputError(
+                f"{path}: line {lineno}: {model} needs {len(expected)} parameters ({' '.join(expected)}), got {len(params)}"
+            )
+        if width <= 0 or height <= 0:
+            raise UserInputError(f"{path}: line {lineno}: camera size must be positive, got {width}x{height}")
+        cameras[cam_id] = ColmapCamera(cam_id, model, width, height, params)
+    if not cameras:
+        raise UserInputError(f"{path}: no cameras (expected lines 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...')")
+    return cameras
+
+
+def read_colmap_images_txt(path: Path) -> List[ColmapImage]:
+    """Read COLMAP ``images.txt``: per image a line ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` followed by a
+    line of 2D points (possibly empty, skipped). ``#`` lines are comments.
+
+    Returns:
+        the images in file order.
+    """
+    lines = _read_lines(path, "COLMAP images file")
+    images: List[ColmapImage] = []
+    i = 0
+    while i < len(lines):
+        line = lines[i].strip()
+        i += 1
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split(maxsplit=9)
+        try:
+            if len(parts) != 10:
+                raise ValueError
+            image_id = int(parts[0])
+            q = np.array([float(v) for v in parts[1:5]])
+            t = np.array([float(v) for v in parts[5:8]])
+            cam_id = int(parts[8])
+        except ValueError:
+            raise UserInputError(
+                f"{path}: line {i} is not 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME': {line[:80]!r}"
+            ) from None
+        if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)) or np.linalg.norm(q) < 1e-12:
+            raise UserInputError(f"{path}: line {i}: image {parts[9]} has a non-finite or zero pose")
+        images.append(ColmapImage(image_id, q, t, cam_id, parts[9].strip()))
+        i += 1  # the POINTS2D line that follows every image line (may be empty)
+    if not images:
+        raise UserInputError(f"{path}: no images (expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME' lines)")
+    return images
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# nerfstudio transforms JSON (ScanNet++ DSLR)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TransformsFrame:
+    """One frame of a nerfstudio transforms JSON."""
+
+    file_path: str
+    transform_matrix: np.ndarray
+    """[4, 4] as stored: OpenGL camera-to-world in the JSON's (permuted) world."""
+    is_bad: bool
+    is_test: bool
+    """True when listed under ``test_frames``."""
+
+
+@dataclass
+class Transforms:
+    """A ScanNet++ nerfstudio transforms JSON (one shared camera)."""
+
+    path: Path
+    camera_model: str
+    K: np.ndarray
+    """[3, 3]."""
+    width: int
+    height: int
+    distortion: Dict[str, float]
+    """Distortion coefficients present in the file (k1..k4, p1, p2), possibly all zero."""
+    applied_transform: np.ndarray
+    """[3, 4] world permutation applied to the poses (from the file, else the legacy COLMAP one)."""
+    frames: List[TransformsFrame]
+    """``frames`` then ``test_frames``, in file order."""
+
+
+def _load_json(path: Path, what: str) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: {what} not found")
+    try:
+        with open(path, "r", encoding="utf-8") as handle:
+            return json.load(handle)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
+
+
+def _matrix(value: Any, shape: Tuple[int, int], path: Path, where: str) -> np.ndarray:
+    try:
+        mat = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        mat = None
+    if mat is None or mat.shape != shape:
+        got = "a non-numeric value" if mat is None else f"shape {mat.shape}"
+        raise UserInputError(f"{path}: {where} must be a {shape[0]}x{shape[1]} matrix, got {got}")
+    return mat
+
+
+def read_transforms_json(path: Path) -> Transforms:
+    """Read a ScanNet++ ``dslr/nerfstudio/transforms*.json`` (shared intrinsics, ``frames`` and ``test_frames``)."""
+    path = Path(path)
+    meta = _load_json(path, "nerfstudio transforms file")
+    if not isinstance(meta, dict):
+        raise UserInputError(f"{path}: expected a JSON object with fl_x, fl_y, cx, cy, w, h and frames")
+    try:
+        fx, fy, cx, cy = (float(meta[k]) for k in ("fl_x", "fl_y", "cx", "cy"))
+        width, height = int(round(float(meta["w"]))), int(round(float(meta["h"])))
+    except (KeyError, TypeError, ValueError) as err:
+        raise UserInputError(f"{path}: needs numeric fl_x, fl_y, cx, cy, w, h ({type(err).__name__}: {err})") from None
+    if not (fx > 0 and fy > 0 and width > 0 and height > 0):
+        raise UserInputError(f"{path}: focal lengths and image size must be positive (fl_x={fx}, w={width}, h={height})")
+    distortion = {k: float(meta[k]) for k in ("k1", "k2", "k3", "k4", "p1", "p2") if k in meta}
+    if "applied_transform" in meta:
+        applied = np.asarray(meta["applied_transform"], dtype=np.float64)
+        if applied.shape == (4, 4):
+            applied = applied[:3]
+        applied = _matrix(applied, (3, 4), path, "applied_transform")
+    else:
+        applied = LEGACY_APPLIED_TRANSFORM.copy()
+    frames: List[TransformsFrame] = []
+    for key, is_test in (("frames", False), ("test_frames", True)):
+        entries = meta.get(key, [])
+        if not isinstance(entries, list):
+            raise UserInputError(f"{path}: '{key}' must be a list of frames")
+        for k, entry in enumerate(entries):
+            if not isinstance(entry, dict) or "file_path" not in entry or "transform_matrix" not in entry:
+                raise UserInputError(f"{path}: {key}[{k}] needs 'file_path' and 'transform_matrix'")
+            T = _matrix(entry["transform_matrix"], (4, 4), path, f"{key}[{k}].transform_matrix")
+            frames.append(TransformsFrame(str(entry["file_path"]), T, bool(entry.get("is_bad", False)), is_test))
+    if not any(not f.is_test for f in frames):
+        raise UserInputError(f"{path}: 'frames' is empty (expected the DSLR training frames)")
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return Transforms(path, str(meta.get("camera_model", "")), K, width, height, distortion, applied, frames)
+
+
+def nerfstudio_to_opencv_c2w(transform_matrix: np.ndarray, applied_transform: Optional[np.ndarray] = None) -> np.ndarray:
+    """Undo a nerfstudio JSON's world permutation and OpenGL axes: OpenCV camera-to-world in the original world.
+
+    ``T = A @ c2w_gl`` with ``A`` = ``applied_transform`` (an invertible 3x4, default the legacy ScanNet++ one), so
+    ``c2w_cv = A^-1 @ T @ diag(1, -1, -1, 1)``.
+
+    Args:
+        transform_matrix: [..., 4, 4] as stored in the JSON.
+        applied_transform: [3, 4] or [4, 4]; None: :data:`LEGACY_APPLIED_TRANSFORM`.
+
+    Returns:
+        [..., 4, 4] float64.
+    """
+    T = np.asarray(transform_matrix, dtype=np.float64)
+    assert T.shape[-2:] == (4, 4), T.shape
+    A = LEGACY_APPLIED_TRANSFORM if applied_transform is None else np.asarray(applied_transform, dtype=np.float64)
+    A4 = np.eye(4)
+    A4[:3, :] = A[:3, :4]
+    return np.linalg.inv(A4) @ T @ _CV_TO_GL
+
+
+def opencv_c2w_to_nerfstudio(c2w_cv: np.ndarray, applied_transform: Optional[np.ndarray] = None) -> np.ndarray:
+    """Inverse of :func:`nerfstudio_to_opencv_c2w` (used to write test fixtures)."""
+    c2w = np.asarray(c2w_cv, dtype=np.float64)
+    A = LEGACY_APPLIED_TRANSFORM if applied_transform is None else np.asarray(applied_transform, dtype=np.float64)
+    A4 = np.eye(4)
+    A4[:3, :] = A[:3, :4]
+    return A4 @ c2w @ _CV_TO_GL
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# iPhone
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class IphoneFrame:
+    """One entry of ``iphone/pose_intrinsic_imu.json``."""
+
+    name: str
+    """Key in the JSON, e.g. ``frame_000120``."""
+    K: np.ndarray
+    """[3, 3] at the RGB resolution."""
+    c2w: np.ndarray
+    """[4, 4] ``aligned_pose``: camera-to-world, OpenCV axes, mesh frame (may be non-finite)."""
+
+
+def read_pose_intrinsic_imu_json(path: Path) -> Dict[str, IphoneFrame]:
+    """Read ``iphone/pose_intrinsic_imu.json``: ``{"frame_%06d": {"intrinsic", "aligned_pose", ...}, ...}``."""
+    path = Path(path)
+    meta = _load_json(path, "iPhone pose file")
+    if not isinstance(meta, dict) or not meta:
+        raise UserInputError(f"{path}: expected a JSON object mapping frame names to intrinsic and aligned_pose")
+    frames: Dict[str, IphoneFrame] = {}
+    for name, entry in meta.items():
+        if not isinstance(entry, dict) or "intrinsic" not in entry or "aligned_pose" not in entry:
+            raise UserInputError(f"{path}: frame {name} needs 'intrinsic' (3x3) and 'aligned_pose' (4x4)")
+        K = _matrix(entry["intrinsic"], (3, 3), path, f"{name}.intrinsic")
+        c2w = _matrix(entry["aligned_pose"], (4, 4), path, f"{name}.aligned_pose")
+        if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise UserInputError(f"{path}: {name}.intrinsic needs finite, positive focal lengths")
+        frames[str(name)] = IphoneFrame(str(name), K, c2w)
+    return frames
