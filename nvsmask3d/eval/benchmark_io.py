@@ -1,0 +1,389 @@
+"""Files of the ScanNet and ScanNet++ instance benchmarks: ground truth, predictions, ignore masks; ``evaluate_paths``.
+
+Formats:
+
+- ground truth: ``<scene>.txt``, one integer per point (``label_id * 1000 + instance``);
+- ScanNet predictions: ``<dir>/<scene>.txt`` with lines ``pred_mask/<scene>_<i>.txt <label_id> <confidence>``, each
+  mask file one 0/1 per point;
+- ScanNet++ predictions: ``<dir>/<scene>.txt`` with lines ``predicted_masks/<scene>_<iii>.json <label_id> <conf>``,
+  each mask a run-length JSON ``{"length": N, "counts": "start len start len ..."}`` (runs of ones, 1-based starts);
+- ScanNet++ ignore mask (``scans/mesh_aligned_0.05_mask.txt``): indices of the points the evaluation ignores, one per
+  line (read as the toolkit does: ``np.isin(arange(N), indices)``).
+
+Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand).
+The format of each line is told by its mask's extension (``.json``: run-length, anything else: 0/1 text), so a
+prediction folder of either format (or a mix) is read alike. Readers check everything and raise one-line
+``UserInputError`` messages that name the file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Dict, Literal, Mapping, Optional, Sequence, Union
+
+import numpy as np
+import scipy.sparse as sp
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.ap import PredictionsLike, ScenePredictions, as_predictions, evaluate_instances
+from nvsmask3d.eval.classes import ClassList, get_class_list
+
+PathLike = Union[str, Path]
+PredictionFormat = Literal["scannet", "scannetpp"]
+
+SCANNET_MASK_DIR = "pred_mask"
+SCANNETPP_MASK_DIR = "predicted_masks"
+SCANNETPP_IGNORE_FILE = "mesh_aligned_0.05_mask.txt"
+_OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"  # what the official script writes into the prediction folder
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Integer-per-line files
+# --------------------------------------------------------------------------------------------------------------------
+
+
+def _read_int_lines(path: Path, what: str) -> np.ndarray:
+    if not path.is_file():
+        raise UserInputError(f"{path}: {what} file not found")
+    raw = path.read_bytes()
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    # Fast path: exactly one digit per line, "d\n" repeated (what write_mask_txt writes).
+    if buf.size and buf.size % 2 == 0 and np.all(buf[1::2] == 10) and np.all((buf[0::2] >= 48) & (buf[0::2] <= 57)):
+        return buf[0::2].astype(np.int64) - 48
+    lines = raw.splitlines()
+    if lines and not lines[-1].strip():
+        lines = lines[:-1]
+    try:
+        return np.array([line.strip() for line in lines], dtype=np.int64) if lines else np.zeros(0, np.int64)
+    except ValueError:
+        for n, line in enumerate(lines, start=1):
+            try:
+                int(line.strip())
+            except ValueError:
+                raise UserInputError(
+                    f"{path}:{n}: expected one integer per line, got {line.decode(errors='replace')!r}"
+                ) from None
+        raise UserInputError(f"{path}: expected one integer per line") from None
+
+
+def read_ids(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
+    """Ground-truth ids [N] int64 of a ``<scene>.txt`` (one integer per line: label_id * 1000 + instance)."""
+    path = Path(path)
+    ids = _read_int_lines(path, "ground-truth")
+    if ids.size == 0:
+        raise UserInputError(f"{path}: ground-truth file is empty")
+    if num_points is not None and ids.shape[0] != num_points:
+        raise UserInputError(f"{path}: {ids.shape[0]} lines, expected {num_points} (one per point)")
+    return ids
+
+
+def write_ids(path: PathLike, ids: np.ndarray) -> Path:
+    """Write one integer per line (ground-truth ids)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ids = np.asarray(ids).reshape(-1).astype(np.int64)
+    path.write_text("".join(f"{v}\n" for v in ids.tolist()))
+    return path
+
+
+def read_mask_txt(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
+    """A ScanNet mask file (one 0/1 per point) → bool [N]."""
+    path = Path(path)
+    values = _read_int_lines(path, "prediction mask")
+    if num_points is not None and values.shape[0] != num_points:
+        raise UserInputError(f"{path}: {values.shape[0]} lines, expected {num_points} (one per ground-truth point)")
+    bad = np.flatnonzero((values != 0) & (values != 1))
+    if bad.size:
+        raise UserInputError(f"{path}:{bad[0] + 1}: mask values must be 0 or 1, got {values[bad[0]]}")
+    return values.astype(bool)
+
+
+def write_mask_txt(path: PathLike, mask: np.ndarray) -> Path:
+    """Write a bool/0-1 mask [N] as one 0/1 per line."""
+    path = Path(path)
+    mask = np.asarray(mask).reshape(-1) != 0
+    out = np.full(2 * mask.shape[0], 10, dtype=np.uint8)
+    out[0::2] = 48 + mask.astype(np.uint8)
+    path.write_bytes(out.tobytes())
+    return path
+
+
+def read_ignore(path: PathLike, num_points: int) -> np.ndarray:
+    """A ScanNet++ ignore file (indices of ignored points, one per line) → bool [N] (True: excluded)."""
+    path = Path(path)
+    indices = _read_int_lines(path, "ignore-mask")
+    bad = np.flatnonzero((indices < 0) | (indices >= num_points))
+    if bad.size:
+        raise UserInputError(
+            f"{path}:{bad[0] + 1}: point index {indices[bad[0]]} out of range for {num_points} ground-truth points"
+        )
+    ignore = np.zeros(num_points, bool)
+    ignore[indices] = True
+    return ignore
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Run-length masks (ScanNet++)
+# --------------------------------------------------------------------------------------------------------------------
+
+
+def rle_encode(mask: np.ndarray) -> Dict[str, Union[int, str]]:
+    """bool [N] → ``{"length": N, "counts": "start len ..."}``, runs of ones with 1-based starts."""
+    mask = np.asarray(mask).reshape(-1) != 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    starts, ends = edges[0::2], edges[1::2]
+    runs = np.stack([starts + 1, ends - starts], axis=1).reshape(-1)
+    return {"length": int(mask.shape[0]), "counts": " ".join(map(str, runs.tolist()))}
+
+
+def _rle_indices(rle: Mapping, where: str) -> tuple[int, np.ndarray]:
+    """(length, sorted 0-based indices of the ones) of a run-length mask; validates it."""
+    if not isinstance(rle, Mapping) or "length" not in rle or "counts" not in rle:
+        raise UserInputError(f'{where}: expected a JSON object {{"length": N, "counts": "start len ..."}}')
+    try:
+        length = int(rle["length"])
+        counts = rle["counts"]
+        runs = np.array(counts.split() if isinstance(counts, str) else list(counts), dtype=np.int64)
+    except (TypeError, ValueError):
+        raise UserInputError(f"{where}: 'length' must be an integer and 'counts' integers") from None
+    if length < 0 or runs.size % 2:
+        raise UserInputError(f"{where}: 'counts' must hold (start, length) pairs and 'length' be >= 0")
+    starts, lens = runs[0::2] - 1, runs[1::2]
+    ends = starts + lens
+    if np.any(starts < 0) or np.any(lens < 1) or np.any(ends > length) or np.any(starts[1:] < ends[:-1]):
+        raise UserInputError(
+            f"{where}: runs must have 1-based starts, lengths >= 1, be sorted, disjoint and fit 'length'"
+        )
+    total = int(lens.sum())
+    # indices: for each run, starts[k] + 0..lens[k]-1, without a Python loop
+    offsets = np.arange(total) - np.repeat(np.cumsum(lens) - lens, lens)
+    return length, np.repeat(starts, lens) + offsets
+
+
+def rle_decode(rle: Mapping) -> np.ndarray:
+    """``{"length": N, "counts": "start len ..."}`` → bool [N]."""
+    length, idx = _rle_indices(rle, "run-length mask")
+    mask = np.zeros(length, bool)
+    mask[idx] = True
+    return mask
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Prediction files
+# --------------------------------------------------------------------------------------------------------------------
+
+
+def _check_scene_name(scene: str) -> None:
+    if not scene or any(ch.isspace() for ch in scene) or "/" in scene or os.sep in scene:
+        raise ValueError(f"scene name {scene!r} must be non-empty, without spaces or path separators")
+
+
+def write_predictions(
+    out_dir: PathLike,
+    scene: str,
+    predictions: PredictionsLike,
+    fmt: PredictionFormat = "scannet",
+    num_points: Optional[int] = None,
+) -> Path:
+    """Write one scene's predictions in the ScanNet (0/1 text masks) or ScanNet++ (run-length JSON) format.
+
+    Returns ``<out_dir>/<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
+    _check_scene_name(scene)
+    out_dir = Path(out_dir)
+    if isinstance(predictions, ScenePredictions):
+        preds = predictions
+    else:
+        items = list(predictions)
+        if num_points is None:
+            num_points = int(np.asarray(items[0][0]).reshape(-1).shape[0]) if items else 0
+        preds = as_predictions(items, num_points)
+    if fmt == "scannet":
+        mask_dir, ext = SCANNET_MASK_DIR, "txt"
+    elif fmt == "scannetpp":
+        mask_dir, ext = SCANNETPP_MASK_DIR, "json"
+    else:
+        raise ValueError(f"unknown prediction format {fmt!r}: 'scannet' or 'scannetpp'")
+    (out_dir / mask_dir).mkdir(parents=True, exist_ok=True)
+    lines = []
+    masks = preds.masks.tocsr()
+    for i in range(len(preds)):
+        mask = np.zeros(preds.num_points, bool)
+        mask[masks.indices[masks.indptr[i] : masks.indptr[i + 1]]] = True
+        rel = f"{mask_dir}/{scene}_{i:03d}.{ext}" if fmt == "scannetpp" else f"{mask_dir}/{scene}_{i}.{ext}"
+        if fmt == "scannetpp":
+            (out_dir / rel).write_text(json.dumps(rle_encode(mask)))
+        else:
+            write_mask_txt(out_dir / rel, mask)
+        lines.append(f"{rel} {int(preds.labels[i])} {float(preds.scores[i])!r}\n")
+    path = out_dir / f"{scene}.txt"
+    path.write_text("".join(lines))
+    return path
+
+
+def read_predictions(
+    pred_file: PathLike, num_points: Optional[int] = None, root: Optional[PathLike] = None
+) -> ScenePredictions:
+    """Read a ``<scene>.txt`` prediction file of either format (told per line by the mask's extension).
+
+    ``num_points``: the ground truth's point count (every mask must have it; if None, all masks must agree);
+    ``root``: the folder masks must stay inside (default: the prediction file's folder)."""
+    pred_file = Path(pred_file)
+    if not pred_file.is_file():
+        raise UserInputError(f"{pred_file}: prediction file not found")
+    base = pred_file.parent
+    root_abs = os.path.abspath(root if root is not None else base)
+    entries: Dict[str, tuple] = {}
+    for n, line in enumerate(pred_file.read_text(errors="replace").splitlines(), start=1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        where = f"{pred_file}:{n}"
+        if len(parts) != 3:
+            raise UserInputError(f"{where}: expected '<relative mask path> <label id> <confidence>', got {line!r}")
+        rel, label_s, conf_s = parts
+        if os.path.isabs(rel):
+            raise UserInputError(f"{where}: mask path {rel!r} must be relative to the prediction file's folder")
+        mask_path = os.path.abspath(os.path.join(base, rel))
+        if os.path.commonpath([mask_path, root_abs]) != root_abs:
+            raise UserInputError(f"{where}: mask path {rel!r} points outside the prediction folder")
+        try:
+            label_f, conf = float(label_s), float(conf_s)
+        except ValueError:
+            raise UserInputError(
+                f"{where}: label id and confidence must be numbers, got {label_s!r} {conf_s!r}"
+            ) from None
+        if not math.isfinite(label_f) or label_f != int(label_f):
+            raise UserInputError(f"{where}: label id must be an integer, got {label_s!r}")
+        if not math.isfinite(conf):
+            raise UserInputError(f"{where}: confidence must be finite, got {conf_s!r}")
+        if mask_path in entries:
+            # The official readers key predictions by mask file: a repeated file keeps its first place, last values.
+            CONSOLE.print(f"[yellow]warning:[/yellow] {where}: mask {rel} listed twice; the last line wins")
+            entries[mask_path] = (entries[mask_path][0], int(label_f), conf)
+        else:
+            entries[mask_path] = (rel, int(label_f), conf)
+
+    indptr, indices, labels, scores = [0], [], [], []
+    for mask_path, (rel, label, conf) in entries.items():
+        path = Path(mask_path)
+        if not path.is_file():
+            raise UserInputError(f"{pred_file}: mask file {rel} not found")
+        if path.suffix.lower() == ".json":
+            try:
+                rle = json.loads(path.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise UserInputError(
+                    f"{path}: not a JSON run-length mask ({exc.msg if hasattr(exc, 'msg') else exc})"
+                ) from None
+            length, idx = _rle_indices(rle, str(path))
+        else:
+            mask = read_mask_txt(path)
+            length, idx = mask.shape[0], np.flatnonzero(mask)
+        if num_points is None:
+            num_points = length
+        if length != num_points:
+            raise UserInputError(f"{path}: mask has {length} points, the ground truth {num_points}")
+        indices.append(idx)
+        indptr.append(indptr[-1] + idx.shape[0])
+        labels.append(label)
+        scores.append(conf)
+    if num_points is None:
+        num_points = 0
+    if not labels:
+        return ScenePredictions.empty(num_points)
+    idx = np.concatenate(indices).astype(np.int64)
+    masks = sp.csr_matrix((np.ones(idx.shape[0], bool), idx, np.asarray(indptr)), shape=(len(labels), num_points))
+    return ScenePredictions(masks, np.asarray(labels, np.int64), np.asarray(scores, np.float64))
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Scoring folders of files
+# --------------------------------------------------------------------------------------------------------------------
+
+
+def _scene_files(path: Path, what: str, skip: Sequence[str] = ()) -> Dict[str, Path]:
+    if path.is_file():
+        return {path.stem: path}
+    if not path.is_dir():
+        raise UserInputError(f"{path}: {what} path not found")
+    files = {p.stem: p for p in sorted(path.glob("*.txt")) if p.is_file() and p.name not in skip}
+    if not files:
+        raise UserInputError(f"{path}: no {what} files (<scene>.txt) in this folder")
+    return files
+
+
+def _ignore_files(
+    ignore_paths: Union[PathLike, Mapping[str, PathLike], None], scenes: Sequence[str]
+) -> Dict[str, Path]:
+    if ignore_paths is None:
+        return {}
+    if isinstance(ignore_paths, Mapping):
+        unknown = sorted(set(ignore_paths) - set(scenes))
+        if unknown:
+            raise UserInputError(f"ignore mask given for scene(s) without ground truth: {', '.join(unknown[:5])}")
+        return {s: Path(p) for s, p in ignore_paths.items()}
+    root = Path(ignore_paths)
+    if root.is_file():
+        if len(scenes) != 1:
+            raise UserInputError(f"{root}: one ignore file given for {len(scenes)} scenes; give a folder")
+        return {scenes[0]: root}
+    if not root.is_dir():
+        raise UserInputError(f"{root}: ignore-mask path not found")
+    out = {}
+    for scene in scenes:
+        candidates = [
+            root / f"{scene}.txt",
+            root / scene / "scans" / SCANNETPP_IGNORE_FILE,
+            root / "data" / scene / "scans" / SCANNETPP_IGNORE_FILE,
+        ]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise UserInputError(
+                f"{root}: no ignore mask for scene {scene} (looked for {candidates[0].name} and "
+                f"{scene}/scans/{SCANNETPP_IGNORE_FILE})"
+            )
+        out[scene] = found
+    return out
+
+
+def evaluate_paths(
+    pred_path: PathLike,
+    gt_path: PathLike,
+    classes: Union[ClassList, str],
+    ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None,
+) -> Dict:
+    """Score saved predictions against ground-truth files (see :func:`nvsmask3d.eval.ap.evaluate_instances`).
+
+    ``pred_path``: a folder of ``<scene>.txt`` prediction files (ScanNet or ScanNet++ format, detected) or one file;
+    ``gt_path``: a folder of ``<scene>.txt`` ground-truth files or one file; scenes are matched by file name. A
+    prediction scene without ground truth is an error; a ground-truth scene without predictions counts as a scene with
+    no predictions. ``ignore_paths`` (ScanNet++): ``{scene: mask file}``, one mask file (one scene), or a folder holding
+    ``<scene>.txt``, ``<scene>/scans/mesh_aligned_0.05_mask.txt`` or ``data/<scene>/scans/...`` (a ScanNet++ root).
+    """
+    from rich.progress import track
+
+    classes = get_class_list(classes) if isinstance(classes, str) else classes
+    pred_path, gt_path = Path(pred_path), Path(gt_path)
+    gt_files = _scene_files(gt_path, "ground-truth")
+    pred_files = _scene_files(pred_path, "prediction", skip=(_OFFICIAL_OUTPUT,))
+    missing = sorted(set(pred_files) - set(gt_files))
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise UserInputError(f"{pred_files[missing[0]]}: no ground truth for scene {missing[0]} in {gt_path}{more}")
+    scenes = sorted(gt_files)
+    ignore_files = _ignore_files(ignore_paths, scenes)
+    pred_root = pred_path if pred_path.is_dir() else pred_path.parent
+    gt_ids, predictions, ignore = {}, {}, {}
+    for scene in track(
+        scenes, description="reading predictions", console=CONSOLE, transient=True, disable=len(scenes) < 2
+    ):
+        gt_ids[scene] = read_ids(gt_files[scene])
+        n = gt_ids[scene].shape[0]
+        if scene in pred_files:
+            predictions[scene] = read_predictions(pred_files[scene], num_points=n, root=pred_root)
+        if scene in ignore_files:
+            ignore[scene] = read_ignore(ignore_files[scene], n)
+    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
