@@ -21,7 +21,7 @@ _previous_hook = sys.__excepthook__
 
 def _user_error_hook(exc_type, exc, tb) -> None:
     if issubclass(exc_type, UserInputError):
-        CONSOLE.print(f"[bold red]error:[/bold red] {exc}")
+        CONSOLE.print(f"[bold red]error:[/bold red] {exc}", soft_wrap=True, highlight=False)
         return
     _previous_hook(exc_type, exc, tb)
 

@@ -10,6 +10,7 @@ from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.demo.scene import DemoSceneConfig
+from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.demo import Demo
 
 
@@ -24,6 +25,7 @@ def _demo_scene(config: DemoSceneConfig) -> None:
 Commands = Union[
     Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
     Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
+    Annotated[AP, tyro.conf.subcommand("ap", description="Score saved predictions with the ScanNet benchmark protocol (AP, AP50, AP25).")],
 ]
 
 
@@ -35,7 +37,7 @@ def run(command) -> None:
         else:
             command.main()
     except UserInputError as err:
-        CONSOLE.print(f"[bold red]error:[/bold red] {err}")
+        CONSOLE.print(f"[bold red]error:[/bold red] {err}", soft_wrap=True, highlight=False)
         sys.exit(2)
 
 

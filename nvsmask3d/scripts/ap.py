@@ -1,0 +1,39 @@
+"""``nvsmask3d ap``: score saved predictions with the ScanNet benchmark protocol."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+from nvsmask3d.console import CONSOLE
+
+
+@dataclass
+class AP:
+    """Score predictions in the ScanNet benchmark (or ScanNet++ submission) format against ground truth."""
+
+    pred_path: Path
+    """Folder of ``<scene>.txt`` prediction files (ScanNet per-point masks or ScanNet++ RLE JSON), or one file."""
+    gt_path: Path
+    """Folder of ``<scene>.txt`` ground-truth files (label_id * 1000 + instance per point), or one file."""
+    classes: Literal["replica", "scannetpp", "scannet"] = "replica"
+    """Class list: Replica (48), ScanNet++ (84 instance classes of the top-100), ScanNet (18)."""
+    ignore_path: Optional[Path] = None
+    """ScanNet++ only: vertices the evaluation ignores (a mask file, a folder of them, or the ScanNet++ root)."""
+    output: Optional[Path] = None
+    """Write the results as JSON here (AP, AP50, AP25 as fractions; per class; per scene)."""
+
+    def main(self) -> None:
+        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.benchmark_io import evaluate_paths
+
+        results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
+        print_ap_table(results, CONSOLE)
+        if self.output is not None:
+            self.output.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.output.with_name(self.output.name + ".tmp")
+            tmp.write_text(json.dumps(jsonable(results), indent=2))
+            tmp.replace(self.output)
+            CONSOLE.print(f"Results written to {self.output}")

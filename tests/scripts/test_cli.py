@@ -1,0 +1,54 @@
+"""The `nvsmask3d` console script: subcommands, --help, the ap command and one-line user errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from nvsmask3d.eval.ap import ScenePredictions
+from nvsmask3d.eval.benchmark_io import write_ids, write_predictions
+
+EXE = Path(sys.executable).parent / "nvsmask3d"
+
+
+def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(EXE), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def test_help_lists_subcommands(tmp_path: Path) -> None:
+    out = _run("--help", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    for name in ("demo-scene", "demo", "ap"):
+        assert name in out.stdout
+    out = _run("ap", "--help", cwd=tmp_path)
+    assert out.returncode == 0 and "--pred-path" in out.stdout and "--classes" in out.stdout
+
+
+def test_ap_scores_saved_predictions(tmp_path: Path) -> None:
+    # Two chairs (Replica id 20) of 150 points each; predictions equal to the ground truth.
+    n = 400
+    gt = np.zeros(n, dtype=np.int64)
+    gt[:150] = 20 * 1000 + 1
+    gt[150:300] = 20 * 1000 + 2
+    write_ids(tmp_path / "gt" / "scene0.txt", gt)
+    preds = ScenePredictions.from_list([(gt == 20001, 20, 0.9), (gt == 20002, 20, 0.8)], n)
+    write_predictions(tmp_path / "pred", "scene0", preds)
+    out = _run("ap", "--pred-path", str(tmp_path / "pred"), "--gt-path", str(tmp_path / "gt"), "--classes", "replica",
+               "--output", str(tmp_path / "results.json"), cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["AP"] == 1.0 and results["AP50"] == 1.0 and results["AP25"] == 1.0
+    assert results["per_class"]["chair"]["AP"] == 1.0
+
+
+def test_user_error_is_one_line_exit_2(tmp_path: Path) -> None:
+    out = _run("ap", "--pred-path", str(tmp_path / "nope"), "--gt-path", str(tmp_path / "gt"), cwd=tmp_path)
+    assert out.returncode == 2
+    text = (out.stdout + out.stderr).strip()
+    assert "Traceback" not in text
+    assert "error:" in text and str(tmp_path / "gt") in text
+    assert len(text.splitlines()) == 1
