@@ -34,7 +34,7 @@ class Smooth(Material):
     """A base colour modulated by a few seeded low-frequency waves in world space (wavelengths >= ~0.25 m)."""
 
     def __init__(self, base: Sequence[float], rng: np.random.Generator, amp: float = 0.12, waves: int = 3,
-                 min_wavelength: float = 0.25, max_wavelength: float = 1.2, tint: float = 0.04):
+                 min_wavelength: float = 0.25, max_wavelength: float = 1.2, tint: float = 0.03):
         self.base = np.asarray(base, dtype=np.float64)
         dirs = rng.normal(size=(waves, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -46,7 +46,7 @@ class Smooth(Material):
 
     def __call__(self, face, uv, points, normals):
         w = np.sin(points @ self.k.T + self.phase)  # [N, W]
-        rgb = self.base * (1.0 + (w * self.weights).sum(1, keepdims=True)) + w @ self.tint
+        rgb = self.base * (1.0 + (w * self.weights).sum(1, keepdims=True) + w @ self.tint)
         return np.clip(rgb, 0.0, 1.0)
 
 
@@ -137,11 +137,15 @@ class PerFace(Material):
         self.faces = faces
 
     def __call__(self, face, uv, points, normals):
-        rgb = colour_at(self.default, face, uv, points, normals)
+        rgb = np.zeros((len(face), 3))
+        rest = np.ones(len(face), dtype=bool)
         for f, m in self.faces.items():
             sel = face == f
+            rest &= ~sel
             if sel.any():
                 rgb[sel] = colour_at(m, face[sel], uv[sel], points[sel], normals[sel])
+        if rest.any():
+            rgb[rest] = colour_at(self.default, face[rest], uv[rest], points[rest], normals[rest])
         return rgb
 
 
