@@ -190,7 +190,9 @@ def read_benchmark_mapping_csv(
     """
     path = Path(path)
     if not path.is_file():
-        raise UserInputError(f"{path}: label mapping file not found (expected metadata/semantic_benchmark/map_benchmark.csv)")
+        raise UserInputError(
+            f"{path}: label mapping file not found (expected metadata/semantic_benchmark/map_benchmark.csv)"
+        )
     try:
         with open(path, "r", encoding="utf-8", newline="") as handle:
             rows = list(csv.DictReader(handle))

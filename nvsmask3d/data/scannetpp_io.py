@@ -209,7 +209,8 @@ def read_colmap_cameras_txt(path: Path) -> Dict[int, ColmapCamera]:
             )
         if len(params) != len(expected):
             raise UserInputError(
-                f"{path}: line {lineno}: {model} needs {len(expected)} parameters ({' '.join(expected)}), got {len(params)}"
+                f"{path}: line {lineno}: {model} needs {len(expected)} parameters ({' '.join(expected)}), "
+                f"got {len(params)}"
             )
         if width <= 0 or height <= 0:
             raise UserInputError(f"{path}: line {lineno}: camera size must be positive, got {width}x{height}")
@@ -324,7 +325,9 @@ def read_transforms_json(path: Path) -> Transforms:
     except (KeyError, TypeError, ValueError) as err:
         raise UserInputError(f"{path}: needs numeric fl_x, fl_y, cx, cy, w, h ({type(err).__name__}: {err})") from None
     if not (fx > 0 and fy > 0 and width > 0 and height > 0):
-        raise UserInputError(f"{path}: focal lengths and image size must be positive (fl_x={fx}, w={width}, h={height})")
+        raise UserInputError(
+            f"{path}: focal lengths and image size must be positive (fl_x={fx}, fl_y={fy}, w={width}, h={height})"
+        )
     distortion = {k: float(meta[k]) for k in ("k1", "k2", "k3", "k4", "p1", "p2") if k in meta}
     if "applied_transform" in meta:
         applied = np.asarray(meta["applied_transform"], dtype=np.float64)
@@ -349,7 +352,9 @@ def read_transforms_json(path: Path) -> Transforms:
     return Transforms(path, str(meta.get("camera_model", "")), K, width, height, distortion, applied, frames)
 
 
-def nerfstudio_to_opencv_c2w(transform_matrix: np.ndarray, applied_transform: Optional[np.ndarray] = None) -> np.ndarray:
+def nerfstudio_to_opencv_c2w(
+    transform_matrix: np.ndarray, applied_transform: Optional[np.ndarray] = None
+) -> np.ndarray:
     """Undo a nerfstudio JSON's world permutation and OpenGL axes: OpenCV camera-to-world in the original world.
 
     ``T = A @ c2w_gl`` with ``A`` = ``applied_transform`` (an invertible 3x4, default the legacy ScanNet++ one), so

@@ -1,0 +1,778 @@
+"""ScanNet++ dataparser (``nvsmask3d-scannetpp``): DSLR (default) or iPhone frames of one scene, mesh-vertex points.
+
+``--data`` is the ScanNet++ root (``<root>/data/<scene>/{dslr,iphone,scans}``, ``<root>/metadata``, ...; ``<root>/data``
+or a scene folder are accepted too), ``--sequence`` the scene id. World frame = the mesh frame in metres, untouched
+(no re-orientation, centring or scaling), so depth, mesh points and cameras agree. Poses are converted once to
+nerfstudio's OpenGL camera-to-world.
+
+DSLR (``--device dslr``, the paper's setting):
+
+- images: ``dslr/undistorted_images/<name>`` (the toolkit's ``dslr.undistort`` output), intrinsics (PINHOLE) from
+  ``dslr/nerfstudio/transforms_undistorted.json``; its ``frames`` (and, with ``include_test_frames``, the
+  ``test_frames`` whose images exist), sorted by name; frames flagged ``is_bad`` are skipped.
+- poses: ``dslr/colmap/images.txt`` (COLMAP world-to-camera, inverted) or, with ``--pose-source nerfstudio``, the
+  JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.data.scannetpp_io`).
+  Both give the same cameras (tested).
+- depth: the DSLR has no sensor depth. The toolkit's ``common.render`` renders the mesh into
+  ``dslr/render_depth/<stem>.png`` (uint16 mm, 0 invalid) with the *distorted* COLMAP camera
+  (``dslr/colmap/cameras.txt``, OPENCV_FISHEYE), i.e. in the geometry of ``resized_images``, not of the undistorted
+  images we train on. Pairing them directly (as the authors do) misaligns depth and image everywhere but near the
+  principal point. We **remap** each rendered depth map into the undistorted pinhole geometry with exactly the
+  transform the toolkit applies to the images (``cv2.fisheye.initUndistortRectifyMap(K, D, I, K_new)`` with the
+  COLMAP camera's K, D and the undistorted K_new), but with nearest-neighbour sampling so that depths are never
+  blended across object edges (0 stays invalid; pixels outside the fisheye view get 0). The remap does not change
+  depth values: both cameras share the same centre and axes, so a pixel's camera-z is the same in both (the
+  COLMAP camera may even have another resolution than the undistorted images: the tables map between the two). The
+  remapped maps are written once to a cache folder (``depth_cache_dir``) and reused. Without ``render_depth/``
+  (or with ``--dslr-depth gaussians``), ``depth_filenames`` is None and ``depth_source`` is ``"rendered"``: the
+  visibility stage then renders depth from the trained Gaussians.
+
+iPhone (``--device iphone``): ``iphone/rgb/frame_%06d.jpg``, ``iphone/depth/frame_%06d.png`` (uint16 mm, 256x192;
+the intrinsics are for the RGB size, the visibility stage scales them to ``depth_size``), poses and intrinsics from
+``iphone/pose_intrinsic_imu.json`` (``aligned_pose``: camera-to-world, OpenCV axes, mesh frame; ``intrinsic``).
+Every 5th frame by default (``frame_stride``).
+
+Points: ``scans/mesh_aligned_0.05.ply`` vertices in file order. ``scans/mesh_aligned_0.05_mask.txt`` (vertices the
+evaluation ignores) is validated against the vertex count and passed on as ``ignore_mask_path``.
+Ground truth: ``gt_path``, else ``<root>/ground_truth/<scene>.txt`` or ``<root>/gt/<scene>.txt`` when present, else
+(``gt_from_annotation``) converted once from ``scans/segments_anno.json`` + ``segments.json`` +
+``metadata/semantic_benchmark/map_benchmark.csv`` exactly as the toolkit does (see
+:mod:`nvsmask3d.data.ground_truth`). Proposals: ``proposals_path``, else ``<root>/mask3d_processed/<scene>.pt``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple, Type
+
+import numpy as np
+import torch
+
+from nerfstudio.cameras.cameras import Cameras, CameraType
+from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
+from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.plugins.registry_dataparser import DataParserSpecification
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data import io as dio
+from nvsmask3d.data import scannetpp_io as sio
+
+DEPTH_SCALE_MM = 1000.0
+"""ScanNet++ depth PNGs (iPhone and rendered) hold millimetres."""
+MESH_NAME = "mesh_aligned_0.05.ply"
+IGNORE_NAME = "mesh_aligned_0.05_mask.txt"
+DEFAULT_IPHONE_STRIDE = 5
+_DEPTH_CACHE_VERSION = 1
+_GT_CACHE_VERSION = 1
+_SCENE_PARTS = ("dslr", "iphone", "scans")
+
+
+@dataclass
+class ScanNetppDataParserConfig(DataParserConfig):
+    """ScanNet++ scenes (DSLR or iPhone), world = mesh frame in metres, points = mesh vertices in file order."""
+
+    _target: Type = field(default_factory=lambda: ScanNetppDataParser)
+    """Target class to instantiate."""
+    data: Path = Path("data/scannetpp")
+    """ScanNet++ root (holding data/<scene>/, metadata/, splits/); <root>/data or a scene folder also work."""
+    sequence: Optional[str] = None
+    """Scene id, e.g. 0d2ee665be (may be omitted when --data is a scene folder)."""
+    device: Literal["dslr", "iphone"] = "dslr"
+    """Which capture to use: the undistorted DSLR images (the paper's setting) or the iPhone RGB-D video."""
+    pose_source: Literal["colmap", "nerfstudio"] = "colmap"
+    """DSLR poses from dslr/colmap/images.txt, or from transforms_undistorted.json (ScanNet++'s permuted world
+    undone); both agree."""
+    dslr_depth: Literal["auto", "remap", "gaussians"] = "auto"
+    """DSLR depth: 'remap' the toolkit's fisheye dslr/render_depth/ into the undistorted geometry (an error when it
+    is missing), 'gaussians' (depth rendered from the trained Gaussians at evaluation), 'auto' (remap when
+    dslr/render_depth/ exists, else gaussians)."""
+    include_test_frames: bool = True
+    """DSLR: also use the JSON's test_frames (the NVS benchmark's held-out views) whose undistorted images exist."""
+    frame_stride: Optional[int] = None
+    """Use every N-th frame (DSLR: of the name-sorted usable frames, is_bad ones already dropped; iPhone: of the
+    decoded frames in frame order), before the train/eval split. None: 1 for DSLR, 5 for iPhone."""
+    eval_interval: int = 0
+    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
+    N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
+    depth_cache_dir: Optional[Path] = None
+    """Folder for the remapped DSLR depth maps and converted ground truth. None: outputs/<scene>/ relative to the
+    working directory."""
+    proposals_path: Optional[Path] = None
+    """3D mask proposals (torch .pt, mesh vertex order). None: <root>/mask3d_processed/<scene>.pt if it exists."""
+    gt_path: Optional[Path] = None
+    """Instance ground truth (label_id*1000+instance per vertex). None: <root>/ground_truth/<scene>.txt or
+    <root>/gt/<scene>.txt if present, else converted from the raw annotation (see gt_from_annotation)."""
+    gt_from_annotation: bool = True
+    """Without a GT file, convert scans/segments_anno.json + segments.json with
+    metadata/semantic_benchmark/map_benchmark.csv as the toolkit does (cached under depth_cache_dir)."""
+    ignore_mask_path: Optional[Path] = None
+    """Vertices the evaluation ignores. None: scans/mesh_aligned_0.05_mask.txt if it exists."""
+    scene_box_margin: float = 0.1
+    """Margin in metres added on every side of the points' bounding box to form the scene box."""
+
+
+@dataclass
+class ScanNetppScene:
+    """A scanned, validated ScanNet++ scene for one device (frames after stride, bad and non-finite ones dropped)."""
+
+    scene_dir: Path
+    scene_id: str
+    root: Path
+    device: str
+    frame_names: List[str]
+    """Image name of each kept frame (DSLR: as in the JSON; iPhone: frame_%06d)."""
+    frame_indices: List[int]
+    """DSLR: position in the name-sorted list of all JSON frames; iPhone: the video frame number."""
+    image_paths: List[Path]
+    c2w_cv: np.ndarray
+    """[N, 4, 4] camera-to-world, OpenCV axes, mesh frame."""
+    K: np.ndarray
+    """[N, 3, 3] camera matrices at the image resolution."""
+    image_size: Tuple[int, int]
+    """(width, height) of the images."""
+    depth_paths: Optional[List[Path]]
+    """Depth maps aligned with the images (None: depth is to be rendered from the Gaussians)."""
+    depth_size: Tuple[int, int]
+    """(width, height) of the depth maps (the image size when there are none)."""
+    depth_origin: str
+    """'iphone' (LiDAR), 'mesh-remapped' (toolkit mesh render, remapped) or 'none'."""
+    mesh_path: Path
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Scene folders
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _is_scene(folder: Path) -> bool:
+    return folder.is_dir() and any((folder / part).is_dir() for part in _SCENE_PARTS)
+
+
+def list_scenes(folder: Path) -> List[str]:
+    """Scene ids under a ScanNet++ root (``<root>/data/*``) or its ``data`` folder, sorted."""
+    folder = Path(folder)
+    base = folder / "data" if (folder / "data").is_dir() else folder
+    if not base.is_dir():
+        return []
+    return sorted(p.name for p in base.iterdir() if _is_scene(p))
+
+
+def _some(names: Sequence[str], limit: int = 8) -> str:
+    if not names:
+        return "none"
+    return dio.format_frames(list(names), limit)
+
+
+def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Tuple[Path, Path]:
+    """(scene folder, dataset root) for ``--data`` and ``--sequence`` (see :class:`ScanNetppDataParserConfig`)."""
+    data = Path(data)
+    if not data.is_dir():
+        raise UserInputError(f"{data}: dataset folder not found (expected the ScanNet++ root holding data/<scene>/)")
+    if _is_scene(data) and (sequence is None or sequence == data.name):
+        scene = data
+    elif sequence is None:
+        scenes = list_scenes(data)
+        if scenes:
+            raise UserInputError(f"{data}: is a dataset root; pass --sequence, e.g. one of: {_some(scenes)}")
+        raise UserInputError(f"{data}: no ScanNet++ scene here (expected data/<scene>/ with dslr/, iphone/ or scans/)")
+    else:
+        candidates = [data / "data" / sequence, data / sequence]
+        scene = next((c for c in candidates if _is_scene(c)), None)
+        if scene is None:
+            where = data / "data" if (data / "data").is_dir() else data
+            raise UserInputError(
+                f"{where / sequence}: no such ScanNet++ scene; scenes in {where}: {_some(list_scenes(data))}"
+            )
+    root = scene.parent.parent if scene.parent.name == "data" else scene.parent
+    return scene, root
+
+
+def _require(path: Path, what: str, is_dir: bool = False) -> Path:
+    ok = path.is_dir() if is_dir else path.is_file()
+    if not ok:
+        raise UserInputError(f"{path}: missing ({what})")
+    return path
+
+
+def _positions(n: int, stride: int) -> List[int]:
+    return list(range(0, n, stride))
+
+
+def _drop_nonfinite(c2w: np.ndarray, names: List[str], where: Path) -> np.ndarray:
+    finite = np.isfinite(c2w).all(axis=(1, 2))
+    if not finite.any():
+        raise UserInputError(f"{where}: every selected frame has a non-finite pose ({len(finite)} frames)")
+    if not finite.all():
+        bad = [names[k] for k in np.flatnonzero(~finite)]
+        CONSOLE.print(
+            f"[bold yellow]Warning:[/bold yellow] {where}: dropping {len(bad)} frame(s) with non-finite poses: "
+            f"{dio.format_frames(bad, 20)}",
+            soft_wrap=True,
+            highlight=False,
+        )
+    return finite
+
+
+def _check_sizes(paths: Sequence[Path], what: str) -> Tuple[int, int]:
+    size = dio.image_size(paths[0], what)
+    for path in paths[1:]:
+        other = dio.image_size(path, what)
+        if other != size:
+            raise UserInputError(
+                f"{path}: {what} size {other[0]}x{other[1]} differs from {paths[0].name}'s {size[0]}x{size[1]}"
+            )
+    return size
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# DSLR depth: fisheye render -> undistorted pinhole geometry
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def undistort_maps(
+    camera: sio.ColmapCamera, K_new: np.ndarray, size_new: Tuple[int, int]
+) -> Tuple[np.ndarray, np.ndarray]:
+    """OpenCV remap tables taking a ``camera`` image (distorted) to the pinhole camera ``K_new`` of ``size_new``.
+
+    For OPENCV_FISHEYE this is exactly the toolkit's image undistortion (``cv2.fisheye.initUndistortRectifyMap``
+    with R = I); the OpenCV/radial models use ``cv2.initUndistortRectifyMap``; pinhole models only change K.
+
+    Returns:
+        map_x, map_y: [H_new, W_new] float32 source pixel coordinates (OpenCV pixel convention).
+    """
+    import cv2
+
+    K = camera.K()
+    K_new = np.asarray(K_new, dtype=np.float64)
+    size = (int(size_new[0]), int(size_new[1]))
+    p = camera.distortion()
+    if camera.model == "OPENCV_FISHEYE":
+        return cv2.fisheye.initUndistortRectifyMap(K, p.reshape(4, 1), np.eye(3), K_new, size, cv2.CV_32FC1)
+    if camera.model in ("PINHOLE", "SIMPLE_PINHOLE"):
+        D = np.zeros(4)
+    elif camera.model == "SIMPLE_RADIAL":
+        D = np.array([p[0], 0.0, 0.0, 0.0])
+    elif camera.model == "RADIAL":
+        D = np.array([p[0], p[1], 0.0, 0.0])
+    else:  # OPENCV (k1 k2 p1 p2), FULL_OPENCV (k1 k2 p1 p2 k3 k4 k5 k6): OpenCV's own order
+        D = p
+    return cv2.initUndistortRectifyMap(K, D, np.eye(3), K_new, size, cv2.CV_32FC1)
+
+
+def remap_depth(depth: np.ndarray, maps: Tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Resample a depth map with remap tables, nearest neighbour (no blending across edges), 0 outside the view.
+
+    Args:
+        depth: [H, W] uint16 (0 = invalid).
+        maps: from :func:`undistort_maps`.
+
+    Returns:
+        [H_new, W_new] uint16.
+    """
+    import cv2
+
+    assert depth.ndim == 2, depth.shape
+    return cv2.remap(depth, maps[0], maps[1], interpolation=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+
+
+def _write_png_atomic(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(buf.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _stat_key(path: Path) -> List[int]:
+    st = path.stat()
+    return [int(st.st_size), int(st.st_mtime_ns)]
+
+
+def remap_dslr_depths(
+    sources: Sequence[Path],
+    cameras: Sequence[sio.ColmapCamera],
+    K_new: np.ndarray,
+    size_new: Tuple[int, int],
+    cache_root: Path,
+) -> List[Path]:
+    """Remap the toolkit's fisheye depth renders into the undistorted geometry, cached; returns the new files.
+
+    Every source must have its camera's size (one-line error naming the file otherwise). Outputs live in
+    ``<cache_root>/dslr_depth_undistorted_<key>/<stem>.png`` (key: the cameras and target geometry); a source whose
+    size and modification time match the recorded ones is not remapped again.
+    """
+    assert len(sources) == len(cameras)
+    key = {
+        "version": _DEPTH_CACHE_VERSION,
+        "cameras": sorted({(c.model, c.width, c.height, tuple(np.round(c.params, 12).tolist())) for c in cameras}),
+        "K_new": np.round(np.asarray(K_new, dtype=np.float64), 12).tolist(),
+        "size": list(size_new),
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    out_dir = Path(cache_root) / f"dslr_depth_undistorted_{digest}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    manifest_path = out_dir / "sources.json"
+    try:
+        manifest: Dict[str, Any] = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    except (OSError, ValueError):
+        manifest = {}
+
+    outputs = [out_dir / f"{src.stem}.png" for src in sources]
+    todo = [
+        i for i, (src, out) in enumerate(zip(sources, outputs))
+        if not (out.is_file() and manifest.get(src.name) == _stat_key(src))
+    ]
+    if todo:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        maps_of: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
+        progress = Progress(
+            TextColumn("[bold blue]remapping DSLR depth to the undistorted cameras"), BarColumn(),
+            MofNCompleteColumn(), TimeRemainingColumn(), console=CONSOLE, transient=True,
+        )
+        with progress:
+            task = progress.add_task("depth", total=len(todo))
+            for i in todo:
+                src, cam = sources[i], cameras[i]
+                depth = dio.read_depth_png(src)
+                if depth.shape != (cam.height, cam.width):
+                    raise UserInputError(
+                        f"{src}: depth map is {depth.shape[1]}x{depth.shape[0]}, expected {cam.width}x{cam.height} "
+                        f"(the size of COLMAP camera {cam.camera_id} it was rendered with)"
+                    )
+                if cam.camera_id not in maps_of:
+                    maps_of[cam.camera_id] = undistort_maps(cam, K_new, size_new)
+                _write_png_atomic(outputs[i], remap_depth(depth, maps_of[cam.camera_id]))
+                manifest[src.name] = _stat_key(src)
+                progress.advance(task)
+        manifest_path.write_text(json.dumps(manifest, sort_keys=True))
+        CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {out_dir}")
+    else:
+        CONSOLE.log(f"Reusing {len(outputs)} remapped DSLR depth maps from {out_dir}")
+    return outputs
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Device scans
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _cache_root(config: ScanNetppDataParserConfig, scene_id: str) -> Path:
+    return Path(config.depth_cache_dir) if config.depth_cache_dir is not None else Path("outputs") / scene_id
+
+
+def _colmap_images_by_name(images_txt: Path) -> Dict[str, sio.ColmapImage]:
+    """COLMAP images by name, also by base name (``DSC01752.JPG`` listed as ``.../DSC01752.JPG``)."""
+    images = sio.read_colmap_images_txt(images_txt)
+    by_name = {im.name: im for im in images}
+    for im in images:
+        by_name.setdefault(Path(im.name).name, im)
+    return by_name
+
+
+def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) -> ScanNetppScene:
+    """Frames, poses, intrinsics and (remapped) depth of a scene's DSLR capture."""
+    dslr = _require(scene_dir / "dslr", "the scene's DSLR capture", is_dir=True)
+    tf_path = dslr / "nerfstudio" / "transforms_undistorted.json"
+    _require(tf_path, "run the ScanNet++ toolkit's dslr.undistort first, or use --device iphone")
+    image_dir = _require(dslr / "undistorted_images", "run the ScanNet++ toolkit's dslr.undistort first", is_dir=True)
+    tf = sio.read_transforms_json(tf_path)
+    if tf.camera_model and tf.camera_model.upper() not in ("PINHOLE", "SIMPLE_PINHOLE"):
+        raise UserInputError(f"{tf_path}: camera_model is {tf.camera_model}, expected PINHOLE (undistorted images)")
+    if any(abs(v) > 0 for v in tf.distortion.values()):
+        raise UserInputError(f"{tf_path}: has non-zero distortion coefficients, expected an undistorted PINHOLE camera")
+
+    all_frames = sorted(tf.frames, key=lambda f: f.file_path)
+    index_of = {f.file_path: i for i, f in enumerate(all_frames)}
+    if len(index_of) != len(all_frames):
+        raise UserInputError(f"{tf_path}: some file_path is listed twice")
+    frames = [f for f in all_frames if config.include_test_frames or not f.is_test]
+
+    # Hidden test views of test-set scenes have no images: skip test frames without one (train frames must exist).
+    test_missing = [f for f in frames if f.is_test and not (image_dir / f.file_path).is_file()]
+    if test_missing:
+        CONSOLE.log(f"{tf_path}: {len(test_missing)} test frame(s) have no undistorted image; not used")
+        frames = [f for f in frames if not (f.is_test and not (image_dir / f.file_path).is_file())]
+    bad = [f for f in frames if f.is_bad]
+    if bad:
+        listed = dio.format_frames([f.file_path for f in bad], 10)
+        CONSOLE.log(f"{tf_path}: skipping {len(bad)} frame(s) flagged is_bad: {listed}")
+        frames = [f for f in frames if not f.is_bad]
+    if not frames:
+        raise UserInputError(f"{tf_path}: no usable frames (all flagged is_bad or without images)")
+    stride = 1 if config.frame_stride is None else config.frame_stride
+    frames = [frames[i] for i in _positions(len(frames), stride)]
+
+    images_txt = dslr / "colmap" / "images.txt"
+    colmap_images = _colmap_images_by_name(images_txt) if config.pose_source == "colmap" else None
+
+    for f in frames:
+        path = image_dir / f.file_path
+        if not path.is_file():
+            listed = f" and {images_txt}" if colmap_images is not None and f.file_path in colmap_images else ""
+            raise UserInputError(f"{path}: image missing (listed in {tf_path.name}{listed})")
+
+    names = [f.file_path for f in frames]
+    if config.pose_source == "colmap":
+        assert colmap_images is not None
+        missing = [n for n in names if n not in colmap_images and Path(n).name not in colmap_images]
+        if missing:
+            raise UserInputError(
+                f"{images_txt}: no pose for {len(missing)} frame(s) of {tf_path.name}: {dio.format_frames(missing, 5)}"
+            )
+        c2w = np.stack([colmap_images.get(n, colmap_images.get(Path(n).name)).c2w() for n in names])
+    elif config.pose_source == "nerfstudio":
+        c2w = sio.nerfstudio_to_opencv_c2w(np.stack([f.transform_matrix for f in frames]), tf.applied_transform)
+    else:
+        raise UserInputError(f"{tf_path}: unknown pose_source {config.pose_source!r} (expected colmap or nerfstudio)")
+
+    finite = _drop_nonfinite(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
+    frames = [f for f, ok in zip(frames, finite) if ok]
+    c2w = c2w[finite]
+    names = [f.file_path for f in frames]
+    image_paths = [image_dir / n for n in names]
+    size = _check_sizes(image_paths, "image")
+    if size != (tf.width, tf.height):
+        raise UserInputError(
+            f"{image_paths[0]}: image is {size[0]}x{size[1]}, but {tf_path.name} says {tf.width}x{tf.height}"
+        )
+
+    # Depth: remap the toolkit's fisheye renders, or leave it to the Gaussians.
+    depth_dir = dslr / "render_depth"
+    mode = config.dslr_depth
+    if mode == "auto":
+        mode = "remap" if depth_dir.is_dir() and any(depth_dir.glob("*.png")) else "gaussians"
+    depth_paths: Optional[List[Path]] = None
+    origin = "none"
+    if mode == "remap":
+        _require(depth_dir, "depth rendered by the ScanNet++ toolkit's common.render; or use --dslr-depth gaussians",
+                 is_dir=True)
+        cams_txt = dslr / "colmap" / "cameras.txt"
+        cameras = sio.read_colmap_cameras_txt(cams_txt)
+        if len(cameras) == 1:
+            cam_of = [next(iter(cameras.values()))] * len(names)
+        else:
+            if colmap_images is None:  # nerfstudio poses: images.txt is only needed to tell the cameras apart
+                colmap_images = _colmap_images_by_name(images_txt)
+            absent = [n for n in names if n not in colmap_images and Path(n).name not in colmap_images]
+            if absent:
+                raise UserInputError(f"{images_txt}: {absent[0]} is not listed (its camera is unknown)")
+            cam_ids = [colmap_images.get(n, colmap_images.get(Path(n).name)).camera_id for n in names]
+            unknown = sorted({c for c in cam_ids if c not in cameras})
+            if unknown:
+                raise UserInputError(f"{cams_txt}: no camera {unknown[0]} (used in {images_txt})")
+            cam_of = [cameras[c] for c in cam_ids]
+        sources = [depth_dir / f"{n.split('.')[0]}.png" for n in names]  # the toolkit's naming
+        absent = [p for p in sources if not p.is_file()]
+        if absent:
+            raise UserInputError(
+                f"{absent[0]}: missing depth render ({len(absent)} of {len(sources)} frames lack one); re-run the "
+                "toolkit's common.render or pass --dslr-depth gaussians"
+            )
+        cache = _cache_root(config, scene_dir.name)
+        depth_paths = remap_dslr_depths(sources, cam_of, tf.K, (tf.width, tf.height), cache)
+        origin = "mesh-remapped"
+    elif mode != "gaussians":
+        raise UserInputError(f"{dslr}: unknown dslr_depth {config.dslr_depth!r} (expected auto, remap or gaussians)")
+
+    return ScanNetppScene(
+        scene_dir=scene_dir,
+        scene_id=scene_dir.name,
+        root=root,
+        device="dslr",
+        frame_names=names,
+        frame_indices=[index_of[n] for n in names],
+        image_paths=image_paths,
+        c2w_cv=c2w,
+        K=np.repeat(tf.K[None], len(names), axis=0),
+        image_size=size,
+        depth_paths=depth_paths,
+        depth_size=size,
+        depth_origin=origin,
+        mesh_path=scene_dir / "scans" / MESH_NAME,
+    )
+
+
+def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) -> ScanNetppScene:
+    """Frames, poses, intrinsics and depth maps of a scene's iPhone capture."""
+    iphone = _require(scene_dir / "iphone", "the scene's iPhone capture", is_dir=True)
+    expected = "decode the iPhone video with the ScanNet++ toolkit's iphone.prepare_iphone_data"
+    rgb_dir = _require(iphone / "rgb", expected, is_dir=True)
+    depth_dir = _require(iphone / "depth", expected, is_dir=True)
+    json_path = _require(iphone / "pose_intrinsic_imu.json", "per-frame poses and intrinsics of the iPhone capture")
+    images = dio.numbered_files(rgb_dir, r"frame_(\d+)\.(?:jpg|jpeg|png)")
+    if not images:
+        raise UserInputError(f"{rgb_dir}: no images (expected frame_%06d.jpg)")
+    stride = DEFAULT_IPHONE_STRIDE if config.frame_stride is None else config.frame_stride
+    images = [images[i] for i in _positions(len(images), stride)]
+    poses = sio.read_pose_intrinsic_imu_json(json_path)
+
+    names = [path.stem for _, path in images]
+    missing = [n for n in names if n not in poses]
+    if missing:
+        raise UserInputError(
+            f"{json_path}: no entry for {len(missing)} frame(s) of {rgb_dir.name}/: {dio.format_frames(missing, 5)}"
+        )
+    depth_paths = [depth_dir / f"{n}.png" for n in names]
+    absent = [p for p in depth_paths if not p.is_file()]
+    if absent:
+        raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
+    c2w = np.stack([poses[n].c2w for n in names])
+    finite = _drop_nonfinite(c2w, names, json_path)
+    keep = np.flatnonzero(finite)
+    names = [names[k] for k in keep]
+    image_paths = [images[k][1] for k in keep]
+    depth_paths = [depth_paths[k] for k in keep]
+    c2w = c2w[finite]
+
+    size = _check_sizes(image_paths, "image")
+    depth_size = _check_sizes(depth_paths, "depth map")
+    # The LiDAR depth is a downscaled view of the same camera (256x192 for 1920x1440): same aspect ratio.
+    if abs(depth_size[0] * size[1] - depth_size[1] * size[0]) > 0.01 * size[0] * depth_size[1]:
+        raise UserInputError(
+            f"{depth_paths[0]}: depth map is {depth_size[0]}x{depth_size[1]}, not a scaled copy of the "
+            f"{size[0]}x{size[1]} RGB frames (expected the same aspect ratio, e.g. 256x192 for 1920x1440)"
+        )
+    return ScanNetppScene(
+        scene_dir=scene_dir,
+        scene_id=scene_dir.name,
+        root=root,
+        device="iphone",
+        frame_names=names,
+        frame_indices=[images[k][0] for k in keep],
+        image_paths=image_paths,
+        c2w_cv=c2w,
+        K=np.stack([poses[n].K for n in names]),
+        image_size=size,
+        depth_paths=depth_paths,
+        depth_size=depth_size,
+        depth_origin="iphone",
+        mesh_path=scene_dir / "scans" / MESH_NAME,
+    )
+
+
+def split_positions(n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
+    """Train and eval positions among ``n`` frames (see ``ScanNetppDataParserConfig.eval_interval``)."""
+    all_pos = list(range(n))
+    if eval_interval == 0:
+        return all_pos, all_pos
+    return [i for i in all_pos if i % eval_interval != 0], [i for i in all_pos if i % eval_interval == 0]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Ground truth
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _count_lines(path: Path) -> int:
+    """Non-empty lines up to the last one (trailing blank lines ignored, as the GT reader does)."""
+    data = path.read_bytes().rstrip()
+    return data.count(b"\n") + 1 if data else 0
+
+
+def resolve_gt(scene: ScanNetppScene, config: ScanNetppDataParserConfig, num_points: int) -> Optional[Path]:
+    """The scene's instance GT file (given, found, or converted from the raw annotation), checked for its length."""
+    if config.gt_path is not None:
+        path = Path(config.gt_path)
+        if not path.is_file():
+            raise UserInputError(f"{path}: ground-truth file not found")
+    else:
+        candidates = [scene.root / sub / f"{scene.scene_id}.txt" for sub in ("ground_truth", "gt")]
+        path = next((p for p in candidates if p.is_file()), None)
+        if path is None and config.gt_from_annotation:
+            path = _gt_from_annotation(scene, config, num_points)
+        if path is None:
+            return None
+    lines = _count_lines(path)
+    if lines != num_points:
+        raise UserInputError(f"{path}: {lines} lines, expected {num_points} (one per vertex of {scene.mesh_path.name})")
+    return path
+
+
+def _gt_from_annotation(scene: ScanNetppScene, config: ScanNetppDataParserConfig, num_points: int) -> Optional[Path]:
+    scans = scene.scene_dir / "scans"
+    bench = scene.root / "metadata" / "semantic_benchmark"
+    inputs = [scans / "segments.json", scans / "segments_anno.json", bench / "map_benchmark.csv"]
+    if not all(p.is_file() for p in inputs):
+        return None
+    class_files = [bench / "top100.txt", bench / "top100_instance.txt"]
+    semantic, instance = (p if p.is_file() else None for p in class_files)
+    key = {
+        "version": _GT_CACHE_VERSION,
+        "inputs": {str(p.resolve()): _stat_key(p) for p in inputs + [c for c in (semantic, instance) if c is not None]},
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    out = _cache_root(config, scene.scene_id) / f"{scene.scene_id}_inst_gt_{digest}.txt"
+    if out.is_file():
+        CONSOLE.log(f"Reusing ground truth converted from the raw annotation: {out}")
+        return out
+    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation, write_gt
+
+    ids = convert_scannetpp_annotation(scans, inputs[2], semantic, instance, num_points=num_points)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    write_gt(tmp, ids)
+    os.replace(tmp, out)
+    CONSOLE.log(
+        f"Converted {scans / 'segments_anno.json'} into instance ground truth "
+        f"({len(np.unique(ids[ids >= 1000]))} instances): {out}"
+    )
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The dataparser
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ScanNetppDataParser(DataParser):
+    """ScanNet++ dataparser: see the module docstring."""
+
+    config: ScanNetppDataParserConfig
+
+    def __init__(self, config: ScanNetppDataParserConfig):
+        super().__init__(config=config)
+        self._cache: Dict[str, Any] = {}
+
+    def _state(self) -> Dict[str, Any]:
+        key = repr(self.config)
+        if self._cache.get("key") == key:
+            return self._cache
+        cfg = self.config
+        if cfg.eval_interval < 0 or cfg.eval_interval == 1:
+            raise UserInputError(
+                f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, got {cfg.eval_interval}"
+            )
+        if cfg.frame_stride is not None and cfg.frame_stride < 1:
+            raise UserInputError(f"{cfg.data}: frame_stride must be >= 1, got {cfg.frame_stride}")
+        scene_dir, root = resolve_scene_dir(cfg.data, cfg.sequence)
+        mesh = _require(scene_dir / "scans" / MESH_NAME, "the scene mesh whose vertices are the points")
+        if cfg.device == "dslr":
+            scene = scan_dslr(scene_dir, root, cfg)
+        elif cfg.device == "iphone":
+            scene = scan_iphone(scene_dir, root, cfg)
+        else:
+            raise UserInputError(f"{scene_dir}: unknown device {cfg.device!r} (expected dslr or iphone)")
+        train, evals = split_positions(len(scene.frame_names), cfg.eval_interval)
+        if not train or not evals:
+            raise UserInputError(
+                f"{scene_dir}: {len(scene.frame_names)} usable frame(s) leave no "
+                f"{'training' if not train else 'eval'} frames with eval_interval={cfg.eval_interval}"
+            )
+        xyz, rgb = dio.read_ply_points(mesh)
+        if len(xyz) == 0:
+            raise UserInputError(f"{mesh}: mesh has no vertices (expected the scene point cloud)")
+
+        if cfg.ignore_mask_path is not None:
+            ignore = Path(cfg.ignore_mask_path)
+            if not ignore.is_file():
+                raise UserInputError(f"{ignore}: ignore-mask file not found")
+        else:
+            ignore = scene_dir / "scans" / IGNORE_NAME
+            ignore = ignore if ignore.is_file() else None
+        if ignore is not None:
+            from nvsmask3d.data.ground_truth import read_ignore_mask
+
+            read_ignore_mask(ignore, len(xyz))  # indices beyond the mesh: one line naming the file
+
+        if cfg.proposals_path is not None:
+            proposals = Path(cfg.proposals_path)
+            if not proposals.is_file():
+                raise UserInputError(f"{proposals}: proposals file not found")
+        else:
+            proposals = root / "mask3d_processed" / f"{scene.scene_id}.pt"
+            proposals = proposals if proposals.is_file() else None
+        gt = resolve_gt(scene, cfg, len(xyz))
+
+        self._cache = dict(
+            key=key, scene=scene, train=train, eval=evals, xyz=xyz, rgb=rgb, ignore=ignore, proposals=proposals, gt=gt
+        )
+        depth = (
+            f"depth {scene.depth_size[0]}x{scene.depth_size[1]} ({scene.depth_origin})"
+            if scene.depth_paths is not None
+            else "no depth files (depth rendered from the Gaussians)"
+        )
+        CONSOLE.log(
+            f"ScanNet++ scene {scene.scene_id} ({scene.device}): {len(scene.frame_names)} frames "
+            f"({len(train)} train, {len(evals)} eval), {scene.image_size[0]}x{scene.image_size[1]}, {depth}, "
+            f"{len(xyz)} mesh vertices"
+        )
+        return self._cache
+
+    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r} (expected train, val or test)")
+        state = self._state()
+        scene: ScanNetppScene = state["scene"]
+        pos = state["train"] if split == "train" else state["eval"]
+
+        c2w_gl = dio.opencv_c2w_to_opengl(scene.c2w_cv[pos])[:, :3, :]  # [n, 3, 4]
+        K = torch.from_numpy(scene.K[pos]).float()  # [n, 3, 3]
+        n = len(pos)
+        cameras = Cameras(
+            camera_to_worlds=torch.from_numpy(c2w_gl).float(),
+            fx=K[:, 0, 0:1].clone(),
+            fy=K[:, 1, 1:2].clone(),
+            cx=K[:, 0, 2:3].clone(),
+            cy=K[:, 1, 2:3].clone(),
+            width=torch.full((n, 1), scene.image_size[0], dtype=torch.long),
+            height=torch.full((n, 1), scene.image_size[1], dtype=torch.long),
+            camera_type=CameraType.PERSPECTIVE,
+        )
+        xyz: np.ndarray = state["xyz"]
+        rgb: np.ndarray = state["rgb"]
+        margin = float(self.config.scene_box_margin)
+        aabb = np.stack([xyz.min(axis=0) - margin, xyz.max(axis=0) + margin]).astype(np.float32)
+
+        metadata = {
+            "points3D_xyz": torch.from_numpy(xyz.copy()),  # [N, 3] float32, file order
+            "points3D_rgb": torch.from_numpy(rgb.copy()),  # [N, 3] uint8
+            "depth_filenames": None if scene.depth_paths is None else [scene.depth_paths[i] for i in pos],
+            "depth_unit_scale_factor": 1.0 / DEPTH_SCALE_MM,
+            "depth_size": scene.depth_size,
+            "depth_source": "rendered" if scene.depth_paths is None else "sensor",
+            "depth_origin": scene.depth_origin,
+            "points_path": scene.mesh_path,
+            "points_source": "mesh",
+            "ignore_mask_path": state["ignore"],
+            "proposals_path": state["proposals"],
+            "gt_path": state["gt"],
+            "frame_indices": [scene.frame_indices[i] for i in pos],
+            "frame_names": [scene.frame_names[i] for i in pos],
+            "scene_name": scene.scene_id,
+            "device": scene.device,
+            "layout": f"scannetpp-{scene.device}",
+        }
+        return DataparserOutputs(
+            image_filenames=[scene.image_paths[i] for i in pos],
+            cameras=cameras,
+            scene_box=SceneBox(aabb=torch.from_numpy(aabb)),
+            dataparser_scale=1.0,
+            dataparser_transform=torch.eye(4)[:3, :],
+            metadata=metadata,
+        )
+
+
+scannetpp_dataparser = DataParserSpecification(
+    config=ScanNetppDataParserConfig(),
+    description="ScanNet++ (DSLR undistorted images or iPhone RGB-D); world = mesh frame in metres, points = "
+    "mesh_aligned_0.05.ply vertices in file order",
+)
