@@ -293,34 +293,34 @@ class NVSMask3DModel(SplatfactoModel):
         return {"rgb": rgb.squeeze(0), "depth": depth, "accumulation": alpha.squeeze(0), "background": background}
 
     @torch.no_grad()
-    def render_subset(
+    def render_poses(
         self,
-        cameras: Cameras,
+        camera_to_worlds: Tensor,
+        Ks: Tensor,
+        width: int,
+        height: int,
         point_mask: Optional[Tensor] = None,
         background: Optional[Tensor] = None,
     ) -> Dict[str, Tensor]:
-        """Render cameras of one size from only the Gaussians selected by ``point_mask`` (all when None).
+        """Render C poses of one size from the Gaussians selected by ``point_mask`` (all when None).
 
-        Used for segmented-Gaussian prompts and occlusion tests: the mask is over the input points, so an
-        instance mask renders exactly that instance.
+        Used for interpolated views, segmented-Gaussian prompts and occlusion tests: the mask is over the input
+        points, so an instance mask renders exactly that instance.
 
         Args:
-            cameras: C cameras sharing width and height.
+            camera_to_worlds: [C, 3, 4] OpenGL camera-to-world.
+            Ks: [C, 3, 3] intrinsics at (width, height).
             point_mask: [N] bool over the points, or None for the whole scene.
             background: [3] colour behind the Gaussians (default: splatfacto's eval background).
 
         Returns:
             rgb [C, H, W, 3], depth [C, H, W, 1] (expected depth, 0 where nothing was hit), alpha [C, H, W, 1].
         """
-        widths, heights = cameras.width.reshape(-1), cameras.height.reshape(-1)
-        if not (bool((widths == widths[0]).all()) and bool((heights == heights[0]).all())):
-            raise ValueError("render_subset renders cameras of one size at a time")
-        W, H = int(widths[0]), int(heights[0])
-        c2w = cameras.camera_to_worlds.reshape(-1, 3, 4)
-        Ks = cameras.get_intrinsics_matrices().reshape(-1, 3, 3)
-        bg = (self.background_color if background is None else background).to(self.device).float()
+        c2w = camera_to_worlds.reshape(-1, 3, 4)
+        Ks = Ks.reshape(-1, 3, 3)
+        C, W, H = c2w.shape[0], int(width), int(height)
+        bg = (self.background_color if background is None else torch.as_tensor(background)).to(self.device).float()
         if point_mask is not None and not bool(point_mask.any()):
-            C = c2w.shape[0]
             return {
                 "rgb": bg.expand(C, H, W, 3).clone(),
                 "depth": torch.zeros(C, H, W, 1, device=self.device),
@@ -330,3 +330,23 @@ class NVSMask3DModel(SplatfactoModel):
         rgb = torch.clamp(render[..., :3] + (1 - alpha) * bg, 0.0, 1.0)
         depth = torch.where(alpha > 0, render[..., 3:4], torch.zeros_like(alpha))
         return {"rgb": rgb, "depth": depth, "alpha": alpha}
+
+    @torch.no_grad()
+    def render_subset(
+        self,
+        cameras: Cameras,
+        point_mask: Optional[Tensor] = None,
+        background: Optional[Tensor] = None,
+    ) -> Dict[str, Tensor]:
+        """:meth:`render_poses` for nerfstudio cameras sharing one width and height."""
+        widths, heights = cameras.width.reshape(-1), cameras.height.reshape(-1)
+        if not (bool((widths == widths[0]).all()) and bool((heights == heights[0]).all())):
+            raise ValueError("render_subset renders cameras of one size at a time")
+        return self.render_poses(
+            cameras.camera_to_worlds,
+            cameras.get_intrinsics_matrices(),
+            int(widths[0]),
+            int(heights[0]),
+            point_mask,
+            background,
+        )

@@ -17,3 +17,32 @@ def tiny_demo_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("demo_root")
     generate_demo_scene(DemoSceneConfig(output=root, width=64, height=48, num_frames=60, seed=0))
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_demo_scene(tiny_demo_root: Path):
+    """The tiny demo scene through the Replica dataparser: (dataparser outputs, points [N,3], GT ids [N])."""
+    import numpy as np
+    import torch
+
+    from nvsmask3d.data.replica import ReplicaDataParserConfig
+
+    outputs = ReplicaDataParserConfig(data=tiny_demo_root, sequence="demo").setup().get_dataparser_outputs("train")
+    points = outputs.metadata["points3D_xyz"].float()
+    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
+    return outputs, points, torch.from_numpy(gt)
+
+
+@pytest.fixture(scope="session")
+def tiny_trained_demo(tiny_demo_root: Path, tmp_path_factory):
+    """nvsmask3d trained on the tiny demo scene on CPU (torch rasterizer): the trainer's model, in eval mode."""
+    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+
+    out = tmp_path_factory.mktemp("trained")
+    config = build_trainer_config(
+        tiny_demo_root, "demo", out, steps=300, rasterizer="torch", device_type="cpu", timestamp="t"
+    )
+    trainer = train(config)
+    model = trainer.pipeline.model
+    model.eval()
+    return model

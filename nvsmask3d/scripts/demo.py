@@ -23,7 +23,7 @@ class Demo:
     output_dir: Path = Path("outputs")
     """Where nerfstudio writes the run (config.yml, checkpoint)."""
     steps: Optional[int] = None
-    """Training steps; default 3000 with a GPU, 1500 on CPU."""
+    """Training steps; default 3000 with a GPU, 500 on CPU."""
     rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
     """Render backend (auto: gsplat when CUDA is available)."""
     width: Optional[int] = None
@@ -49,7 +49,7 @@ class Demo:
         else:
             CONSOLE.print(f"Using the existing demo scene {scene_dir}")
         t_scene = time.perf_counter() - t0
-        steps = self.steps or (3000 if cuda else 1500)
+        steps = self.steps or (3000 if cuda else 500)
         CONSOLE.rule(f"Training nvsmask3d for {steps} steps on {'GPU (gsplat)' if cuda else 'CPU (torch rasterizer)'}")
         config = build_trainer_config(
             self.data,

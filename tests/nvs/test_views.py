@@ -1,0 +1,130 @@
+"""Object-centric views on the demo scene: top-k, medians, interpolated poses and prompts, end to end."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from nvsmask3d.data.proposals import proposals_from_ground_truth
+from nvsmask3d.nvs.cameras import project_points
+from nvsmask3d.nvs.prompts import PromptConfig, close_mask, object_pixel_masks
+from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, select_views
+from nvsmask3d.nvs.visibility import VisibilityConfig, sensor_depth_from_metadata
+
+
+def _scene(outputs, points) -> SceneCameras:
+    cams = outputs.cameras
+    depth = sensor_depth_from_metadata(outputs.metadata, num_cameras=len(cams))
+    return SceneCameras(
+        points=points,
+        c2w=cams.camera_to_worlds.float(),
+        K=cams.get_intrinsics_matrices().float(),
+        image_size=(int(cams.width[0]), int(cams.height[0])),
+        depth=depth,
+        frame_indices=torch.as_tensor(outputs.metadata["frame_indices"]),
+    )
+
+
+@pytest.fixture(scope="module")
+def demo_views(tiny_demo_scene):
+    outputs, points, gt = tiny_demo_scene
+    scene = _scene(outputs, points)
+    proposals = proposals_from_ground_truth(gt)
+    config = ViewsConfig(visibility=VisibilityConfig(delta=0.05, top_k=15), n_interp=2)
+    return scene, proposals, config, select_views(scene, proposals.masks, config)
+
+
+def test_interpolated_views_centre_the_median(demo_views) -> None:
+    scene, proposals, config, views = demo_views
+    interp = views.interpolated
+    assert views.has_views.all(), "every demo instance is seen by some frame"
+    n_valid = views.top_k.valid.sum(1)
+    # λ = N_interp·(k_m − 1) per proposal.
+    counts = torch.bincount(interp.instance, minlength=proposals.num_proposals)
+    assert torch.equal(counts, config.n_interp * (n_valid - 1).clamp_min(0))
+    # t_n = n / (N_interp + 1) exactly.
+    expected_t = torch.tensor([1 / 3, 2 / 3], dtype=interp.t.dtype).repeat(interp.t.numel() // 2)
+    assert torch.equal(interp.t, expected_t)
+    R = interp.poses[:, :, :3].double()
+    eye = torch.eye(3, dtype=torch.float64).expand_as(R)
+    assert torch.allclose(R.transpose(1, 2) @ R, eye, atol=1e-6)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(R.shape[0], dtype=torch.float64), atol=1e-6)
+    # The geometric median projects to the principal point (within 1 px) in every interpolated view.
+    medians = views.medians[interp.instance]
+    uv, z = project_points(medians[:, None, :].double(), interp.poses.double(), views.interpolated_K.double())
+    pp = views.interpolated_K[:, :2, 2].double()
+    assert (z[:, 0] > 0).all()
+    assert ((uv[:, 0] - pp).norm(dim=-1) < 1.0).all()
+    # The top-k views are sorted by frame index.
+    fi = scene.frame_indices[views.top_k.views.clamp_min(0)]
+    diffs = fi[:, 1:] - fi[:, :-1]
+    both = views.top_k.valid[:, 1:] & views.top_k.valid[:, :-1]
+    assert (diffs[both] > 0).all()
+
+
+def test_fully_occluded_object_has_no_views(demo_views) -> None:
+    scene, proposals, config, _ = demo_views
+    # A wall 5 cm in front of every camera hides everything.
+    occluded = SceneCameras(scene.points, scene.c2w, scene.K, scene.image_size, torch.full_like(scene.depth, 0.05))
+    views = select_views(occluded, proposals.masks[:3], config)
+    assert not views.top_k.valid.any()
+    assert views.interpolated.poses.shape[0] == 0
+    assert torch.isnan(views.medians).all()
+
+
+@pytest.mark.slow
+def test_segmented_gaussian_render_covers_the_instance(demo_views, tiny_trained_demo) -> None:
+    """After training, the object-only render at interpolated poses covers the instance's projection (IoU ≥ 0.7)."""
+    scene, proposals, config, views = demo_views
+    model = tiny_trained_demo
+    interp = views.interpolated
+    W, H = scene.image_size
+    big = proposals.masks.sum(1) >= 800  # objects large enough to cover pixels at 64×48
+    ious = []
+    for m in torch.nonzero(big).flatten().tolist():
+        rows = torch.nonzero(interp.instance == m).flatten()[:4]
+        if rows.numel() == 0:
+            continue
+        c2w, K = interp.poses[rows], views.interpolated_K[rows]
+        render = model.render_poses(c2w, K, W, H, proposals.masks[m])
+        covered = render["alpha"][..., 0] > 0.5
+        uv, z = project_points(scene.points[proposals.masks[m]], c2w, K)
+        gt_mask = close_mask(object_pixel_masks(uv, z > 0, H, W), 5)
+        inter = (covered & gt_mask).flatten(1).sum(1).float()
+        union = (covered | gt_mask).flatten(1).sum(1).float()
+        ious.append(inter[union > 0] / union[union > 0])
+    ious = torch.cat(ious)
+    assert ious.numel() >= 10
+    assert ious.mean() >= 0.7, ious
+
+
+@pytest.mark.slow
+def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> None:
+    scene, proposals, config, views = demo_views
+    import numpy as np
+    from PIL import Image
+
+    def load_image(c: int) -> torch.Tensor:
+        return torch.from_numpy(np.array(Image.open(tiny_demo_root / "demo" / "color" / f"{c}.jpg").convert("RGB")))
+
+    cfg = ViewsConfig(
+        visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind="segmented-gaussian", clip_size=32)
+    )
+    sub = torch.arange(4)
+    masks = proposals.masks[sub]
+    views = select_views(scene, masks, cfg)
+    model = tiny_trained_demo
+    batch = build_view_prompts(
+        scene, masks, views, lambda c2w, K, w, h, mask: model.render_poses(c2w, K, w, h, mask), load_image, cfg,
+        progress=False,
+    )
+    n_ref = int(views.top_k.valid.sum())
+    n_int = int(views.interpolated.poses.shape[0])
+    assert len(batch) + batch.num_dropped == n_ref + n_int
+    assert int((~batch.is_interpolated).sum()) + int((~batch.dropped_is_interpolated).sum()) == n_ref
+    assert batch.images.shape[1:] == (3, 32, 32)
+    assert set(batch.instance.tolist()) <= set(range(4))
+    # Reference prompts come from dataset cameras of that proposal's top-k.
+    for i in torch.nonzero(~batch.is_interpolated).flatten().tolist():
+        m, c = int(batch.instance[i]), int(batch.camera[i])
+        assert c in views.top_k.views[m][views.top_k.valid[m]].tolist()
