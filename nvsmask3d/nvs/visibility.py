@@ -1,0 +1,663 @@
+"""Camera pose visibility scores and top-k view selection (paper, "Camera pose visibility score").
+
+For M class-agnostic proposals (boolean masks over the N scene points) and C candidate cameras, the score S[m, c]
+is the number of the proposal's points that camera c sees unoccluded: a point p is visible from camera c iff
+
+    0 <= u < W,  0 <= v < H,  z > 0,  d(u, v) > 0  and  |z - d(u, v)| <= delta,
+
+where (u, v, z) is p projected with :func:`nvsmask3d.nvs.cameras.project_points` and d is the camera's depth map
+(sensor depth, or depth rendered from the trained Gaussians for captures without depth). A depth value of 0 means
+"no measurement" and makes the point invisible. The top-k cameras per proposal are then the reference views.
+
+Plain tensor functions: no nerfstudio import, the device follows the inputs (CPU and GPU alike).
+
+Conventions:
+    * Poses: [C, 3, 4] (or [C, 4, 4]) camera-to-world, OpenGL camera axes (nerfstudio's), K: [C, 3, 3] at the RGB
+      resolution ``image_size = (W, H)``.
+    * Pixels: the continuous convention of gsplat / nerfstudio: pixel j covers [j, j + 1), so a projected point
+      reads the depth pixel (floor(u·sx), floor(v·sy)).
+    * Depth maps of another resolution (Wd, Hd) than the RGB: the camera matrix is scaled to the depth resolution,
+      sx = Wd / W on fx, skew and cx, sy = Hd / H on fy and cy (equivalently u_d = sx·u, v_d = sy·v). The image
+      bounds are those of the RGB image. (The authors' code does not rescale; REFERENCE.md.)
+    * Scores are exact integer counts ([M, C] int64) and do not depend on the chunking or the device: the
+      projection runs in float64 by default and the counting is a float32 product of 0/1 matrices over point
+      chunks of fewer than 2**24 points, which is exact.
+
+Memory: the work is chunked over points and cameras so that about ``max_elements`` (camera, point) pairs are alive
+at once (roughly 150 bytes per pair in float64), plus the proposal masks of one point chunk as float32
+([M, point_chunk]). The default (``max_elements=0``) depends on the device: 2**20 pairs on CPU (about 150 MB; measured
+twice as fast as 2**22 there, the temporaries stay in the allocator's cache) and 2**24 on GPU (about 2.5 GB).
+
+Typical use::
+
+    cfg = VisibilityConfig.for_dataset("replica")
+    depth = load_depth_maps(depth_paths, unit_scale, device=points.device)          # once per scene
+    scores = visibility_scores(points, masks, c2w, K, (W, H), depth, cfg.delta)      # [M, C]
+    views, valid = top_k_views(scores, cfg.top_k, frame_indices)                       # [M, k] each
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, List, Literal, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+from jaxtyping import Bool, Float, Int
+from torch import Tensor
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.nvs.cameras import project_points
+
+DepthSource = Literal["sensor", "rendered"]
+
+# A float32 sum of 0/1 values is exact while the count stays below 2**24.
+_EXACT_FLOAT32_COUNT = 1 << 24
+AUTO = 0  # max_elements: the device's default budget
+DEFAULT_MAX_ELEMENTS = {"cpu": 1 << 20, "cuda": 1 << 24}
+DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
+
+# Paper / REFERENCE.md settings per dataset: (delta in metres, top-k).
+_DATASET_DEFAULTS = {
+    "replica": (0.4, 15),
+    "scannetpp": (0.05, 5),
+}
+_DATASET_ALIASES = {"scannet++": "scannetpp", "scannet_pp": "scannetpp", "scannet-pp": "scannetpp"}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Configuration
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class VisibilityConfig:
+    """How reference views are chosen for every proposal (defaults: Replica, as in the paper)."""
+
+    delta: float = 0.4
+    """Depth tolerance in metres: a point is visible iff |z - depth(u, v)| <= delta (paper: 0.4 Replica,
+    0.05 ScanNet++; OpenMask3D uses 0.2)."""
+    top_k: int = 15
+    """Number of reference views per proposal (paper: 15 Replica, 5 ScanNet++). Views with score 0 are never
+    chosen, so a proposal may get fewer."""
+    depth_source: DepthSource = "sensor"
+    """'sensor': the dataset's depth maps (read once per scene); 'rendered': depth rendered from the trained
+    Gaussians at every training camera (for captures without sensor depth, e.g. ScanNet++ DSLR)."""
+    max_elements: int = AUTO
+    """Memory budget: (camera, point) pairs processed at once (about 150 bytes each at peak); 0: by device
+    (2**20 on CPU, 2**24 on GPU)."""
+    render_chunk: int = 8
+    """Cameras rendered per call when depth_source is 'rendered'."""
+
+    def __post_init__(self) -> None:
+        if not (self.delta >= 0 and math.isfinite(self.delta)):
+            raise ValueError(f"VisibilityConfig.delta must be a finite number >= 0, got {self.delta}")
+        if self.top_k < 1:
+            raise ValueError(f"VisibilityConfig.top_k must be >= 1, got {self.top_k}")
+        if self.depth_source not in ("sensor", "rendered"):
+            raise ValueError(f"VisibilityConfig.depth_source must be 'sensor' or 'rendered', got {self.depth_source!r}")
+        if self.max_elements < 0 or self.render_chunk < 1:
+            raise ValueError(
+                f"VisibilityConfig.max_elements must be >= 0 and render_chunk >= 1, got {self.max_elements}, "
+                f"{self.render_chunk}"
+            )
+
+    @classmethod
+    def for_dataset(cls, name: str, **overrides) -> "VisibilityConfig":
+        """The paper's settings for a dataset ('replica' or 'scannetpp'; case-insensitive, 'scannet++' accepted),
+        with any field overridden by keyword."""
+        key = name.strip().lower()
+        key = _DATASET_ALIASES.get(key, key)
+        if key not in _DATASET_DEFAULTS:
+            raise ValueError(f"unknown dataset {name!r} for visibility defaults (expected one of: replica, scannetpp)")
+        delta, top_k = _DATASET_DEFAULTS[key]
+        return cls(**{"delta": delta, "top_k": top_k, **overrides})
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Depth maps
+# ----------------------------------------------------------------------------------------------------------
+
+
+def load_depth_maps(
+    paths: Optional[Sequence[Optional[Union[str, Path]]]],
+    unit_scale: float,
+    device: Optional[Union[str, torch.device]] = None,
+    size: Optional[Tuple[int, int]] = None,
+    num_workers: int = 8,
+) -> Float[Tensor, "c hd wd"]:
+    """Read all depth maps of a scene once, in parallel, as metres.
+
+    Args:
+        paths: one 16-bit depth PNG per camera, in camera order. None (or a None entry) means the cameras have
+            no sensor depth, which is a user error here.
+        unit_scale: metres per stored unit (e.g. 1 / 6553.5 for Replica, 0.001 for millimetres).
+        device: where the result lives (default CPU).
+        size: expected (width, height) of every map; None: that of the first file.
+        num_workers: reader threads (OpenCV decodes without the GIL).
+
+    Returns:
+        [C, Hd, Wd] float32 depth in metres; 0 where there is no measurement.
+
+    Raises:
+        UserInputError: no depth maps, a missing or unreadable file, or a file of unexpected size (the message
+            names the file).
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from nvsmask3d.data.io import image_size as read_image_size
+    from nvsmask3d.data.io import read_depth_png
+
+    if paths is None or len(paths) == 0:
+        raise UserInputError("sensor depth requested but the cameras have no depth maps (use depth_source='rendered')")
+    missing = [i for i, p in enumerate(paths) if p is None]
+    if missing:
+        raise UserInputError(
+            f"sensor depth requested but camera(s) {missing[:10]}{' ...' if len(missing) > 10 else ''} have no depth "
+            "map (use depth_source='rendered')"
+        )
+    if not (unit_scale > 0 and math.isfinite(unit_scale)):
+        raise ValueError(f"load_depth_maps: unit_scale must be a positive number, got {unit_scale}")
+    paths = [Path(p) for p in paths]
+    for p in paths:
+        if not p.is_file():
+            raise UserInputError(f"{p}: depth map not found")
+    if size is None:
+        size = read_image_size(paths[0], "depth map")
+    wd, hd = int(size[0]), int(size[1])
+    out = torch.empty((len(paths), hd, wd), dtype=torch.float32)
+    scale = np.float32(unit_scale)
+
+    def read(i: int) -> None:
+        raw = read_depth_png(paths[i])
+        if raw.shape != (hd, wd):
+            raise UserInputError(
+                f"{paths[i]}: depth map is {raw.shape[1]}x{raw.shape[0]}, expected {wd}x{hd} like the other frames"
+            )
+        np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
+
+    with Progress(
+        TextColumn("[bold]reading depth maps"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=CONSOLE,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("depth", total=len(paths))
+        with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
+            futures = [pool.submit(read, i) for i in range(len(paths))]
+            try:
+                for fut in futures:
+                    fut.result()  # re-raises the first failure in camera order
+                    progress.advance(task)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    return out if device is None else out.to(device)
+
+
+def sensor_depth_from_metadata(
+    metadata: Mapping, num_cameras: Optional[int] = None, device: Optional[Union[str, torch.device]] = None
+) -> Float[Tensor, "c hd wd"]:
+    """:func:`load_depth_maps` from a dataparser's metadata (``depth_filenames``, ``depth_unit_scale_factor``,
+    optional ``depth_size``). Raises UserInputError when the dataset has no sensor depth or the number of depth
+    maps differs from ``num_cameras``."""
+    paths = metadata.get("depth_filenames")
+    if not paths:
+        raise UserInputError("sensor depth requested but the dataset has no depth maps (use depth_source='rendered')")
+    if num_cameras is not None and len(paths) != num_cameras:
+        raise UserInputError(
+            f"{paths[0]}: the dataset lists {len(paths)} depth maps for {num_cameras} cameras"
+        )
+    scale = metadata.get("depth_unit_scale_factor")
+    if scale is None:
+        raise UserInputError(f"{paths[0]}: the dataset does not say the depth unit (depth_unit_scale_factor)")
+    return load_depth_maps(paths, float(scale), device=device, size=metadata.get("depth_size"))
+
+
+RenderDepthFn = Callable[[Tensor, Tensor, int, int], Tensor]
+
+
+def render_depth_maps(
+    render_depth: RenderDepthFn,
+    c2w: Float[Tensor, "c 3 4"],
+    K: Float[Tensor, "c 3 3"],
+    image_size: Tuple[int, int],
+    chunk: int = 8,
+    size: Optional[Tuple[int, int]] = None,
+    device: Optional[Union[str, torch.device]] = None,
+) -> Float[Tensor, "c hd wd"]:
+    """Depth maps rendered by the model at every camera, in place of sensor depth (captures without depth).
+
+    Args:
+        render_depth: ``render_depth(c2w_chunk [c, 3, 4], K_chunk [c, 3, 3], W, H) -> [c, H, W]`` depth along the
+            optical axis in metres; it should return 0 (or a non-finite value) where nothing was rendered.
+        c2w: [C, 3, 4] camera-to-world (OpenGL axes).
+        K: [C, 3, 3] camera matrices at ``image_size``.
+        image_size: (W, H) of the RGB images.
+        chunk: cameras per call.
+        size: (Wd, Hd) to render at (K scaled like :func:`scale_intrinsics`); None: ``image_size``.
+        device: where the result lives; None: the device of the first rendered chunk.
+
+    Returns:
+        [C, Hd, Wd] float32 depth in metres, 0 where invalid (non-finite or <= 0).
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    c = _check_cameras(c2w, K)
+    assert chunk >= 1, chunk
+    w, h = int(image_size[0]), int(image_size[1])
+    wd, hd = (w, h) if size is None else (int(size[0]), int(size[1]))
+    Kd = scale_intrinsics(K, (w, h), (wd, hd))
+    out: Optional[Tensor] = None
+    with torch.no_grad(), Progress(
+        TextColumn("[bold]rendering depth"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=CONSOLE,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("depth", total=c)
+        for lo in range(0, c, chunk):
+            hi = min(c, lo + chunk)
+            d = render_depth(c2w[lo:hi], Kd[lo:hi], wd, hd)
+            if tuple(d.shape) != (hi - lo, hd, wd):
+                raise ValueError(
+                    f"render_depth returned shape {tuple(d.shape)} for cameras {lo}..{hi - 1}, "
+                    f"expected {(hi - lo, hd, wd)}"
+                )
+            d = d.detach().to(torch.float32)
+            d = torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros((), dtype=d.dtype, device=d.device))
+            if out is None:
+                out = torch.empty((c, hd, wd), dtype=torch.float32, device=d.device if device is None else device)
+            out[lo:hi] = d.to(out.device)
+            progress.advance(task, hi - lo)
+    assert out is not None
+    return out
+
+
+def scene_depth_maps(
+    config: VisibilityConfig,
+    c2w: Float[Tensor, "c 3 4"],
+    K: Float[Tensor, "c 3 3"],
+    image_size: Tuple[int, int],
+    *,
+    depth_paths: Optional[Sequence[Optional[Union[str, Path]]]] = None,
+    unit_scale: Optional[float] = None,
+    depth_size: Optional[Tuple[int, int]] = None,
+    render_depth: Optional[RenderDepthFn] = None,
+    device: Optional[Union[str, torch.device]] = None,
+) -> Float[Tensor, "c hd wd"]:
+    """The depth maps that ``config.depth_source`` asks for: sensor maps read once, or rendered ones.
+
+    Raises:
+        UserInputError: sensor depth requested but there are no (or too few) depth maps.
+        ValueError: rendered depth requested without a renderer.
+    """
+    c = _check_cameras(c2w, K)
+    if config.depth_source == "sensor":
+        if depth_paths is None or len(depth_paths) == 0:
+            raise UserInputError(
+                "sensor depth requested (depth_source='sensor') but the dataset has no depth maps; "
+                "use depth_source='rendered'"
+            )
+        if len(depth_paths) != c:
+            raise UserInputError(f"{depth_paths[0]}: {len(depth_paths)} depth maps for {c} cameras")
+        if unit_scale is None:
+            raise UserInputError(f"{depth_paths[0]}: the depth unit (metres per stored value) is unknown")
+        return load_depth_maps(depth_paths, unit_scale, device=device, size=depth_size)
+    if render_depth is None:
+        raise ValueError("depth_source='rendered' needs a render_depth callable (the trained model's)")
+    return render_depth_maps(
+        render_depth, c2w, K, image_size, chunk=config.render_chunk, size=depth_size, device=device
+    )
+
+
+def scale_intrinsics(
+    K: Float[Tensor, "c 3 3"], from_size: Tuple[int, int], to_size: Tuple[int, int]
+) -> Float[Tensor, "c 3 3"]:
+    """Camera matrices for another resolution in the continuous pixel convention: fx, skew, cx times
+    sx = W_to / W_from; fy, cy times sy = H_to / H_from. Returns a new tensor (the input is not modified)."""
+    sx = to_size[0] / from_size[0]
+    sy = to_size[1] / from_size[1]
+    out = K.clone()
+    out[..., 0, :] *= sx  # fx, skew, cx
+    out[..., 1, :] *= sy  # 0, fy, cy
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Visibility
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _check_cameras(c2w: Tensor, K: Tensor) -> int:
+    """Shape checks and the NaN-pose check; returns C."""
+    if c2w.ndim != 3 or tuple(c2w.shape[1:]) not in ((3, 4), (4, 4)):
+        raise ValueError(f"c2w must be [C, 3, 4] or [C, 4, 4], got {tuple(c2w.shape)}")
+    c = c2w.shape[0]
+    if tuple(K.shape) != (c, 3, 3):
+        raise ValueError(f"K must be [C, 3, 3] with C = {c} (from c2w), got {tuple(K.shape)}")
+    for what, values in (("pose", c2w[:, :3, :]), ("intrinsics", K)):
+        bad = (~torch.isfinite(values).reshape(c, -1).all(dim=1)).nonzero().flatten().tolist()
+        if bad:
+            more = f"; all such cameras: {bad[:20]}{' ...' if len(bad) > 20 else ''}" if len(bad) > 1 else ""
+            raise ValueError(f"camera {bad[0]} has a non-finite (NaN/inf) {what}{more}")
+    return c
+
+
+def _check_depth(depth: Tensor, c: int) -> Tuple[int, int]:
+    if depth.ndim != 3 or depth.shape[0] != c:
+        raise ValueError(f"depth must be [C, Hd, Wd] with C = {c} cameras, got {tuple(depth.shape)}")
+    if not depth.dtype.is_floating_point:
+        raise ValueError(f"depth must be floating point metres (0 = invalid), got {depth.dtype}")
+    return int(depth.shape[2]), int(depth.shape[1])
+
+
+def _visible_chunk(
+    points: Tensor,  # [n, 3] compute dtype, compute device
+    c2w: Tensor,  # [c, 3|4, 4] compute dtype
+    K: Tensor,  # [c, 3, 3] compute dtype
+    w: int,
+    h: int,
+    depth: Tensor,  # [c, hd, wd] compute device
+    delta: float,
+) -> Tensor:
+    """visible [c, n] bool for one chunk (no checks)."""
+    c = c2w.shape[0]
+    hd, wd = depth.shape[1], depth.shape[2]
+    uv, z = project_points(points, c2w, K)  # [c, n, 2], [c, n]
+    u, v = uv[..., 0], uv[..., 1]
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0)  # NaN compares False
+    zero = torch.zeros((), dtype=u.dtype, device=u.device)
+    if (wd, hd) != (w, h):  # depth pixel coordinates: K scaled by (Wd/W, Hd/H)
+        u = u * (wd / w)
+        v = v * (hd / h)
+    ui = torch.where(inside, u, zero).floor_().to(torch.long).clamp_(0, wd - 1)
+    vi = torch.where(inside, v, zero).floor_().to(torch.long).clamp_(0, hd - 1)
+    flat = vi.mul_(wd).add_(ui).add_(torch.arange(c, device=ui.device)[:, None] * (hd * wd))
+    d = depth.reshape(-1)[flat].to(z.dtype)  # [c, n]
+    return inside & (d > 0) & ((z - d).abs() <= delta)
+
+
+def visible_points(
+    points: Float[Tensor, "n 3"],
+    c2w: Float[Tensor, "c 3 4"],
+    K: Float[Tensor, "c 3 3"],
+    image_size: Tuple[int, int],
+    depth: Float[Tensor, "c hd wd"],
+    delta: float,
+    *,
+    max_elements: Optional[int] = AUTO,
+    compute_dtype: torch.dtype = torch.float64,
+) -> Bool[Tensor, "c n"]:
+    """Per-camera, per-point visibility: inside the image, z > 0, valid depth and |z − depth| <= delta.
+
+    The building block of :func:`visibility_scores`, also used for one proposal's points by the prompts.
+
+    Args:
+        points: [N, 3] world points.
+        c2w: [C, 3, 4] or [C, 4, 4] camera-to-world (OpenGL axes).
+        K: [C, 3, 3] camera matrices at ``image_size``.
+        image_size: (W, H) of the RGB images.
+        depth: [C, Hd, Wd] depth in metres (0 = invalid), any resolution (K is scaled to it). May live on
+            another device than the points (chunks are moved).
+        delta: depth tolerance in metres.
+        max_elements: (camera, point) pairs per chunk; 0: the device's default; None: everything at once.
+        compute_dtype: dtype of the projection (float64 keeps results device-independent).
+
+    Returns:
+        [C, N] bool on the points' device.
+
+    Raises:
+        ValueError: bad shapes, or a camera with a non-finite pose (named by index).
+    """
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be [N, 3], got {tuple(points.shape)}")
+    c = _check_cameras(c2w, K)
+    _check_depth(depth, c)
+    n = points.shape[0]
+    dev = points.device
+    pts = points.to(compute_dtype)
+    c2w_ = c2w.to(device=dev, dtype=compute_dtype)
+    K_ = K.to(device=dev, dtype=compute_dtype)
+    w, h = int(image_size[0]), int(image_size[1])
+    out = torch.zeros((c, n), dtype=torch.bool, device=dev)
+    if n == 0 or c == 0:
+        return out
+    pc, cc = _chunk_sizes(n, c, 1, _budget(max_elements, dev), None, None)
+    for c0 in range(0, c, cc):
+        c1 = min(c, c0 + cc)
+        d = depth[c0:c1].to(dev)
+        for p0 in range(0, n, pc):
+            p1 = min(n, p0 + pc)
+            out[c0:c1, p0:p1] = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta)
+    return out
+
+
+def default_max_elements(device: Union[str, torch.device]) -> int:
+    """The default chunk budget in (camera, point) pairs for a device (2**20 on CPU, 2**24 on CUDA)."""
+    return DEFAULT_MAX_ELEMENTS.get(torch.device(device).type, DEFAULT_MAX_ELEMENTS_OTHER)
+
+
+def _budget(max_elements: Optional[int], device: torch.device) -> Optional[int]:
+    if max_elements is None:
+        return None
+    if max_elements < 0:
+        raise ValueError(f"max_elements must be >= 0 (0: the device's default) or None, got {max_elements}")
+    return default_max_elements(device) if max_elements == AUTO else int(max_elements)
+
+
+def _chunk_sizes(
+    n: int, c: int, m: int, max_elements: Optional[int], point_chunk: Optional[int], camera_chunk: Optional[int]
+) -> Tuple[int, int]:
+    """(points per chunk, cameras per chunk) for ~max_elements pairs and an [m, points] float mask block."""
+    if max_elements is None:
+        pc = n if point_chunk is None else point_chunk
+        cc = c if camera_chunk is None else camera_chunk
+    else:
+        assert max_elements >= 1, max_elements
+        pc = point_chunk if point_chunk is not None else max(1, min(n, max_elements // max(1, min(m, c))))
+        cc = camera_chunk if camera_chunk is not None else max(1, min(c, max_elements // pc))
+    pc = max(1, min(pc, n, _EXACT_FLOAT32_COUNT - 1))
+    cc = max(1, min(cc, c))
+    return pc, cc
+
+
+def visibility_scores(
+    points: Float[Tensor, "n 3"],
+    masks: Bool[Tensor, "m n"],
+    c2w: Float[Tensor, "c 3 4"],
+    K: Float[Tensor, "c 3 3"],
+    image_size: Tuple[int, int],
+    depth: Float[Tensor, "c hd wd"],
+    delta: float,
+    max_elements: Optional[int] = AUTO,
+    *,
+    point_chunk: Optional[int] = None,
+    camera_chunk: Optional[int] = None,
+    compute_dtype: torch.dtype = torch.float64,
+    progress: bool = False,
+) -> Int[Tensor, "m c"]:
+    """Camera pose visibility scores: S[m, c] = number of proposal m's points visible from camera c.
+
+    Only the union of the masks' points is projected; for every chunk of it and of the cameras the visibility
+    [c, p] is built once and counted for all proposals at once, ``S[:, c] += masks[:, p] @ visible.T`` (a float32
+    product of 0/1 matrices, exact since point chunks hold fewer than 2**24 points).
+
+    Args:
+        points: [N, 3] world points (the scene cloud; row i = point i of every mask).
+        masks: [M, N] bool proposals.
+        c2w: [C, 3, 4] or [C, 4, 4] camera-to-world (OpenGL axes).
+        K: [C, 3, 3] camera matrices at ``image_size``.
+        image_size: (W, H) of the RGB images.
+        depth: [C, Hd, Wd] depth in metres (0 = invalid), any resolution (K is scaled to it); may live on another
+            device than the points (e.g. CPU while computing on GPU; chunks are moved).
+        delta: depth tolerance in metres.
+        max_elements: memory budget in (camera, point) pairs per chunk; 0: the device's default (2**20 on CPU,
+            2**24 on GPU); None: one chunk.
+        point_chunk: points per chunk (overrides the budget; for tests and tuning).
+        camera_chunk: cameras per chunk (overrides the budget).
+        compute_dtype: dtype of the projection (float64: results independent of device and chunking).
+        progress: show a progress bar over the chunks.
+
+    Returns:
+        [M, C] int64 scores on the points' device. A proposal without points gets a zero row.
+
+    Raises:
+        ValueError: masks of the wrong shape or dtype (the message gives the shapes), bad camera or depth shapes,
+            a camera with a non-finite pose (named by index), negative delta.
+    """
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be [N, 3], got {tuple(points.shape)}")
+    n = points.shape[0]
+    if masks.ndim != 2 or masks.shape[1] != n:
+        raise ValueError(
+            f"masks must be [M, N] with N = {n} points, got masks {tuple(masks.shape)} for points {tuple(points.shape)}"
+        )
+    if masks.dtype != torch.bool:
+        raise ValueError(f"masks must be bool, got {masks.dtype}")
+    if not (delta >= 0):
+        raise ValueError(f"delta must be >= 0, got {delta}")
+    c = _check_cameras(c2w, K)
+    _check_depth(depth, c)
+    m = masks.shape[0]
+    dev = points.device
+    scores = torch.zeros((m, c), dtype=torch.long, device=dev)
+    if m == 0 or c == 0 or n == 0:
+        return scores
+    masks = masks.to(dev)
+    union = masks.any(dim=0).nonzero().flatten()  # [U]
+    nu = int(union.numel())
+    if nu == 0:
+        return scores
+    pts = points[union].to(compute_dtype)
+    c2w_ = c2w.to(device=dev, dtype=compute_dtype)
+    K_ = K.to(device=dev, dtype=compute_dtype)
+    w, h = int(image_size[0]), int(image_size[1])
+    pc, cc = _chunk_sizes(nu, c, m, _budget(max_elements, dev), point_chunk, camera_chunk)
+    if depth.device == dev:  # points outer: each point chunk's mask block is built once
+        chunks = [(p0, c0) for p0 in range(0, nu, pc) for c0 in range(0, c, cc)]
+    else:  # cameras outer: each depth chunk crosses devices once
+        chunks = [(p0, c0) for c0 in range(0, c, cc) for p0 in range(0, nu, pc)]
+
+    def run(advance: Callable[[], None]) -> None:
+        block_at, depth_at = -1, -1
+        block = d = torch.empty(0)
+        for p0, c0 in chunks:
+            p1, c1 = min(nu, p0 + pc), min(c, c0 + cc)
+            if block_at != p0:  # the point chunk's proposal columns as a 0/1 float matrix [M, p]
+                block, block_at = masks[:, union[p0:p1]].to(torch.float32), p0
+            if depth_at != c0:
+                d, depth_at = depth[c0:c1].to(dev), c0
+            vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta)  # [c, p]
+            counts = block @ vis.to(torch.float32).T  # [M, c], exact integers
+            scores[:, c0:c1] += counts.to(torch.long)
+            advance()
+
+    if progress:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(
+            TextColumn("[bold]visibility scores"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            console=CONSOLE,
+            transient=True,
+        ) as bar:
+            task = bar.add_task("visibility", total=len(chunks))
+            run(lambda: bar.advance(task))
+    else:
+        run(lambda: None)
+    return scores
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Top-k
+# ----------------------------------------------------------------------------------------------------------
+
+
+class TopKViews(NamedTuple):
+    """The chosen reference views per proposal (unpacks as ``views, valid``)."""
+
+    views: Int[Tensor, "m k"]
+    """Camera indices, valid ones first in frame order, −1 where there is no (positive-score) view."""
+    valid: Bool[Tensor, "m k"]
+    """Which entries of ``views`` are real views. A row with no True has no view at all."""
+
+    @property
+    def num_views(self) -> Int[Tensor, " m"]:
+        """[M] number of valid views per proposal."""
+        return self.valid.sum(dim=1)
+
+
+def top_k_views(
+    scores: Int[Tensor, "m c"],
+    k: int,
+    frame_indices: Optional[Union[Sequence[int], Int[Tensor, " c"]]] = None,
+) -> TopKViews:
+    """The k highest-scoring cameras of every proposal, in time order.
+
+    Ties in score go to the lower camera index (deterministic). Views with score <= 0 are never chosen: their
+    slots are marked invalid with index −1, so a proposal nobody sees has ``valid`` all False. The chosen views
+    of each row are sorted by frame index (then, for equal frame indices, by rank), valid ones first.
+
+    Args:
+        scores: [M, C] visibility scores.
+        k: views per proposal (>= 1); k > C gives the extra slots invalid.
+        frame_indices: [C] dataset frame number of every camera (time order); None: the camera index.
+
+    Returns:
+        TopKViews(views [M, k] int64, valid [M, k] bool), on the scores' device.
+    """
+    if scores.ndim != 2:
+        raise ValueError(f"scores must be [M, C], got {tuple(scores.shape)}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    m, c = scores.shape
+    dev = scores.device
+    if frame_indices is None:
+        frames = torch.arange(c, device=dev)
+    else:
+        frames = torch.as_tensor(frame_indices, device=dev).to(torch.long).flatten()
+        if frames.shape[0] != c:
+            raise ValueError(
+                f"frame_indices has {frames.shape[0]} entries for {c} cameras (scores {tuple(scores.shape)})"
+            )
+    kk = min(k, c)
+    # stable descending sort: equal scores keep camera order, so lower indices win ties
+    sorted_scores, order = torch.sort(scores, dim=1, descending=True, stable=True)
+    top, top_scores = order[:, :kk], sorted_scores[:, :kk]  # [M, kk]
+    valid = top_scores > 0
+    big = torch.iinfo(torch.long).max
+    key = torch.where(valid, frames[top], torch.full_like(top, big))
+    key, perm = torch.sort(key, dim=1, stable=True)
+    views = torch.gather(top, 1, perm)
+    valid = key != big
+    views = torch.where(valid, views, torch.full_like(views, -1))
+    if kk < k:
+        views = torch.cat([views, torch.full((m, k - kk), -1, dtype=torch.long, device=dev)], dim=1)
+        valid = torch.cat([valid, torch.zeros((m, k - kk), dtype=torch.bool, device=dev)], dim=1)
+    return TopKViews(views, valid)
+
+
+__all__: List[str] = [
+    "DepthSource",
+    "TopKViews",
+    "VisibilityConfig",
+    "default_max_elements",
+    "load_depth_maps",
+    "render_depth_maps",
+    "scale_intrinsics",
+    "scene_depth_maps",
+    "sensor_depth_from_metadata",
+    "top_k_views",
+    "visibility_scores",
+    "visible_points",
+]
