@@ -76,7 +76,7 @@ def test_fully_occluded_object_has_no_views(demo_views) -> None:
 def test_segmented_gaussian_render_covers_the_instance(demo_views, tiny_trained_demo) -> None:
     """After training, the object-only render at interpolated poses covers the instance's projection (IoU ≥ 0.7)."""
     scene, proposals, config, views = demo_views
-    model = tiny_trained_demo
+    model, _ = tiny_trained_demo
     interp = views.interpolated
     W, H = scene.image_size
     big = proposals.masks.sum(1) >= 800  # objects large enough to cover pixels at 64×48
@@ -113,7 +113,7 @@ def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> No
     sub = torch.arange(4)
     masks = proposals.masks[sub]
     views = select_views(scene, masks, cfg)
-    model = tiny_trained_demo
+    model, _ = tiny_trained_demo
     batch = build_view_prompts(
         scene, masks, views, lambda c2w, K, w, h, mask: model.render_poses(c2w, K, w, h, mask), load_image, cfg,
         progress=False,

@@ -52,3 +52,18 @@ def test_user_error_is_one_line_exit_2(tmp_path: Path) -> None:
     assert "Traceback" not in text
     assert "error:" in text and str(tmp_path / "gt") in text
     assert len(text.splitlines()) == 1
+
+
+def test_prompts_command_writes_contact_sheets(tiny_trained_demo, tmp_path: Path) -> None:
+    """`nvsmask3d prompts --load-config <run> --save-prompts DIR` writes one PNG per proposal."""
+    from PIL import Image
+
+    _, config_path = tiny_trained_demo
+    out = _run("prompts", "--load-config", str(config_path), "--save-prompts", str(tmp_path / "sheets"),
+               "--max-proposals", "3", "--top-k", "4", cwd=config_path.parent)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    sheets = sorted((tmp_path / "sheets").glob("proposal_*.png"))
+    assert len(sheets) == 3
+    for sheet in sheets:
+        with Image.open(sheet) as im:
+            assert im.format == "PNG" and im.width > 100 and im.height > 100

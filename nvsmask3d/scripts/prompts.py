@@ -1,0 +1,75 @@
+"""``nvsmask3d prompts``: the views and hard visual prompts of every proposal of a trained scene, as pictures."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+from nvsmask3d.console import CONSOLE, UserInputError
+
+
+@dataclass
+class Prompts:
+    """Choose the views of every proposal, synthesise the interpolated ones and save what CLIP would be shown."""
+
+    load_config: Path
+    """A trained nvsmask3d run's config.yml."""
+    save_prompts: Path = Path("prompts")
+    """Folder for one PNG contact sheet per proposal (reference crops, interpolated renders, segmented Gaussians)."""
+    prompt: Literal["crop", "blur", "segmented-gaussian"] = "segmented-gaussian"
+    """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
+    n_interp: int = 1
+    """Novel views between consecutive top-k views."""
+    top_k: Optional[int] = None
+    """Reference views per proposal; default: the dataset's (15 Replica, 5 ScanNet++)."""
+    depth_threshold: Optional[float] = None
+    """Visibility depth tolerance in metres; default: the dataset's (0.4 Replica, 0.05 ScanNet++)."""
+    proposals: Literal["file", "gt"] = "file"
+    """Proposals from the dataset's file, or the ground-truth instances (oracle)."""
+    proposals_path: Optional[Path] = None
+    """Proposals file (default: the dataset's conventional place)."""
+    max_proposals: Optional[int] = None
+    """Only the first n proposals (quick looks)."""
+
+    def main(self) -> None:
+        import torch
+
+        from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+        from nvsmask3d.nvs.prompts import PromptConfig
+        from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
+        from nvsmask3d.nvs.visibility import VisibilityConfig
+        from nvsmask3d.scripts.scene import load_scene_proposals, load_trained_scene
+
+        if self.n_interp < 0:
+            raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
+        trained = load_trained_scene(self.load_config)
+        proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
+        if self.max_proposals is not None:
+            proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
+        overrides = {}
+        if self.top_k is not None:
+            overrides["top_k"] = self.top_k
+        if self.depth_threshold is not None:
+            overrides["delta"] = self.depth_threshold
+        config = ViewsConfig(
+            visibility=VisibilityConfig.for_dataset(trained.dataset, **overrides),
+            n_interp=self.n_interp,
+            prompts=PromptConfig(kind=self.prompt),
+        )
+        t0 = time.perf_counter()
+        masks = proposals.masks.to(trained.scene.points.device)
+        views = select_views(trained.scene, masks, config)
+        no_view = int((~views.has_views).sum())
+        if no_view:
+            CONSOLE.print(f"[yellow]{no_view} of {proposals.num_proposals} proposals have no view that sees them; skipped")
+        batch = build_view_prompts(trained.scene, masks, views, trained.render, trained.load_image, config)
+        elapsed = time.perf_counter() - t0
+        titles = {m: f"{trained.name} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
+        paths = save_contact_sheets(self.save_prompts, batch.to("cpu"), titles=titles)
+        CONSOLE.print(
+            f"{len(batch)} prompts from {int(views.top_k.valid.sum())} reference and "
+            f"{views.interpolated.poses.shape[0]} interpolated views ({batch.num_dropped} dropped for a too small "
+            f"mask) in {elapsed:.1f} s; {len(paths)} contact sheets in {self.save_prompts}"
+        )

@@ -1,0 +1,38 @@
+"""rasterization_torch against gsplat's CUDA rasterization on the same GPU (skipped without CUDA)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+pytestmark = [
+    pytest.mark.gpu,
+    pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA for gsplat's kernels"),
+]
+
+W, H = 256, 192
+
+
+@pytest.mark.parametrize("scene_kind,seed", [("cloud", 0), ("cloud", 1), ("room", 2)])
+def test_images_and_gradients_match_gsplat(scene_kind, seed):
+    from nvsmask3d.render.parity import compare_with_gsplat
+    from nvsmask3d.render.synthetic import box_room_scene, random_cloud_scene
+
+    make = random_cloud_scene if scene_kind == "cloud" else box_room_scene
+    scene = make(3000, W, H, n_cams=2, sh_degree=3, seed=seed, device="cuda")
+    bg = torch.tensor([[0.1490, 0.1647, 0.2157], [1.0, 1.0, 1.0]], device="cuda")
+    r = compare_with_gsplat(scene, W, H, sh_degree=3, backgrounds=bg, seed=seed)
+    assert r["radii_mismatch"] <= 1e-3, r
+    assert r["rgb_max_abs"] <= 1e-3, r
+    assert r["alpha_max_abs"] <= 1e-3, r
+    for name in ("means", "quats", "scales", "opacities", "colors", "means2d"):
+        assert r[f"grad_{name}"] <= 1e-2, (name, r)
+
+
+def test_get_rasterizer_auto_is_gsplat():
+    import gsplat
+
+    from nvsmask3d.render import get_rasterizer
+
+    assert get_rasterizer("auto") is gsplat.rasterization
+    assert get_rasterizer("gsplat") is gsplat.rasterization
