@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+
+def pytest_configure(config) -> None:
+    # Under pytest-xdist, share the cores between workers instead of oversubscribing them.
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
