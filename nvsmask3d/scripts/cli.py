@@ -12,6 +12,7 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.demo.scene import DemoSceneConfig
 from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.demo import Demo
+from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
 
 
@@ -26,6 +27,7 @@ def _demo_scene(config: DemoSceneConfig) -> None:
 Commands = Union[
     Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
     Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
+    Annotated[Eval, tyro.conf.subcommand("eval", description="Label the proposals of trained scenes with CLIP and score them (AP, AP50, AP25).")],
     Annotated[Prompts, tyro.conf.subcommand("prompts", description="Save per-proposal contact sheets of the views and hard visual prompts of a trained scene.")],
     Annotated[AP, tyro.conf.subcommand("ap", description="Score saved predictions with the ScanNet benchmark protocol (AP, AP50, AP25).")],
 ]

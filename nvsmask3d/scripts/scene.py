@@ -31,6 +31,8 @@ class TrainedScene:
     """'replica' or 'scannetpp' (selects the paper's defaults)."""
     name: str
     """Scene name."""
+    pipeline_config_path: Path
+    """The run's config.yml (caches are written beside it)."""
 
     def load_image(self, camera: int) -> Tensor:
         """[H, W, 3] uint8 dataset image of a training camera."""
@@ -97,7 +99,7 @@ def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) ->
     dataparser = type(pipeline.config.datamanager.dataparser).__name__.lower()
     dataset = "scannetpp" if "scannetpp" in dataparser else "replica"
     name = str(meta.get("scene_name") or config_path.parent.parent.parent.name)
-    return TrainedScene(pipeline, model, scene, list(outputs.image_filenames), meta, dataset, name)
+    return TrainedScene(pipeline, model, scene, list(outputs.image_filenames), meta, dataset, name, config_path)
 
 
 def load_scene_proposals(trained: TrainedScene, source: str = "file", path: Optional[Path] = None):

@@ -1,0 +1,228 @@
+"""The NVSMask3D evaluation of trained scenes: views → prompts → CLIP features → fusion → labels → AP.
+
+``evaluate_scene`` labels one scene's proposals; ``evaluate_scenes`` runs several scenes and scores them together
+(pooled, as the benchmark does, and per scene, as the paper reports). Per-scene prompt features are cached next to
+the checkpoint, keyed by everything that produced them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Literal, Optional
+
+import torch
+from torch import Tensor
+
+from nvsmask3d.console import CONSOLE, UserInputError
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class EvalConfig:
+    """Every knob of the evaluation (the paper's ablations); None means the dataset's default."""
+
+    prompt: Literal["crop", "blur", "segmented-gaussian"] = "segmented-gaussian"
+    """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
+    n_interp: int = 1
+    """Novel views between consecutive top-k views (0: reference views only, the OpenMask3D-like baseline)."""
+    top_k: Optional[int] = None
+    """Reference views per proposal (default: 15 Replica, 5 ScanNet++)."""
+    alpha: float = 0.5
+    """WFB weight of the interpolated views, α in (0, 1]."""
+    fusion: Literal["wfb", "average"] = "wfb"
+    """Weighted Feature Balancing (the paper) or plain averaging of all view features (ablation)."""
+    depth_threshold: Optional[float] = None
+    """Visibility depth tolerance in metres (default: 0.4 Replica, 0.05 ScanNet++)."""
+    depth_source: Optional[Literal["sensor", "rendered"]] = None
+    """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
+    proposals: Literal["file", "gt"] = "file"
+    """Proposals from the dataset's proposals file, or the ground-truth instances (oracle upper bound)."""
+    multi_level: bool = False
+    """OpenMask3D's 3-level crops for the crop prompts."""
+    template: Optional[str] = None
+    """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
+    use_cache: bool = True
+    """Reuse cached prompt features when the configuration that made them is unchanged."""
+
+    def validate(self) -> None:
+        if not (0 < self.alpha <= 1):
+            raise UserInputError(f"--alpha must be in (0, 1], got {self.alpha}")
+        if self.n_interp < 0:
+            raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
+        if self.top_k is not None and self.top_k < 1:
+            raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+
+
+@dataclass
+class SceneResult:
+    """One scene's labelled proposals."""
+
+    name: str
+    dataset: str
+    masks: Tensor
+    """[M, N] bool proposals that got a label."""
+    label_ids: Tensor
+    """[M] label ids."""
+    scores: Tensor
+    """[M] confidences."""
+    num_proposals: int
+    """Proposals before dropping those without views."""
+    dropped_no_view: int
+    """Proposals no camera sees (dropped, never given a class)."""
+    gt_ids: Optional[Tensor]
+    """[N] ground truth (label_id * 1000 + instance) when the dataset has it."""
+    ignore_path: Optional[str]
+    """ScanNet++ vertices the evaluation ignores."""
+    timings: Dict[str, float] = field(default_factory=dict)
+    """Seconds per stage."""
+    cached_features: bool = False
+    """Whether the prompt features came from the cache."""
+
+
+def _file_stamp(path: Optional[str]) -> Optional[List]:
+    if not path:
+        return None
+    p = Path(path)
+    return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
+
+
+def features_cache_key(trained, views_config, clip_key: Dict, proposals_key: Dict) -> str:
+    """A digest of everything that determines a scene's prompt features."""
+    ckpt_dir = Path(trained.pipeline_config_path).parent / "nerfstudio_models"
+    ckpts = sorted(str(p) for p in ckpt_dir.glob("*.ckpt")) if ckpt_dir.exists() else []
+    payload = {
+        "version": CACHE_VERSION,
+        "checkpoint": [_file_stamp(c) for c in ckpts],
+        "views": asdict(views_config),
+        "clip": clip_key,
+        "proposals": proposals_key,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def encoder_cache_key(encoder) -> Dict:
+    """What identifies an encoder's features (model, weights, precision); test doubles give their own."""
+    if hasattr(encoder, "cache_key"):
+        return encoder.cache_key()
+    cfg = getattr(encoder, "config", None)
+    return {
+        "type": type(encoder).__name__,
+        "model": getattr(cfg, "model", None),
+        "weights": getattr(encoder, "weights_source", None),
+        "precision": str(getattr(encoder, "precision", None)),
+    }
+
+
+def encode_prompts(encoder, batch) -> Tensor:
+    """[P, D] features of a PromptBatch: ``encoder.encode_prompts(batch)`` when the encoder has it (test doubles that
+    need to know the proposal of every image), else ``encoder.encode_images(batch.images)``."""
+    if hasattr(encoder, "encode_prompts"):
+        return encoder.encode_prompts(batch)
+    return encoder.encode_images(batch.images)
+
+
+def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneResult:
+    """Label every proposal of one trained scene (see the module docstring)."""
+    from nvsmask3d.eval.benchmark_io import read_ids
+    from nvsmask3d.features.fusion import fuse
+    from nvsmask3d.features.labels import classify, text_features_for_classes
+    from nvsmask3d.nvs.prompts import PromptConfig
+    from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
+    from nvsmask3d.nvs.visibility import VisibilityConfig
+    from nvsmask3d.scripts.scene import load_scene_proposals
+
+    timings: Dict[str, float] = {}
+    t0 = time.perf_counter()
+    proposals = load_scene_proposals(trained, config.proposals)
+    overrides = {}
+    if config.top_k is not None:
+        overrides["top_k"] = config.top_k
+    if config.depth_threshold is not None:
+        overrides["delta"] = config.depth_threshold
+    views_config = ViewsConfig(
+        visibility=VisibilityConfig.for_dataset(trained.dataset, **overrides),
+        n_interp=config.n_interp,
+        prompts=PromptConfig(
+            kind=config.prompt, multi_level=config.multi_level, clip_size=int(getattr(encoder, "image_size", (336,))[0])
+        ),
+    )
+    masks = proposals.masks.to(trained.scene.points.device)
+    proposals_key = {"source": config.proposals, "file": _file_stamp(proposals.source if config.proposals == "file" else trained.metadata.get("gt_path"))}
+    key = features_cache_key(trained, views_config, encoder_cache_key(encoder), proposals_key)
+    cache_file = Path(trained.pipeline_config_path).parent / "nvsmask3d_cache" / f"features_{key}.pt"
+    cached = None
+    if config.use_cache and cache_file.exists():
+        cached = torch.load(cache_file, map_location="cpu", weights_only=False)
+    timings["load"] = time.perf_counter() - t0
+    if cached is not None:
+        CONSOLE.print(f"{trained.name}: prompt features from the cache ({cache_file.name})")
+        feats, is_interp, instance, camera = (
+            cached["features"], cached["is_interpolated"], cached["instance"], cached["camera"]
+        )
+    else:
+        t = time.perf_counter()
+        views = select_views(trained.scene, masks, views_config)
+        timings["views"] = time.perf_counter() - t
+        t = time.perf_counter()
+        batch = build_view_prompts(trained.scene, masks, views, trained.render, trained.load_image, views_config)
+        timings["prompts"] = time.perf_counter() - t
+        t = time.perf_counter()
+        feats = encode_prompts(encoder, batch).float().cpu()
+        timings["clip"] = time.perf_counter() - t
+        is_interp, instance, camera = batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache_file.with_suffix(".tmp")
+        torch.save({"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, tmp)
+        tmp.replace(cache_file)
+    t = time.perf_counter()
+    M = proposals.num_proposals
+    # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
+    fused = fuse(
+        feats, is_interp, instance, M, method=config.fusion, alpha=config.alpha, n_interp=config.n_interp, view=camera
+    )
+    text = text_features_for_classes(encoder, list(class_list.eval_names), template=config.template).cpu()
+    class_ids = torch.as_tensor([class_list.name_to_id[n] for n in class_list.eval_names])
+    labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids)
+    timings["fusion+labels"] = time.perf_counter() - t
+    keep = fused.has_features
+    dropped = int((~keep).sum())
+    if dropped:
+        CONSOLE.print(f"[yellow]{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
+    gt_path = trained.metadata.get("gt_path")
+    gt = torch.from_numpy(read_ids(gt_path, trained.scene.points.shape[0])) if gt_path else None
+    ignore = trained.metadata.get("ignore_mask_path")
+    return SceneResult(
+        name=trained.name,
+        dataset=trained.dataset,
+        masks=proposals.masks[keep].cpu(),
+        label_ids=labels[keep],
+        scores=scores[keep],
+        num_proposals=M,
+        dropped_no_view=dropped,
+        gt_ids=gt,
+        ignore_path=str(ignore) if ignore else None,
+        timings=timings,
+        cached_features=cached is not None,
+    )
+
+
+def score_results(results: List[SceneResult], class_list) -> Optional[Dict]:
+    """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth)."""
+    from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
+    from nvsmask3d.eval.benchmark_io import read_ignore
+
+    with_gt = [r for r in results if r.gt_ids is not None]
+    if not with_gt:
+        return None
+    gt = {r.name: r.gt_ids.numpy() for r in with_gt}
+    preds = {
+        r.name: ScenePredictions(r.masks.numpy(), r.label_ids.numpy(), r.scores.numpy().astype("float64"))
+        for r in with_gt
+    }
+    ignore = {r.name: read_ignore(r.ignore_path, r.masks.shape[1]) for r in with_gt if r.ignore_path}
+    return evaluate_instances(gt, preds, class_list, ignore=ignore or None)

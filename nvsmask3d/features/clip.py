@@ -1,0 +1,350 @@
+"""CLIP image and text features through open_clip (paper: CLIP ViT-L/14 at 336 px; REFERENCE.md, "CLIP, fusion,
+labels").
+
+open_clip is imported inside the functions that need it, so importing this module (and every ``ns-*`` start-up
+that imports the plugin) stays light.
+
+Decisions:
+    * Weights come from exactly one source: ``checkpoint`` (a local file) if given, else the open_clip
+      ``pretrained`` tag (downloaded and cached by open_clip / huggingface_hub on a connected machine), else random
+      weights when ``pretrained`` is None (tests, plumbing checks; :attr:`ClipEncoder.random_weights` says so).
+      A local file is handed to open_clip as ``pretrained=<path>``, so every format open_clip loads works:
+      open_clip state dicts (``.pt``/``.bin``/``.safetensors``, also wrapped as ``{"state_dict": ...}``) and
+      OpenAI's TorchScript ``.pt`` archives.
+    * QuickGELU: OpenAI's weights were trained with QuickGELU while open_clip's plain ``ViT-L-14-336`` config uses
+      GELU. ``quick_gelu=None`` follows the ``pretrained`` tag's own record (True for ``openai``), also when the
+      weights come from ``checkpoint`` (the file is taken to hold the weights of that tag); set it explicitly for
+      other files.
+    * Precision: open_clip's "fp16"/"bf16" modes (half-precision weights, LayerNorm in fp32: OpenAI's own
+      behaviour). "auto" = fp16 on CUDA, fp32 elsewhere. Features always come back as float32.
+    * Preprocessing of prompt images (already square crops in 0..1, see :mod:`nvsmask3d.nvs.prompts`): resized to
+      the model's input size (``model.visual.image_size`` via open_clip's preprocess config) with bicubic
+      interpolation and anti-aliasing, clamped to 0..1 (CLIP's PIL pipeline rounds to uint8, so it never sees
+      bicubic overshoot), then normalised with the model's mean/std (OpenAI's for CLIP models). No centre crop:
+      the prompts are square already.
+    * Outputs of :meth:`ClipEncoder.encode_images` and :meth:`ClipEncoder.encode_text` are L2-normalised float32
+      on the encoder's device.
+    * Offline or missing weights raise :class:`~nvsmask3d.console.UserInputError` with one line saying which tag or
+      file is missing and how to provide it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Literal, Optional, Protocol, Sequence, Union, runtime_checkable
+
+import torch
+import torch.nn.functional as F
+from jaxtyping import Float
+from torch import Tensor
+
+from nvsmask3d.console import CONSOLE, UserInputError
+
+Precision = Literal["auto", "fp32", "fp16", "bf16"]
+
+#: open_clip architecture registered by :func:`register_tiny_test_model`: a 2-layer ViT (width 64, 32 px input,
+#: patch 8) and a 2-layer text transformer (width 64) with the real tokenizer's vocabulary, 32-d embeddings.
+#: Random weights only: for tests and plumbing checks without network.
+TINY_TEST_MODEL = "nvsmask3d-tiny-test"
+TINY_TEST_MODEL_CONFIG: Dict[str, Any] = {
+    "embed_dim": 32,
+    "vision_cfg": {"image_size": 32, "layers": 2, "width": 64, "head_width": 32, "patch_size": 8},
+    "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 64, "heads": 2, "layers": 2},
+}
+
+
+@dataclass
+class ClipConfig:
+    """Which CLIP model to load and how to run it."""
+
+    model: str = "ViT-L-14-336"
+    """open_clip architecture name (``open_clip.list_models()``), or ``hf-hub:org/name``."""
+    pretrained: Optional[str] = "openai"
+    """open_clip pretrained tag of ``model`` (``open_clip.list_pretrained_tags_by_model(model)``). Ignored for
+    loading when ``checkpoint`` is given (it still decides QuickGELU, see ``quick_gelu``). None, with no
+    checkpoint: random weights (tests and plumbing checks only; the numbers then do not measure CLIP)."""
+    checkpoint: Optional[Path] = None
+    """Local weights file for ``model``: an open_clip state dict (``.pt``/``.bin``/``.safetensors``) or OpenAI's
+    ``.pt`` archive. Takes precedence over ``pretrained``; no network is used."""
+    batch_size: int = 128
+    """Images (or texts) per forward pass."""
+    precision: Precision = "auto"
+    """'fp32', 'fp16', 'bf16' (half-precision weights, LayerNorm in fp32), or 'auto': fp16 on CUDA, fp32 on CPU."""
+    device: Optional[str] = None
+    """Torch device; None: 'cuda' when available, else 'cpu'."""
+    quick_gelu: Optional[bool] = None
+    """Use QuickGELU activations. None: as the ``pretrained`` tag was trained (True for 'openai')."""
+    cache_dir: Optional[Path] = None
+    """Where open_clip caches downloaded weights; None: its default (the huggingface_hub cache)."""
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise UserInputError(f"CLIP batch size must be >= 1, got {self.batch_size}")
+        if self.precision not in ("auto", "fp32", "fp16", "bf16"):
+            raise UserInputError(f"CLIP precision must be auto, fp32, fp16 or bf16, got {self.precision!r}")
+        if self.checkpoint is not None:
+            self.checkpoint = Path(self.checkpoint)
+        if self.pretrained == "":
+            self.pretrained = None
+
+
+@runtime_checkable
+class EncoderProtocol(Protocol):
+    """What fusion, labelling and evaluation need from an encoder (lets tests plug a double in)."""
+
+    @property
+    def embedding_dim(self) -> int:
+        """Dimension D of the (L2-normalised) features."""
+        ...
+
+    def encode_images(self, images: Float[Tensor, "p 3 s s"]) -> Float[Tensor, "p d"]:
+        """L2-normalised float32 features of images in 0..1, channels-first."""
+        ...
+
+    def encode_text(self, texts: Sequence[str], template: Optional[str] = None) -> Float[Tensor, "t d"]:
+        """L2-normalised float32 features of texts (``template.format(text)`` when a template is given)."""
+        ...
+
+
+def _one_line(exc: BaseException, limit: int = 200) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    text = f"{type(exc).__name__}: {text}"
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _import_open_clip():
+    try:
+        import open_clip  # noqa: F401  (heavy: imported only when an encoder is built)
+    except ImportError as exc:
+        raise UserInputError(
+            f"open_clip could not be imported ({_one_line(exc)}): pip install open_clip_torch ftfy"
+        ) from None
+    return open_clip
+
+
+def register_model_config(name: str, config: Dict[str, Any], directory: Optional[Path] = None) -> str:
+    """Register an open_clip architecture (the JSON open_clip's own ``model_configs`` hold) under ``name``.
+
+    Written to ``directory`` (default: a fresh temporary directory) as ``<name>.json`` and added with
+    ``open_clip.add_model_config``. Returns ``name``.
+    """
+    open_clip = _import_open_clip()
+    directory = Path(directory) if directory is not None else Path(tempfile.mkdtemp(prefix="nvsmask3d-clip-cfg-"))
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{name}.json"
+    path.write_text(json.dumps(config, indent=2))
+    open_clip.add_model_config(path)
+    return name
+
+
+def register_tiny_test_model(directory: Optional[Path] = None) -> str:
+    """Register :data:`TINY_TEST_MODEL` (random weights only: tests, offline plumbing) and return its name."""
+    open_clip = _import_open_clip()
+    if open_clip.get_model_config(TINY_TEST_MODEL) is None:
+        register_model_config(TINY_TEST_MODEL, TINY_TEST_MODEL_CONFIG, directory)
+    return TINY_TEST_MODEL
+
+
+def resolve_device(device: Optional[str]) -> torch.device:
+    """The torch device of ``ClipConfig.device`` (None: CUDA when available)."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        return torch.device(device)
+    except RuntimeError as exc:
+        raise UserInputError(f"invalid CLIP device {device!r} ({_one_line(exc)})") from None
+
+
+def resolve_precision(precision: Precision, device: torch.device) -> str:
+    """open_clip precision string for ``precision`` on ``device`` ('auto': fp16 on CUDA, fp32 otherwise)."""
+    if precision == "auto":
+        return "fp16" if device.type == "cuda" else "fp32"
+    return precision
+
+
+class ClipEncoder:
+    """An open_clip model, loaded once, that turns prompt images and texts into L2-normalised features.
+
+    Satisfies :class:`EncoderProtocol`.
+    """
+
+    def __init__(self, config: Optional[ClipConfig] = None) -> None:
+        self.config = config = config or ClipConfig()
+        open_clip = _import_open_clip()
+        self.device = resolve_device(config.device)
+        self.precision = resolve_precision(config.precision, self.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip-device cpu")
+
+        model_name = config.model
+        if not model_name.startswith("hf-hub:") and open_clip.get_model_config(model_name.replace("/", "-")) is None:
+            raise UserInputError(
+                f"unknown open_clip model {model_name!r}: pick one of open_clip.list_models() (e.g. ViT-L-14-336)"
+            )
+
+        # Which weights, from where.
+        tag_cfg: Dict[str, Any] = {}
+        if config.pretrained is not None and not os.path.exists(config.pretrained):
+            tag_cfg = open_clip.get_pretrained_cfg(model_name, config.pretrained) or {}
+        weights: Optional[str]
+        if config.checkpoint is not None:
+            ckpt = config.checkpoint.expanduser()
+            if not ckpt.is_file():
+                raise UserInputError(
+                    f"CLIP checkpoint {ckpt} does not exist: pass --clip-checkpoint an existing weights file of "
+                    f"{model_name} (.pt/.bin/.safetensors)"
+                )
+            weights = str(ckpt)
+            self.weights_source = f"{model_name} from {ckpt}"
+        elif config.pretrained is not None:
+            if not tag_cfg and not os.path.exists(config.pretrained) and not model_name.startswith("hf-hub:"):
+                tags = list(open_clip.list_pretrained_tags_by_model(model_name))
+                known = ", ".join(tags[:6]) + (f", … ({len(tags)} in all)" if len(tags) > 6 else "") if tags else "none"
+                raise UserInputError(
+                    f"open_clip has no pretrained tag {config.pretrained!r} for {model_name} (known: {known}): "
+                    f"pass a known tag or --clip-checkpoint FILE"
+                )
+            weights = config.pretrained
+            self.weights_source = f"{model_name}/{config.pretrained}"
+        else:
+            weights = None
+            self.weights_source = f"{model_name} (random weights)"
+        self.random_weights = weights is None and not model_name.startswith("hf-hub:")
+
+        quick_gelu = config.quick_gelu
+        if quick_gelu is None:
+            quick_gelu = bool(tag_cfg.get("quick_gelu", False))
+
+        try:
+            model = open_clip.create_model(
+                model_name,
+                pretrained=weights,
+                precision=self.precision,
+                device=self.device,
+                force_quick_gelu=quick_gelu,
+                cache_dir=None if config.cache_dir is None else str(config.cache_dir),
+                load_weights_only=True,
+            )
+        except UserInputError:
+            raise
+        except Exception as exc:  # open_clip / huggingface_hub / torch.load raise many kinds
+            if config.checkpoint is not None:
+                raise UserInputError(
+                    f"could not load CLIP checkpoint {config.checkpoint} as {model_name} ({_one_line(exc)}): pass "
+                    f"--clip-checkpoint a weights file of that architecture, or the matching --clip-model"
+                ) from None
+            if weights is not None:
+                raise UserInputError(
+                    f"open_clip could not load {model_name}/{weights} (no network? {_one_line(exc, 120)}): download "
+                    f"it on a connected machine (open_clip caches it under ~/.cache/huggingface) or pass "
+                    f"--clip-checkpoint FILE"
+                ) from None
+            raise UserInputError(f"open_clip could not build {model_name} ({_one_line(exc)})") from None
+        model.eval()
+        model.requires_grad_(False)
+        self.model = model
+        if self.random_weights:
+            CONSOLE.print(
+                f"[yellow]CLIP {model_name} has random weights: features measure the plumbing, not CLIP[/yellow]",
+                highlight=False,
+            )
+
+        pre = open_clip.get_model_preprocess_cfg(model)
+        size = pre.get("size", getattr(model.visual, "image_size", 224))
+        if isinstance(size, int):
+            size = (size, size)
+        self.image_size = (int(size[0]), int(size[1]))
+        mean = pre.get("mean", open_clip.OPENAI_DATASET_MEAN)
+        std = pre.get("std", open_clip.OPENAI_DATASET_STD)
+        self._mean = torch.tensor(mean, dtype=torch.float32, device=self.device).view(1, 3, 1, 1)
+        self._std = torch.tensor(std, dtype=torch.float32, device=self.device).view(1, 3, 1, 1)
+        conv = getattr(model.visual, "conv1", None)
+        self._input_dtype = conv.weight.dtype if conv is not None else next(model.visual.parameters()).dtype
+        self.tokenizer = open_clip.get_tokenizer(model_name)
+        self._embedding_dim: Optional[int] = None
+
+    # ------------------------------------------------------------------------------------------------------
+    @property
+    def embedding_dim(self) -> int:
+        """Feature dimension D (768 for ViT-L-14-336)."""
+        if self._embedding_dim is None:
+            proj = getattr(self.model.visual, "proj", None)
+            if isinstance(proj, torch.Tensor):
+                self._embedding_dim = int(proj.shape[-1])
+            else:
+                probe = torch.zeros(1, 3, *self.image_size)
+                self._embedding_dim = int(self.encode_images(probe).shape[-1])
+        return self._embedding_dim
+
+    def preprocess(self, images: Tensor) -> Tensor:
+        """CLIP input of a chunk of prompt images: float32 on the encoder's device, resized, clamped, normalised,
+        cast to the model's input dtype. ``images``: [B, 3, H, W] floats in 0..1 (uint8 is scaled by 1/255)."""
+        if images.dtype == torch.uint8:
+            x = images.to(self.device, non_blocking=True).float().div_(255.0)
+        else:
+            x = images.to(self.device, dtype=torch.float32, non_blocking=True)
+        if tuple(x.shape[-2:]) != self.image_size:
+            x = F.interpolate(x, size=self.image_size, mode="bicubic", align_corners=False, antialias=True)
+            x = x.clamp_(0.0, 1.0)
+        x = (x - self._mean) / self._std
+        return x.to(self._input_dtype)
+
+    @torch.inference_mode()
+    def encode_images(self, images: Float[Tensor, "p 3 s s"]) -> Float[Tensor, "p d"]:
+        """L2-normalised float32 features [P, D] (encoder's device) of prompt images [P, 3, S, S] in 0..1.
+
+        Encoded in chunks of ``batch_size``; the result does not depend on the chunking beyond float rounding.
+        """
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"images must be [P, 3, H, W], got {tuple(images.shape)}")
+        out: List[Tensor] = []
+        bs = self.config.batch_size
+        for start in range(0, images.shape[0], bs):
+            x = self.preprocess(images[start : start + bs])
+            f = self.model.encode_image(x)
+            out.append(F.normalize(f.float(), dim=-1))
+        if not out:
+            return torch.zeros(0, self.embedding_dim, device=self.device)
+        return torch.cat(out, dim=0)
+
+    @torch.inference_mode()
+    def encode_text(self, texts: Sequence[str], template: Optional[str] = None) -> Float[Tensor, "t d"]:
+        """L2-normalised float32 features [T, D] (encoder's device) of ``texts``; with ``template`` (e.g.
+        ``"a photo of a {}."``) each text is ``template.format(text)``."""
+        if isinstance(texts, str):
+            texts = [texts]
+        strings = [format_text(t, template) for t in texts]
+        out: List[Tensor] = []
+        bs = self.config.batch_size
+        for start in range(0, len(strings), bs):
+            tokens = self.tokenizer(strings[start : start + bs]).to(self.device)
+            f = self.model.encode_text(tokens)
+            out.append(F.normalize(f.float(), dim=-1))
+        if not out:
+            return torch.zeros(0, self.embedding_dim, device=self.device)
+        return torch.cat(out, dim=0)
+
+    def __repr__(self) -> str:
+        return f"ClipEncoder({self.weights_source}, {self.precision} on {self.device}, input {self.image_size})"
+
+
+def format_text(text: str, template: Optional[str] = None) -> str:
+    """``template.format(text)``, or ``text`` when no template; a template must contain one ``{}``."""
+    if template is None:
+        return text
+    if template.count("{}") != 1:
+        raise UserInputError(f"text template must contain exactly one {{}} (e.g. 'a photo of a {{}}.'), got {template!r}")
+    return template.format(text)
+
+
+def build_encoder(config: Union[ClipConfig, EncoderProtocol, None] = None) -> EncoderProtocol:
+    """An encoder from a config (loaded once), or the given encoder unchanged (test doubles pass through)."""
+    if config is None or isinstance(config, ClipConfig):
+        return ClipEncoder(config)
+    if isinstance(config, EncoderProtocol):
+        return config
+    raise TypeError(f"expected a ClipConfig or an encoder, got {type(config).__name__}")

@@ -1,0 +1,98 @@
+"""``nvsmask3d eval``: label the proposals of trained scenes and score them (AP, AP50, AP25)."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import tyro
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.run import EvalConfig
+
+
+@dataclass
+class Eval:
+    """Open-vocabulary labels for every proposal of one or more trained nvsmask3d scenes, and their AP."""
+
+    load_config: List[Path]
+    """config.yml of each trained scene (several: pooled and per-scene AP)."""
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
+    """Evaluation settings (the paper's ablations)."""
+    clip_model: str = "ViT-L-14-336"
+    """open_clip model name."""
+    clip_pretrained: Optional[str] = "openai"
+    """open_clip pretrained tag (weights cached by open_clip on a connected machine)."""
+    clip_checkpoint: Optional[Path] = None
+    """A local weights file for --clip-model instead of the pretrained tag (for offline machines)."""
+    output: Path = Path("results.json")
+    """Where results.json is written (AP pooled and per scene, the configuration, timings per stage)."""
+    export_predictions: Optional[Path] = None
+    """Also write the labelled proposals in the ScanNet benchmark format (ScanNet++: its RLE submission format)."""
+
+    def main(self) -> None:
+        import torch
+
+        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.classes import get_class_list
+        from nvsmask3d.eval.run import evaluate_scene, score_results
+        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+        from nvsmask3d.scripts.scene import load_trained_scene
+
+        self.settings.validate()
+        t_start = time.perf_counter()
+        encoder = ClipEncoder(
+            ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
+        )
+        results, datasets = [], set()
+        for config_path in self.load_config:
+            CONSOLE.rule(f"{config_path}")
+            trained = load_trained_scene(config_path, self.settings.depth_source)
+            datasets.add(trained.dataset)
+            if len(datasets) > 1:
+                raise UserInputError(f"{config_path}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
+            class_list = get_class_list(trained.dataset)
+            with torch.no_grad():
+                results.append(evaluate_scene(trained, encoder, self.settings, class_list))
+            del trained
+        class_list = get_class_list(datasets.pop())
+        scores = score_results(results, class_list)
+        if self.export_predictions is not None:
+            from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+
+            export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
+            for r in results:
+                export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
+            CONSOLE.print(f"Predictions written to {self.export_predictions}")
+        report = {
+            "results": jsonable(scores) if scores is not None else None,
+            "scenes": {
+                r.name: {
+                    "proposals": r.num_proposals,
+                    "labelled": int(r.label_ids.numel()),
+                    "dropped_no_view": r.dropped_no_view,
+                    "cached_features": r.cached_features,
+                    "timings_s": r.timings,
+                }
+                for r in results
+            },
+            "config": {**asdict(self.settings), "clip_model": self.clip_model, "clip_pretrained": self.clip_pretrained,
+                       "clip_checkpoint": str(self.clip_checkpoint) if self.clip_checkpoint else None,
+                       "scenes": [str(p) for p in self.load_config]},
+            "total_time_s": time.perf_counter() - t_start,
+        }
+        if getattr(encoder, "random_weights", False):
+            report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
+            CONSOLE.print(f"[bold yellow]{report['warning']}")
+        if scores is not None:
+            print_ap_table(scores, CONSOLE)
+        else:
+            CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
+        self.output.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.output.with_name(self.output.name + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2, default=str))
+        tmp.replace(self.output)
+        CONSOLE.print(f"Results written to {self.output}")

@@ -1,0 +1,98 @@
+"""`nvsmask3d eval` end to end on the trained demo scene (CPU): random-weight CLIP, and an oracle test double."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nvsmask3d.eval.classes import get_class_list
+
+
+class ClassTextDouble:
+    """An encoder whose image features are the text feature of the proposal's ground-truth class.
+
+    Text features are one-hot over the class list, so labels are exact when the chain masks → prompts → fusion →
+    labels → AP keeps every proposal attached to its own features.
+    """
+
+    def __init__(self, class_names, proposal_labels: torch.Tensor, class_list) -> None:
+        self.names = list(class_names)
+        self.embedding_dim = len(self.names)
+        self.image_size = (32, 32)
+        self.proposal_labels = proposal_labels
+        self.class_list = class_list
+
+    def encode_text(self, texts, template=None):
+        return torch.eye(self.embedding_dim)[[self.names.index(t) for t in texts]]
+
+    def encode_images(self, images):  # pragma: no cover - encode_prompts is used
+        raise AssertionError("the evaluation must pass the prompt batch")
+
+    def encode_prompts(self, batch):
+        labels = self.proposal_labels[batch.instance.cpu()]
+        rows = [self.names.index(self.class_list.id_to_name[int(label)]) for label in labels]
+        return torch.eye(self.embedding_dim)[rows]
+
+    def cache_key(self):
+        return {"type": "ClassTextDouble"}
+
+
+@pytest.mark.slow
+def test_oracle_chain_gives_ap_one(tiny_trained_demo, tiny_demo_root: Path) -> None:
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.scripts.scene import load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    trained = load_trained_scene(config_path)
+    classes = get_class_list("replica")
+    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
+    oracle = proposals_from_ground_truth(gt)
+    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    result = evaluate_scene(trained, double, EvalConfig(proposals="gt", top_k=5, use_cache=False), classes)
+    assert result.dropped_no_view == 0
+    assert torch.equal(result.label_ids, oracle.gt_labels)
+    scores = score_results([result], classes)
+    assert scores["AP"] == pytest.approx(1.0, abs=1e-12)
+    assert scores["AP50"] == pytest.approx(1.0, abs=1e-12) and scores["AP25"] == pytest.approx(1.0, abs=1e-12)
+    # A wrong label for one proposal lowers the AP.
+    result.label_ids[0] = next(i for i in classes.eval_ids if i != int(result.label_ids[0]))
+    assert score_results([result], classes)["AP"] < 1.0
+
+
+@pytest.mark.slow
+def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_path: Path) -> None:
+    from nvsmask3d.eval.run import EvalConfig
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, register_tiny_test_model
+    from nvsmask3d.scripts.eval import Eval
+
+    import open_clip
+
+    register_tiny_test_model()
+    weights = tmp_path / "tiny.pt"
+    torch.save(open_clip.create_model(TINY_TEST_MODEL, pretrained=None).state_dict(), weights)
+    _, config_path = tiny_trained_demo
+    out = tmp_path / "results.json"
+    settings = EvalConfig(top_k=4)
+    Eval(load_config=[config_path], settings=settings, clip_model=TINY_TEST_MODEL, clip_pretrained=None,
+         clip_checkpoint=weights, output=out, export_predictions=tmp_path / "pred").main()
+    report = json.loads(out.read_text())
+    res = report["results"]
+    for key in ("AP", "AP50", "AP25"):
+        assert 0.0 <= res[key] <= 1.0
+    assert set(res["per_scene"]) == {"demo"}
+    scene = report["scenes"]["demo"]
+    assert scene["proposals"] > 0 and scene["labelled"] + scene["dropped_no_view"] == scene["proposals"]
+    assert set(scene["timings_s"]) >= {"views", "prompts", "clip", "fusion+labels"}
+    assert report["config"]["top_k"] == 4
+    assert (tmp_path / "pred" / "demo.txt").exists()
+    # A second run reuses the cached prompt features and gives the same AP.
+    Eval(load_config=[config_path], settings=settings, clip_model=TINY_TEST_MODEL, clip_pretrained=None,
+         clip_checkpoint=weights, output=out).main()
+    again = json.loads(out.read_text())
+    assert again["scenes"]["demo"]["cached_features"] is True
+    assert again["results"]["AP"] == res["AP"]
