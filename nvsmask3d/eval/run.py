@@ -126,11 +126,23 @@ def encode_prompts(encoder, batch) -> Tensor:
     return encoder.encode_images(batch.images)
 
 
-def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneResult:
-    """Label every proposal of one trained scene (see the module docstring)."""
-    from nvsmask3d.eval.benchmark_io import read_ids
+@dataclass
+class SceneFeatures:
+    """The fused CLIP feature of every proposal of a scene."""
+
+    proposals: object
+    """nvsmask3d.data.proposals.Proposals of the scene."""
+    fused: object
+    """nvsmask3d.features.fusion.FusedFeatures ([M, D] features, has_features, view counts)."""
+    timings: Dict[str, float]
+    """Seconds per stage."""
+    cached: bool
+    """Whether the prompt features came from the cache."""
+
+
+def scene_features(trained, encoder, config: EvalConfig) -> SceneFeatures:
+    """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal."""
     from nvsmask3d.features.fusion import fuse
-    from nvsmask3d.features.labels import classify, text_features_for_classes
     from nvsmask3d.nvs.prompts import PromptConfig
     from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
     from nvsmask3d.nvs.visibility import VisibilityConfig
@@ -152,7 +164,8 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
         ),
     )
     masks = proposals.masks.to(trained.scene.points.device)
-    proposals_key = {"source": config.proposals, "file": _file_stamp(proposals.source if config.proposals == "file" else trained.metadata.get("gt_path"))}
+    source = proposals.source if config.proposals == "file" else trained.metadata.get("gt_path")
+    proposals_key = {"source": config.proposals, "file": _file_stamp(source)}
     key = features_cache_key(trained, views_config, encoder_cache_key(encoder), proposals_key)
     cache_file = Path(trained.pipeline_config_path).parent / "nvsmask3d_cache" / f"features_{key}.pt"
     cached = None
@@ -180,15 +193,28 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
         torch.save({"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, tmp)
         tmp.replace(cache_file)
     t = time.perf_counter()
-    M = proposals.num_proposals
     # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
     fused = fuse(
-        feats, is_interp, instance, M, method=config.fusion, alpha=config.alpha, n_interp=config.n_interp, view=camera
+        feats, is_interp, instance, proposals.num_proposals, method=config.fusion, alpha=config.alpha,
+        n_interp=config.n_interp, view=camera,
     )
+    timings["fusion"] = time.perf_counter() - t
+    return SceneFeatures(proposals, fused, timings, cached is not None)
+
+
+def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneResult:
+    """Label every proposal of one trained scene (see the module docstring)."""
+    from nvsmask3d.eval.benchmark_io import read_ids
+    from nvsmask3d.features.labels import classify, text_features_for_classes
+
+    sf = scene_features(trained, encoder, config)
+    proposals, fused, timings = sf.proposals, sf.fused, sf.timings
+    t = time.perf_counter()
     text = text_features_for_classes(encoder, list(class_list.eval_names), template=config.template).cpu()
     class_ids = torch.as_tensor([class_list.name_to_id[n] for n in class_list.eval_names])
     labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids)
-    timings["fusion+labels"] = time.perf_counter() - t
+    timings["labels"] = time.perf_counter() - t
+    M = proposals.num_proposals
     keep = fused.has_features
     dropped = int((~keep).sum())
     if dropped:
@@ -207,7 +233,7 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
         gt_ids=gt,
         ignore_path=str(ignore) if ignore else None,
         timings=timings,
-        cached_features=cached is not None,
+        cached_features=sf.cached,
     )
 
 

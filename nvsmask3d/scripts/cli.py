@@ -14,6 +14,7 @@ from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
+from nvsmask3d.scripts.query import Query
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:
@@ -28,6 +29,7 @@ Commands = Union[
     Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
     Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
     Annotated[Eval, tyro.conf.subcommand("eval", description="Label the proposals of trained scenes with CLIP and score them (AP, AP50, AP25).")],
+    Annotated[Query, tyro.conf.subcommand("query", description="Rank a trained scene's proposals by a free-text query and write them as a coloured PLY.")],
     Annotated[Prompts, tyro.conf.subcommand("prompts", description="Save per-proposal contact sheets of the views and hard visual prompts of a trained scene.")],
     Annotated[AP, tyro.conf.subcommand("ap", description="Score saved predictions with the ScanNet benchmark protocol (AP, AP50, AP25).")],
 ]

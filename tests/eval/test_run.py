@@ -27,7 +27,10 @@ class ClassTextDouble:
         self.class_list = class_list
 
     def encode_text(self, texts, template=None):
-        return torch.eye(self.embedding_dim)[[self.names.index(t) for t in texts]]
+        # Class names are one-hot; any other text (the query negatives) is the uniform direction.
+        uniform = torch.full((self.embedding_dim,), self.embedding_dim**-0.5)
+        eye = torch.eye(self.embedding_dim)
+        return torch.stack([eye[self.names.index(t)] if t in self.names else uniform for t in texts])
 
     def encode_images(self, images):  # pragma: no cover - encode_prompts is used
         raise AssertionError("the evaluation must pass the prompt batch")
@@ -87,7 +90,7 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
     assert set(res["per_scene"]) == {"demo"}
     scene = report["scenes"]["demo"]
     assert scene["proposals"] > 0 and scene["labelled"] + scene["dropped_no_view"] == scene["proposals"]
-    assert set(scene["timings_s"]) >= {"views", "prompts", "clip", "fusion+labels"}
+    assert set(scene["timings_s"]) >= {"views", "prompts", "clip", "fusion", "labels"}
     assert report["config"]["top_k"] == 4
     assert (tmp_path / "pred" / "demo.txt").exists()
     # A second run reuses the cached prompt features and gives the same AP.
@@ -96,3 +99,25 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
     again = json.loads(out.read_text())
     assert again["scenes"]["demo"]["cached_features"] is True
     assert again["results"]["AP"] == res["AP"]
+
+
+@pytest.mark.slow
+def test_query_highlights_the_matching_instance(tiny_trained_demo, tiny_demo_root: Path, tmp_path: Path) -> None:
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.eval.run import EvalConfig, scene_features
+    from nvsmask3d.features.labels import query
+    from nvsmask3d.scripts.scene import load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    trained = load_trained_scene(config_path)
+    classes = get_class_list("replica")
+    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
+    oracle = proposals_from_ground_truth(gt)
+    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    sf = scene_features(trained, double, EvalConfig(proposals="gt", top_k=3, use_cache=False))
+    ranked = query(sf.fused.features, sf.fused.has_features, double, "chair")
+    chair = classes.name_to_id["chair"]
+    n_chairs = int((oracle.gt_labels == chair).sum())
+    assert n_chairs >= 1
+    assert all(int(oracle.gt_labels[m]) == chair for m, _ in ranked[:n_chairs])
+    assert all(int(oracle.gt_labels[m]) != chair for m, _ in ranked[n_chairs:])

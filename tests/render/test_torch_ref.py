@@ -249,9 +249,10 @@ def test_chunked_equals_unchunked():
     scene = random_scene(21, n=80, n_cams=2, sh_degree=2)
     kw = dict(width=W, height=H, sh_degree=2, render_mode="RGB+ED")
     full_c, full_a, meta_full = rasterization_torch(**scene, **kw)
-    tiny_c, tiny_a, meta_tiny = rasterization_torch(**scene, **kw, max_pairs_per_chunk=64)
-    # one slab per camera by default; a slab per Gaussian or so with the tiny budget
-    assert meta_full["n_slabs"] == 2 and meta_tiny["n_slabs"] >= (meta_full["radii"] > 0).sum() // 2
+    tiny_c, tiny_a, meta_tiny = rasterization_torch(**scene, **kw, max_pairs_per_chunk=1024)
+    # one depth slab per camera by default; dozens (and compositing chunks of 128 entries) with the tiny budget
+    assert meta_full["n_slabs"] == 2 and meta_tiny["n_slabs"] >= 20
+    assert meta_tiny["n_contributing_entries"] == meta_full["n_contributing_entries"] > 10 * 1024 // 8
     assert torch.allclose(full_c, tiny_c, atol=1e-12, rtol=0)
     assert torch.allclose(full_a, tiny_a, atol=1e-12, rtol=0)
     # other cell widths (16 = one tile row, 4) give the same image

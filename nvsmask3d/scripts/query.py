@@ -1,0 +1,75 @@
+"""``nvsmask3d query``: find the proposals that best match a free-text description."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Tuple
+
+import tyro
+
+from nvsmask3d.console import CONSOLE
+from nvsmask3d.eval.run import EvalConfig
+
+
+@dataclass
+class Query:
+    """Rank the proposals of a trained scene by a text query ("a red chair", "something to sit on")."""
+
+    load_config: Path
+    """A trained nvsmask3d run's config.yml."""
+    text: str
+    """The query."""
+    output: Optional[Path] = None
+    """Write the scene's points as a PLY with the best match(es) coloured red (others greyed)."""
+    top: int = 5
+    """How many matches to print."""
+    highlight: int = 1
+    """How many of the best matches to colour in the PLY."""
+    negatives: Tuple[str, ...] = ("object", "things", "stuff", "texture")
+    """Canonical phrases the query must beat (LERF-style relevancy)."""
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
+    """View and prompt settings (as nvsmask3d eval)."""
+    clip_model: str = "ViT-L-14-336"
+    """open_clip model name."""
+    clip_pretrained: Optional[str] = "openai"
+    """open_clip pretrained tag."""
+    clip_checkpoint: Optional[Path] = None
+    """A local weights file for --clip-model (offline machines)."""
+
+    def main(self) -> None:
+        import numpy as np
+        import torch
+        from rich.table import Table
+
+        from nvsmask3d.data.io import write_ply_points
+        from nvsmask3d.eval.run import scene_features
+        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+        from nvsmask3d.features.labels import query
+        from nvsmask3d.scripts.scene import load_trained_scene
+
+        self.settings.validate()
+        encoder = ClipEncoder(
+            ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
+        )
+        trained = load_trained_scene(self.load_config, self.settings.depth_source)
+        with torch.no_grad():
+            sf = scene_features(trained, encoder, self.settings)
+            ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)
+        table = Table(title=f"'{self.text}' in {trained.name}")
+        for col in ("rank", "proposal", "points", "score"):
+            table.add_column(col, justify="right")
+        for rank, (m, score) in enumerate(ranked[: self.top], start=1):
+            table.add_row(str(rank), str(int(sf.proposals.source_index[m])), str(int(sf.proposals.masks[m].sum())),
+                          f"{score:.3f}")
+        CONSOLE.print(table)
+        if getattr(encoder, "random_weights", False):
+            CONSOLE.print("[bold yellow]CLIP has random weights: the ranking measures the plumbing, not CLIP")
+        if self.output is not None and ranked:
+            xyz = trained.scene.points.cpu().numpy()
+            rgb = np.full((xyz.shape[0], 3), 90, dtype=np.uint8)
+            for m, _ in ranked[: self.highlight]:
+                rgb[sf.proposals.masks[m].cpu().numpy()] = (230, 30, 30)
+            self.output.parent.mkdir(parents=True, exist_ok=True)
+            write_ply_points(self.output, xyz.astype(np.float32), rgb)
+            CONSOLE.print(f"Wrote {self.output} (best {min(self.highlight, len(ranked))} match(es) in red)")
