@@ -44,6 +44,12 @@ class EvalConfig:
     """Proposals from the dataset's proposals file, or the ground-truth instances (oracle upper bound)."""
     multi_level: bool = False
     """OpenMask3D's 3-level crops for the crop prompts."""
+    sam: bool = False
+    """Refine reference-view masks with SAM (pip install nvsmask3d[sam]), then 3-level crops (the paper's +SAM rows)."""
+    sam_checkpoint: Optional[Path] = None
+    """SAM weights file (e.g. sam_vit_h_4b8939.pth); needed with --sam."""
+    sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
+    """SAM architecture of --sam-checkpoint."""
     template: Optional[str] = None
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
     use_cache: bool = True
@@ -140,8 +146,11 @@ class SceneFeatures:
     """Whether the prompt features came from the cache."""
 
 
-def scene_features(trained, encoder, config: EvalConfig) -> SceneFeatures:
-    """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal."""
+def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) -> SceneFeatures:
+    """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
+
+    ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
+    """
     from nvsmask3d.features.fusion import fuse
     from nvsmask3d.nvs.prompts import PromptConfig
     from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
@@ -160,13 +169,22 @@ def scene_features(trained, encoder, config: EvalConfig) -> SceneFeatures:
         visibility=VisibilityConfig.for_dataset(trained.dataset, **overrides),
         n_interp=config.n_interp,
         prompts=PromptConfig(
-            kind=config.prompt, multi_level=config.multi_level, clip_size=int(getattr(encoder, "image_size", (336,))[0])
+            kind=config.prompt,
+            multi_level=config.multi_level or config.sam,
+            clip_size=int(getattr(encoder, "image_size", (336,))[0]),
         ),
     )
+    refiner = None
+    if config.sam:
+        from nvsmask3d.nvs.sam import SamConfig, SamRefiner
+
+        refiner = refiner_override or SamRefiner(SamConfig(checkpoint=config.sam_checkpoint, model_type=config.sam_model_type))
     masks = proposals.masks.to(trained.scene.points.device)
     source = proposals.source if config.proposals == "file" else trained.metadata.get("gt_path")
     proposals_key = {"source": config.proposals, "file": _file_stamp(source)}
-    key = features_cache_key(trained, views_config, encoder_cache_key(encoder), proposals_key)
+    sam_key = {"sam": config.sam, "checkpoint": _file_stamp(str(config.sam_checkpoint) if config.sam_checkpoint else None),
+               "model_type": config.sam_model_type, "override": type(refiner_override).__name__}
+    key = features_cache_key(trained, views_config, {**encoder_cache_key(encoder), **sam_key}, proposals_key)
     cache_file = Path(trained.pipeline_config_path).parent / "nvsmask3d_cache" / f"features_{key}.pt"
     cached = None
     if config.use_cache and cache_file.exists():
@@ -182,7 +200,9 @@ def scene_features(trained, encoder, config: EvalConfig) -> SceneFeatures:
         views = select_views(trained.scene, masks, views_config)
         timings["views"] = time.perf_counter() - t
         t = time.perf_counter()
-        batch = build_view_prompts(trained.scene, masks, views, trained.render, trained.load_image, views_config)
+        batch = build_view_prompts(
+            trained.scene, masks, views, trained.render, trained.load_image, views_config, refiner=refiner
+        )
         timings["prompts"] = time.perf_counter() - t
         t = time.perf_counter()
         feats = encode_prompts(encoder, batch).float().cpu()

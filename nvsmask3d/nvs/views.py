@@ -136,6 +136,7 @@ def build_view_prompts(
     load_image: ImageLoader,
     config: ViewsConfig,
     progress: bool = True,
+    refiner=None,
 ) -> PromptBatch:
     """Stage 4: the prompt images of every proposal's reference and interpolated views.
 
@@ -151,6 +152,8 @@ def build_view_prompts(
         load_image: the dataset image of a camera (called once per needed camera).
         config: views settings.
         progress: show a progress bar over proposals.
+        refiner: optional SAM refiner (``nvsmask3d.nvs.sam.SamRefiner``): reference-view masks become SAM's mask
+            prompted from the projected 3D mask (the projected mask is kept where SAM returns nothing).
     """
     W, H = int(scene.image_size[0]), int(scene.image_size[1])
     pcfg = config.prompts
@@ -194,6 +197,11 @@ def build_view_prompts(
             uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
             ref_masks = object_pixel_masks(uv, visible, H, W)
             ref_images = torch.stack([_as_float_image(image(int(c))) for c in ref.tolist()]).to(dev)
+            if refiner is not None:
+                sam_masks, _ = refiner.refine(ref_images, ref_masks)
+                sam_masks = sam_masks.to(dev)
+                found = sam_masks.flatten(1).any(dim=1)
+                ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
             images, pix_masks = [ref_images], [ref_masks]
             obj_images, obj_masks = [ref_images], [ref_masks]
             is_interp = [torch.zeros(len(ref), dtype=torch.bool, device=dev)]

@@ -121,3 +121,35 @@ def test_query_highlights_the_matching_instance(tiny_trained_demo, tiny_demo_roo
     assert n_chairs >= 1
     assert all(int(oracle.gt_labels[m]) == chair for m, _ in ranked[:n_chairs])
     assert all(int(oracle.gt_labels[m]) != chair for m, _ in ranked[n_chairs:])
+
+
+class SpyRefiner:
+    """Records the reference views it is asked to refine and returns their projected masks unchanged."""
+
+    def __init__(self) -> None:
+        self.calls = []
+
+    def refine(self, images, point_masks):
+        self.calls.append((tuple(images.shape), int(point_masks.flatten(1).any(1).sum())))
+        return point_masks.clone(), torch.ones(point_masks.shape[0])
+
+
+@pytest.mark.slow
+def test_sam_refines_reference_views_then_three_level_crops(tiny_trained_demo, tiny_demo_root: Path) -> None:
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.eval.run import EvalConfig, scene_features
+    from nvsmask3d.scripts.scene import load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    trained = load_trained_scene(config_path)
+    classes = get_class_list("replica")
+    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
+    oracle = proposals_from_ground_truth(gt)
+    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    spy = SpyRefiner()
+    cfg = EvalConfig(proposals="gt", top_k=3, use_cache=False, sam=True, n_interp=1)
+    sf = scene_features(trained, double, cfg, refiner_override=spy)
+    # One call per proposal with views, on its reference views only (at most top-k of them).
+    assert len(spy.calls) == int(sf.fused.has_features.sum())
+    assert all(shape[0] <= 3 for shape, _ in spy.calls)
+    assert int(sf.fused.num_reference.sum()) > 0
