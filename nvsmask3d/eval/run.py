@@ -99,8 +99,8 @@ def _file_stamp(path: Optional[str]) -> Optional[List]:
 
 def features_cache_key(trained, views_config, clip_key: Dict, proposals_key: Dict) -> str:
     """A digest of everything that determines a scene's prompt features."""
-    ckpt_dir = Path(trained.pipeline_config_path).parent / "nerfstudio_models"
-    ckpts = sorted(str(p) for p in ckpt_dir.glob("*.ckpt")) if ckpt_dir.exists() else []
+    ckpt_dir = trained.checkpoint_dir
+    ckpts = sorted(str(p) for p in Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
     payload = {
         "version": CACHE_VERSION,
         "checkpoint": [_file_stamp(c) for c in ckpts],
@@ -185,9 +185,9 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
     sam_key = {"sam": config.sam, "checkpoint": _file_stamp(str(config.sam_checkpoint) if config.sam_checkpoint else None),
                "model_type": config.sam_model_type, "override": type(refiner_override).__name__}
     key = features_cache_key(trained, views_config, {**encoder_cache_key(encoder), **sam_key}, proposals_key)
-    cache_file = Path(trained.pipeline_config_path).parent / "nvsmask3d_cache" / f"features_{key}.pt"
+    cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
-    if config.use_cache and cache_file.exists():
+    if config.use_cache and cache_file is not None and cache_file.exists():
         cached = torch.load(cache_file, map_location="cpu", weights_only=False)
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
@@ -208,10 +208,11 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
         feats = encode_prompts(encoder, batch).float().cpu()
         timings["clip"] = time.perf_counter() - t
         is_interp, instance, camera = batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()
-        cache_file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache_file.with_suffix(".tmp")
-        torch.save({"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, tmp)
-        tmp.replace(cache_file)
+        if cache_file is not None:
+            cache_file.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache_file.with_suffix(".tmp")
+            torch.save({"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, tmp)
+            tmp.replace(cache_file)
     t = time.perf_counter()
     # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
     fused = fuse(

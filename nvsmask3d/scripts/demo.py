@@ -32,6 +32,17 @@ class Demo:
     """Every n-th demo frame is held out of training and used for the PSNR."""
     seed: int = 0
     """Seed of the generated scene."""
+    evaluate: bool = True
+    """Label the demo's proposals with CLIP and print the AP table."""
+    clip_model: str = "ViT-L-14-336"
+    """open_clip model for the labels (its pretrained weights must be cached; see --clip-checkpoint)."""
+    clip_pretrained: str = "openai"
+    """open_clip pretrained tag."""
+    clip_checkpoint: Optional[Path] = None
+    """Local CLIP weights file for --clip-model (offline machines)."""
+    offline_clip_model: str = "ViT-B-32"
+    """When the CLIP weights cannot be loaded: this architecture with random weights, so the whole chain still
+    runs (its AP measures the plumbing, not CLIP)."""
 
     def main(self) -> None:
         from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
@@ -71,6 +82,46 @@ class Demo:
         CONSOLE.print(f"scene: {t_scene:.1f} s, training: {t_train:.1f} s ({steps} steps)")
         CONSOLE.print(f"PSNR on {n_eval} held-out frames: [bold]{metrics['psnr']:.2f} dB[/bold], SSIM {metrics['ssim']:.3f}")
         config_path = config.get_base_dir() / "config.yml"
+        if self.evaluate:
+            del trainer, pipeline
+            self._evaluate(config_path)
         CONSOLE.print("Next:")
         CONSOLE.print(f"  ns-viewer --load-config {config_path}")
+        CONSOLE.print(f"  nvsmask3d eval --load-config {config_path}")
+        CONSOLE.print(f"  nvsmask3d prompts --load-config {config_path} --save-prompts prompts/")
+        CONSOLE.print(f"  nvsmask3d query --load-config {config_path} --text 'something to sit on' --output query.ply")
         CONSOLE.print(f"  ns-train nvsmask3d --data {scene_dir}     # the same scene through nerfstudio's CLI")
+
+    def _evaluate(self, config_path: Path) -> None:
+        import json
+
+        from nvsmask3d.console import UserInputError
+        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.classes import get_class_list
+        from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+        from nvsmask3d.scripts.scene import load_trained_scene
+
+        CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
+        try:
+            encoder = ClipEncoder(
+                ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
+            )
+        except UserInputError as err:
+            CONSOLE.print(f"[yellow]{err}")
+            CONSOLE.print(
+                f"[bold yellow]Using {self.offline_clip_model} with RANDOM weights instead: the AP below measures the "
+                "plumbing (views, prompts, fusion, matching), not CLIP."
+            )
+            encoder = ClipEncoder(ClipConfig(model=self.offline_clip_model, pretrained=None))
+        trained = load_trained_scene(config_path)
+        classes = get_class_list("replica")
+        with torch.no_grad():
+            result = evaluate_scene(trained, encoder, EvalConfig(), classes)
+        scores = score_results([result], classes)
+        title = "Demo scene AP (%)" + (" - random-weight CLIP: plumbing only" if encoder.random_weights else "")
+        print_ap_table(scores, CONSOLE, title=title, show_scenes=False)
+        out = config_path.parent / "results.json"
+        out.write_text(json.dumps({"results": jsonable(scores), "random_clip_weights": encoder.random_weights,
+                                   "timings_s": result.timings}, indent=2))
+        CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {out}")

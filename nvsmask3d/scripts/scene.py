@@ -31,8 +31,10 @@ class TrainedScene:
     """'replica' or 'scannetpp' (selects the paper's defaults)."""
     name: str
     """Scene name."""
-    pipeline_config_path: Path
-    """The run's config.yml (caches are written beside it)."""
+    cache_dir: Optional[Path]
+    """Where prompt features are cached (beside the run's config.yml); None: no caching."""
+    checkpoint_dir: Optional[Path] = None
+    """The run's checkpoints (part of the cache key)."""
 
     def load_image(self, camera: int) -> Tensor:
         """[H, W, 3] uint8 dataset image of a training camera."""
@@ -56,22 +58,37 @@ def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) ->
     from nerfstudio.utils.eval_utils import eval_setup
 
     from nvsmask3d.model import NVSMask3DModel
-    from nvsmask3d.nvs.views import SceneCameras
-    from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps, sensor_depth_from_metadata
 
     config_path = Path(config_path)
     if not config_path.is_file():
         raise UserInputError(f"{config_path}: not found (expected a run's config.yml, written by ns-train nvsmask3d)")
-    _, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
+    _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
+    if not isinstance(pipeline.model, NVSMask3DModel):
+        raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")
+    return trained_scene_from_pipeline(
+        pipeline, config_path.parent / "nvsmask3d_cache", Path(checkpoint).parent, depth_source,
+        fallback_name=config_path.parent.parent.parent.name,
+    )
+
+
+def trained_scene_from_pipeline(
+    pipeline,
+    cache_dir: Optional[Path] = None,
+    checkpoint_dir: Optional[Path] = None,
+    depth_source: Optional[str] = None,
+    fallback_name: str = "scene",
+) -> TrainedScene:
+    """A :class:`TrainedScene` of a loaded nvsmask3d pipeline (its training cameras, points and depth)."""
+    from nvsmask3d.nvs.views import SceneCameras
+    from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps, sensor_depth_from_metadata
+
     model = pipeline.model
-    if not isinstance(model, NVSMask3DModel):
-        raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(model).__name__})")
     model.eval()
     outputs = pipeline.datamanager.train_dataparser_outputs
     meta = dict(outputs.metadata)
     cams = outputs.cameras
     if not (bool((cams.width == cams.width[0]).all()) and bool((cams.height == cams.height[0]).all())):
-        raise UserInputError(f"{config_path}: the training cameras have different image sizes (not supported)")
+        raise UserInputError("the training cameras have different image sizes (not supported)")
     W, H = int(cams.width[0]), int(cams.height[0])
     device = model.device
     c2w = cams.camera_to_worlds.float().to(device)
@@ -98,8 +115,10 @@ def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) ->
     )
     dataparser = type(pipeline.config.datamanager.dataparser).__name__.lower()
     dataset = "scannetpp" if "scannetpp" in dataparser else "replica"
-    name = str(meta.get("scene_name") or config_path.parent.parent.parent.name)
-    return TrainedScene(pipeline, model, scene, list(outputs.image_filenames), meta, dataset, name, config_path)
+    name = str(meta.get("scene_name") or fallback_name)
+    return TrainedScene(
+        pipeline, model, scene, list(outputs.image_filenames), meta, dataset, name, cache_dir, checkpoint_dir
+    )
 
 
 def load_scene_proposals(trained: TrainedScene, source: str = "file", path: Optional[Path] = None):

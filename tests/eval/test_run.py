@@ -153,3 +153,39 @@ def test_sam_refines_reference_views_then_three_level_crops(tiny_trained_demo, t
     assert len(spy.calls) == int(sf.fused.has_features.sum())
     assert all(shape[0] <= 3 for shape, _ in spy.calls)
     assert int(sf.fused.num_reference.sum()) > 0
+
+
+@pytest.mark.slow
+def test_ns_eval_reports_instance_ap(tiny_trained_demo, tmp_path: Path) -> None:
+    """ns-eval's pipeline adds instance AP next to the image metrics; offline (no CLIP weights) it says so."""
+    import subprocess
+    import sys
+
+    import open_clip
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, ClipEncoder, register_tiny_test_model
+
+    _, config_path = tiny_trained_demo
+    _, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
+    register_tiny_test_model()
+    weights = tmp_path / "tiny.pt"
+    torch.save(open_clip.create_model(TINY_TEST_MODEL, pretrained=None).state_dict(), weights)
+    encoder = ClipEncoder(ClipConfig(model=TINY_TEST_MODEL, pretrained=None, checkpoint=weights))
+    metrics = pipeline.instance_ap_metrics(encoder=encoder)
+    assert set(metrics) == {"instance_AP", "instance_AP50", "instance_AP25"}
+    assert all(0.0 <= v <= 1.0 for v in metrics.values())
+    # The real command, offline: image metrics are written and the missing CLIP weights are reported in one line.
+    out = tmp_path / "eval.json"
+    import os
+
+    env = {"HF_HUB_OFFLINE": "1"}
+
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "ns-eval"), "--load-config", str(config_path), "--output-path", str(out)],
+        capture_output=True, text=True, timeout=600, env={**os.environ, **env},
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "Instance AP not reported" in proc.stdout + proc.stderr
+    results = json.loads(out.read_text())["results"]
+    assert "psnr" in results
