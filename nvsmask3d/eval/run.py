@@ -146,34 +146,37 @@ class SceneFeatures:
     """Whether the prompt features came from the cache."""
 
 
+def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336):
+    """The views/prompt settings of an evaluation: the dataset's paper defaults with the config's overrides."""
+    from nvsmask3d.nvs.prompts import PromptConfig
+    from nvsmask3d.nvs.views import ViewsConfig
+    from nvsmask3d.nvs.visibility import VisibilityConfig
+
+    overrides = {}
+    if config.top_k is not None:
+        overrides["top_k"] = config.top_k
+    if config.depth_threshold is not None:
+        overrides["delta"] = config.depth_threshold
+    return ViewsConfig(
+        visibility=VisibilityConfig.for_dataset(dataset, **overrides),
+        n_interp=config.n_interp,
+        prompts=PromptConfig(kind=config.prompt, multi_level=config.multi_level or config.sam, clip_size=clip_size),
+    )
+
+
 def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) -> SceneFeatures:
     """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
 
     ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
     """
     from nvsmask3d.features.fusion import fuse
-    from nvsmask3d.nvs.prompts import PromptConfig
-    from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
-    from nvsmask3d.nvs.visibility import VisibilityConfig
+    from nvsmask3d.nvs.views import build_view_prompts, select_views
     from nvsmask3d.scripts.scene import load_scene_proposals
 
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
     proposals = load_scene_proposals(trained, config.proposals)
-    overrides = {}
-    if config.top_k is not None:
-        overrides["top_k"] = config.top_k
-    if config.depth_threshold is not None:
-        overrides["delta"] = config.depth_threshold
-    views_config = ViewsConfig(
-        visibility=VisibilityConfig.for_dataset(trained.dataset, **overrides),
-        n_interp=config.n_interp,
-        prompts=PromptConfig(
-            kind=config.prompt,
-            multi_level=config.multi_level or config.sam,
-            clip_size=int(getattr(encoder, "image_size", (336,))[0]),
-        ),
-    )
+    views_config = make_views_config(trained.dataset, config, int(getattr(encoder, "image_size", (336,))[0]))
     refiner = None
     if config.sam:
         from nvsmask3d.nvs.sam import SamConfig, SamRefiner

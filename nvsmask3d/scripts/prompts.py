@@ -36,10 +36,9 @@ class Prompts:
     def main(self) -> None:
         import torch
 
+        from nvsmask3d.eval.run import EvalConfig, make_views_config
         from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-        from nvsmask3d.nvs.prompts import PromptConfig
-        from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
-        from nvsmask3d.nvs.visibility import VisibilityConfig
+        from nvsmask3d.nvs.views import build_view_prompts, select_views
         from nvsmask3d.scripts.scene import load_scene_proposals, load_trained_scene
 
         if self.n_interp < 0:
@@ -48,15 +47,9 @@ class Prompts:
         proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
-        overrides = {}
-        if self.top_k is not None:
-            overrides["top_k"] = self.top_k
-        if self.depth_threshold is not None:
-            overrides["delta"] = self.depth_threshold
-        config = ViewsConfig(
-            visibility=VisibilityConfig.for_dataset(trained.dataset, **overrides),
-            n_interp=self.n_interp,
-            prompts=PromptConfig(kind=self.prompt),
+        config = make_views_config(
+            trained.dataset,
+            EvalConfig(prompt=self.prompt, n_interp=self.n_interp, top_k=self.top_k, depth_threshold=self.depth_threshold),
         )
         t0 = time.perf_counter()
         masks = proposals.masks.to(trained.scene.points.device)
