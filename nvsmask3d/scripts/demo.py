@@ -113,6 +113,7 @@ class Demo:
                 f"[bold yellow]Using {self.offline_clip_model} with RANDOM weights instead: the AP below measures the "
                 "plumbing (views, prompts, fusion, matching), not CLIP."
             )
+            torch.manual_seed(self.seed)  # the same random weights every run, so the demo's AP is reproducible
             encoder = ClipEncoder(ClipConfig(model=self.offline_clip_model, pretrained=None))
         trained = load_trained_scene(config_path)
         classes = get_class_list("replica")
