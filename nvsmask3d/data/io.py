@@ -10,8 +10,9 @@ import json
 import os
 import re
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Dict, List, Sequence, Tuple
+from typing import BinaryIO, Dict, Iterator, List, Sequence, Tuple
 
 import numpy as np
 
@@ -112,11 +113,24 @@ def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
         vertex[key] = xyz[:, i].astype(np.float32)
     for i, key in enumerate(("red", "green", "blue")):
         vertex[key] = rgb[:, i].astype(np.uint8)
+    with atomic_open(Path(path)) as handle:
+        PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(handle)
+
+
+@contextmanager
+def atomic_open(path: Path) -> Iterator[BinaryIO]:
+    """A binary file handle whose content appears at ``path`` only when the block succeeds.
+
+    Written to a temporary name in the same folder, flushed to disk, then renamed into place: readers never see a
+    half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     try:
         with os.fdopen(fd, "wb") as handle:
-            PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(handle)
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -124,6 +138,12 @@ def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_open`)."""
+    with atomic_open(path) as handle:
+        handle.write(data)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -21,8 +21,6 @@ Files are written atomically (encoded in memory, written to a temporary file in 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
@@ -30,6 +28,7 @@ import cv2
 import numpy as np
 import torch
 
+from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.nvs.prompts import KIND_BLUR, KIND_CROP, KIND_SEGMENTED, PromptBatch
 
 TILE = 160
@@ -165,19 +164,7 @@ def render_contact_sheet(
 
 def _write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_bytes(path, data)
 
 
 def save_contact_sheet(

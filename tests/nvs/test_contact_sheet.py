@@ -111,7 +111,9 @@ def test_contact_sheet_write_is_atomic(tmp_path, monkeypatch):
     def fail_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(cs.os, "replace", fail_replace)
+    import nvsmask3d.data.io as dio
+
+    monkeypatch.setattr(dio.os, "replace", fail_replace)  # the atomic writer the sheets use
     with pytest.raises(OSError, match="disk full"):
         save_contact_sheet(path, b, 7, "x")
     assert path.read_bytes() == b"old contents"  # the old file is untouched
