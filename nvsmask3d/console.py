@@ -9,6 +9,21 @@ from rich.console import Console
 CONSOLE = Console(width=120)
 
 
+def progress_bar(description: str, transient: bool = True, disable: bool = False):
+    """The package's progress bar (description, bar, n/total, time left) on the shared console."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn(f"[bold]{description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=CONSOLE,
+        transient=transient,
+        disable=disable,
+    )
+
+
 class UserInputError(ValueError):
     """A problem with what the user gave us (paths, files, options).
 

@@ -29,7 +29,6 @@ for the whole package); this module adds what is dataset specific:
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple, Union
@@ -37,6 +36,7 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.io import read_json
 
 PathLike = Union[str, Path]
 
@@ -121,21 +121,11 @@ class SegGroup:
     object_id: Optional[int] = None
 
 
-def _load_json(path: Path, what: str):
-    path = Path(path)
-    if not path.is_file():
-        raise UserInputError(f"{path}: {what} not found")
-    try:
-        with open(path, "r", encoding="utf-8") as handle:
-            return json.load(handle)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
-
 
 def read_segments_json(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
     """``scans/segments.json`` → [N] int64 segment id per mesh vertex (``{"segIndices": [...]}``)."""
     path = Path(path)
-    data = _load_json(path, "segments file")
+    data = read_json(path, "segments file")
     if not isinstance(data, dict) or "segIndices" not in data:
         raise UserInputError(f"{path}: expected a JSON object with 'segIndices' (one segment id per mesh vertex)")
     try:
@@ -152,7 +142,7 @@ def read_segments_json(path: PathLike, num_points: Optional[int] = None) -> np.n
 def read_segments_anno_json(path: PathLike) -> List[SegGroup]:
     """``scans/segments_anno.json`` → its ``segGroups`` in file order (``label``, ``segments``, ``objectId``)."""
     path = Path(path)
-    data = _load_json(path, "segment annotation file")
+    data = read_json(path, "segment annotation file")
     groups = data.get("segGroups") if isinstance(data, dict) else None
     if not isinstance(groups, list):
         raise UserInputError(f"{path}: expected a JSON object with a 'segGroups' list")

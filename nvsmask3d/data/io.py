@@ -117,6 +117,18 @@ def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
         PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(handle)
 
 
+def read_json(path: Path, what: str):
+    """Parse a JSON file; a missing or unreadable file is one UserInputError line naming it and ``what`` it is."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserInputError(f"{path}: {what} not found")
+    try:
+        with open(path, "r", encoding="utf-8") as handle:
+            return json.load(handle)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
+
+
 @contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.

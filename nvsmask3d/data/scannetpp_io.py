@@ -17,7 +17,6 @@ Conventions:
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
@@ -25,6 +24,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.io import read_json
 
 LEGACY_APPLIED_TRANSFORM = np.array([[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0]])
 """nerfstudio's world permutation for COLMAP data written before ``applied_transform`` existed (ScanNet++'s)."""
@@ -291,16 +291,6 @@ class Transforms:
     """``frames`` then ``test_frames``, in file order."""
 
 
-def _load_json(path: Path, what: str) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise UserInputError(f"{path}: {what} not found")
-    try:
-        with open(path, "r", encoding="utf-8") as handle:
-            return json.load(handle)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
-
 
 def _matrix(value: Any, shape: Tuple[int, int], path: Path, where: str) -> np.ndarray:
     try:
@@ -316,7 +306,7 @@ def _matrix(value: Any, shape: Tuple[int, int], path: Path, where: str) -> np.nd
 def read_transforms_json(path: Path) -> Transforms:
     """Read a ScanNet++ ``dslr/nerfstudio/transforms*.json`` (shared intrinsics, ``frames`` and ``test_frames``)."""
     path = Path(path)
-    meta = _load_json(path, "nerfstudio transforms file")
+    meta = read_json(path, "nerfstudio transforms file")
     if not isinstance(meta, dict):
         raise UserInputError(f"{path}: expected a JSON object with fl_x, fl_y, cx, cy, w, h and frames")
     try:
@@ -404,7 +394,7 @@ class IphoneFrame:
 def read_pose_intrinsic_imu_json(path: Path) -> Dict[str, IphoneFrame]:
     """Read ``iphone/pose_intrinsic_imu.json``: ``{"frame_%06d": {"intrinsic", "aligned_pose", ...}, ...}``."""
     path = Path(path)
-    meta = _load_json(path, "iPhone pose file")
+    meta = read_json(path, "iPhone pose file")
     if not isinstance(meta, dict) or not meta:
         raise UserInputError(f"{path}: expected a JSON object mapping frame names to intrinsic and aligned_pose")
     frames: Dict[str, IphoneFrame] = {}

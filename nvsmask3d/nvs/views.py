@@ -20,7 +20,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import progress_bar
 from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpolate_poses_batched, project_points
 from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig, build_prompts, interpolated_view_masks, object_pixel_masks
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
@@ -173,17 +173,8 @@ def build_view_prompts(
 
     batches: List[PromptBatch] = []
     todo = torch.nonzero(views.has_views).flatten().tolist()
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    with Progress(
-        TextColumn("[bold]views and prompts"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=CONSOLE,
-        transient=True,
-        disable=not progress,
-    ) as bar:
+    with progress_bar("views and prompts", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
             point_mask = masks[m].to(dev)

@@ -49,7 +49,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.nvs.cameras import project_points
 
 DepthSource = Literal["sensor", "rendered"]
@@ -146,7 +146,6 @@ def load_depth_maps(
         UserInputError: no depth maps, a missing or unreadable file, or a file of unexpected size (the message
             names the file).
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from nvsmask3d.data.io import image_size as read_image_size
     from nvsmask3d.data.io import read_depth_png
@@ -179,14 +178,7 @@ def load_depth_maps(
             )
         np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
 
-    with Progress(
-        TextColumn("[bold]reading depth maps"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=CONSOLE,
-        transient=True,
-    ) as progress:
+    with progress_bar("reading depth maps") as progress:
         task = progress.add_task("depth", total=len(paths))
         with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
             futures = [pool.submit(read, i) for i in range(len(paths))]
@@ -246,7 +238,6 @@ def render_depth_maps(
     Returns:
         [C, Hd, Wd] float32 depth in metres, 0 where invalid (non-finite or <= 0).
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     c = _check_cameras(c2w, K)
     assert chunk >= 1, chunk
@@ -254,14 +245,7 @@ def render_depth_maps(
     wd, hd = (w, h) if size is None else (int(size[0]), int(size[1]))
     Kd = scale_intrinsics(K, (w, h), (wd, hd))
     out: Optional[Tensor] = None
-    with torch.no_grad(), Progress(
-        TextColumn("[bold]rendering depth"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=CONSOLE,
-        transient=True,
-    ) as progress:
+    with torch.no_grad(), progress_bar("rendering depth") as progress:
         task = progress.add_task("depth", total=c)
         for lo in range(0, c, chunk):
             hi = min(c, lo + chunk)
@@ -561,16 +545,8 @@ def visibility_scores(
             advance()
 
     if progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        with Progress(
-            TextColumn("[bold]visibility scores"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeRemainingColumn(),
-            console=CONSOLE,
-            transient=True,
-        ) as bar:
+        with progress_bar("visibility scores") as bar:
             task = bar.add_task("visibility", total=len(chunks))
             run(lambda: bar.advance(task))
     else:
