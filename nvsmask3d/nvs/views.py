@@ -44,12 +44,25 @@ class ViewsConfig:
     """Hard visual prompts (the paper's best on interpolated views: segmented Gaussians)."""
     render_chunk: int = 16
     """Poses rendered per call (bounds the renderer's memory)."""
+    batched: bool = True
+    """Build the prompts of several proposals together (images decoded once in parallel and kept on the device,
+    full-scene renders of several proposals per call, one crop pass per group). False: one proposal at a time,
+    the straightforward path (same prompts; slower)."""
+    group_views: int = 64
+    """Batched path: at most this many interpolated views per group of proposals (bounds the memory of the
+    full-scene renders: about 8 bytes per pixel per view, plus the prompt images)."""
+    image_workers: int = 8
+    """Batched path: threads decoding dataset images."""
 
     def __post_init__(self) -> None:
         if self.n_interp < 0:
             raise ValueError(f"ViewsConfig.n_interp must be >= 0, got {self.n_interp}")
         if self.render_chunk < 1:
             raise ValueError(f"ViewsConfig.render_chunk must be >= 1, got {self.render_chunk}")
+        if self.group_views < 1 or self.image_workers < 1:
+            raise ValueError(
+                f"ViewsConfig.group_views and image_workers must be >= 1, got {self.group_views}, {self.image_workers}"
+            )
 
 
 @dataclass
@@ -118,14 +131,112 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
 
 
 def _render_chunked(
-    render: RenderFn, c2w: Tensor, K: Tensor, W: int, H: int, mask: Optional[Tensor], chunk: int
+    render: RenderFn, c2w: Tensor, K: Tensor, W: int, H: int, mask: Optional[Tensor], chunk: int,
+    keys: Tuple[str, ...] = ("rgb", "depth", "alpha"),
 ) -> Dict[str, Tensor]:
     parts = [render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask) for i in range(0, c2w.shape[0], chunk)]
-    return {key: torch.cat([p[key] for p in parts]) for key in ("rgb", "depth", "alpha")}
+    return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
 def _as_float_image(image: Tensor) -> Tensor:
     return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
+
+
+@dataclass
+class _ViewSet:
+    """The views of one or more proposals, ready for :func:`build_prompts`."""
+
+    images: List[Tensor]
+    masks: List[Tensor]
+    object_images: List[Tensor]
+    object_masks: List[Tensor]
+    is_interpolated: List[Tensor]
+    instance: List[Tensor]
+    camera: List[Tensor]
+
+    @classmethod
+    def empty(cls) -> "_ViewSet":
+        return cls([], [], [], [], [], [], [])
+
+    def add(self, images, masks, object_images, object_masks, interpolated: bool, instance: int, camera) -> None:
+        n = images.shape[0]
+        dev = images.device
+        self.images.append(images)
+        self.masks.append(masks)
+        self.object_images.append(object_images)
+        self.object_masks.append(object_masks)
+        self.is_interpolated.append(torch.full((n,), interpolated, dtype=torch.bool, device=dev))
+        self.instance.append(torch.full((n,), instance, dtype=torch.long, device=dev))
+        self.camera.append(camera.to(dev))
+
+    def prompts(self, config: PromptConfig) -> PromptBatch:
+        return build_prompts(
+            torch.cat(self.images),
+            torch.cat(self.masks),
+            torch.cat(self.is_interpolated),
+            torch.cat(self.instance),
+            torch.cat(self.camera),
+            config,
+            object_images=torch.cat(self.object_images),
+            object_masks=torch.cat(self.object_masks),
+        )
+
+
+class _Stages:
+    """The per-proposal pieces of stage 4, shared by the straightforward and the batched path."""
+
+    def __init__(self, scene: SceneCameras, masks: Tensor, views: ObjectViews, render, config: ViewsConfig,
+                 refiner, image: Callable[[Tensor], Tensor], depth: Tensor) -> None:
+        self.scene, self.masks, self.views, self.render, self.config = scene, masks, views, render, config
+        self.refiner, self.image, self.depth = refiner, image, depth
+        self.dev = scene.points.device
+        self.W, self.H = int(scene.image_size[0]), int(scene.image_size[1])
+
+    def reference(self, m: int, out: _ViewSet) -> None:
+        """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
+        scene, cfg = self.scene, self.config
+        pts = scene.points[self.masks[m].to(self.dev)]
+        ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
+        visible = visible_points(
+            pts, scene.c2w[ref], scene.K[ref], scene.image_size, self.depth[ref.to(self.depth.device)],
+            cfg.visibility.delta, max_elements=cfg.visibility.max_elements,
+        )
+        uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
+        ref_masks = object_pixel_masks(uv, visible, self.H, self.W)
+        ref_images = self.image(ref)
+        if self.refiner is not None:
+            sam_masks, _ = self.refiner.refine(ref_images, ref_masks)
+            sam_masks = sam_masks.to(self.dev)
+            found = sam_masks.flatten(1).any(dim=1)
+            ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
+        out.add(ref_images, ref_masks, ref_images, ref_masks, False, m, ref)
+
+    def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], out: _ViewSet) -> None:
+        """Interpolated views ``rows`` of proposal m, given their full-scene renders: occlusion-aware masks and
+        the object-only renders."""
+        pcfg, dev = self.config.prompts, self.dev
+        point_mask = self.masks[m].to(dev)
+        c2w_i, K_i = self.views.interpolated.poses[rows], self.views.interpolated_K[rows]
+        obj = _render_chunked(self.render, c2w_i, K_i, self.W, self.H, point_mask, self.config.render_chunk)
+        extra = {}
+        if pcfg.occlusion == "points":
+            extra["uv"], extra["z"] = project_points(self.scene.points[point_mask], c2w_i, K_i)
+        int_masks = interpolated_view_masks(
+            pcfg,
+            scene_depth=full["depth"],
+            scene_alpha=full["alpha"],
+            object_alpha=obj["alpha"],
+            object_depth=obj["depth"],
+            **extra,
+        )
+        images = full["rgb"].to(dev) if "rgb" in full else obj["rgb"].to(dev)
+        out.add(images, int_masks.to(dev), obj["rgb"].to(dev), (obj["alpha"][..., 0] > pcfg.alpha_threshold).to(dev),
+                True, m, rows)
+
+
+def _full_render_keys(config: PromptConfig) -> Tuple[str, ...]:
+    # Segmented-Gaussian prompts show the object-only render: the full scene is needed for occlusion only.
+    return ("depth", "alpha") if config.kind == "segmented-gaussian" else ("rgb", "depth", "alpha")
 
 
 def build_view_prompts(
@@ -142,7 +253,8 @@ def build_view_prompts(
 
     ``PromptBatch.camera`` indexes the dataset cameras for reference views and ``views.interpolated.poses`` for
     interpolated views (``is_interpolated`` says which). Proposals without views contribute nothing; views whose
-    mask is too small are dropped and listed in the batch.
+    mask is too small are dropped and listed in the batch. ``config.batched`` picks the batched path or the
+    straightforward one (one proposal at a time); both give the same prompts.
 
     Args:
         scene: points, cameras and depth.
@@ -156,83 +268,110 @@ def build_view_prompts(
             prompted from the projected 3D mask (the projected mask is kept where SAM returns nothing).
     """
     W, H = int(scene.image_size[0]), int(scene.image_size[1])
-    pcfg = config.prompts
-    dev = scene.points.device
     interp = views.interpolated
     if interp.poses.shape[0] > 0 and render is None:
         raise ValueError("interpolated views need a renderer (the trained model's render_poses)")
+    todo = torch.nonzero(views.has_views).flatten().tolist()
+    if config.batched:
+        batches = _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
+    else:
+        batches = _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
+    if not batches:
+        return PromptBatch.empty(config.prompts.clip_size, device=scene.points.device)
+    return PromptBatch.cat(batches)
+
+
+def _checked(img: Tensor, c: int, W: int, H: int) -> Tensor:
+    if tuple(img.shape) != (H, W, 3):
+        raise ValueError(f"camera {c}: image of shape {tuple(img.shape)}, expected {(H, W, 3)}")
+    return img
+
+
+def _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+    """The straightforward path: each proposal on its own, images loaded on first use."""
+    dev = scene.points.device
     image_cache: Dict[int, Tensor] = {}
 
-    def image(c: int) -> Tensor:
-        if c not in image_cache:
-            img = load_image(c)
-            if tuple(img.shape) != (H, W, 3):
-                raise ValueError(f"camera {c}: image of shape {tuple(img.shape)}, expected {(H, W, 3)}")
-            image_cache[c] = img
-        return image_cache[c]
+    def image(cams: Tensor) -> Tensor:
+        for c in cams.tolist():
+            if c not in image_cache:
+                image_cache[c] = _checked(load_image(c), c, W, H)
+        return torch.stack([_as_float_image(image_cache[c]) for c in cams.tolist()]).to(dev)
 
+    stages = _Stages(scene, masks, views, render, config, refiner, image, scene.depth)
+    interp = views.interpolated
     batches: List[PromptBatch] = []
-    todo = torch.nonzero(views.has_views).flatten().tolist()
-
     with progress_bar("views and prompts", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
-            point_mask = masks[m].to(dev)
-            pts = scene.points[point_mask]
-            ref = views.top_k.views[m][views.top_k.valid[m]]  # [k_m] dataset cameras
-            # Reference views: the dataset image; the mask of the projected depth-validated points.
-            visible = visible_points(
-                pts, scene.c2w[ref], scene.K[ref], scene.image_size, scene.depth[ref], config.visibility.delta,
-                max_elements=config.visibility.max_elements,
-            )
-            uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
-            ref_masks = object_pixel_masks(uv, visible, H, W)
-            ref_images = torch.stack([_as_float_image(image(int(c))) for c in ref.tolist()]).to(dev)
-            if refiner is not None:
-                sam_masks, _ = refiner.refine(ref_images, ref_masks)
-                sam_masks = sam_masks.to(dev)
-                found = sam_masks.flatten(1).any(dim=1)
-                ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
-            images, pix_masks = [ref_images], [ref_masks]
-            obj_images, obj_masks = [ref_images], [ref_masks]
-            is_interp = [torch.zeros(len(ref), dtype=torch.bool, device=dev)]
-            cameras = [ref.to(dev)]
+            out = _ViewSet.empty()
+            stages.reference(m, out)
             rows = torch.nonzero(interp.instance == m).flatten()
             if rows.numel() > 0:
-                c2w_i, K_i = interp.poses[rows], views.interpolated_K[rows]
-                full = _render_chunked(render, c2w_i, K_i, W, H, None, config.render_chunk)
-                obj = _render_chunked(render, c2w_i, K_i, W, H, point_mask, config.render_chunk)
-                extra = {}
-                if pcfg.occlusion == "points":
-                    extra["uv"], extra["z"] = project_points(pts, c2w_i, K_i)
-                int_masks = interpolated_view_masks(
-                    pcfg,
-                    scene_depth=full["depth"],
-                    scene_alpha=full["alpha"],
-                    object_alpha=obj["alpha"],
-                    object_depth=obj["depth"],
-                    **extra,
-                )
-                images.append(full["rgb"].to(dev))
-                pix_masks.append(int_masks.to(dev))
-                obj_images.append(obj["rgb"].to(dev))
-                obj_masks.append((obj["alpha"][..., 0] > pcfg.alpha_threshold).to(dev))
-                is_interp.append(torch.ones(rows.numel(), dtype=torch.bool, device=dev))
-                cameras.append(rows.to(dev))
-            n_views = sum(int(c.numel()) for c in cameras)
-            batches.append(
-                build_prompts(
-                    torch.cat(images),
-                    torch.cat(pix_masks),
-                    torch.cat(is_interp),
-                    torch.full((n_views,), m, dtype=torch.long, device=dev),
-                    torch.cat(cameras),
-                    pcfg,
-                    object_images=torch.cat(obj_images),
-                    object_masks=torch.cat(obj_masks),
-                )
-            )
+                full = _render_chunked(render, interp.poses[rows], views.interpolated_K[rows], W, H, None,
+                                       config.render_chunk)
+                stages.interpolated(m, rows, full, out)
+            batches.append(out.prompts(config.prompts))
             bar.advance(task)
-    if not batches:
-        return PromptBatch.empty(pcfg.clip_size, device=dev)
-    return PromptBatch.cat(batches)
+    return batches
+
+
+def _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+    """The batched path: images decoded once (in parallel) into a uint8 tensor on the device; proposals in groups
+    of at most ``config.group_views`` interpolated views, whose full-scene renders share calls; one
+    :func:`build_prompts` per group."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    dev = scene.points.device
+    interp = views.interpolated
+    needed = torch.unique(views.top_k.views[views.has_views][views.top_k.valid[views.has_views]]).tolist()
+    slot = torch.full((scene.c2w.shape[0],), -1, dtype=torch.long)
+    slot[torch.as_tensor(needed, dtype=torch.long)] = torch.arange(len(needed))
+    with ThreadPoolExecutor(max_workers=config.image_workers) as pool:
+        decoded = list(pool.map(lambda c: _checked(load_image(c), c, W, H), needed))
+    if decoded and all(d.dtype == torch.uint8 for d in decoded):
+        stack = torch.stack(decoded).to(dev)  # uint8: a quarter of the float images' memory
+    else:
+        stack = torch.stack([_as_float_image(d) for d in decoded]).to(dev) if decoded else None
+    del decoded
+
+    def image(cams: Tensor) -> Tensor:
+        return _as_float_image(stack[slot[cams.cpu()].to(dev)])
+
+    depth = scene.depth.to(dev)  # read once onto the device
+    stages = _Stages(scene, masks, views, render, config, refiner, image, depth)
+    rows_of = {m: torch.nonzero(interp.instance == m).flatten() for m in todo} if interp.poses.shape[0] else {}
+    groups: List[List[int]] = [[]]
+    n_group = 0
+    for m in todo:
+        n = int(rows_of[m].numel()) if m in rows_of else 0
+        if groups[-1] and n_group + n > config.group_views:
+            groups.append([])
+            n_group = 0
+        groups[-1].append(m)
+        n_group += n
+    keys = _full_render_keys(config.prompts)
+    batches: List[PromptBatch] = []
+    with progress_bar("views and prompts", disable=not progress) as bar:
+        task = bar.add_task("prompts", total=len(todo))
+        for group in groups:
+            if not group:
+                continue
+            rows = [rows_of[m] for m in group if m in rows_of and rows_of[m].numel() > 0]
+            full = None
+            if rows:
+                all_rows = torch.cat(rows)
+                full = _render_chunked(render, interp.poses[all_rows], views.interpolated_K[all_rows], W, H, None,
+                                       config.render_chunk, keys)
+            out = _ViewSet.empty()
+            offset = 0
+            for m in group:
+                stages.reference(m, out)
+                r = rows_of.get(m)
+                if r is not None and r.numel() > 0:
+                    part = {k: v[offset : offset + r.numel()] for k, v in full.items()}
+                    offset += r.numel()
+                    stages.interpolated(m, r, part, out)
+                bar.advance(task)
+            batches.append(out.prompts(config.prompts))
+    return batches

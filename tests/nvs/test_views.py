@@ -128,3 +128,38 @@ def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> No
     for i in torch.nonzero(~batch.is_interpolated).flatten().tolist():
         m, c = int(batch.instance[i]), int(batch.camera[i])
         assert c in views.top_k.views[m][views.top_k.valid[m]].tolist()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["segmented-gaussian", "crop", "blur"])
+def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny_demo_root, kind) -> None:
+    """The batched path (groups of proposals, images decoded once) and the one-by-one path give equal prompts."""
+    import dataclasses
+
+    import numpy as np
+    from PIL import Image
+
+    scene, proposals, config, _ = demo_views
+    model, _ = tiny_trained_demo
+    calls = {"n": 0}
+
+    def load_image(c: int) -> torch.Tensor:
+        calls["n"] += 1
+        return torch.from_numpy(np.array(Image.open(tiny_demo_root / "demo" / "color" / f"{c}.jpg").convert("RGB")))
+
+    def render(c2w, K, w, h, mask):
+        return model.render_poses(c2w, K, w, h, mask)
+
+    straight = ViewsConfig(
+        visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False
+    )
+    batched = dataclasses.replace(straight, batched=True, group_views=20, render_chunk=7)  # several groups
+    masks = proposals.masks
+    views = select_views(scene, masks, straight)
+    a = build_view_prompts(scene, masks, views, render, load_image, straight, progress=False)
+    calls["n"] = 0
+    b = build_view_prompts(scene, masks, views, render, load_image, batched, progress=False)
+    assert calls["n"] == len(torch.unique(views.top_k.views[views.top_k.valid]))  # each image decoded once
+    assert len(a) > 20 and a.num_dropped == b.num_dropped
+    for name in a.__dataclass_fields__:
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
