@@ -71,17 +71,24 @@ def _cameras(c: int, width: int, height: int, g: torch.Generator):
     return c2w, K.clone()
 
 
-def _ray_cast_depth(c2w: torch.Tensor, K: torch.Tensor, width: int, height: int, chunk: int = 8) -> torch.Tensor:
-    """Exact depth (along the optical axis) of the room + pillar at every pixel centre (continuous pixels)."""
-    c = c2w.shape[0]
-    out = torch.empty(c, height, width)
-    vv, uu = torch.meshgrid(torch.arange(height) + 0.5, torch.arange(width) + 0.5, indexing="ij")
+def _ray_cast_depth(
+    c2w: torch.Tensor, K: torch.Tensor, width: int, height: int, chunk: int = 8, return_points: bool = False,
+):
+    """Exact depth (along the optical axis) of the room + pillar at every pixel centre (continuous pixels), on the
+    poses' device; with ``return_points`` also the world hit point of every pixel ([c, H, W, 3])."""
+    c, dev = c2w.shape[0], c2w.device
+    out = torch.empty(c, height, width, device=dev)
+    hits = torch.empty(c, height, width, 3, device=dev) if return_points else None
+    vv, uu = torch.meshgrid(
+        torch.arange(height, device=dev) + 0.5, torch.arange(width, device=dev) + 0.5, indexing="ij"
+    )
+    room, lo_p, hi_p = ROOM_HALF.to(dev), PILLAR_LO.to(dev), PILLAR_HI.to(dev)
     for lo in range(0, c, chunk):
         hi = min(c, lo + chunk)
         k = K[lo:hi]
         x = (uu[None] - k[:, 0, 2, None, None]) / k[:, 0, 0, None, None]
         y = (vv[None] - k[:, 1, 2, None, None]) / k[:, 1, 1, None, None]
-        axes = c2w[lo:hi, :, :3] * torch.tensor([1.0, -1.0, -1.0])  # OpenCV camera axes in world (columns)
+        axes = c2w[lo:hi, :, :3] * torch.tensor([1.0, -1.0, -1.0], device=dev)  # OpenCV camera axes (columns)
         d = (
             x[..., None] * axes[:, None, None, :, 0]
             + y[..., None] * axes[:, None, None, :, 1]
@@ -89,14 +96,16 @@ def _ray_cast_depth(c2w: torch.Tensor, K: torch.Tensor, width: int, height: int,
         )  # [c, H, W, 3] world direction with unit camera-z
         e = c2w[lo:hi, None, None, :, 3]
         inv = 1.0 / d
-        t1, t2 = (-ROOM_HALF - e) * inv, (ROOM_HALF - e) * inv
+        t1, t2 = (-room - e) * inv, (room - e) * inv
         t_room = torch.maximum(t1, t2).amin(-1)
-        p1, p2 = (PILLAR_LO - e) * inv, (PILLAR_HI - e) * inv
+        p1, p2 = (lo_p - e) * inv, (hi_p - e) * inv
         t_in = torch.minimum(p1, p2).amax(-1)
         t_out = torch.maximum(p1, p2).amin(-1)
         hit = (t_in <= t_out) & (t_in > 0)
         out[lo:hi] = torch.where(hit, torch.minimum(t_in, t_room), t_room)
-    return out
+        if hits is not None:
+            hits[lo:hi] = e + out[lo:hi, ..., None] * d
+    return (out, hits) if return_points else out
 
 
 def _proposals(points: torch.Tensor, m: int, lo: int, hi: int, g: torch.Generator) -> torch.Tensor:

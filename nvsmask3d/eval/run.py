@@ -20,6 +20,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError
 
 CACHE_VERSION = 1
+_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers")
 
 
 @dataclass
@@ -54,6 +55,8 @@ class EvalConfig:
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration that made them is unchanged."""
+    batched: bool = True
+    """Build the prompts of several proposals at once (False: one proposal at a time; the same prompts, slower)."""
 
     def validate(self) -> None:
         if not (0 < self.alpha <= 1):
@@ -104,7 +107,8 @@ def features_cache_key(trained, views_config, clip_key: Dict, proposals_key: Dic
     payload = {
         "version": CACHE_VERSION,
         "checkpoint": [_file_stamp(c) for c in ckpts],
-        "views": asdict(views_config),
+        # How the prompts are scheduled does not change them: those knobs stay out of the key.
+        "views": {k: v for k, v in asdict(views_config).items() if k not in _SCHEDULING_KNOBS},
         "clip": clip_key,
         "proposals": proposals_key,
     }
@@ -161,6 +165,7 @@ def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336):
         visibility=VisibilityConfig.for_dataset(dataset, **overrides),
         n_interp=config.n_interp,
         prompts=PromptConfig(kind=config.prompt, multi_level=config.multi_level or config.sam, clip_size=clip_size),
+        batched=config.batched,
     )
 
 

@@ -1,0 +1,374 @@
+"""Benchmark: NVSMask3D end to end, stage by stage, on a synthetic Replica-sized scene (GPU) or the demo (CPU).
+
+Synthetic scene (default): the room of ``benchmarks/visibility.py`` written in the OpenYOLO3D Replica layout, so the
+real dataparser, trainer and evaluation read it: 1M points on its surfaces (the mesh's vertices, with a procedural
+texture), 200 frames at 1200x680 ray cast with that texture (JPEG) and exact depth (16-bit PNG), 100 proposals of
+2k-50k points (spatial patches) and ground truth made of them (Replica classes). Nothing is downloaded.
+
+Stages timed, each next to a floor (the time the stage would take at the card's measured peak):
+- training: ``ns-train nvsmask3d``'s Trainer (gsplat on CUDA), 10k steps; floor: the bytes of one step (parameters,
+  gradients and Adam moments read and written, ~9 x 236 bytes per Gaussian) over the measured copy bandwidth;
+- load: the trained scene's cameras and sensor depth (``trained_scene_from_pipeline``);
+- visibility (scores + top-k) and cameras (geometric medians + interpolated poses);
+- prompts: reference masks, full-scene and object renders at every interpolated pose, crops; floor: the bytes of
+  the renders (Gaussians read, pixels written) over the bandwidth;
+- CLIP: image tower at the real size (ViT-L-14-336) with RANDOM weights; floor: FLOPs per image x images over
+  the measured fp16 matmul rate;
+- fusion (WFB), labels (text features + argmax), AP (ScanNet protocol).
+
+    python benchmarks/replica_scale.py [--out DIR] [--steps 10000] [--paths batched one-by-one] [--json FILE]
+    python benchmarks/replica_scale.py --demo [--steps 500]        # the demo scene (the CPU numbers)
+
+Random CLIP weights make the labels (and AP) meaningless; the times are what a real run takes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points  # noqa: E402
+
+from nvsmask3d.console import CONSOLE  # noqa: E402
+
+SCENE = "synthetic"
+BYTES_PER_GAUSSIAN = 4 * (3 + 4 + 3 + 1 + 48)  # means, quats, scales, opacity, SH degree 3 (float32)
+
+
+# ----------------------------------------------------------------------------------------------- floors
+def _sync(dev: torch.device) -> None:
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
+
+
+def copy_bandwidth(dev: torch.device) -> float:
+    """Measured device-to-device copy rate in bytes/s (bytes read + written)."""
+    n = (1 << 28) if dev.type == "cuda" else (1 << 25)  # 1 GiB / 128 MiB of float32
+    a = torch.empty(n, device=dev)
+    b = torch.empty_like(a)
+    for _ in range(2):
+        b.copy_(a)
+    _sync(dev)
+    reps = 10 if dev.type == "cuda" else 3
+    t = time.perf_counter()
+    for _ in range(reps):
+        b.copy_(a)
+    _sync(dev)
+    return 2 * a.numel() * 4 * reps / (time.perf_counter() - t)
+
+
+def matmul_rate(dev: torch.device) -> float:
+    """Measured dense matmul rate in FLOP/s: fp16 on CUDA, fp32 on CPU."""
+    n, dtype, reps = (8192, torch.float16, 10) if dev.type == "cuda" else (1024, torch.float32, 5)
+    a = torch.randn(n, n, device=dev, dtype=dtype)
+    b = torch.randn(n, n, device=dev, dtype=dtype)
+    for _ in range(2):
+        a @ b
+    _sync(dev)
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    _sync(dev)
+    return 2.0 * n**3 * reps / (time.perf_counter() - t)
+
+
+def clip_flops_per_image(model: str) -> float:
+    """Matmul FLOPs of the image tower per image (analytic, as benchmarks/clip.py)."""
+    import open_clip
+
+    from clip import analytic_vit_flops
+
+    return analytic_vit_flops(open_clip.get_model_config(model))
+
+
+# ----------------------------------------------------------------------------------------------- scene
+def _texture(p: torch.Tensor) -> torch.Tensor:
+    """[..., 3] colours 0..1 of world points: smooth colour waves plus a 25 cm checker."""
+    f = torch.tensor([[1.3, 0.7, 0.9], [0.5, 1.7, 1.1], [0.8, 0.6, 1.9]], device=p.device)
+    phase = torch.tensor([0.0, 2.0, 4.0], device=p.device)
+    smooth = 0.5 + 0.3 * torch.sin(2 * math.pi * p @ f.T + phase)
+    checker = (torch.floor(4 * p).sum(-1) % 2)[..., None]
+    return (smooth * (0.8 + 0.2 * checker)).clamp(0, 1)
+
+
+def build_synthetic_scene(root: Path, args, dev: torch.device) -> None:
+    """Write the synthetic scene (OpenYOLO3D layout) under ``root`` unless the same one is there already."""
+    from nvsmask3d.demo import writer
+    from nvsmask3d.eval.classes import get_class_list
+
+    spec = {k: getattr(args, k) for k in ("points", "frames", "width", "height", "proposals", "seed")}
+    stamp = root / SCENE / "benchmark_scene.json"
+    if stamp.exists() and json.loads(stamp.read_text()) == spec:
+        CONSOLE.log(f"scene: reusing {root / SCENE}")
+        return
+    t0 = time.perf_counter()
+    g = torch.Generator().manual_seed(args.seed)
+    points = _surface_points(args.points, g)
+    c2w, K = _cameras(args.frames, args.width, args.height, g)
+    masks = _proposals(points, args.proposals, 2_000, min(50_000, args.points // 4), g)
+    scene_dir = root / SCENE
+    for sub in ("color", "depth", "poses"):
+        (scene_dir / sub).mkdir(parents=True, exist_ok=True)
+    (root / "ground_truth").mkdir(parents=True, exist_ok=True)
+    (root / "replica_masks").mkdir(parents=True, exist_ok=True)
+    colours = (_texture(points) * 255).round().to(torch.uint8).numpy()
+    writer.write_ply(scene_dir / f"{SCENE}_mesh.ply", points.numpy(), colours, np.zeros((0, 3), dtype=np.int32))
+    K4 = np.eye(4)
+    K4[:3, :3] = K[0].double().numpy()
+    (scene_dir / "intrinsics.txt").write_text(writer.matrix_text(K4))
+    # Ground truth: each patch an instance (points in several patches go to the first), Replica eval classes.
+    classes = get_class_list("replica")
+    owner = torch.full((args.points,), -1, dtype=torch.long)
+    for m in range(masks.shape[0] - 1, -1, -1):
+        owner[masks[m]] = m
+    label = torch.as_tensor(classes.eval_ids)[torch.arange(masks.shape[0]) % len(classes.eval_ids)]
+    gt = torch.where(owner >= 0, label[owner.clamp_min(0)] * 1000 + owner.clamp_min(0) + 1, torch.zeros_like(owner))
+    writer.write_ground_truth(root / "ground_truth" / f"{SCENE}.txt", gt.numpy())
+    scores = torch.rand(masks.shape[0], generator=g)
+    writer.write_proposals(root / "replica_masks" / f"{SCENE}.pt", masks.T.numpy(), scores.numpy())
+    # Frames: OpenCV camera-to-world poses, ray-cast texture and depth.
+    flip = torch.tensor([1.0, -1.0, -1.0, 1.0])
+    for lo in range(0, args.frames, 8):
+        hi = min(args.frames, lo + 8)
+        depth, hits = _ray_cast_depth(c2w[lo:hi].to(dev), K[lo:hi].to(dev), args.width, args.height,
+                                      return_points=True)
+        rgb = (_texture(hits) * 255).round().to(torch.uint8).cpu().numpy()
+        depth = depth.cpu().numpy()
+        for j, i in enumerate(range(lo, hi)):
+            pose = np.eye(4)
+            pose[:3, :4] = (c2w[i] * flip).double().numpy()
+            (scene_dir / "poses" / f"{i}.txt").write_text(writer.matrix_text(pose))
+            writer.write_jpeg(scene_dir / "color" / f"{i}.jpg", rgb[j], 95)
+            writer.write_depth_png(scene_dir / "depth" / f"{i}.png", depth[j])
+    stamp.write_text(json.dumps(spec))
+    CONSOLE.log(f"scene: {args.points} points, {args.frames} frames {args.width}x{args.height}, "
+                f"{args.proposals} proposals written in {time.perf_counter() - t0:.1f} s")
+
+
+# ----------------------------------------------------------------------------------------------- stages
+class Meter:
+    """Times calls of a function (synchronising the device) and counts them."""
+
+    def __init__(self, fn, dev: torch.device, count=None) -> None:
+        self.fn, self.dev, self.count_fn = fn, dev, count
+        self.seconds, self.calls, self.count = 0.0, 0, 0
+
+    def __call__(self, *a, **k):
+        _sync(self.dev)
+        t = time.perf_counter()
+        out = self.fn(*a, **k)
+        _sync(self.dev)
+        self.seconds += time.perf_counter() - t
+        self.calls += 1
+        if self.count_fn is not None:
+            self.count += self.count_fn(*a, **k)
+        return out
+
+
+def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device) -> Dict:
+    """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers."""
+    import random
+
+    from nvsmask3d.scripts.train_utils import build_trainer_config
+
+    config = build_trainer_config(root, scene, out, steps, device_type=dev.type, timestamp="bench")
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)
+    config.save_config()
+    t0 = time.perf_counter()
+    trainer = config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    t_setup = time.perf_counter() - t0
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    _sync(dev)
+    t0 = time.perf_counter()
+    trainer.train()
+    _sync(dev)
+    t_train = time.perf_counter() - t0
+    peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
+    return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": steps, "peak_gib": peak}
+
+
+def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -> Dict:
+    """One evaluation of the trained scene, stage by stage (the ``nvsmask3d eval`` code path)."""
+    import nvsmask3d.nvs.views as views_mod
+    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.scripts.scene import trained_scene_from_pipeline
+
+    if dev.type == "cuda":
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats(dev)
+    _sync(dev)
+    t0 = time.perf_counter()
+    trained = trained_scene_from_pipeline(trainer.pipeline)
+    t_load = time.perf_counter() - t0
+    n = trained.scene.points.shape[0]
+    W, H = trained.scene.image_size
+
+    def render_bytes(c2w, K, w, h, mask=None):
+        g = n if mask is None else int(mask.sum())
+        return c2w.shape[0] * (g * BYTES_PER_GAUSSIAN + w * h * 20)  # + rgb, depth, alpha written
+
+    render = Meter(trained.render, dev, render_bytes)
+    trained.render = render  # the instance attribute shadows the method
+    vis = Meter(views_mod.visibility_scores, dev)
+    topk = Meter(views_mod.top_k_views, dev)
+    clip = Meter(encoder.encode_images, dev, lambda images: images.shape[0])
+    saved = (views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images)
+    views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images = vis, topk, clip
+    try:
+        cfg = EvalConfig(prompt=args.prompt, n_interp=args.n_interp, top_k=args.top_k, use_cache=False,
+                         batched=path == "batched")
+        t0 = time.perf_counter()
+        result = evaluate_scene(trained, encoder, cfg, class_list)
+        _sync(dev)
+        t_eval = time.perf_counter() - t0
+    finally:
+        views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images = saved
+    t0 = time.perf_counter()
+    ap = score_results([result], class_list)
+    t_ap = time.perf_counter() - t0
+    peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
+    tm = result.timings
+    return {
+        "path": path, "load_s": t_load + tm.get("load", 0.0), "visibility_s": vis.seconds + topk.seconds,
+        "cameras_s": tm["views"] - vis.seconds - topk.seconds, "prompts_s": tm["prompts"],
+        "render_s": render.seconds, "renders": render.calls, "render_bytes": render.count,
+        "clip_s": tm["clip"], "images": clip.count, "fusion_s": tm["fusion"], "labels_s": tm["labels"],
+        "ap_s": t_ap, "eval_s": t_eval + t_load + t_ap, "peak_gib": peak, "num_gaussians": n,
+        "num_proposals": result.num_proposals, "labelled": int(result.label_ids.numel()),
+        "labels": result.label_ids.tolist(), "scores": result.scores.tolist(),
+        "ap": None if ap is None else {k: float(ap[k]) for k in ("AP", "AP50", "AP25")},
+        "image_size": [W, H],
+    }
+
+
+# ----------------------------------------------------------------------------------------------- report
+def _fmt_s(s: float) -> str:
+    return f"{s:.3f} s" if s < 10 else f"{s:.1f} s"
+
+
+def report(dev_name: str, floors: Dict, train: Optional[Dict], evals: List[Dict], flops_img: float) -> Table:
+    bw, rate = floors["bandwidth"], floors["matmul"]
+    table = Table(title=f"nvsmask3d end to end on {dev_name}")
+    for col in ("stage", "time", "throughput", "floor", "floor / time"):
+        table.add_column(col, justify="right" if col != "stage" else "left")
+
+    def row(stage, seconds, throughput, floor_s):
+        frac = "-" if floor_s is None or seconds <= 0 else f"{floor_s / seconds:.0%}"
+        table.add_row(stage, _fmt_s(seconds), throughput, "-" if floor_s is None else _fmt_s(floor_s), frac)
+
+    if train is not None:
+        n = evals[0]["num_gaussians"] if evals else 0
+        step_floor = 9 * n * BYTES_PER_GAUSSIAN / bw
+        row(f"training ({train['steps']} steps)", train["train_s"], f"{train['steps'] / train['train_s']:.0f} steps/s",
+            train["steps"] * step_floor)
+        table.add_row("  trainer set-up (images cached)", _fmt_s(train["setup_s"]), "", "", "")
+    for e in evals:
+        table.add_section()
+        table.add_row(f"[bold]evaluation, {e['path']} path", "", "", "", "")
+        row("  load cameras + depth", e["load_s"], "", None)
+        row("  visibility + top-k", e["visibility_s"], f"{e['num_proposals']} proposals", None)
+        row("  medians + interpolation", e["cameras_s"], "", None)
+        row("  prompts", e["prompts_s"], f"{e['images']} prompt images", None)
+        row("    of which renders", e["render_s"], f"{e['renders']} calls, {e['render_bytes'] / 1e9:.0f} GB",
+            e["render_bytes"] / bw)
+        row("  CLIP", e["clip_s"], f"{e['images'] / max(e['clip_s'], 1e-9):.0f} img/s", e["images"] * flops_img / rate)
+        row("  fusion", e["fusion_s"], "", None)
+        row("  labels", e["labels_s"], "", None)
+        row("  AP", e["ap_s"], "", None)
+        row("  [bold]total", e["eval_s"], f"peak {e['peak_gib']:.1f} GiB" if not math.isnan(e["peak_gib"]) else "",
+            None)
+    return table
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("/tmp/nvsmask3d_bench"), help="scene and run folder")
+    ap.add_argument("--demo", action="store_true", help="the demo scene at 160x120 instead (the CPU numbers)")
+    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--width", type=int, default=1200)
+    ap.add_argument("--height", type=int, default=680)
+    ap.add_argument("--proposals", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=None, help="training steps (default 10000; 500 with --demo)")
+    ap.add_argument("--top-k", type=int, default=15)
+    ap.add_argument("--n-interp", type=int, default=1)
+    ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"])
+    ap.add_argument("--clip-model", default="ViT-L-14-336")
+    ap.add_argument("--paths", nargs="+", default=["batched"], choices=["batched", "one-by-one"],
+                    help="prompt-building paths to time (with both, their labels are compared)")
+    ap.add_argument("--warmup", action=argparse.BooleanOptionalAction, default=None,
+                    help="one untimed evaluation first (default: on CUDA)")
+    ap.add_argument("--device", default=None, help="default: cuda when available")
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    args = ap.parse_args()
+
+    dev = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"CPU ({torch.get_num_threads()} threads)"
+    steps = args.steps if args.steps is not None else (500 if args.demo else 10000)
+    args.out.mkdir(parents=True, exist_ok=True)
+    floors = {"bandwidth": copy_bandwidth(dev), "matmul": matmul_rate(dev)}
+    CONSOLE.log(f"{dev_name}: copy {floors['bandwidth'] / 1e9:.0f} GB/s, matmul "
+                f"{floors['matmul'] / 1e12:.2f} TFLOP/s ({'fp16' if dev.type == 'cuda' else 'fp32'})")
+
+    root = args.out / ("demo" if args.demo else "data")
+    if args.demo:
+        from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
+
+        scene = "demo"
+        if not (root / scene).exists():
+            generate_demo_scene(DemoSceneConfig(output=root, width=160, height=120))
+    else:
+        scene = SCENE
+        build_synthetic_scene(root, args, dev)
+
+    CONSOLE.log(f"training {steps} steps ...")
+    train = train_scene(root, scene, args.out / "runs", steps, dev)
+    CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s), peak "
+                f"{train['peak_gib']:.2f} GiB")
+
+    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+
+    encoder = ClipEncoder(ClipConfig(model=args.clip_model, pretrained=None, device=str(dev)))
+    warm = torch.rand(min(8, encoder.config.batch_size), 3, *encoder.image_size, device=dev)
+    encoder.encode_images(warm)  # kernels and weights ready before the timed runs
+    class_list = get_class_list("replica")
+    evals = []
+    if args.warmup if args.warmup is not None else dev.type == "cuda":
+        CONSOLE.log("warm-up evaluation (untimed) ...")
+        evaluate(train["trainer"], args, dev, args.paths[0], encoder, class_list)
+    for path in args.paths:
+        CONSOLE.log(f"evaluating ({path}) ...")
+        evals.append(evaluate(train["trainer"], args, dev, path, encoder, class_list))
+    flops_img = clip_flops_per_image(args.clip_model)
+    CONSOLE.print(report(dev_name, floors, train, evals, flops_img))
+    if len(evals) == 2:
+        a, b = evals
+        same = a["labels"] == b["labels"] and np.allclose(a["scores"], b["scores"], atol=1e-6)
+        ap_same = a["ap"] == b["ap"] or all(abs(a["ap"][k] - b["ap"][k]) <= 1e-6 for k in a["ap"])
+        CONSOLE.print(f"{a['path']} vs {b['path']}: labels {'identical' if same else '[red]DIFFER'}, AP "
+                      f"{'identical (1e-6)' if ap_same else '[red]DIFFERS'}: {a['ap']} / {b['ap']}")
+    if args.json:
+        train_out = {k: v for k, v in train.items() if k != "trainer"}
+        args.json.write_text(json.dumps({"device": dev_name, "floors": floors, "train": train_out,
+                                         "clip_flops_per_image": flops_img, "evals": evals}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
