@@ -202,6 +202,28 @@ def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device
     return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": steps, "peak_gib": peak}
 
 
+def profile_training(trainer, dev: torch.device, steps: int = 30) -> None:
+    """Extra training iterations: wall time per bare ``train_iteration`` and the top operators (torch profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    start = trainer.step + 1
+    for i in range(5):
+        trainer.train_iteration(start + i)
+    _sync(dev)
+    t = time.perf_counter()
+    for i in range(steps):
+        trainer.train_iteration(start + 5 + i)
+    _sync(dev)
+    CONSOLE.log(f"bare train_iteration: {(time.perf_counter() - t) / steps * 1e3:.2f} ms/step")
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if dev.type == "cuda" else [])
+    with profile(activities=acts) as prof:
+        for i in range(10):
+            trainer.train_iteration(start + 5 + steps + i)
+        _sync(dev)
+    key = "self_cuda_time_total" if dev.type == "cuda" else "self_cpu_time_total"
+    print(prof.key_averages().table(sort_by=key, row_limit=22, max_name_column_width=48))
+
+
 def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -> Dict:
     """One evaluation of the trained scene, stage by stage (the ``nvsmask3d eval`` code path)."""
     import nvsmask3d.nvs.views as views_mod
@@ -314,6 +336,7 @@ def main() -> None:
                     help="prompt-building paths to time (with both, their labels are compared)")
     ap.add_argument("--warmup", action=argparse.BooleanOptionalAction, default=None,
                     help="one untimed evaluation first (default: on CUDA)")
+    ap.add_argument("--profile", action="store_true", help="profile 10 extra training iterations")
     ap.add_argument("--device", default=None, help="default: cuda when available")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = ap.parse_args()
@@ -341,6 +364,9 @@ def main() -> None:
     train = train_scene(root, scene, args.out / "runs", steps, dev)
     CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s), peak "
                 f"{train['peak_gib']:.2f} GiB")
+
+    if args.profile:
+        profile_training(train["trainer"], dev)
 
     from nvsmask3d.eval.classes import get_class_list
     from nvsmask3d.features.clip import ClipConfig, ClipEncoder
