@@ -189,3 +189,52 @@ def test_ns_eval_reports_instance_ap(tiny_trained_demo, tmp_path: Path) -> None:
     assert "Instance AP not reported" in proc.stdout + proc.stderr
     results = json.loads(out.read_text())["results"]
     assert "psnr" in results
+
+
+class PixelOracle(ClassTextDouble):
+    """The proposal's majority ground-truth class, plus a fixed random projection of the prompt's pixels: labels are
+    mostly right (so AP is far from 0 and 1) and every score depends on the prompt images."""
+
+    def __init__(self, class_names, proposal_labels, class_list, pixels: int, weight: float = 0.5) -> None:
+        super().__init__(class_names, proposal_labels, class_list)
+        g = torch.Generator().manual_seed(0)
+        self.projection = torch.randn(pixels, self.embedding_dim, generator=g, dtype=torch.float64)
+        self.weight = weight
+
+    def encode_prompts(self, batch):
+        base = super().encode_prompts(batch).double()
+        pix = batch.images.flatten(1).double().cpu() @ self.projection
+        return (base + self.weight * torch.nn.functional.normalize(pix, dim=1)).float()
+
+    def cache_key(self):
+        return {"type": "PixelOracle"}
+
+
+@pytest.mark.slow
+def test_batched_and_one_by_one_evaluations_agree(tiny_trained_demo, tiny_demo_root: Path) -> None:
+    """The optimised (batched) prompt path and the straightforward one give the same labels, scores and AP."""
+    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.scripts.scene import load_scene_proposals, load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    trained = load_trained_scene(config_path)
+    classes = get_class_list("replica")
+    gt = torch.from_numpy(np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64))
+    masks = load_scene_proposals(trained).masks  # the dataset's proposals (merges, splits, spurious masks)
+    labels = gt // 1000
+    majority = torch.stack([torch.bincount(labels[m], minlength=labels.max() + 1).argmax() for m in masks])
+    fallback = torch.tensor(classes.eval_ids[0])
+    majority = torch.where(torch.isin(majority, torch.tensor(classes.eval_ids)), majority, fallback)
+    double = PixelOracle(classes.eval_names, majority, classes, pixels=3 * 32 * 32)
+    results = {}
+    for batched in (False, True):
+        cfg = EvalConfig(top_k=15, n_interp=1, use_cache=False, batched=batched)
+        result = evaluate_scene(trained, double, cfg, classes)
+        results[batched] = (result, score_results([result], classes))
+    (a, ap_a), (b, ap_b) = results[False], results[True]
+    assert torch.equal(a.label_ids, b.label_ids)
+    assert torch.allclose(a.scores, b.scores, atol=1e-6, rtol=0)
+    assert torch.equal(a.masks, b.masks)
+    for key in ("AP", "AP50", "AP25"):
+        assert ap_a[key] == pytest.approx(ap_b[key], abs=1e-6)
+    assert 0.05 < ap_a["AP50"] < 0.999  # a real ranking, not a degenerate one
