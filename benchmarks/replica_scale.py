@@ -332,6 +332,10 @@ def main() -> None:
     ap.add_argument("--n-interp", type=int, default=1)
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"])
     ap.add_argument("--clip-model", default="ViT-L-14-336")
+    ap.add_argument("--clip-rate-model", default=None,
+                    help="also time this CLIP model alone on --clip-rate-images prompt-sized images (e.g. "
+                         "ViT-L-14-336 on CPU, where encoding every prompt with it takes too long)")
+    ap.add_argument("--clip-rate-images", type=int, default=16)
     ap.add_argument("--paths", nargs="+", default=["batched"], choices=["batched", "one-by-one"],
                     help="prompt-building paths to time (with both, their labels are compared)")
     ap.add_argument("--warmup", action=argparse.BooleanOptionalAction, default=None,
@@ -383,7 +387,23 @@ def main() -> None:
         CONSOLE.log(f"evaluating ({path}) ...")
         evals.append(evaluate(train["trainer"], args, dev, path, encoder, class_list))
     flops_img = clip_flops_per_image(args.clip_model)
-    CONSOLE.print(report(dev_name, floors, train, evals, flops_img))
+    table = report(dev_name, floors, train, evals, flops_img)
+    rate = None
+    if args.clip_rate_model:
+        other = ClipEncoder(ClipConfig(model=args.clip_rate_model, pretrained=None, device=str(dev)))
+        images = torch.rand(args.clip_rate_images, 3, *other.image_size, device=dev)
+        other.encode_images(images[:2])
+        _sync(dev)
+        t = time.perf_counter()
+        other.encode_images(images)
+        _sync(dev)
+        sec = time.perf_counter() - t
+        rate = {"model": args.clip_rate_model, "images": args.clip_rate_images, "seconds": sec}
+        floor = args.clip_rate_images * clip_flops_per_image(args.clip_rate_model) / floors["matmul"]
+        table.add_section()
+        table.add_row(f"CLIP {args.clip_rate_model} alone", _fmt_s(sec),
+                      f"{args.clip_rate_images / sec:.2f} img/s", _fmt_s(floor), f"{floor / sec:.0%}")
+    CONSOLE.print(table)
     if len(evals) == 2:
         a, b = evals
         same = a["labels"] == b["labels"] and np.allclose(a["scores"], b["scores"], atol=1e-6)
@@ -393,7 +413,8 @@ def main() -> None:
     if args.json:
         train_out = {k: v for k, v in train.items() if k != "trainer"}
         args.json.write_text(json.dumps({"device": dev_name, "floors": floors, "train": train_out,
-                                         "clip_flops_per_image": flops_img, "evals": evals}, indent=1))
+                                         "clip_flops_per_image": flops_img, "evals": evals,
+                                         "clip_rate": rate}, indent=1))
 
 
 if __name__ == "__main__":
