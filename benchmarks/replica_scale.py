@@ -176,9 +176,13 @@ class Meter:
         return out
 
 
-def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device) -> Dict:
-    """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers."""
+def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device,
+                max_seconds: Optional[float] = None) -> Dict:
+    """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers.
+
+    ``max_seconds``: stop early (through the trainer's own stop flag) and report the steps done."""
     import random
+    import threading
 
     from nvsmask3d.scripts.train_utils import build_trainer_config
 
@@ -194,12 +198,21 @@ def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
     _sync(dev)
+    timer = None
+    if max_seconds:
+        timer = threading.Timer(max_seconds, lambda: setattr(trainer, "stop_training", True))
+        timer.start()
     t0 = time.perf_counter()
     trainer.train()
     _sync(dev)
     t_train = time.perf_counter() - t0
+    if timer is not None:
+        timer.cancel()
+    done = trainer.step + 1 if trainer.stop_training else steps
+    if done < steps:
+        CONSOLE.log(f"[yellow]training stopped after {max_seconds:.0f} s at step {done} of {steps}")
     peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
-    return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": steps, "peak_gib": peak}
+    return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": done, "peak_gib": peak}
 
 
 def profile_training(trainer, dev: torch.device, steps: int = 30) -> None:
@@ -328,6 +341,7 @@ def main() -> None:
     ap.add_argument("--proposals", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=None, help="training steps (default 10000; 500 with --demo)")
+    ap.add_argument("--max-train-seconds", type=float, default=None, help="stop training early after this long")
     ap.add_argument("--top-k", type=int, default=15)
     ap.add_argument("--n-interp", type=int, default=1)
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"])
@@ -365,7 +379,7 @@ def main() -> None:
         build_synthetic_scene(root, args, dev)
 
     CONSOLE.log(f"training {steps} steps ...")
-    train = train_scene(root, scene, args.out / "runs", steps, dev)
+    train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds)
     CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s), peak "
                 f"{train['peak_gib']:.2f} GiB")
 
