@@ -85,6 +85,9 @@ class NVSMask3DModel(SplatfactoModel):
     """Splatfacto with Gaussian i anchored at point i (see the module docstring)."""
 
     config: NVSMask3DModelConfig
+    highlight_mask: Optional[Tensor] = None
+    """[N] bool over the Gaussians, or None (default). When set, renders outside training (the viewer) show only
+    these Gaussians: the viewer panel's text-query highlight. Never applied while training."""
 
     def __init__(self, *args, rasterize_fn: Optional[Callable] = None, **kwargs) -> None:
         self._injected_rasterize_fn = rasterize_fn
@@ -266,9 +269,13 @@ class NVSMask3DModel(SplatfactoModel):
         else:
             camera_to_worlds = camera.camera_to_worlds
         point_mask = None
-        if self.crop_box is not None and not self.training:
-            point_mask = self.crop_box.within(self.means).squeeze(-1)
-            if not bool(point_mask.any()):
+        if not self.training:
+            if self.crop_box is not None:
+                point_mask = self.crop_box.within(self.means).squeeze(-1)
+            if self.highlight_mask is not None:
+                highlight = self.highlight_mask.to(self.means.device)
+                point_mask = highlight if point_mask is None else point_mask & highlight
+            if point_mask is not None and not bool(point_mask.any()):
                 return self.get_empty_outputs(int(camera.width.item()), int(camera.height.item()), self.background_color)
 
         scale = self._get_downscale_factor()

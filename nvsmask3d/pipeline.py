@@ -28,9 +28,19 @@ class NVSMask3DPipelineConfig(VanillaPipelineConfig):
 
 
 class NVSMask3DPipeline(VanillaPipeline):
-    """VanillaPipeline; it passes the dataparser's points to the model as seed points (Gaussian i = point i)."""
+    """VanillaPipeline; it passes the dataparser's points to the model as seed points (Gaussian i = point i).
+
+    ``viewer_control`` puts the nvsmask3d panel (instance cameras, prompts, text queries) into nerfstudio's viewer;
+    it does nothing until a viewer starts.
+    """
 
     config: NVSMask3DPipelineConfig
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        from nvsmask3d.viewer.control import NVSMask3DViewerControl
+
+        self.viewer_control = NVSMask3DViewerControl()
 
     def get_average_eval_image_metrics(self, step: Optional[int] = None, output_path=None, get_std: bool = False):
         metrics = super().get_average_eval_image_metrics(step=step, output_path=output_path, get_std=get_std)

@@ -1,0 +1,27 @@
+"""The ``ViewerControl`` the nvsmask3d pipeline exposes: nerfstudio's viewer finds it among the pipeline's public
+attributes and calls ``_setup`` once its viser server exists (``ns-viewer`` and ``ns-train --vis viewer``); the panel
+is built then. Importing this module is light: the panel and everything it needs load in ``_setup``."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+from nerfstudio.viewer.viewer_elements import ViewerControl
+
+from nvsmask3d.console import CONSOLE
+
+
+class NVSMask3DViewerControl(ViewerControl):
+    """Builds the :class:`~nvsmask3d.viewer.panel.NVSMask3DPanel` on the viewer's server."""
+
+    panel: Optional[object] = None
+    """The panel, once the viewer has started (None before, or when it could not be built)."""
+
+    def _setup(self, viewer) -> None:
+        super()._setup(viewer)
+        from nvsmask3d.viewer.panel import panel_for_viewer
+
+        try:
+            self.panel = panel_for_viewer(viewer)
+        except Exception as err:  # noqa: BLE001 - a broken panel must not take the viewer down
+            CONSOLE.print(f"[yellow]nvsmask3d viewer panel unavailable ({type(err).__name__}: {err})")

@@ -1,0 +1,297 @@
+"""What the viewer panel shows, without any GUI: a trained pipeline's proposals, the evaluation's views of one
+proposal, their prompt images, CLIP labels and free-text queries.
+
+Everything heavy is built on first use and kept: the trained scene (sensor or rendered depth), the CLIP encoder and
+the fused proposal features (through ``nvsmask3d.eval.run.scene_features``, so the evaluation's feature cache is
+shared). Views come from ``select_views`` with ``make_views_config``, the code path of ``nvsmask3d eval``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Callable, Dict, List, Optional, Tuple
+
+import numpy as np
+import torch
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.run import EvalConfig
+from nvsmask3d.features.labels import DEFAULT_NEGATIVES
+from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
+
+#: Proposals whose prompt images are kept (each holds k + λ images of 336² pixels).
+PROMPT_CACHE_SIZE = 4
+
+
+@dataclass
+class PanelConfig:
+    """Settings of the nvsmask3d viewer panel."""
+
+    features: EvalConfig = field(default_factory=EvalConfig)
+    """Evaluation settings behind labels and queries (as ``nvsmask3d eval`` / ``nvsmask3d query``; paper defaults).
+    Its ``proposals`` also picks the panel's proposals, its ``top_k`` / ``n_interp`` the panel's initial values."""
+    negatives: Tuple[str, ...] = DEFAULT_NEGATIVES
+    """Canonical phrases a query must beat (as ``nvsmask3d query``)."""
+    query_top: int = 5
+    """Matches listed for a query."""
+    style: FrustumStyle = field(default_factory=FrustumStyle)
+    """Colours and size of the frustums."""
+    median_radius: float = 0.12
+    """Radius in metres of the sphere at the proposal's geometric median."""
+    auto_label_cached: bool = True
+    """Label the proposals as soon as the panel starts when the run has cached evaluation features (loads CLIP in
+    the background); otherwise only on 'Label instances' or the first query."""
+
+
+def dataset_of(pipeline) -> str:
+    """'replica' or 'scannetpp' from the run's dataparser (the rule of ``trained_scene_from_pipeline``)."""
+    name = type(pipeline.config.datamanager.dataparser).__name__.lower()
+    return "scannetpp" if "scannetpp" in name else "replica"
+
+
+@dataclass
+class InstanceLabel:
+    """A proposal's predicted class."""
+
+    name: Optional[str]
+    """Class name; None when the proposal has no usable view."""
+    score: float
+    """Softmax confidence of the class (NaN when dropped)."""
+
+
+class ViewerSession:
+    """The panel's model: proposals, per-proposal views and prompts, labels and queries of a trained pipeline.
+
+    Args:
+        pipeline: a loaded ``NVSMask3DPipeline`` (from ``ns-viewer``, ``ns-train`` or ``eval_setup``).
+        config: panel settings.
+        encoder_factory: builds the image/text encoder on first use (default: the pipeline's CLIP settings);
+            tests pass a double.
+        cache_dir: where the evaluation caches prompt features (``<run>/nvsmask3d_cache``); None: no cache.
+        checkpoint_dir: the run's checkpoints (part of the cache key).
+        model_lock: held around every render (the viewer's train lock, so renders never interleave).
+        notify: where progress notices go (default: the console).
+    """
+
+    def __init__(
+        self,
+        pipeline,
+        config: Optional[PanelConfig] = None,
+        encoder_factory: Optional[Callable[[], object]] = None,
+        cache_dir: Optional[Path] = None,
+        checkpoint_dir: Optional[Path] = None,
+        model_lock: Optional[threading.Lock] = None,
+        notify: Optional[Callable[[str], None]] = None,
+    ) -> None:
+        self.pipeline = pipeline
+        self.model = pipeline.model
+        self.config = config or PanelConfig()
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.checkpoint_dir = None if checkpoint_dir is None else Path(checkpoint_dir)
+        self.model_lock = model_lock
+        self.notify = notify or (lambda message: CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {message}"))
+        self.encoder_factory = encoder_factory or self._clip_encoder
+        self.dataset = dataset_of(pipeline)
+        self._trained = None
+        self._encoder = None
+        self._features = None
+        self.labels: Optional[List[InstanceLabel]] = None
+        self._views: Dict[Tuple[int, int, int], object] = {}
+        self._prompts: Dict[Tuple[int, int, int], Dict[Tuple[bool, int], np.ndarray]] = {}
+        self.proposals, self.proposals_error = self._load_proposals()
+
+    # ------------------------------------------------------------------ scene and proposals
+    def _metadata(self) -> dict:
+        return dict(self.pipeline.datamanager.train_dataparser_outputs.metadata)
+
+    def _load_proposals(self):
+        from nvsmask3d.scripts.scene import load_scene_proposals
+
+        meta = self._metadata()
+        # load_scene_proposals needs only the point count, metadata and name: no depth maps are read for it.
+        stub = SimpleNamespace(
+            scene=SimpleNamespace(points=self.model.means), metadata=meta, name=str(meta.get("scene_name", "scene"))
+        )
+        try:
+            return load_scene_proposals(stub, self.config.features.proposals), None
+        except (UserInputError, FileNotFoundError) as err:
+            return None, str(err)
+
+    @property
+    def num_proposals(self) -> int:
+        """Proposals of the scene (0 when it has none)."""
+        return 0 if self.proposals is None else self.proposals.num_proposals
+
+    def _locked(self):
+        return self.model_lock if self.model_lock is not None else contextlib.nullcontext()
+
+    def render(self, c2w, K, width: int, height: int, point_mask=None) -> dict:
+        """The model's ``render_poses`` in eval mode under the model lock (the viewer flips modes between frames)."""
+        with self._locked():
+            was_training = self.model.training
+            self.model.eval()
+            try:
+                return self.model.render_poses(c2w, K, width, height, point_mask)
+            finally:
+                self.model.train(was_training)
+
+    @property
+    def scene_loaded(self) -> bool:
+        """Whether the trained scene (cameras and depth) has been built."""
+        return self._trained is not None
+
+    def trained(self):
+        """The ``TrainedScene`` of the pipeline (cameras and depth), built on first use."""
+        if self._trained is None:
+            from nvsmask3d.scripts.scene import trained_scene_from_pipeline
+
+            self.notify("reading the scene's cameras and depth")
+            with self._locked():
+                was_training = self.model.training
+                try:
+                    trained = trained_scene_from_pipeline(
+                        self.pipeline, self.cache_dir, self.checkpoint_dir, self.config.features.depth_source
+                    )
+                finally:
+                    self.model.train(was_training)
+            # Every render of the evaluation stages goes through the locked, eval-mode renderer.
+            trained.render = self.render
+            self._trained = trained
+        return self._trained
+
+    def default_top_k(self) -> int:
+        """The panel's initial top-k: the features setting, else the dataset's paper default."""
+        from nvsmask3d.nvs.visibility import VisibilityConfig
+
+        return int(self.config.features.top_k or VisibilityConfig.for_dataset(self.dataset).top_k)
+
+    # ------------------------------------------------------------------ views, frustums, prompts
+    def views_config(self, top_k: int, n_interp: int):
+        """``make_views_config`` of the features settings with the panel's top-k and N interp."""
+        from nvsmask3d.eval.run import make_views_config
+
+        settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
+        settings.validate()
+        return make_views_config(self.dataset, settings)
+
+    def views(self, instance: int, top_k: int, n_interp: int):
+        """``ObjectViews`` of one proposal (row 0), exactly as ``select_views`` computes them for all proposals."""
+        key = (int(instance), int(top_k), int(n_interp))
+        if key not in self._views:
+            from nvsmask3d.nvs.views import select_views
+
+            trained = self.trained()
+            masks = self.proposals.masks[instance : instance + 1].to(trained.scene.points.device)
+            with torch.no_grad():
+                self._views[key] = select_views(trained.scene, masks, self.views_config(top_k, n_interp))
+        return self._views[key]
+
+    def frustums(self, instance: int, top_k: int, n_interp: int, prefix: str) -> Tuple[List[FrustumSpec], np.ndarray]:
+        """(frustum specs of the proposal's reference then interpolated cameras, [3] viser position of its
+        geometric median)."""
+        views = self.views(instance, top_k, n_interp)
+        return proposal_frustums(self.trained().scene, views, 0, self.config.style, prefix), median_position(views, 0)
+
+    def prompt_image(self, instance: int, top_k: int, n_interp: int, spec: FrustumSpec) -> Optional[np.ndarray]:
+        """[S, S, 3] uint8 prompt CLIP is shown for a frustum's view (level 0), or None when the view was dropped
+        (too small a mask). All prompts of the proposal are built on the first call."""
+        key = (int(instance), int(top_k), int(n_interp))
+        if key not in self._prompts:
+            from nvsmask3d.nvs.views import build_view_prompts
+
+            trained = self.trained()
+            views = self.views(instance, top_k, n_interp)
+            masks = self.proposals.masks[instance : instance + 1].to(trained.scene.points.device)
+            self.notify("building the proposal's prompts")
+            with torch.no_grad():
+                batch = build_view_prompts(trained.scene, masks, views, self.render, trained.load_image,
+                                           self.views_config(top_k, n_interp), progress=False)
+            images = (batch.images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+            if len(self._prompts) >= PROMPT_CACHE_SIZE:  # prompts are large: keep the latest few proposals
+                self._prompts.pop(next(iter(self._prompts)))
+            self._prompts[key] = {
+                (bool(batch.is_interpolated[i]), int(batch.camera[i])): images[i]
+                for i in range(len(batch))
+                if int(batch.level[i]) == 0
+            }
+        return self._prompts[key].get((spec.kind == "interpolated", spec.camera))
+
+    # ------------------------------------------------------------------ CLIP: labels and queries
+    def _clip_encoder(self):
+        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+
+        cfg = self.pipeline.config
+        return ClipEncoder(
+            ClipConfig(model=cfg.clip_model, pretrained=cfg.clip_pretrained, checkpoint=cfg.clip_checkpoint)
+        )
+
+    @property
+    def encoder_loaded(self) -> bool:
+        """Whether the encoder has been built."""
+        return self._encoder is not None
+
+    def encoder(self):
+        """The image/text encoder, built on first use."""
+        if self._encoder is None:
+            self.notify("loading CLIP (first use)")
+            self._encoder = self.encoder_factory()
+        return self._encoder
+
+    def has_cached_features(self) -> bool:
+        """Whether the run's feature cache holds any evaluation features."""
+        return self.cache_dir is not None and any(self.cache_dir.glob("features_*.pt"))
+
+    def features(self):
+        """``SceneFeatures`` of all proposals (``scene_features`` with the features settings; cached on disk)."""
+        if self._features is None:
+            from nvsmask3d.eval.run import scene_features
+
+            encoder = self.encoder()
+            self.notify("computing the proposals' CLIP features (views, prompts, CLIP)")
+            with torch.no_grad():
+                sf = scene_features(self.trained(), encoder, self.config.features)
+            if sf.proposals.num_proposals != self.num_proposals:
+                raise RuntimeError("the features' proposals differ from the panel's")
+            self._features = sf
+        return self._features
+
+    def label_instances(self) -> List[InstanceLabel]:
+        """Class and confidence of every proposal (as ``nvsmask3d eval`` labels them)."""
+        from nvsmask3d.eval.classes import get_class_list
+        from nvsmask3d.features.labels import classify, text_features_for_classes
+
+        sf = self.features()
+        classes = get_class_list(self.dataset)
+        names = list(classes.eval_names)
+        with torch.no_grad():
+            text = text_features_for_classes(self.encoder(), names, template=self.config.features.template).cpu()
+        ids = torch.as_tensor([classes.name_to_id[n] for n in names])
+        result = classify(sf.fused.features, sf.fused.has_features, text, ids)
+        self.labels = [
+            InstanceLabel(classes.id_to_name[int(lab)] if int(lab) >= 0 else None, float(score))
+            for lab, score in zip(result.label_ids.tolist(), result.scores.tolist())
+        ]
+        return self.labels
+
+    def query(self, text: str) -> List[Tuple[int, float]]:
+        """The best ``query_top`` proposals for a free-text query, (proposal index, score), best first (the
+        scoring of ``nvsmask3d query``)."""
+        from nvsmask3d.features.labels import query
+
+        sf = self.features()
+        with torch.no_grad():
+            ranked = query(sf.fused.features, sf.fused.has_features, self.encoder(), text,
+                           negatives=self.config.negatives)
+        return ranked[: self.config.query_top]
+
+    # ------------------------------------------------------------------ highlight
+    def set_highlight(self, instance: Optional[int]) -> None:
+        """Viewer renders show only this proposal's Gaussians (None: the whole scene again)."""
+        mask = None if instance is None else self.proposals.masks[instance].to(self.model.device)
+        with self._locked():
+            self.model.highlight_mask = mask
