@@ -153,13 +153,14 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     straight = ViewsConfig(
         visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False
     )
-    batched = dataclasses.replace(straight, batched=True, group_views=20, render_chunk=7)  # several groups
-    masks = proposals.masks
+    batched = dataclasses.replace(straight, batched=True, group_views=30, render_chunk=7)  # groups of 1-3
+    masks = proposals.masks[:10]
     views = select_views(scene, masks, straight)
     a = build_view_prompts(scene, masks, views, render, load_image, straight, progress=False)
     calls["n"] = 0
     b = build_view_prompts(scene, masks, views, render, load_image, batched, progress=False)
     assert calls["n"] == len(torch.unique(views.top_k.views[views.top_k.valid]))  # each image decoded once
     assert len(a) > 20 and a.num_dropped == b.num_dropped
+    assert len(set(torch.unique(a.instance).tolist())) == 10
     for name in a.__dataclass_fields__:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
