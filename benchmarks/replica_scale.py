@@ -253,9 +253,9 @@ def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -
     n = trained.scene.points.shape[0]
     W, H = trained.scene.image_size
 
-    def render_bytes(c2w, K, w, h, mask=None):
+    def render_bytes(c2w, K, w, h, mask=None, depth_only=False):
         g = n if mask is None else int(mask.sum())
-        return c2w.shape[0] * (g * BYTES_PER_GAUSSIAN + w * h * 20)  # + rgb, depth, alpha written
+        return c2w.shape[0] * (g * BYTES_PER_GAUSSIAN + w * h * (8 if depth_only else 20))  # + outputs written
 
     render = Meter(trained.render, dev, render_bytes)
     trained.render = render  # the instance attribute shadows the method

@@ -308,6 +308,7 @@ class NVSMask3DModel(SplatfactoModel):
         height: int,
         point_mask: Optional[Tensor] = None,
         background: Optional[Tensor] = None,
+        depth_only: bool = False,
     ) -> Dict[str, Tensor]:
         """Render C poses of one size from the Gaussians selected by ``point_mask`` (all when None).
 
@@ -319,6 +320,8 @@ class NVSMask3DModel(SplatfactoModel):
             Ks: [C, 3, 3] intrinsics at (width, height).
             point_mask: [N] bool over the points, or None for the whole scene.
             background: [3] colour behind the Gaussians (default: splatfacto's eval background).
+            depth_only: skip the colours (no "rgb" key): depth and alpha only, the same values, less work (what
+                occlusion tests need).
 
         Returns:
             rgb [C, H, W, 3], depth [C, H, W, 1] (expected depth, 0 where nothing was hit), alpha [C, H, W, 1].
@@ -328,14 +331,16 @@ class NVSMask3DModel(SplatfactoModel):
         C, W, H = c2w.shape[0], int(width), int(height)
         bg = (self.background_color if background is None else torch.as_tensor(background)).to(self.device).float()
         if point_mask is not None and not bool(point_mask.any()):
-            return {
-                "rgb": bg.expand(C, H, W, 3).clone(),
+            empty = {
                 "depth": torch.zeros(C, H, W, 1, device=self.device),
                 "alpha": torch.zeros(C, H, W, 1, device=self.device),
             }
-        render, alpha, _ = self.rasterize(c2w, Ks, W, H, point_mask, "RGB+ED", sh_degree=-1)
+            return empty if depth_only else {"rgb": bg.expand(C, H, W, 3).clone(), **empty}
+        render, alpha, _ = self.rasterize(c2w, Ks, W, H, point_mask, "ED" if depth_only else "RGB+ED", sh_degree=-1)
+        depth = torch.where(alpha > 0, render[..., -1:], torch.zeros_like(alpha))
+        if depth_only:
+            return {"depth": depth, "alpha": alpha}
         rgb = torch.clamp(render[..., :3] + (1 - alpha) * bg, 0.0, 1.0)
-        depth = torch.where(alpha > 0, render[..., 3:4], torch.zeros_like(alpha))
         return {"rgb": rgb, "depth": depth, "alpha": alpha}
 
     @torch.no_grad()

@@ -13,6 +13,7 @@ this module runs on CPU and GPU alike and is tested without nerfstudio.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Tuple
 
@@ -26,7 +27,8 @@ from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig, build_prompts, inte
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
 
 #: ``render(c2w [c, 3, 4], K [c, 3, 3], W, H, point_mask [N] bool or None) -> {"rgb" [c, H, W, 3],
-#: "depth" [c, H, W, 1] (0 where empty), "alpha" [c, H, W, 1]}``: the model's ``render_poses``.
+#: "depth" [c, H, W, 1] (0 where empty), "alpha" [c, H, W, 1]}``: the model's ``render_poses``. A renderer that
+#: also takes ``depth_only=True`` (returning depth and alpha only, the same values) is used so for occlusion renders.
 RenderFn = Callable[[Tensor, Tensor, int, int, Optional[Tensor]], Dict[str, Tensor]]
 #: ``load_image(camera index) -> [H, W, 3]`` uint8 or float 0..1: the dataset image of a camera.
 ImageLoader = Callable[[int], Tensor]
@@ -130,11 +132,21 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
     return ObjectViews(scores, top, medians, interp, interp_K)
 
 
+def _takes_depth_only(render: RenderFn) -> bool:
+    """Whether ``render`` accepts ``depth_only=True`` (the model's render_poses does: no colours, same depth)."""
+    try:
+        params = inspect.signature(render).parameters
+    except (TypeError, ValueError):
+        return False
+    return "depth_only" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+
 def _render_chunked(
     render: RenderFn, c2w: Tensor, K: Tensor, W: int, H: int, mask: Optional[Tensor], chunk: int,
     keys: Tuple[str, ...] = ("rgb", "depth", "alpha"),
 ) -> Dict[str, Tensor]:
-    parts = [render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask) for i in range(0, c2w.shape[0], chunk)]
+    extra = {"depth_only": True} if "rgb" not in keys and _takes_depth_only(render) else {}
+    parts = [render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask, **extra) for i in range(0, c2w.shape[0], chunk)]
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 

@@ -43,9 +43,11 @@ class TrainedScene:
         with Image.open(self.image_filenames[camera]) as im:
             return torch.from_numpy(np.array(im.convert("RGB")))
 
-    def render(self, c2w: Tensor, K: Tensor, width: int, height: int, point_mask: Optional[Tensor]) -> dict:
+    def render(
+        self, c2w: Tensor, K: Tensor, width: int, height: int, point_mask: Optional[Tensor], depth_only: bool = False
+    ) -> dict:
         """The model's render_poses (the views stage's RenderFn)."""
-        return self.model.render_poses(c2w, K, width, height, point_mask)
+        return self.model.render_poses(c2w, K, width, height, point_mask, depth_only=depth_only)
 
 
 def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) -> TrainedScene:

@@ -147,8 +147,7 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
         calls["n"] += 1
         return torch.from_numpy(np.array(Image.open(tiny_demo_root / "demo" / "color" / f"{c}.jpg").convert("RGB")))
 
-    def render(c2w, K, w, h, mask):
-        return model.render_poses(c2w, K, w, h, mask)
+    render = model.render_poses  # takes depth_only: the batched path's occlusion renders use it
 
     straight = ViewsConfig(
         visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False

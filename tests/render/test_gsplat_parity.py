@@ -39,3 +39,16 @@ def test_get_rasterizer_auto_is_gsplat():
 
     assert get_rasterizer("auto") is gsplat.rasterization
     assert get_rasterizer("gsplat") is gsplat.rasterization
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depth_only_mode_is_the_depth_channel(seed):
+    """gsplat's 'ED' render (the occlusion renders) equals the depth channel and alpha of 'RGB+ED', bit for bit."""
+    import gsplat
+
+    from nvsmask3d.render.synthetic import random_cloud_scene
+
+    scene = random_cloud_scene(20000, W, H, n_cams=3, sh_degree=3, seed=seed, device="cuda")
+    both, alpha_both, _ = gsplat.rasterization(**scene, width=W, height=H, sh_degree=3, render_mode="RGB+ED")
+    depth, alpha, _ = gsplat.rasterization(**scene, width=W, height=H, sh_degree=3, render_mode="ED")
+    assert torch.equal(both[..., -1:], depth) and torch.equal(alpha_both, alpha)

@@ -386,3 +386,16 @@ def test_get_rasterizer():
             get_rasterizer("gsplat")
     with pytest.raises(ValueError):
         get_rasterizer("vulkan")  # type: ignore[arg-type]
+
+
+def test_depth_only_mode_is_the_depth_channel():
+    """'ED' (the occlusion renders) equals the depth channel and alpha of 'RGB+ED', bit for bit."""
+    from nvsmask3d.render.synthetic import random_cloud_scene
+    from nvsmask3d.render.torch_ref import rasterization_torch
+
+    for seed in range(3):
+        scene = random_cloud_scene(5000, 96, 64, n_cams=3, seed=seed)
+        both, alpha_both, _ = rasterization_torch(**scene, width=96, height=64, sh_degree=3, render_mode="RGB+ED")
+        depth, alpha, _ = rasterization_torch(**scene, width=96, height=64, sh_degree=3, render_mode="ED")
+        assert depth.shape == (3, 64, 96, 1)
+        assert torch.equal(both[..., -1:], depth) and torch.equal(alpha_both, alpha)
