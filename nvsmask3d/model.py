@@ -21,11 +21,12 @@ from typing import Callable, Dict, List, Literal, Optional, Type, Union
 import torch
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
-from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig, get_viewmat
+from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
 from torch import Tensor, nn
 from torch.nn import Parameter
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.render.projection import world_to_camera
 
 # splatfacto's eval background (viser's default background colour); also used for segmented-Gaussian prompts.
 EVAL_BACKGROUND = (0.1490, 0.1647, 0.2157)
@@ -237,7 +238,7 @@ class NVSMask3DModel(SplatfactoModel):
         if self.config.sh_degree == 0:
             colors = torch.sigmoid(colors).squeeze(1)
             degree = None
-        viewmats = get_viewmat(camera_to_worlds.to(self.device))
+        viewmats = world_to_camera(camera_to_worlds.to(self.device))
         return self.rasterize_fn(
             means=means,
             quats=quats,

@@ -219,6 +219,28 @@ def spherical_harmonics(degree: int, dirs: Tensor, coeffs: Tensor) -> Tensor:
     return torch.einsum("...k,...kc->...c", basis, coeffs[..., :n_bases, :])
 
 
+def world_to_camera(c2w: Tensor) -> Tensor:
+    """gsplat's world-to-camera matrices (OpenCV axes) from nerfstudio camera-to-world poses (OpenGL axes).
+
+    The same maths as splatfacto's ``get_viewmat`` in plain eager ops: that one is ``torch.compile``d, which costs
+    seconds of compilation per process and per new batch size for a handful of tiny ops.
+
+    Args:
+        c2w: [C, 3, 4] (or [C, 4, 4]) camera-to-world.
+
+    Returns:
+        [C, 4, 4] world-to-camera.
+    """
+    assert c2w.dim() == 3 and c2w.shape[1] in (3, 4) and c2w.shape[2] == 4, tuple(c2w.shape)
+    R = c2w[:, :3, :3] * torch.tensor([1.0, -1.0, -1.0], device=c2w.device, dtype=c2w.dtype)  # OpenGL -> OpenCV
+    R_inv = R.transpose(1, 2)
+    viewmat = torch.zeros(c2w.shape[0], 4, 4, device=c2w.device, dtype=c2w.dtype)
+    viewmat[:, :3, :3] = R_inv
+    viewmat[:, :3, 3:4] = -torch.bmm(R_inv, c2w[:, :3, 3:4])
+    viewmat[:, 3, 3] = 1.0
+    return viewmat
+
+
 def camera_centres(viewmats: Tensor) -> Tensor:
     """Camera centres in world space from world-to-camera matrices.
 

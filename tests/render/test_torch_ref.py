@@ -399,3 +399,22 @@ def test_depth_only_mode_is_the_depth_channel():
         depth, alpha, _ = rasterization_torch(**scene, width=96, height=64, sh_degree=3, render_mode="ED")
         assert depth.shape == (3, 64, 96, 1)
         assert torch.equal(both[..., -1:], depth) and torch.equal(alpha_both, alpha)
+
+
+def test_world_to_camera_is_splatfactos_viewmat():
+    """The model's eager world-to-camera equals splatfacto's compiled ``get_viewmat`` bit for bit."""
+    from nerfstudio.models.splatfacto import get_viewmat
+
+    from nvsmask3d.render.projection import world_to_camera
+
+    g = torch.Generator().manual_seed(0)
+    for dtype in (torch.float32, torch.float64):
+        c2w = torch.randn(7, 3, 4, generator=g, dtype=dtype)
+        assert torch.equal(world_to_camera(c2w), get_viewmat(c2w))
+    # a rigid pose: the result is its inverse in OpenCV axes
+    q, _ = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=torch.float64))
+    c2w = torch.cat([q * torch.linalg.det(q), torch.randn(3, 1, generator=g, dtype=torch.float64)], 1)[None]
+    full = torch.eye(4, dtype=torch.float64)
+    full[:3] = c2w[0]
+    flip = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=torch.float64))
+    assert torch.allclose(world_to_camera(c2w)[0], torch.linalg.inv(full @ flip), atol=1e-12)
