@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip install --disable-pip-version-check -q -c constraints.txt
 # pytest workers: 2 matches the 2-core CI machine; override with `make test PYTEST_WORKERS=0`.
 PYTEST_WORKERS ?= 2
 
-.PHONY: install install-test test demo clean
+.PHONY: install install-test test demo benchmark clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,23 @@ test: $(VENV)/.installed-test
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/nvsmask3d demo
+
+# On a CUDA machine: the GPU tests (parity with gsplat, CPU-vs-GPU agreement), then the benchmarks; the logs and
+# JSON land in $(BENCH_OUT). On a CPU-only machine the GPU tests skip and replica_scale runs the demo instead.
+BENCH_OUT ?= benchmark-results
+benchmark: $(VENV)/.installed-test
+	mkdir -p $(BENCH_OUT)
+	$(PY) -m pytest -q -m gpu tests 2>&1 | tee $(BENCH_OUT)/gpu-tests.txt
+	if $(PY) -c "import torch, sys; sys.exit(not torch.cuda.is_available())"; then \
+	  $(PY) benchmarks/gsplat_parity.py 2>&1 | tee $(BENCH_OUT)/parity.txt; \
+	  $(PY) benchmarks/clip.py --json $(BENCH_OUT)/clip.json 2>&1 | tee $(BENCH_OUT)/clip.txt; \
+	  $(PY) benchmarks/visibility.py --devices cpu cuda 2>&1 | tee $(BENCH_OUT)/visibility.txt; \
+	  $(PY) benchmarks/replica_scale.py --paths batched one-by-one --profile \
+	    --json $(BENCH_OUT)/replica_scale.json 2>&1 | tee $(BENCH_OUT)/replica_scale.txt; \
+	else \
+	  $(PY) benchmarks/replica_scale.py --demo --paths batched one-by-one --clip-model ViT-B-32 \
+	    --clip-rate-model ViT-L-14-336 --json $(BENCH_OUT)/replica_scale.json 2>&1 | tee $(BENCH_OUT)/replica_scale.txt; \
+	fi
 
 clean:
 	rm -rf $(VENV) build *.egg-info
