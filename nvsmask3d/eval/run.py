@@ -56,7 +56,8 @@ class EvalConfig:
     use_cache: bool = True
     """Reuse cached prompt features when the configuration that made them is unchanged."""
     batched: bool = True
-    """Build the prompts of several proposals at once (False: one proposal at a time; the same prompts, slower)."""
+    """Build the prompts of several proposals at once (--no-batched: one proposal at a time, the straightforward
+    path; the same prompts, slower)."""
 
     def validate(self) -> None:
         if not (0 < self.alpha <= 1):
