@@ -20,7 +20,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError
 
 CACHE_VERSION = 1
-_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers")
+_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes")
 
 
 @dataclass

@@ -55,6 +55,9 @@ class ViewsConfig:
     full-scene renders: about 8 bytes per pixel per view, plus the prompt images)."""
     image_workers: int = 8
     """Batched path: threads decoding dataset images."""
+    image_cache_bytes: int = 4 << 30
+    """Batched path: the decoded images (uint8) stay on the device up to this size; beyond it they stay in host
+    memory and each proposal's images are copied over when needed."""
 
     def __post_init__(self) -> None:
         if self.n_interp < 0:
@@ -342,13 +345,15 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
     with ThreadPoolExecutor(max_workers=config.image_workers) as pool:
         decoded = list(pool.map(lambda c: _checked(load_image(c), c, W, H), needed))
     if decoded and all(d.dtype == torch.uint8 for d in decoded):
-        stack = torch.stack(decoded).to(dev)  # uint8: a quarter of the float images' memory
+        stack = torch.stack(decoded)  # uint8: a quarter of the float images' memory
     else:
-        stack = torch.stack([_as_float_image(d) for d in decoded]).to(dev) if decoded else None
+        stack = torch.stack([_as_float_image(d) for d in decoded]) if decoded else None
     del decoded
+    if stack is not None and stack.numel() * stack.element_size() <= config.image_cache_bytes:
+        stack = stack.to(dev)
 
     def image(cams: Tensor) -> Tensor:
-        return _as_float_image(stack[slot[cams.cpu()].to(dev)])
+        return _as_float_image(stack[slot[cams.cpu()].to(stack.device)].to(dev))
 
     depth = scene.depth.to(dev)  # read once onto the device
     stages = _Stages(scene, masks, views, render, config, refiner, image, depth)

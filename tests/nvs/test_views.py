@@ -152,7 +152,9 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     straight = ViewsConfig(
         visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False
     )
-    batched = dataclasses.replace(straight, batched=True, group_views=30, render_chunk=7)  # groups of 1-3
+    # groups of 1-3 proposals; the crop case also keeps the decoded images in host memory (tiny cache budget)
+    batched = dataclasses.replace(straight, batched=True, group_views=30, render_chunk=7,
+                                  image_cache_bytes=0 if kind == "crop" else 4 << 30)
     masks = proposals.masks[:10]
     views = select_views(scene, masks, straight)
     a = build_view_prompts(scene, masks, views, render, load_image, straight, progress=False)
