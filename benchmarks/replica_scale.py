@@ -38,7 +38,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points  # noqa: E402
+from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points, _sync  # noqa: E402
 
 from nvsmask3d.console import CONSOLE  # noqa: E402
 
@@ -47,11 +47,6 @@ BYTES_PER_GAUSSIAN = 4 * (3 + 4 + 3 + 1 + 48)  # means, quats, scales, opacity, 
 
 
 # ----------------------------------------------------------------------------------------------- floors
-def _sync(dev: torch.device) -> None:
-    if dev.type == "cuda":
-        torch.cuda.synchronize(dev)
-
-
 def copy_bandwidth(dev: torch.device) -> float:
     """Measured device-to-device copy rate in bytes/s (bytes read + written)."""
     n = (1 << 28) if dev.type == "cuda" else (1 << 25)  # 1 GiB / 128 MiB of float32
@@ -69,18 +64,12 @@ def copy_bandwidth(dev: torch.device) -> float:
 
 
 def matmul_rate(dev: torch.device) -> float:
-    """Measured dense matmul rate in FLOP/s: fp16 on CUDA, fp32 on CPU."""
-    n, dtype, reps = (8192, torch.float16, 10) if dev.type == "cuda" else (1024, torch.float32, 5)
-    a = torch.randn(n, n, device=dev, dtype=dtype)
-    b = torch.randn(n, n, device=dev, dtype=dtype)
-    for _ in range(2):
-        a @ b
-    _sync(dev)
-    t = time.perf_counter()
-    for _ in range(reps):
-        a @ b
-    _sync(dev)
-    return 2.0 * n**3 * reps / (time.perf_counter() - t)
+    """Measured dense matmul rate in FLOP/s: fp16 on CUDA, fp32 on CPU (benchmarks/clip.py's measurement)."""
+    from clip import matmul_tflops
+
+    if dev.type == "cuda":
+        return matmul_tflops(dev, torch.float16, 8192, iters=10) * 1e12
+    return matmul_tflops(dev, torch.float32, 1024, iters=5) * 1e12
 
 
 def clip_flops_per_image(model: str) -> float:

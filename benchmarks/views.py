@@ -29,10 +29,11 @@ from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points  #
 
 from nvsmask3d.console import CONSOLE  # noqa: E402
 from nvsmask3d.nvs.cameras import geometric_median, interpolate_poses_batched  # noqa: E402
-from nvsmask3d.nvs.prompts import PromptConfig  # noqa: E402
+from nvsmask3d.nvs.prompts import SEGMENTED_BACKGROUND, PromptConfig  # noqa: E402
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts  # noqa: E402
 from nvsmask3d.nvs.visibility import VisibilityConfig, top_k_views, visibility_scores  # noqa: E402
 from nvsmask3d.render import get_rasterizer  # noqa: E402
+from nvsmask3d.render.projection import world_to_camera  # noqa: E402
 
 
 class SplatRenderer:
@@ -51,16 +52,12 @@ class SplatRenderer:
     @torch.no_grad()
     def __call__(self, c2w, K, W, H, mask=None):
         sel = slice(None) if mask is None else mask
-        R = c2w[:, :3, :3] * torch.tensor([1.0, -1.0, -1.0], device=c2w.device)
-        viewmats = torch.zeros(c2w.shape[0], 4, 4, device=c2w.device)
-        viewmats[:, :3, :3] = R.transpose(1, 2)
-        viewmats[:, :3, 3] = -(R.transpose(1, 2) @ c2w[:, :3, 3:4])[..., 0]
-        viewmats[:, 3, 3] = 1
+        viewmats = world_to_camera(c2w)
         render, alpha, _ = self.raster(
             means=self.means[sel], quats=self.quats[sel], scales=self.scales[sel], opacities=self.opacities[sel],
             colors=self.colors[sel], viewmats=viewmats, Ks=K, width=W, height=H, render_mode="RGB+ED", packed=False,
         )
-        bg = torch.tensor([0.1490, 0.1647, 0.2157], device=c2w.device)
+        bg = torch.tensor(SEGMENTED_BACKGROUND, device=c2w.device)
         rgb = (render[..., :3] + (1 - alpha) * bg).clamp(0, 1)
         return {"rgb": rgb, "depth": torch.where(alpha > 0, render[..., 3:4], torch.zeros_like(alpha)), "alpha": alpha}
 

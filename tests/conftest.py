@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# Tests never download weights: with the hub offline a missing model fails at once instead of after retries
+# (set before huggingface_hub is imported, which reads it then).
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 def pytest_configure(config) -> None:
     # Under pytest-xdist, share the cores between workers instead of oversubscribing them.

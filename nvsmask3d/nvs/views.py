@@ -357,12 +357,12 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
 
     depth = scene.depth.to(dev)  # read once onto the device
     stages = _Stages(scene, masks, views, render, config, refiner, image, depth)
-    rows_of = {m: torch.nonzero(interp.instance == m).flatten() for m in todo} if interp.poses.shape[0] else {}
-    groups: List[List[int]] = [[]]
+    rows_of = {m: torch.nonzero(interp.instance == m).flatten() for m in todo}
+    groups: List[List[int]] = []
     n_group = 0
     for m in todo:
-        n = int(rows_of[m].numel()) if m in rows_of else 0
-        if groups[-1] and n_group + n > config.group_views:
+        n = int(rows_of[m].numel())
+        if not groups or n_group + n > config.group_views:
             groups.append([])
             n_group = 0
         groups[-1].append(m)
@@ -372,20 +372,17 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
     with progress_bar("views and prompts", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
-            if not group:
-                continue
-            rows = [rows_of[m] for m in group if m in rows_of and rows_of[m].numel() > 0]
-            full = None
-            if rows:
-                all_rows = torch.cat(rows)
+            all_rows = torch.cat([rows_of[m] for m in group])
+            full = {}
+            if all_rows.numel() > 0:
                 full = _render_chunked(render, interp.poses[all_rows], views.interpolated_K[all_rows], W, H, None,
                                        config.render_chunk, keys)
             out = _ViewSet.empty()
             offset = 0
             for m in group:
                 stages.reference(m, out)
-                r = rows_of.get(m)
-                if r is not None and r.numel() > 0:
+                r = rows_of[m]
+                if r.numel() > 0:
                     part = {k: v[offset : offset + r.numel()] for k, v in full.items()}
                     offset += r.numel()
                     stages.interpolated(m, r, part, out)

@@ -44,18 +44,28 @@ class ClassTextDouble:
         return {"type": "ClassTextDouble"}
 
 
-@pytest.mark.slow
-def test_oracle_chain_gives_ap_one(tiny_trained_demo, tiny_demo_root: Path) -> None:
+@pytest.fixture(scope="module")
+def demo_eval(tiny_trained_demo, tiny_demo_root: Path):
+    """The trained tiny demo loaded as ``nvsmask3d eval`` loads it, its ground truth [N], the oracle (ground-truth)
+    proposals and the class-text double for them."""
+    from types import SimpleNamespace
+
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
     from nvsmask3d.scripts.scene import load_trained_scene
 
     _, config_path = tiny_trained_demo
-    trained = load_trained_scene(config_path)
     classes = get_class_list("replica")
     gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
     oracle = proposals_from_ground_truth(gt)
-    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    return SimpleNamespace(trained=load_trained_scene(config_path), classes=classes, gt=gt, oracle=oracle,
+                           double=ClassTextDouble(classes.eval_names, oracle.gt_labels, classes))
+
+
+@pytest.mark.slow
+def test_oracle_chain_gives_ap_one(demo_eval) -> None:
+    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+
+    trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
     result = evaluate_scene(trained, double, EvalConfig(proposals="gt", top_k=5, use_cache=False), classes)
     assert result.dropped_no_view == 0
     assert torch.equal(result.label_ids, oracle.gt_labels)
@@ -102,18 +112,11 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
 
 
 @pytest.mark.slow
-def test_query_highlights_the_matching_instance(tiny_trained_demo, tiny_demo_root: Path, tmp_path: Path) -> None:
-    from nvsmask3d.data.proposals import proposals_from_ground_truth
+def test_query_highlights_the_matching_instance(demo_eval, tmp_path: Path) -> None:
     from nvsmask3d.eval.run import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
-    from nvsmask3d.scripts.scene import load_trained_scene
 
-    _, config_path = tiny_trained_demo
-    trained = load_trained_scene(config_path)
-    classes = get_class_list("replica")
-    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
-    oracle = proposals_from_ground_truth(gt)
-    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
     sf = scene_features(trained, double, EvalConfig(proposals="gt", top_k=3, use_cache=False))
     ranked = query(sf.fused.features, sf.fused.has_features, double, "chair")
     chair = classes.name_to_id["chair"]
@@ -135,17 +138,10 @@ class SpyRefiner:
 
 
 @pytest.mark.slow
-def test_sam_refines_reference_views_then_three_level_crops(tiny_trained_demo, tiny_demo_root: Path) -> None:
-    from nvsmask3d.data.proposals import proposals_from_ground_truth
+def test_sam_refines_reference_views_then_three_level_crops(demo_eval) -> None:
     from nvsmask3d.eval.run import EvalConfig, scene_features
-    from nvsmask3d.scripts.scene import load_trained_scene
 
-    _, config_path = tiny_trained_demo
-    trained = load_trained_scene(config_path)
-    classes = get_class_list("replica")
-    gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
-    oracle = proposals_from_ground_truth(gt)
-    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    trained, double = demo_eval.trained, demo_eval.double
     spy = SpyRefiner()
     cfg = EvalConfig(proposals="gt", top_k=3, use_cache=False, sam=True, n_interp=1)
     sf = scene_features(trained, double, cfg, refiner_override=spy)
@@ -211,15 +207,13 @@ class PixelOracle(ClassTextDouble):
 
 
 @pytest.mark.slow
-def test_batched_and_one_by_one_evaluations_agree(tiny_trained_demo, tiny_demo_root: Path) -> None:
+def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
     """The optimised (batched) prompt path and the straightforward one give the same labels, scores and AP."""
     from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
-    from nvsmask3d.scripts.scene import load_scene_proposals, load_trained_scene
+    from nvsmask3d.scripts.scene import load_scene_proposals
 
-    _, config_path = tiny_trained_demo
-    trained = load_trained_scene(config_path)
-    classes = get_class_list("replica")
-    gt = torch.from_numpy(np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64))
+    trained, classes = demo_eval.trained, demo_eval.classes
+    gt = torch.from_numpy(demo_eval.gt)
     masks = load_scene_proposals(trained).masks  # the dataset's proposals (merges, splits, spurious masks)
     labels = gt // 1000
     majority = torch.stack([torch.bincount(labels[m], minlength=labels.max() + 1).argmax() for m in masks])

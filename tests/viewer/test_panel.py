@@ -210,7 +210,15 @@ def test_highlight_mask_renders_only_those_gaussians_outside_training(demo_viewe
     model = pipeline.model
     cameras = pipeline.datamanager.train_dataparser_outputs.cameras[0:1]
     W, H = int(cameras.width[0]), int(cameras.height[0])
-    mask = pipeline.viewer_control.panel.session.proposals.masks[0]
+    session = pipeline.viewer_control.panel.session
+    mask = session.proposals.masks[0]
+    # Under the viewer's lock: the panel labels in a background thread when the run has cached features (another
+    # test may have written them), and its renders switch the model between train and eval mode.
+    with session.model_lock:
+        _check_highlight(model, cameras, W, H, mask)
+
+
+def _check_highlight(model, cameras, W: int, H: int, mask) -> None:
     try:
         model.eval()
         whole = model.get_outputs(cameras)["rgb"]
@@ -221,13 +229,15 @@ def test_highlight_mask_renders_only_those_gaussians_outside_training(demo_viewe
         model.highlight_mask = torch.zeros_like(mask)
         empty = model.get_outputs(cameras)["rgb"]
         assert torch.equal(empty, model.background_color.expand(H, W, 3).to(empty))
+        # Training draws a random background from torch's global generator, which other threads (the panel's
+        # background labelling builds CLIP) may draw from too: a fixed one makes the two renders comparable.
+        model._get_background_color = lambda: torch.full((3,), 0.25, device=model.device)
         model.train()
-        torch.manual_seed(0)
         trained_view = model.get_outputs(cameras)["rgb"]
         model.highlight_mask = None
-        torch.manual_seed(0)
         assert torch.equal(trained_view, model.get_outputs(cameras)["rgb"])  # ignored while training
     finally:
+        model.__dict__.pop("_get_background_color", None)
         model.highlight_mask = None
         model.eval()
 
