@@ -20,7 +20,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError
 
 CACHE_VERSION = 1
-_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes")
+_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes", "window_renders")
 
 
 @dataclass
@@ -56,8 +56,9 @@ class EvalConfig:
     use_cache: bool = True
     """Reuse cached prompt features when the configuration that made them is unchanged."""
     batched: bool = True
-    """Build the prompts of several proposals at once (--no-batched: one proposal at a time, the straightforward
-    path; the same prompts, slower)."""
+    """The optimised prompt path: several proposals at once, occlusion renders only in the objects' windows
+    (--no-batched: one proposal at a time with full-frame renders, the straightforward path; the same prompts,
+    slower)."""
 
     def validate(self) -> None:
         if not (0 < self.alpha <= 1):
@@ -167,6 +168,7 @@ def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336):
         n_interp=config.n_interp,
         prompts=PromptConfig(kind=config.prompt, multi_level=config.multi_level or config.sam, clip_size=clip_size),
         batched=config.batched,
+        window_renders=config.batched,
     )
 
 

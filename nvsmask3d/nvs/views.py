@@ -52,12 +52,17 @@ class ViewsConfig:
     the straightforward path (same prompts; slower)."""
     group_views: int = 64
     """Batched path: at most this many interpolated views per group of proposals (bounds the memory of the
-    full-scene renders: about 8 bytes per pixel per view, plus the prompt images)."""
+    group's renders: about 28 bytes per pixel per view for the object and scene renders, plus the prompt
+    images)."""
     image_workers: int = 8
     """Batched path: threads decoding dataset images."""
     image_cache_bytes: int = 4 << 30
     """Batched path: the decoded images (uint8) stay on the device up to this size; beyond it they stay in host
     memory and each proposal's images are copied over when needed."""
+    window_renders: bool = True
+    """Segmented-Gaussian prompts with the 'object-render' occlusion rule: render the full scene (depth only) just
+    inside the window of each view's object pixels, the only pixels the occlusion test reads (objects cover a
+    tenth of a view on the demo). False: full-frame scene renders (same masks; slower)."""
 
     def __post_init__(self) -> None:
         if self.n_interp < 0:
@@ -153,6 +158,66 @@ def _render_chunked(
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
+#: Windows start on gsplat's 16-pixel tile grid where they can, so their pixels see the tiles of the full frame.
+WINDOW_ALIGN = 16
+
+
+def object_windows(object_alpha: Float[Tensor, "v h w 1"], threshold: float, align: int = WINDOW_ALIGN
+                   ) -> Int[Tensor, "v 4"]:
+    """(x0, y0, x1, y1) pixel windows (half-open, inside the image) holding every pixel whose object alpha is above
+    ``threshold``, grown outwards to multiples of ``align``; (0, 0, 0, 0) where a view has no such pixel. On CPU."""
+    a = object_alpha[..., 0] if object_alpha.ndim == 4 else object_alpha
+    V, H, W = a.shape
+    inside = a > threshold
+    cols = inside.any(dim=1).to(torch.uint8)  # [v, W]
+    rows = inside.any(dim=2).to(torch.uint8)  # [v, H]
+    has = inside.flatten(1).any(dim=1)
+    # argmax returns the first maximum: the first and (on the flipped axis) the last covered column / row
+    x_first, x_last = cols.argmax(dim=1), W - 1 - cols.flip(1).argmax(dim=1)
+    y_first, y_last = rows.argmax(dim=1), H - 1 - rows.flip(1).argmax(dim=1)
+    x0 = torch.div(x_first, align, rounding_mode="floor") * align
+    y0 = torch.div(y_first, align, rounding_mode="floor") * align
+    x1 = torch.clamp(torch.div(x_last + align, align, rounding_mode="floor") * align, max=W)
+    y1 = torch.clamp(torch.div(y_last + align, align, rounding_mode="floor") * align, max=H)
+    windows = torch.stack([x0, y0, x1, y1], dim=1)
+    return torch.where(has[:, None], windows, torch.zeros_like(windows)).cpu()
+
+
+def render_scene_windows(
+    render: RenderFn, c2w: Float[Tensor, "v 3 4"], K: Float[Tensor, "v 3 3"], W: int, H: int,
+    windows: Int[Tensor, "v 4"], chunk: int,
+) -> Dict[str, Tensor]:
+    """Full-scene depth and alpha [v, H, W, 1] rendered only inside each view's window (0 elsewhere).
+
+    Views are rendered ``chunk`` at a time at the chunk's largest window size (largest windows first, so a chunk's
+    windows are alike); a window is a camera whose principal point is moved by the window's corner, shifted left /
+    up where the chunk's size would run past the image."""
+    extra = {"depth_only": True} if _takes_depth_only(render) else {}
+    V = c2w.shape[0]
+    ww, hh = windows[:, 2] - windows[:, 0], windows[:, 3] - windows[:, 1]
+    live = torch.nonzero((ww > 0) & (hh > 0)).flatten()
+    order = live[torch.argsort(ww[live] * hh[live], descending=True, stable=True)]
+    out: Dict[str, Tensor] = {}
+    for i in range(0, order.numel(), chunk):
+        idx = order[i : i + chunk]
+        w, h = int(ww[idx].max()), int(hh[idx].max())
+        x0 = torch.clamp(windows[idx, 0], max=W - w)
+        y0 = torch.clamp(windows[idx, 1], max=H - h)
+        dev_idx = idx.to(c2w.device)
+        Kw = K[dev_idx].clone()
+        Kw[:, 0, 2] -= x0.to(Kw)
+        Kw[:, 1, 2] -= y0.to(Kw)
+        part = render(c2w[dev_idx], Kw, w, h, None, **extra)
+        if not out:
+            out = {k: part[k].new_zeros((V, H, W, 1)) for k in ("depth", "alpha")}
+        for j, (v, xs, ys) in enumerate(zip(idx.tolist(), x0.tolist(), y0.tolist())):
+            for k in out:
+                out[k][v, ys : ys + h, xs : xs + w] = part[k][j]
+    if not out:  # no view shows its object: nothing to render
+        out = {k: torch.zeros((V, H, W, 1), device=c2w.device) for k in ("depth", "alpha")}
+    return out
+
+
 def _as_float_image(image: Tensor) -> Tensor:
     return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
 
@@ -226,13 +291,36 @@ class _Stages:
             ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
         out.add(ref_images, ref_masks, ref_images, ref_masks, False, m, ref)
 
-    def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], out: _ViewSet) -> None:
-        """Interpolated views ``rows`` of proposal m, given their full-scene renders: occlusion-aware masks and
-        the object-only renders."""
+    @property
+    def windowed(self) -> bool:
+        """Whether the full-scene renders are needed only inside the object's window (see ViewsConfig)."""
+        pcfg = self.config.prompts
+        return self.config.window_renders and pcfg.kind == "segmented-gaussian" and pcfg.occlusion == "object-render"
+
+    def object_render(self, m: int, rows: Tensor) -> Dict[str, Tensor]:
+        """Renders of proposal m's Gaussians alone at its interpolated views ``rows``."""
+        interp = self.views.interpolated
+        return _render_chunked(self.render, interp.poses[rows], self.views.interpolated_K[rows], self.W, self.H,
+                               self.masks[m].to(self.dev), self.config.render_chunk)
+
+    def scene_render(self, rows: Tensor, object_alphas: List[Tensor]) -> Dict[str, Tensor]:
+        """Full-scene renders at interpolated views ``rows`` (of one or more proposals, whose object renders'
+        alphas are given in the same order): in the objects' windows when ``windowed``, else whole frames."""
+        interp, cfg = self.views.interpolated, self.config
+        c2w, K = interp.poses[rows], self.views.interpolated_K[rows]
+        if self.windowed:
+            windows = torch.cat([object_windows(a, cfg.prompts.alpha_threshold) for a in object_alphas])
+            return render_scene_windows(self.render, c2w, K, self.W, self.H, windows, cfg.render_chunk)
+        return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk,
+                               _full_render_keys(cfg.prompts))
+
+    def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], obj: Dict[str, Tensor],
+                     out: _ViewSet) -> None:
+        """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the
+        occlusion-aware masks and the views."""
         pcfg, dev = self.config.prompts, self.dev
         point_mask = self.masks[m].to(dev)
         c2w_i, K_i = self.views.interpolated.poses[rows], self.views.interpolated_K[rows]
-        obj = _render_chunked(self.render, c2w_i, K_i, self.W, self.H, point_mask, self.config.render_chunk)
         extra = {}
         if pcfg.occlusion == "points":
             extra["uv"], extra["z"] = project_points(self.scene.points[point_mask], c2w_i, K_i)
@@ -323,9 +411,8 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
             stages.reference(m, out)
             rows = torch.nonzero(interp.instance == m).flatten()
             if rows.numel() > 0:
-                full = _render_chunked(render, interp.poses[rows], views.interpolated_K[rows], W, H, None,
-                                       config.render_chunk)
-                stages.interpolated(m, rows, full, out)
+                obj = stages.object_render(m, rows)
+                stages.interpolated(m, rows, stages.scene_render(rows, [obj["alpha"]]), obj, out)
             batches.append(out.prompts(config.prompts))
             bar.advance(task)
     return batches
@@ -367,16 +454,18 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
             n_group = 0
         groups[-1].append(m)
         n_group += n
-    keys = _full_render_keys(config.prompts)
     batches: List[PromptBatch] = []
     with progress_bar("views and prompts", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
-            all_rows = torch.cat([rows_of[m] for m in group])
+            # Object renders first (their windows bound the scene renders), then the group's scene renders in
+            # shared calls.
+            with_views = [m for m in group if rows_of[m].numel() > 0]
+            objs = {m: stages.object_render(m, rows_of[m]) for m in with_views}
             full = {}
-            if all_rows.numel() > 0:
-                full = _render_chunked(render, interp.poses[all_rows], views.interpolated_K[all_rows], W, H, None,
-                                       config.render_chunk, keys)
+            if with_views:
+                all_rows = torch.cat([rows_of[m] for m in with_views])
+                full = stages.scene_render(all_rows, [objs[m]["alpha"] for m in with_views])
             out = _ViewSet.empty()
             offset = 0
             for m in group:
@@ -385,7 +474,7 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
                 if r.numel() > 0:
                     part = {k: v[offset : offset + r.numel()] for k, v in full.items()}
                     offset += r.numel()
-                    stages.interpolated(m, r, part, out)
+                    stages.interpolated(m, r, part, objs.pop(m), out)
                 bar.advance(task)
             batches.append(out.prompts(config.prompts))
     return batches

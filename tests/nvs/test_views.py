@@ -133,7 +133,8 @@ def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> No
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["segmented-gaussian", "crop", "blur"])
 def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny_demo_root, kind) -> None:
-    """The batched path (groups of proposals, images decoded once) and the one-by-one path give equal prompts."""
+    """The batched path (groups of proposals, images decoded once, occlusion renders in the objects' windows) and
+    the straightforward path (one proposal at a time, full-frame renders) give equal prompts."""
     import dataclasses
 
     import numpy as np
@@ -150,10 +151,11 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     render = model.render_poses  # takes depth_only: the batched path's occlusion renders use it
 
     straight = ViewsConfig(
-        visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False
+        visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False,
+        window_renders=False,
     )
     # groups of 1-3 proposals; the crop case also keeps the decoded images in host memory (tiny cache budget)
-    batched = dataclasses.replace(straight, batched=True, group_views=30, render_chunk=7,
+    batched = dataclasses.replace(straight, batched=True, window_renders=True, group_views=30, render_chunk=7,
                                   image_cache_bytes=0 if kind == "crop" else 4 << 30)
     masks = proposals.masks[:10]
     views = select_views(scene, masks, straight)
@@ -165,3 +167,44 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     assert len(set(torch.unique(a.instance).tolist())) == 10
     for name in a.__dataclass_fields__:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_object_windows_cover_the_object_on_the_tile_grid() -> None:
+    from nvsmask3d.nvs.views import object_windows
+
+    alpha = torch.zeros(3, 40, 50, 1)
+    alpha[0, 5:7, 20:34] = 0.9  # rows 5-6, columns 20-33
+    alpha[1, 39, 49] = 0.6  # the last pixel: the window is clipped to the image
+    alpha[2, 10:20, 10:20] = 0.4  # below the threshold: no window
+    windows = object_windows(alpha, 0.5, align=16)
+    assert windows.tolist() == [[16, 0, 48, 16], [48, 32, 50, 40], [0, 0, 0, 0]]
+
+
+def test_scene_windows_match_full_frame_renders_inside_the_windows() -> None:
+    """Windows are full-frame renders' pixels; the chunk's common size shifts windows that would leave the image."""
+    from nvsmask3d.nvs.views import render_scene_windows
+
+    W, H = 50, 40
+
+    def render(c2w, K, w, h, mask, depth_only=False):
+        # a "scene" whose depth at pixel (x, y) of camera c is c + 0.01 x + 0.001 y in image coordinates
+        x = torch.arange(w)[None, None, :] + (K[:, 0, 2] - 25.0)[:, None, None] * -1
+        y = torch.arange(h)[None, :, None] + (K[:, 1, 2] - 20.0)[:, None, None] * -1
+        c = c2w[:, 0, 3][:, None, None]
+        depth = (c + 0.01 * x + 0.001 * y)[..., None]
+        return {"depth": depth, "alpha": torch.ones_like(depth)}
+
+    c2w = torch.zeros(3, 3, 4)
+    c2w[:, 0, 3] = torch.tensor([1.0, 2.0, 3.0])
+    K = torch.tensor([[10.0, 0, 25.0], [0, 10.0, 20.0], [0, 0, 1]]).expand(3, 3, 3)
+    windows = torch.tensor([[0, 0, 32, 16], [48, 32, 50, 40], [0, 0, 0, 0]])
+    out = render_scene_windows(render, c2w, K, W, H, windows, chunk=2)
+    full = render(c2w, K, W, H, None)
+    for v, (x0, y0, x1, y1) in enumerate(windows.tolist()):
+        inside = torch.zeros(H, W, dtype=torch.bool)
+        inside[y0:y1, x0:x1] = True
+        assert torch.allclose(out["depth"][v][inside], full["depth"][v][inside], atol=1e-6)
+        assert torch.equal(out["alpha"][v][inside], torch.ones(int(inside.sum()), 1))
+    # view 1 was rendered at the chunk's 32 x 16 size, shifted to end at the image's corner
+    assert torch.equal(out["alpha"][1, 24:40, 18:50], torch.ones(16, 32, 1))
+    assert float(out["alpha"][2].abs().sum()) == 0.0
