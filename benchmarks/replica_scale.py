@@ -370,8 +370,8 @@ def main() -> None:
 
     CONSOLE.log(f"training {steps} steps ...")
     train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds)
-    CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s), peak "
-                f"{train['peak_gib']:.2f} GiB")
+    peak = "" if math.isnan(train["peak_gib"]) else f", peak {train['peak_gib']:.2f} GiB"
+    CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s){peak}")
 
     if args.profile:
         profile_training(train["trainer"], dev)
