@@ -11,6 +11,7 @@ import pytest
 # (set before huggingface_hub is imported, which reads it then).
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+
 def pytest_configure(config) -> None:
     # Under pytest-xdist, share the cores between workers instead of oversubscribing them.
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))

@@ -23,7 +23,14 @@ from torch import Tensor
 
 from nvsmask3d.console import progress_bar
 from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpolate_poses_batched, project_points
-from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig, build_prompts, interpolated_view_masks, object_pixel_masks
+from nvsmask3d.nvs.prompts import (
+    PromptBatch,
+    PromptConfig,
+    _hw,
+    build_prompts,
+    interpolated_view_masks,
+    object_pixel_masks,
+)
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
 
 #: ``render(c2w [c, 3, 4], K [c, 3, 3], W, H, point_mask [N] bool or None) -> {"rgb" [c, H, W, 3],
@@ -166,7 +173,7 @@ def object_windows(object_alpha: Float[Tensor, "v h w 1"], threshold: float, ali
                    ) -> Int[Tensor, "v 4"]:
     """(x0, y0, x1, y1) pixel windows (half-open, inside the image) holding every pixel whose object alpha is above
     ``threshold``, grown outwards to multiples of ``align``; (0, 0, 0, 0) where a view has no such pixel. On CPU."""
-    a = object_alpha[..., 0] if object_alpha.ndim == 4 else object_alpha
+    a = _hw(object_alpha, "object_alpha")
     V, H, W = a.shape
     inside = a > threshold
     cols = inside.any(dim=1).to(torch.uint8)  # [v, W]
