@@ -229,8 +229,8 @@ def profile_training(trainer, dev: torch.device, steps: int = 30) -> None:
 def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -> Dict:
     """One evaluation of the trained scene, stage by stage (the ``nvsmask3d eval`` code path)."""
     import nvsmask3d.nvs.views as views_mod
-    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
-    from nvsmask3d.scripts.scene import trained_scene_from_pipeline
+    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.scene import trained_scene_from_pipeline
 
     if dev.type == "cuda":
         torch.cuda.empty_cache()
@@ -359,7 +359,7 @@ def main() -> None:
 
     root = args.out / ("demo" if args.demo else "data")
     if args.demo:
-        from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
+        from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 
         scene = "demo"
         if not (root / scene).exists():

@@ -55,8 +55,8 @@ class NVSMask3DPipeline(VanillaPipeline):
 
         from nvsmask3d.console import UserInputError
         from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
-        from nvsmask3d.scripts.scene import trained_scene_from_pipeline
+        from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+        from nvsmask3d.scene import trained_scene_from_pipeline
 
         trained = trained_scene_from_pipeline(self)
         if not trained.metadata.get("gt_path"):

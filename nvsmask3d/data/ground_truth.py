@@ -1,7 +1,7 @@
 """Instance ground truth: readers for Replica and ScanNet++, and the ScanNet++ raw-annotation converter.
 
 Ground truth is one integer per point (mesh vertex, file order): ``label_id * 1000 + instance``; 0 (and any id below
-1000) is not an instance. The text files are read and written by :mod:`nvsmask3d.eval.benchmark_io` (one reader
+1000) is not an instance. The text files are read and written by :mod:`nvsmask3d.data.benchmark_io` (one reader
 for the whole package); this module adds what is dataset specific:
 
 - Replica (OpenYOLO3D release): ``<root>/ground_truth/<scene>.txt``, label ids of ``classes/replica.json``.
@@ -64,7 +64,7 @@ def read_replica_gt(path: PathLike, num_points: Optional[int] = None) -> np.ndar
         path: the file.
         num_points: when given, the file must have exactly this many lines (one per mesh vertex).
     """
-    from nvsmask3d.eval.benchmark_io import read_ids
+    from nvsmask3d.data.benchmark_io import read_ids
 
     return read_ids(path, num_points)
 
@@ -82,7 +82,7 @@ def read_scannetpp_gt(
     Returns:
         ids [N] int64, and ignore [N] bool (True: excluded) or None without ``ignore_path``.
     """
-    from nvsmask3d.eval.benchmark_io import read_ids, read_ignore
+    from nvsmask3d.data.benchmark_io import read_ids, read_ignore
 
     ids = read_ids(path, num_points)
     ignore = read_ignore(ignore_path, int(ids.shape[0])) if ignore_path is not None else None
@@ -94,14 +94,14 @@ def read_ignore_mask(path: PathLike, num_points: int) -> np.ndarray:
 
     An index outside ``[0, num_points)`` means the mask belongs to another mesh: one-line error naming the file.
     """
-    from nvsmask3d.eval.benchmark_io import read_ignore
+    from nvsmask3d.data.benchmark_io import read_ignore
 
     return read_ignore(path, num_points)
 
 
 def write_gt(path: PathLike, ids: np.ndarray) -> Path:
     """Write GT ids one integer per line (the toolkit's ``np.savetxt(..., fmt='%d')`` layout)."""
-    from nvsmask3d.eval.benchmark_io import write_ids
+    from nvsmask3d.data.benchmark_io import write_ids
 
     return write_ids(path, ids)
 

@@ -258,7 +258,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         if dio.image_size(path, "depth map") != depth_size:
             raise UserInputError(f"{path}: depth map size differs from {depth_paths[0]}'s {depth_size}")
     if K_size is not None and K_size != size:
-        from nvsmask3d.data.fusion import scale_intrinsics
+        from nvsmask3d.data.rgbd_fusion import scale_intrinsics
 
         CONSOLE.log(
             f"{escape(str(scene_dir))}: intrinsics are for {K_size[0]}x{K_size[1]}, "
@@ -341,7 +341,7 @@ def load_or_fuse_points(
     if path.is_file():
         CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
     else:
-        from nvsmask3d.data.fusion import RGBDFrame, fuse_rgbd
+        from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 
         start = time.perf_counter()
         frames = [

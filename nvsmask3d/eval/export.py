@@ -8,7 +8,7 @@
   confidences in [0, 1] and label ids in the top-100 range; the evaluation skips labels outside the 84 instance
   classes.
 
-Both are written by :func:`nvsmask3d.eval.benchmark_io.write_predictions` (the one writer/reader pair of the
+Both are written by :func:`nvsmask3d.data.benchmark_io.write_predictions` (the one writer/reader pair of the
 package); this module validates what the pipeline hands over (``[M, N]`` boolean masks over the scene's points in
 Gaussian order, label ids, scores) and removes a previous export of the same scene first, so that no stale mask
 files are left beside the new list.
@@ -71,7 +71,7 @@ def _remove_previous(out_dir: Path, scene: str, mask_dir: str, ext: str) -> int:
 
 def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
     from nvsmask3d.eval.ap import ScenePredictions
-    from nvsmask3d.eval.benchmark_io import SCANNET_MASK_DIR, SCANNETPP_MASK_DIR, write_predictions
+    from nvsmask3d.data.benchmark_io import SCANNET_MASK_DIR, SCANNETPP_MASK_DIR, write_predictions
 
     m, labels, conf = _validate(masks, label_ids, scores, num_points)
     if fmt == "scannetpp":

@@ -9,7 +9,7 @@ import tyro
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.demo.scene import DemoSceneConfig
+from nvsmask3d.demo.generate import DemoSceneConfig
 from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
@@ -18,7 +18,7 @@ from nvsmask3d.scripts.query import Query
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:
-    from nvsmask3d.demo.scene import generate_demo_scene
+    from nvsmask3d.demo.generate import generate_demo_scene
 
     path = generate_demo_scene(config)
     CONSOLE.print(f"Demo scene written to {path}")

@@ -45,7 +45,7 @@ class Demo:
     runs (its AP measures the plumbing, not CLIP)."""
 
     def main(self) -> None:
-        from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
+        from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
         from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
         cuda = torch.cuda.is_available() and self.rasterizer != "torch"
@@ -98,9 +98,9 @@ class Demo:
         from nvsmask3d.console import UserInputError
         from nvsmask3d.eval.ap import jsonable, print_ap_table
         from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+        from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
         from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-        from nvsmask3d.scripts.scene import load_trained_scene
+        from nvsmask3d.scene import load_trained_scene
 
         CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
         try:

@@ -11,7 +11,7 @@ from typing import List, Optional
 import tyro
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.run import EvalConfig
+from nvsmask3d.eval.labelling import EvalConfig
 
 
 @dataclass
@@ -38,9 +38,9 @@ class Eval:
 
         from nvsmask3d.eval.ap import jsonable, print_ap_table
         from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.run import evaluate_scene, score_results
+        from nvsmask3d.eval.labelling import evaluate_scene, score_results
         from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-        from nvsmask3d.scripts.scene import load_trained_scene
+        from nvsmask3d.scene import load_trained_scene
 
         self.settings.validate()
         t_start = time.perf_counter()

@@ -36,10 +36,10 @@ class Prompts:
     def main(self) -> None:
         import torch
 
-        from nvsmask3d.eval.run import EvalConfig, make_views_config
+        from nvsmask3d.eval.labelling import EvalConfig, make_views_config
         from nvsmask3d.nvs.contact_sheet import save_contact_sheets
         from nvsmask3d.nvs.views import build_view_prompts, select_views
-        from nvsmask3d.scripts.scene import load_scene_proposals, load_trained_scene
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 
         if self.n_interp < 0:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")

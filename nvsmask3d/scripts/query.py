@@ -9,7 +9,7 @@ from typing import Optional, Tuple
 import tyro
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.eval.run import EvalConfig
+from nvsmask3d.eval.labelling import EvalConfig
 
 
 @dataclass
@@ -43,10 +43,10 @@ class Query:
         from rich.table import Table
 
         from nvsmask3d.data.io import write_ply_points
-        from nvsmask3d.eval.run import scene_features
+        from nvsmask3d.eval.labelling import scene_features
         from nvsmask3d.features.clip import ClipConfig, ClipEncoder
         from nvsmask3d.features.labels import query
-        from nvsmask3d.scripts.scene import load_trained_scene
+        from nvsmask3d.scene import load_trained_scene
 
         self.settings.validate()
         encoder = ClipEncoder(

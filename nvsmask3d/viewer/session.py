@@ -2,7 +2,7 @@
 proposal, their prompt images, CLIP labels and free-text queries.
 
 Everything heavy is built on first use and kept: the trained scene (sensor or rendered depth), the CLIP encoder and
-the fused proposal features (through ``nvsmask3d.eval.run.scene_features``, so the evaluation's feature cache is
+the fused proposal features (through ``nvsmask3d.eval.labelling.scene_features``, so the evaluation's feature cache is
 shared). Views come from ``select_views`` with ``make_views_config``, the code path of ``nvsmask3d eval``.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.run import EvalConfig
+from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 
@@ -110,7 +110,7 @@ class ViewerSession:
         return dict(self.pipeline.datamanager.train_dataparser_outputs.metadata)
 
     def _load_proposals(self):
-        from nvsmask3d.scripts.scene import load_scene_proposals
+        from nvsmask3d.scene import load_scene_proposals
 
         meta = self._metadata()
         # load_scene_proposals needs only the point count, metadata and name: no depth maps are read for it.
@@ -148,7 +148,7 @@ class ViewerSession:
     def trained(self):
         """The ``TrainedScene`` of the pipeline (cameras and depth), built on first use."""
         if self._trained is None:
-            from nvsmask3d.scripts.scene import trained_scene_from_pipeline
+            from nvsmask3d.scene import trained_scene_from_pipeline
 
             self.notify("reading the scene's cameras and depth")
             with self._locked():
@@ -173,7 +173,7 @@ class ViewerSession:
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int):
         """``make_views_config`` of the features settings with the panel's top-k and N interp."""
-        from nvsmask3d.eval.run import make_views_config
+        from nvsmask3d.eval.labelling import make_views_config
 
         settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
         settings.validate()
@@ -249,7 +249,7 @@ class ViewerSession:
     def features(self):
         """``SceneFeatures`` of all proposals (``scene_features`` with the features settings; cached on disk)."""
         if self._features is None:
-            from nvsmask3d.eval.run import scene_features
+            from nvsmask3d.eval.labelling import scene_features
 
             encoder = self.encoder()
             self.notify("computing the proposals' CLIP features (views, prompts, CLIP)")

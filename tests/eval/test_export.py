@@ -23,7 +23,7 @@ def _assert_perfect(result):
 
 def test_replica_ground_truth_round_trips_through_scannet_files(tiny_demo_root, tmp_path):
     from nvsmask3d.data.ground_truth import read_replica_gt
-    from nvsmask3d.eval.benchmark_io import evaluate_paths
+    from nvsmask3d.data.benchmark_io import evaluate_paths
     from nvsmask3d.eval.export import export_scannet_predictions
 
     gt_path = tiny_demo_root / "ground_truth" / "demo.txt"
@@ -45,7 +45,7 @@ def test_scannetpp_ground_truth_round_trips_through_submission_files(tiny_demo_r
     from helpers.scannetpp_fixture import write_scannetpp_fixture
 
     from nvsmask3d.data.ground_truth import read_scannetpp_gt
-    from nvsmask3d.eval.benchmark_io import evaluate_paths
+    from nvsmask3d.data.benchmark_io import evaluate_paths
     from nvsmask3d.eval.export import export_scannetpp_predictions
 
     fx = write_scannetpp_fixture(tiny_demo_root, tmp_path / "spp", render_depth=False)

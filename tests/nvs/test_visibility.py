@@ -395,7 +395,7 @@ def _room0_via_dataparser(points_dir: Path):
 def _room0_via_fusion():
     """The same through the readers and fusion helpers (for machines without nerfstudio, e.g. the GPU one)."""
     from nvsmask3d.data import io as dio
-    from nvsmask3d.data.fusion import RGBDFrame, fuse_rgbd
+    from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 
     cam = dio.read_cam_params_json(REAL_ROOM0 / "cam_params.json")
     K1 = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])

@@ -75,9 +75,9 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
     import viser.transforms as vtf
     from viser import _messages as msgs
 
-    from nvsmask3d.eval.run import EvalConfig, make_views_config
+    from nvsmask3d.eval.labelling import EvalConfig, make_views_config
     from nvsmask3d.nvs.views import select_views
-    from nvsmask3d.scripts.scene import load_scene_proposals
+    from nvsmask3d.scene import load_scene_proposals
     from nvsmask3d.viewer.panel import CAMERAS, MEDIAN_NODE, NODE_ROOT, NVSMask3DPanel
 
     panel = demo_viewer.pipeline.viewer_control.panel
@@ -155,7 +155,7 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
 
     from nvsmask3d.data.proposals import proposals_from_ground_truth
     from nvsmask3d.eval.classes import get_class_list
-    from nvsmask3d.eval.run import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession

@@ -9,7 +9,7 @@ import pytest
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
-from nvsmask3d.eval.benchmark_io import (
+from nvsmask3d.data.benchmark_io import (
     evaluate_paths,
     read_ids,
     read_ignore,

@@ -159,7 +159,7 @@ def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
     from nvsmask3d.demo import writer
     from nvsmask3d.demo.layout import build_layout
     from nvsmask3d.demo.mesh import tessellate, to_uint8
-    from nvsmask3d.demo.proposals import make_proposals
+    from nvsmask3d.demo.synthetic_proposals import make_proposals
     from nvsmask3d.demo.raycast import intrinsics, render, trajectory
 
     class_ids = replica_class_ids()

@@ -1,4 +1,4 @@
-"""Tests for nvsmask3d.data.fusion: back-projection, voxel downsampling, the fused-cloud cache."""
+"""Tests for nvsmask3d.data.rgbd_fusion: back-projection, voxel downsampling, the fused-cloud cache."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def raycast_box(K, W, H, c2w, lo=BOX_LO, hi=BOX_HI):
 
 
 def test_backproject_box_exact():
-    from nvsmask3d.data.fusion import backproject_depth
+    from nvsmask3d.data.rgbd_fusion import backproject_depth
 
     c2w = _pose(_rot([0.3, 1.0, 0.2], 0.7), [0.2, 0.1, 0.4])
     depth, hits = raycast_box(K_TEST, W_TEST, H_TEST, c2w)
@@ -60,7 +60,7 @@ def test_backproject_box_exact():
 
 
 def test_backproject_tilted_plane_and_invalid_pixels():
-    from nvsmask3d.data.fusion import backproject_depth
+    from nvsmask3d.data.rgbd_fusion import backproject_depth
 
     # plane n . X = d in camera coordinates
     n = np.array([0.2, -0.3, 1.0])
@@ -88,7 +88,7 @@ def test_backproject_tilted_plane_and_invalid_pixels():
 
 
 def test_scale_intrinsics_keeps_pixel_centres():
-    from nvsmask3d.data.fusion import scale_intrinsics
+    from nvsmask3d.data.rgbd_fusion import scale_intrinsics
 
     K_half = scale_intrinsics(K_TEST, (W_TEST, H_TEST), (W_TEST // 2, H_TEST // 2))
     p = np.array([0.3, -0.2, 2.0])
@@ -99,7 +99,7 @@ def test_scale_intrinsics_keeps_pixel_centres():
 
 
 def test_voxel_downsample_hand_example():
-    from nvsmask3d.data.fusion import voxel_downsample
+    from nvsmask3d.data.rgbd_fusion import voxel_downsample
 
     xyz = np.array([[0.01, 0.01, 0.01], [0.03, 0.05, 0.07], [-0.01, 0.05, 0.05], [0.15, 0.0, 0.0]])
     rgb = np.array([[10, 20, 30], [20, 40, 50], [7, 8, 9], [255, 255, 255]])
@@ -111,7 +111,7 @@ def test_voxel_downsample_hand_example():
 
 
 def test_voxel_downsample_deterministic():
-    from nvsmask3d.data.fusion import VoxelAccumulator, voxel_downsample
+    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator, voxel_downsample
 
     rng = np.random.default_rng(3)
     xyz = rng.uniform(-2, 2, size=(20000, 3))
@@ -142,7 +142,7 @@ def test_voxel_downsample_deterministic():
 def test_fuse_rgbd_plane_with_smaller_depth_maps(tmp_path):
     import cv2
 
-    from nvsmask3d.data.fusion import RGBDFrame, fuse_rgbd
+    from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 
     # fronto-parallel plane at z = 2 m (13107 / 6553.5 exactly); depth maps at half the colour resolution
     depth = np.full((H_TEST // 2, W_TEST // 2), 13107, np.uint16)
@@ -190,7 +190,7 @@ def make_box_room(parent: Path, name: str = "boxroom", n: int = 4) -> Path:
 
 
 def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
-    import nvsmask3d.data.fusion as fusion
+    import nvsmask3d.data.rgbd_fusion as fusion
     from nvsmask3d.data.replica import ReplicaDataParserConfig
 
     scene = make_box_room(tmp_path / "data")

@@ -51,7 +51,7 @@ def demo_eval(tiny_trained_demo, tiny_demo_root: Path):
     from types import SimpleNamespace
 
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.scripts.scene import load_trained_scene
+    from nvsmask3d.scene import load_trained_scene
 
     _, config_path = tiny_trained_demo
     classes = get_class_list("replica")
@@ -63,7 +63,7 @@ def demo_eval(tiny_trained_demo, tiny_demo_root: Path):
 
 @pytest.mark.slow
 def test_oracle_chain_gives_ap_one(demo_eval) -> None:
-    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 
     trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
     result = evaluate_scene(trained, double, EvalConfig(proposals="gt", top_k=5, use_cache=False), classes)
@@ -79,7 +79,7 @@ def test_oracle_chain_gives_ap_one(demo_eval) -> None:
 
 @pytest.mark.slow
 def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_path: Path) -> None:
-    from nvsmask3d.eval.run import EvalConfig
+    from nvsmask3d.eval.labelling import EvalConfig
     from nvsmask3d.features.clip import TINY_TEST_MODEL, register_tiny_test_model
     from nvsmask3d.scripts.eval import Eval
 
@@ -113,7 +113,7 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
 
 @pytest.mark.slow
 def test_query_highlights_the_matching_instance(demo_eval, tmp_path: Path) -> None:
-    from nvsmask3d.eval.run import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
 
     trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
@@ -139,7 +139,7 @@ class SpyRefiner:
 
 @pytest.mark.slow
 def test_sam_refines_reference_views_then_three_level_crops(demo_eval) -> None:
-    from nvsmask3d.eval.run import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import EvalConfig, scene_features
 
     trained, double = demo_eval.trained, demo_eval.double
     spy = SpyRefiner()
@@ -209,8 +209,8 @@ class PixelOracle(ClassTextDouble):
 @pytest.mark.slow
 def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
     """The optimised (batched) prompt path and the straightforward one give the same labels, scores and AP."""
-    from nvsmask3d.eval.run import EvalConfig, evaluate_scene, score_results
-    from nvsmask3d.scripts.scene import load_scene_proposals
+    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.scene import load_scene_proposals
 
     trained, classes = demo_eval.trained, demo_eval.classes
     gt = torch.from_numpy(demo_eval.gt)

@@ -1,7 +1,7 @@
 """A headless-Chromium screenshot of nerfstudio's viewer with the nvsmask3d panel showing one proposal's cameras.
 
-    .venv/bin/python scripts/viewer_screenshot.py --output /tmp/viewer.png
-    .venv/bin/python scripts/viewer_screenshot.py --load-config outputs/office0/nvsmask3d/<ts>/config.yml --instance 3
+    .venv/bin/python tools/viewer_screenshot.py --output /tmp/viewer.png
+    .venv/bin/python tools/viewer_screenshot.py --load-config outputs/office0/nvsmask3d/<ts>/config.yml --instance 3
 
 Without ``--load-config`` it generates the embedded demo scene and trains it briefly (CPU is enough). The viewer is
 started as ``ns-viewer`` starts it (nerfstudio's ``Viewer``, ``init_scene``, ``update_scene``); the panel selects a
@@ -120,7 +120,7 @@ class ViewerScreenshot:
         CONSOLE.print(f"Wrote {self.output} ({len(png) // 1024} KiB)")
 
     def _train_demo(self) -> Path:
-        from nvsmask3d.demo.scene import DemoSceneConfig, generate_demo_scene
+        from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
         from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
         root = self.work_dir / "data"

@@ -132,7 +132,7 @@ def load_scene_proposals(trained: TrainedScene, source: str = "file", path: Opti
         gt_path = trained.metadata.get("gt_path")
         if not gt_path:
             raise UserInputError(f"scene {trained.name}: --proposals gt needs ground truth, and the dataset has none")
-        from nvsmask3d.eval.benchmark_io import read_ids
+        from nvsmask3d.data.benchmark_io import read_ids
 
         return proposals_from_ground_truth(read_ids(gt_path))
     path = path or trained.metadata.get("proposals_path")

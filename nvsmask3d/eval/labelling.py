@@ -179,7 +179,7 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
     """
     from nvsmask3d.features.fusion import fuse
     from nvsmask3d.nvs.views import build_view_prompts, select_views
-    from nvsmask3d.scripts.scene import load_scene_proposals
+    from nvsmask3d.scene import load_scene_proposals
 
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
@@ -236,7 +236,7 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
 
 def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneResult:
     """Label every proposal of one trained scene (see the module docstring)."""
-    from nvsmask3d.eval.benchmark_io import read_ids
+    from nvsmask3d.data.benchmark_io import read_ids
     from nvsmask3d.features.labels import classify, text_features_for_classes
 
     sf = scene_features(trained, encoder, config)
@@ -272,7 +272,7 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
 def score_results(results: List[SceneResult], class_list) -> Optional[Dict]:
     """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth)."""
     from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
-    from nvsmask3d.eval.benchmark_io import read_ignore
+    from nvsmask3d.data.benchmark_io import read_ignore
 
     with_gt = [r for r in results if r.gt_ids is not None]
     if not with_gt:
