@@ -1,0 +1,138 @@
+"""The package's import graph runs only downward through its layers (ARCHITECTURE.md).
+
+Every ``import nvsmask3d.…`` / ``from nvsmask3d… import …`` in ``nvsmask3d/`` — at module top or inside a
+function — must target a module of the same or a lower layer. The core (render, nvs, features, eval/ap) must not
+import nerfstudio at all.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+from typing import Dict, Iterator, List, Sequence, Tuple
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "nvsmask3d"
+
+#: Lowest first. A module may import from its own layer or any layer below it.
+LAYERS: Sequence[Tuple[str, ...]] = (
+    ("nvsmask3d", "nvsmask3d.console"),
+    ("nvsmask3d.render",),
+    ("nvsmask3d.data", "nvsmask3d.demo"),
+    ("nvsmask3d.model",),
+    ("nvsmask3d.nvs", "nvsmask3d.features"),
+    ("nvsmask3d.scene",),
+    ("nvsmask3d.eval",),
+    ("nvsmask3d.viewer",),
+    ("nvsmask3d.pipeline",),
+    ("nvsmask3d.method_configs",),
+    ("nvsmask3d.scripts", "nvsmask3d.benchmark"),
+)
+
+#: Plain tensor code: no nerfstudio, no trainer (DESIGN: nerfstudio lives at the edges).
+CORE = ("nvsmask3d.render", "nvsmask3d.nvs", "nvsmask3d.features", "nvsmask3d.eval.ap")
+
+
+def module_name(path: Path, root: Path) -> str:
+    rel = path.relative_to(root.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def layer_of(module: str, layers: Sequence[Tuple[str, ...]] = LAYERS) -> int:
+    """Index of the layer owning ``module`` (the longest matching prefix wins)."""
+    best, best_len = -1, -1
+    for i, prefixes in enumerate(layers):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best_len:
+                best, best_len = i, len(prefix)
+    if best < 0:
+        raise AssertionError(f"{module}: in no layer; add it to LAYERS in {Path(__file__).name} and ARCHITECTURE.md")
+    return best
+
+
+def imports_of(path: Path, module: str) -> Iterator[Tuple[int, str]]:
+    """(line, imported module) for every import in a file, relative imports resolved."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            yield node.lineno, target
+            # `from nvsmask3d.data import io` imports the submodule nvsmask3d.data.io.
+            for alias in node.names:
+                yield node.lineno, f"{target}.{alias.name}"
+
+
+def upward_imports(root: Path, layers: Sequence[Tuple[str, ...]] = LAYERS) -> List[str]:
+    """Every import in the package under ``root`` that targets a higher layer, as 'file:line: a -> b'."""
+    known: Dict[str, int] = {}
+    files = sorted(root.rglob("*.py"))
+    for path in files:
+        name = module_name(path, root)
+        known[name] = layer_of(name, layers)
+    bad = []
+    for path in files:
+        name = module_name(path, root)
+        # Third-party modules and `from pkg import function` names are not package modules: skipped.
+        found = {(line, t) for line, t in imports_of(path, name) if t in known}
+        for line, target in sorted(found):
+            # `from pkg import sub` is reported once, as the submodule it imports.
+            if any(ln == line and t.startswith(target + ".") for ln, t in found):
+                continue
+            if known[target] > known[name]:
+                bad.append(f"{path.relative_to(root.parent)}:{line}: {name} -> {target}")
+    return bad
+
+
+def test_no_module_imports_a_higher_layer():
+    bad = upward_imports(PACKAGE)
+    assert not bad, "imports that run up a layer:\n" + "\n".join(bad)
+
+
+def test_core_does_not_import_nerfstudio():
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = module_name(path, PACKAGE)
+        if not any(name == c or name.startswith(c + ".") for c in CORE):
+            continue
+        for line, target in imports_of(path, name):
+            if target.split(".")[0] in ("nerfstudio", "nvsmask3d.model"):
+                bad.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {target}")
+    assert not bad, "the tensor core imports nerfstudio:\n" + "\n".join(bad)
+
+
+def test_the_check_catches_an_upward_import(tmp_path):
+    """The checker itself: a lower layer importing a higher one is reported, a downward import is not."""
+    root = tmp_path / "nvsmask3d"
+    (root / "render").mkdir(parents=True)
+    (root / "scripts").mkdir()
+    (root / "__init__.py").write_text("")
+    (root / "render" / "__init__.py").write_text("")
+    (root / "scripts" / "__init__.py").write_text("")
+    (root / "scripts" / "cli.py").write_text("from nvsmask3d.render import raster\n")
+    (root / "render" / "raster.py").write_text("def f():\n    from ..scripts import cli\n")
+    assert upward_imports(root) == ["nvsmask3d/render/raster.py:2: nvsmask3d.render.raster -> nvsmask3d.scripts.cli"]
+
+
+def test_every_module_has_a_layer():
+    for path in PACKAGE.rglob("*.py"):
+        layer_of(module_name(path, PACKAGE))
+
+
+@pytest.mark.parametrize("limit", [600])
+def test_no_module_is_over_the_size_limit(limit):
+    sizes = {str(p.relative_to(PACKAGE.parent)): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
+    long = {p: n for p, n in sizes.items() if n > limit}
+    assert not long, f"modules over {limit} lines: {long}"
