@@ -1,4 +1,4 @@
-"""Files of the ScanNet and ScanNet++ instance benchmarks: ground truth, predictions, ignore masks; ``evaluate_paths``.
+"""Files of the ScanNet and ScanNet++ instance benchmarks: ground truth, predictions, ignore masks.
 
 Formats:
 
@@ -9,6 +9,9 @@ Formats:
   each mask a run-length JSON ``{"length": N, "counts": "start len start len ..."}`` (runs of ones, 1-based starts);
 - ScanNet++ ignore mask (``scans/mesh_aligned_0.05_mask.txt``): indices of the points the evaluation ignores, one per
   line (read as the toolkit does: ``np.isin(arange(N), indices)``).
+
+Scoring a folder of these files is :func:`nvsmask3d.eval.score_files.evaluate_paths` (this module reads and writes
+only; it knows no class list and no AP).
 
 Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand).
 The format of each line is told by its mask's extension (``.json``: run-length, anything else: 0/1 text), so a
@@ -22,14 +25,14 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Dict, Literal, Mapping, Optional, Sequence, Union
+from dataclasses import dataclass
+from typing import Any, Dict, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 import scipy.sparse as sp
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.ap import PredictionsLike, ScenePredictions, as_predictions, evaluate_instances
-from nvsmask3d.eval.classes import ClassList, get_class_list
+from nvsmask3d.data.io import atomic_open
 
 PathLike = Union[str, Path]
 PredictionFormat = Literal["scannet", "scannetpp"]
@@ -37,7 +40,70 @@ PredictionFormat = Literal["scannet", "scannetpp"]
 SCANNET_MASK_DIR = "pred_mask"
 SCANNETPP_MASK_DIR = "predicted_masks"
 SCANNETPP_IGNORE_FILE = "mesh_aligned_0.05_mask.txt"
-_OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"  # what the official script writes into the prediction folder
+
+
+@dataclass(frozen=True)
+class PredictionFile:
+    """The content of one ``<scene>.txt`` prediction file: masks, label ids and confidences in file order."""
+
+    masks: sp.csr_matrix
+    """[M, N] bool, one row per prediction."""
+    labels: np.ndarray
+    """[M] int64 label ids."""
+    scores: np.ndarray
+    """[M] float64 confidences (finite)."""
+
+    def __len__(self) -> int:
+        return int(self.masks.shape[0])
+
+    @property
+    def num_points(self) -> int:
+        return int(self.masks.shape[1])
+
+    @staticmethod
+    def empty(num_points: int) -> "PredictionFile":
+        return PredictionFile(sp.csr_matrix((0, int(num_points)), dtype=bool), np.zeros(0, np.int64), np.zeros(0))
+
+
+class PredictionsRecord(Protocol):
+    """Anything with ``masks`` [M, N] (dense or scipy-sparse), ``labels`` [M] and ``scores`` [M]
+    (:class:`PredictionFile`, ``nvsmask3d.eval.ap.ScenePredictions``)."""
+
+    masks: Any
+    labels: Any
+    scores: Any
+
+
+PredictionsLike = Union[PredictionsRecord, Sequence[Tuple[np.ndarray, int, float]]]
+"""A predictions record, or a list of ``(mask [N], label_id, confidence)``."""
+
+
+def _as_prediction_file(predictions: PredictionsLike, num_points: Optional[int]) -> PredictionFile:
+    if hasattr(predictions, "masks"):
+        masks = predictions.masks
+        masks = sp.csr_matrix(masks).astype(bool) if sp.issparse(masks) else sp.csr_matrix(np.asarray(masks) != 0)
+        labels, scores = np.asarray(predictions.labels), np.asarray(predictions.scores, np.float64)
+    else:
+        items = list(predictions)
+        if not items:
+            return PredictionFile.empty(0 if num_points is None else num_points)
+        rows = [np.asarray(mask).reshape(-1) != 0 for mask, _, _ in items]
+        n = rows[0].shape[0] if num_points is None else int(num_points)
+        if any(r.shape[0] != n for r in rows):
+            raise ValueError(f"every prediction mask must have {n} points")
+        masks = sp.csr_matrix(np.stack(rows))
+        labels = np.asarray([label for _, label, _ in items])
+        scores = np.asarray([score for _, _, score in items], np.float64)
+    masks.eliminate_zeros()
+    labels = labels.reshape(-1)
+    if labels.size and not np.all(np.equal(np.mod(labels, 1), 0)):
+        raise ValueError("prediction label ids must be integers")
+    scores = scores.reshape(-1)
+    if not (masks.shape[0] == labels.shape[0] == scores.shape[0]):
+        raise ValueError(f"{masks.shape[0]} prediction masks but {labels.shape[0]} labels and {scores.shape[0]} scores")
+    if not np.all(np.isfinite(scores)):
+        raise ValueError("prediction confidences must be finite")
+    return PredictionFile(masks, labels.astype(np.int64), scores)
 
 
 # --------------------------------------------------------------------------------------------------------------------
@@ -85,7 +151,8 @@ def write_ids(path: PathLike, ids: np.ndarray) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     ids = np.asarray(ids).reshape(-1).astype(np.int64)
-    path.write_text("".join(f"{v}\n" for v in ids.tolist()))
+    with atomic_open(path) as handle:
+        handle.write("".join(f"{v}\n" for v in ids.tolist()).encode("ascii"))
     return path
 
 
@@ -193,13 +260,7 @@ def write_predictions(
     Returns ``<out_dir>/<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
     _check_scene_name(scene)
     out_dir = Path(out_dir)
-    if isinstance(predictions, ScenePredictions):
-        preds = predictions
-    else:
-        items = list(predictions)
-        if num_points is None:
-            num_points = int(np.asarray(items[0][0]).reshape(-1).shape[0]) if items else 0
-        preds = as_predictions(items, num_points)
+    preds = _as_prediction_file(predictions, num_points)
     if fmt == "scannet":
         mask_dir, ext = SCANNET_MASK_DIR, "txt"
     elif fmt == "scannetpp":
@@ -225,7 +286,7 @@ def write_predictions(
 
 def read_predictions(
     pred_file: PathLike, num_points: Optional[int] = None, root: Optional[PathLike] = None
-) -> ScenePredictions:
+) -> PredictionFile:
     """Read a ``<scene>.txt`` prediction file of either format (told per line by the mask's extension).
 
     ``num_points``: the ground truth's point count (every mask must have it; if None, all masks must agree);
@@ -293,97 +354,7 @@ def read_predictions(
     if num_points is None:
         num_points = 0
     if not labels:
-        return ScenePredictions.empty(num_points)
+        return PredictionFile.empty(num_points)
     idx = np.concatenate(indices).astype(np.int64)
     masks = sp.csr_matrix((np.ones(idx.shape[0], bool), idx, np.asarray(indptr)), shape=(len(labels), num_points))
-    return ScenePredictions(masks, np.asarray(labels, np.int64), np.asarray(scores, np.float64))
-
-
-# --------------------------------------------------------------------------------------------------------------------
-# Scoring folders of files
-# --------------------------------------------------------------------------------------------------------------------
-
-
-def _scene_files(path: Path, what: str, skip: Sequence[str] = ()) -> Dict[str, Path]:
-    if path.is_file():
-        return {path.stem: path}
-    if not path.is_dir():
-        raise UserInputError(f"{path}: {what} path not found")
-    files = {p.stem: p for p in sorted(path.glob("*.txt")) if p.is_file() and p.name not in skip}
-    if not files:
-        raise UserInputError(f"{path}: no {what} files (<scene>.txt) in this folder")
-    return files
-
-
-def _ignore_files(
-    ignore_paths: Union[PathLike, Mapping[str, PathLike], None], scenes: Sequence[str]
-) -> Dict[str, Path]:
-    if ignore_paths is None:
-        return {}
-    if isinstance(ignore_paths, Mapping):
-        unknown = sorted(set(ignore_paths) - set(scenes))
-        if unknown:
-            raise UserInputError(f"ignore mask given for scene(s) without ground truth: {', '.join(unknown[:5])}")
-        return {s: Path(p) for s, p in ignore_paths.items()}
-    root = Path(ignore_paths)
-    if root.is_file():
-        if len(scenes) != 1:
-            raise UserInputError(f"{root}: one ignore file given for {len(scenes)} scenes; give a folder")
-        return {scenes[0]: root}
-    if not root.is_dir():
-        raise UserInputError(f"{root}: ignore-mask path not found")
-    out = {}
-    for scene in scenes:
-        candidates = [
-            root / f"{scene}.txt",
-            root / scene / "scans" / SCANNETPP_IGNORE_FILE,
-            root / "data" / scene / "scans" / SCANNETPP_IGNORE_FILE,
-        ]
-        found = next((c for c in candidates if c.is_file()), None)
-        if found is None:
-            raise UserInputError(
-                f"{root}: no ignore mask for scene {scene} (looked for {candidates[0].name} and "
-                f"{scene}/scans/{SCANNETPP_IGNORE_FILE})"
-            )
-        out[scene] = found
-    return out
-
-
-def evaluate_paths(
-    pred_path: PathLike,
-    gt_path: PathLike,
-    classes: Union[ClassList, str],
-    ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None,
-) -> Dict:
-    """Score saved predictions against ground-truth files (see :func:`nvsmask3d.eval.ap.evaluate_instances`).
-
-    ``pred_path``: a folder of ``<scene>.txt`` prediction files (ScanNet or ScanNet++ format, detected) or one file;
-    ``gt_path``: a folder of ``<scene>.txt`` ground-truth files or one file; scenes are matched by file name. A
-    prediction scene without ground truth is an error; a ground-truth scene without predictions counts as a scene with
-    no predictions. ``ignore_paths`` (ScanNet++): ``{scene: mask file}``, one mask file (one scene), or a folder holding
-    ``<scene>.txt``, ``<scene>/scans/mesh_aligned_0.05_mask.txt`` or ``data/<scene>/scans/...`` (a ScanNet++ root).
-    """
-    from rich.progress import track
-
-    classes = get_class_list(classes) if isinstance(classes, str) else classes
-    pred_path, gt_path = Path(pred_path), Path(gt_path)
-    gt_files = _scene_files(gt_path, "ground-truth")
-    pred_files = _scene_files(pred_path, "prediction", skip=(_OFFICIAL_OUTPUT,))
-    missing = sorted(set(pred_files) - set(gt_files))
-    if missing:
-        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        raise UserInputError(f"{pred_files[missing[0]]}: no ground truth for scene {missing[0]} in {gt_path}{more}")
-    scenes = sorted(gt_files)
-    ignore_files = _ignore_files(ignore_paths, scenes)
-    pred_root = pred_path if pred_path.is_dir() else pred_path.parent
-    gt_ids, predictions, ignore = {}, {}, {}
-    for scene in track(
-        scenes, description="reading predictions", console=CONSOLE, transient=True, disable=len(scenes) < 2
-    ):
-        gt_ids[scene] = read_ids(gt_files[scene])
-        n = gt_ids[scene].shape[0]
-        if scene in pred_files:
-            predictions[scene] = read_predictions(pred_files[scene], num_points=n, root=pred_root)
-        if scene in ignore_files:
-            ignore[scene] = read_ignore(ignore_files[scene], n)
-    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
+    return PredictionFile(masks, np.asarray(labels, np.int64), np.asarray(scores, np.float64))

@@ -1,8 +1,9 @@
 """Instance ground truth: readers for Replica and ScanNet++, and the ScanNet++ raw-annotation converter.
 
 Ground truth is one integer per point (mesh vertex, file order): ``label_id * 1000 + instance``; 0 (and any id below
-1000) is not an instance. The text files are read and written by :mod:`nvsmask3d.data.benchmark_io` (one reader
-for the whole package); this module adds what is dataset specific:
+1000) is not an instance. The text files (GT ids, ignore masks) are read and written by
+:mod:`nvsmask3d.data.benchmark_io` (``read_ids``, ``write_ids``, ``read_ignore``: one reader for the whole package);
+this module adds what is dataset specific:
 
 - Replica (OpenYOLO3D release): ``<root>/ground_truth/<scene>.txt``, label ids of ``classes/replica.json``.
 - ScanNet++: the toolkit's ``<scene>.txt`` (``semantic.prep.prepare_training_data`` then ``prepare_semantic_gt``),
@@ -31,7 +32,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 
@@ -50,60 +51,6 @@ _PANDAS_NA = frozenset(
     ["", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN", "<NA>", "N/A", "NA",
      "NULL", "NaN", "n/a", "nan", "null"]
 )
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Readers of the benchmark files
-# ----------------------------------------------------------------------------------------------------------------
-
-
-def read_replica_gt(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
-    """Replica ``ground_truth/<scene>.txt`` → [N] int64 ids (``label_id * 1000 + instance``).
-
-    Args:
-        path: the file.
-        num_points: when given, the file must have exactly this many lines (one per mesh vertex).
-    """
-    from nvsmask3d.data.benchmark_io import read_ids
-
-    return read_ids(path, num_points)
-
-
-def read_scannetpp_gt(
-    path: PathLike, num_points: Optional[int] = None, ignore_path: Optional[PathLike] = None
-) -> Tuple[np.ndarray, Optional[np.ndarray]]:
-    """The ScanNet++ toolkit's instance GT ``<scene>.txt`` and, optionally, the scene's ignore mask.
-
-    Args:
-        path: the GT file (one ``label_id * 1000 + instance`` per vertex of ``mesh_aligned_0.05.ply``).
-        num_points: when given, the file must have exactly this many lines.
-        ignore_path: ``scans/mesh_aligned_0.05_mask.txt`` (vertex indices the evaluation ignores).
-
-    Returns:
-        ids [N] int64, and ignore [N] bool (True: excluded) or None without ``ignore_path``.
-    """
-    from nvsmask3d.data.benchmark_io import read_ids, read_ignore
-
-    ids = read_ids(path, num_points)
-    ignore = read_ignore(ignore_path, int(ids.shape[0])) if ignore_path is not None else None
-    return ids, ignore
-
-
-def read_ignore_mask(path: PathLike, num_points: int) -> np.ndarray:
-    """``scans/mesh_aligned_0.05_mask.txt`` → [N] bool, True for the vertices the evaluation ignores.
-
-    An index outside ``[0, num_points)`` means the mask belongs to another mesh: one-line error naming the file.
-    """
-    from nvsmask3d.data.benchmark_io import read_ignore
-
-    return read_ignore(path, num_points)
-
-
-def write_gt(path: PathLike, ids: np.ndarray) -> Path:
-    """Write GT ids one integer per line (the toolkit's ``np.savetxt(..., fmt='%d')`` layout)."""
-    from nvsmask3d.data.benchmark_io import write_ids
-
-    return write_ids(path, ids)
 
 
 # ----------------------------------------------------------------------------------------------------------------

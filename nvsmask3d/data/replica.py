@@ -1,7 +1,12 @@
 """Replica dataparser (``nvsmask3d-replica``): the OpenYOLO3D and NICE-SLAM releases, detected automatically.
 
 World frame = the mesh frame in metres, untouched (no auto-orientation, centring or scaling), so sensor depth,
-mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world.
+mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world; frames
+whose pose is non-finite or not rigid are dropped with a warning (:mod:`nvsmask3d.data.dataparser_base`).
+
+Intrinsics: both releases give K with integer pixel centres (``cx = 599.5`` for a width of 1200: pixel j centred on
+u = j). They are converted once, on reading, to the project's continuous convention (pixel j covers [j, j + 1)):
+``cx + 0.5``, ``cy + 0.5`` (``docs/method.md#conventions``).
 
 Layouts (``<scene>`` is the scene folder, ``<root>`` its parent):
 
@@ -24,19 +29,30 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple, Type
 
 import numpy as np
-import torch
-from nerfstudio.cameras.cameras import Cameras, CameraType
-from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
-from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
+from nvsmask3d.data.dataparser_base import (
+    ParsedScene,
+    SceneDataParser,
+    check_sizes,
+    check_split_options,
+    checked_split,
+    optional_file,
+    require,
+    stride_positions,
+    valid_poses,
+)
+from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
+from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
+from nvsmask3d.data.scene_metadata import SceneMetadata
 
 LAYOUT_OPENYOLO3D = "openyolo3d"
 LAYOUT_NICESLAM = "nice-slam"
 DEFAULT_DEPTH_SCALE = 6553.5
-_FUSION_CACHE_VERSION = 1
+_FUSION_CACHE_VERSION = 2  # 2: K in the continuous convention, back-projection at pixel centres
 
 
 @dataclass
@@ -90,7 +106,7 @@ class ReplicaScene:
     c2w_cv: np.ndarray
     """[N, 4, 4] camera-to-world, OpenCV axes."""
     K: np.ndarray
-    """[3, 3] camera matrix at the colour image resolution."""
+    """[3, 3] camera matrix at the colour image resolution, continuous pixel convention."""
     image_size: Tuple[int, int]
     """(width, height) of the colour images."""
     depth_size: Tuple[int, int]
@@ -142,12 +158,6 @@ def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Path:
     return scene
 
 
-def _require(path: Path, what: str, is_dir: bool) -> None:
-    ok = path.is_dir() if is_dir else path.is_file()
-    if not ok:
-        raise UserInputError(f"{path}: missing ({what})")
-
-
 def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]]]) -> None:
     """All lists must hold the same frame numbers; else one line naming the counts and a mismatch."""
     sets = [set(n for n, _ in items) for _, items in named]
@@ -162,10 +172,6 @@ def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]
                 f"{scene}: frame counts differ ({counts}); "
                 f"{label} lacks frame(s) {dio.format_frames(map(str, missing), 10)}"
             )
-
-
-def _stride_positions(n: int, stride: int) -> List[int]:
-    return list(range(0, n, stride))
 
 
 def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[float] = None) -> ReplicaScene:
@@ -185,25 +191,25 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         intr_path = scene_dir / "intrinsics.txt"
         expected = "an OpenYOLO3D Replica scene needs color/, depth/, poses/ and intrinsics.txt"
         for path, is_dir in ((color_dir, True), (depth_dir, True), (pose_dir, True), (intr_path, False)):
-            _require(path, expected, is_dir)
+            require(path, expected, is_dir)
         images = dio.numbered_files(color_dir, r"(\d+)\.(?:jpg|jpeg|png)")
         depths = dio.numbered_files(depth_dir, r"(\d+)\.png")
         poses = dio.numbered_files(pose_dir, r"(\d+)\.txt")
         if not images:
             raise UserInputError(f"{color_dir}: no images (expected <frame number>.jpg)")
         _check_frame_sets(scene_dir, [("images", images), ("depth maps", depths), ("poses", poses)])
-        K = dio.read_intrinsics_txt(intr_path)
+        K = integer_centre_to_continuous(dio.read_intrinsics_txt(intr_path))
         K_size: Optional[Tuple[int, int]] = None  # intrinsics are for the colour images
         dataset_scale = DEFAULT_DEPTH_SCALE
-        positions = _stride_positions(len(images), frame_stride)
+        positions = stride_positions(len(images), frame_stride)
         c2w = np.stack([dio.read_pose_txt(poses[i][1]) for i in positions])
         pose_names = [f"poses/{poses[i][1].name}" for i in positions]
         mesh_candidates = [scene_dir / f"{name}_mesh.ply"]
     elif layout == LAYOUT_NICESLAM:
         results, traj_path = scene_dir / "results", scene_dir / "traj.txt"
         expected = "a NICE-SLAM Replica scene needs results/ and traj.txt"
-        _require(results, expected, True)
-        _require(traj_path, expected, False)
+        require(results, expected, True)
+        require(traj_path, expected, False)
         images = dio.numbered_files(results, r"frame(\d+)\.(?:jpg|jpeg|png)")
         depths = dio.numbered_files(results, r"depth(\d+)\.png")
         if not images:
@@ -219,28 +225,17 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         if cam_path is None:
             raise UserInputError(f"{cam_candidates[0]}: missing (also looked in {cam_candidates[1]})")
         cam = dio.read_cam_params_json(cam_path)
-        K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
+        K = integer_centre_to_continuous([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]])
         K_size = (int(round(cam["w"])), int(round(cam["h"])))
         dataset_scale = cam.get("scale", DEFAULT_DEPTH_SCALE)
-        positions = _stride_positions(len(images), frame_stride)
+        positions = stride_positions(len(images), frame_stride)
         c2w = traj[positions]
         pose_names = [f"traj.txt line {i + 1} (frame {images[i][0]})" for i in positions]
         mesh_candidates = [scene_dir / f"{name}_mesh.ply", scene_dir.parent / f"{name}_mesh.ply"]
     else:
         raise UserInputError(f"{scene_dir}: not a Replica scene folder (no color/ + poses/, nor results/ + traj.txt)")
 
-    # Non-finite poses (some Replica releases have inf rows): drop those frames, warn once.
-    finite = np.isfinite(c2w).all(axis=(1, 2))
-    if not finite.any():
-        raise UserInputError(f"{scene_dir}: every selected frame has a non-finite pose ({len(finite)} frames)")
-    if not finite.all():
-        bad = [pose_names[k] for k in np.flatnonzero(~finite)]
-        CONSOLE.print(
-            f"[bold yellow]Warning:[/bold yellow] {escape(str(scene_dir))}: dropping {len(bad)} frame(s) with "
-            f"non-finite poses: {escape(dio.format_frames(bad, 50))}",
-            soft_wrap=True,
-            highlight=False,
-        )
+    finite = valid_poses(c2w, pose_names, scene_dir)  # non-finite or non-rigid poses: dropped, one warning each
     keep = [p for p, ok in zip(positions, finite) if ok]
     c2w = c2w[finite]
 
@@ -249,17 +244,9 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     frame_indices = [images[i][0] for i in keep]
 
     # Sizes from the headers; every used image and depth map must be readable and share its kind's size.
-    size = dio.image_size(image_paths[0])
-    for path in image_paths[1:]:
-        if dio.image_size(path) != size:
-            raise UserInputError(f"{path}: image size {dio.image_size(path)} differs from {image_paths[0]}'s {size}")
-    depth_size = dio.image_size(depth_paths[0], "depth map")
-    for path in depth_paths[1:]:
-        if dio.image_size(path, "depth map") != depth_size:
-            raise UserInputError(f"{path}: depth map size differs from {depth_paths[0]}'s {depth_size}")
+    size = check_sizes(image_paths, "image")
+    depth_size = check_sizes(depth_paths, "depth map")
     if K_size is not None and K_size != size:
-        from nvsmask3d.data.rgbd_fusion import scale_intrinsics
-
         CONSOLE.log(
             f"{escape(str(scene_dir))}: intrinsics are for {K_size[0]}x{K_size[1]}, "
             f"images are {size[0]}x{size[1]}: rescaled"
@@ -285,16 +272,6 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         depth_scale=scale,
         mesh_path=mesh_path,
     )
-
-
-def split_positions(n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
-    """Train and eval positions among ``n`` frames (see ``ReplicaDataParserConfig.eval_interval``)."""
-    all_pos = list(range(n))
-    if eval_interval == 0:
-        return all_pos, all_pos
-    train = [i for i in all_pos if i % eval_interval != 0]
-    evals = [i for i in all_pos if i % eval_interval == 0]
-    return train, evals
 
 
 def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: ReplicaDataParserConfig) -> Path:
@@ -341,8 +318,6 @@ def load_or_fuse_points(
     if path.is_file():
         CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
     else:
-        from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
-
         start = time.perf_counter()
         frames = [
             RGBDFrame(scene.image_paths[i], scene.depth_paths[i], scene.K, scene.c2w_cv[i]) for i in train_pos
@@ -373,110 +348,54 @@ def load_or_fuse_points(
 
 
 @dataclass
-class ReplicaDataParser(DataParser):
+class ReplicaDataParser(SceneDataParser):
     """Replica dataparser: see the module docstring."""
 
     config: ReplicaDataParserConfig
 
     def __init__(self, config: ReplicaDataParserConfig):
         super().__init__(config=config)
-        self._cache: Dict[str, Any] = {}
 
-    def _scene_and_points(self):
-        key = repr(self.config)
-        if self._cache.get("key") != key:
-            cfg = self.config
-            if cfg.eval_interval < 0 or cfg.eval_interval == 1:
-                raise UserInputError(
-                    f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, "
-                    f"got {cfg.eval_interval}"
-                )
-            scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
-            scene = scan_scene(scene_dir, frame_stride=cfg.frame_stride, depth_scale=cfg.depth_scale)
-            train_pos, eval_pos = split_positions(len(scene.frame_indices), cfg.eval_interval)
-            if not train_pos or not eval_pos:
-                raise UserInputError(
-                    f"{scene_dir}: {len(scene.frame_indices)} usable frame(s) leave no "
-                    f"{'training' if not train_pos else 'eval'} frames with eval_interval={cfg.eval_interval}"
-                )
-            proposals = self._optional_file(cfg.proposals_path, scene.root / "replica_masks" / f"{scene.scene_name}.pt")
-            gt = self._optional_file(cfg.gt_path, scene.root / "ground_truth" / f"{scene.scene_name}.txt")
-            xyz, rgb, points_path, source = load_or_fuse_points(scene, train_pos, cfg)
-            self._cache = dict(
-                key=key,
-                scene=scene,
-                train=train_pos,
-                eval=eval_pos,
-                xyz=xyz,
-                rgb=rgb,
-                points_path=points_path,
-                source=source,
-                proposals=proposals,
-                gt=gt,
-            )
-            CONSOLE.log(
-                f"Replica scene {scene.scene_name} ({scene.layout}): {len(scene.frame_indices)} frames "
-                f"({len(train_pos)} train, {len(eval_pos)} eval), {scene.image_size[0]}x{scene.image_size[1]}, "
-                f"{len(xyz)} points from {source}"
-            )
-        return self._cache
-
-    @staticmethod
-    def _optional_file(given: Optional[Path], default: Path) -> Optional[Path]:
-        if given is not None:
-            given = Path(given)
-            if not given.is_file():
-                raise UserInputError(f"{given}: file not found")
-            return given
-        return default if default.is_file() else None
-
-    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
-        if split not in ("train", "val", "test"):
-            raise ValueError(f"unknown split {split!r} (expected train, val or test)")
-        state = self._scene_and_points()
-        scene: ReplicaScene = state["scene"]
-        pos = state["train"] if split == "train" else state["eval"]
-
-        c2w_gl = dio.opencv_c2w_to_opengl(scene.c2w_cv[pos])[:, :3, :]  # [n, 3, 4]
-        n = len(pos)
-        K = scene.K
-        cameras = Cameras(
-            camera_to_worlds=torch.from_numpy(c2w_gl).float(),
-            fx=torch.full((n, 1), float(K[0, 0])),
-            fy=torch.full((n, 1), float(K[1, 1])),
-            cx=torch.full((n, 1), float(K[0, 2])),
-            cy=torch.full((n, 1), float(K[1, 2])),
-            width=torch.full((n, 1), scene.image_size[0], dtype=torch.long),
-            height=torch.full((n, 1), scene.image_size[1], dtype=torch.long),
-            camera_type=CameraType.PERSPECTIVE,
+    def parse_scene(self) -> ParsedScene:
+        cfg = self.config
+        check_split_options(cfg.data, cfg.eval_interval, cfg.frame_stride)
+        scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
+        scene = scan_scene(scene_dir, frame_stride=cfg.frame_stride, depth_scale=cfg.depth_scale)
+        n = len(scene.frame_indices)
+        train, evals = checked_split(scene_dir, n, cfg.eval_interval)
+        proposals = optional_file(cfg.proposals_path, scene.root / "replica_masks" / f"{scene.scene_name}.pt")
+        gt = optional_file(cfg.gt_path, scene.root / "ground_truth" / f"{scene.scene_name}.txt")
+        xyz, rgb, points_path, source = load_or_fuse_points(scene, train, cfg)
+        CONSOLE.log(
+            f"Replica scene {scene.scene_name} ({scene.layout}): {n} frames "
+            f"({len(train)} train, {len(evals)} eval), {scene.image_size[0]}x{scene.image_size[1]}, "
+            f"{len(xyz)} points from {source}"
+        )
+        meta = SceneMetadata(
+            dataset="replica",
+            scene_name=scene.scene_name,
+            layout=scene.layout,
+            points_path=points_path,
+            points_source=source,
+            proposals_path=proposals,
+            gt_path=gt,
+            frame_indices=list(scene.frame_indices),
+            depth_filenames=list(scene.depth_paths),
+            depth_unit_scale_factor=1.0 / scene.depth_scale,
+            depth_size=scene.depth_size,
+            depth_origin="sensor",
+        )
+        return ParsedScene(
+            meta=meta,
+            image_paths=scene.image_paths,
+            c2w_cv=scene.c2w_cv,
+            K=np.repeat(scene.K[None], n, axis=0),
+            image_size=scene.image_size,
+            xyz=xyz,
+            rgb=rgb,
+            train=train,
+            evals=evals,
         )
 
-        xyz: np.ndarray = state["xyz"]
-        rgb: np.ndarray = state["rgb"]
-        margin = float(self.config.scene_box_margin)
-        lo = xyz.min(axis=0) - margin
-        hi = xyz.max(axis=0) + margin
-        scene_box = SceneBox(aabb=torch.from_numpy(np.stack([lo, hi]).astype(np.float32)))
 
-        metadata = {
-            "points3D_xyz": torch.from_numpy(xyz.copy()),  # [N, 3] float32, file order
-            "points3D_rgb": torch.from_numpy(rgb.copy()),  # [N, 3] uint8
-            "depth_filenames": [scene.depth_paths[i] for i in pos],
-            "depth_unit_scale_factor": 1.0 / scene.depth_scale,
-            "depth_size": scene.depth_size,
-            "points_path": state["points_path"],
-            "points_source": state["source"],
-            "proposals_path": state["proposals"],
-            "gt_path": state["gt"],
-            "frame_indices": [scene.frame_indices[i] for i in pos],
-            "scene_name": scene.scene_name,
-            "layout": scene.layout,
-        }
-        return DataparserOutputs(
-            image_filenames=[scene.image_paths[i] for i in pos],
-            cameras=cameras,
-            scene_box=scene_box,
-            dataparser_scale=1.0,
-            dataparser_transform=torch.eye(4)[:3, :],
-            metadata=metadata,
-        )
+__all__ = ["ReplicaDataParser", "ReplicaDataParserConfig"]

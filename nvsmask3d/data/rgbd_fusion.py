@@ -1,8 +1,9 @@
 """RGB-D back-projection and voxel downsampling: builds a scene point cloud when no mesh is available.
 
-Plain numpy; no nerfstudio import. Conventions: OpenCV camera axes (x right, y down, z forward), pixel (u, v)
-with integer coordinates at pixel centres, so a camera point (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy.
-World = the dataset's (mesh) frame in metres.
+Plain numpy; no nerfstudio import. Conventions (``docs/method.md#conventions``): OpenCV camera axes (x right,
+y down, z forward); pixel (i, j) covers [j, j + 1) x [i, i + 1) and is back-projected through its centre
+(u, v) = (j + 0.5, i + 0.5), so a camera point (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy inside the pixel
+it came from. World = the dataset's (mesh) frame in metres.
 """
 
 from __future__ import annotations
@@ -13,32 +14,12 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from nvsmask3d.console import progress_bar
+from nvsmask3d.data.intrinsics import scale_intrinsics
+from nvsmask3d.data.io import read_depth_png, read_rgb
+
 _KEY_BITS = 21  # bits per voxel coordinate in the packed int64 key
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)  # voxel coordinates must lie in [-2^20, 2^20)
-
-
-def scale_intrinsics(K: np.ndarray, from_size: Tuple[int, int], to_size: Tuple[int, int]) -> np.ndarray:
-    """Rescale a camera matrix from one image resolution to another (pixel-centre convention).
-
-    Args:
-        K: [3, 3] camera matrix at ``from_size``.
-        from_size: (width, height) the matrix is given for.
-        to_size: (width, height) wanted.
-
-    Returns:
-        [3, 3] float64 camera matrix for ``to_size``.
-    """
-    K = np.asarray(K, dtype=np.float64)
-    assert K.shape == (3, 3), K.shape
-    sx = to_size[0] / from_size[0]
-    sy = to_size[1] / from_size[1]
-    out = K.copy()
-    out[0, 0] *= sx
-    out[1, 1] *= sy
-    out[0, 1] *= sx
-    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return out
 
 
 def backproject_depth(
@@ -58,7 +39,8 @@ def backproject_depth(
         max_depth: ignore depths beyond this (metres); None keeps all.
 
     Returns:
-        xyz: [M, 3] float64 world points, row-major pixel order; pix: [M, 2] int64 (u, v) of their pixels.
+        xyz: [M, 3] float64 world points through the pixel centres, row-major pixel order; pix: [M, 2] int64
+        (column j, row i) of their pixels.
     """
     depth = np.asarray(depth)
     assert depth.ndim == 2, depth.shape
@@ -74,15 +56,17 @@ def backproject_depth(
     if max_depth is not None:
         valid &= z <= max_depth
     vi, ui = np.nonzero(valid)
-    u = us[ui]
-    v = vs[vi]
+    j = us[ui]
+    i = vs[vi]
+    u = j + 0.5  # pixel centres
+    v = i + 0.5
     z = z[vi, ui]
     fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     y_cam = (v - cy) / fy * z
     x_cam = ((u - cx) - skew * (v - cy) / fy) / fx * z
     cam = np.stack([x_cam, y_cam, z], axis=1)  # [M, 3]
     xyz = cam @ c2w[:3, :3].T + c2w[:3, 3]
-    pix = np.stack([u, v], axis=1).astype(np.int64)
+    pix = np.stack([j, i], axis=1).astype(np.int64)
     return xyz, pix
 
 
@@ -231,23 +215,9 @@ def fuse_rgbd(
     Returns:
         xyz: [V, 3] float32; rgb: [V, 3] uint8, deterministic order (increasing voxel index).
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    from nvsmask3d.console import CONSOLE
-    from nvsmask3d.data.io import read_depth_png, read_rgb
-
     acc = VoxelAccumulator(voxel_size)
-    progress = Progress(
-        TextColumn("[progress.description]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=CONSOLE,
-        transient=True,
-        disable=not show_progress,
-    )
-    with progress:
-        for frame in progress.track(frames, description="Fusing RGB-D frames"):
+    with progress_bar("fusing RGB-D frames", disable=not show_progress) as progress:
+        for frame in progress.track(frames):
             raw = read_depth_png(frame.depth_path)
             rgb = read_rgb(frame.rgb_path)
             h_d, w_d = raw.shape

@@ -42,32 +42,41 @@ Ground truth: ``gt_path``, else ``<root>/ground_truth/<scene>.txt`` or ``<root>/
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple, Type
+from typing import Dict, List, Literal, Optional, Sequence, Tuple, Type
 
 import numpy as np
-import torch
-
-from nerfstudio.cameras.cameras import Cameras, CameraType
-from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
-from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data import scannetpp_io as sio
+from nvsmask3d.data.benchmark_io import read_ignore
+from nvsmask3d.data.dataparser_base import (
+    ParsedScene,
+    SceneDataParser,
+    check_sizes,
+    check_split_options,
+    checked_split,
+    optional_file,
+    require,
+    stride_positions,
+    valid_poses,
+)
+from nvsmask3d.data.scannetpp_depth import remap_dslr_depths
+from nvsmask3d.data.scannetpp_gt import resolve_gt
+from nvsmask3d.data.scene_metadata import SceneMetadata
 
 DEPTH_SCALE_MM = 1000.0
 """ScanNet++ depth PNGs (iPhone and rendered) hold millimetres."""
 MESH_NAME = "mesh_aligned_0.05.ply"
 IGNORE_NAME = "mesh_aligned_0.05_mask.txt"
 DEFAULT_IPHONE_STRIDE = 5
-_DEPTH_CACHE_VERSION = 1
-_GT_CACHE_VERSION = 1
+"""iPhone: every 5th video frame (60 fps video; the LiDAR depth has the same frames)."""
+DEFAULT_DSLR_STRIDE = 5
+"""DSLR: every 5th usable frame, as the paper samples ("one frame out of every five")."""
 _SCENE_PARTS = ("dslr", "iphone", "scans")
 
 
@@ -93,8 +102,10 @@ class ScanNetppDataParserConfig(DataParserConfig):
     include_test_frames: bool = True
     """DSLR: also use the JSON's test_frames (the NVS benchmark's held-out views) whose undistorted images exist."""
     frame_stride: Optional[int] = None
-    """Use every N-th frame (DSLR: of the name-sorted usable frames, is_bad ones already dropped; iPhone: of the
-    decoded frames in frame order), before the train/eval split. None: 1 for DSLR, 5 for iPhone."""
+    """Use every N-th frame, before the train/eval split. DSLR: frames 0, N, 2N, ... of the name-sorted usable
+    frames (is_bad ones already dropped); iPhone: of the decoded video frames in frame order. None: 5 for both; for
+    the DSLR that is the paper's protocol ("uniformly sample one frame out of every five"); 1 uses every frame
+    (more reference views to choose from, about 5x the training and visibility time)."""
     eval_interval: int = 0
     """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
     N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
@@ -191,173 +202,6 @@ def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Tuple[Path, Path]:
     return scene, root
 
 
-def _require(path: Path, what: str, is_dir: bool = False) -> Path:
-    ok = path.is_dir() if is_dir else path.is_file()
-    if not ok:
-        raise UserInputError(f"{path}: missing ({what})")
-    return path
-
-
-def _positions(n: int, stride: int) -> List[int]:
-    return list(range(0, n, stride))
-
-
-def _drop_nonfinite(c2w: np.ndarray, names: List[str], where: Path) -> np.ndarray:
-    finite = np.isfinite(c2w).all(axis=(1, 2))
-    if not finite.any():
-        raise UserInputError(f"{where}: every selected frame has a non-finite pose ({len(finite)} frames)")
-    if not finite.all():
-        bad = [names[k] for k in np.flatnonzero(~finite)]
-        CONSOLE.print(
-            f"[bold yellow]Warning:[/bold yellow] {where}: dropping {len(bad)} frame(s) with non-finite poses: "
-            f"{dio.format_frames(bad, 20)}",
-            soft_wrap=True,
-            highlight=False,
-        )
-    return finite
-
-
-def _check_sizes(paths: Sequence[Path], what: str) -> Tuple[int, int]:
-    size = dio.image_size(paths[0], what)
-    for path in paths[1:]:
-        other = dio.image_size(path, what)
-        if other != size:
-            raise UserInputError(
-                f"{path}: {what} size {other[0]}x{other[1]} differs from {paths[0].name}'s {size[0]}x{size[1]}"
-            )
-    return size
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# DSLR depth: fisheye render -> undistorted pinhole geometry
-# ----------------------------------------------------------------------------------------------------------------
-
-
-def undistort_maps(
-    camera: sio.ColmapCamera, K_new: np.ndarray, size_new: Tuple[int, int]
-) -> Tuple[np.ndarray, np.ndarray]:
-    """OpenCV remap tables taking a ``camera`` image (distorted) to the pinhole camera ``K_new`` of ``size_new``.
-
-    For OPENCV_FISHEYE this is exactly the toolkit's image undistortion (``cv2.fisheye.initUndistortRectifyMap``
-    with R = I); the OpenCV/radial models use ``cv2.initUndistortRectifyMap``; pinhole models only change K.
-
-    Returns:
-        map_x, map_y: [H_new, W_new] float32 source pixel coordinates (OpenCV pixel convention).
-    """
-    import cv2
-
-    K = camera.K()
-    K_new = np.asarray(K_new, dtype=np.float64)
-    size = (int(size_new[0]), int(size_new[1]))
-    p = camera.distortion()
-    if camera.model == "OPENCV_FISHEYE":
-        return cv2.fisheye.initUndistortRectifyMap(K, p.reshape(4, 1), np.eye(3), K_new, size, cv2.CV_32FC1)
-    if camera.model in ("PINHOLE", "SIMPLE_PINHOLE"):
-        D = np.zeros(4)
-    elif camera.model == "SIMPLE_RADIAL":
-        D = np.array([p[0], 0.0, 0.0, 0.0])
-    elif camera.model == "RADIAL":
-        D = np.array([p[0], p[1], 0.0, 0.0])
-    else:  # OPENCV (k1 k2 p1 p2), FULL_OPENCV (k1 k2 p1 p2 k3 k4 k5 k6): OpenCV's own order
-        D = p
-    return cv2.initUndistortRectifyMap(K, D, np.eye(3), K_new, size, cv2.CV_32FC1)
-
-
-def remap_depth(depth: np.ndarray, maps: Tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Resample a depth map with remap tables, nearest neighbour (no blending across edges), 0 outside the view.
-
-    Args:
-        depth: [H, W] uint16 (0 = invalid).
-        maps: from :func:`undistort_maps`.
-
-    Returns:
-        [H_new, W_new] uint16.
-    """
-    import cv2
-
-    assert depth.ndim == 2, depth.shape
-    return cv2.remap(depth, maps[0], maps[1], interpolation=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=0)
-
-
-def _write_png_atomic(path: Path, image: np.ndarray) -> None:
-    import cv2
-
-    ok, buf = cv2.imencode(".png", image)
-    if not ok:
-        raise OSError(f"could not encode {path}")
-    dio.atomic_write_bytes(path, buf.tobytes())
-
-
-def _stat_key(path: Path) -> List[int]:
-    st = path.stat()
-    return [int(st.st_size), int(st.st_mtime_ns)]
-
-
-def remap_dslr_depths(
-    sources: Sequence[Path],
-    cameras: Sequence[sio.ColmapCamera],
-    K_new: np.ndarray,
-    size_new: Tuple[int, int],
-    cache_root: Path,
-) -> List[Path]:
-    """Remap the toolkit's fisheye depth renders into the undistorted geometry, cached; returns the new files.
-
-    Every source must have its camera's size (one-line error naming the file otherwise). Outputs live in
-    ``<cache_root>/dslr_depth_undistorted_<key>/<stem>.png`` (key: the cameras and target geometry); a source whose
-    size and modification time match the recorded ones is not remapped again.
-    """
-    assert len(sources) == len(cameras)
-    key = {
-        "version": _DEPTH_CACHE_VERSION,
-        "cameras": sorted({(c.model, c.width, c.height, tuple(np.round(c.params, 12).tolist())) for c in cameras}),
-        "K_new": np.round(np.asarray(K_new, dtype=np.float64), 12).tolist(),
-        "size": list(size_new),
-    }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
-    out_dir = Path(cache_root) / f"dslr_depth_undistorted_{digest}"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    manifest_path = out_dir / "sources.json"
-    try:
-        manifest: Dict[str, Any] = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
-    except (OSError, ValueError):
-        manifest = {}
-
-    outputs = [out_dir / f"{src.stem}.png" for src in sources]
-    todo = [
-        i for i, (src, out) in enumerate(zip(sources, outputs))
-        if not (out.is_file() and manifest.get(src.name) == _stat_key(src))
-    ]
-    if todo:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        maps_of: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
-        progress = Progress(
-            TextColumn("[bold blue]remapping DSLR depth to the undistorted cameras"), BarColumn(),
-            MofNCompleteColumn(), TimeRemainingColumn(), console=CONSOLE, transient=True,
-        )
-        with progress:
-            task = progress.add_task("depth", total=len(todo))
-            for i in todo:
-                src, cam = sources[i], cameras[i]
-                depth = dio.read_depth_png(src)
-                if depth.shape != (cam.height, cam.width):
-                    raise UserInputError(
-                        f"{src}: depth map is {depth.shape[1]}x{depth.shape[0]}, expected {cam.width}x{cam.height} "
-                        f"(the size of COLMAP camera {cam.camera_id} it was rendered with)"
-                    )
-                if cam.camera_id not in maps_of:
-                    maps_of[cam.camera_id] = undistort_maps(cam, K_new, size_new)
-                _write_png_atomic(outputs[i], remap_depth(depth, maps_of[cam.camera_id]))
-                manifest[src.name] = _stat_key(src)
-                progress.advance(task)
-        manifest_path.write_text(json.dumps(manifest, sort_keys=True))
-        CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {out_dir}")
-    else:
-        CONSOLE.log(f"Reusing {len(outputs)} remapped DSLR depth maps from {out_dir}")
-    return outputs
-
-
 # ----------------------------------------------------------------------------------------------------------------
 # Device scans
 # ----------------------------------------------------------------------------------------------------------------
@@ -378,10 +222,10 @@ def _colmap_images_by_name(images_txt: Path) -> Dict[str, sio.ColmapImage]:
 
 def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) -> ScanNetppScene:
     """Frames, poses, intrinsics and (remapped) depth of a scene's DSLR capture."""
-    dslr = _require(scene_dir / "dslr", "the scene's DSLR capture", is_dir=True)
+    dslr = require(scene_dir / "dslr", "the scene's DSLR capture", is_dir=True)
     tf_path = dslr / "nerfstudio" / "transforms_undistorted.json"
-    _require(tf_path, "run the ScanNet++ toolkit's dslr.undistort first, or use --device iphone")
-    image_dir = _require(dslr / "undistorted_images", "run the ScanNet++ toolkit's dslr.undistort first", is_dir=True)
+    require(tf_path, "run the ScanNet++ toolkit's dslr.undistort first, or use --device iphone")
+    image_dir = require(dslr / "undistorted_images", "run the ScanNet++ toolkit's dslr.undistort first", is_dir=True)
     tf = sio.read_transforms_json(tf_path)
     if tf.camera_model and tf.camera_model.upper() not in ("PINHOLE", "SIMPLE_PINHOLE"):
         raise UserInputError(f"{tf_path}: camera_model is {tf.camera_model}, expected PINHOLE (undistorted images)")
@@ -406,8 +250,8 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
         frames = [f for f in frames if not f.is_bad]
     if not frames:
         raise UserInputError(f"{tf_path}: no usable frames (all flagged is_bad or without images)")
-    stride = 1 if config.frame_stride is None else config.frame_stride
-    frames = [frames[i] for i in _positions(len(frames), stride)]
+    stride = DEFAULT_DSLR_STRIDE if config.frame_stride is None else config.frame_stride
+    frames = [frames[i] for i in stride_positions(len(frames), stride)]  # frames 0, stride, 2·stride, ... of the list
 
     images_txt = dslr / "colmap" / "images.txt"
     colmap_images = _colmap_images_by_name(images_txt) if config.pose_source == "colmap" else None
@@ -432,12 +276,12 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     else:
         raise UserInputError(f"{tf_path}: unknown pose_source {config.pose_source!r} (expected colmap or nerfstudio)")
 
-    finite = _drop_nonfinite(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
+    finite = valid_poses(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
     frames = [f for f, ok in zip(frames, finite) if ok]
     c2w = c2w[finite]
     names = [f.file_path for f in frames]
     image_paths = [image_dir / n for n in names]
-    size = _check_sizes(image_paths, "image")
+    size = check_sizes(image_paths, "image")
     if size != (tf.width, tf.height):
         raise UserInputError(
             f"{image_paths[0]}: image is {size[0]}x{size[1]}, but {tf_path.name} says {tf.width}x{tf.height}"
@@ -451,7 +295,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     depth_paths: Optional[List[Path]] = None
     origin = "none"
     if mode == "remap":
-        _require(depth_dir, "depth rendered by the ScanNet++ toolkit's common.render; or use --dslr-depth gaussians",
+        require(depth_dir, "depth rendered by the ScanNet++ toolkit's common.render; or use --dslr-depth gaussians",
                  is_dir=True)
         cams_txt = dslr / "colmap" / "cameras.txt"
         cameras = sio.read_colmap_cameras_txt(cams_txt)
@@ -501,16 +345,16 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
 
 def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) -> ScanNetppScene:
     """Frames, poses, intrinsics and depth maps of a scene's iPhone capture."""
-    iphone = _require(scene_dir / "iphone", "the scene's iPhone capture", is_dir=True)
+    iphone = require(scene_dir / "iphone", "the scene's iPhone capture", is_dir=True)
     expected = "decode the iPhone video with the ScanNet++ toolkit's iphone.prepare_iphone_data"
-    rgb_dir = _require(iphone / "rgb", expected, is_dir=True)
-    depth_dir = _require(iphone / "depth", expected, is_dir=True)
-    json_path = _require(iphone / "pose_intrinsic_imu.json", "per-frame poses and intrinsics of the iPhone capture")
+    rgb_dir = require(iphone / "rgb", expected, is_dir=True)
+    depth_dir = require(iphone / "depth", expected, is_dir=True)
+    json_path = require(iphone / "pose_intrinsic_imu.json", "per-frame poses and intrinsics of the iPhone capture")
     images = dio.numbered_files(rgb_dir, r"frame_(\d+)\.(?:jpg|jpeg|png)")
     if not images:
         raise UserInputError(f"{rgb_dir}: no images (expected frame_%06d.jpg)")
     stride = DEFAULT_IPHONE_STRIDE if config.frame_stride is None else config.frame_stride
-    images = [images[i] for i in _positions(len(images), stride)]
+    images = [images[i] for i in stride_positions(len(images), stride)]
     poses = sio.read_pose_intrinsic_imu_json(json_path)
 
     names = [path.stem for _, path in images]
@@ -524,15 +368,15 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
     if absent:
         raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
     c2w = np.stack([poses[n].c2w for n in names])
-    finite = _drop_nonfinite(c2w, names, json_path)
+    finite = valid_poses(c2w, names, json_path)
     keep = np.flatnonzero(finite)
     names = [names[k] for k in keep]
     image_paths = [images[k][1] for k in keep]
     depth_paths = [depth_paths[k] for k in keep]
     c2w = c2w[finite]
 
-    size = _check_sizes(image_paths, "image")
-    depth_size = _check_sizes(depth_paths, "depth map")
+    size = check_sizes(image_paths, "image")
+    depth_size = check_sizes(depth_paths, "depth map")
     # The LiDAR depth is a downscaled view of the same camera (256x192 for 1920x1440): same aspect ratio.
     if abs(depth_size[0] * size[1] - depth_size[1] * size[0]) > 0.01 * size[0] * depth_size[1]:
         raise UserInputError(
@@ -557,206 +401,79 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
     )
 
 
-def split_positions(n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
-    """Train and eval positions among ``n`` frames (see ``ScanNetppDataParserConfig.eval_interval``)."""
-    all_pos = list(range(n))
-    if eval_interval == 0:
-        return all_pos, all_pos
-    return [i for i in all_pos if i % eval_interval != 0], [i for i in all_pos if i % eval_interval == 0]
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Ground truth
-# ----------------------------------------------------------------------------------------------------------------
-
-
-def _count_lines(path: Path) -> int:
-    """Non-empty lines up to the last one (trailing blank lines ignored, as the GT reader does)."""
-    data = path.read_bytes().rstrip()
-    return data.count(b"\n") + 1 if data else 0
-
-
-def resolve_gt(scene: ScanNetppScene, config: ScanNetppDataParserConfig, num_points: int) -> Optional[Path]:
-    """The scene's instance GT file (given, found, or converted from the raw annotation), checked for its length."""
-    if config.gt_path is not None:
-        path = Path(config.gt_path)
-        if not path.is_file():
-            raise UserInputError(f"{path}: ground-truth file not found")
-    else:
-        candidates = [scene.root / sub / f"{scene.scene_id}.txt" for sub in ("ground_truth", "gt")]
-        path = next((p for p in candidates if p.is_file()), None)
-        if path is None and config.gt_from_annotation:
-            path = _gt_from_annotation(scene, config, num_points)
-        if path is None:
-            return None
-    lines = _count_lines(path)
-    if lines != num_points:
-        raise UserInputError(f"{path}: {lines} lines, expected {num_points} (one per vertex of {scene.mesh_path.name})")
-    return path
-
-
-def _gt_from_annotation(scene: ScanNetppScene, config: ScanNetppDataParserConfig, num_points: int) -> Optional[Path]:
-    scans = scene.scene_dir / "scans"
-    bench = scene.root / "metadata" / "semantic_benchmark"
-    inputs = [scans / "segments.json", scans / "segments_anno.json", bench / "map_benchmark.csv"]
-    if not all(p.is_file() for p in inputs):
-        return None
-    class_files = [bench / "top100.txt", bench / "top100_instance.txt"]
-    semantic, instance = (p if p.is_file() else None for p in class_files)
-    key = {
-        "version": _GT_CACHE_VERSION,
-        "inputs": {str(p.resolve()): _stat_key(p) for p in inputs + [c for c in (semantic, instance) if c is not None]},
-    }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
-    out = _cache_root(config, scene.scene_id) / f"{scene.scene_id}_inst_gt_{digest}.txt"
-    if out.is_file():
-        CONSOLE.log(f"Reusing ground truth converted from the raw annotation: {out}")
-        return out
-    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation, write_gt
-
-    ids = convert_scannetpp_annotation(scans, inputs[2], semantic, instance, num_points=num_points)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    write_gt(tmp, ids)
-    os.replace(tmp, out)
-    CONSOLE.log(
-        f"Converted {scans / 'segments_anno.json'} into instance ground truth "
-        f"({len(np.unique(ids[ids >= 1000]))} instances): {out}"
-    )
-    return out
-
-
 # ----------------------------------------------------------------------------------------------------------------
 # The dataparser
 # ----------------------------------------------------------------------------------------------------------------
 
 
 @dataclass
-class ScanNetppDataParser(DataParser):
+class ScanNetppDataParser(SceneDataParser):
     """ScanNet++ dataparser: see the module docstring."""
 
     config: ScanNetppDataParserConfig
 
     def __init__(self, config: ScanNetppDataParserConfig):
         super().__init__(config=config)
-        self._cache: Dict[str, Any] = {}
 
-    def _state(self) -> Dict[str, Any]:
-        key = repr(self.config)
-        if self._cache.get("key") == key:
-            return self._cache
+    def parse_scene(self) -> ParsedScene:
         cfg = self.config
-        if cfg.eval_interval < 0 or cfg.eval_interval == 1:
-            raise UserInputError(
-                f"{cfg.data}: eval_interval must be 0 (eval on the training frames) or >= 2, got {cfg.eval_interval}"
-            )
-        if cfg.frame_stride is not None and cfg.frame_stride < 1:
-            raise UserInputError(f"{cfg.data}: frame_stride must be >= 1, got {cfg.frame_stride}")
+        check_split_options(cfg.data, cfg.eval_interval, cfg.frame_stride)
         scene_dir, root = resolve_scene_dir(cfg.data, cfg.sequence)
-        mesh = _require(scene_dir / "scans" / MESH_NAME, "the scene mesh whose vertices are the points")
+        mesh = require(scene_dir / "scans" / MESH_NAME, "the scene mesh whose vertices are the points")
         if cfg.device == "dslr":
             scene = scan_dslr(scene_dir, root, cfg)
         elif cfg.device == "iphone":
             scene = scan_iphone(scene_dir, root, cfg)
         else:
             raise UserInputError(f"{scene_dir}: unknown device {cfg.device!r} (expected dslr or iphone)")
-        train, evals = split_positions(len(scene.frame_names), cfg.eval_interval)
-        if not train or not evals:
-            raise UserInputError(
-                f"{scene_dir}: {len(scene.frame_names)} usable frame(s) leave no "
-                f"{'training' if not train else 'eval'} frames with eval_interval={cfg.eval_interval}"
-            )
+        n = len(scene.frame_names)
+        train, evals = checked_split(scene_dir, n, cfg.eval_interval)
         xyz, rgb = dio.read_ply_points(mesh)
         if len(xyz) == 0:
             raise UserInputError(f"{mesh}: mesh has no vertices (expected the scene point cloud)")
-
-        if cfg.ignore_mask_path is not None:
-            ignore = Path(cfg.ignore_mask_path)
-            if not ignore.is_file():
-                raise UserInputError(f"{ignore}: ignore-mask file not found")
-        else:
-            ignore = scene_dir / "scans" / IGNORE_NAME
-            ignore = ignore if ignore.is_file() else None
+        ignore = optional_file(cfg.ignore_mask_path, scene_dir / "scans" / IGNORE_NAME, "ignore-mask file")
         if ignore is not None:
-            from nvsmask3d.data.ground_truth import read_ignore_mask
-
-            read_ignore_mask(ignore, len(xyz))  # indices beyond the mesh: one line naming the file
-
-        if cfg.proposals_path is not None:
-            proposals = Path(cfg.proposals_path)
-            if not proposals.is_file():
-                raise UserInputError(f"{proposals}: proposals file not found")
-        else:
-            proposals = root / "mask3d_processed" / f"{scene.scene_id}.pt"
-            proposals = proposals if proposals.is_file() else None
-        gt = resolve_gt(scene, cfg, len(xyz))
-
-        self._cache = dict(
-            key=key, scene=scene, train=train, eval=evals, xyz=xyz, rgb=rgb, ignore=ignore, proposals=proposals, gt=gt
-        )
+            read_ignore(ignore, len(xyz))  # indices beyond the mesh: one line naming the file
+        proposals = optional_file(cfg.proposals_path, root / "mask3d_processed" / f"{scene.scene_id}.pt",
+                                  "proposals file")
+        gt = resolve_gt(cfg.gt_path, root, scene_dir, cfg.gt_from_annotation, _cache_root(cfg, scene.scene_id),
+                        len(xyz), MESH_NAME)
         depth = (
             f"depth {scene.depth_size[0]}x{scene.depth_size[1]} ({scene.depth_origin})"
             if scene.depth_paths is not None
             else "no depth files (depth rendered from the Gaussians)"
         )
         CONSOLE.log(
-            f"ScanNet++ scene {scene.scene_id} ({scene.device}): {len(scene.frame_names)} frames "
-            f"({len(train)} train, {len(evals)} eval), {scene.image_size[0]}x{scene.image_size[1]}, {depth}, "
-            f"{len(xyz)} mesh vertices"
+            f"ScanNet++ scene {scene.scene_id} ({scene.device}): {n} frames ({len(train)} train, {len(evals)} eval), "
+            f"{scene.image_size[0]}x{scene.image_size[1]}, {depth}, {len(xyz)} mesh vertices"
         )
-        return self._cache
-
-    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
-        if split not in ("train", "val", "test"):
-            raise ValueError(f"unknown split {split!r} (expected train, val or test)")
-        state = self._state()
-        scene: ScanNetppScene = state["scene"]
-        pos = state["train"] if split == "train" else state["eval"]
-
-        c2w_gl = dio.opencv_c2w_to_opengl(scene.c2w_cv[pos])[:, :3, :]  # [n, 3, 4]
-        K = torch.from_numpy(scene.K[pos]).float()  # [n, 3, 3]
-        n = len(pos)
-        cameras = Cameras(
-            camera_to_worlds=torch.from_numpy(c2w_gl).float(),
-            fx=K[:, 0, 0:1].clone(),
-            fy=K[:, 1, 1:2].clone(),
-            cx=K[:, 0, 2:3].clone(),
-            cy=K[:, 1, 2:3].clone(),
-            width=torch.full((n, 1), scene.image_size[0], dtype=torch.long),
-            height=torch.full((n, 1), scene.image_size[1], dtype=torch.long),
-            camera_type=CameraType.PERSPECTIVE,
+        meta = SceneMetadata(
+            dataset="scannetpp",
+            scene_name=scene.scene_id,
+            layout=f"scannetpp-{scene.device}",
+            points_path=scene.mesh_path,
+            points_source="mesh",
+            proposals_path=proposals,
+            gt_path=gt,
+            frame_indices=list(scene.frame_indices),
+            depth_filenames=None if scene.depth_paths is None else list(scene.depth_paths),
+            depth_unit_scale_factor=1.0 / DEPTH_SCALE_MM,
+            depth_size=scene.depth_size,
+            depth_origin=scene.depth_origin,
+            ignore_mask_path=ignore,
+            frame_names=list(scene.frame_names),
+            device=scene.device,
         )
-        xyz: np.ndarray = state["xyz"]
-        rgb: np.ndarray = state["rgb"]
-        margin = float(self.config.scene_box_margin)
-        aabb = np.stack([xyz.min(axis=0) - margin, xyz.max(axis=0) + margin]).astype(np.float32)
-
-        metadata = {
-            "points3D_xyz": torch.from_numpy(xyz.copy()),  # [N, 3] float32, file order
-            "points3D_rgb": torch.from_numpy(rgb.copy()),  # [N, 3] uint8
-            "depth_filenames": None if scene.depth_paths is None else [scene.depth_paths[i] for i in pos],
-            "depth_unit_scale_factor": 1.0 / DEPTH_SCALE_MM,
-            "depth_size": scene.depth_size,
-            "depth_source": "rendered" if scene.depth_paths is None else "sensor",
-            "depth_origin": scene.depth_origin,
-            "points_path": scene.mesh_path,
-            "points_source": "mesh",
-            "ignore_mask_path": state["ignore"],
-            "proposals_path": state["proposals"],
-            "gt_path": state["gt"],
-            "frame_indices": [scene.frame_indices[i] for i in pos],
-            "frame_names": [scene.frame_names[i] for i in pos],
-            "scene_name": scene.scene_id,
-            "device": scene.device,
-            "layout": f"scannetpp-{scene.device}",
-        }
-        return DataparserOutputs(
-            image_filenames=[scene.image_paths[i] for i in pos],
-            cameras=cameras,
-            scene_box=SceneBox(aabb=torch.from_numpy(aabb)),
-            dataparser_scale=1.0,
-            dataparser_transform=torch.eye(4)[:3, :],
-            metadata=metadata,
+        return ParsedScene(
+            meta=meta,
+            image_paths=scene.image_paths,
+            c2w_cv=scene.c2w_cv,
+            K=scene.K,
+            image_size=scene.image_size,
+            xyz=xyz,
+            rgb=rgb,
+            train=train,
+            evals=evals,
         )
 
 

@@ -61,6 +61,11 @@ class SceneMetadata:
     def has_sensor_depth(self) -> bool:
         return bool(self.depth_filenames)
 
+    @property
+    def depth_source(self) -> Literal["sensor", "rendered"]:
+        """Where the visibility stage gets depth: the listed maps, or rendered from the trained Gaussians."""
+        return "sensor" if self.has_sensor_depth else "rendered"
+
     @staticmethod
     def of(metadata: Mapping) -> "SceneMetadata":
         """The record a dataparser wrote into ``DataparserOutputs.metadata``."""

@@ -70,8 +70,8 @@ def _remove_previous(out_dir: Path, scene: str, mask_dir: str, ext: str) -> int:
 
 
 def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
-    from nvsmask3d.eval.ap import ScenePredictions
     from nvsmask3d.data.benchmark_io import SCANNET_MASK_DIR, SCANNETPP_MASK_DIR, write_predictions
+    from nvsmask3d.eval.ap import ScenePredictions
 
     m, labels, conf = _validate(masks, label_ids, scores, num_points)
     if fmt == "scannetpp":

@@ -18,7 +18,8 @@ Conventions:
       reads the depth pixel (floor(u·sx), floor(v·sy)).
     * Depth maps of another resolution (Wd, Hd) than the RGB: the camera matrix is scaled to the depth resolution,
       sx = Wd / W on fx, skew and cx, sy = Hd / H on fy and cy (equivalently u_d = sx·u, v_d = sy·v). The image
-      bounds are those of the RGB image. (The authors' code does not rescale; REFERENCE.md.)
+      bounds are those of the RGB image (:func:`nvsmask3d.data.intrinsics.scale_intrinsics`; the authors' code does
+      not rescale, ``docs/method.md#visibility``).
     * Scores are exact integer counts ([M, C] int64) and do not depend on the chunking or the device: the
       projection runs in float64 by default and the counting is a float32 product of 0/1 matrices over point
       chunks of fewer than 2**24 points, which is exact.
@@ -31,7 +32,7 @@ twice as fast as 2**22 there, the temporaries stay in the allocator's cache) and
 Typical use::
 
     cfg = VisibilityConfig.for_dataset("replica")
-    depth = load_depth_maps(depth_paths, unit_scale, device=points.device)          # once per scene
+    depth = sensor_depth(SceneMetadata.of(outputs.metadata), len(c2w))               # nvsmask3d.data.depth
     scores = visibility_scores(points, masks, c2w, K, (W, H), depth, cfg.delta)      # [M, C]
     views, valid = top_k_views(scores, cfg.top_k, frame_indices)                       # [M, k] each
 """
@@ -39,17 +40,17 @@ Typical use::
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, List, Literal, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Callable, List, Literal, NamedTuple, Optional, Sequence, Tuple, Union
 
-import numpy as np
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import UserInputError, progress_bar
+from nvsmask3d.data.depth import load_depth_maps
+from nvsmask3d.data.intrinsics import scale_intrinsics
 from nvsmask3d.nvs.cameras import project_points
 
 DepthSource = Literal["sensor", "rendered"]
@@ -60,7 +61,7 @@ AUTO = 0  # max_elements: the device's default budget
 DEFAULT_MAX_ELEMENTS = {"cpu": 1 << 20, "cuda": 1 << 24}
 DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
 
-# Paper / REFERENCE.md settings per dataset: (delta in metres, top-k).
+# The paper's settings per dataset (docs/method.md#visibility): (delta in metres, top-k).
 _DATASET_DEFAULTS = {
     "replica": (0.4, 15),
     "scannetpp": (0.05, 5),
@@ -120,95 +121,6 @@ class VisibilityConfig:
 # ----------------------------------------------------------------------------------------------------------
 # Depth maps
 # ----------------------------------------------------------------------------------------------------------
-
-
-def load_depth_maps(
-    paths: Optional[Sequence[Optional[Union[str, Path]]]],
-    unit_scale: float,
-    device: Optional[Union[str, torch.device]] = None,
-    size: Optional[Tuple[int, int]] = None,
-    num_workers: int = 8,
-) -> Float[Tensor, "c hd wd"]:
-    """Read all depth maps of a scene once, in parallel, as metres.
-
-    Args:
-        paths: one 16-bit depth PNG per camera, in camera order. None (or a None entry) means the cameras have
-            no sensor depth, which is a user error here.
-        unit_scale: metres per stored unit (e.g. 1 / 6553.5 for Replica, 0.001 for millimetres).
-        device: where the result lives (default CPU).
-        size: expected (width, height) of every map; None: that of the first file.
-        num_workers: reader threads (OpenCV decodes without the GIL).
-
-    Returns:
-        [C, Hd, Wd] float32 depth in metres; 0 where there is no measurement.
-
-    Raises:
-        UserInputError: no depth maps, a missing or unreadable file, or a file of unexpected size (the message
-            names the file).
-    """
-
-    from nvsmask3d.data.io import image_size as read_image_size
-    from nvsmask3d.data.io import read_depth_png
-
-    if paths is None or len(paths) == 0:
-        raise UserInputError("sensor depth requested but the cameras have no depth maps (use depth_source='rendered')")
-    missing = [i for i, p in enumerate(paths) if p is None]
-    if missing:
-        raise UserInputError(
-            f"sensor depth requested but camera(s) {missing[:10]}{' ...' if len(missing) > 10 else ''} have no depth "
-            "map (use depth_source='rendered')"
-        )
-    if not (unit_scale > 0 and math.isfinite(unit_scale)):
-        raise ValueError(f"load_depth_maps: unit_scale must be a positive number, got {unit_scale}")
-    paths = [Path(p) for p in paths]
-    for p in paths:
-        if not p.is_file():
-            raise UserInputError(f"{p}: depth map not found")
-    if size is None:
-        size = read_image_size(paths[0], "depth map")
-    wd, hd = int(size[0]), int(size[1])
-    out = torch.empty((len(paths), hd, wd), dtype=torch.float32)
-    scale = np.float32(unit_scale)
-
-    def read(i: int) -> None:
-        raw = read_depth_png(paths[i])
-        if raw.shape != (hd, wd):
-            raise UserInputError(
-                f"{paths[i]}: depth map is {raw.shape[1]}x{raw.shape[0]}, expected {wd}x{hd} like the other frames"
-            )
-        np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
-
-    with progress_bar("reading depth maps") as progress:
-        task = progress.add_task("depth", total=len(paths))
-        with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
-            futures = [pool.submit(read, i) for i in range(len(paths))]
-            try:
-                for fut in futures:
-                    fut.result()  # re-raises the first failure in camera order
-                    progress.advance(task)
-            except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
-    return out if device is None else out.to(device)
-
-
-def sensor_depth_from_metadata(
-    metadata: Mapping, num_cameras: Optional[int] = None, device: Optional[Union[str, torch.device]] = None
-) -> Float[Tensor, "c hd wd"]:
-    """:func:`load_depth_maps` from a dataparser's metadata (``depth_filenames``, ``depth_unit_scale_factor``,
-    optional ``depth_size``). Raises UserInputError when the dataset has no sensor depth or the number of depth
-    maps differs from ``num_cameras``."""
-    paths = metadata.get("depth_filenames")
-    if not paths:
-        raise UserInputError("sensor depth requested but the dataset has no depth maps (use depth_source='rendered')")
-    if num_cameras is not None and len(paths) != num_cameras:
-        raise UserInputError(
-            f"{paths[0]}: the dataset lists {len(paths)} depth maps for {num_cameras} cameras"
-        )
-    scale = metadata.get("depth_unit_scale_factor")
-    if scale is None:
-        raise UserInputError(f"{paths[0]}: the dataset does not say the depth unit (depth_unit_scale_factor)")
-    return load_depth_maps(paths, float(scale), device=device, size=metadata.get("depth_size"))
 
 
 RenderDepthFn = Callable[[Tensor, Tensor, int, int], Tensor]
@@ -300,19 +212,6 @@ def scene_depth_maps(
     return render_depth_maps(
         render_depth, c2w, K, image_size, chunk=config.render_chunk, size=depth_size, device=device
     )
-
-
-def scale_intrinsics(
-    K: Float[Tensor, "c 3 3"], from_size: Tuple[int, int], to_size: Tuple[int, int]
-) -> Float[Tensor, "c 3 3"]:
-    """Camera matrices for another resolution in the continuous pixel convention: fx, skew, cx times
-    sx = W_to / W_from; fy, cy times sy = H_to / H_from. Returns a new tensor (the input is not modified)."""
-    sx = to_size[0] / from_size[0]
-    sy = to_size[1] / from_size[1]
-    out = K.clone()
-    out[..., 0, :] *= sx  # fx, skew, cx
-    out[..., 1, :] *= sy  # 0, fy, cy
-    return out
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -628,11 +527,8 @@ __all__: List[str] = [
     "TopKViews",
     "VisibilityConfig",
     "default_max_elements",
-    "load_depth_maps",
     "render_depth_maps",
-    "scale_intrinsics",
     "scene_depth_maps",
-    "sensor_depth_from_metadata",
     "top_k_views",
     "visibility_scores",
     "visible_points",

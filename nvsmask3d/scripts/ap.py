@@ -27,7 +27,7 @@ class AP:
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.data.benchmark_io import evaluate_paths
+        from nvsmask3d.eval.score_files import evaluate_paths
 
         results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
         print_ap_table(results, CONSOLE)

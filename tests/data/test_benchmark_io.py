@@ -10,7 +10,6 @@ import pytest
 from nvsmask3d.console import UserInputError
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.data.benchmark_io import (
-    evaluate_paths,
     read_ids,
     read_ignore,
     read_mask_txt,
@@ -22,6 +21,7 @@ from nvsmask3d.data.benchmark_io import (
     write_predictions,
 )
 from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.eval.score_files import evaluate_paths
 
 N = 500
 REPLICA = get_class_list("replica")

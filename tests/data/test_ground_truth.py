@@ -109,14 +109,15 @@ def test_mapping_csv_follows_filter_map_classes(tmp_path):
 def test_fixture_annotation_converts_to_the_fixture_ground_truth(tiny_demo_root, tmp_path):
     from helpers.scannetpp_fixture import write_scannetpp_fixture
 
-    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation, read_scannetpp_gt
+    from nvsmask3d.data.benchmark_io import read_ids, read_ignore
+    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation
 
     fx = write_scannetpp_fixture(tiny_demo_root, tmp_path / "spp", render_depth=False)
     bench = fx.root / "metadata" / "semantic_benchmark"
     ids = convert_scannetpp_annotation(fx.scene_dir / "scans", bench / "map_benchmark.csv", num_points=fx.num_points)
     assert np.array_equal(ids, fx.gt)
-    written, ignore = read_scannetpp_gt(fx.root / "ground_truth" / f"{fx.scene_id}.txt", fx.num_points,
-                                        fx.scene_dir / "scans" / "mesh_aligned_0.05_mask.txt")
+    written = read_ids(fx.root / "ground_truth" / f"{fx.scene_id}.txt", fx.num_points)
+    ignore = read_ignore(fx.scene_dir / "scans" / "mesh_aligned_0.05_mask.txt", fx.num_points)
     assert np.array_equal(written, ids) and ignore.dtype == bool and ignore[0] and not ignore[1]
     # 21 demo objects, all of instance classes, none is segGroup 0 (the room): 21 instances
     assert len(np.unique(ids[ids >= 1000])) == 21
@@ -124,18 +125,19 @@ def test_fixture_annotation_converts_to_the_fixture_ground_truth(tiny_demo_root,
 
 def test_readers_reject_wrong_counts(tiny_demo_root, tmp_path):
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.data.ground_truth import read_ignore_mask, read_replica_gt, read_segments_json
+    from nvsmask3d.data.benchmark_io import read_ids, read_ignore
+    from nvsmask3d.data.ground_truth import read_segments_json
 
     path = tiny_demo_root / "ground_truth" / "demo.txt"
-    ids = read_replica_gt(path)
+    ids = read_ids(path)
     assert ids.dtype == np.int64 and (ids[ids > 0] >= 1000).all()
     with pytest.raises(UserInputError, match=str(path)):
-        read_replica_gt(path, num_points=len(ids) + 1)
+        read_ids(path, num_points=len(ids) + 1)
     mask = tmp_path / "mask.txt"
     mask.write_text("0\n5\n")
-    assert read_ignore_mask(mask, 6).tolist() == [True, False, False, False, False, True]
+    assert read_ignore(mask, 6).tolist() == [True, False, False, False, False, True]
     with pytest.raises(UserInputError, match="mask.txt"):
-        read_ignore_mask(mask, 5)
+        read_ignore(mask, 5)
     _write_annotation(tmp_path / "scans")
     with pytest.raises(UserInputError, match=r"segments.json: 12 segIndices, expected 13"):
         read_segments_json(tmp_path / "scans" / "segments.json", 13)

@@ -107,14 +107,14 @@ def test_openyolo3d_layout(tmp_path):
     scene = make_openyolo3d(root)
     out = parse(data=root, sequence="office0", points_dir=tmp_path / "points")
     md = out.metadata
-    assert md["layout"] == "openyolo3d" and md["scene_name"] == "office0"
-    assert md["frame_indices"] == list(range(12))
+    assert md["scene"].layout == "openyolo3d" and md["scene"].scene_name == "office0"
+    assert md["scene"].frame_indices == list(range(12))
     # numeric sort: 10.jpg after 9.jpg
     assert [p.name for p in out.image_filenames] == [f"{i}.jpg" for i in range(12)]
     assert [p.name for p in md["depth_filenames"]] == [f"{i}.png" for i in range(12)]
     assert all(p.parent == scene / "depth" for p in md["depth_filenames"])
     assert md["depth_unit_scale_factor"] == pytest.approx(1 / 6553.5)
-    assert md["depth_size"] == (W, H)
+    assert md["scene"].depth_size == (W, H)
     cams = out.cameras
     assert cams.camera_to_worlds.shape == (12, 3, 4)
     assert torch.all(cams.fx == 14.0) and torch.all(cams.fy == 15.0)
@@ -126,8 +126,8 @@ def test_openyolo3d_layout(tmp_path):
     assert md["points3D_xyz"].dtype == torch.float32 and md["points3D_rgb"].dtype == torch.uint8
     assert md["points3D_xyz"].numpy().tobytes() == xyz.tobytes()
     assert md["points3D_rgb"].numpy().tobytes() == rgb.tobytes()
-    assert md["points_path"] == scene / "office0_mesh.ply" and md["points_source"] == "mesh"
-    assert md["proposals_path"] is None and md["gt_path"] is None
+    assert md["scene"].points_path == scene / "office0_mesh.ply" and md["scene"].points_source == "mesh"
+    assert md["scene"].proposals_path is None and md["scene"].gt_path is None
     # no re-orientation or rescaling; scene box = point bounds + margin
     assert out.dataparser_scale == 1.0
     assert torch.equal(out.dataparser_transform, torch.eye(4)[:3])
@@ -140,7 +140,7 @@ def test_pose_conversion_exact(tmp_path, layout):
     scene = make_openyolo3d(tmp_path) if layout == "openyolo3d" else make_niceslam(tmp_path)
     out = parse(data=scene)
     c2w = out.cameras.camera_to_worlds.double().numpy()
-    for i, frame in enumerate(out.metadata["frame_indices"]):
+    for i, frame in enumerate(out.metadata["scene"].frame_indices):
         np.testing.assert_allclose(c2w[i], expected_gl(pose_of(frame)), atol=1e-6)
     # the OpenGL camera looks down its -z: the OpenCV optical axis (+z column of the dataset pose)
     np.testing.assert_allclose(-c2w[3][:, 2], pose_of(3)[:3, 2], atol=1e-6)
@@ -152,13 +152,13 @@ def test_niceslam_layout_depth_scale_and_mesh_beside(tmp_path):
     scene = make_niceslam(parent, scale=1000.0)
     out = parse(data=parent, sequence="room0")
     md = out.metadata
-    assert md["layout"] == "nice-slam" and md["scene_name"] == "room0"
+    assert md["scene"].layout == "nice-slam" and md["scene"].scene_name == "room0"
     assert [p.name for p in out.image_filenames] == [f"frame{i:06d}.jpg" for i in range(6)]
     assert [p.name for p in md["depth_filenames"]] == [f"depth{i:06d}.png" for i in range(6)]
     assert md["depth_unit_scale_factor"] == pytest.approx(1e-3)  # cam_params.json scale
-    assert md["depth_size"] == (W // 2, H // 2)  # depth maps smaller than the images
+    assert md["scene"].depth_size == (W // 2, H // 2)  # depth maps smaller than the images
     assert int(out.cameras.width[0]) == W and int(out.cameras.height[0]) == H
-    assert md["points_path"] == parent / "room0_mesh.ply"
+    assert md["scene"].points_path == parent / "room0_mesh.ply"
     xyz, _ = _mesh_points(seed=1)
     assert md["points3D_xyz"].numpy().tobytes() == xyz.tobytes()
     # an explicit depth scale wins over cam_params.json
@@ -187,9 +187,9 @@ def test_scene_resolution(tmp_path):
     make_openyolo3d(root, "office0", n=3)
     make_openyolo3d(root, "office1", n=3)
     (root / "replica_masks").mkdir()
-    assert parse(data=root / "office1").metadata["scene_name"] == "office1"  # scene folder, no --sequence
-    assert parse(data=root / "office1", sequence="office1").metadata["scene_name"] == "office1"
-    assert parse(data=root, sequence="office0").metadata["scene_name"] == "office0"
+    assert parse(data=root / "office1").metadata["scene"].scene_name == "office1"  # scene folder, no --sequence
+    assert parse(data=root / "office1", sequence="office1").metadata["scene"].scene_name == "office1"
+    assert parse(data=root, sequence="office0").metadata["scene"].scene_name == "office0"
     with pytest.raises(UserInputError, match=f"{root}.*--sequence.*office0, office1"):
         parse(data=root)
     with pytest.raises(UserInputError, match=f"{root / 'office9'}.*office0, office1"):
@@ -206,11 +206,11 @@ def test_proposals_and_gt_defaults(tmp_path):
     (root / "replica_masks" / "office0.pt").write_bytes(b"x")
     (root / "ground_truth" / "office0.txt").write_text("0\n")
     md = parse(data=root, sequence="office0").metadata
-    assert md["proposals_path"] == root / "replica_masks" / "office0.pt"
-    assert md["gt_path"] == root / "ground_truth" / "office0.txt"
+    assert md["scene"].proposals_path == root / "replica_masks" / "office0.pt"
+    assert md["scene"].gt_path == root / "ground_truth" / "office0.txt"
     own = tmp_path / "mine.pt"
     own.write_bytes(b"y")
-    assert parse(data=root / "office0", proposals_path=own).metadata["proposals_path"] == own
+    assert parse(data=root / "office0", proposals_path=own).metadata["scene"].proposals_path == own
     with pytest.raises(UserInputError, match="missing.pt"):
         parse(data=root / "office0", proposals_path=tmp_path / "missing.pt")
 
@@ -230,7 +230,7 @@ def test_nonfinite_poses_dropped_with_one_warning(tmp_path, capsys):
     assert out.count("non-finite") == 1
     assert "poses/5.txt" in out and "poses/7.txt" in out and "poses/6.txt" not in out
     expected = [i for i in range(12) if i not in (5, 7)]
-    assert train.metadata["frame_indices"] == expected and val.metadata["frame_indices"] == expected
+    assert train.metadata["scene"].frame_indices == expected and val.metadata["scene"].frame_indices == expected
     assert [p.name for p in train.image_filenames] == [f"{i}.jpg" for i in expected]
     c2w = train.cameras.camera_to_worlds.double().numpy()
     np.testing.assert_allclose(c2w[5], expected_gl(pose_of(6)), atol=1e-6)  # frames stay paired with their poses
@@ -243,7 +243,7 @@ def test_nonfinite_trajectory_line_named(tmp_path, capsys):
     np.savetxt(scene / "traj.txt", traj)
     out = parse(data=scene)
     assert "traj.txt line 3 (frame 2)" in capsys.readouterr().out
-    assert out.metadata["frame_indices"] == [0, 1, 3, 4, 5]
+    assert out.metadata["scene"].frame_indices == [0, 1, 3, 4, 5]
 
 
 @pytest.mark.parametrize(
@@ -264,7 +264,7 @@ def test_stride_and_eval_interval(tmp_path, stride, interval, train, evals):
     parser = ReplicaDataParserConfig(data=scene, frame_stride=stride, eval_interval=interval).setup()
     for split, frames in (("train", train), ("val", evals), ("test", evals)):
         out = parser.get_dataparser_outputs(split)
-        assert out.metadata["frame_indices"] == frames, split
+        assert out.metadata["scene"].frame_indices == frames, split
         assert [p.name for p in out.image_filenames] == [f"{i}.jpg" for i in frames]
         assert [p.name for p in out.metadata["depth_filenames"]] == [f"{i}.png" for i in frames]
         assert len(out.cameras) == len(frames)
@@ -276,10 +276,10 @@ def test_fused_points_use_training_frames_only(tmp_path):
     scene = make_niceslam(tmp_path, mesh=False, n=6)
     a = parse(data=scene, eval_interval=2, voxel_size=0.5, points_dir=tmp_path / "pts")
     b = parse("val", data=scene, eval_interval=2, voxel_size=0.5, points_dir=tmp_path / "pts")
-    assert a.metadata["points_path"] == b.metadata["points_path"]  # both splits: one cloud from frames 1, 3, 5
+    assert a.metadata["scene"].points_path == b.metadata["scene"].points_path  # both splits: one cloud from frames 1, 3, 5
     assert len(list((tmp_path / "pts").iterdir())) == 1
     c = parse(data=scene, eval_interval=0, voxel_size=0.5, points_dir=tmp_path / "pts")
-    assert c.metadata["points_path"] != a.metadata["points_path"]
+    assert c.metadata["scene"].points_path != a.metadata["scene"].points_path
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -551,16 +551,16 @@ def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     out = parser.get_dataparser_outputs("train")
     elapsed = time.perf_counter() - start
     md = out.metadata
-    assert len(out.image_filenames) == 20 and md["frame_indices"] == list(range(20))
+    assert len(out.image_filenames) == 20 and md["scene"].frame_indices == list(range(20))
     assert torch_all_equal(out.cameras.width, 1200) and torch_all_equal(out.cameras.height, 680)
-    assert md["layout"] == "nice-slam" and md["points_source"] == "fused"
+    assert md["scene"].layout == "nice-slam" and md["scene"].points_source == "fused"
     assert md["depth_unit_scale_factor"] == pytest.approx(1 / 6553.5)
     xyz = md["points3D_xyz"].double().numpy()
     assert 50_000 < len(xyz) < 2_000_000, len(xyz)
     assert elapsed < 60, elapsed
 
     # re-project into frame 10 with the nerfstudio (OpenGL) camera, compare with that frame's sensor depth
-    i = md["frame_indices"].index(10)
+    i = md["scene"].frame_indices.index(10)
     c2w = np.eye(4)
     c2w[:3] = out.cameras.camera_to_worlds[i].double().numpy()
     w2c = np.linalg.inv(c2w)

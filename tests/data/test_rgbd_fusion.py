@@ -196,8 +196,8 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
     scene = make_box_room(tmp_path / "data")
     points_dir = tmp_path / "points"
     out1 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
-    path = out1.metadata["points_path"]
-    assert out1.metadata["points_source"] == "fused"
+    path = out1.metadata["scene"].points_path
+    assert out1.metadata["scene"].points_source == "fused"
     assert path.parent == points_dir and path.suffix == ".ply"
     assert sorted(p.name for p in points_dir.iterdir()) == [path.name]  # no temp files
     xyz1 = out1.metadata["points3D_xyz"]
@@ -213,19 +213,19 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fusion, "fuse_rgbd", no_fusion)
     out2 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
-    assert out2.metadata["points_path"] == path and path.stat().st_mtime_ns == mtime
+    assert out2.metadata["scene"].points_path == path and path.stat().st_mtime_ns == mtime
     assert out2.metadata["points3D_xyz"].numpy().tobytes() == xyz1.numpy().tobytes()
     assert out2.metadata["points3D_rgb"].numpy().tobytes() == out1.metadata["points3D_rgb"].numpy().tobytes()
     monkeypatch.undo()
 
     # another voxel size: another file, other points; the first file is untouched
     out3 = ReplicaDataParserConfig(data=scene, voxel_size=0.2, points_dir=points_dir).setup().get_dataparser_outputs()
-    assert out3.metadata["points_path"] != path
+    assert out3.metadata["scene"].points_path != path
     assert len(out3.metadata["points3D_xyz"]) < len(xyz1)
     assert len(list(points_dir.iterdir())) == 2 and path.stat().st_mtime_ns == mtime
     # other training frames (stride) invalidate it too
     out4 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, frame_stride=2, points_dir=points_dir).setup()
-    assert out4.get_dataparser_outputs().metadata["points_path"] not in (path, out3.metadata["points_path"])
+    assert out4.get_dataparser_outputs().metadata["scene"].points_path not in (path, out3.metadata["scene"].points_path)
 
 
 def test_default_points_dir_is_outputs_scene(tmp_path, monkeypatch):
@@ -236,7 +236,7 @@ def test_default_points_dir_is_outputs_scene(tmp_path, monkeypatch):
     work.mkdir()
     monkeypatch.chdir(work)
     out = ReplicaDataParserConfig(data=scene, voxel_size=0.2).setup().get_dataparser_outputs()
-    path = Path(out.metadata["points_path"])
+    path = Path(out.metadata["scene"].points_path)
     assert path.parent == Path("outputs") / "boxroom"
     assert (work / path).is_file()
 

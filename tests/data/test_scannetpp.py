@@ -139,11 +139,11 @@ def test_nerfstudio_permutation_undone():
 def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
     out = _parse(spp.root, spp.scene_id, tmp_path, pose_source=pose_source)
     md = out.metadata
-    names = md["frame_names"]
+    names = md["scene"].frame_names
     expected = [n for i, n in enumerate(spp.dslr_names) if i not in spp.bad_frames]  # test frames included
     assert names == expected
     assert [p.name for p in out.image_filenames] == names
-    assert md["frame_indices"] == [spp.dslr_names.index(n) for n in names]  # name order = demo order here
+    assert md["scene"].frame_indices == [spp.dslr_names.index(n) for n in names]  # name order = demo order here
     idx = [_demo_index(n) for n in names]
     c2w = out.cameras.camera_to_worlds.double().numpy()
     assert np.abs(c2w - _gl(spp.c2w_cv[idx])).max() < 1e-6
@@ -151,39 +151,39 @@ def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
     for attr, val in (("fx", K[0, 0]), ("fy", K[1, 1]), ("cx", K[0, 2]), ("cy", K[1, 2])):
         assert np.abs(getattr(out.cameras, attr).numpy() - val).max() < 1e-5, attr
     assert int(out.cameras.width[0]) == spp.size[0] and int(out.cameras.height[0]) == spp.size[1]
-    assert md["device"] == "dslr" and md["scene_name"] == spp.scene_id
+    assert md["scene"].device == "dslr" and md["scene"].scene_name == spp.scene_id
 
 
 def test_dslr_pose_sources_agree_and_test_frames_option(spp, tmp_path):
     a = _parse(spp.root, spp.scene_id, tmp_path, pose_source="colmap")
     b = _parse(spp.root, spp.scene_id, tmp_path, pose_source="nerfstudio")
-    assert a.metadata["frame_names"] == b.metadata["frame_names"]
+    assert a.metadata["scene"].frame_names == b.metadata["scene"].frame_names
     diff = a.cameras.camera_to_worlds.double().numpy() - b.cameras.camera_to_worlds.double().numpy()
     assert np.abs(diff).max() < 1e-6
     c = _parse(spp.root, spp.scene_id, tmp_path, include_test_frames=False, frame_stride=2, dslr_depth="gaussians")
     kept = [n for i, n in enumerate(spp.dslr_names) if i not in spp.bad_frames and i not in spp.test_frames][::2]
-    assert c.metadata["frame_names"] == kept
+    assert c.metadata["scene"].frame_names == kept
 
 
 def test_iphone_recovers_demo_cameras_and_scales_to_depth(spp, tmp_path):
     out = _parse(spp.root, spp.scene_id, tmp_path, device="iphone")
     md = out.metadata
-    assert md["frame_indices"] == list(range(0, len(spp.c2w_cv), 5))  # every 5th frame by default
-    assert [p.name for p in out.image_filenames] == [f"frame_{i:06d}.jpg" for i in md["frame_indices"]]
-    assert [p.name for p in md["depth_filenames"]] == [f"frame_{i:06d}.png" for i in md["frame_indices"]]
+    assert md["scene"].frame_indices == list(range(0, len(spp.c2w_cv), 5))  # every 5th frame by default
+    assert [p.name for p in out.image_filenames] == [f"frame_{i:06d}.jpg" for i in md["scene"].frame_indices]
+    assert [p.name for p in md["depth_filenames"]] == [f"frame_{i:06d}.png" for i in md["scene"].frame_indices]
     c2w = out.cameras.camera_to_worlds.double().numpy()
-    assert np.abs(c2w - _gl(spp.c2w_cv[md["frame_indices"]])).max() < 1e-6  # aligned_pose, not pose
+    assert np.abs(c2w - _gl(spp.c2w_cv[md["scene"].frame_indices])).max() < 1e-6  # aligned_pose, not pose
     w, h = spp.size
     assert int(out.cameras.width[0]) == w * IPHONE_RGB_SCALE and int(out.cameras.height[0]) == h * IPHONE_RGB_SCALE
-    assert md["depth_size"] == (w, h)
-    assert md["depth_source"] == "sensor" and md["depth_origin"] == "iphone"
+    assert md["scene"].depth_size == (w, h)
+    assert md["scene"].depth_source == "sensor" and md["scene"].depth_origin == "iphone"
     assert md["depth_unit_scale_factor"] == pytest.approx(1e-3)
     # intrinsics at the RGB size; scaled to the depth size they are the demo's
-    s = md["depth_size"][0] / float(out.cameras.width[0])
+    s = md["scene"].depth_size[0] / float(out.cameras.width[0])
     assert abs(float(out.cameras.fx[0]) * s - spp.K[0, 0]) < 1e-5
     assert abs(float(out.cameras.cx[0]) * s - spp.K[0, 2]) < 1e-5
     ten = _parse(spp.root, spp.scene_id, tmp_path, device="iphone", frame_stride=10)
-    assert ten.metadata["frame_indices"] == list(range(0, len(spp.c2w_cv), 10))
+    assert ten.metadata["scene"].frame_indices == list(range(0, len(spp.c2w_cv), 10))
 
 
 # ------------------------------------------------------------------------------------------------------------------
@@ -216,9 +216,9 @@ def test_mesh_reprojects_onto_depth(spp, tmp_path):
     for device in ("iphone", "dslr"):
         out = _parse(spp.root, spp.scene_id, tmp_path, device=device)
         md = out.metadata
-        size = md["depth_size"]
+        size = md["scene"].depth_size
         for k in range(0, len(out.image_filenames), 6):
-            i = md["frame_indices"][k] if device == "iphone" else _demo_index(md["frame_names"][k])
+            i = md["scene"].frame_indices[k] if device == "iphone" else _demo_index(md["scene"].frame_names[k])
             s = size[0] / float(out.cameras.width[k])
             K = out.cameras.get_intrinsics_matrices()[k].double().numpy()
             K[:2] *= s
@@ -241,11 +241,11 @@ def test_dslr_fisheye_depth_is_remapped_into_the_undistorted_geometry(spp, tmp_p
 
     out = _parse(spp.root, spp.scene_id, tmp_path)
     md = out.metadata
-    assert md["depth_source"] == "sensor" and md["depth_origin"] == "mesh-remapped"
-    assert md["depth_size"] == spp.size
+    assert md["scene"].depth_source == "sensor" and md["scene"].depth_origin == "mesh-remapped"
+    assert md["scene"].depth_size == spp.size
     assert all(p.parent.parent == Path(tmp_path) for p in md["depth_filenames"])  # cache, not the dataset
     same_remapped, same_raw = [], []
-    for k, name in enumerate(md["frame_names"]):
+    for k, name in enumerate(md["scene"].frame_names):
         demo_mm = np.rint(spp.demo_depth_m[_demo_index(name)] * 1000)
         remapped = dio.read_depth_png(md["depth_filenames"][k]).astype(np.float64)
         raw = dio.read_depth_png(spp.scene_dir / "dslr" / "render_depth" / name.replace(".JPG", ".png"))
@@ -260,7 +260,7 @@ def test_dslr_fisheye_depth_is_remapped_into_the_undistorted_geometry(spp, tmp_p
     import cv2
 
     from nvsmask3d.data import scannetpp_io as sio
-    from nvsmask3d.data.scannetpp import remap_depth, undistort_maps
+    from nvsmask3d.data.scannetpp_depth import remap_depth, undistort_maps
 
     w, h = spp.size
     cam = sio.ColmapCamera(1, "OPENCV_FISHEYE", w, h, np.r_[spp.K[0, 0], spp.K[1, 1], spp.K[0, 2], spp.K[1, 2],
@@ -294,10 +294,10 @@ def test_dslr_depth_cache_reused_and_gaussian_fallback(spp, spp_copy, tmp_path):
     assert again == first and [p.stat().st_mtime_ns for p in again] == stamp
 
     g = _parse(spp.root, spp.scene_id, tmp_path / "g", dslr_depth="gaussians").metadata
-    assert g["depth_filenames"] is None and g["depth_source"] == "rendered" and g["depth_size"] == spp.size
+    assert g["depth_filenames"] is None and g["scene"].depth_source == "rendered" and g["scene"].depth_size == spp.size
     shutil.rmtree(spp_copy / "data" / spp.scene_id / "dslr" / "render_depth")
     auto = _parse(spp_copy, spp.scene_id, tmp_path / "a").metadata
-    assert auto["depth_filenames"] is None and auto["depth_source"] == "rendered"
+    assert auto["depth_filenames"] is None and auto["scene"].depth_source == "rendered"
 
     from nvsmask3d.console import UserInputError
 
@@ -315,23 +315,23 @@ def test_points_and_metadata(spp, spp_copy, tmp_path):
     assert md["points3D_xyz"].shape == (spp.num_points, 3)
     assert np.array_equal(md["points3D_xyz"].numpy(), xyz)  # file order, untouched
     assert md["points3D_rgb"].dtype.is_floating_point is False and md["points3D_rgb"].shape == (spp.num_points, 3)
-    assert md["points_path"] == spp.scene_dir / "scans" / "mesh_aligned_0.05.ply"
-    assert md["ignore_mask_path"] == spp.scene_dir / "scans" / "mesh_aligned_0.05_mask.txt"
-    assert md["gt_path"] == spp.root / "ground_truth" / f"{spp.scene_id}.txt"
-    assert md["proposals_path"] is None
-    assert md["frame_indices"] == [5, 10, 15, 25, 30, 35, 45, 50, 55]  # every 4th position held out
+    assert md["scene"].points_path == spp.scene_dir / "scans" / "mesh_aligned_0.05.ply"
+    assert md["scene"].ignore_mask_path == spp.scene_dir / "scans" / "mesh_aligned_0.05_mask.txt"
+    assert md["scene"].gt_path == spp.root / "ground_truth" / f"{spp.scene_id}.txt"
+    assert md["scene"].proposals_path is None
+    assert md["scene"].frame_indices == [5, 10, 15, 25, 30, 35, 45, 50, 55]  # every 4th position held out
     ev = _parse(spp.root, spp.scene_id, tmp_path, split="test", device="iphone", eval_interval=4).metadata
-    assert ev["frame_indices"] == [0, 20, 40]
+    assert ev["scene"].frame_indices == [0, 20, 40]
     assert float(out.dataparser_scale) == 1.0
 
     # proposals at the authors' place are picked up
     (spp_copy / "mask3d_processed").mkdir()
     (spp_copy / "mask3d_processed" / f"{spp.scene_id}.pt").write_bytes(b"placeholder")
     md2 = _parse(spp_copy, spp.scene_id, tmp_path, device="iphone").metadata
-    assert md2["proposals_path"] == spp_copy / "mask3d_processed" / f"{spp.scene_id}.pt"
+    assert md2["scene"].proposals_path == spp_copy / "mask3d_processed" / f"{spp.scene_id}.pt"
     # --data may also be <root>/data or the scene folder itself
     md3 = _parse(spp_copy / "data" / spp.scene_id, None, tmp_path, device="iphone").metadata
-    assert md3["scene_name"] == spp.scene_id and md3["proposals_path"] == md2["proposals_path"]
+    assert md3["scene"].scene_name == spp.scene_id and md3["scene"].proposals_path == md2["scene"].proposals_path
 
 
 def test_ground_truth_converted_from_annotation_when_absent(spp, spp_copy, tmp_path):
@@ -339,14 +339,14 @@ def test_ground_truth_converted_from_annotation_when_absent(spp, spp_copy, tmp_p
 
     (spp_copy / "ground_truth" / f"{spp.scene_id}.txt").unlink()
     md = _parse(spp_copy, spp.scene_id, tmp_path / "cache", device="iphone").metadata
-    assert md["gt_path"].parent == tmp_path / "cache"
-    ids, ignore = read_scannetpp_gt(md["gt_path"], spp.num_points, md["ignore_mask_path"])
+    assert md["scene"].gt_path.parent == tmp_path / "cache"
+    ids, ignore = read_scannetpp_gt(md["scene"].gt_path, spp.num_points, md["scene"].ignore_mask_path)
     assert np.array_equal(ids, spp.gt)
     assert ignore.sum() == len(range(0, spp.num_points, 97))
     # the instance of segGroup 0 is the room: dropped like every vertex of a non-instance class
     assert (ids[ids > 0] >= 1000).all()
     off = _parse(spp_copy, spp.scene_id, tmp_path / "cache2", device="iphone", gt_from_annotation=False).metadata
-    assert off["gt_path"] is None
+    assert off["scene"].gt_path is None
 
 
 # ------------------------------------------------------------------------------------------------------------------
@@ -426,7 +426,7 @@ def test_other_bad_input(spp, spp_copy, tmp_path):
     at = next(k for k, ln in enumerate(lines) if ln.endswith(" " + spp.dslr_names[20]))
     images_txt.write_text("\n".join(lines[:at] + lines[at + 2:]) + "\n")  # the image line and its points line
     _one_line_error(lambda: _parse(spp_copy, spp.scene_id, tmp_path), str(images_txt), "no pose", spp.dslr_names[20])
-    assert _parse(spp_copy, spp.scene_id, tmp_path, pose_source="nerfstudio").metadata["frame_names"]
+    assert _parse(spp_copy, spp.scene_id, tmp_path, pose_source="nerfstudio").metadata["scene"].frame_names
     (scene / "scans" / "mesh_aligned_0.05.ply").unlink()
     _one_line_error(lambda: _parse(spp_copy, spp.scene_id, tmp_path), "mesh_aligned_0.05.ply", "missing")
 

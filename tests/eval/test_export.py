@@ -22,12 +22,12 @@ def _assert_perfect(result):
 
 
 def test_replica_ground_truth_round_trips_through_scannet_files(tiny_demo_root, tmp_path):
-    from nvsmask3d.data.ground_truth import read_replica_gt
-    from nvsmask3d.data.benchmark_io import evaluate_paths
+    from nvsmask3d.data.benchmark_io import read_ids
+    from nvsmask3d.eval.score_files import evaluate_paths
     from nvsmask3d.eval.export import export_scannet_predictions
 
     gt_path = tiny_demo_root / "ground_truth" / "demo.txt"
-    gt = read_replica_gt(gt_path)
+    gt = read_ids(gt_path)
     masks, labels, scores = _oracle(gt, "replica")
     out = export_scannet_predictions(tmp_path / "pred", "demo", masks, labels, scores, num_points=len(gt))
     assert out == tmp_path / "pred" / "demo.txt"
@@ -44,13 +44,13 @@ def test_replica_ground_truth_round_trips_through_scannet_files(tiny_demo_root, 
 def test_scannetpp_ground_truth_round_trips_through_submission_files(tiny_demo_root, tmp_path):
     from helpers.scannetpp_fixture import write_scannetpp_fixture
 
-    from nvsmask3d.data.ground_truth import read_scannetpp_gt
-    from nvsmask3d.data.benchmark_io import evaluate_paths
+    from nvsmask3d.data.benchmark_io import read_ids
+    from nvsmask3d.eval.score_files import evaluate_paths
     from nvsmask3d.eval.export import export_scannetpp_predictions
 
     fx = write_scannetpp_fixture(tiny_demo_root, tmp_path / "spp", render_depth=False)
     gt_path = fx.root / "ground_truth" / f"{fx.scene_id}.txt"
-    gt, _ = read_scannetpp_gt(gt_path, fx.num_points)
+    gt = read_ids(gt_path, fx.num_points)
     masks, labels, scores = _oracle(gt, "scannetpp")
     assert masks.shape[0] == 21
     pred = tmp_path / "pred"

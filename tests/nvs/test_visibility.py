@@ -9,14 +9,14 @@ import pytest
 import torch
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.depth import load_depth_maps, sensor_depth
+from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
+from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.visibility import (
     VisibilityConfig,
     default_max_elements,
-    load_depth_maps,
     render_depth_maps,
-    scale_intrinsics,
     scene_depth_maps,
-    sensor_depth_from_metadata,
     top_k_views,
     visibility_scores,
     visible_points,
@@ -223,12 +223,19 @@ def test_sensor_depth_missing_is_user_error():
     with pytest.raises(UserInputError, match="rendered"):
         load_depth_maps([None, None], 1.0)
     with pytest.raises(UserInputError, match="rendered"):
-        sensor_depth_from_metadata({"depth_filenames": None}, 2)
+        sensor_depth(_meta(depth_filenames=None), 2)
 
 
 # ----------------------------------------------------------------------------------------------------------
 # Depth loading and rendering
 # ----------------------------------------------------------------------------------------------------------
+
+
+def _meta(**fields) -> SceneMetadata:
+    """A scene record with only the depth fields of interest."""
+    base = dict(dataset="replica", scene_name="s", layout="nice-slam", points_path=None, points_source="fused",
+                proposals_path=None, gt_path=None, frame_indices=[])
+    return SceneMetadata(**base, **fields)
 
 
 def write_png(path: Path, raw: np.ndarray) -> Path:
@@ -265,10 +272,10 @@ def test_load_depth_maps_metres_and_sizes(tmp_path):
     K5 = K[:1].expand(5, 3, 3)
     got = scene_depth_maps(VisibilityConfig(), c2w5, K5, (8, 6), depth_paths=paths, unit_scale=1 / 6553.5)
     assert torch.equal(got, want)
-    meta = {"depth_filenames": paths, "depth_unit_scale_factor": 1 / 6553.5, "depth_size": (8, 6)}
-    assert torch.equal(sensor_depth_from_metadata(meta, 5), want)
+    meta = _meta(depth_filenames=paths, depth_unit_scale_factor=1 / 6553.5, depth_size=(8, 6))
+    assert torch.equal(sensor_depth(meta, 5), want)
     with pytest.raises(UserInputError, match="5 depth maps for 4 cameras"):
-        sensor_depth_from_metadata(meta, 4)
+        sensor_depth(meta, 4)
 
 
 def test_rendered_depth_option_matches_sensor():
@@ -387,9 +394,10 @@ def _room0_via_dataparser(points_dir: Path):
     K[:, 0, 0], K[:, 1, 1] = cams.fx[:, 0], cams.fy[:, 0]
     K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = cams.cx[:, 0], cams.cy[:, 0], 1.0
     size = (int(cams.width[0, 0]), int(cams.height[0, 0]))
-    meta = out.metadata
-    depth = sensor_depth_from_metadata(meta, c)
-    return meta["points3D_xyz"].float(), cams.camera_to_worlds.float(), K, size, depth, list(meta["frame_indices"])
+    meta = SceneMetadata.of(out.metadata)
+    depth = sensor_depth(meta, c)
+    points = out.metadata["points3D_xyz"].float()
+    return points, cams.camera_to_worlds.float(), K, size, depth, list(meta.frame_indices)
 
 
 def _room0_via_fusion():
@@ -398,7 +406,8 @@ def _room0_via_fusion():
     from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 
     cam = dio.read_cam_params_json(REAL_ROOM0 / "cam_params.json")
-    K1 = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+    # Replica's K has integer pixel centres: converted once, as the dataparser does
+    K1 = integer_centre_to_continuous([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
     c2w_cv = dio.read_trajectory_txt(REAL_ROOM0 / "traj.txt")
     depths = dio.numbered_files(REAL_ROOM0 / "results", r"depth(\d+)\.png")
     images = dio.numbered_files(REAL_ROOM0 / "results", r"frame(\d+)\.jpg")

@@ -1,0 +1,242 @@
+"""What the nvsmask3d dataparsers share: the parsed scene record, pose checks, splits and the outputs builder.
+
+A dataset's parser (``replica.py``, ``scannetpp.py``) finds and validates its files and returns one
+:class:`ParsedScene`; :class:`SceneDataParser` caches it per configuration and builds nerfstudio's
+``DataparserOutputs`` from it for each split with :func:`dataparser_outputs`. The outputs' metadata holds exactly:
+
+- ``dataset`` and ``scene`` (a :class:`~nvsmask3d.data.scene_metadata.SceneMetadata`), what nvsmask3d reads;
+- ``points3D_xyz`` / ``points3D_rgb``, which nerfstudio's splatfacto initialisation reads;
+- ``depth_filenames`` / ``depth_unit_scale_factor``, which nerfstudio's ``DepthDataset`` reads (depth-supervised
+  methods trained on these dataparsers); nvsmask3d itself reads them from ``scene``.
+
+World = the dataset's mesh frame in metres, untouched; poses are OpenCV camera-to-world until the builder converts
+them once to nerfstudio's OpenGL axes; K follows the continuous pixel convention (``docs/method.md#conventions``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+from nerfstudio.cameras.cameras import Cameras, CameraType
+from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataparserOutputs
+from nerfstudio.data.scene_box import SceneBox
+from rich.markup import escape
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data import io as dio
+from nvsmask3d.data.scene_metadata import SceneMetadata
+
+RIGID_TOLERANCE = 1e-4
+"""A pose's rotation R must satisfy max|RᵀR − I| <= this and |det R − 1| <= this."""
+
+
+@dataclass
+class ParsedScene:
+    """A scene as a dataparser found it: the usable frames, their cameras, the points and the side files."""
+
+    meta: SceneMetadata
+    """The scene record over *all* usable frames (split by :func:`dataparser_outputs`)."""
+    image_paths: List[Path]
+    """One colour image per usable frame."""
+    c2w_cv: np.ndarray
+    """[F, 4, 4] camera-to-world, OpenCV axes, mesh frame."""
+    K: np.ndarray
+    """[F, 3, 3] camera matrices at ``image_size``, continuous pixel convention."""
+    image_size: Tuple[int, int]
+    """(width, height) of the images."""
+    xyz: np.ndarray
+    """[N, 3] float32 scene points in file order."""
+    rgb: np.ndarray
+    """[N, 3] uint8 colours of the points."""
+    train: List[int]
+    """Positions (into the frames) of the training split."""
+    evals: List[int]
+    """Positions of the eval split."""
+
+
+def require(path: Path, what: str, is_dir: bool = False) -> Path:
+    """``path`` if it exists as a folder (``is_dir``) or file; else a one-line error naming it and ``what``."""
+    ok = path.is_dir() if is_dir else path.is_file()
+    if not ok:
+        raise UserInputError(f"{path}: missing ({what})")
+    return path
+
+
+def optional_file(given: Optional[Path], default: Path, what: str = "file") -> Optional[Path]:
+    """``given`` (which must exist), else ``default`` when it exists, else None."""
+    if given is not None:
+        given = Path(given)
+        if not given.is_file():
+            raise UserInputError(f"{given}: {what} not found")
+        return given
+    return default if default.is_file() else None
+
+
+def stride_positions(n: int, stride: int) -> List[int]:
+    """Positions 0, stride, 2·stride, ... below ``n``."""
+    return list(range(0, n, stride))
+
+
+def check_split_options(data: Path, eval_interval: int, frame_stride: Optional[int]) -> None:
+    """One-line errors for an ``eval_interval`` other than 0 or >= 2, and a ``frame_stride`` below 1."""
+    if eval_interval < 0 or eval_interval == 1:
+        raise UserInputError(
+            f"{data}: eval_interval must be 0 (eval on the training frames) or >= 2, got {eval_interval}"
+        )
+    if frame_stride is not None and frame_stride < 1:
+        raise UserInputError(f"{data}: frame_stride must be >= 1, got {frame_stride}")
+
+
+def split_positions(n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
+    """Train and eval positions among ``n`` frames: ``eval_interval`` 0 gives all frames to both; N >= 2 holds
+    positions 0, N, 2N, ... out of training as the eval split."""
+    all_pos = list(range(n))
+    if eval_interval == 0:
+        return all_pos, all_pos
+    return [i for i in all_pos if i % eval_interval != 0], [i for i in all_pos if i % eval_interval == 0]
+
+
+def checked_split(where: Path, n: int, eval_interval: int) -> Tuple[List[int], List[int]]:
+    """:func:`split_positions`, with a one-line error when a split would be empty."""
+    train, evals = split_positions(n, eval_interval)
+    if not train or not evals:
+        raise UserInputError(
+            f"{where}: {n} usable frame(s) leave no {'training' if not train else 'eval'} frames with "
+            f"eval_interval={eval_interval}"
+        )
+    return train, evals
+
+
+def rigid_poses(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> np.ndarray:
+    """[F] bool: the pose's rotation is orthonormal with determinant +1 (within ``tol``) and the last row is
+    (0, 0, 0, 1). Non-finite poses are not rigid.
+
+    Args:
+        c2w: [F, 4, 4] camera-to-world.
+    """
+    c2w = np.asarray(c2w, dtype=np.float64)
+    assert c2w.ndim == 3 and c2w.shape[1:] == (4, 4), c2w.shape
+    ok = np.isfinite(c2w).all(axis=(1, 2))
+    R = np.where(ok[:, None, None], c2w[:, :3, :3], np.eye(3))
+    gram = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    last = np.abs(np.where(ok[:, None], c2w[:, 3, :], 0.0) - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
+    return ok & (gram <= tol) & (np.abs(det - 1.0) <= tol) & (last <= tol)
+
+
+def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> np.ndarray:
+    """[F] bool of the frames to keep: poses that are finite and rigid (see :func:`rigid_poses`).
+
+    Each kind of bad pose is dropped with one warning naming its frames: non-finite (NaN/inf, some Replica
+    releases have such rows) and non-rigid (a rotation that is not orthonormal with determinant +1, e.g. a scaled
+    or mirrored matrix; nothing downstream could render it). No valid pose at all is a one-line error.
+    """
+    finite = np.isfinite(np.asarray(c2w)).all(axis=(1, 2))
+    rigid = rigid_poses(c2w)
+    if not rigid.any():
+        kind = "non-finite" if not finite.any() else "non-finite or non-rigid"
+        raise UserInputError(f"{where}: every selected frame has a {kind} pose ({len(rigid)} frames)")
+    for bad, what in ((~finite, "non-finite poses"),
+                      (finite & ~rigid, f"non-rigid poses (rotation not orthonormal with det +1 within "
+                                        f"{RIGID_TOLERANCE:g})")):
+        if bad.any():
+            listed = [names[k] for k in np.flatnonzero(bad)]
+            CONSOLE.print(
+                f"[bold yellow]Warning:[/bold yellow] {escape(str(where))}: dropping {len(listed)} frame(s) with "
+                f"{what}: {escape(dio.format_frames(listed, 50))}",
+                soft_wrap=True,
+                highlight=False,
+            )
+    return rigid
+
+
+def check_sizes(paths: Sequence[Path], what: str) -> Tuple[int, int]:
+    """The (width, height) shared by every file (read from the headers); one-line error naming an odd one."""
+    size = dio.image_size(paths[0], what)
+    for path in paths[1:]:
+        other = dio.image_size(path, what)
+        if other != size:
+            raise UserInputError(
+                f"{path}: {what} size {other[0]}x{other[1]} differs from {paths[0].name}'s {size[0]}x{size[1]}"
+            )
+    return size
+
+
+def _take(values: Optional[List], pos: Sequence[int]) -> Optional[List]:
+    return None if values is None else [values[i] for i in pos]
+
+
+def dataparser_outputs(scene: ParsedScene, split: str, scene_box_margin: float) -> DataparserOutputs:
+    """nerfstudio's outputs for one split of a parsed scene (see the module docstring for the metadata)."""
+    if split not in ("train", "val", "test"):
+        raise ValueError(f"unknown split {split!r} (expected train, val or test)")
+    pos = scene.train if split == "train" else scene.evals
+    n = len(pos)
+    c2w_gl = dio.opencv_c2w_to_opengl(scene.c2w_cv[pos])[:, :3, :]  # [n, 3, 4]
+    K = torch.from_numpy(np.ascontiguousarray(scene.K[pos])).float()  # [n, 3, 3]
+    cameras = Cameras(
+        camera_to_worlds=torch.from_numpy(c2w_gl).float(),
+        fx=K[:, 0, 0:1].clone(),
+        fy=K[:, 1, 1:2].clone(),
+        cx=K[:, 0, 2:3].clone(),
+        cy=K[:, 1, 2:3].clone(),
+        width=torch.full((n, 1), scene.image_size[0], dtype=torch.long),
+        height=torch.full((n, 1), scene.image_size[1], dtype=torch.long),
+        camera_type=CameraType.PERSPECTIVE,
+    )
+    margin = float(scene_box_margin)
+    aabb = np.stack([scene.xyz.min(axis=0) - margin, scene.xyz.max(axis=0) + margin]).astype(np.float32)
+    m = scene.meta
+    meta = replace(
+        m,
+        frame_indices=[m.frame_indices[i] for i in pos],
+        frame_names=_take(m.frame_names, pos),
+        depth_filenames=_take(m.depth_filenames, pos),
+    )
+    metadata = {
+        "dataset": meta.dataset,
+        "scene": meta,
+        "points3D_xyz": torch.from_numpy(scene.xyz.copy()),  # [N, 3] float32, file order
+        "points3D_rgb": torch.from_numpy(scene.rgb.copy()),  # [N, 3] uint8
+        "depth_filenames": meta.depth_filenames,
+        "depth_unit_scale_factor": meta.depth_unit_scale_factor,
+    }
+    return DataparserOutputs(
+        image_filenames=[scene.image_paths[i] for i in pos],
+        cameras=cameras,
+        scene_box=SceneBox(aabb=torch.from_numpy(aabb)),
+        dataparser_scale=1.0,
+        dataparser_transform=torch.eye(4)[:3, :],
+        metadata=metadata,
+    )
+
+
+class SceneDataParser(DataParser):
+    """A dataparser that parses its scene once per configuration (:meth:`parse_scene`) and splits it.
+
+    The configuration must have ``scene_box_margin``.
+    """
+
+    def __init__(self, config):
+        super().__init__(config=config)
+        self._parsed_key: Optional[str] = None
+        self._parsed: Optional[ParsedScene] = None
+
+    def parse_scene(self) -> ParsedScene:
+        """Find, validate and read the scene (the dataset's own parser)."""
+        raise NotImplementedError
+
+    def parsed(self) -> ParsedScene:
+        """The parsed scene of the current configuration (parsed again when the configuration changed)."""
+        key = repr(self.config)
+        if self._parsed is None or self._parsed_key != key:
+            self._parsed = self.parse_scene()
+            self._parsed_key = key
+        return self._parsed
+
+    def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
+        return dataparser_outputs(self.parsed(), split, self.config.scene_box_margin)

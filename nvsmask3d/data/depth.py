@@ -1,0 +1,105 @@
+"""Sensor depth of a scene, read once: 16-bit depth PNGs → [C, Hd, Wd] metres (``docs/method.md#visibility``).
+
+:func:`sensor_depth` reads the maps a dataparser listed in its :class:`~nvsmask3d.data.scene_metadata.SceneMetadata`;
+:func:`load_depth_maps` reads any list of files. Depth 0 means "no measurement".
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+from jaxtyping import Float
+from torch import Tensor
+
+from nvsmask3d.console import UserInputError, progress_bar
+from nvsmask3d.data.io import image_size as read_image_size
+from nvsmask3d.data.io import read_depth_png
+from nvsmask3d.data.scene_metadata import SceneMetadata
+
+
+def load_depth_maps(
+    paths: Optional[Sequence[Optional[Union[str, Path]]]],
+    unit_scale: float,
+    device: Optional[Union[str, torch.device]] = None,
+    size: Optional[Tuple[int, int]] = None,
+    num_workers: int = 8,
+) -> Float[Tensor, "c hd wd"]:
+    """Read all depth maps of a scene once, in parallel, as metres.
+
+    Args:
+        paths: one 16-bit depth PNG per camera, in camera order. None (or a None entry) means the cameras have
+            no sensor depth, which is a user error here.
+        unit_scale: metres per stored unit (e.g. 1 / 6553.5 for Replica, 0.001 for millimetres).
+        device: where the result lives (default CPU).
+        size: expected (width, height) of every map; None: that of the first file.
+        num_workers: reader threads (OpenCV decodes without the GIL).
+
+    Returns:
+        [C, Hd, Wd] float32 depth in metres; 0 where there is no measurement.
+
+    Raises:
+        UserInputError: no depth maps, a missing or unreadable file, or a file of unexpected size (the message
+            names the file).
+    """
+
+    if paths is None or len(paths) == 0:
+        raise UserInputError("sensor depth requested but the cameras have no depth maps (use depth_source='rendered')")
+    missing = [i for i, p in enumerate(paths) if p is None]
+    if missing:
+        raise UserInputError(
+            f"sensor depth requested but camera(s) {missing[:10]}{' ...' if len(missing) > 10 else ''} have no depth "
+            "map (use depth_source='rendered')"
+        )
+    if not (unit_scale > 0 and math.isfinite(unit_scale)):
+        raise ValueError(f"load_depth_maps: unit_scale must be a positive number, got {unit_scale}")
+    paths = [Path(p) for p in paths]
+    for p in paths:
+        if not p.is_file():
+            raise UserInputError(f"{p}: depth map not found")
+    if size is None:
+        size = read_image_size(paths[0], "depth map")
+    wd, hd = int(size[0]), int(size[1])
+    out = torch.empty((len(paths), hd, wd), dtype=torch.float32)
+    scale = np.float32(unit_scale)
+
+    def read(i: int) -> None:
+        raw = read_depth_png(paths[i])
+        if raw.shape != (hd, wd):
+            raise UserInputError(
+                f"{paths[i]}: depth map is {raw.shape[1]}x{raw.shape[0]}, expected {wd}x{hd} like the other frames"
+            )
+        np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
+
+    with progress_bar("reading depth maps") as progress:
+        task = progress.add_task("depth", total=len(paths))
+        with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
+            futures = [pool.submit(read, i) for i in range(len(paths))]
+            try:
+                for fut in futures:
+                    fut.result()  # re-raises the first failure in camera order
+                    progress.advance(task)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    return out if device is None else out.to(device)
+
+def sensor_depth(
+    meta: SceneMetadata, num_cameras: Optional[int] = None, device: Optional[Union[str, torch.device]] = None
+) -> Float[Tensor, "c hd wd"]:
+    """:func:`load_depth_maps` of a scene's sensor depth (``meta.depth_filenames``, ``depth_unit_scale_factor``,
+    ``depth_size``).
+
+    Raises:
+        UserInputError: the dataset has no sensor depth, or the number of depth maps differs from ``num_cameras``.
+    """
+    paths = meta.depth_filenames
+    if not paths:
+        raise UserInputError("sensor depth requested but the dataset has no depth maps (use depth_source='rendered')")
+    if num_cameras is not None and len(paths) != num_cameras:
+        raise UserInputError(f"{paths[0]}: the dataset lists {len(paths)} depth maps for {num_cameras} cameras")
+    return load_depth_maps(paths, float(meta.depth_unit_scale_factor), device=device, size=meta.depth_size)

@@ -1,0 +1,101 @@
+"""Score saved benchmark files: a folder (or one file) of predictions against ground-truth files.
+
+The file formats are read by :mod:`nvsmask3d.data.benchmark_io`; the scoring is
+:func:`nvsmask3d.eval.ap.evaluate_instances` (see ``docs/method.md#evaluation-protocol``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, Mapping, Sequence, Union
+
+from nvsmask3d.console import UserInputError, progress_bar
+from nvsmask3d.data.benchmark_io import SCANNETPP_IGNORE_FILE, PathLike, read_ids, read_ignore, read_predictions
+from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
+from nvsmask3d.eval.classes import ClassList, get_class_list
+
+OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"
+"""What the official script writes into the prediction folder (not a scene)."""
+
+
+def _scene_files(path: Path, what: str, skip: Sequence[str] = ()) -> Dict[str, Path]:
+    if path.is_file():
+        return {path.stem: path}
+    if not path.is_dir():
+        raise UserInputError(f"{path}: {what} path not found")
+    files = {p.stem: p for p in sorted(path.glob("*.txt")) if p.is_file() and p.name not in skip}
+    if not files:
+        raise UserInputError(f"{path}: no {what} files (<scene>.txt) in this folder")
+    return files
+
+
+def _ignore_files(
+    ignore_paths: Union[PathLike, Mapping[str, PathLike], None], scenes: Sequence[str]
+) -> Dict[str, Path]:
+    if ignore_paths is None:
+        return {}
+    if isinstance(ignore_paths, Mapping):
+        unknown = sorted(set(ignore_paths) - set(scenes))
+        if unknown:
+            raise UserInputError(f"ignore mask given for scene(s) without ground truth: {', '.join(unknown[:5])}")
+        return {s: Path(p) for s, p in ignore_paths.items()}
+    root = Path(ignore_paths)
+    if root.is_file():
+        if len(scenes) != 1:
+            raise UserInputError(f"{root}: one ignore file given for {len(scenes)} scenes; give a folder")
+        return {scenes[0]: root}
+    if not root.is_dir():
+        raise UserInputError(f"{root}: ignore-mask path not found")
+    out = {}
+    for scene in scenes:
+        candidates = [
+            root / f"{scene}.txt",
+            root / scene / "scans" / SCANNETPP_IGNORE_FILE,
+            root / "data" / scene / "scans" / SCANNETPP_IGNORE_FILE,
+        ]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise UserInputError(
+                f"{root}: no ignore mask for scene {scene} (looked for {candidates[0].name} and "
+                f"{scene}/scans/{SCANNETPP_IGNORE_FILE})"
+            )
+        out[scene] = found
+    return out
+
+
+def evaluate_paths(
+    pred_path: PathLike,
+    gt_path: PathLike,
+    classes: Union[ClassList, str],
+    ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None,
+) -> Dict:
+    """Score saved predictions against ground-truth files (see :func:`nvsmask3d.eval.ap.evaluate_instances`).
+
+    ``pred_path``: a folder of ``<scene>.txt`` prediction files (ScanNet or ScanNet++ format, detected) or one file;
+    ``gt_path``: a folder of ``<scene>.txt`` ground-truth files or one file; scenes are matched by file name. A
+    prediction scene without ground truth is an error; a ground-truth scene without predictions counts as a scene with
+    no predictions. ``ignore_paths`` (ScanNet++): ``{scene: mask file}``, one mask file (one scene), or a folder holding
+    ``<scene>.txt``, ``<scene>/scans/mesh_aligned_0.05_mask.txt`` or ``data/<scene>/scans/...`` (a ScanNet++ root).
+    """
+    classes = get_class_list(classes) if isinstance(classes, str) else classes
+    pred_path, gt_path = Path(pred_path), Path(gt_path)
+    gt_files = _scene_files(gt_path, "ground-truth")
+    pred_files = _scene_files(pred_path, "prediction", skip=(OFFICIAL_OUTPUT,))
+    missing = sorted(set(pred_files) - set(gt_files))
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise UserInputError(f"{pred_files[missing[0]]}: no ground truth for scene {missing[0]} in {gt_path}{more}")
+    scenes = sorted(gt_files)
+    ignore_files = _ignore_files(ignore_paths, scenes)
+    pred_root = pred_path if pred_path.is_dir() else pred_path.parent
+    gt_ids, predictions, ignore = {}, {}, {}
+    with progress_bar("reading predictions", disable=len(scenes) < 2) as progress:
+        for scene in progress.track(scenes):
+            gt_ids[scene] = read_ids(gt_files[scene])
+            n = gt_ids[scene].shape[0]
+            if scene in pred_files:
+                file = read_predictions(pred_files[scene], num_points=n, root=pred_root)
+                predictions[scene] = ScenePredictions(file.masks, file.labels, file.scores)
+            if scene in ignore_files:
+                ignore[scene] = read_ignore(ignore_files[scene], n)
+    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
