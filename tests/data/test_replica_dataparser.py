@@ -118,7 +118,9 @@ def test_openyolo3d_layout(tmp_path):
     cams = out.cameras
     assert cams.camera_to_worlds.shape == (12, 3, 4)
     assert torch.all(cams.fx == 14.0) and torch.all(cams.fy == 15.0)
-    assert torch.all(cams.cx == 7.5) and torch.all(cams.cy == 5.5)
+    # intrinsics.txt holds cx 7.5, cy 5.5: integer pixel centres (the middle of a 16x12 image); the dataparser
+    # converts them once to the continuous convention (pixel j covers [j, j + 1)): 7.5 + 0.5 = 8.0, 5.5 + 0.5 = 6.0
+    assert torch.all(cams.cx == 8.0) and torch.all(cams.cy == 6.0)
     assert torch.all(cams.width == W) and torch.all(cams.height == H)
     assert torch.all(cams.camera_type == CameraType.PERSPECTIVE.value)
     # points: mesh vertices in file order
@@ -177,7 +179,9 @@ def test_intrinsics_rescaled_to_image_size(tmp_path):
     (tmp_path / "cam_params.json").write_text(json.dumps(cam))
     cams = parse(data=scene).cameras
     assert float(cams.fx[0]) == pytest.approx(K[0, 0]) and float(cams.fy[0]) == pytest.approx(K[1, 1])
-    assert float(cams.cx[0]) == pytest.approx(K[0, 2]) and float(cams.cy[0]) == pytest.approx(K[1, 2])
+    # the file's cx = 2·7.5 + 0.5 = 15.5 (integer centres at 32x24) is 16.0 continuous; halved to 16x12: 8.0, i.e.
+    # K[0, 2] + 0.5 (likewise cy: 2·5.5 + 0.5 = 11.5 -> 12.0 -> 6.0 = K[1, 2] + 0.5)
+    assert float(cams.cx[0]) == pytest.approx(K[0, 2] + 0.5) and float(cams.cy[0]) == pytest.approx(K[1, 2] + 0.5)
 
 
 def test_scene_resolution(tmp_path):
@@ -571,7 +575,7 @@ def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     with np.errstate(divide="ignore", invalid="ignore"):
         u = fx * cam[:, 0] / z + cx
         v = -fy * cam[:, 1] / z + cy
-    ui, vi = np.round(u), np.round(v)
+    ui, vi = np.floor(u), np.floor(v)  # pixel j covers [j, j + 1)
     inside = (z > 0) & (ui >= 0) & (ui < 1200) & (vi >= 0) & (vi < 680)
     depth = dio.read_depth_png(md["depth_filenames"][i]).astype(np.float64) * md["depth_unit_scale_factor"]
     sensor = depth[vi[inside].astype(int), ui[inside].astype(int)]

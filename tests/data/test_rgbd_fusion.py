@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-K_TEST = np.array([[20.0, 0.0, 15.5], [0.0, 21.0, 11.5], [0.0, 0.0, 1.0]])  # for 32x24 images
+# for 32x24 images, continuous pixel convention (pixel j covers [j, j + 1)): the principal point is the image centre
+K_TEST = np.array([[20.0, 0.0, 16.0], [0.0, 21.0, 12.0], [0.0, 0.0, 1.0]])
 W_TEST, H_TEST = 32, 24
 BOX_LO = np.array([-1.5, -1.0, -0.5])
 BOX_HI = np.array([2.0, 1.25, 1.75])
@@ -29,7 +30,7 @@ def _pose(R, t):
 
 
 def _pixel_rays(K, W, H, c2w):
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64) + 0.5, np.arange(H, dtype=np.float64) + 0.5)  # centres
     d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)  # z = 1
     return d_cam @ c2w[:3, :3].T, c2w[:3, 3]
 
@@ -65,7 +66,7 @@ def test_backproject_tilted_plane_and_invalid_pixels():
     # plane n . X = d in camera coordinates
     n = np.array([0.2, -0.3, 1.0])
     d = 3.0
-    u, v = np.meshgrid(np.arange(W_TEST, dtype=np.float64), np.arange(H_TEST, dtype=np.float64))
+    u, v = np.meshgrid(np.arange(W_TEST, dtype=np.float64) + 0.5, np.arange(H_TEST, dtype=np.float64) + 0.5)
     ray = np.stack([(u - K_TEST[0, 2]) / K_TEST[0, 0], (v - K_TEST[1, 2]) / K_TEST[1, 1], np.ones_like(u)], -1)
     depth = d / (ray @ n)
     depth[0, 0] = 0.0
@@ -79,23 +80,13 @@ def test_backproject_tilted_plane_and_invalid_pixels():
     assert not skipped & set(map(tuple, pix.tolist()))
     cam = (xyz - c2w[:3, 3]) @ c2w[:3, :3]  # world -> camera
     np.testing.assert_allclose(cam @ n, d, atol=1e-5)
-    np.testing.assert_allclose(K_TEST[0, 0] * cam[:, 0] / cam[:, 2] + K_TEST[0, 2], pix[:, 0], atol=1e-6)
-    np.testing.assert_allclose(K_TEST[1, 1] * cam[:, 1] / cam[:, 2] + K_TEST[1, 2], pix[:, 1], atol=1e-6)
+    # each point re-projects onto the centre of the pixel it came from
+    np.testing.assert_allclose(K_TEST[0, 0] * cam[:, 0] / cam[:, 2] + K_TEST[0, 2], pix[:, 0] + 0.5, atol=1e-6)
+    np.testing.assert_allclose(K_TEST[1, 1] * cam[:, 1] / cam[:, 2] + K_TEST[1, 2], pix[:, 1] + 0.5, atol=1e-6)
     # pixel stride keeps every second pixel in both directions
     _, pix2 = backproject_depth(np.ones((H_TEST, W_TEST)), K_TEST, np.eye(4), pixel_stride=2)
     assert len(pix2) == (W_TEST // 2) * (H_TEST // 2)
     assert (pix2 % 2 == 0).all()
-
-
-def test_scale_intrinsics_keeps_pixel_centres():
-    from nvsmask3d.data.rgbd_fusion import scale_intrinsics
-
-    K_half = scale_intrinsics(K_TEST, (W_TEST, H_TEST), (W_TEST // 2, H_TEST // 2))
-    p = np.array([0.3, -0.2, 2.0])
-    u_full = K_TEST @ p / p[2]
-    u_half = K_half @ p / p[2]
-    # pixel centre convention: full-res (u) <-> half-res ((u + 0.5) / 2 - 0.5)
-    np.testing.assert_allclose(u_half[:2], (u_full[:2] + 0.5) / 2 - 0.5, atol=1e-12)
 
 
 def test_voxel_downsample_hand_example():
@@ -157,7 +148,7 @@ def test_fuse_rgbd_plane_with_smaller_depth_maps(tmp_path):
     cam = (xyz.astype(np.float64) - c2w[:3, 3]) @ c2w[:3, :3]
     np.testing.assert_allclose(cam[:, 2], 2.0, atol=1e-5)
     # the plane patch covers the colour camera's frustum at z = 2
-    x_edge = 2.0 * (np.array([-0.5, W_TEST - 0.5]) - K_TEST[0, 2]) / K_TEST[0, 0]
+    x_edge = 2.0 * (np.array([0.0, W_TEST]) - K_TEST[0, 2]) / K_TEST[0, 0]  # the image spans u in [0, W)
     assert cam[:, 0].min() >= x_edge[0] - 1e-6 and cam[:, 0].max() <= x_edge[1] + 1e-6
     left = cam[:, 0] < -0.15
     right = cam[:, 0] > 0.15
@@ -184,7 +175,9 @@ def make_box_room(parent: Path, name: str = "boxroom", n: int = 4) -> Path:
         cv2.imwrite(str(scene / "results" / f"frame{i:06d}.jpg"), img)
         rows.append(c2w.reshape(-1))
     np.savetxt(scene / "traj.txt", np.array(rows))
-    cam = {"w": W_TEST, "h": H_TEST, "fx": K_TEST[0, 0], "fy": K_TEST[1, 1], "cx": K_TEST[0, 2], "cy": K_TEST[1, 2]}
+    # cam_params.json holds Replica's integer-centre K: the dataparser's +0.5 gives back K_TEST
+    cam = {"w": W_TEST, "h": H_TEST, "fx": K_TEST[0, 0], "fy": K_TEST[1, 1], "cx": K_TEST[0, 2] - 0.5,
+           "cy": K_TEST[1, 2] - 0.5}
     (parent / "cam_params.json").write_text(json.dumps({"camera": {**cam, "scale": 6553.5}}))
     return scene
 
