@@ -1,6 +1,7 @@
 """Plain readers for the ScanNet++ release: COLMAP text models, nerfstudio transforms, iPhone poses.
 
-numpy only (OpenCV imported where used), no nerfstudio. Every reader raises
+COLMAP text models are parsed by nerfstudio's ``colmap_parsing_utils`` (its quaternion conversions too); this
+module checks them and converts them to our records. Every reader raises
 :class:`nvsmask3d.console.UserInputError` with one line naming the file and what was expected.
 
 Conventions:
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
+from nerfstudio.data.utils import colmap_parsing_utils as colmap
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.io import read_json
@@ -44,70 +46,15 @@ COLMAP_CAMERA_PARAMS = {
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Rotations
+# COLMAP text model (parsed by nerfstudio's colmap_parsing_utils)
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def qvec_to_rotmat(qvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion ``(w, x, y, z)`` (normalised first).
-
-    Args:
-        qvec: [..., 4].
-
-    Returns:
-        [..., 3, 3] float64.
-    """
-    q = np.asarray(qvec, dtype=np.float64)
-    assert q.shape[-1] == 4, q.shape
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def rotmat_to_qvec(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a rotation matrix (Shepperd's method, stable everywhere).
-
-    Args:
-        R: [3, 3] rotation.
-
-    Returns:
-        [4] float64.
-    """
-    R = np.asarray(R, dtype=np.float64)
-    assert R.shape == (3, 3), R.shape
-    tr = np.trace(R)
-    # Pick the largest of 4w^2, 4x^2, 4y^2, 4z^2 to divide by.
-    cands = np.array([tr, R[0, 0], R[1, 1], R[2, 2]])
-    k = int(np.argmax(cands))
-    if k == 0:
-        s = 2.0 * np.sqrt(max(1.0 + tr, 0.0))
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif k == 1:
-        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif k == 2:
-        s = 2.0 * np.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
-
-
 def w2c_to_c2w(qvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
-    """Camera-to-world 4x4 (same camera axes) of a COLMAP world-to-camera pose ``x_cam = R(q) x_world + t``."""
-    R = qvec_to_rotmat(qvec)
+    """Camera-to-world 4x4 (same camera axes) of a COLMAP world-to-camera pose ``x_cam = R(q) x_world + t``
+    (``q`` = (w, x, y, z), normalised first)."""
+    q = np.asarray(qvec, dtype=np.float64)
+    R = colmap.qvec2rotmat(q / np.linalg.norm(q))
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
     c2w = np.eye(4)
     c2w[:3, :3] = R.T
@@ -116,21 +63,17 @@ def w2c_to_c2w(qvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 
 def c2w_to_w2c_qt(c2w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """COLMAP ``(qvec, tvec)`` world-to-camera of a camera-to-world 4x4 (inverse of :func:`w2c_to_c2w`)."""
+    """COLMAP ``(qvec, tvec)`` world-to-camera (unit quaternion, w >= 0) of a camera-to-world 4x4 (inverse of
+    :func:`w2c_to_c2w`)."""
     c2w = np.asarray(c2w, dtype=np.float64)
     R = c2w[:3, :3].T
     t = -R @ c2w[:3, 3]
-    return rotmat_to_qvec(R), t
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# COLMAP text model
-# ----------------------------------------------------------------------------------------------------------------
+    return np.asarray(colmap.rotmat2qvec(R), dtype=np.float64), t
 
 
 @dataclass
 class ColmapCamera:
-    """One line of COLMAP ``cameras.txt``."""
+    """One camera of COLMAP ``cameras.txt``."""
 
     camera_id: int
     model: str
@@ -157,7 +100,7 @@ class ColmapCamera:
 
 @dataclass
 class ColmapImage:
-    """One image record of COLMAP ``images.txt`` (its 2D points line is skipped)."""
+    """One image record of COLMAP ``images.txt`` (its 2D points are not kept)."""
 
     image_id: int
     qvec: np.ndarray
@@ -172,87 +115,104 @@ class ColmapImage:
         return w2c_to_c2w(self.qvec, self.tvec)
 
 
-def _read_lines(path: Path, what: str) -> List[str]:
+def _records(path: Path, what: str, lines_per_record: int) -> List[Tuple[int, str]]:
+    """(1-based line number, stripped line) of every record line, read the way COLMAP's text readers read them:
+    blank and ``#`` lines skipped, and after each record line of ``images.txt`` its 2D points line (possibly
+    empty). Used for the names (which may hold spaces) and for one-line error messages."""
     path = Path(path)
     if not path.is_file():
         raise UserInputError(f"{path}: {what} not found")
     try:
-        return path.read_text(encoding="utf-8").splitlines()
+        lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
+    out, i = [], 0
+    while i < len(lines):
+        line = lines[i].strip()
+        i += 1
+        if line and not line.startswith("#"):
+            out.append((i, line))
+            i += lines_per_record - 1
+    return out
 
 
 def read_colmap_cameras_txt(path: Path) -> Dict[int, ColmapCamera]:
-    """Read COLMAP ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line, ``#`` comments.
+    """Read COLMAP ``cameras.txt`` (``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`` per line) with nerfstudio's reader,
+    checking every camera's model, parameter count and size.
 
     Returns:
         camera id -> :class:`ColmapCamera`.
     """
-    cameras: Dict[int, ColmapCamera] = {}
-    for lineno, line in enumerate(_read_lines(path, "COLMAP cameras file"), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
+    records = _records(path, "COLMAP cameras file", 1)
+    expect = "'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...'"
+    try:
+        parsed = colmap.read_cameras_text(str(path))
+    except (ValueError, IndexError):
+        parsed = None
+    line_of: Dict[int, int] = {}
+    for lineno, line in records:
         parts = line.split()
         try:
-            cam_id, model, width, height = int(parts[0]), parts[1], int(parts[2]), int(parts[3])
-            params = np.array([float(v) for v in parts[4:]], dtype=np.float64)
+            line_of[int(parts[0])] = lineno
+            int(parts[2]), int(parts[3])
+            [float(p) for p in parts[4:]]
         except (ValueError, IndexError):
-            raise UserInputError(
-                f"{path}: line {lineno} is not 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...': {line[:80]!r}"
-            ) from None
-        expected = COLMAP_CAMERA_PARAMS.get(model)
+            raise UserInputError(f"{path}: line {lineno} is not {expect}: {line[:80]!r}") from None
+    assert parsed is not None
+    cameras: Dict[int, ColmapCamera] = {}
+    for cam_id, cam in parsed.items():
+        lineno = line_of[cam_id]
+        expected = COLMAP_CAMERA_PARAMS.get(cam.model)
         if expected is None:
             raise UserInputError(
-                f"{path}: line {lineno}: camera model {model} is not supported (expected one of "
+                f"{path}: line {lineno}: camera model {cam.model} is not supported (expected one of "
                 f"{', '.join(COLMAP_CAMERA_PARAMS)})"
             )
-        if len(params) != len(expected):
+        if len(cam.params) != len(expected):
             raise UserInputError(
-                f"{path}: line {lineno}: {model} needs {len(expected)} parameters ({' '.join(expected)}), "
-                f"got {len(params)}"
+                f"{path}: line {lineno}: {cam.model} needs {len(expected)} parameters ({' '.join(expected)}), "
+                f"got {len(cam.params)}"
             )
-        if width <= 0 or height <= 0:
-            raise UserInputError(f"{path}: line {lineno}: camera size must be positive, got {width}x{height}")
-        cameras[cam_id] = ColmapCamera(cam_id, model, width, height, params)
+        if cam.width <= 0 or cam.height <= 0:
+            raise UserInputError(f"{path}: line {lineno}: camera size must be positive, got {cam.width}x{cam.height}")
+        cameras[cam_id] = ColmapCamera(cam_id, cam.model, cam.width, cam.height, np.asarray(cam.params, np.float64))
     if not cameras:
-        raise UserInputError(f"{path}: no cameras (expected lines 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...')")
+        raise UserInputError(f"{path}: no cameras (expected lines {expect})")
     return cameras
 
 
 def read_colmap_images_txt(path: Path) -> List[ColmapImage]:
-    """Read COLMAP ``images.txt``: per image a line ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` followed by a
-    line of 2D points (possibly empty, skipped). ``#`` lines are comments.
+    """Read COLMAP ``images.txt`` (per image ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`` and a line of 2D
+    points) with nerfstudio's reader; names may contain spaces (the rest of the line, as COLMAP writes it).
 
     Returns:
         the images in file order.
     """
-    lines = _read_lines(path, "COLMAP images file")
-    images: List[ColmapImage] = []
-    i = 0
-    while i < len(lines):
-        line = lines[i].strip()
-        i += 1
-        if not line or line.startswith("#"):
-            continue
+    records = _records(path, "COLMAP images file", 2)
+    expect = "'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME'"
+    for lineno, line in records:
         parts = line.split(maxsplit=9)
         try:
             if len(parts) != 10:
                 raise ValueError
-            image_id = int(parts[0])
-            q = np.array([float(v) for v in parts[1:5]])
-            t = np.array([float(v) for v in parts[5:8]])
-            cam_id = int(parts[8])
+            int(parts[0]), int(parts[8]), [float(v) for v in parts[1:8]]
         except ValueError:
-            raise UserInputError(
-                f"{path}: line {i} is not 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME': {line[:80]!r}"
-            ) from None
+            raise UserInputError(f"{path}: line {lineno} is not {expect}: {line[:80]!r}") from None
+    try:
+        parsed = colmap.read_images_text(str(path))
+    except (ValueError, IndexError):  # a malformed 2D points line
+        raise UserInputError(f"{path}: a POINTS2D line is not 'X Y POINT3D_ID ...' triples") from None
+    images: List[ColmapImage] = []
+    for lineno, line in records:
+        parts = line.split(maxsplit=9)
+        im = parsed[int(parts[0])]
+        q, t = np.asarray(im.qvec, np.float64), np.asarray(im.tvec, np.float64)
+        name = parts[9].strip()
         if not np.all(np.isfinite(q)) or not np.all(np.isfinite(t)) or np.linalg.norm(q) < 1e-12:
-            raise UserInputError(f"{path}: line {i}: image {parts[9]} has a non-finite or zero pose")
-        images.append(ColmapImage(image_id, q, t, cam_id, parts[9].strip()))
-        i += 1  # the POINTS2D line that follows every image line (may be empty)
+            raise UserInputError(f"{path}: line {lineno}: image {name} has a non-finite or zero pose")
+        images.append(ColmapImage(int(im.id), q, t, int(im.camera_id), name))
     if not images:
-        raise UserInputError(f"{path}: no images (expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME' lines)")
+        raise UserInputError(f"{path}: no images (expected {expect} lines)")
     return images
 
 
@@ -289,7 +249,6 @@ class Transforms:
     """[3, 4] world permutation applied to the poses (from the file, else the legacy COLMAP one)."""
     frames: List[TransformsFrame]
     """``frames`` then ``test_frames``, in file order."""
-
 
 
 def _matrix(value: Any, shape: Tuple[int, int], path: Path, where: str) -> np.ndarray:

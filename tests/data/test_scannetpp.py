@@ -31,8 +31,12 @@ def spp_copy(spp, tmp_path):
 
 
 def _parse(root, scene_id, cache, split="train", **kw):
+    """Parse the fixture; DSLR tests see every usable frame unless they ask for a stride (the default is
+    tested by test_dslr_keeps_every_fifth_usable_frame_by_default)."""
     from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
 
+    if kw.get("device", "dslr") == "dslr":
+        kw.setdefault("frame_stride", 1)
     cfg = ScanNetppDataParserConfig(data=Path(root), sequence=scene_id, depth_cache_dir=Path(cache), **kw)
     return cfg.setup().get_dataparser_outputs(split)
 
@@ -53,6 +57,7 @@ def _gl(c2w_cv):
 
 
 def test_quaternion_round_trip_and_colmap_convention():
+    from nerfstudio.data.utils.colmap_parsing_utils import qvec2rotmat, rotmat2qvec
     from scipy.spatial.transform import Rotation
 
     from nvsmask3d.data import scannetpp_io as sio
@@ -63,18 +68,18 @@ def test_quaternion_round_trip_and_colmap_convention():
     Rs = np.concatenate([Rs, np.eye(3)[None], np.diag([1.0, -1, -1])[None], np.diag([-1.0, 1, -1])[None],
                          np.diag([-1.0, -1, 1])[None]])
     for R in Rs:
-        q = sio.rotmat_to_qvec(R)
+        q = rotmat2qvec(R)
         assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-12
-        assert np.abs(sio.qvec_to_rotmat(q) - R).max() < 1e-12
+        assert np.abs(qvec2rotmat(q) - R).max() < 1e-12
     # scipy's quaternion is (x, y, z, w), COLMAP's (w, x, y, z), both Hamilton
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
-    assert np.abs(sio.qvec_to_rotmat(q) - Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()).max() < 1e-12
+    assert np.abs(qvec2rotmat(q) - Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()).max() < 1e-12
     # world-to-camera -> camera-to-world: the camera centre maps to the camera origin
     c2w = np.eye(4)
     c2w[:3, :3], c2w[:3, 3] = Rs[0], [1.0, -2.0, 3.0]
     qv, tv = sio.c2w_to_w2c_qt(c2w)
-    assert np.abs(sio.qvec_to_rotmat(qv) @ c2w[:3, 3] + tv).max() < 1e-12
+    assert np.abs(qvec2rotmat(qv) @ c2w[:3, 3] + tv).max() < 1e-12
     assert np.abs(sio.w2c_to_c2w(qv, tv) - c2w).max() < 1e-12
 
 
@@ -152,6 +157,24 @@ def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
         assert np.abs(getattr(out.cameras, attr).numpy() - val).max() < 1e-5, attr
     assert int(out.cameras.width[0]) == spp.size[0] and int(out.cameras.height[0]) == spp.size[1]
     assert md["scene"].device == "dslr" and md["scene"].scene_name == spp.scene_id
+
+
+def test_dslr_keeps_every_fifth_usable_frame_by_default(spp, tmp_path):
+    from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+
+    cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, depth_cache_dir=tmp_path)
+    assert cfg.frame_stride is None
+    md = cfg.setup().get_dataparser_outputs("train").metadata
+    # The usable (non-is_bad) list, sorted by name = demo order, is demo frames 0-2, 4-16, 18-59 (3 and 17 are
+    # is_bad; the test frames 10 and 40 are included), 58 frames. Positions 0, 5, 10, 15 of it are frames 0, 6, 11,
+    # 16; from position 16 on, position p is frame p + 2: positions 20, 25, ..., 55 are frames 22, 27, ..., 57.
+    assert spp.bad_frames == (3, 17) and len(spp.dslr_names) == 60
+    frames = [0, 6, 11, 16, 22, 27, 32, 37, 42, 47, 52, 57]
+    assert md["scene"].frame_names == [spp.dslr_names[i] for i in frames]
+    assert md["scene"].frame_indices == frames  # position in the name-sorted list of all JSON frames
+    # iPhone keeps its own stride (every 5th video frame)
+    iphone = _parse(spp.root, spp.scene_id, tmp_path, device="iphone").metadata["scene"]
+    assert iphone.frame_indices == list(range(0, len(spp.c2w_cv), 5))
 
 
 def test_dslr_pose_sources_agree_and_test_frames_option(spp, tmp_path):
@@ -335,12 +358,13 @@ def test_points_and_metadata(spp, spp_copy, tmp_path):
 
 
 def test_ground_truth_converted_from_annotation_when_absent(spp, spp_copy, tmp_path):
-    from nvsmask3d.data.ground_truth import read_scannetpp_gt
+    from nvsmask3d.data.benchmark_io import read_ids, read_ignore
 
     (spp_copy / "ground_truth" / f"{spp.scene_id}.txt").unlink()
     md = _parse(spp_copy, spp.scene_id, tmp_path / "cache", device="iphone").metadata
     assert md["scene"].gt_path.parent == tmp_path / "cache"
-    ids, ignore = read_scannetpp_gt(md["scene"].gt_path, spp.num_points, md["scene"].ignore_mask_path)
+    ids = read_ids(md["scene"].gt_path, spp.num_points)
+    ignore = read_ignore(md["scene"].ignore_mask_path, spp.num_points)
     assert np.array_equal(ids, spp.gt)
     assert ignore.sum() == len(range(0, spp.num_points, 97))
     # the instance of segGroup 0 is the room: dropped like every vertex of a non-instance class

@@ -3,7 +3,7 @@
 The demo's cameras go through all three ScanNet++ pose carriers:
 
 - DSLR: ``dslr/colmap/images.txt`` (COLMAP world-to-camera quaternions) + ``cameras.txt`` (one OPENCV_FISHEYE
-  camera), ``dslr/nerfstudio/transforms_undistorted.json`` (PINHOLE = the demo K, ``transform_matrix`` in ScanNet++'s
+  camera), both written by nerfstudio's COLMAP writers, ``dslr/nerfstudio/transforms_undistorted.json`` (PINHOLE = the demo K, ``transform_matrix`` in ScanNet++'s
   permuted OpenGL world) and ``transforms.json`` (fisheye), ``dslr/undistorted_images/DSC%05d.JPG`` (the demo
   frames), some frames ``is_bad``, a few ``test_frames``. ``dslr/render_depth/DSC%05d.png`` holds the demo depth
   (mm) resampled into the *fisheye* geometry, as the toolkit's mesh render would be: fisheye pixel p takes the demo
@@ -122,6 +122,8 @@ def write_scannetpp_fixture(
     write_gt: bool = True,
 ) -> ScanNetppFixture:
     """Write ``<out_root>/data/<scene_id>/...`` (see the module docstring) from the demo under ``demo_root``."""
+    from nerfstudio.data.utils import colmap_parsing_utils as colmap
+
     from nvsmask3d.data import scannetpp_io as sio
     from nvsmask3d.eval.classes import get_class_list
 
@@ -170,20 +172,18 @@ def write_scannetpp_fixture(
     # ---------------- DSLR ----------------
     names = [f"DSC{100 + i:05d}.JPG" for i in range(num)]
     fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
-    (dslr / "colmap" / "cameras.txt").write_text(
-        "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-        f"1 OPENCV_FISHEYE {w} {h} {fx!r} {fy!r} {cx!r} {cy!r} " + " ".join(repr(float(v)) for v in FISHEYE_DISTORTION)
-        + "\n"
-    )
-    lines = ["# Image list with two lines of data per image:",
-             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-             "#   POINTS2D[] as (X, Y, POINT3D_ID)"]
+    params = [fx, fy, cx, cy] + [float(v) for v in FISHEYE_DISTORTION]
+    colmap.write_cameras_text({1: colmap.Camera(id=1, model="OPENCV_FISHEYE", width=w, height=h, params=params)},
+                              str(dslr / "colmap" / "cameras.txt"))
+    images = {}
     for i in range(num):
         q, t = sio.c2w_to_w2c_qt(c2w[i])
-        numbers = [repr(float(v)) for v in np.concatenate([q, t])]
-        lines.append(" ".join([str(i + 1)] + numbers + ["1", names[i]]))
-        lines.append("" if i % 2 else "12.5 7.25 -1 3.0 4.0 17")
-    (dslr / "colmap" / "images.txt").write_text("\n".join(lines) + "\n")
+        # every other image has 2D points (two observations), the others an empty points line
+        xys = np.zeros((0, 2)) if i % 2 else np.array([[12.5, 7.25], [3.0, 4.0]])
+        ids = np.zeros(0, np.int64) if i % 2 else np.array([-1, 17])
+        images[i + 1] = colmap.Image(id=i + 1, qvec=[float(v) for v in q], tvec=[float(v) for v in t], camera_id=1,
+                                     name=names[i], xys=xys, point3D_ids=ids)
+    colmap.write_images_text(images, str(dslr / "colmap" / "images.txt"))
 
     def frame(i: int) -> dict:
         entry = {"file_path": names[i], "transform_matrix": sio.opencv_c2w_to_nerfstudio(c2w[i]).tolist(),
