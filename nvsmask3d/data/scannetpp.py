@@ -9,10 +9,11 @@ DSLR (``--device dslr``, the paper's setting):
 
 - images: ``dslr/undistorted_images/<name>`` (the toolkit's ``dslr.undistort`` output), intrinsics (PINHOLE) from
   ``dslr/nerfstudio/transforms_undistorted.json``; its ``frames`` (and, with ``include_test_frames``, the
-  ``test_frames`` whose images exist), sorted by name; frames flagged ``is_bad`` are skipped.
+  ``test_frames`` whose images exist), sorted by name; frames flagged ``is_bad`` are skipped; of that list every
+  5th frame is kept by default (positions 0, 5, 10, ...), as the paper samples (``frame_stride``).
 - poses: ``dslr/colmap/images.txt`` (COLMAP world-to-camera, inverted) or, with ``--pose-source nerfstudio``, the
   JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.data.scannetpp_io`).
-  Both give the same cameras (tested).
+  Both give the same cameras (tested). Frames whose pose is non-finite or not rigid are dropped with a warning.
 - depth: the DSLR has no sensor depth. The toolkit's ``common.render`` renders the mesh into
   ``dslr/render_depth/<stem>.png`` (uint16 mm, 0 invalid) with the *distorted* COLMAP camera
   (``dslr/colmap/cameras.txt``, OPENCV_FISHEYE), i.e. in the geometry of ``resized_images``, not of the undistorted
@@ -24,8 +25,9 @@ DSLR (``--device dslr``, the paper's setting):
   depth values: both cameras share the same centre and axes, so a pixel's camera-z is the same in both (the
   COLMAP camera may even have another resolution than the undistorted images: the tables map between the two). The
   remapped maps are written once to a cache folder (``depth_cache_dir``) and reused. Without ``render_depth/``
-  (or with ``--dslr-depth gaussians``), ``depth_filenames`` is None and ``depth_source`` is ``"rendered"``: the
-  visibility stage then renders depth from the trained Gaussians.
+  (or with ``--dslr-depth gaussians``), the scene record has no ``depth_filenames`` (its ``depth_source`` is
+  ``"rendered"``): the visibility stage then renders depth from the trained Gaussians. The remap itself is
+  :mod:`nvsmask3d.data.scannetpp_depth`.
 
 iPhone (``--device iphone``): ``iphone/rgb/frame_%06d.jpg``, ``iphone/depth/frame_%06d.png`` (uint16 mm, 256x192;
 the intrinsics are for the RGB size, the visibility stage scales them to ``depth_size``), poses and intrinsics from
@@ -37,7 +39,8 @@ evaluation ignores) is validated against the vertex count and passed on as ``ign
 Ground truth: ``gt_path``, else ``<root>/ground_truth/<scene>.txt`` or ``<root>/gt/<scene>.txt`` when present, else
 (``gt_from_annotation``) converted once from ``scans/segments_anno.json`` + ``segments.json`` +
 ``metadata/semantic_benchmark/map_benchmark.csv`` exactly as the toolkit does (see
-:mod:`nvsmask3d.data.ground_truth`). Proposals: ``proposals_path``, else ``<root>/mask3d_processed/<scene>.pt``.
+:mod:`nvsmask3d.data.ground_truth` and :mod:`nvsmask3d.data.scannetpp_gt`). Proposals: ``proposals_path``, else
+``<root>/mask3d_processed/<scene>.pt``.
 """
 
 from __future__ import annotations

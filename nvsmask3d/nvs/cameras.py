@@ -5,9 +5,10 @@ Plain tensor functions: no nerfstudio import, the device follows the inputs (CPU
 Conventions:
     Poses are nerfstudio camera-to-world matrices with OpenGL camera axes (x right, y up, the camera looks
     down −z), given as [..., 3, 4] or [..., 4, 4]; functions that build poses return [..., 3, 4].
-    Pixels follow OpenCV (u right, v down, integer coordinates at pixel centres): a point at OpenCV camera
-    coordinates (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy, where the OpenCV camera axes are the
-    OpenGL ones with y and z flipped, so z > 0 is in front of the camera.
+    Pixels follow the continuous convention of gsplat and nerfstudio (u right, v down; pixel (i, j) covers
+    [j, j + 1) × [i, i + 1), its centre is (j + 0.5, i + 0.5); ``docs/method.md#conventions``): a point at OpenCV
+    camera coordinates (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy, in pixel (floor(v), floor(u)), where
+    the OpenCV camera axes are the OpenGL ones with y and z flipped, so z > 0 is in front of the camera.
 
 Look-at (REFERENCE.md, "Cameras"): f = normalise(c − eye), r = normalise(f × up), u' = r × f and
 R = [r | u' | −f] as columns. The paper writes r = u × f, which with these axes gives det R = −1 (a mirror);
