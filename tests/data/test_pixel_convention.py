@@ -19,7 +19,7 @@ FRAMES = (0, 10, 19)
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(not (REAL_ROOM0 / "traj.txt").is_file(), reason=f"real Replica frames not found at {REAL_ROOM0}"),
+    pytest.mark.skipif(not (REAL_ROOM0 / "traj.txt").is_file(), reason=f"no real Replica frames at {REAL_ROOM0}"),
 ]
 
 
