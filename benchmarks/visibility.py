@@ -24,7 +24,8 @@ import torch
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.nvs.visibility import AUTO, default_max_elements, load_depth_maps, top_k_views, visibility_scores
+from nvsmask3d.data.depth import load_depth_maps
+from nvsmask3d.nvs.visibility import AUTO, default_max_elements, top_k_views, visibility_scores
 
 ROOM_HALF = torch.tensor([3.0, 1.5, 2.5])
 PILLAR_LO = torch.tensor([0.9, -1.5, 0.8])

@@ -201,6 +201,7 @@ def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
     K = writer.parse_matrix(writer.matrix_text(intrinsics(config.width, config.height, config.hfov_deg)))
     K4 = np.eye(4)
     K4[:3, :3] = K
+    K4[:2, 2] -= 0.5  # the release's intrinsics.txt has integer pixel centres; the dataparser adds the 0.5 back
     (scene_dir / "intrinsics.txt").write_text(writer.matrix_text(K4))
     writer.write_ply(scene_dir / f"{config.scene}_mesh.ply", mesh.vertices.astype(np.float32), mesh.colours,
                      mesh.faces)

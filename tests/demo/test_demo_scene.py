@@ -19,6 +19,14 @@ REPLICA_JSON = Path(__file__).resolve().parents[2] / "nvsmask3d" / "eval" / "cla
 W, H, F = 64, 48, 60  # the shared tiny_demo_root fixture (tests/conftest.py)
 
 
+def _read_intrinsics(path: Path) -> np.ndarray:
+    """The camera of intrinsics.txt as the dataparser reads it: the file has Replica's integer pixel centres,
+    cx + 0.5 and cy + 0.5 give the continuous convention the demo is rendered in."""
+    K = np.loadtxt(path)
+    K[:2, 2] += 0.5
+    return K
+
+
 def _config(root: Path, **kw) -> DemoSceneConfig:
     return DemoSceneConfig(output=root, **{"width": W, "height": H, "num_frames": F, "seed": 0, **kw})
 
@@ -38,7 +46,7 @@ def scene(tiny_demo_root):
         "rgb": np.stack([v["red"], v["green"], v["blue"]], 1).astype(np.float64),
         "faces": np.stack(ply["face"]["vertex_indices"]),
         "gt": np.loadtxt(root / "ground_truth" / "demo.txt", dtype=np.int64),
-        "K": np.loadtxt(d / "intrinsics.txt"),
+        "K": _read_intrinsics(d / "intrinsics.txt"),
         "meta": meta,
         "masks": masks,
         "scores": scores,

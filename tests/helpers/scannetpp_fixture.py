@@ -108,6 +108,7 @@ def _read_demo(demo_root: Path, scene: str = "demo"):
     n = len(list((d / "poses").glob("*.txt")))
     c2w = np.stack([_matrix(d / "poses" / f"{i}.txt") for i in range(n)])
     K = np.loadtxt(d / "intrinsics.txt")[:3, :3]
+    K[:2, 2] += 0.5  # Replica's integer-centre K -> the continuous one ScanNet++ (COLMAP, nerfstudio JSON) uses
     depth = np.stack([cv2.imread(str(d / "depth" / f"{i}.png"), cv2.IMREAD_UNCHANGED) for i in range(n)])
     return d, c2w, K, depth.astype(np.float64) / 6553.5
 
