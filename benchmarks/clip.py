@@ -25,6 +25,7 @@ import torch
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.features.clip import ClipConfig, build_encoder
 
 
 def _ensure_ftfy() -> None:
@@ -108,9 +109,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     _ensure_ftfy()
-    import open_clip
-
-    from nvsmask3d.features.clip import ClipConfig, ClipEncoder
+    import open_clip  # after _ensure_ftfy
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     if device.type != "cuda":  # just show it runs
@@ -126,8 +125,8 @@ def main(argv=None) -> None:
     flops_per_image = float("nan")
     for prec in args.precisions:
         t0 = time.perf_counter()
-        enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device),
-                                     batch_size=max(args.batch_sizes)))
+        enc = build_encoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device),
+                                       batch_size=max(args.batch_sizes)))
         build_s = time.perf_counter() - t0
         size = enc.image_size
         if flops_per_image != flops_per_image:  # NaN: count once

@@ -27,7 +27,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import random
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Dict, List, Optional
@@ -38,9 +40,18 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from clip import analytic_vit_flops, matmul_tflops  # noqa: E402
 from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points, _sync  # noqa: E402
 
+import nvsmask3d.nvs.views as views_mod  # noqa: E402
 from nvsmask3d.console import CONSOLE  # noqa: E402
+from nvsmask3d.demo import writer  # noqa: E402
+from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa: E402
+from nvsmask3d.eval.classes import get_class_list  # noqa: E402
+from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results  # noqa: E402
+from nvsmask3d.features.clip import ClipConfig, build_encoder  # noqa: E402
+from nvsmask3d.scene import trained_scene_from_pipeline  # noqa: E402
+from nvsmask3d.scripts.train_utils import build_trainer_config  # noqa: E402
 
 SCENE = "synthetic"
 BYTES_PER_GAUSSIAN = 4 * (3 + 4 + 3 + 1 + 48)  # means, quats, scales, opacity, SH degree 3 (float32)
@@ -65,8 +76,6 @@ def copy_bandwidth(dev: torch.device) -> float:
 
 def matmul_rate(dev: torch.device) -> float:
     """Measured dense matmul rate in FLOP/s: fp16 on CUDA, fp32 on CPU (benchmarks/clip.py's measurement)."""
-    from clip import matmul_tflops
-
     if dev.type == "cuda":
         return matmul_tflops(dev, torch.float16, 8192, iters=10) * 1e12
     return matmul_tflops(dev, torch.float32, 1024, iters=5) * 1e12
@@ -75,8 +84,6 @@ def matmul_rate(dev: torch.device) -> float:
 def clip_flops_per_image(model: str) -> float:
     """Matmul FLOPs of the image tower per image (analytic, as benchmarks/clip.py)."""
     import open_clip
-
-    from clip import analytic_vit_flops
 
     return analytic_vit_flops(open_clip.get_model_config(model))
 
@@ -93,9 +100,6 @@ def _texture(p: torch.Tensor) -> torch.Tensor:
 
 def build_synthetic_scene(root: Path, args, dev: torch.device) -> None:
     """Write the synthetic scene (OpenYOLO3D layout) under ``root`` unless the same one is there already."""
-    from nvsmask3d.demo import writer
-    from nvsmask3d.eval.classes import get_class_list
-
     spec = {k: getattr(args, k) for k in ("points", "frames", "width", "height", "proposals", "seed")}
     stamp = root / SCENE / "benchmark_scene.json"
     if stamp.exists() and json.loads(stamp.read_text()) == spec:
@@ -170,11 +174,6 @@ def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device
     """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers.
 
     ``max_seconds``: stop early (through the trainer's own stop flag) and report the steps done."""
-    import random
-    import threading
-
-    from nvsmask3d.scripts.train_utils import build_trainer_config
-
     config = build_trainer_config(root, scene, out, steps, device_type=dev.type, timestamp="bench")
     random.seed(0)
     np.random.seed(0)
@@ -228,10 +227,6 @@ def profile_training(trainer, dev: torch.device, steps: int = 30) -> None:
 
 def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -> Dict:
     """One evaluation of the trained scene, stage by stage (the ``nvsmask3d eval`` code path)."""
-    import nvsmask3d.nvs.views as views_mod
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-    from nvsmask3d.scene import trained_scene_from_pipeline
-
     if dev.type == "cuda":
         torch.cuda.empty_cache()
         torch.cuda.reset_peak_memory_stats(dev)
@@ -359,8 +354,6 @@ def main() -> None:
 
     root = args.out / ("demo" if args.demo else "data")
     if args.demo:
-        from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-
         scene = "demo"
         if not (root / scene).exists():
             generate_demo_scene(DemoSceneConfig(output=root, width=160, height=120))
@@ -376,10 +369,7 @@ def main() -> None:
     if args.profile:
         profile_training(train["trainer"], dev)
 
-    from nvsmask3d.eval.classes import get_class_list
-    from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-
-    encoder = ClipEncoder(ClipConfig(model=args.clip_model, pretrained=None, device=str(dev)))
+    encoder = build_encoder(ClipConfig(model=args.clip_model, pretrained=None, device=str(dev)))
     warm = torch.rand(min(8, encoder.config.batch_size), 3, *encoder.image_size, device=dev)
     encoder.encode_images(warm)  # kernels and weights ready before the timed runs
     class_list = get_class_list("replica")
@@ -394,7 +384,7 @@ def main() -> None:
     table = report(dev_name, floors, train, evals, flops_img)
     rate = None
     if args.clip_rate_model:
-        other = ClipEncoder(ClipConfig(model=args.clip_rate_model, pretrained=None, device=str(dev)))
+        other = build_encoder(ClipConfig(model=args.clip_rate_model, pretrained=None, device=str(dev)))
         images = torch.rand(args.clip_rate_images, 3, *other.image_size, device=dev)
         other.encode_images(images[:2])
         _sync(dev)

@@ -1,14 +1,24 @@
-"""The nvsmask3d pipeline: nerfstudio's VanillaPipeline, plus the instance AP in ``ns-eval``'s metrics."""
+"""The nvsmask3d pipeline: nerfstudio's VanillaPipeline, plus the instance AP in ``ns-eval``'s metrics
+(docs/method.md#evaluation-protocol)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Optional, Type
+from typing import Any, Dict, Optional, Type
 
+import torch
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.scene import trained_scene_from_pipeline
+from nvsmask3d.viewer.control import NVSMask3DViewerControl
+
+#: The flat CLIP fields of config.yml files written before ``clip`` was one :class:`ClipConfig`.
+_FLAT_CLIP_FIELDS = {"clip_model": "model", "clip_pretrained": "pretrained", "clip_checkpoint": "checkpoint"}
 
 
 @dataclass
@@ -19,12 +29,16 @@ class NVSMask3DPipelineConfig(VanillaPipelineConfig):
     report_ap: bool = True
     """``ns-eval`` also labels the proposals (paper defaults) and reports AP / AP50 / AP25 when the scene has ground
     truth and the CLIP weights can be loaded (never during training)."""
-    clip_model: str = "ViT-L-14-336"
-    """open_clip model of the AP report."""
-    clip_pretrained: Optional[str] = "openai"
-    """open_clip pretrained tag of the AP report."""
-    clip_checkpoint: Optional[Path] = None
-    """Local CLIP weights for the AP report (offline machines)."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP of the AP report and of the viewer panel's labels and queries (``--pipeline.clip.checkpoint`` for local
+    weights on offline machines)."""
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        # config.yml files of older runs hold clip_model / clip_pretrained / clip_checkpoint instead of ``clip``.
+        flat = {_FLAT_CLIP_FIELDS[k]: state.pop(k) for k in list(state) if k in _FLAT_CLIP_FIELDS}
+        self.__dict__.update(state)
+        if "clip" not in state:
+            self.clip = ClipConfig(**flat)
 
 
 class NVSMask3DPipeline(VanillaPipeline):
@@ -38,8 +52,6 @@ class NVSMask3DPipeline(VanillaPipeline):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        from nvsmask3d.viewer.control import NVSMask3DViewerControl
-
         self.viewer_control = NVSMask3DViewerControl()
 
     def get_average_eval_image_metrics(self, step: Optional[int] = None, output_path=None, get_std: bool = False):
@@ -49,33 +61,19 @@ class NVSMask3DPipeline(VanillaPipeline):
             metrics.update(self.instance_ap_metrics())
         return metrics
 
-    def instance_ap_metrics(self, encoder=None) -> dict:
-        """AP / AP50 / AP25 of this scene's proposals labelled with the paper's defaults ({} when not possible)."""
-        import torch
+    def instance_ap_metrics(self, encoder: Optional[EncoderProtocol] = None) -> Dict[str, float]:
+        """AP / AP50 / AP25 of this scene's proposals labelled with the paper's defaults ({} when not possible).
 
-        from nvsmask3d.console import UserInputError
-        from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-        from nvsmask3d.scene import trained_scene_from_pipeline
-
+        ``encoder``: the encoder to label with; None: built from ``config.clip``."""
         trained = trained_scene_from_pipeline(self)
-        if not trained.metadata.get("gt_path"):
+        if trained.metadata.gt_path is None:
             CONSOLE.print("No ground truth for this scene: instance AP not reported")
             return {}
-        if encoder is None:
-            from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-
-            try:
-                encoder = ClipEncoder(
-                    ClipConfig(
-                        model=self.config.clip_model,
-                        pretrained=self.config.clip_pretrained,
-                        checkpoint=self.config.clip_checkpoint,
-                    )
-                )
-            except UserInputError as err:
-                CONSOLE.print(f"[yellow]Instance AP not reported: {err}")
-                return {}
+        try:
+            encoder = build_encoder(encoder or self.config.clip)
+        except UserInputError as err:
+            CONSOLE.print(f"[yellow]Instance AP not reported: {err}")
+            return {}
         classes = get_class_list(trained.dataset)
         with torch.no_grad():
             result = evaluate_scene(trained, encoder, EvalConfig(), classes)

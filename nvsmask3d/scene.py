@@ -1,40 +1,64 @@
-"""A trained nvsmask3d scene, loaded from its ``config.yml`` for the evaluation-side commands."""
+"""A trained nvsmask3d scene as tensors: the one adapter from a trained pipeline (or its ``config.yml``) to what the
+view, prompt and labelling stages read (docs/method.md#scene-representation).
+
+:class:`TrainedScene` holds the trained model, the training cameras with their points and depth
+(:class:`~nvsmask3d.nvs.views.SceneCameras`) and the dataparser's :class:`~nvsmask3d.data.scene_metadata.SceneMetadata`;
+the dataset (and with it the paper's defaults) comes from that record, never from the dataparser's class.
+"""
 
 from __future__ import annotations
 
+import contextlib
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Literal, Mapping, Optional
 
 import numpy as np
 import torch
+from jaxtyping import Bool, Float
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
+from nvsmask3d.data.scene_metadata import Dataset, SceneMetadata
+from nvsmask3d.model import NVSMask3DModel
+from nvsmask3d.nvs.views import SceneCameras
+from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps, sensor_depth_from_metadata
+
+DepthSource = Literal["sensor", "rendered"]
 
 
 @dataclass
 class TrainedScene:
     """What the view, prompt and labelling stages need from a trained scene."""
 
-    pipeline: object
-    """The nerfstudio pipeline (its model is the NVSMask3DModel)."""
-    model: object
-    """The trained NVSMask3DModel."""
-    scene: "object"
-    """nvsmask3d.nvs.views.SceneCameras of the training cameras."""
+    model: NVSMask3DModel
+    """The trained anchored-Gaussian model (Gaussian i = point i); it renders the interpolated views."""
+    scene: SceneCameras
+    """The training cameras (poses, intrinsics, image size), the points and the depth maps of the visibility test."""
+    metadata: SceneMetadata
+    """The dataparser's record of the scene (dataset, name, proposals, ground truth, depth files)."""
     image_filenames: List[Path]
     """Dataset image of every training camera."""
-    metadata: dict
-    """The dataparser's metadata (proposals_path, gt_path, depth, ...)."""
-    dataset: str
-    """'replica' or 'scannetpp' (selects the paper's defaults)."""
-    name: str
-    """Scene name."""
-    cache_dir: Optional[Path]
+    cache_dir: Optional[Path] = None
     """Where prompt features are cached (beside the run's config.yml); None: no caching."""
     checkpoint_dir: Optional[Path] = None
     """The run's checkpoints (part of the cache key)."""
+    model_lock: Optional[AbstractContextManager] = None
+    """Held around every render (the viewer's train lock, so that renders never interleave with the viewer's);
+    None: renders run unguarded."""
+
+    @property
+    def dataset(self) -> Dataset:
+        """'replica' or 'scannetpp' (selects the paper's defaults)."""
+        return self.metadata.dataset
+
+    @property
+    def name(self) -> str:
+        """Scene name (results, exports, messages)."""
+        return self.metadata.scene_name
 
     def load_image(self, camera: int) -> Tensor:
         """[H, W, 3] uint8 dataset image of a training camera."""
@@ -44,22 +68,47 @@ class TrainedScene:
             return torch.from_numpy(np.array(im.convert("RGB")))
 
     def render(
-        self, c2w: Tensor, K: Tensor, width: int, height: int, point_mask: Optional[Tensor], depth_only: bool = False
+        self,
+        c2w: Float[Tensor, "c 3 4"],
+        K: Float[Tensor, "c 3 3"],
+        width: int,
+        height: int,
+        point_mask: Optional[Bool[Tensor, " n"]] = None,
+        depth_only: bool = False,
     ) -> dict:
-        """The model's render_poses (the views stage's RenderFn)."""
-        return self.model.render_poses(c2w, K, width, height, point_mask, depth_only=depth_only)
+        """The model's ``render_poses`` (the views stage's RenderFn); see :func:`render_locked`."""
+        return render_locked(self.model, self.model_lock, c2w, K, width, height, point_mask, depth_only=depth_only)
 
 
-def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) -> TrainedScene:
+def render_locked(
+    model: NVSMask3DModel,
+    lock: Optional[AbstractContextManager],
+    c2w: Float[Tensor, "c 3 4"],
+    K: Float[Tensor, "c 3 3"],
+    width: int,
+    height: int,
+    point_mask: Optional[Bool[Tensor, " n"]] = None,
+    depth_only: bool = False,
+) -> dict:
+    """``model.render_poses`` in eval mode under ``lock`` (None: no lock); the model's train/eval mode is restored
+    afterwards (the viewer switches modes between its own frames)."""
+    with lock if lock is not None else contextlib.nullcontext():
+        was_training = model.training
+        model.eval()
+        try:
+            return model.render_poses(c2w, K, width, height, point_mask, depth_only=depth_only)
+        finally:
+            model.train(was_training)
+
+
+def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = None) -> TrainedScene:
     """Load a trained nvsmask3d run (``config.yml``) with nerfstudio's ``eval_setup`` and gather its cameras.
 
     Args:
         config_path: the run's config.yml.
         depth_source: 'sensor' or 'rendered'; None: sensor depth when the dataset has it, rendered otherwise.
     """
-    from nerfstudio.utils.eval_utils import eval_setup
-
-    from nvsmask3d.model import NVSMask3DModel
+    from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
 
     config_path = Path(config_path)
     if not config_path.is_file():
@@ -67,27 +116,30 @@ def load_trained_scene(config_path: Path, depth_source: Optional[str] = None) ->
     _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
     if not isinstance(pipeline.model, NVSMask3DModel):
         raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")
-    return trained_scene_from_pipeline(
-        pipeline, config_path.parent / "nvsmask3d_cache", Path(checkpoint).parent, depth_source,
-        fallback_name=config_path.parent.parent.parent.name,
-    )
+    return trained_scene_from_pipeline(pipeline, config_path.parent / "nvsmask3d_cache", Path(checkpoint).parent,
+                                       depth_source)
 
 
 def trained_scene_from_pipeline(
     pipeline,
     cache_dir: Optional[Path] = None,
     checkpoint_dir: Optional[Path] = None,
-    depth_source: Optional[str] = None,
-    fallback_name: str = "scene",
+    depth_source: Optional[DepthSource] = None,
+    model_lock: Optional[AbstractContextManager] = None,
 ) -> TrainedScene:
-    """A :class:`TrainedScene` of a loaded nvsmask3d pipeline (its training cameras, points and depth)."""
-    from nvsmask3d.nvs.views import SceneCameras
-    from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps, sensor_depth_from_metadata
+    """A :class:`TrainedScene` of a loaded nvsmask3d pipeline (its training cameras, points and depth).
 
-    model = pipeline.model
-    model.eval()
+    Args:
+        pipeline: a nerfstudio pipeline whose model is an :class:`NVSMask3DModel` and whose datamanager holds the
+            training dataparser outputs.
+        cache_dir: where prompt features are cached; None: no caching.
+        checkpoint_dir: the run's checkpoints (part of the cache key).
+        depth_source: 'sensor' or 'rendered'; None: sensor depth when the dataset has it, rendered otherwise.
+        model_lock: held around every render (see :attr:`TrainedScene.model_lock`).
+    """
+    model: NVSMask3DModel = pipeline.model
     outputs = pipeline.datamanager.train_dataparser_outputs
-    meta = dict(outputs.metadata)
+    meta = scene_metadata_of(outputs.metadata)
     cams = outputs.cameras
     if not (bool((cams.width == cams.width[0]).all()) and bool((cams.height == cams.height[0]).all())):
         raise UserInputError("the training cameras have different image sizes (not supported)")
@@ -96,46 +148,92 @@ def trained_scene_from_pipeline(
     c2w = cams.camera_to_worlds.float().to(device)
     K = cams.get_intrinsics_matrices().float().to(device)
     if depth_source is None:
-        depth_source = "sensor" if meta.get("depth_filenames") else "rendered"
+        depth_source = "sensor" if meta.has_sensor_depth else "rendered"
     if depth_source == "sensor":
-        depth = sensor_depth_from_metadata(meta, num_cameras=len(cams))
+        depth = _sensor_depth(meta, num_cameras=len(cams))
     else:
         CONSOLE.print("Depth: rendered from the trained Gaussians")
 
         def render_depth(c2w_chunk: Tensor, K_chunk: Tensor, w: int, h: int) -> Tensor:
-            return model.render_poses(c2w_chunk, K_chunk, w, h)["depth"][..., 0]
+            return render_locked(model, model_lock, c2w_chunk, K_chunk, w, h)["depth"][..., 0]
 
         depth = render_depth_maps(render_depth, c2w, K, (W, H), chunk=VisibilityConfig().render_chunk)
-    frame_indices = meta.get("frame_indices")
     scene = SceneCameras(
         points=model.means.detach().float(),
         c2w=c2w,
         K=K,
         image_size=(W, H),
         depth=depth,
-        frame_indices=None if frame_indices is None else torch.as_tensor(frame_indices),
+        frame_indices=torch.as_tensor(meta.frame_indices) if meta.frame_indices else None,
     )
-    dataparser = type(pipeline.config.datamanager.dataparser).__name__.lower()
-    dataset = "scannetpp" if "scannetpp" in dataparser else "replica"
-    name = str(meta.get("scene_name") or fallback_name)
-    return TrainedScene(
-        pipeline, model, scene, list(outputs.image_filenames), meta, dataset, name, cache_dir, checkpoint_dir
+    return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, model_lock)
+
+
+def _sensor_depth(meta: SceneMetadata, num_cameras: int) -> Float[Tensor, "c hd wd"]:
+    """[C, Hd, Wd] sensor depth maps (metres) of the training cameras."""
+    return sensor_depth_from_metadata(
+        {"depth_filenames": meta.depth_filenames, "depth_unit_scale_factor": meta.depth_unit_scale_factor,
+         "depth_size": meta.depth_size},
+        num_cameras=num_cameras,
     )
 
 
-def load_scene_proposals(trained: TrainedScene, source: str = "file", path: Optional[Path] = None):
-    """The scene's proposals: 'file' (the dataset's proposals file, or ``path``) or 'gt' (oracle proposals)."""
-    from nvsmask3d.data.proposals import load_proposals, proposals_from_ground_truth
-
-    n = trained.scene.points.shape[0]
+def scene_proposals(
+    metadata: SceneMetadata, num_points: int, source: Literal["file", "gt"] = "file", path: Optional[Path] = None
+) -> Proposals:
+    """A scene's proposals over its ``num_points`` points: 'file' (the dataset's proposals file, or ``path``) or
+    'gt' (the ground-truth instances, the oracle). Reads no depth and needs no cameras."""
     if source == "gt":
-        gt_path = trained.metadata.get("gt_path")
-        if not gt_path:
-            raise UserInputError(f"scene {trained.name}: --proposals gt needs ground truth, and the dataset has none")
-        from nvsmask3d.data.benchmark_io import read_ids
-
-        return proposals_from_ground_truth(read_ids(gt_path))
-    path = path or trained.metadata.get("proposals_path")
+        if metadata.gt_path is None:
+            raise UserInputError(
+                f"scene {metadata.scene_name}: --proposals gt needs ground truth, and the dataset has none"
+            )
+        return proposals_from_ground_truth(read_ids(metadata.gt_path))
+    path = path or metadata.proposals_path
     if not path:
-        raise UserInputError(f"scene {trained.name}: no proposals file found; pass --proposals-path")
-    return load_proposals(Path(path), n)
+        raise UserInputError(f"scene {metadata.scene_name}: no proposals file found; pass --proposals-path")
+    return load_proposals(Path(path), num_points)
+
+
+def load_scene_proposals(
+    trained: TrainedScene, source: Literal["file", "gt"] = "file", path: Optional[Path] = None
+) -> Proposals:
+    """The trained scene's proposals (see :func:`scene_proposals`)."""
+    return scene_proposals(trained.metadata, trained.scene.points.shape[0], source, path)
+
+
+def scene_metadata_of(metadata: Mapping) -> SceneMetadata:
+    """The :class:`SceneMetadata` a dataparser wrote into its outputs' ``metadata``."""
+    if "scene" in metadata:
+        return SceneMetadata.of(metadata)
+    return _scene_metadata_from_keys(metadata)
+
+
+def _scene_metadata_from_keys(metadata: Mapping) -> SceneMetadata:
+    """Transitional: the record built from the flat ``metadata`` keys the dataparsers wrote before they wrote
+    ``metadata["scene"]`` (delete once they do; :func:`scene_metadata_of` then is ``SceneMetadata.of``)."""
+
+    def path(key: str) -> Optional[Path]:
+        value = metadata.get(key)
+        return Path(value) if value else None
+
+    layout = str(metadata.get("layout") or "")
+    depth = metadata.get("depth_filenames")
+    size = metadata.get("depth_size")
+    return SceneMetadata(
+        dataset="scannetpp" if layout.startswith("scannetpp") else "replica",
+        scene_name=str(metadata.get("scene_name") or "scene"),
+        layout=layout,
+        points_path=path("points_path"),
+        points_source=str(metadata.get("points_source") or ""),
+        proposals_path=path("proposals_path"),
+        gt_path=path("gt_path"),
+        frame_indices=[int(i) for i in metadata.get("frame_indices") or []],
+        depth_filenames=[Path(p) for p in depth] if depth else None,
+        depth_unit_scale_factor=float(metadata.get("depth_unit_scale_factor") or 1.0),
+        depth_size=None if size is None else (int(size[0]), int(size[1])),
+        depth_origin=metadata.get("depth_origin"),
+        ignore_mask_path=path("ignore_mask_path"),
+        frame_names=metadata.get("frame_names"),
+        device=metadata.get("device"),
+    )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -156,6 +157,20 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (see :func:`atomic_open`)."""
     with atomic_open(path) as handle:
         handle.write(data)
+
+
+@contextmanager
+def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
+    """A new empty folder inside ``parent`` in which to build files (or folders) that must appear all at once.
+
+    It sits on the destination's filesystem, so its entries can be moved into place with ``os.replace``; it is
+    removed, with whatever is still in it, when the block ends (success, failure or Ctrl-C). ``parent`` must exist.
+    """
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=str(parent)))
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -8,21 +8,28 @@
 
 Frames are rendered exactly by analytic ray casting of the same primitives the mesh tessellates (see
 :mod:`nvsmask3d.demo.raycast`), so sensor depth agrees with the mesh and vertex colours with the frames.
-This module stays import-light (the CLI imports the config); the work happens in :func:`generate_demo_scene`.
+The work happens in :func:`generate_demo_scene`.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
+from importlib.resources import files
 from pathlib import Path
 from typing import Dict
 
-from nvsmask3d.console import CONSOLE, UserInputError
+import numpy as np
+
+from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
+from nvsmask3d.data.io import staging_directory
+from nvsmask3d.demo import writer
+from nvsmask3d.demo.layout import build_layout
+from nvsmask3d.demo.mesh import tessellate, to_uint8
+from nvsmask3d.demo.raycast import intrinsics, render, trajectory
+from nvsmask3d.demo.synthetic_proposals import make_proposals
 
 GENERATOR_VERSION = 1
 """Bumped whenever the same seed would give different files."""
@@ -85,8 +92,6 @@ def _validate(c: DemoSceneConfig) -> None:
 
 def replica_class_ids() -> Dict[str, int]:
     """Replica class name -> label id, from the packaged ``nvsmask3d/eval/classes/replica.json``."""
-    from importlib.resources import files
-
     data = json.loads(files("nvsmask3d.eval").joinpath("classes", "replica.json").read_text())
     return {c["name"]: int(c["id"]) for c in data["classes"]}
 
@@ -117,20 +122,19 @@ def generate_demo_scene(config: DemoSceneConfig) -> Path:
         raise UserInputError(f"output {output} exists and is not a folder")
     created = not output.exists()
     output.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{config.scene}.partial-", dir=output))
     done = False
     try:
-        t0 = time.perf_counter()
-        stats = _build(config, tmp)
-        _commit(tmp, paths, config.scene)
-        done = True
+        with staging_directory(output, prefix=f".{config.scene}.partial-") as tmp:
+            t0 = time.perf_counter()
+            stats = _build(config, tmp)
+            _commit(tmp, paths, config.scene)
+            done = True
         CONSOLE.print(
             f"Demo scene [bold]{config.scene}[/bold]: {stats['num_vertices']} vertices, "
             f"{stats['num_instances']} instances of {stats['num_classes']} classes, "
             f"{config.num_frames} frames {config.width}x{config.height} in {time.perf_counter() - t0:.1f} s"
         )
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
         if not done and created:
             try:
                 output.rmdir()  # only when we made it and it is still empty
@@ -153,15 +157,6 @@ def _commit(tmp: Path, paths: Dict[str, Path], scene: str) -> None:
 
 
 def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
-    import numpy as np
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    from nvsmask3d.demo import writer
-    from nvsmask3d.demo.layout import build_layout
-    from nvsmask3d.demo.mesh import tessellate, to_uint8
-    from nvsmask3d.demo.synthetic_proposals import make_proposals
-    from nvsmask3d.demo.raycast import intrinsics, render, trajectory
-
     class_ids = replica_class_ids()
     seq = np.random.SeedSequence(config.seed)
     layout_seed, proposal_seed = seq.spawn(2)
@@ -211,11 +206,7 @@ def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
     verts32 = mesh.vertices.astype(np.float32).astype(np.float64)
     visible_frames = np.zeros(len(layout.objects), dtype=np.int64)
     poses = trajectory(layout.keyframes, config.num_frames)
-    progress = Progress(
-        TextColumn("[bold blue]rendering demo frames"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=CONSOLE, transient=True,
-    )
-    with progress:
+    with progress_bar("rendering demo frames") as progress:
         task = progress.add_task("frames", total=len(poses))
         for i, c2w in enumerate(poses):
             text = writer.matrix_text(c2w)
@@ -259,8 +250,6 @@ def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
 
 def _visible_objects(verts, object_index, num_objects, c2w, K, depth, tol=0.01, min_points=20):
     """[num_objects] 1 where at least ``min_points`` vertices of the object are seen in this frame, else 0."""
-    import numpy as np
-
     pc = (verts - c2w[:3, 3]) @ c2w[:3, :3]
     z = pc[:, 2]
     h, w = depth.shape

@@ -1,23 +1,38 @@
-"""The NVSMask3D evaluation of trained scenes: views → prompts → CLIP features → fusion → labels → AP.
+"""The labelling of trained scenes: views → prompts → CLIP features → fusion → labels → AP
+(docs/method.md#prompts, #clip, #fusion, #labels, #evaluation-protocol).
 
-``evaluate_scene`` labels one scene's proposals; ``evaluate_scenes`` runs several scenes and scores them together
-(pooled, as the benchmark does, and per scene, as the paper reports). Per-scene prompt features are cached next to
-the checkpoint, keyed by everything that produced them.
+``evaluate_scene`` labels one scene's proposals; ``score_results`` scores several scenes together (pooled, as the
+benchmark does, and per scene, as the paper reports). Per-scene prompt features are cached next to the checkpoint,
+keyed by everything that produced them.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Dict, List, Literal, Optional
+from typing import Any, Dict, List, Literal, Optional
 
 import torch
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.benchmark_io import read_ids, read_ignore
+from nvsmask3d.data.io import atomic_open
+from nvsmask3d.data.proposals import Proposals
+from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
+from nvsmask3d.eval.classes import ClassList
+from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.features.fusion import FusedFeatures, fuse
+from nvsmask3d.features.labels import classify, text_features_for_classes
+from nvsmask3d.nvs.prompts import PromptConfig
+from nvsmask3d.nvs.sam import SamConfig, SamRefiner
+from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
+from nvsmask3d.nvs.visibility import VisibilityConfig
+from nvsmask3d.scene import TrainedScene, load_scene_proposals
 
 CACHE_VERSION = 1
 _SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes", "window_renders")
@@ -95,14 +110,15 @@ class SceneResult:
     """Whether the prompt features came from the cache."""
 
 
-def _file_stamp(path: Optional[str]) -> Optional[List]:
+def _file_stamp(path: Optional[os.PathLike | str]) -> Optional[List]:
     if not path:
         return None
     p = Path(path)
     return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
 
 
-def features_cache_key(trained, views_config, clip_key: Dict, proposals_key: Dict) -> str:
+def features_cache_key(trained: TrainedScene, views_config: ViewsConfig, clip_key: Dict[str, Any],
+                       proposals_key: Dict[str, Any]) -> str:
     """A digest of everything that determines a scene's prompt features."""
     ckpt_dir = trained.checkpoint_dir
     ckpts = sorted(str(p) for p in Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
@@ -117,47 +133,22 @@ def features_cache_key(trained, views_config, clip_key: Dict, proposals_key: Dic
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def encoder_cache_key(encoder) -> Dict:
-    """What identifies an encoder's features (model, weights, precision); test doubles give their own."""
-    if hasattr(encoder, "cache_key"):
-        return encoder.cache_key()
-    cfg = getattr(encoder, "config", None)
-    return {
-        "type": type(encoder).__name__,
-        "model": getattr(cfg, "model", None),
-        "weights": getattr(encoder, "weights_source", None),
-        "precision": str(getattr(encoder, "precision", None)),
-    }
-
-
-def encode_prompts(encoder, batch) -> Tensor:
-    """[P, D] features of a PromptBatch: ``encoder.encode_prompts(batch)`` when the encoder has it (test doubles that
-    need to know the proposal of every image), else ``encoder.encode_images(batch.images)``."""
-    if hasattr(encoder, "encode_prompts"):
-        return encoder.encode_prompts(batch)
-    return encoder.encode_images(batch.images)
-
-
 @dataclass
 class SceneFeatures:
     """The fused CLIP feature of every proposal of a scene."""
 
-    proposals: object
-    """nvsmask3d.data.proposals.Proposals of the scene."""
-    fused: object
-    """nvsmask3d.features.fusion.FusedFeatures ([M, D] features, has_features, view counts)."""
+    proposals: Proposals
+    """The scene's proposals."""
+    fused: FusedFeatures
+    """[M, D] fused features, which proposals have any, view counts."""
     timings: Dict[str, float]
     """Seconds per stage."""
     cached: bool
     """Whether the prompt features came from the cache."""
 
 
-def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336):
+def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336) -> ViewsConfig:
     """The views/prompt settings of an evaluation: the dataset's paper defaults with the config's overrides."""
-    from nvsmask3d.nvs.prompts import PromptConfig
-    from nvsmask3d.nvs.views import ViewsConfig
-    from nvsmask3d.nvs.visibility import VisibilityConfig
-
     overrides = {}
     if config.top_k is not None:
         overrides["top_k"] = config.top_k
@@ -172,30 +163,26 @@ def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336):
     )
 
 
-def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) -> SceneFeatures:
+def scene_features(
+    trained: TrainedScene, encoder: EncoderProtocol, config: EvalConfig, refiner_override: Optional[SamRefiner] = None
+) -> SceneFeatures:
     """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
 
     ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
     """
-    from nvsmask3d.features.fusion import fuse
-    from nvsmask3d.nvs.views import build_view_prompts, select_views
-    from nvsmask3d.scene import load_scene_proposals
-
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
     proposals = load_scene_proposals(trained, config.proposals)
-    views_config = make_views_config(trained.dataset, config, int(getattr(encoder, "image_size", (336,))[0]))
+    views_config = make_views_config(trained.dataset, config, int(encoder.image_size[0]))
     refiner = None
     if config.sam:
-        from nvsmask3d.nvs.sam import SamConfig, SamRefiner
-
         refiner = refiner_override or SamRefiner(SamConfig(checkpoint=config.sam_checkpoint, model_type=config.sam_model_type))
     masks = proposals.masks.to(trained.scene.points.device)
-    source = proposals.source if config.proposals == "file" else trained.metadata.get("gt_path")
+    source = proposals.source if config.proposals == "file" else trained.metadata.gt_path
     proposals_key = {"source": config.proposals, "file": _file_stamp(source)}
     sam_key = {"sam": config.sam, "checkpoint": _file_stamp(str(config.sam_checkpoint) if config.sam_checkpoint else None),
                "model_type": config.sam_model_type, "override": type(refiner_override).__name__}
-    key = features_cache_key(trained, views_config, {**encoder_cache_key(encoder), **sam_key}, proposals_key)
+    key = features_cache_key(trained, views_config, {**encoder.cache_key(), **sam_key}, proposals_key)
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
     if config.use_cache and cache_file is not None and cache_file.exists():
@@ -216,14 +203,15 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
         )
         timings["prompts"] = time.perf_counter() - t
         t = time.perf_counter()
-        feats = encode_prompts(encoder, batch).float().cpu()
+        feats = encoder.encode_prompts(batch).float().cpu()
         timings["clip"] = time.perf_counter() - t
         is_interp, instance, camera = batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()
         if cache_file is not None:
             cache_file.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache_file.with_suffix(".tmp")
-            torch.save({"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, tmp)
-            tmp.replace(cache_file)
+            with atomic_open(cache_file) as handle:
+                torch.save(
+                    {"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, handle
+                )
     t = time.perf_counter()
     # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
     fused = fuse(
@@ -234,11 +222,10 @@ def scene_features(trained, encoder, config: EvalConfig, refiner_override=None) 
     return SceneFeatures(proposals, fused, timings, cached is not None)
 
 
-def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneResult:
+def evaluate_scene(
+    trained: TrainedScene, encoder: EncoderProtocol, config: EvalConfig, class_list: ClassList
+) -> SceneResult:
     """Label every proposal of one trained scene (see the module docstring)."""
-    from nvsmask3d.data.benchmark_io import read_ids
-    from nvsmask3d.features.labels import classify, text_features_for_classes
-
     sf = scene_features(trained, encoder, config)
     proposals, fused, timings = sf.proposals, sf.fused, sf.timings
     t = time.perf_counter()
@@ -251,9 +238,9 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
     dropped = int((~keep).sum())
     if dropped:
         CONSOLE.print(f"[yellow]{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
-    gt_path = trained.metadata.get("gt_path")
+    gt_path = trained.metadata.gt_path
     gt = torch.from_numpy(read_ids(gt_path, trained.scene.points.shape[0])) if gt_path else None
-    ignore = trained.metadata.get("ignore_mask_path")
+    ignore = trained.metadata.ignore_mask_path
     return SceneResult(
         name=trained.name,
         dataset=trained.dataset,
@@ -269,11 +256,8 @@ def evaluate_scene(trained, encoder, config: EvalConfig, class_list) -> SceneRes
     )
 
 
-def score_results(results: List[SceneResult], class_list) -> Optional[Dict]:
+def score_results(results: List[SceneResult], class_list: ClassList) -> Optional[Dict]:
     """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth)."""
-    from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
-    from nvsmask3d.data.benchmark_io import read_ignore
-
     with_gt = [r for r in results if r.gt_ids is not None]
     if not with_gt:
         return None

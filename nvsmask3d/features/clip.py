@@ -1,8 +1,9 @@
-"""CLIP image and text features through open_clip (paper: CLIP ViT-L/14 at 336 px; REFERENCE.md, "CLIP, fusion,
-labels").
+"""CLIP image and text features through open_clip (paper: CLIP ViT-L/14 at 336 px; docs/method.md#clip).
 
-open_clip is imported inside the functions that need it, so importing this module (and every ``ns-*`` start-up
-that imports the plugin) stays light.
+One :class:`ClipConfig` says which model to load and how to run it; :func:`build_encoder` is the one place that
+turns it into a :class:`ClipEncoder` (an :class:`~nvsmask3d.features.encoder.EncoderProtocol`). open_clip is
+imported inside the functions that need it, so importing this module (and every ``ns-*`` start-up that imports the
+plugin) stays light.
 
 Decisions:
     * Weights come from exactly one source: ``checkpoint`` (a local file) if given, else the open_clip
@@ -35,7 +36,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Protocol, Sequence, Union, runtime_checkable
+from typing import Any, Dict, List, Literal, Optional, Sequence, Union
 
 import torch
 import torch.nn.functional as F
@@ -43,6 +44,8 @@ from jaxtyping import Float
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.nvs.prompts import PromptBatch
 
 Precision = Literal["auto", "fp32", "fp16", "bf16"]
 
@@ -59,7 +62,8 @@ TINY_TEST_MODEL_CONFIG: Dict[str, Any] = {
 
 @dataclass
 class ClipConfig:
-    """Which CLIP model to load and how to run it."""
+    """Which CLIP model to load and how to run it (every command and config that needs CLIP nests one of these as
+    ``clip``; :func:`build_encoder` builds the encoder from it)."""
 
     model: str = "ViT-L-14-336"
     """open_clip architecture name (``open_clip.list_models()``), or ``hf-hub:org/name``."""
@@ -90,24 +94,6 @@ class ClipConfig:
             self.checkpoint = Path(self.checkpoint)
         if self.pretrained == "":
             self.pretrained = None
-
-
-@runtime_checkable
-class EncoderProtocol(Protocol):
-    """What fusion, labelling and evaluation need from an encoder (lets tests plug a double in)."""
-
-    @property
-    def embedding_dim(self) -> int:
-        """Dimension D of the (L2-normalised) features."""
-        ...
-
-    def encode_images(self, images: Float[Tensor, "p 3 s s"]) -> Float[Tensor, "p d"]:
-        """L2-normalised float32 features of images in 0..1, channels-first."""
-        ...
-
-    def encode_text(self, texts: Sequence[str], template: Optional[str] = None) -> Float[Tensor, "t d"]:
-        """L2-normalised float32 features of texts (``template.format(text)`` when a template is given)."""
-        ...
 
 
 def _one_line(exc: BaseException, limit: int = 200) -> str:
@@ -268,6 +254,15 @@ class ClipEncoder:
         self._embedding_dim: Optional[int] = None
 
     # ------------------------------------------------------------------------------------------------------
+    def cache_key(self) -> Dict[str, Any]:
+        """What identifies these features: the architecture, the weights' source and the precision."""
+        return {
+            "type": type(self).__name__,
+            "model": self.config.model,
+            "weights": self.weights_source,
+            "precision": str(self.precision),
+        }
+
     @property
     def embedding_dim(self) -> int:
         """Feature dimension D (768 for ViT-L-14-336)."""
@@ -311,6 +306,10 @@ class ClipEncoder:
             return torch.zeros(0, self.embedding_dim, device=self.device)
         return torch.cat(out, dim=0)
 
+    def encode_prompts(self, batch: PromptBatch) -> Float[Tensor, "p d"]:
+        """[P, D] features of a prompt batch: :meth:`encode_images` of its images."""
+        return self.encode_images(batch.images)
+
     @torch.inference_mode()
     def encode_text(self, texts: Sequence[str], template: Optional[str] = None) -> Float[Tensor, "t d"]:
         """L2-normalised float32 features [T, D] (encoder's device) of ``texts``; with ``template`` (e.g.
@@ -342,7 +341,8 @@ def format_text(text: str, template: Optional[str] = None) -> str:
 
 
 def build_encoder(config: Union[ClipConfig, EncoderProtocol, None] = None) -> EncoderProtocol:
-    """An encoder from a config (loaded once), or the given encoder unchanged (test doubles pass through)."""
+    """The one factory of encoders: a :class:`ClipEncoder` loaded from ``config`` (None: the default
+    :class:`ClipConfig`), or an encoder passed in, unchanged (so callers may take either)."""
     if config is None or isinstance(config, ClipConfig):
         return ClipEncoder(config)
     if isinstance(config, EncoderProtocol):

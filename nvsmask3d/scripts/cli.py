@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
-from typing import Union
+from typing import List, Sequence, Union
 
 import tyro
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.demo.generate import DemoSceneConfig
+from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
+from nvsmask3d.features.clip import ClipConfig
 from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
@@ -18,8 +20,6 @@ from nvsmask3d.scripts.query import Query
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:
-    from nvsmask3d.demo.generate import generate_demo_scene
-
     path = generate_demo_scene(config)
     CONSOLE.print(f"Demo scene written to {path}")
     CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
@@ -47,9 +47,24 @@ def run(command) -> None:
         sys.exit(2)
 
 
+#: ``--clip-<field>`` (the flat spelling of earlier versions) → ``--clip.<field>`` of the nested ClipConfig.
+_FLAT_CLIP_FLAGS = {f"--clip-{f.name.replace('_', '-')}": f"--clip.{f.name.replace('_', '-')}"
+                    for f in dataclasses.fields(ClipConfig)}
+
+
+def nested_clip_flags(args: Sequence[str]) -> List[str]:
+    """The command line with the flat CLIP flags (``--clip-model M``, ``--clip-checkpoint=F``) spelled as the
+    nested ones tyro parses (``--clip.model M``); everything else unchanged."""
+    out = []
+    for arg in args:
+        flag, sep, value = arg.partition("=")
+        out.append(_FLAT_CLIP_FLAGS.get(flag, flag) + sep + value if flag in _FLAT_CLIP_FLAGS else arg)
+    return out
+
+
 def entrypoint() -> None:
     tyro.extras.set_accent_color("bright_yellow")
-    run(tyro.cli(Commands))
+    run(tyro.cli(Commands, args=nested_clip_flags(sys.argv[1:])))
 
 
 if __name__ == "__main__":

@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
 import torch
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
+from nvsmask3d.eval.ap import jsonable, print_ap_table
+from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
 
 @dataclass
@@ -34,20 +44,13 @@ class Demo:
     """Seed of the generated scene."""
     evaluate: bool = True
     """Label the demo's proposals with CLIP and print the AP table."""
-    clip_model: str = "ViT-L-14-336"
-    """open_clip model for the labels (its pretrained weights must be cached; see --clip-checkpoint)."""
-    clip_pretrained: str = "openai"
-    """open_clip pretrained tag."""
-    clip_checkpoint: Optional[Path] = None
-    """Local CLIP weights file for --clip-model (offline machines)."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP of the labels (its pretrained weights must be cached, or ``--clip.checkpoint FILE``)."""
     offline_clip_model: str = "ViT-B-32"
     """When the CLIP weights cannot be loaded: this architecture with random weights, so the whole chain still
     runs (its AP measures the plumbing, not CLIP)."""
 
     def main(self) -> None:
-        from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-        from nvsmask3d.scripts.train_utils import build_trainer_config, train
-
         cuda = torch.cuda.is_available() and self.rasterizer != "torch"
         scene_dir = self.data / self.scene
         t0 = time.perf_counter()
@@ -93,20 +96,9 @@ class Demo:
         CONSOLE.print(f"  ns-train nvsmask3d --data {scene_dir}     # the same scene through nerfstudio's CLI")
 
     def _evaluate(self, config_path: Path) -> None:
-        import json
-
-        from nvsmask3d.console import UserInputError
-        from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-        from nvsmask3d.scene import load_trained_scene
-
         CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
         try:
-            encoder = ClipEncoder(
-                ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
-            )
+            encoder = build_encoder(self.clip)
         except UserInputError as err:
             CONSOLE.print(f"[yellow]{err}")
             CONSOLE.print(
@@ -114,7 +106,9 @@ class Demo:
                 "plumbing (views, prompts, fusion, matching), not CLIP."
             )
             torch.manual_seed(self.seed)  # the same random weights every run, so the demo's AP is reproducible
-            encoder = ClipEncoder(ClipConfig(model=self.offline_clip_model, pretrained=None))
+            encoder = build_encoder(
+                dataclasses.replace(self.clip, model=self.offline_clip_model, pretrained=None, checkpoint=None)
+            )
         trained = load_trained_scene(config_path)
         classes = get_class_list("replica")
         with torch.no_grad():
@@ -123,6 +117,6 @@ class Demo:
         title = "Demo scene AP (%)" + (" - random-weight CLIP: plumbing only" if encoder.random_weights else "")
         print_ap_table(scores, CONSOLE, title=title, show_scenes=False)
         out = config_path.parent / "results.json"
-        out.write_text(json.dumps({"results": jsonable(scores), "random_clip_weights": encoder.random_weights,
-                                   "timings_s": result.timings}, indent=2))
+        atomic_write_bytes(out, json.dumps({"results": jsonable(scores), "random_clip_weights": encoder.random_weights,
+                                            "timings_s": result.timings}, indent=2).encode())
         CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {out}")

@@ -8,10 +8,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import List, Optional
 
+import torch
 import tyro
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.eval.ap import jsonable, print_ap_table
+from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.scene import load_trained_scene
 
 
 @dataclass
@@ -22,31 +29,17 @@ class Eval:
     """config.yml of each trained scene (several: pooled and per-scene AP)."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
     """Evaluation settings (the paper's ablations)."""
-    clip_model: str = "ViT-L-14-336"
-    """open_clip model name."""
-    clip_pretrained: Optional[str] = "openai"
-    """open_clip pretrained tag (weights cached by open_clip on a connected machine)."""
-    clip_checkpoint: Optional[Path] = None
-    """A local weights file for --clip-model instead of the pretrained tag (for offline machines)."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
     output: Path = Path("results.json")
     """Where results.json is written (AP pooled and per scene, the configuration, timings per stage)."""
     export_predictions: Optional[Path] = None
     """Also write the labelled proposals in the ScanNet benchmark format (ScanNet++: its RLE submission format)."""
 
     def main(self) -> None:
-        import torch
-
-        from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.eval.labelling import evaluate_scene, score_results
-        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-        from nvsmask3d.scene import load_trained_scene
-
         self.settings.validate()
         t_start = time.perf_counter()
-        encoder = ClipEncoder(
-            ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
-        )
+        encoder = build_encoder(self.clip)
         results, datasets = [], set()
         for config_path in self.load_config:
             CONSOLE.rule(f"{config_path}")
@@ -61,8 +54,6 @@ class Eval:
         class_list = get_class_list(datasets.pop())
         scores = score_results(results, class_list)
         if self.export_predictions is not None:
-            from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
-
             export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
             for r in results:
                 export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
@@ -79,12 +70,12 @@ class Eval:
                 }
                 for r in results
             },
-            "config": {**asdict(self.settings), "clip_model": self.clip_model, "clip_pretrained": self.clip_pretrained,
-                       "clip_checkpoint": str(self.clip_checkpoint) if self.clip_checkpoint else None,
+            "config": {**asdict(self.settings), "clip_model": self.clip.model, "clip_pretrained": self.clip.pretrained,
+                       "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
                        "scenes": [str(p) for p in self.load_config]},
             "total_time_s": time.perf_counter() - t_start,
         }
-        if getattr(encoder, "random_weights", False):
+        if encoder.random_weights:
             report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
             CONSOLE.print(f"[bold yellow]{report['warning']}")
         if scores is not None:
@@ -92,7 +83,5 @@ class Eval:
         else:
             CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
         self.output.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.output.with_name(self.output.name + ".tmp")
-        tmp.write_text(json.dumps(report, indent=2, default=str))
-        tmp.replace(self.output)
+        atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"Results written to {self.output}")

@@ -7,7 +7,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
+import torch
+
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.labelling import EvalConfig, make_views_config
+from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+from nvsmask3d.nvs.views import build_view_prompts, select_views
+from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 
 
 @dataclass
@@ -34,13 +40,6 @@ class Prompts:
     """Only the first n proposals (quick looks)."""
 
     def main(self) -> None:
-        import torch
-
-        from nvsmask3d.eval.labelling import EvalConfig, make_views_config
-        from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-        from nvsmask3d.nvs.views import build_view_prompts, select_views
-        from nvsmask3d.scene import load_scene_proposals, load_trained_scene
-
         if self.n_interp < 0:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
         trained = load_trained_scene(self.load_config)

@@ -6,10 +6,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Tuple
 
+import numpy as np
+import torch
 import tyro
+from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.data.io import write_ply_points
+from nvsmask3d.eval.labelling import EvalConfig, scene_features
+from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.labels import query
+from nvsmask3d.scene import load_trained_scene
 
 
 @dataclass
@@ -30,28 +37,12 @@ class Query:
     """Canonical phrases the query must beat (LERF-style relevancy)."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
     """View and prompt settings (as nvsmask3d eval)."""
-    clip_model: str = "ViT-L-14-336"
-    """open_clip model name."""
-    clip_pretrained: Optional[str] = "openai"
-    """open_clip pretrained tag."""
-    clip_checkpoint: Optional[Path] = None
-    """A local weights file for --clip-model (offline machines)."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
 
     def main(self) -> None:
-        import numpy as np
-        import torch
-        from rich.table import Table
-
-        from nvsmask3d.data.io import write_ply_points
-        from nvsmask3d.eval.labelling import scene_features
-        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-        from nvsmask3d.features.labels import query
-        from nvsmask3d.scene import load_trained_scene
-
         self.settings.validate()
-        encoder = ClipEncoder(
-            ClipConfig(model=self.clip_model, pretrained=self.clip_pretrained, checkpoint=self.clip_checkpoint)
-        )
+        encoder = build_encoder(self.clip)
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
@@ -63,7 +54,7 @@ class Query:
             table.add_row(str(rank), str(int(sf.proposals.source_index[m])), str(int(sf.proposals.masks[m].sum())),
                           f"{score:.3f}")
         CONSOLE.print(table)
-        if getattr(encoder, "random_weights", False):
+        if encoder.random_weights:
             CONSOLE.print("[bold yellow]CLIP has random weights: the ranking measures the plumbing, not CLIP")
         if self.output is not None and ranked:
             xyz = trained.scene.points.cpu().numpy()

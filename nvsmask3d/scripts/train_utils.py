@@ -8,8 +8,10 @@ from typing import Literal, Optional
 
 import numpy as np
 import torch
+from nerfstudio.engine.trainer import Trainer, TrainerConfig
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.method_configs import make_trainer_config
 
 
 def build_trainer_config(
@@ -22,14 +24,12 @@ def build_trainer_config(
     eval_interval: int = 0,
     experiment_name: Optional[str] = None,
     timestamp: Optional[str] = None,
-):
+) -> TrainerConfig:
     """The ``nvsmask3d`` TrainerConfig pointed at a Replica-layout scene, with short-run settings.
 
     Full-resolution training from step 0 (no coarse-to-fine: short runs would never reach full resolution), no
     viewer, one checkpoint at the end.
     """
-    from nvsmask3d.method_configs import make_trainer_config
-
     config = make_trainer_config(max_num_iterations=steps)
     if device_type is None:
         device_type = "cuda" if torch.cuda.is_available() else "cpu"
@@ -53,7 +53,7 @@ def build_trainer_config(
     return config
 
 
-def train(config) -> "object":
+def train(config: TrainerConfig) -> Trainer:
     """Run nerfstudio's Trainer for ``config`` in this process and return it (its pipeline holds the model)."""
     seed = config.machine.seed
     random.seed(seed)

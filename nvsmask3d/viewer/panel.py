@@ -18,11 +18,14 @@ from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
+import yaml
+from PIL import Image
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.viewer.frustums import VISER_NERFSTUDIO_SCALE_RATIO as SCALE
 from nvsmask3d.viewer.frustums import FrustumSpec
-from nvsmask3d.viewer.session import ViewerSession
+from nvsmask3d.viewer.session import PanelConfig, ViewerSession
 
 #: Scene-tree folder of the panel's nodes.
 NODE_ROOT = "/nvsmask3d"
@@ -33,8 +36,6 @@ NO_SELECTION = "(choose a proposal)"
 
 
 def _png_data_url(image: np.ndarray) -> str:
-    from PIL import Image
-
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
@@ -281,18 +282,16 @@ class NVSMask3DPanel:
             self.folder.remove()
 
 
-def panel_for_viewer(viewer, encoder_factory=None) -> NVSMask3DPanel:
-    """The panel of a nerfstudio ``Viewer`` (``ns-viewer`` / ``ns-train --vis viewer``): the run's feature cache and
-    checkpoints from its output folder, renders under its train lock."""
-    from nvsmask3d.viewer.session import PanelConfig
-
+def panel_for_viewer(viewer, encoder_factory: Optional[Callable[[], EncoderProtocol]] = None) -> NVSMask3DPanel:
+    """The panel of a nerfstudio ``Viewer`` (``ns-viewer`` / ``ns-train --vis viewer``): the run's CLIP settings
+    (``pipeline.clip``), feature cache and checkpoints from its output folder, renders under its train lock."""
     base_dir = Path(viewer.log_filename).parent
     if viewer.train_lock is None:
         # ns-viewer has no train lock; its render thread uses one when present, so the panel's renders (which
         # switch the model to eval mode) never interleave with the viewer's.
         viewer.train_lock = threading.Lock()
     session = ViewerSession(
-        viewer.pipeline, PanelConfig(), encoder_factory=encoder_factory, cache_dir=base_dir / "nvsmask3d_cache",
+        viewer.pipeline, PanelConfig(clip=viewer.pipeline.config.clip), encoder_factory=encoder_factory, cache_dir=base_dir / "nvsmask3d_cache",
         checkpoint_dir=_checkpoint_dir(base_dir), model_lock=viewer.train_lock,
     )
     return NVSMask3DPanel(viewer.viser_server, session, rerender=viewer._trigger_rerender)
@@ -302,8 +301,6 @@ def _checkpoint_dir(base_dir: Path) -> Path:
     """The run's checkpoint folder, as eval_setup finds it (``relative_model_dir`` of its config.yml)."""
     relative = Path("nerfstudio_models")
     with contextlib.suppress(Exception):
-        import yaml
-
         config = yaml.load((base_dir / "config.yml").read_text(), Loader=yaml.Loader)
         relative = Path(config.relative_model_dir)
     return base_dir / relative

@@ -13,15 +13,22 @@ import dataclasses
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.labelling import EvalConfig
-from nvsmask3d.features.labels import DEFAULT_NEGATIVES
+from nvsmask3d.data.proposals import Proposals
+from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.eval.labelling import EvalConfig, SceneFeatures, make_views_config, scene_features
+from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
+from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
+from nvsmask3d.nvs.visibility import VisibilityConfig
+from nvsmask3d.scene import TrainedScene, scene_metadata_of, scene_proposals, trained_scene_from_pipeline
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 
 #: Proposals whose prompt images are kept (each holds k + λ images of 336² pixels).
@@ -35,6 +42,8 @@ class PanelConfig:
     features: EvalConfig = field(default_factory=EvalConfig)
     """Evaluation settings behind labels and queries (as ``nvsmask3d eval`` / ``nvsmask3d query``; paper defaults).
     Its ``proposals`` also picks the panel's proposals, its ``top_k`` / ``n_interp`` the panel's initial values."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP of the labels and queries (under ``ns-viewer``: the run's ``pipeline.clip``)."""
     negatives: Tuple[str, ...] = DEFAULT_NEGATIVES
     """Canonical phrases a query must beat (as ``nvsmask3d query``)."""
     query_top: int = 5
@@ -46,12 +55,6 @@ class PanelConfig:
     auto_label_cached: bool = True
     """Label the proposals as soon as the panel starts when the run has cached evaluation features (loads CLIP in
     the background); otherwise only on 'Label instances' or the first query."""
-
-
-def dataset_of(pipeline) -> str:
-    """'replica' or 'scannetpp' from the run's dataparser (the rule of ``trained_scene_from_pipeline``)."""
-    name = type(pipeline.config.datamanager.dataparser).__name__.lower()
-    return "scannetpp" if "scannetpp" in name else "replica"
 
 
 @dataclass
@@ -69,8 +72,8 @@ class ViewerSession:
 
     Args:
         pipeline: a loaded ``NVSMask3DPipeline`` (from ``ns-viewer``, ``ns-train`` or ``eval_setup``).
-        config: panel settings.
-        encoder_factory: builds the image/text encoder on first use (default: the pipeline's CLIP settings);
+        config: panel settings; None: the defaults with the pipeline's CLIP (``pipeline.config.clip``).
+        encoder_factory: builds the image/text encoder on first use (default: ``build_encoder(config.clip)``);
             tests pass a double.
         cache_dir: where the evaluation caches prompt features (``<run>/nvsmask3d_cache``); None: no cache.
         checkpoint_dir: the run's checkpoints (part of the cache key).
@@ -82,7 +85,7 @@ class ViewerSession:
         self,
         pipeline,
         config: Optional[PanelConfig] = None,
-        encoder_factory: Optional[Callable[[], object]] = None,
+        encoder_factory: Optional[Callable[[], EncoderProtocol]] = None,
         cache_dir: Optional[Path] = None,
         checkpoint_dir: Optional[Path] = None,
         model_lock: Optional[threading.Lock] = None,
@@ -90,35 +93,27 @@ class ViewerSession:
     ) -> None:
         self.pipeline = pipeline
         self.model = pipeline.model
-        self.config = config or PanelConfig()
+        self.config = config or PanelConfig(clip=pipeline.config.clip)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.checkpoint_dir = None if checkpoint_dir is None else Path(checkpoint_dir)
         self.model_lock = model_lock
         self.notify = notify or (lambda message: CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {message}"))
-        self.encoder_factory = encoder_factory or self._clip_encoder
-        self.dataset = dataset_of(pipeline)
-        self._trained = None
-        self._encoder = None
-        self._features = None
+        self.encoder_factory = encoder_factory or (lambda: build_encoder(self.config.clip))
+        self.metadata: SceneMetadata = scene_metadata_of(pipeline.datamanager.train_dataparser_outputs.metadata)
+        self.dataset = self.metadata.dataset
+        self._trained: Optional[TrainedScene] = None
+        self._encoder: Optional[EncoderProtocol] = None
+        self._features: Optional[SceneFeatures] = None
         self.labels: Optional[List[InstanceLabel]] = None
-        self._views: Dict[Tuple[int, int, int], object] = {}
+        self._views: Dict[Tuple[int, int, int], ObjectViews] = {}
         self._prompts: Dict[Tuple[int, int, int], Dict[Tuple[bool, int], np.ndarray]] = {}
         self.proposals, self.proposals_error = self._load_proposals()
 
     # ------------------------------------------------------------------ scene and proposals
-    def _metadata(self) -> dict:
-        return dict(self.pipeline.datamanager.train_dataparser_outputs.metadata)
-
-    def _load_proposals(self):
-        from nvsmask3d.scene import load_scene_proposals
-
-        meta = self._metadata()
-        # load_scene_proposals needs only the point count, metadata and name: no depth maps are read for it.
-        stub = SimpleNamespace(
-            scene=SimpleNamespace(points=self.model.means), metadata=meta, name=str(meta.get("scene_name", "scene"))
-        )
+    def _load_proposals(self) -> Tuple[Optional[Proposals], Optional[str]]:
+        # Only the metadata and the point count: the panel starts without reading any depth map.
         try:
-            return load_scene_proposals(stub, self.config.features.proposals), None
+            return scene_proposals(self.metadata, self.model.num_points, self.config.features.proposals), None
         except (UserInputError, FileNotFoundError) as err:
             return None, str(err)
 
@@ -130,61 +125,37 @@ class ViewerSession:
     def _locked(self):
         return self.model_lock if self.model_lock is not None else contextlib.nullcontext()
 
-    def render(self, c2w, K, width: int, height: int, point_mask=None) -> dict:
-        """The model's ``render_poses`` in eval mode under the model lock (the viewer flips modes between frames)."""
-        with self._locked():
-            was_training = self.model.training
-            self.model.eval()
-            try:
-                return self.model.render_poses(c2w, K, width, height, point_mask)
-            finally:
-                self.model.train(was_training)
-
     @property
     def scene_loaded(self) -> bool:
         """Whether the trained scene (cameras and depth) has been built."""
         return self._trained is not None
 
-    def trained(self):
-        """The ``TrainedScene`` of the pipeline (cameras and depth), built on first use."""
+    def trained(self) -> TrainedScene:
+        """The ``TrainedScene`` of the pipeline (cameras and depth), built on first use; its renders run in eval
+        mode under the model lock."""
         if self._trained is None:
-            from nvsmask3d.scene import trained_scene_from_pipeline
-
             self.notify("reading the scene's cameras and depth")
-            with self._locked():
-                was_training = self.model.training
-                try:
-                    trained = trained_scene_from_pipeline(
-                        self.pipeline, self.cache_dir, self.checkpoint_dir, self.config.features.depth_source
-                    )
-                finally:
-                    self.model.train(was_training)
-            # Every render of the evaluation stages goes through the locked, eval-mode renderer.
-            trained.render = self.render
-            self._trained = trained
+            self._trained = trained_scene_from_pipeline(
+                self.pipeline, self.cache_dir, self.checkpoint_dir, self.config.features.depth_source,
+                model_lock=self.model_lock,
+            )
         return self._trained
 
     def default_top_k(self) -> int:
         """The panel's initial top-k: the features setting, else the dataset's paper default."""
-        from nvsmask3d.nvs.visibility import VisibilityConfig
-
         return int(self.config.features.top_k or VisibilityConfig.for_dataset(self.dataset).top_k)
 
     # ------------------------------------------------------------------ views, frustums, prompts
-    def views_config(self, top_k: int, n_interp: int):
+    def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:
         """``make_views_config`` of the features settings with the panel's top-k and N interp."""
-        from nvsmask3d.eval.labelling import make_views_config
-
         settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
         settings.validate()
         return make_views_config(self.dataset, settings)
 
-    def views(self, instance: int, top_k: int, n_interp: int):
+    def views(self, instance: int, top_k: int, n_interp: int) -> ObjectViews:
         """``ObjectViews`` of one proposal (row 0), exactly as ``select_views`` computes them for all proposals."""
         key = (int(instance), int(top_k), int(n_interp))
         if key not in self._views:
-            from nvsmask3d.nvs.views import select_views
-
             trained = self.trained()
             masks = self.proposals.masks[instance : instance + 1].to(trained.scene.points.device)
             with torch.no_grad():
@@ -202,14 +173,12 @@ class ViewerSession:
         (too small a mask). All prompts of the proposal are built on the first call."""
         key = (int(instance), int(top_k), int(n_interp))
         if key not in self._prompts:
-            from nvsmask3d.nvs.views import build_view_prompts
-
             trained = self.trained()
             views = self.views(instance, top_k, n_interp)
             masks = self.proposals.masks[instance : instance + 1].to(trained.scene.points.device)
             self.notify("building the proposal's prompts")
             with torch.no_grad():
-                batch = build_view_prompts(trained.scene, masks, views, self.render, trained.load_image,
+                batch = build_view_prompts(trained.scene, masks, views, trained.render, trained.load_image,
                                            self.views_config(top_k, n_interp), progress=False)
             images = (batch.images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
             if len(self._prompts) >= PROMPT_CACHE_SIZE:  # prompts are large: keep the latest few proposals
@@ -222,20 +191,12 @@ class ViewerSession:
         return self._prompts[key].get((spec.kind == "interpolated", spec.camera))
 
     # ------------------------------------------------------------------ CLIP: labels and queries
-    def _clip_encoder(self):
-        from nvsmask3d.features.clip import ClipConfig, ClipEncoder
-
-        cfg = self.pipeline.config
-        return ClipEncoder(
-            ClipConfig(model=cfg.clip_model, pretrained=cfg.clip_pretrained, checkpoint=cfg.clip_checkpoint)
-        )
-
     @property
     def encoder_loaded(self) -> bool:
         """Whether the encoder has been built."""
         return self._encoder is not None
 
-    def encoder(self):
+    def encoder(self) -> EncoderProtocol:
         """The image/text encoder, built on first use."""
         if self._encoder is None:
             self.notify("loading CLIP (first use)")
@@ -246,11 +207,9 @@ class ViewerSession:
         """Whether the run's feature cache holds any evaluation features."""
         return self.cache_dir is not None and any(self.cache_dir.glob("features_*.pt"))
 
-    def features(self):
+    def features(self) -> SceneFeatures:
         """``SceneFeatures`` of all proposals (``scene_features`` with the features settings; cached on disk)."""
         if self._features is None:
-            from nvsmask3d.eval.labelling import scene_features
-
             encoder = self.encoder()
             self.notify("computing the proposals' CLIP features (views, prompts, CLIP)")
             with torch.no_grad():
@@ -262,9 +221,6 @@ class ViewerSession:
 
     def label_instances(self) -> List[InstanceLabel]:
         """Class and confidence of every proposal (as ``nvsmask3d eval`` labels them)."""
-        from nvsmask3d.eval.classes import get_class_list
-        from nvsmask3d.features.labels import classify, text_features_for_classes
-
         sf = self.features()
         classes = get_class_list(self.dataset)
         names = list(classes.eval_names)
@@ -281,8 +237,6 @@ class ViewerSession:
     def query(self, text: str) -> List[Tuple[int, float]]:
         """The best ``query_top`` proposals for a free-text query, (proposal index, score), best first (the
         scoring of ``nvsmask3d query``)."""
-        from nvsmask3d.features.labels import query
-
         sf = self.features()
         with torch.no_grad():
             ranked = query(sf.fused.features, sf.fused.has_features, self.encoder(), text,

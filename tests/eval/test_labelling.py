@@ -10,38 +10,8 @@ import pytest
 import torch
 
 from nvsmask3d.eval.classes import get_class_list
-
-
-class ClassTextDouble:
-    """An encoder whose image features are the text feature of the proposal's ground-truth class.
-
-    Text features are one-hot over the class list, so labels are exact when the chain masks → prompts → fusion →
-    labels → AP keeps every proposal attached to its own features.
-    """
-
-    def __init__(self, class_names, proposal_labels: torch.Tensor, class_list) -> None:
-        self.names = list(class_names)
-        self.embedding_dim = len(self.names)
-        self.image_size = (32, 32)
-        self.proposal_labels = proposal_labels
-        self.class_list = class_list
-
-    def encode_text(self, texts, template=None):
-        # Class names are one-hot; any other text (the query negatives) is the uniform direction.
-        uniform = torch.full((self.embedding_dim,), self.embedding_dim**-0.5)
-        eye = torch.eye(self.embedding_dim)
-        return torch.stack([eye[self.names.index(t)] if t in self.names else uniform for t in texts])
-
-    def encode_images(self, images):  # pragma: no cover - encode_prompts is used
-        raise AssertionError("the evaluation must pass the prompt batch")
-
-    def encode_prompts(self, batch):
-        labels = self.proposal_labels[batch.instance.cpu()]
-        rows = [self.names.index(self.class_list.id_to_name[int(label)]) for label in labels]
-        return torch.eye(self.embedding_dim)[rows]
-
-    def cache_key(self):
-        return {"type": "ClassTextDouble"}
+from nvsmask3d.features.encoder import EncoderProtocol
+from helpers.encoders import ClassTextDouble
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +50,7 @@ def test_oracle_chain_gives_ap_one(demo_eval) -> None:
 @pytest.mark.slow
 def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_path: Path) -> None:
     from nvsmask3d.eval.labelling import EvalConfig
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, register_tiny_test_model
     from nvsmask3d.scripts.eval import Eval
 
     import open_clip
@@ -91,8 +61,9 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
     _, config_path = tiny_trained_demo
     out = tmp_path / "results.json"
     settings = EvalConfig(top_k=4)
-    Eval(load_config=[config_path], settings=settings, clip_model=TINY_TEST_MODEL, clip_pretrained=None,
-         clip_checkpoint=weights, output=out, export_predictions=tmp_path / "pred").main()
+    clip = ClipConfig(model=TINY_TEST_MODEL, pretrained=None, checkpoint=weights)
+    Eval(load_config=[config_path], settings=settings, clip=clip, output=out,
+         export_predictions=tmp_path / "pred").main()
     report = json.loads(out.read_text())
     res = report["results"]
     for key in ("AP", "AP50", "AP25"):
@@ -104,8 +75,7 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
     assert report["config"]["top_k"] == 4
     assert (tmp_path / "pred" / "demo.txt").exists()
     # A second run reuses the cached prompt features and gives the same AP.
-    Eval(load_config=[config_path], settings=settings, clip_model=TINY_TEST_MODEL, clip_pretrained=None,
-         clip_checkpoint=weights, output=out).main()
+    Eval(load_config=[config_path], settings=settings, clip=clip, output=out).main()
     again = json.loads(out.read_text())
     assert again["scenes"]["demo"]["cached_features"] is True
     assert again["results"]["AP"] == res["AP"]
@@ -160,14 +130,14 @@ def test_ns_eval_reports_instance_ap(tiny_trained_demo, tmp_path: Path) -> None:
     import open_clip
     from nerfstudio.utils.eval_utils import eval_setup
 
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, build_encoder, register_tiny_test_model
 
     _, config_path = tiny_trained_demo
     _, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
     register_tiny_test_model()
     weights = tmp_path / "tiny.pt"
     torch.save(open_clip.create_model(TINY_TEST_MODEL, pretrained=None).state_dict(), weights)
-    encoder = ClipEncoder(ClipConfig(model=TINY_TEST_MODEL, pretrained=None, checkpoint=weights))
+    encoder = build_encoder(ClipConfig(model=TINY_TEST_MODEL, pretrained=None, checkpoint=weights))
     metrics = pipeline.instance_ap_metrics(encoder=encoder)
     assert set(metrics) == {"instance_AP", "instance_AP50", "instance_AP25"}
     assert all(0.0 <= v <= 1.0 for v in metrics.values())
@@ -202,8 +172,17 @@ class PixelOracle(ClassTextDouble):
         pix = batch.images.flatten(1).double().cpu() @ self.projection
         return (base + self.weight * torch.nn.functional.normalize(pix, dim=1)).float()
 
-    def cache_key(self):
-        return {"type": "PixelOracle"}
+
+
+def test_encoder_doubles_implement_the_whole_protocol() -> None:
+    """The doubles stand in for ClipEncoder everywhere the evaluation reads an encoder."""
+    classes = get_class_list("replica")
+    labels = torch.tensor(classes.eval_ids[:2])
+    for double in (ClassTextDouble(classes.eval_names, labels, classes),
+                   PixelOracle(classes.eval_names, labels, classes, pixels=3 * 32 * 32)):
+        assert isinstance(double, EncoderProtocol)
+        assert double.image_size == (32, 32) and double.random_weights is False
+        assert double.cache_key() == {"type": type(double).__name__}
 
 
 @pytest.mark.slow

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import socket
 from pathlib import Path
@@ -10,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers.encoders import ClassTextDouble
 
 # OpenGL camera axes = viser's OpenCV ones turned by π about x.
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
@@ -19,15 +19,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _class_text_double():
-    """The evaluation tests' encoder double (image feature = the proposal's ground-truth class text feature)."""
-    path = Path(__file__).resolve().parents[1] / "eval" / "test_run.py"
-    spec = importlib.util.spec_from_file_location("_nvsmask3d_eval_test_run", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.ClassTextDouble
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +155,7 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
     classes = get_class_list("replica")
     gt = np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64)
     oracle = proposals_from_ground_truth(gt)
-    double = _class_text_double()(classes.eval_names, oracle.gt_labels, classes)
+    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
     # Oracle proposals and reference views only keep the feature computation fast on CPU.
     features = EvalConfig(proposals="gt", top_k=3, n_interp=0, use_cache=False)
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
@@ -244,13 +235,17 @@ def _check_highlight(model, cameras, W: int, H: int, mask) -> None:
 
 @pytest.mark.slow
 def test_panel_without_proposals_says_so(demo_viewer, monkeypatch) -> None:
+    import dataclasses
+
     import viser
 
+    from nvsmask3d.scene import scene_metadata_of
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import ViewerSession
 
     pipeline = demo_viewer.pipeline
-    monkeypatch.setitem(pipeline.datamanager.train_dataparser_outputs.metadata, "proposals_path", None)
+    metadata = pipeline.datamanager.train_dataparser_outputs.metadata
+    monkeypatch.setitem(metadata, "scene", dataclasses.replace(scene_metadata_of(metadata), proposals_path=None))
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         panel = NVSMask3DPanel(server, ViewerSession(pipeline))
