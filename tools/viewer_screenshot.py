@@ -88,10 +88,10 @@ class ViewerScreenshot:
         masks = panel.session.proposals.masks
         m = self.instance if self.instance is not None else int(masks.sum(dim=1).argmax())
         if self.query:
-            from nvsmask3d.features.clip import ClipConfig, ClipEncoder, register_tiny_test_model
+            from nvsmask3d.features.clip import ClipConfig, build_encoder, register_tiny_test_model
 
-            panel.session.encoder_factory = lambda: ClipEncoder(ClipConfig(model=register_tiny_test_model(),
-                                                                           pretrained=None))
+            panel.session.encoder_factory = lambda: build_encoder(ClipConfig(model=register_tiny_test_model(),
+                                                                             pretrained=None))
             panel.run_query(self.query)
         panel.select_instance(m, self.top_k, self.n_interp)
         # As a click on the first interpolated frustum does: its prompt in the panel.
