@@ -17,6 +17,7 @@ from typing import List, Literal, Mapping, Optional
 import numpy as np
 import torch
 from jaxtyping import Bool, Float
+from PIL import Image
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
@@ -62,8 +63,6 @@ class TrainedScene:
 
     def load_image(self, camera: int) -> Tensor:
         """[H, W, 3] uint8 dataset image of a training camera."""
-        from PIL import Image
-
         with Image.open(self.image_filenames[camera]) as im:
             return torch.from_numpy(np.array(im.convert("RGB")))
 

@@ -3,5 +3,5 @@ and free-text queries.
 
 ``frustums`` (pure: views → frustum specs), ``session`` (the trained scene, views, features and queries behind the
 panel, no GUI), ``panel`` (the viser GUI and scene nodes) and ``control`` (the ``ViewerControl`` the pipeline
-exposes). Nothing here is imported until the viewer starts.
+exposes). The pipeline imports only ``control``; the panel and the session load when a viewer starts.
 """
