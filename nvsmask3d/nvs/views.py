@@ -4,18 +4,19 @@ The stages, all batched over proposals or views:
 1. visibility scores [M, C] of every proposal in every dataset camera, and the top-k views (frame order);
 2. the geometric median of every proposal with at least one view;
 3. N_interp novel poses between consecutive top-k views, aimed at the median (up from the reference pose);
-4. pixel masks (reference: depth-validated projected points; interpolated: occlusion-aware, from renders) and the
-   hard visual prompts of every view.
+4. pixel masks (reference: depth-validated projected points; interpolated: the object's silhouette in its
+   object-only render or its projected 3D mask, the paper's protocol, or occlusion-aware masks with
+   ``PromptConfig.drop_occluded_views``) and the hard visual prompts of every view (docs/method.md#prompts).
 
-Plain tensor code: rendering comes in as a callable (the model's ``render_poses``), images through a loader, so
-this module runs on CPU and GPU alike and is tested without nerfstudio.
+Plain tensor code: rendering comes in as a :class:`RenderFn` (the model's ``render_poses``), images through a
+loader, so this module runs on CPU and GPU alike and is tested without nerfstudio. Cameras follow
+docs/method.md#cameras, pixels docs/method.md#conventions.
 """
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Protocol, Tuple
 
 import torch
 from jaxtyping import Bool, Float, Int
@@ -26,17 +27,44 @@ from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpola
 from nvsmask3d.nvs.prompts import (
     PromptBatch,
     PromptConfig,
-    _hw,
     build_prompts,
-    interpolated_view_masks,
+    interpolated_prompt_masks,
     object_pixel_masks,
+    view_maps,
 )
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
 
-#: ``render(c2w [c, 3, 4], K [c, 3, 3], W, H, point_mask [N] bool or None) -> {"rgb" [c, H, W, 3],
-#: "depth" [c, H, W, 1] (0 where empty), "alpha" [c, H, W, 1]}``: the model's ``render_poses``. A renderer that
-#: also takes ``depth_only=True`` (returning depth and alpha only, the same values) is used so for occlusion renders.
-RenderFn = Callable[[Tensor, Tensor, int, int, Optional[Tensor]], Dict[str, Tensor]]
+
+
+class RenderFn(Protocol):
+    """What the views stage renders with: the model's ``render_poses`` (and ``TrainedScene.render``)."""
+
+    def __call__(
+        self,
+        c2w: Float[Tensor, "c 3 4"],
+        K: Float[Tensor, "c 3 3"],
+        width: int,
+        height: int,
+        point_mask: Optional[Bool[Tensor, " n"]] = None,
+        /,
+        *,
+        depth_only: bool = False,
+    ) -> Dict[str, Tensor]:
+        """Render c poses of one size from the Gaussians selected by ``point_mask`` (all when None).
+
+        Args:
+            c2w: [c, 3, 4] camera-to-world poses (OpenGL axes, docs/method.md#cameras).
+            K: [c, 3, 3] intrinsics at (width, height).
+            width, height: image size in pixels.
+            point_mask: [N] bool over the scene's points (Gaussian i = point i), or None for the whole scene.
+            depth_only: leave out the colours (no "rgb" key); depth and alpha have the same values.
+
+        Returns:
+            "rgb" [c, H, W, 3] in 0..1 (unless depth_only), "depth" [c, H, W, 1] expected depth (0 where nothing
+            was hit), "alpha" [c, H, W, 1].
+        """
+        ...
+
 #: ``load_image(camera index) -> [H, W, 3]`` uint8 or float 0..1: the dataset image of a camera.
 ImageLoader = Callable[[int], Tensor]
 
@@ -67,9 +95,10 @@ class ViewsConfig:
     """Batched path: the decoded images (uint8) stay on the device up to this size; beyond it they stay in host
     memory and each proposal's images are copied over when needed."""
     window_renders: bool = True
-    """Segmented-Gaussian prompts with the 'object-render' occlusion rule: render the full scene (depth only) just
-    inside the window of each view's object pixels, the only pixels the occlusion test reads (objects cover a
-    tenth of a view on the demo). False: full-frame scene renders (same masks; slower)."""
+    """Segmented-Gaussian prompts with drop_occluded_views and the 'object-render' occlusion rule: render the full
+    scene (depth only) just inside the window of each view's object pixels, the only pixels the occlusion test
+    reads (objects cover a tenth of a view on the demo). False: full-frame scene renders (same masks; slower).
+    Under the paper's protocol (drop_occluded_views off) segmented-Gaussian prompts make no full-scene render."""
 
     def __post_init__(self) -> None:
         if self.n_interp < 0:
@@ -147,21 +176,16 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
     return ObjectViews(scores, top, medians, interp, interp_K)
 
 
-def _takes_depth_only(render: RenderFn) -> bool:
-    """Whether ``render`` accepts ``depth_only=True`` (the model's render_poses does: no colours, same depth)."""
-    try:
-        params = inspect.signature(render).parameters
-    except (TypeError, ValueError):
-        return False
-    return "depth_only" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-
-
 def _render_chunked(
     render: RenderFn, c2w: Tensor, K: Tensor, W: int, H: int, mask: Optional[Tensor], chunk: int,
     keys: Tuple[str, ...] = ("rgb", "depth", "alpha"),
 ) -> Dict[str, Tensor]:
-    extra = {"depth_only": True} if "rgb" not in keys and _takes_depth_only(render) else {}
-    parts = [render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask, **extra) for i in range(0, c2w.shape[0], chunk)]
+    """``render`` over ``chunk`` poses at a time, the ``keys`` concatenated (depth_only when "rgb" is not asked)."""
+    depth_only = "rgb" not in keys
+    parts = [
+        render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask, depth_only=depth_only)
+        for i in range(0, c2w.shape[0], chunk)
+    ]
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
@@ -173,7 +197,7 @@ def object_windows(object_alpha: Float[Tensor, "v h w 1"], threshold: float, ali
                    ) -> Int[Tensor, "v 4"]:
     """(x0, y0, x1, y1) pixel windows (half-open, inside the image) holding every pixel whose object alpha is above
     ``threshold``, grown outwards to multiples of ``align``; (0, 0, 0, 0) where a view has no such pixel. On CPU."""
-    a = _hw(object_alpha, "object_alpha")
+    a = view_maps(object_alpha, "object_alpha")
     V, H, W = a.shape
     inside = a > threshold
     cols = inside.any(dim=1).to(torch.uint8)  # [v, W]
@@ -199,7 +223,6 @@ def render_scene_windows(
     Views are rendered ``chunk`` at a time at the chunk's largest window size (largest windows first, so a chunk's
     windows are alike); a window is a camera whose principal point is moved by the window's corner, shifted left /
     up where the chunk's size would run past the image."""
-    extra = {"depth_only": True} if _takes_depth_only(render) else {}
     V = c2w.shape[0]
     ww, hh = windows[:, 2] - windows[:, 0], windows[:, 3] - windows[:, 1]
     live = torch.nonzero((ww > 0) & (hh > 0)).flatten()
@@ -214,7 +237,7 @@ def render_scene_windows(
         Kw = K[dev_idx].clone()
         Kw[:, 0, 2] -= x0.to(Kw)
         Kw[:, 1, 2] -= y0.to(Kw)
-        part = render(c2w[dev_idx], Kw, w, h, None, **extra)
+        part = render(c2w[dev_idx], Kw, w, h, None, depth_only=True)
         if not out:
             out = {k: part[k].new_zeros((V, H, W, 1)) for k in ("depth", "alpha")}
         for j, (v, xs, ys) in enumerate(zip(idx.tolist(), x0.tolist(), y0.tolist())):
@@ -302,51 +325,83 @@ class _Stages:
     def windowed(self) -> bool:
         """Whether the full-scene renders are needed only inside the object's window (see ViewsConfig)."""
         pcfg = self.config.prompts
-        return self.config.window_renders and pcfg.kind == "segmented-gaussian" and pcfg.occlusion == "object-render"
+        return (
+            self.config.window_renders
+            and pcfg.drop_occluded_views
+            and pcfg.kind == "segmented-gaussian"
+            and pcfg.occlusion == "object-render"
+        )
 
     def object_render(self, m: int, rows: Tensor) -> Dict[str, Tensor]:
-        """Renders of proposal m's Gaussians alone at its interpolated views ``rows``."""
+        """Renders of proposal m's Gaussians alone at its interpolated views ``rows`` (empty when no prompt and no
+        mask reads them, see :func:`_object_render_needed`)."""
+        if not _object_render_needed(self.config.prompts):
+            return {}
         interp = self.views.interpolated
         return _render_chunked(self.render, interp.poses[rows], self.views.interpolated_K[rows], self.W, self.H,
                                self.masks[m].to(self.dev), self.config.render_chunk)
 
     def scene_render(self, rows: Tensor, object_alphas: List[Tensor]) -> Dict[str, Tensor]:
         """Full-scene renders at interpolated views ``rows`` (of one or more proposals, whose object renders'
-        alphas are given in the same order): in the objects' windows when ``windowed``, else whole frames."""
+        alphas are given in the same order): in the objects' windows when ``windowed``, else whole frames, with
+        only the :func:`_scene_render_keys` (none: nothing is rendered)."""
         interp, cfg = self.views.interpolated, self.config
+        keys = _scene_render_keys(cfg.prompts)
+        if not keys:
+            return {}
         c2w, K = interp.poses[rows], self.views.interpolated_K[rows]
         if self.windowed:
             windows = torch.cat([object_windows(a, cfg.prompts.alpha_threshold) for a in object_alphas])
             return render_scene_windows(self.render, c2w, K, self.W, self.H, windows, cfg.render_chunk)
-        return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk,
-                               _full_render_keys(cfg.prompts))
+        return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk, keys)
 
     def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], obj: Dict[str, Tensor],
                      out: _ViewSet) -> None:
-        """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the
-        occlusion-aware masks and the views."""
+        """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the masks
+        (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views."""
         pcfg, dev = self.config.prompts, self.dev
-        point_mask = self.masks[m].to(dev)
         c2w_i, K_i = self.views.interpolated.poses[rows], self.views.interpolated_K[rows]
         extra = {}
-        if pcfg.occlusion == "points":
-            extra["uv"], extra["z"] = project_points(self.scene.points[point_mask], c2w_i, K_i)
-        int_masks = interpolated_view_masks(
+        if _points_needed(pcfg):
+            extra["uv"], extra["z"] = project_points(self.scene.points[self.masks[m].to(dev)], c2w_i, K_i)
+        int_masks = interpolated_prompt_masks(
             pcfg,
-            scene_depth=full["depth"],
-            scene_alpha=full["alpha"],
-            object_alpha=obj["alpha"],
-            object_depth=obj["depth"],
+            H=self.H,
+            W=self.W,
+            scene_depth=full.get("depth"),
+            scene_alpha=full.get("alpha"),
+            object_alpha=obj.get("alpha"),
+            object_depth=obj.get("depth"),
             **extra,
-        )
+        ).to(dev)
         images = full["rgb"].to(dev) if "rgb" in full else obj["rgb"].to(dev)
-        out.add(images, int_masks.to(dev), obj["rgb"].to(dev), (obj["alpha"][..., 0] > pcfg.alpha_threshold).to(dev),
-                True, m, rows)
+        if "rgb" in obj:
+            object_images, object_masks = obj["rgb"].to(dev), (obj["alpha"][..., 0] > pcfg.alpha_threshold).to(dev)
+        else:  # crop / blur prompts without object renders: nothing reads these
+            object_images, object_masks = images, int_masks
+        out.add(images, int_masks, object_images, object_masks, True, m, rows)
 
 
-def _full_render_keys(config: PromptConfig) -> Tuple[str, ...]:
-    # Segmented-Gaussian prompts show the object-only render: the full scene is needed for occlusion only.
-    return ("depth", "alpha") if config.kind == "segmented-gaussian" else ("rgb", "depth", "alpha")
+def _object_render_needed(config: PromptConfig) -> bool:
+    """The object-only renders are the segmented-Gaussian prompt, and the 'object-render' occlusion test's input
+    with drop_occluded_views; crop and blur prompts under the paper's protocol need none."""
+    return config.kind == "segmented-gaussian" or (config.drop_occluded_views and config.occlusion == "object-render")
+
+
+def _points_needed(config: PromptConfig) -> bool:
+    """The object's points projected into the interpolated views: the mask of crop and blur prompts under the
+    paper's protocol, and the 'points' occlusion test's input with drop_occluded_views."""
+    if config.drop_occluded_views:
+        return config.occlusion == "points"
+    return config.kind != "segmented-gaussian"
+
+
+def _scene_render_keys(config: PromptConfig) -> Tuple[str, ...]:
+    """What the full-scene renders of interpolated views must hold: the colours for crop and blur prompts (their
+    image), depth and alpha for the occlusion test of drop_occluded_views. Segmented-Gaussian prompts show the
+    object-only render, so under the paper's protocol they need no full-scene render at all."""
+    occlusion = ("depth", "alpha") if config.drop_occluded_views else ()
+    return occlusion if config.kind == "segmented-gaussian" else ("rgb",) + occlusion
 
 
 def build_view_prompts(
@@ -362,9 +417,11 @@ def build_view_prompts(
     """Stage 4: the prompt images of every proposal's reference and interpolated views.
 
     ``PromptBatch.camera`` indexes the dataset cameras for reference views and ``views.interpolated.poses`` for
-    interpolated views (``is_interpolated`` says which). Proposals without views contribute nothing; views whose
-    mask is too small are dropped and listed in the batch. ``config.batched`` picks the batched path or the
-    straightforward one (one proposal at a time); both give the same prompts.
+    interpolated views (``is_interpolated`` says which). Proposals without views contribute nothing; views the
+    drop rule removes (an empty mask; a reference view below ``min_mask_pixels``; with
+    ``drop_occluded_views``, an occluded or too small interpolated view) are listed in the batch.
+    ``config.batched`` picks the batched path or the straightforward one (one proposal at a time); both give the
+    same prompts.
 
     Args:
         scene: points, cameras and depth.
@@ -419,7 +476,7 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
             rows = torch.nonzero(interp.instance == m).flatten()
             if rows.numel() > 0:
                 obj = stages.object_render(m, rows)
-                stages.interpolated(m, rows, stages.scene_render(rows, [obj["alpha"]]), obj, out)
+                stages.interpolated(m, rows, stages.scene_render(rows, [obj.get("alpha")]), obj, out)
             batches.append(out.prompts(config.prompts))
             bar.advance(task)
     return batches
@@ -472,7 +529,7 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
             full = {}
             if with_views:
                 all_rows = torch.cat([rows_of[m] for m in with_views])
-                full = stages.scene_render(all_rows, [objs[m]["alpha"] for m in with_views])
+                full = stages.scene_render(all_rows, [objs[m].get("alpha") for m in with_views])
             out = _ViewSet.empty()
             offset = 0
             for m in group:

@@ -21,6 +21,7 @@ from nvsmask3d.nvs.prompts import (
     close_mask,
     crop_and_resize,
     gaussian_blur,
+    interpolated_prompt_masks,
     interpolated_view_masks,
     mask_boxes,
     multi_level_boxes,
@@ -288,6 +289,83 @@ def test_object_render_occlusion():
         interpolated_view_masks(cfg, scene_depth=scene)
 
 
+def _behind_a_wall(H=12, W=16):
+    """One interpolated view: the object 3 m away, a wall 2 m away covering the whole view. The object-only render
+    shows the object (alpha 0.9, depth 3 m) on rows 4-7, columns 5-10; the full-scene render only the wall."""
+    obj_alpha = torch.zeros(1, H, W, 1)
+    obj_alpha[0, 4:8, 5:11] = 0.9
+    obj_depth = torch.where(obj_alpha > 0, torch.tensor(3.0), torch.tensor(0.0))
+    colour = torch.tensor([0.9, 0.1, 0.2])
+    obj_rgb = torch.tensor(SEGMENTED_BACKGROUND).expand(1, H, W, 3).clone()
+    obj_rgb[0, 4:8, 5:11] = colour
+    wall_rgb = torch.full((1, H, W, 3), 0.5)
+    scene = {"rgb": wall_rgb, "depth": torch.full((1, H, W, 1), 2.0), "alpha": torch.ones(1, H, W, 1)}
+    return obj_alpha, obj_depth, obj_rgb, colour, scene
+
+
+def test_segmented_gaussian_view_behind_a_wall_kept_by_default_dropped_on_request():
+    H, W = 12, 16
+    obj_alpha, obj_depth, obj_rgb, colour, scene = _behind_a_wall(H, W)
+    one = dict(is_interpolated=torch.tensor([True]), instance=torch.tensor([3]), camera=torch.tensor([0]))
+    # the paper's protocol (default): the mask is the silhouette in the object-only render, whatever is in front
+    cfg = PromptConfig(kind="segmented-gaussian", clip_size=8)
+    assert cfg.drop_occluded_views is False
+    m = interpolated_prompt_masks(cfg, H=H, W=W, object_alpha=obj_alpha)
+    expected = torch.zeros(1, H, W, dtype=torch.bool)
+    expected[0, 4:8, 5:11] = True
+    assert torch.equal(m, expected)
+    b = build_prompts(scene["rgb"], m, one["is_interpolated"], one["instance"], one["camera"], cfg,
+                      object_images=obj_rgb, object_masks=m)
+    assert len(b) == 1 and b.num_dropped == 0 and b.kind.tolist() == [KIND_SEGMENTED] and b.instance.tolist() == [3]
+    assert torch.allclose(b.images, colour.view(1, 3, 1, 1).expand(1, 3, 8, 8), atol=1e-6)  # the object's box
+    # drop_occluded_views: 3 m > 2 m + max(5 cm, 10 cm) everywhere, so the mask is empty; dropped and counted
+    cfg_d = PromptConfig(kind="segmented-gaussian", clip_size=8, drop_occluded_views=True)
+    md = interpolated_prompt_masks(cfg_d, H=H, W=W, object_alpha=obj_alpha, object_depth=obj_depth,
+                                   scene_depth=scene["depth"], scene_alpha=scene["alpha"])
+    assert md.shape == (1, H, W) and not bool(md.any())
+    bd = build_prompts(scene["rgb"], md, one["is_interpolated"], one["instance"], one["camera"], cfg_d,
+                       object_images=obj_rgb, object_masks=m)
+    assert len(bd) == 0 and bd.num_dropped == 1
+    assert bd.dropped_instance.tolist() == [3] and bd.dropped_camera.tolist() == [0]
+    assert bd.dropped_is_interpolated.tolist() == [True]
+    with pytest.raises(ValueError, match="full-scene"):
+        interpolated_prompt_masks(cfg_d, H=H, W=W, object_alpha=obj_alpha)
+
+
+def test_crop_view_behind_a_wall_uses_the_projected_mask():
+    H, W = 12, 16
+    _, _, _, _, scene = _behind_a_wall(H, W)
+    K = torch.tensor([[[10.0, 0.0, 8.0], [0.0, 10.0, 6.0], [0.0, 0.0, 1.0]]])
+    c2w = torch.eye(4)[None, :3]  # looks down -z
+    pts = torch.tensor(
+        [
+            [0.0, 0.0, -3.0],  # u = 8, v = 6: pixel (6, 8)
+            [0.3, 0.0, -3.0],  # u = 9, v = 6: pixel (6, 9)
+            [3.0, 0.0, -3.0],  # u = 18: outside the 16-pixel-wide image
+            [0.0, 0.0, 3.0],  # behind the camera
+        ]
+    )
+    uv, z = project_points(pts, c2w, K)
+    expected = torch.zeros(1, H, W, dtype=torch.bool)
+    expected[0, 6, 8:10] = True
+    for kind in ("crop", "blur"):
+        cfg = PromptConfig(kind=kind, clip_size=8)
+        m = interpolated_prompt_masks(cfg, H=H, W=W, uv=uv, z=z)
+        assert torch.equal(m, expected), kind
+        b = build_prompts(scene["rgb"], m, torch.tensor([True]), torch.tensor([0]), torch.tensor([0]), cfg)
+        assert len(b) == 1 and b.num_dropped == 0, kind
+        assert torch.allclose(b.images, torch.full((1, 3, 8, 8), 0.5), atol=1e-6), kind  # the wall it shows
+        # drop_occluded_views with the 'points' rule: every point is behind the wall, the view is dropped
+        cfg_d = PromptConfig(kind=kind, clip_size=8, drop_occluded_views=True, occlusion="points")
+        md = interpolated_prompt_masks(cfg_d, H=H, W=W, uv=uv, z=z, scene_depth=scene["depth"],
+                                       scene_alpha=scene["alpha"])
+        assert not bool(md.any()), kind
+        bd = build_prompts(scene["rgb"], md, torch.tensor([True]), torch.tensor([0]), torch.tensor([0]), cfg_d)
+        assert len(bd) == 0 and bd.dropped_is_interpolated.tolist() == [True], kind
+    with pytest.raises(ValueError, match="projected points"):
+        interpolated_prompt_masks(PromptConfig(kind="crop"), H=H, W=W, object_alpha=torch.zeros(1, H, W))
+
+
 # ----------------------------------------------------------------------------------------------------------
 # prompt batches
 # ----------------------------------------------------------------------------------------------------------
@@ -312,13 +390,29 @@ def _views(H=60, W=80):
 def test_small_masks_dropped_and_counted():
     images, masks, is_interp, instance, camera = _views()
     assert masks.flatten(1).sum(1).tolist() == [600, 1200, 9, 10, 400]
-    b = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(clip_size=16))
+    # drop_occluded_views: min_mask_pixels applies to interpolated views too
+    drop = PromptConfig(clip_size=16, drop_occluded_views=True)
+    b = build_prompts(images, masks, is_interp, instance, camera, drop)
     assert b.num_dropped == 1
     assert b.dropped_instance.tolist() == [4] and b.dropped_camera.tolist() == [2]
     assert b.dropped_is_interpolated.tolist() == [True]
     assert b.camera.tolist() == [0, 1, 3, 4]
-    b11 = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(clip_size=16, min_mask_pixels=11))
+    b11 = build_prompts(
+        images, masks, is_interp, instance, camera, PromptConfig(clip_size=16, min_mask_pixels=11, drop_occluded_views=True)
+    )
     assert b11.dropped_camera.tolist() == [2, 3] and b11.num_dropped == 2
+    # the paper's protocol (default): an interpolated view is kept whenever its mask has a pixel, whatever
+    # min_mask_pixels; reference views keep the min_mask_pixels rule (view 4 has 400 pixels)
+    d = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(clip_size=16, min_mask_pixels=11))
+    assert d.num_dropped == 0 and d.camera.tolist() == [0, 1, 2, 3, 4]
+    d401 = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(clip_size=16, min_mask_pixels=401))
+    assert d401.dropped_camera.tolist() == [4] and d401.dropped_is_interpolated.tolist() == [False]
+    assert d401.camera.tolist() == [0, 1, 2, 3]
+    masks_e = masks.clone()
+    masks_e[2] = False  # an interpolated view without a pixel is still dropped, and counted
+    de = build_prompts(images, masks_e, is_interp, instance, camera, PromptConfig(clip_size=16))
+    assert de.dropped_camera.tolist() == [2] and de.dropped_is_interpolated.tolist() == [True]
+    assert de.camera.tolist() == [0, 1, 3, 4]
     # an empty mask is always dropped, even with min_mask_pixels = 0
     masks0 = masks.clone()
     masks0[0] = False
@@ -328,7 +422,7 @@ def test_small_masks_dropped_and_counted():
 
 def test_prompt_batch_flags_carried_exactly():
     images, masks, is_interp, instance, camera = _views()
-    cfg = PromptConfig(kind="crop", multi_level=True, levels=3, clip_size=16)
+    cfg = PromptConfig(kind="crop", multi_level=True, levels=3, clip_size=16, drop_occluded_views=True)
     b = build_prompts(images, masks, is_interp, instance, camera, cfg)
     assert len(b) == 12 and b.images.shape == (12, 3, 16, 16)
     assert b.camera.tolist() == [0, 0, 0, 1, 1, 1, 3, 3, 3, 4, 4, 4]
@@ -345,6 +439,10 @@ def test_prompt_batch_flags_carried_exactly():
     cat = PromptBatch.cat([b, b9])
     assert len(cat) == 18 and cat.is_interpolated[12:].tolist() == b9.is_interpolated.tolist()
     assert cat.num_dropped == 1 and b9.num_dropped == 0 and b.for_instance(4).num_dropped == 1
+    # the paper's protocol keeps the 9-pixel interpolated view 2: three more crops, in view order
+    d = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(kind="crop", multi_level=True, clip_size=16))
+    assert d.camera.tolist() == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4] and d.num_dropped == 0
+    assert torch.equal(d.images[d.camera != 2], b.images)
 
 
 def test_segmented_gaussian_and_blur_prompts():
@@ -353,7 +451,7 @@ def test_segmented_gaussian_and_blur_prompts():
     obj = torch.tensor(SEGMENTED_BACKGROUND).expand(5, H, W, 3).clone()
     colour = torch.tensor([0.9, 0.1, 0.2])
     obj[masks] = colour  # the object-only render: the object's colour on the eval background
-    cfg = PromptConfig(kind="segmented-gaussian", multi_level=True, clip_size=16)
+    cfg = PromptConfig(kind="segmented-gaussian", multi_level=True, clip_size=16, drop_occluded_views=True)
     b = build_prompts(images, masks, is_interp, instance, camera, cfg, object_images=obj)
     # reference views: dataset image, multi-level crops; interpolated: one object-only crop each
     assert b.camera.tolist() == [0, 0, 0, 1, 3, 4, 4, 4]
@@ -373,7 +471,7 @@ def test_segmented_gaussian_and_blur_prompts():
         build_prompts(images, masks, is_interp, instance, camera, cfg)
 
     # blur: the closed mask, blurred outside, square crop around the box
-    cfg_b = PromptConfig(kind="blur", clip_size=16)
+    cfg_b = PromptConfig(kind="blur", clip_size=16, drop_occluded_views=True)
     bb = build_prompts(images, masks, is_interp, instance, camera, cfg_b)
     assert bb.kind.tolist() == [KIND_CROP, KIND_BLUR, KIND_BLUR, KIND_CROP]
     blurred = blur_reverse_mask(images[1:2], close_mask(masks[1:2], 5), 41, 5.0)
@@ -381,7 +479,7 @@ def test_segmented_gaussian_and_blur_prompts():
     assert sq.tolist() == [[21, 6, 78, 60]]  # side int(40 / 0.7) = 57, clamped at the bottom
     assert torch.allclose(bb.images[1], crop_and_resize(blurred, sq, 16)[0])
     # reference views blurred too when asked
-    cfg_rb = PromptConfig(kind="blur", reference_kind="blur", clip_size=16)
+    cfg_rb = PromptConfig(kind="blur", reference_kind="blur", clip_size=16, drop_occluded_views=True)
     bbr = build_prompts(images, masks, is_interp, instance, camera, cfg_rb)
     assert bbr.kind.tolist() == [KIND_BLUR] * 4
 

@@ -1,0 +1,159 @@
+"""Building the prompts of a batch of views: each view's prompt kind on its image, then one :class:`PromptBatch`.
+
+Decisions (docs/method.md#prompts):
+    * Drop rule: a view whose pixel mask has fewer than :meth:`PromptConfig.min_view_pixels` pixels is dropped
+      and recorded in the batch (instance, camera, flag): ``min_mask_pixels`` (default 10; never fewer than 1) for
+      reference views, and for interpolated views only with ``drop_occluded_views``; otherwise an interpolated
+      view is kept whenever its mask has a pixel (the paper's protocol).
+    * Segmented Gaussians on reference views: not defined by the paper for dataset images (the paper uses the
+      dataset image, never a re-render, for reference views, and calls blur / crop / segmented Gaussian applied
+      on interpolated views "secondary visual prompts" that enhance "the original top-k cropped images").
+      So ``PromptConfig.kind`` is the prompt of the interpolated views and reference views use
+      ``PromptConfig.reference_kind`` ("crop" by default, or "blur"), always on the dataset image.
+    * Segmented-Gaussian prompt: the object-only render (background :data:`SEGMENTED_BACKGROUND`, splatfacto's
+      eval background) cropped on the tight box of the object's own silhouette in that render (``object_masks``,
+      i.e. object_alpha > 0.5) united with the view's mask. With ``drop_occluded_views`` the mask is the
+      occlusion-aware one and the object-only render shows the occluded parts too: cutting them off at the
+      occluder's edge would only remove object pixels, while the drop decision still uses the occlusion-aware
+      mask, so every prompt kind sees the same views.
+"""
+
+from __future__ import annotations
+
+from typing import List, Optional, Tuple
+
+import torch
+from jaxtyping import Bool, Float, Int
+from torch import Tensor
+
+from nvsmask3d.nvs.prompts.batch import KIND_BLUR, KIND_CROP, KIND_SEGMENTED, PromptBatch, kind_code
+from nvsmask3d.nvs.prompts.blur import blur_prompts
+from nvsmask3d.nvs.prompts.config import PromptConfig
+from nvsmask3d.nvs.prompts.crops import crop_and_resize, multi_level_boxes
+from nvsmask3d.nvs.prompts.masks import mask_boxes
+
+
+def build_prompts(
+    images: Float[Tensor, "v h w 3"],
+    masks: Bool[Tensor, "v h w"],
+    is_interpolated: Bool[Tensor, " v"],
+    instance: Int[Tensor, " v"],
+    camera: Int[Tensor, " v"],
+    config: PromptConfig,
+    *,
+    object_images: Optional[Float[Tensor, "v h w 3"]] = None,
+    object_masks: Optional[Bool[Tensor, "v h w"]] = None,
+) -> PromptBatch:
+    """Turn V views (of any number of proposals, one image size) into the prompts CLIP is shown.
+
+    Every view is one (proposal, camera) pair. Reference views (``is_interpolated`` False) get
+    ``config.reference_kind`` on their image (the dataset image); interpolated views get ``config.kind`` on their
+    image (the full-scene render) or, for 'segmented-gaussian', on ``object_images``. Views whose mask has fewer than
+    ``config.min_view_pixels(is_interpolated)`` pixels are dropped and listed in the batch (see the module
+    docstring). Output order: view order, then level.
+
+    Args:
+        images: [V, H, W, 3] float 0..1: dataset images for reference views, full-scene renders for interpolated
+            (unused at segmented-Gaussian views: any image will do there).
+        masks: [V, H, W] bool, the object's pixels in every view (reference: ``object_pixel_masks`` of the
+            depth-validated points; interpolated: ``interpolated_prompt_masks``). Gives the crop box, the blur
+            mask (closed here) and the drop decision.
+        is_interpolated: [V] bool.
+        instance: [V] long proposal ids.
+        camera: [V] long camera indices (the caller's camera list).
+        config: the prompt settings.
+        object_images: [V, H, W, 3] object-only renders; needed (at least at the interpolated views) when
+            config.kind is 'segmented-gaussian', ignored otherwise.
+        object_masks: optional [V, H, W] bool silhouettes of the object in ``object_images`` (object_alpha >
+            threshold); the segmented-Gaussian crop is the tight box of ``masks | object_masks``.
+
+    Returns:
+        :class:`PromptBatch` of [P, 3, S, S] images, S = config.clip_size.
+    """
+    assert images.ndim == 4 and images.shape[-1] == 3 and images.dtype.is_floating_point, (
+        tuple(images.shape),
+        images.dtype,
+    )
+    V, H, W, _ = images.shape
+    dev = images.device
+    assert masks.shape == (V, H, W) and masks.dtype == torch.bool, (tuple(masks.shape), masks.dtype)
+    masks = masks.to(dev)
+    is_interpolated = is_interpolated.to(dev)
+    assert is_interpolated.shape == (V,) and is_interpolated.dtype == torch.bool, tuple(is_interpolated.shape)
+    instance = instance.to(device=dev, dtype=torch.long).reshape(-1)
+    camera = camera.to(device=dev, dtype=torch.long).reshape(-1)
+    assert instance.shape == (V,) and camera.shape == (V,), (tuple(instance.shape), tuple(camera.shape))
+    S = config.clip_size
+
+    counts = masks.flatten(1).sum(dim=1) if V > 0 else torch.zeros(0, dtype=torch.long, device=dev)
+    least = torch.where(
+        is_interpolated,
+        torch.full((V,), config.min_view_pixels(True), device=dev),
+        torch.full((V,), config.min_view_pixels(False), device=dev),
+    )
+    keep = counts >= least
+    kinds = torch.where(
+        is_interpolated,
+        torch.full((V,), kind_code(config.kind), device=dev),
+        torch.full((V,), kind_code(config.reference_kind), device=dev),
+    )
+    boxes, _ = mask_boxes(masks)
+
+    parts: List[Tuple[Tensor, Tensor, Tensor]] = []  # (view index [n], level [n], images [n, 3, S, S])
+
+    # Crops: the view's own image, tight (or multi-level) box of the mask.
+    idx = torch.nonzero(keep & (kinds == KIND_CROP)).flatten()
+    if idx.numel() > 0:
+        L = config.num_levels
+        b = multi_level_boxes(boxes[idx], W, H, L, config.level_expansion) if L > 1 else boxes[idx][:, None]
+        imgs = crop_and_resize(
+            images,
+            b.reshape(-1, 4),
+            S,
+            image_index=idx.repeat_interleave(L),
+            max_chunk_bytes=config.max_chunk_bytes,
+        )
+        levels = torch.arange(L, device=dev).repeat(idx.numel())
+        parts.append((idx.repeat_interleave(L), levels, imgs))
+
+    # Blur reverse mask: closed mask, blurred outside, square crop around the box.
+    idx = torch.nonzero(keep & (kinds == KIND_BLUR)).flatten()
+    if idx.numel() > 0:
+        parts.append((idx, torch.zeros_like(idx), blur_prompts(images, masks, idx, boxes[idx], config)))
+
+    # Segmented Gaussian: the object-only render, cropped on the object's box.
+    idx = torch.nonzero(keep & (kinds == KIND_SEGMENTED)).flatten()
+    if idx.numel() > 0:
+        if object_images is None:
+            raise ValueError("kind='segmented-gaussian' needs object_images (object-only renders of the views)")
+        assert object_images.shape == images.shape, (tuple(object_images.shape), tuple(images.shape))
+        b = boxes[idx]
+        if object_masks is not None:
+            assert object_masks.shape == (V, H, W) and object_masks.dtype == torch.bool, tuple(object_masks.shape)
+            b, _ = mask_boxes(object_masks.to(dev)[idx] | masks[idx])
+        src = object_images.to(device=dev, dtype=images.dtype)
+        imgs = crop_and_resize(src, b, S, image_index=idx, max_chunk_bytes=config.max_chunk_bytes)
+        parts.append((idx, torch.zeros_like(idx), imgs))
+
+    dropped = ~keep
+    if parts:
+        view = torch.cat([p[0] for p in parts])
+        level = torch.cat([p[1] for p in parts])
+        imgs = torch.cat([p[2] for p in parts])
+        order = torch.argsort(view * (config.num_levels + 1) + level, stable=True)
+        view, level, imgs = view[order], level[order], imgs[order]
+    else:
+        view = torch.zeros(0, dtype=torch.long, device=dev)
+        level = view.clone()
+        imgs = torch.zeros((0, 3, S, S), dtype=images.dtype, device=dev)
+    return PromptBatch(
+        images=imgs,
+        is_interpolated=is_interpolated[view],
+        instance=instance[view],
+        camera=camera[view],
+        level=level.to(torch.long),
+        kind=kinds[view].to(torch.long),
+        dropped_instance=instance[dropped],
+        dropped_camera=camera[dropped],
+        dropped_is_interpolated=is_interpolated[dropped],
+    )
