@@ -1,8 +1,8 @@
 """A plain-torch twin of ``gsplat.rasterization`` (gsplat 1.4.0, pinhole, classic or antialiased).
 
 Same signature, same per-pixel rules, runs on CPU or GPU, differentiable in means, quats, scales, opacities and
-colours. See :mod:`nvsmask3d.render.composite` for how pixels are enumerated without a dense
-[pixels x Gaussians] tensor and how memory is bounded.
+colours. See :mod:`nvsmask3d.render.footprints` and :mod:`nvsmask3d.render.composite` for how pixels are enumerated
+without a dense [pixels x Gaussians] tensor and how memory is bounded.
 """
 
 from __future__ import annotations
@@ -51,11 +51,12 @@ def rasterization_torch(
 ) -> Tuple[Tensor, Tensor, Dict]:
     """Rasterize 3D Gaussians into a batch of pinhole cameras, matching ``gsplat.rasterization`` 1.4.0.
 
-    Per-pixel rules (as gsplat's CUDA kernels): pixel centres at (x + 0.5, y + 0.5); a Gaussian is evaluated at
-    every pixel of every tile (tile_size^2 pixels) that its radius box touches; sigma = 0.5 d^T conic d with d = mean2d - pixel;
-    alpha = min(0.999, o exp(-sigma)); pixels with sigma < 0 or alpha < 1/255 are skipped; Gaussians are composited
-    front to back by camera depth and a pixel stops before the Gaussian that would bring its transmittance to
-    <= 1e-4; the background is added as T_final * bg. "ED" divides the accumulated depth by max(alpha, 1e-10).
+    Per-pixel rules (as gsplat's CUDA kernels): pixel centres at (x + 0.5, y + 0.5) (docs/method.md#conventions);
+    a Gaussian is evaluated at every pixel of every tile (tile_size^2 pixels) that its radius box touches;
+    sigma = 0.5 d^T conic d with d = mean2d - pixel; alpha = min(0.999, o exp(-sigma)); pixels with sigma < 0 or
+    alpha < 1/255 are skipped; Gaussians are composited front to back by camera depth and a pixel stops before the
+    Gaussian that would bring its transmittance to <= 1e-4; the background is added as T_final * bg. "ED" divides
+    the accumulated depth by max(alpha, 1e-10).
 
     ``packed``, ``sparse_grad`` and ``channel_chunk`` change only how gsplat stores things; the results here are
     always returned in gsplat's unpacked layout ([C, N] per-camera arrays), with dense gradients. Distributed

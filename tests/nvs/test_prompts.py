@@ -397,9 +397,8 @@ def test_small_masks_dropped_and_counted():
     assert b.dropped_instance.tolist() == [4] and b.dropped_camera.tolist() == [2]
     assert b.dropped_is_interpolated.tolist() == [True]
     assert b.camera.tolist() == [0, 1, 3, 4]
-    b11 = build_prompts(
-        images, masks, is_interp, instance, camera, PromptConfig(clip_size=16, min_mask_pixels=11, drop_occluded_views=True)
-    )
+    drop11 = PromptConfig(clip_size=16, min_mask_pixels=11, drop_occluded_views=True)
+    b11 = build_prompts(images, masks, is_interp, instance, camera, drop11)
     assert b11.dropped_camera.tolist() == [2, 3] and b11.num_dropped == 2
     # the paper's protocol (default): an interpolated view is kept whenever its mask has a pixel, whatever
     # min_mask_pixels; reference views keep the min_mask_pixels rule (view 4 has 400 pixels)
@@ -440,7 +439,8 @@ def test_prompt_batch_flags_carried_exactly():
     assert len(cat) == 18 and cat.is_interpolated[12:].tolist() == b9.is_interpolated.tolist()
     assert cat.num_dropped == 1 and b9.num_dropped == 0 and b.for_instance(4).num_dropped == 1
     # the paper's protocol keeps the 9-pixel interpolated view 2: three more crops, in view order
-    d = build_prompts(images, masks, is_interp, instance, camera, PromptConfig(kind="crop", multi_level=True, clip_size=16))
+    paper = PromptConfig(kind="crop", multi_level=True, clip_size=16)
+    d = build_prompts(images, masks, is_interp, instance, camera, paper)
     assert d.camera.tolist() == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4] and d.num_dropped == 0
     assert torch.equal(d.images[d.camera != 2], b.images)
 

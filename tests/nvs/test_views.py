@@ -7,7 +7,14 @@ import torch
 
 from nvsmask3d.data.proposals import proposals_from_ground_truth
 from nvsmask3d.nvs.cameras import project_points
-from nvsmask3d.nvs.prompts import PromptConfig, close_mask, object_pixel_masks
+from nvsmask3d.nvs.prompts import (
+    KIND_CROP,
+    KIND_SEGMENTED,
+    SEGMENTED_BACKGROUND,
+    PromptConfig,
+    close_mask,
+    object_pixel_masks,
+)
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig, sensor_depth_from_metadata
 
@@ -114,10 +121,11 @@ def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> No
     masks = proposals.masks[sub]
     views = select_views(scene, masks, cfg)
     model, _ = tiny_trained_demo
-    batch = build_view_prompts(
-        scene, masks, views, lambda c2w, K, w, h, mask: model.render_poses(c2w, K, w, h, mask), load_image, cfg,
-        progress=False,
-    )
+
+    def render(c2w, K, w, h, mask=None, /, *, depth_only=False):  # a RenderFn over the trained model
+        return model.render_poses(c2w, K, w, h, mask, depth_only=depth_only)
+
+    batch = build_view_prompts(scene, masks, views, render, load_image, cfg, progress=False)
     n_ref = int(views.top_k.valid.sum())
     n_int = int(views.interpolated.poses.shape[0])
     assert len(batch) + batch.num_dropped == n_ref + n_int
@@ -186,7 +194,7 @@ def test_scene_windows_match_full_frame_renders_inside_the_windows() -> None:
 
     W, H = 50, 40
 
-    def render(c2w, K, w, h, mask, depth_only=False):
+    def render(c2w, K, w, h, mask=None, /, *, depth_only=False):
         # a "scene" whose depth at pixel (x, y) of camera c is c + 0.01 x + 0.001 y in image coordinates
         x = torch.arange(w)[None, None, :] + (K[:, 0, 2] - 25.0)[:, None, None] * -1
         y = torch.arange(h)[None, :, None] + (K[:, 1, 2] - 20.0)[:, None, None] * -1
@@ -208,3 +216,85 @@ def test_scene_windows_match_full_frame_renders_inside_the_windows() -> None:
     # view 1 was rendered at the chunk's 32 x 16 size, shifted to end at the image's corner
     assert torch.equal(out["alpha"][1, 24:40, 18:50], torch.ones(16, 32, 1))
     assert float(out["alpha"][2].abs().sum()) == 0.0
+
+
+class _WallRenderer:
+    """A RenderFn double: the object-only render marks the pixels of the object's projected points (alpha 0.9,
+    depth 3 m, red, on the segmented background); the full scene is a grey wall 2 m in front of the camera
+    (alpha 1), so at the interpolated pose the object sits behind it. Records every full-scene call's depth_only."""
+
+    def __init__(self, points: torch.Tensor) -> None:
+        self.points = points
+        self.scene_calls: list = []
+
+    def __call__(self, c2w, K, width, height, point_mask=None, /, *, depth_only=False):
+        C = c2w.shape[0]
+        if point_mask is None:
+            self.scene_calls.append(depth_only)
+            depth, alpha = torch.full((C, height, width, 1), 2.0), torch.ones(C, height, width, 1)
+            rgb = torch.full((C, height, width, 3), 0.5)
+        else:
+            uv, z = project_points(self.points[point_mask], c2w, K)
+            covered = object_pixel_masks(uv, z > 0, height, width)[..., None]
+            alpha, depth = covered.float() * 0.9, covered.float() * 3.0
+            rgb = torch.where(covered, torch.tensor([1.0, 0.0, 0.0]), torch.tensor(SEGMENTED_BACKGROUND))
+        out = {"depth": depth, "alpha": alpha}
+        if not depth_only:
+            out["rgb"] = rgb
+        return out
+
+
+def _wall_scene():
+    """A 7 x 7 grid of object points on z = 0 (x, y in ±0.3 m) seen by two dataset cameras at x = ∓1 m, 3 m away
+    (sensor depth 3 m: the object is visible there); the interpolated camera sits half-way, at (0, 0, 3)."""
+    g = torch.linspace(-0.3, 0.3, 7)
+    points = torch.stack(torch.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)
+    points = torch.cat([points, torch.zeros(points.shape[0], 1)], 1)
+    c2w = torch.eye(4)[:3].repeat(2, 1, 1)
+    c2w[:, 0, 3] = torch.tensor([-1.0, 1.0])
+    c2w[:, 2, 3] = 3.0
+    K = torch.tensor([[20.0, 0.0, 8.0], [0.0, 20.0, 6.0], [0.0, 0.0, 1.0]]).repeat(2, 1, 1)
+    scene = SceneCameras(points, c2w, K, (16, 12), torch.full((2, 12, 16), 3.0))
+    return scene, torch.ones(1, points.shape[0], dtype=torch.bool)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_interpolated_view_behind_a_wall(batched) -> None:
+    """The paper's protocol keeps the interpolated view of an object behind a wall (a segmented-Gaussian prompt
+    without any full-scene render; a crop of the wall for 'crop'); drop_occluded_views drops it and counts it."""
+    scene, masks = _wall_scene()
+
+    def load_image(c: int) -> torch.Tensor:
+        return torch.full((12, 16, 3), 200, dtype=torch.uint8)
+
+    def run(kind, drop):
+        cfg = ViewsConfig(
+            visibility=VisibilityConfig(delta=0.05, top_k=2), n_interp=1, batched=batched,
+            prompts=PromptConfig(kind=kind, clip_size=8, drop_occluded_views=drop),
+        )
+        views = select_views(scene, masks, cfg)
+        assert views.top_k.valid.tolist() == [[True, True]] and views.interpolated.poses.shape[0] == 1
+        assert torch.allclose(views.interpolated.poses[0, :, 3], torch.tensor([0.0, 0.0, 3.0]), atol=1e-6)
+        render = _WallRenderer(scene.points)
+        return build_view_prompts(scene, masks, views, render, load_image, cfg, progress=False), render.scene_calls
+
+    b, calls = run("segmented-gaussian", False)
+    assert calls == []  # the object-only render is the prompt and its silhouette the mask
+    assert b.is_interpolated.tolist() == [False, False, True] and b.camera.tolist() == [0, 1, 0]
+    assert b.kind.tolist() == [KIND_CROP, KIND_CROP, KIND_SEGMENTED] and b.num_dropped == 0
+    red = torch.tensor([1.0, 0.0, 0.0]).view(3, 1, 1).expand(3, 8, 8)
+    assert torch.allclose(b.images[2], red, atol=1e-6)  # cropped on the object's silhouette
+    assert torch.allclose(b.images[:2], torch.full((2, 3, 8, 8), 200 / 255), atol=1e-6)
+
+    d, calls = run("segmented-gaussian", True)
+    assert calls and all(calls)  # depth-only occlusion renders
+    assert d.is_interpolated.tolist() == [False, False] and d.num_dropped == 1
+    assert d.dropped_is_interpolated.tolist() == [True] and d.dropped_camera.tolist() == [0]
+    assert torch.equal(d.images, b.images[:2])
+
+    c, calls = run("crop", False)
+    assert calls and not any(calls)  # the crop shows the full-scene render: colours, no occlusion test
+    assert c.is_interpolated.tolist() == [False, False, True] and c.num_dropped == 0
+    assert torch.allclose(c.images[2], torch.full((3, 8, 8), 0.5), atol=1e-6)  # the wall in front of the object
+    dc, _ = run("crop", True)
+    assert dc.is_interpolated.tolist() == [False, False] and dc.dropped_is_interpolated.tolist() == [True]
