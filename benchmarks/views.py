@@ -3,11 +3,12 @@
 Synthetic scene (default): the room of ``benchmarks/visibility.py`` (1M points on its surfaces, 200 cameras at
 1200x680 with exact ray-cast depth, 100 proposals of 2k-50k points), one Gaussian per point (1 cm, opacity 0.8,
 random colours) rendered by the model's rasterizer (gsplat on CUDA, the torch reference otherwise). Times, per
-device: visibility scores + top-k, geometric medians, interpolated poses, and prompt building (renders of the full
-scene and of each object at every interpolated pose, masks, crops). Prints a rich table.
+device: visibility scores + top-k, geometric medians, interpolated poses, and segmented-Gaussian prompt building
+(renders of each object at every interpolated pose, masks, crops; with ``--drop-occluded-views`` also the
+full-scene occlusion renders). Prints a rich table.
 
     python benchmarks/views.py [--devices cpu cuda] [--prompt-proposals 100] [--n-interp 1] [--top-k 15]
-    python benchmarks/views.py --demo data/demo          # the demo scene (trains nothing: its mesh's Gaussians)
+                               [--drop-occluded-views]
 
 On CPU, prompt building at 1200x680 with 1M Gaussians takes seconds per proposal: ``--prompt-proposals`` limits
 how many proposals it is timed on (the table says how many).
@@ -50,16 +51,19 @@ class SplatRenderer:
         self.raster = get_rasterizer("auto" if points.is_cuda else "torch")
 
     @torch.no_grad()
-    def __call__(self, c2w, K, W, H, mask=None):
+    def __call__(self, c2w, K, W, H, mask=None, /, *, depth_only=False):
         sel = slice(None) if mask is None else mask
         viewmats = world_to_camera(c2w)
         render, alpha, _ = self.raster(
             means=self.means[sel], quats=self.quats[sel], scales=self.scales[sel], opacities=self.opacities[sel],
-            colors=self.colors[sel], viewmats=viewmats, Ks=K, width=W, height=H, render_mode="RGB+ED", packed=False,
+            colors=self.colors[sel], viewmats=viewmats, Ks=K, width=W, height=H,
+            render_mode="ED" if depth_only else "RGB+ED", packed=False,
         )
-        bg = torch.tensor(SEGMENTED_BACKGROUND, device=c2w.device)
-        rgb = (render[..., :3] + (1 - alpha) * bg).clamp(0, 1)
-        return {"rgb": rgb, "depth": torch.where(alpha > 0, render[..., 3:4], torch.zeros_like(alpha)), "alpha": alpha}
+        out = {"depth": torch.where(alpha > 0, render[..., -1:], torch.zeros_like(alpha)), "alpha": alpha}
+        if not depth_only:
+            bg = torch.tensor(SEGMENTED_BACKGROUND, device=c2w.device)
+            out["rgb"] = (render[..., :3] + (1 - alpha) * bg).clamp(0, 1)
+        return out
 
 
 def _time(fn, dev):
@@ -83,6 +87,8 @@ def main() -> None:
     ap.add_argument("--n-interp", type=int, default=1)
     ap.add_argument("--prompt-proposals", type=int, default=None, help="default: all on CUDA, 3 on CPU")
     ap.add_argument("--devices", nargs="+", default=None)
+    ap.add_argument("--drop-occluded-views", action="store_true",
+                    help="occlusion-aware masks and drops of interpolated views (full-scene depth renders)")
     args = ap.parse_args()
     g = torch.Generator().manual_seed(0)
     CONSOLE.print("building the synthetic scene ...")
@@ -94,7 +100,9 @@ def main() -> None:
     images = (torch.rand(args.cameras, args.height, args.width, 3, generator=g) * 255).to(torch.uint8)
     devices = args.devices or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
     table = Table(title=f"Object-centric views: {args.points:,} points, {args.cameras} cameras at "
-                  f"{args.width}x{args.height}, {args.proposals} proposals, top-k {args.top_k}, N_interp {args.n_interp}")
+                  f"{args.width}x{args.height}, {args.proposals} proposals, top-k {args.top_k}, "
+                  f"N_interp {args.n_interp}"
+                  + (", occluded views dropped" if args.drop_occluded_views else ""))
     for col in ("device", "stage", "time", "per proposal", "notes"):
         table.add_column(col)
     for name in devices:
@@ -102,8 +110,11 @@ def main() -> None:
         pts, m = points.to(dev), masks.to(dev)
         scene = SceneCameras(pts, c2w.to(dev), K.to(dev), (args.width, args.height), depth.to(dev))
         config = ViewsConfig(visibility=VisibilityConfig(top_k=args.top_k), n_interp=args.n_interp,
-                             prompts=PromptConfig(kind="segmented-gaussian"))
-        scores, t_vis = _time(lambda: visibility_scores(pts, m, scene.c2w, scene.K, scene.image_size, scene.depth, 0.4), dev)
+                             prompts=PromptConfig(kind="segmented-gaussian",
+                                                  drop_occluded_views=args.drop_occluded_views))
+        scores, t_vis = _time(
+            lambda: visibility_scores(pts, m, scene.c2w, scene.K, scene.image_size, scene.depth, 0.4), dev
+        )
         top, t_top = _time(lambda: top_k_views(scores, args.top_k), dev)
         med, t_med = _time(lambda: geometric_median(pts, m), dev)
         ref = scene.c2w[top.views.clamp_min(0)]

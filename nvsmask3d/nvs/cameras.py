@@ -1,15 +1,18 @@
 """Object-centred cameras: geometric median (batched Weiszfeld), look-at, pose interpolation, projection.
 
-Plain tensor functions: no nerfstudio import, the device follows the inputs (CPU and GPU alike).
+Plain tensor functions: no nerfstudio import, the device follows the inputs (CPU and GPU alike). The method is
+described in docs/method.md#cameras.
 
 Conventions:
     Poses are nerfstudio camera-to-world matrices with OpenGL camera axes (x right, y up, the camera looks
     down −z), given as [..., 3, 4] or [..., 4, 4]; functions that build poses return [..., 3, 4].
-    Pixels follow OpenCV (u right, v down, integer coordinates at pixel centres): a point at OpenCV camera
-    coordinates (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy, where the OpenCV camera axes are the
-    OpenGL ones with y and z flipped, so z > 0 is in front of the camera.
+    Pixel coordinates are continuous, u right and v down (docs/method.md#conventions): pixel (i, j) covers
+    [j, j + 1) × [i, i + 1) and its centre is (j + 0.5, i + 0.5), as in gsplat and nerfstudio, so a projected
+    point (u, v) lies in pixel (floor(v), floor(u)). A point at OpenCV camera coordinates (x, y, z) lands on
+    u = fx·x/z + cx, v = fy·y/z + cy, where the OpenCV camera axes are the OpenGL ones with y and z flipped, so
+    z > 0 is in front of the camera.
 
-Look-at (REFERENCE.md, "Cameras"): f = normalise(c − eye), r = normalise(f × up), u' = r × f and
+Look-at (docs/method.md#cameras): f = normalise(c − eye), r = normalise(f × up), u' = r × f and
 R = [r | u' | −f] as columns. The paper writes r = u × f, which with these axes gives det R = −1 (a mirror);
 f × up gives a proper rotation.
 
@@ -31,7 +34,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-# Weiszfeld settings from the authors' code (REFERENCE.md, "Cameras").
+# Weiszfeld settings from the authors' code (docs/method.md#cameras).
 WEISZFELD_MAX_ITERS = 1000
 WEISZFELD_REL_TOL = 1e-5  # stop when the step < REL_TOL · mean(per-axis std of the instance's points)
 WEISZFELD_MIN_DIST = 1e-10  # points this close to the estimate get no weight (1/d blows up)
@@ -468,7 +471,7 @@ def project_points(
     c2w: Union[Float[Tensor, "c 3 4"], Float[Tensor, "c 4 4"]],
     K: Float[Tensor, "c 3 3"],
 ) -> Tuple[Float[Tensor, "c n 2"], Float[Tensor, "c n"]]:
-    """Project world points into C cameras: OpenGL camera-to-world poses, OpenCV pixels.
+    """Project world points into C cameras: OpenGL camera-to-world poses, continuous pixel coordinates.
 
     Args:
         points: [N, 3] world points shared by all cameras, or [C, N, 3] per camera.

@@ -1,4 +1,4 @@
-"""Prompt contact sheets: one PNG per proposal showing exactly the images CLIP was shown.
+"""Prompt contact sheets: one PNG per proposal showing exactly the images CLIP was shown (docs/method.md#prompts).
 
 Like the paper's qualitative figure: a title (proposal id, optional predicted label / score lines, prompt counts),
 then one section per kind of prompt that exists for the proposal, in this order:

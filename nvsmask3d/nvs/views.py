@@ -35,7 +35,6 @@ from nvsmask3d.nvs.prompts import (
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
 
 
-
 class RenderFn(Protocol):
     """What the views stage renders with: the model's ``render_poses`` (and ``TrainedScene.render``)."""
 

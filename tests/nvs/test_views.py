@@ -140,9 +140,11 @@ def test_prompts_end_to_end(demo_views, tiny_trained_demo, tiny_demo_root) -> No
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["segmented-gaussian", "crop", "blur"])
-def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny_demo_root, kind) -> None:
+@pytest.mark.parametrize("drop", [False, True], ids=["paper", "drop-occluded"])
+def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny_demo_root, kind, drop) -> None:
     """The batched path (groups of proposals, images decoded once, occlusion renders in the objects' windows) and
-    the straightforward path (one proposal at a time, full-frame renders) give equal prompts."""
+    the straightforward path (one proposal at a time, full-frame renders) give equal prompts, under the paper's
+    protocol (every interpolated view kept: λ = N_interp·(k − 1)) and with drop_occluded_views."""
     import dataclasses
 
     import numpy as np
@@ -159,8 +161,8 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     render = model.render_poses  # takes depth_only: the batched path's occlusion renders use it
 
     straight = ViewsConfig(
-        visibility=config.visibility, n_interp=1, prompts=PromptConfig(kind=kind, clip_size=32), batched=False,
-        window_renders=False,
+        visibility=config.visibility, n_interp=1, batched=False, window_renders=False,
+        prompts=PromptConfig(kind=kind, clip_size=32, drop_occluded_views=drop),
     )
     # groups of 1-3 proposals; the crop case also keeps the decoded images in host memory (tiny cache budget)
     batched = dataclasses.replace(straight, batched=True, window_renders=True, group_views=30, render_chunk=7,
@@ -175,6 +177,11 @@ def test_batched_path_gives_the_same_prompts(demo_views, tiny_trained_demo, tiny
     assert len(set(torch.unique(a.instance).tolist())) == 10
     for name in a.__dataclass_fields__:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+    if not drop:
+        # Every proposal keeps all its N_interp·(k_m − 1) interpolated views (the objects are on screen there).
+        expected = straight.n_interp * (views.top_k.valid.sum(1) - 1).clamp_min(0)
+        assert torch.equal(torch.bincount(a.instance[a.is_interpolated], minlength=10), expected)
+        assert not bool(a.dropped_is_interpolated.any())
 
 
 def test_object_windows_cover_the_object_on_the_tile_grid() -> None:
