@@ -180,11 +180,8 @@ def _render_chunked(
     keys: Tuple[str, ...] = ("rgb", "depth", "alpha"),
 ) -> Dict[str, Tensor]:
     """``render`` over ``chunk`` poses at a time, the ``keys`` concatenated (depth_only when "rgb" is not asked)."""
-    depth_only = "rgb" not in keys
-    parts = [
-        render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask, depth_only=depth_only)
-        for i in range(0, c2w.shape[0], chunk)
-    ]
+    extra = {} if "rgb" in keys else {"depth_only": True}  # colour renders call with the protocol's default
+    parts = [render(c2w[i : i + chunk], K[i : i + chunk], W, H, mask, **extra) for i in range(0, c2w.shape[0], chunk)]
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
@@ -294,8 +291,8 @@ class _ViewSet:
 class _Stages:
     """The per-proposal pieces of stage 4, shared by the straightforward and the batched path."""
 
-    def __init__(self, scene: SceneCameras, masks: Tensor, views: ObjectViews, render, config: ViewsConfig,
-                 refiner, image: Callable[[Tensor], Tensor], depth: Tensor) -> None:
+    def __init__(self, scene: SceneCameras, masks: Tensor, views: ObjectViews, render: Optional[RenderFn],
+                 config: ViewsConfig, refiner, image: Callable[[Tensor], Tensor], depth: Tensor) -> None:
         self.scene, self.masks, self.views, self.render, self.config = scene, masks, views, render, config
         self.refiner, self.image, self.depth = refiner, image, depth
         self.dev = scene.points.device
