@@ -3,10 +3,17 @@
 Decisions:
     * Class texts are the bare class names by default (the paper, REFERENCE.md); ``template`` (e.g.
       ``"a photo of a {}."``) is an option.
-    * Label = argmax over classes of cos(F, text). Confidence = the softmax over classes of ``temperature``·cos,
-      taken at the argmax: temperature 100 is CLIP's logit scale (OpenAI's trained ``logit_scale`` saturates at
-      ln 100, so 100·cos are the logits CLIP itself turns into zero-shot class probabilities). A real score in
-      (1/T, 1], higher when the class is unambiguous, unlike a constant 1.
+    * Label = argmax over classes of cos(F, text).
+    * Confidence of each prediction (``confidence``, see docs/method.md#evaluation-protocol), computed here only:
+      ``"one"`` (default, the paper's protocol): 1.0 for every prediction, as the authors and OpenMask3D write
+      it; the benchmark's AP then ranks the predictions by their order alone (every prediction shares one
+      score threshold; a ground-truth instance takes the first matching prediction of the file).
+      ``"softmax"``: the softmax over classes of ``temperature``·cos at the argmax; temperature 100 is CLIP's
+      logit scale (OpenAI's trained ``logit_scale`` saturates at ln 100, so 100·cos are the logits CLIP itself
+      turns into zero-shot class probabilities): a real score in (1/T, 1], higher when the class is
+      unambiguous. ``"cosine"``: (1 + cos) / 2 of the chosen class, the cosine's ranking in [0, 1] (the range
+      the ScanNet++ submission checker accepts). The softmax probabilities are returned in every mode
+      (:attr:`Classification.probabilities`, :attr:`Classification.class_probability`).
     * Proposals without a feature (``has_features`` False, or a non-finite / zero row) are dropped: label −1,
       score and probabilities NaN, and counted in :attr:`Classification.num_excluded`. Never class 0.
     * Free-text query (LERF-style relevancy, the negatives of the authors' viewer): with s = temperature·cos,
@@ -17,7 +24,7 @@ Decisions:
 
 from __future__ import annotations
 
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import List, Literal, NamedTuple, Optional, Sequence, Tuple, get_args
 
 import torch
 import torch.nn.functional as F
@@ -32,6 +39,15 @@ CLIP_LOGIT_SCALE = 100.0
 QUERY_TEMPERATURE = 10.0
 DEFAULT_NEGATIVES: Tuple[str, ...] = ("object", "things", "stuff", "texture")
 
+Confidence = Literal["one", "softmax", "cosine"]
+"""How a prediction's confidence is computed: ``"one"`` 1.0 for every prediction (the paper, the authors and
+OpenMask3D), ``"softmax"`` softmax(temperature·cos) of the chosen class, ``"cosine"`` (1 + cos) / 2 of the chosen
+class (docs/method.md#labels)."""
+CONFIDENCE_MODES: Tuple[str, ...] = get_args(Confidence)
+"""The values of :data:`Confidence`, the paper's first."""
+DEFAULT_CONFIDENCE: Confidence = "one"
+"""The paper's protocol (docs/method.md#evaluation-protocol)."""
+
 
 class Classification(NamedTuple):
     """Labels of M proposals over T class texts (unpacks as ``label_ids, scores, probabilities``)."""
@@ -39,9 +55,16 @@ class Classification(NamedTuple):
     label_ids: Int[Tensor, " m"]
     """Class id (from ``class_ids``) per proposal; −1 where the proposal was dropped."""
     scores: Float[Tensor, " m"]
-    """Softmax probability of the chosen class; NaN where dropped."""
+    """Confidence of each prediction in the requested :data:`Confidence` mode; NaN where dropped."""
     probabilities: Float[Tensor, "m t"]
-    """Softmax over the T class texts of temperature·cos; NaN rows where dropped."""
+    """Softmax over the T class texts of temperature·cos (in every confidence mode); NaN rows where dropped."""
+
+    @property
+    def class_probability(self) -> Float[Tensor, " m"]:
+        """Softmax probability of the chosen class (the ``"softmax"`` confidence); NaN where dropped."""
+        if self.probabilities.shape[1] == 0:
+            return torch.full_like(self.scores, float("nan"))
+        return self.probabilities.max(dim=-1).values
 
     @property
     def valid(self) -> Bool[Tensor, " m"]:
@@ -67,14 +90,36 @@ def cosine(features: Float[Tensor, "m d"], text_features: Float[Tensor, "t d"]) 
     return a @ b.T
 
 
+def check_confidence(confidence: str) -> Confidence:
+    """``confidence`` if it is one of :data:`CONFIDENCE_MODES`, else a one-line :class:`UserInputError`."""
+    if confidence not in CONFIDENCE_MODES:
+        raise UserInputError(f"confidence must be one of {', '.join(CONFIDENCE_MODES)}, got {confidence!r}")
+    return confidence  # type: ignore[return-value]
+
+
+def confidence_scores(
+    cos_best: Float[Tensor, " m"], probability_best: Float[Tensor, " m"], confidence: Confidence
+) -> Float[Tensor, " m"]:
+    """The confidence of each prediction from its chosen class's cosine and softmax probability.
+
+    ``"one"``: 1.0; ``"softmax"``: the probability; ``"cosine"``: (1 + cos) / 2 (docs/method.md#labels)."""
+    check_confidence(confidence)
+    if confidence == "one":
+        return torch.ones_like(probability_best)
+    if confidence == "softmax":
+        return probability_best
+    return 0.5 * (1.0 + cos_best)
+
+
 def classify(
     features: Float[Tensor, "m d"],
     has_features: Bool[Tensor, " m"],
     text_features: Float[Tensor, "t d"],
     class_ids: Int[Tensor, " t"],
     temperature: float = CLIP_LOGIT_SCALE,
+    confidence: Confidence = DEFAULT_CONFIDENCE,
 ) -> Classification:
-    """Label every proposal by the nearest class text (cosine), with the softmax probability as its score.
+    """Label every proposal by the nearest class text (cosine), with a confidence of the chosen ``confidence`` mode.
 
     Args:
         features: [M, D] fused features (NaN rows allowed where ``has_features`` is False).
@@ -82,10 +127,13 @@ def classify(
         text_features: [T, D] class text features.
         class_ids: [T] the class id of every text row (the benchmark's label ids).
         temperature: logits are temperature·cos (default 100, CLIP's logit scale).
+        confidence: ``"one"`` (default: 1.0 for every prediction, the paper's protocol), ``"softmax"``
+            (softmax(temperature·cos) of the chosen class) or ``"cosine"`` ((1 + cos) / 2 of the chosen class).
 
     Returns:
         :class:`Classification` (label −1, NaN score for dropped proposals).
     """
+    check_confidence(confidence)
     if features.ndim != 2 or text_features.ndim != 2 or features.shape[1] != text_features.shape[1]:
         raise ValueError(f"features {tuple(features.shape)} and text features {tuple(text_features.shape)} must be [*, D]")
     m, t = features.shape[0], text_features.shape[0]
@@ -98,9 +146,10 @@ def classify(
         raise ValueError("no class texts to classify against")
     usable = _usable(features, has_features)
     safe = torch.where(usable[:, None], features.float(), torch.ones_like(features, dtype=torch.float32))
-    probs = torch.softmax(float(temperature) * cosine(safe, text_features), dim=-1)
-    best = probs.argmax(dim=-1)
-    scores = probs.gather(1, best[:, None])[:, 0]
+    cos = cosine(safe, text_features)
+    probs = torch.softmax(float(temperature) * cos, dim=-1)
+    best = cos.argmax(dim=-1)
+    scores = confidence_scores(cos.gather(1, best[:, None])[:, 0], probs.gather(1, best[:, None])[:, 0], confidence)
     labels = torch.where(usable, class_ids[best], torch.full_like(best, -1))
     nan = torch.tensor(float("nan"), device=features.device)
     scores = torch.where(usable, scores, nan)

@@ -1,4 +1,5 @@
-"""Labels by cosine similarity with a softmax confidence, dropped proposals, and free-text queries."""
+"""Labels by cosine similarity, the confidence modes (1.0 by default, softmax, cosine), dropped proposals, and
+free-text queries."""
 
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ from nvsmask3d.console import UserInputError
 from nvsmask3d.features.clip import EncoderProtocol
 from nvsmask3d.features.labels import (
     CLIP_LOGIT_SCALE,
+    CONFIDENCE_MODES,
+    DEFAULT_CONFIDENCE,
     DEFAULT_NEGATIVES,
+    check_confidence,
     classify,
     query,
     query_scores,
@@ -45,7 +49,7 @@ def test_classify_argmax_softmax_and_ids():
     text = F.normalize(torch.randn(5, 8, generator=gen), dim=-1)
     feats = F.normalize(text[[2, 0, 4]] + 0.1 * torch.randn(3, 8, generator=gen), dim=-1)
     class_ids = torch.tensor([10, 11, 12, 13, 14])
-    res = classify(feats, torch.ones(3, dtype=torch.bool), text, class_ids)
+    res = classify(feats, torch.ones(3, dtype=torch.bool), text, class_ids, confidence="softmax")
     labels, scores, probs = res  # unpacks as a triple
     assert labels.tolist() == [12, 10, 14]
     expected = torch.softmax(CLIP_LOGIT_SCALE * feats @ text.T, dim=-1)
@@ -56,8 +60,39 @@ def test_classify_argmax_softmax_and_ids():
     # a real score: an ambiguous proposal (between two classes) scores lower than a clear one
     amb = F.normalize(text[0] + text[1], dim=-1)[None]
     clear = text[0][None]
-    s = classify(torch.cat([amb, clear]), torch.ones(2, dtype=torch.bool), text, class_ids).scores
+    s = classify(torch.cat([amb, clear]), torch.ones(2, dtype=torch.bool), text, class_ids, confidence="softmax").scores
     assert s[0] < s[1]
+
+
+def test_confidence_one_is_the_default_and_every_mode_labels_alike():
+    """The paper's protocol: confidence 1.0 for every labelled prediction (NaN where dropped); the labels and the
+    softmax probabilities do not depend on the mode; "cosine" is (1 + cos) / 2 of the chosen class."""
+    assert DEFAULT_CONFIDENCE == "one" and CONFIDENCE_MODES == ("one", "softmax", "cosine")
+    text = torch.eye(3)
+    # chosen cosines 0.8, 1.0 and -0.48 (row 2: every class negative, the least negative wins)
+    feats = torch.tensor([[0.6, 0.8, 0.0], [0.0, 0.0, 1.0], [-0.48, -0.64, -0.6], [float("nan")] * 3])
+    has = torch.tensor([True, True, True, False])
+    ids = torch.tensor([4, 5, 6])
+    default = classify(feats, has, text, ids)
+    assert default.label_ids.tolist() == [5, 6, 4, -1]
+    assert default.scores[:3].tolist() == [1.0, 1.0, 1.0] and torch.isnan(default.scores[3])
+    soft = classify(feats, has, text, ids, confidence="softmax")
+    cos = classify(feats, has, text, ids, confidence="cosine")
+    for other in (soft, cos):
+        assert torch.equal(other.label_ids, default.label_ids)
+        assert torch.allclose(other.probabilities[:3], default.probabilities[:3])
+    expected_soft = torch.softmax(CLIP_LOGIT_SCALE * feats[:3] @ text.T, dim=-1).max(dim=-1).values
+    assert torch.allclose(soft.scores[:3], expected_soft, atol=1e-6)
+    assert torch.allclose(default.class_probability[:3], expected_soft, atol=1e-6)  # the softmax in every mode
+    assert torch.isnan(default.class_probability[3])
+    assert torch.allclose(cos.scores[:3], torch.tensor([0.9, 1.0, 0.26]), atol=1e-6)  # (1 + 0.8)/2, 1, (1 - 0.48)/2
+    assert torch.isnan(cos.scores[3]) and torch.isnan(soft.scores[3])
+
+
+def test_unknown_confidence_mode_is_a_user_error():
+    assert check_confidence("softmax") == "softmax"
+    with pytest.raises(UserInputError, match="one, softmax, cosine"):
+        classify(torch.eye(2), torch.ones(2, dtype=torch.bool), torch.eye(2), torch.arange(2), confidence="max")
 
 
 def test_dropped_proposals_are_minus_one_never_class_zero():
