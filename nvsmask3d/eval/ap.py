@@ -29,14 +29,15 @@ official script computes them), separately for each class:
 
 - IoU = ``intersection / (|gt| + |pred| - intersection)`` in float64, and a pair matches only when ``IoU > t``
   (strictly: IoU exactly at a threshold does not match);
-- ground-truth instances are visited in increasing id order; each takes, among the predictions that match it and
-  are not yet assigned, the one with the highest confidence as its true positive (that prediction becomes assigned);
-  every further matching unassigned prediction is a false positive (a duplicate), scored by its own confidence, and
-  is *not* marked assigned, so at ``t < 0.5`` it can still become the TP of a later ground-truth instance (the
-  official script's behaviour). The official script walks the candidates in the prediction file's line order; we
-  walk them by decreasing confidence (stable on ties), which gives the same result whenever the file is sorted by
-  confidence, and for every ``t >= 0.5`` for any order (a prediction can then match at most one instance), and makes
-  the result independent of the order predictions are listed in;
+- ground-truth instances are visited in increasing id order; each walks the predictions that match it and are not
+  yet assigned *in the prediction file's order* (the order the predictions are given in): the first one becomes
+  assigned (the script's ``pred_visited``), the instance's true positive carries the highest confidence among them
+  (the script keeps ``max(cur_score, confidence)``), and every other one is a false positive (a duplicate) with the
+  lower confidence (the script's ``min``: as a multiset, the confidences of all matches but the highest). Duplicates
+  are *not* assigned, so at ``t < 0.5`` one can still become the TP of a later ground-truth instance. With equal
+  confidences (the paper's confidence 1.0 for every prediction) the file order alone decides which prediction is
+  assigned. For ``t >= 0.5`` a prediction can match at most one instance, so the result does not depend on the
+  order; at 0.25 it can (as in the official script);
 - an evaluated ground-truth instance without a TP is a "hard" false negative;
 - a prediction that matches (``IoU > t``) *no* ground-truth instance of its class (here every instance counts,
   including groups and small ones) is a false positive unless
@@ -46,7 +47,8 @@ official script computes them), separately for each class:
 
 AP integration (per class and threshold, from the pooled list of (is_tp, confidence) and the hard FN count):
 
-- for each distinct confidence ``s`` (ascending), precision and recall of the predictions with confidence ``>= s``,
+- for each distinct confidence ``s`` (ascending; the script's ``np.unique``, so equal confidences form one point of
+  the curve, whatever their order), precision and recall of the predictions with confidence ``>= s``,
   recall's denominator being the number of evaluated ground-truth instances; then an artificial point
   (precision 1, recall 0); no precision envelope (no interpolation);
 - AP = Σ_j precision_j · (recall_{j-1} − recall_{j+1}) / 2 with recall_{-1} := recall_0 and recall past the
@@ -180,7 +182,8 @@ def as_predictions(predictions: Optional[PredictionsLike], num_points: int) -> S
 class SceneMatches:
     """Everything the matching needs about one scene, computed once (threshold independent).
 
-    Ground-truth instances (G, increasing id) and kept predictions (P, sorted by decreasing confidence, stable)."""
+    Ground-truth instances (G, increasing id) and kept predictions (P, sorted by decreasing confidence, stable on
+    ties; ``pred_index`` keeps their place in the input, the order the matching walks them in)."""
 
     gt_ids: np.ndarray  # [G] int64 instance ids (label * 1000 + instance)
     gt_class: np.ndarray  # [G] index into the evaluated classes
@@ -298,19 +301,27 @@ def match_scene(
 # --------------------------------------------------------------------------------------------------------------------
 
 
-def _greedy_assign(candidates: np.ndarray, force_loop: bool = False) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Greedy assignment of predictions (rows, by decreasing confidence) to ground truth (columns, by increasing id).
+def _greedy_assign(
+    candidates: np.ndarray, order: Optional[np.ndarray] = None, force_loop: bool = False
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Greedy assignment of predictions (rows, by decreasing confidence, stable) to ground truth (columns, by
+    increasing id), as ScanNet's script makes it.
 
     ``candidates`` [P, G] bool: prediction matches instance (IoU above threshold, instance evaluated).
-    Returns ``tp_row`` [G] (row of the TP of each instance, -1 if none) and the (row, column) pairs of duplicates
-    (matching, not yet assigned predictions of an instance that already has its TP: false positives)."""
+    ``order`` [P]: each row's position in the prediction file (default: the rows' own order). Each instance in
+    turn, among its candidates not yet assigned, assigns the one that comes first in the file (the script's
+    ``pred_visited``), gets a true-positive entry with the highest confidence among them (the script keeps
+    ``max(cur_score, confidence)``), and every other candidate is a duplicate false positive with its own
+    confidence (the script's ``min``), left unassigned.
+    Returns ``tp_row`` [G] (the row whose confidence the TP entry of each instance carries, -1 if none) and the
+    (row, column) pairs of duplicates."""
     num_pred, num_gt = candidates.shape
     tp_row = np.full(num_gt, -1, np.int64)
     if num_pred == 0 or num_gt == 0:
         return tp_row, np.zeros(0, np.int64), np.zeros(0, np.int64)
     if not force_loop and int(candidates.sum(axis=1).max()) <= 1:
         # No prediction is a candidate of two instances (always so for thresholds >= 0.5): assignments cannot
-        # interact, each instance takes its first (most confident) candidate and the others are duplicates.
+        # interact, each instance's TP entry carries its most confident candidate and the others are duplicates.
         has = candidates.any(axis=0)
         first = np.argmax(candidates, axis=0)
         tp_row[has] = first[has]
@@ -318,6 +329,7 @@ def _greedy_assign(candidates: np.ndarray, force_loop: bool = False) -> Tuple[np
         dup[first[has], np.flatnonzero(has)] = False
         dup_rows, dup_cols = np.nonzero(dup)
         return tp_row, dup_rows.astype(np.int64), dup_cols.astype(np.int64)
+    order = np.arange(num_pred) if order is None else np.asarray(order)
     assigned = np.zeros(num_pred, bool)
     dup_rows, dup_cols = [], []
     for g in np.flatnonzero(candidates.any(axis=0)):
@@ -325,7 +337,7 @@ def _greedy_assign(candidates: np.ndarray, force_loop: bool = False) -> Tuple[np
         if rows.size == 0:
             continue
         tp_row[g] = rows[0]
-        assigned[rows[0]] = True
+        assigned[rows[np.argmin(order[rows])]] = True
         dup_rows.append(rows[1:])
         dup_cols.append(np.full(rows.size - 1, g, np.int64))
     if dup_rows:
@@ -341,7 +353,9 @@ def _match_at(scene: SceneMatches, threshold: float, force_loop: bool = False):
         iou = np.where(inter > 0, inter / np.maximum(union, 1), 0.0)
     over = (inter > 0) & (iou > threshold)  # [P, G] same class, IoU strictly above the threshold
     evaluated = scene.gt_evaluated
-    tp_row, dup_rows, dup_cols = _greedy_assign(over & evaluated[None, :], force_loop=force_loop)
+    tp_row, dup_rows, dup_cols = _greedy_assign(
+        over & evaluated[None, :], order=scene.pred_index, force_loop=force_loop
+    )
     matched = tp_row >= 0
     hard_fn = np.bincount(scene.gt_class[evaluated & ~matched], minlength=scene.num_classes)
 

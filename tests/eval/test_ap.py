@@ -264,19 +264,90 @@ def test_group_ids_below_1000():
 
 def test_threshold_025_greedy_assignment_quirk():
     """P = chairs 5001 ∪ 5002 (IoU 0.5 with each: a candidate of both at 0.25), Q = chair 5001 exactly.
-    P 0.9, Q 0.8: 5001 takes P (most confident), Q is a duplicate FP; 5002 finds P assigned → missed.
+    As ScanNet's script: each instance assigns ("visits") its first matching unvisited prediction *in file order*,
+    its TP entry carries the highest confidence of its matches, every other match is a duplicate FP with its own
+    confidence, left unvisited.
+    File P 0.9, Q 0.8: 5001 visits P (TP 0.9), Q is a duplicate FP 0.8; 5002 finds P visited → missed.
       0.8F 0.9T, 2 GT: (1/2, 1/2), (1, 1/2), (1, 0); widths 0, 1/4, 1/4 → AP25 = 1/2.
-    Q 0.9, P 0.8: 5001 takes Q, P is a duplicate FP but stays unassigned, so 5002 takes P as its TP too
-    (the official script's behaviour): entries 0.8F 0.8T 0.9T → (2/3, 1), (1, 1/2), (1, 0); widths 1/4, 1/2, 1/4 →
-    AP25 = 1/6 + 1/2 + 1/4 = 11/12. At 0.5 the union (IoU exactly 0.5) matches nothing."""
+    File Q 0.9, P 0.8: 5001 visits Q (TP 0.9), P is a duplicate FP 0.8 but stays unvisited, so 5002 takes P as its
+    TP too (the official script's behaviour): entries 0.8F 0.8T 0.9T → (2/3, 1), (1, 1/2), (1, 0);
+    widths 1/4, 1/2, 1/4 → AP25 = 1/6 + 1/2 + 1/4 = 11/12. At 0.5 the union (IoU exactly 0.5) matches nothing."""
     gt = np.zeros(N, np.int64)
     gt[:100], gt[100:200] = 5001, 5002
     aps = per_threshold([(span(0, 200), CHAIR, 0.9), (span(0, 100), CHAIR, 0.8)], gt)[0]
     assert aps[I25] == pytest.approx(0.5, abs=1e-12)
     # at 0.5: 0.8T 0.9F, 2 GT: (1/2, 1/2), (0, 0), (1, 0); widths 1/4, 1/4, 0 → 1/8
     assert aps[I50] == pytest.approx(1 / 8, abs=1e-12)
-    aps = per_threshold([(span(0, 200), CHAIR, 0.8), (span(0, 100), CHAIR, 0.9)], gt)[0]
+    aps = per_threshold([(span(0, 100), CHAIR, 0.9), (span(0, 200), CHAIR, 0.8)], gt)[0]
     assert aps[I25] == pytest.approx(11 / 12, abs=1e-12)
+
+
+def test_threshold_025_file_order_not_confidence_decides_the_visit():
+    """The same P and Q, listed against their confidence order.
+    File P 0.8, Q 0.9: 5001 visits P (first in the file); its TP entry takes the higher confidence, 0.9, and the
+    duplicate FP the lower one, 0.8 (the script's max / min). 5002 finds P visited → missed.
+      0.8F 0.9T, 2 GT → AP25 = 1/2 as above (visiting the most confident, Q, would give 11/12).
+    File Q 0.8, P 0.9: 5001 visits Q; TP entry 0.9 (P's), FP 0.8; P stays unvisited and is 5002's TP 0.9.
+      0.8F 0.9T 0.9T, 2 GT: (2/3, 1), (1, 1), (1, 0); widths 0, 1/2, 1/2 → AP25 = 1 (visiting P would give 1/2)."""
+    gt = np.zeros(N, np.int64)
+    gt[:100], gt[100:200] = 5001, 5002
+    aps = per_threshold([(span(0, 200), CHAIR, 0.8), (span(0, 100), CHAIR, 0.9)], gt)[0]
+    assert aps[I25] == pytest.approx(0.5, abs=1e-12)
+    aps = per_threshold([(span(0, 100), CHAIR, 0.8), (span(0, 200), CHAIR, 0.9)], gt)[0]
+    assert aps[I25] == pytest.approx(1.0, abs=1e-12)
+    # the loop and the vectorised path agree wherever the fast path applies (t >= 0.5 here)
+    scene = match_scene(gt, [(span(0, 100), CHAIR, 0.8), (span(0, 200), CHAIR, 0.9)], CLASSES.eval_ids)
+    for t in OVERLAPS:
+        a, b = _match_at(scene, float(t)), _match_at(scene, float(t), force_loop=True)
+        assert sorted(zip(*a[:3])) == sorted(zip(*b[:3]))
+
+
+def test_confidence_one_duplicate_is_one_tp_and_one_fp():
+    """Every confidence 1.0 (the paper's protocol). Chair 5001 on [0, 200) is matched by A = [0, 200) and
+    B = [0, 190) (IoU 0.95, above every threshold): A, first in the file, is the TP and B a duplicate FP.
+    One distinct score: tp 1, fp 1, fn 0 → (1/2, 1), then (1, 0); widths from r = [1, 0]: (1-0)/2, (1-0)/2 →
+    AP = 1/2·1/2 + 1·1/2 = 3/4 at every threshold, whichever of A and B comes first."""
+    gt = np.zeros(N, np.int64)
+    gt[:200] = 5001
+    for preds in ([(span(0, 200), CHAIR, 1.0), (span(0, 190), CHAIR, 1.0)],
+                  [(span(0, 190), CHAIR, 1.0), (span(0, 200), CHAIR, 1.0)]):
+        np.testing.assert_allclose(per_threshold(preds, gt)[0], 0.75, atol=1e-12)
+        scene = match_scene(gt, preds, CLASSES.eval_ids)
+        cls, true, score, hard_fn = _match_at(scene, 0.5)
+        assert sorted(true.tolist()) == [0.0, 1.0] and score.tolist() == [1.0, 1.0] and hard_fn.tolist() == [0, 0, 0]
+    # with a second chair matched by a third prediction: tp 2, fp 1 → (2/3, 1), (1, 0) → 2/3·1/2 + 1/2 = 5/6
+    gt[200:400] = 5002
+    three = [(span(0, 200), CHAIR, 1.0), (span(0, 190), CHAIR, 1.0), (span(200, 400), CHAIR, 1.0)]
+    assert evaluate(three, gt)["per_class"]["chair"]["AP"] == pytest.approx(5 / 6, abs=1e-12)
+
+
+def test_confidence_one_tie_file_order_decides_which_prediction_matches():
+    """All 1.0. P = chairs 5001 ∪ 5002 (IoU 0.5 with each), Q = chair 5001. At 0.25:
+    file P, Q: 5001 visits P (the TP), Q is a duplicate FP; 5002 finds P visited → missed.
+      tp 1, fp 1, fn 1 → (1/2, 1/2), (1, 0); widths from r = [1/2, 0]: 1/4, 1/4 → AP25 = 1/2·1/4 + 1/4 = 3/8.
+    file Q, P: 5001 visits Q, P is a duplicate FP left unvisited and becomes 5002's TP.
+      tp 2, fp 1, fn 0 → (2/3, 1), (1, 0); widths 1/2, 1/2 → AP25 = 5/6.
+    At 0.5 P matches nothing (IoU exactly 0.5) and lies on evaluated chairs: a FP; Q is 5001's TP; 5002 missed:
+      tp 1, fp 1, fn 1 → 3/8 in both orders."""
+    gt = np.zeros(N, np.int64)
+    gt[:100], gt[100:200] = 5001, 5002
+    p, q = (span(0, 200), CHAIR, 1.0), (span(0, 100), CHAIR, 1.0)
+    pq, qp = per_threshold([p, q], gt)[0], per_threshold([q, p], gt)[0]
+    assert pq[I25] == pytest.approx(3 / 8, abs=1e-12)
+    assert qp[I25] == pytest.approx(5 / 6, abs=1e-12)
+    assert pq[I50] == qp[I50] == pytest.approx(3 / 8, abs=1e-12)
+
+
+def test_ties_form_one_point_of_the_curve():
+    """Ties share one score threshold (np.unique): tp/fp counted over the whole tie, whatever their order.
+    1.0T 1.0F 1.0T 0.5F, 4 GT of which 2 are missed (hard FN 2): thresholds 0.5 and 1.0:
+      s = 0.5: tp 2, fp 2 → (1/2, 2/4); s = 1.0: tp 2, fp 1 → (2/3, 2/4); artificial (1, 0).
+      r = [1/2, 1/2, 0]; widths (1/2-1/2)/2, (1/2-0)/2, (1/2-0)/2 = 0, 1/4, 1/4 → AP = 2/3·1/4 + 1/4 = 5/12."""
+    hard_fn = 2  # 4 GT instances, 2 matched
+    for order in ([0, 1, 2, 3], [3, 1, 0, 2], [2, 0, 3, 1]):
+        true = np.array([1, 0, 1, 0])[order]
+        score = np.array([1.0, 1.0, 1.0, 0.5])[order]
+        assert integrate_ap(true, score, hard_fn) == pytest.approx(5 / 12, abs=1e-12)
 
 
 def random_scene(rng: np.random.Generator, n: int = 3000, num_gt: int = 12, num_pred: int = 30):
