@@ -60,8 +60,11 @@ AP integration (per class and threshold, from the pooled list of (is_tp, confide
   at 0.5 / 0.25; the overall numbers are ``nanmean`` over classes (all NaN → NaN).
 
 Pooled numbers accumulate the TP/FP lists, hard FN counts and has-GT / has-prediction flags over all scenes before
-integrating (the benchmark's number); per-scene numbers run the same evaluation on each scene alone; ``scene_mean``
-is the nanmean over scenes of the per-scene numbers (what the NVSMask3D paper reports).
+integrating (the benchmark's number); per-scene numbers run the same evaluation on each scene alone (a scene's AP
+is the mean over the classes with evaluated ground truth in it); ``scene_mean`` is the nanmean over scenes of the
+per-scene numbers (what the NVSMask3D paper reports: "averages across different scenes at the scene level"), and
+is the headline: the top-level ``AP`` / ``AP50`` / ``AP25`` of :func:`evaluate_instances`, with the pooled numbers
+beside it under ``pooled`` (docs/method.md#evaluation-protocol).
 """
 
 from __future__ import annotations
@@ -468,13 +471,23 @@ def evaluate_instances(
     ignore: Optional[Mapping[str, Optional[np.ndarray]]] = None,
     min_region_size: int = MIN_REGION_SIZE,
 ) -> Dict:
-    """Instance AP of several scenes: pooled (the benchmark's numbers), per class, per scene, and the mean over scenes.
+    """Instance AP of several scenes: the mean over scenes (the headline), pooled (the benchmark's), per class and
+    per scene.
 
-    ``gt_ids[scene]`` [N] ground-truth ids; ``predictions[scene]`` that scene's predictions (a scene with ground truth
-    but no entry has no predictions; a prediction scene without ground truth is an error); ``ignore[scene]`` [N] bool
-    points excluded from the evaluation. Returns fractions in [0, 1] (NaN where a class has no ground truth):
-    ``{"AP", "AP50", "AP25", "per_class": {...}, "per_scene": {scene: {"AP", "AP50", "AP25", "per_class"}},
-    "scene_mean": {"AP", "AP50", "AP25"}}``.
+    ``gt_ids[scene]`` [N] ground-truth ids; ``predictions[scene]`` that scene's predictions, in file order (a scene
+    with ground truth but no entry has no predictions; a prediction scene without ground truth is an error);
+    ``ignore[scene]`` [N] bool points excluded from the evaluation. Returns fractions in [0, 1] (NaN where undefined)::
+
+        {"AP", "AP50", "AP25":  the headline, the scene mean (= scene_mean[...]),
+         "scene_mean": {"AP", "AP50", "AP25", "num_scenes"},
+         "pooled": {"AP", "AP50", "AP25"},
+         "per_class": {name: {"AP", "AP50", "AP25"}}  (pooled over scenes: the benchmark's per-class numbers),
+         "per_scene": {scene: {"AP", "AP50", "AP25", "per_class"}}}
+
+    A scene's AP is the mean over the classes with an evaluated ground-truth instance in that scene (the others are
+    NaN there: a scene's false positives of classes absent from its ground truth do not lower its AP, while they
+    lower the pooled AP); the scene mean is the mean over the scenes whose AP is defined (``num_scenes`` of them: a
+    scene without any evaluated ground-truth instance is left out). With one scene, scene mean and pooled agree.
     """
     classes = _resolve_classes(classes)
     extra = sorted(set(predictions) - set(gt_ids))
@@ -486,12 +499,17 @@ def evaluate_instances(
         s: match_scene(gt_ids[s], predictions.get(s), classes.eval_ids, ignore.get(s), min_region_size) for s in scenes
     }
     num_classes = len(classes.eval_ids)
-    result = summarise(ap_matrix([matches[s] for s in scenes], num_classes), classes.eval_names)
-    result["per_scene"] = {s: summarise(ap_matrix([matches[s]], num_classes), classes.eval_names) for s in scenes}
-    result["scene_mean"] = {
-        key: _nanmean([result["per_scene"][s][key] for s in scenes]) for key in ("AP", "AP50", "AP25")
+    pooled = summarise(ap_matrix([matches[s] for s in scenes], num_classes), classes.eval_names)
+    per_scene = {s: summarise(ap_matrix([matches[s]], num_classes), classes.eval_names) for s in scenes}
+    scene_mean: Dict = {key: _nanmean([per_scene[s][key] for s in scenes]) for key in ("AP", "AP50", "AP25")}
+    scene_mean["num_scenes"] = int(sum(not np.isnan(per_scene[s]["AP"]) for s in scenes))
+    return {
+        **{key: scene_mean[key] for key in ("AP", "AP50", "AP25")},
+        "scene_mean": scene_mean,
+        "pooled": {key: pooled[key] for key in ("AP", "AP50", "AP25")},
+        "per_class": pooled["per_class"],
+        "per_scene": per_scene,
     }
-    return result
 
 
 def jsonable(results: Dict) -> Dict:
@@ -520,29 +538,34 @@ def print_ap_table(
     title: str = "Instance segmentation AP (%)",
     show_scenes: bool = True,
 ) -> None:
-    """Print per-class AP / AP50 / AP25 (pooled over scenes) and, with several scenes, a per-scene table (rich)."""
+    """Print per-class AP / AP50 / AP25 (pooled over scenes), with several scenes a per-scene table, and the two
+    labelled summaries: the scene mean (the headline, as the paper reports) and the pooled numbers (the benchmark's).
+    """
     console = console or CONSOLE
-    table = Table(title=title, show_footer=False)
-    table.add_column("class")
-    for key in ("AP", "AP50", "AP25"):
-        table.add_column(key, justify="right")
-    for name, vals in results.get("per_class", {}).items():
-        table.add_row(name, *(_fmt(vals.get(k)) for k in ("AP", "AP50", "AP25")))
-    table.add_section()
-    label = "mean (pooled)" if len(results.get("per_scene", {})) > 1 else "mean"
-    table.add_row(f"[bold]{label}[/bold]", *(f"[bold]{_fmt(results.get(k))}[/bold]" for k in ("AP", "AP50", "AP25")))
-    console.print(table)
+    keys = ("AP", "AP50", "AP25")
     per_scene = results.get("per_scene", {})
-    if show_scenes and len(per_scene) > 1:
+    several = len(per_scene) > 1
+    pooled = results.get("pooled", results)
+    mean = results.get("scene_mean", results)
+    if show_scenes and several:
         scenes = Table(title="Per scene (%)")
         scenes.add_column("scene")
-        for key in ("AP", "AP50", "AP25"):
+        for key in keys:
             scenes.add_column(key, justify="right")
         for scene, vals in per_scene.items():
-            scenes.add_row(scene, *(_fmt(vals.get(k)) for k in ("AP", "AP50", "AP25")))
+            scenes.add_row(scene, *(_fmt(vals.get(k)) for k in keys))
         scenes.add_section()
-        mean = results.get("scene_mean", {})
-        scenes.add_row(
-            "[bold]mean over scenes[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in ("AP", "AP50", "AP25"))
-        )
+        scenes.add_row("[bold]mean over scenes[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
         console.print(scenes)
+    table = Table(title=title, show_footer=False)
+    table.add_column("per class, pooled over scenes" if several else "class")
+    for key in keys:
+        table.add_column(key, justify="right")
+    for name, vals in results.get("per_class", {}).items():
+        table.add_row(name, *(_fmt(vals.get(k)) for k in keys))
+    table.add_section()
+    n = mean.get("num_scenes", len(per_scene))
+    label = f"scene mean, {n} scene{'' if n == 1 else 's'} (headline)"
+    table.add_row(f"[bold]{label}[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
+    table.add_row("pooled over scenes (benchmark)" if several else "pooled (benchmark)", *(_fmt(pooled.get(k)) for k in keys))
+    console.print(table)

@@ -216,7 +216,53 @@ def test_pooled_and_per_scene_differ():
     assert r["per_scene"]["b"]["AP"] == pytest.approx(5 / 8, abs=1e-12)
     assert r["scene_mean"]["AP"] == pytest.approx(13 / 16, abs=1e-12)
     assert r["per_class"]["chair"]["AP"] == pytest.approx(19 / 24, abs=1e-12)
-    assert r["AP"] == pytest.approx(43 / 48, abs=1e-12)
+    assert r["pooled"]["AP"] == pytest.approx(43 / 48, abs=1e-12)
+    # the headline is the scene mean (the paper's), the pooled number beside it
+    assert r["AP"] == r["scene_mean"]["AP"] and r["scene_mean"]["num_scenes"] == 2
+    for key in ("AP", "AP50", "AP25"):  # every threshold is a TP/FP as above: the same fractions
+        assert r[key] == pytest.approx(13 / 16, abs=1e-12)
+        assert r["pooled"][key] == pytest.approx(43 / 48, abs=1e-12)
+
+
+def test_scene_mean_is_the_mean_of_per_scene_aps_over_classes_present():
+    """Scene a: chairs 5001, 5002 and a table; scene b: one lamp and one chair; scene c: only void (wall) points.
+    a: chair TPs 0.9, 0.8 and a FP 0.95 (a chair mask on the table): 0.8T 0.9T 0.95F →
+       (2/3, 1), (1/2, 1/2), (0, 0), (1, 0); widths 1/4, 1/2, 1/4, 0 → 2/3·1/4 + 1/2·1/2 = 5/12; table TP → 1;
+       a lamp FP 0.6 on the table: lamp has no GT in a → NaN, left out. AP(a) = (5/12 + 1)/2 = 17/24.
+    b: lamp missed (AP 0), chair TP 0.5 → 1. AP(b) = 1/2.
+    c: no evaluated ground truth at all → NaN, left out of the mean (num_scenes 2); its chair prediction lies on
+       void points only, so it is ignored everywhere.
+    Scene mean = (17/24 + 1/2)/2 = 29/48 (the mean over scenes of the per-scene means over classes present).
+    Pooled (classes over all scenes): chair 0.5T 0.8T 0.9T 0.95F over 3 GT → 37/72 (derived below); lamp: a's FP
+    0.6 and b's missed lamp → 0 (a's lamp FP costs nothing in a's own AP); table 1 → (37/72 + 0 + 1)/3."""
+    gt_a = scene_gt()
+    gt_b = np.zeros(N, np.int64)
+    gt_b[:200], gt_b[200:400] = LAMP * 1000 + 1, 5001
+    gt_c = np.zeros(N, np.int64)
+    gt_c[:500] = 1001  # wall: void
+    preds = {
+        "a": [(span(0, 200), CHAIR, 0.9), (span(200, 400), CHAIR, 0.8), (span(400, 600), CHAIR, 0.95),
+              (span(400, 600), TABLE, 0.7), (span(400, 600), LAMP, 0.6)],
+        "b": [(span(200, 400), CHAIR, 0.5)],
+        "c": [(span(500, 700), CHAIR, 0.99)],  # on unlabelled points 500..599 and nothing else: void → not a FP
+    }
+    r = evaluate_instances({"a": gt_a, "b": gt_b, "c": gt_c}, preds, CLASSES)
+    assert r["per_scene"]["a"]["AP"] == pytest.approx(17 / 24, abs=1e-12)
+    assert math.isnan(r["per_scene"]["a"]["per_class"]["lamp"]["AP"])
+    assert r["per_scene"]["b"]["AP"] == pytest.approx(0.5, abs=1e-12)
+    assert math.isnan(r["per_scene"]["c"]["AP"])
+    assert r["scene_mean"]["num_scenes"] == 2
+    per_scene = [r["per_scene"][s]["AP"] for s in ("a", "b")]
+    assert r["AP"] == r["scene_mean"]["AP"] == pytest.approx(np.mean(per_scene), abs=1e-15)
+    assert r["AP"] == pytest.approx(29 / 48, abs=1e-12)
+    # pooled: chair entries 0.5T 0.8T 0.9T 0.95F over 3 GT (c's prediction lies on void: ignored)
+    chair = integrate_ap([1, 1, 1, 0], [0.5, 0.8, 0.9, 0.95], 0)
+    # (3/4, 1), (2/3, 2/3), (1/2, 1/3), (0, 0), (1, 0); widths from r = [1, 2/3, 1/3, 0, 0]:
+    # 1/6, 1/3, 1/3, 1/6, 0 → 3/4·1/6 + 2/3·1/3 + 1/2·1/3 + 0 = 1/8 + 2/9 + 1/6 = 37/72
+    assert chair == pytest.approx(37 / 72, abs=1e-12)
+    assert r["per_class"]["chair"]["AP"] == pytest.approx(37 / 72, abs=1e-12)
+    assert r["per_class"]["lamp"]["AP"] == 0.0 and r["per_class"]["table"]["AP"] == 1.0
+    assert r["pooled"]["AP"] == pytest.approx((37 / 72 + 1 + 0) / 3, abs=1e-12)
 
 
 def test_ground_truth_scene_without_predictions_and_prediction_scene_without_ground_truth():
@@ -447,3 +493,35 @@ def test_sparse_and_dense_inputs_agree_and_json_and_table():
     print_ap_table(two, console=console)
     text = console.export_text()
     assert "chair" in text and "mean over scenes" in text and "–" in text
+    assert "scene mean, 2 scenes (headline)" in text and "pooled over scenes (benchmark)" in text
+
+
+def test_table_headlines_the_scene_mean_and_prints_pooled_beside_it():
+    """The two-scene case of test_pooled_and_per_scene_differ: scene mean 13/16 = 81.25 % (printed 81.2), pooled
+    43/48 = 89.58 % (89.6); per scene 100.0 and 62.5."""
+    from rich.console import Console
+
+    gt_a = np.zeros(N, np.int64)
+    gt_a[:200] = 5001
+    gt_b = np.zeros(N, np.int64)
+    gt_b[:200], gt_b[400:600] = 5001, 7001
+    preds = {
+        "a": [(span(0, 200), CHAIR, 0.9)],
+        "b": [(span(0, 200), CHAIR, 0.5), (span(400, 600), CHAIR, 0.7), (span(400, 600), TABLE, 0.99)],
+    }
+    r = evaluate_instances({"a": gt_a, "b": gt_b}, preds, CLASSES)
+    console = Console(width=120, record=True)
+    print_ap_table(r, console=console)
+    lines = console.export_text().splitlines()
+    headline = next(ln for ln in lines if "(headline)" in ln)
+    pooled = next(ln for ln in lines if "(benchmark)" in ln)
+    assert [c.strip() for c in headline.split("│")[-4:-1]] == ["81.2", "81.2", "81.2"]
+    assert [c.strip() for c in pooled.split("│")[-4:-1]] == ["89.6", "89.6", "89.6"]
+    assert "scene mean, 2 scenes (headline)" in headline
+    scene_b = next(ln for ln in lines if ln.strip("│ ").startswith("b "))
+    assert [c.strip() for c in scene_b.split("│")[-4:-1]] == ["62.5", "62.5", "62.5"]
+    # one scene: both rows, equal
+    console = Console(width=120, record=True)
+    print_ap_table(evaluate_instances({"b": gt_b}, {"b": preds["b"]}, CLASSES), console=console)
+    text = console.export_text()
+    assert "scene mean, 1 scene (headline)" in text and "pooled (benchmark)" in text and "Per scene" not in text
