@@ -1,9 +1,10 @@
-"""Optional SAM refinement of the reference-view masks (paper, "with SAM"; REFERENCE.md, "Prompts").
+"""Optional SAM refinement of the reference-view masks (paper, "with SAM"; docs/method.md#sam).
 
 On a reference (dataset) view the instance's pixel mask is the projection of its depth-validated 3D points
 (:func:`nvsmask3d.nvs.prompts.object_pixel_masks`): sparse and noisy at the borders. With SAM, the mask used for
-the crops is instead SAM's, prompted with ``num_points`` positive points sampled from that projected mask, over
-``rounds`` rounds of fresh random points, keeping the mask SAM scores best (its predicted IoU). The caller then
+the crops is instead SAM's, prompted with ``points_per_round`` positive points sampled from that projected mask,
+over ``rounds`` rounds of fresh random points, keeping the mask SAM scores best (its predicted IoU): 10 rounds of 5
+points, as OpenMask3D (``num_random_rounds: 10``, ``num_selected_points: 5``) and the authors run it. The caller then
 takes :func:`~nvsmask3d.nvs.prompts.mask_boxes` of the refined masks and the 3-level crops
 (:func:`~nvsmask3d.nvs.prompts.multi_level_boxes`), as OpenMask3D does.
 
@@ -19,9 +20,12 @@ Decisions:
       ``original_size``, ``input_size``, ``is_image_set``), and all rounds of a view go through one
       ``SamPredictor.predict_torch`` call, one prompt per round in the prompt batch (SAM's decoder batches
       prompts over one image embedding).
-    * Points: ``min(num_points, mask pixels)`` distinct pixels per round, uniformly among the mask's pixels, at
-      pixel centres (pixel (i, j) → (x, y) = (j + 0.5, i + 0.5), the continuous convention of
-      :mod:`nvsmask3d.nvs.cameras`), all labelled foreground. One ``torch.Generator`` seeded with ``seed`` per
+    * Points: ``min(points_per_round, mask pixels)`` distinct pixels per round, uniformly among the mask's pixels,
+      all labelled foreground, passed to SAM in SAM's own convention: pixel (i, j) is the point (x, y) = (j, i),
+      and SAM's prompt encoder adds the half pixel itself (``PromptEncoder._embed_points``: ``points + 0.5``,
+      "shift to center of pixel"), so the point SAM encodes is the pixel centre (j + 0.5, i + 0.5) of the
+      project's convention (docs/method.md#conventions) — adding 0.5 here as well would move every prompt half a
+      pixel right and down. (OpenMask3D passes the same integer pixel indices.) One ``torch.Generator`` seeded with ``seed`` per
       :meth:`SamRefiner.refine` call, drawn view after view in order: the same call gives the same masks,
       independent of ``encoder_batch`` and of the device.
     * Best mask: the highest predicted IoU over rounds (and over SAM's three outputs with
@@ -65,11 +69,13 @@ class SamConfig:
     Required unless ``random_weights``."""
     model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
     """SAM architecture of the checkpoint."""
-    num_points: int = 5
-    """Positive point prompts per round, sampled from the projected 3D mask (fewer if the mask has fewer
-    pixels)."""
-    rounds: int = 5
-    """Rounds of fresh random points per view; the best-scoring mask over rounds is kept."""
+    points_per_round: int = 5
+    """Positive point prompts per round, sampled from the projected 3D mask (fewer if the mask has fewer pixels).
+    5, as OpenMask3D (``num_selected_points``) and the paper's authors."""
+    rounds: int = 10
+    """Rounds of fresh random points per view; the mask SAM scores best over the rounds is kept. 10, as OpenMask3D
+    (``num_random_rounds``) and the paper's authors; fewer rounds are cheaper (one prompt each in SAM's decoder
+    batch) but keep a worse mask more often."""
     multimask_output: bool = False
     """Ask SAM for its three masks per prompt and keep the best of them too (SAM advises False for
     multi-point prompts)."""
@@ -87,8 +93,8 @@ class SamConfig:
     def __post_init__(self) -> None:
         if self.model_type not in CHECKPOINT_NAMES:
             raise UserInputError(f"SAM model_type must be one of {sorted(CHECKPOINT_NAMES)}, got {self.model_type!r}")
-        if self.num_points < 1:
-            raise UserInputError(f"SAM num_points must be >= 1, got {self.num_points}")
+        if self.points_per_round < 1:
+            raise UserInputError(f"SAM points_per_round must be >= 1, got {self.points_per_round}")
         if self.rounds < 1:
             raise UserInputError(f"SAM rounds must be >= 1, got {self.rounds}")
         if self.encoder_batch < 1:
@@ -156,19 +162,24 @@ def _to_uint8(images: Tensor) -> np.ndarray:
     return out.cpu().numpy()
 
 
-def sample_points(mask: Bool[Tensor, "h w"], num_points: int, rounds: int, generator: torch.Generator) -> Tensor:
-    """``rounds`` sets of ``min(num_points, mask.sum())`` distinct mask pixels, as (x, y) pixel centres.
+def sample_points(
+    mask: Bool[Tensor, "h w"], points_per_round: int, rounds: int, generator: torch.Generator
+) -> Float[Tensor, "rounds n 2"]:
+    """``rounds`` sets of ``min(points_per_round, mask.sum())`` distinct mask pixels, as SAM point prompts.
+
+    A pixel (i, j) is the point (x, y) = (j, i): SAM's prompt encoder adds 0.5 to reach its centre
+    (see the module docstring), so nothing is added here.
 
     Returns:
-        [rounds, n, 2] float32 on CPU (n = 0 for an empty mask).
+        [rounds, n, 2] float32 (x, y) on CPU, integer-valued (n = 0 for an empty mask).
     """
     ij = torch.nonzero(mask.cpu(), as_tuple=False)  # [P, 2] (row, col), row-major order
-    n = min(int(num_points), ij.shape[0])
+    n = min(int(points_per_round), ij.shape[0])
     if n == 0:
         return torch.zeros((rounds, 0, 2), dtype=torch.float32)
     picks = torch.stack([torch.randperm(ij.shape[0], generator=generator)[:n] for _ in range(rounds)])
     chosen = ij[picks]  # [R, n, 2]
-    return torch.stack([chosen[..., 1], chosen[..., 0]], dim=-1).to(torch.float32) + 0.5
+    return torch.stack([chosen[..., 1], chosen[..., 0]], dim=-1).to(torch.float32)
 
 
 class SamRefiner:
@@ -257,7 +268,7 @@ class SamRefiner:
         gen = torch.Generator().manual_seed(int(cfg.seed))
         points: List[Optional[Tensor]] = []
         for v in range(V):
-            pts = sample_points(point_masks[v], cfg.num_points, cfg.rounds, gen)
+            pts = sample_points(point_masks[v], cfg.points_per_round, cfg.rounds, gen)
             points.append(pts if pts.shape[1] > 0 else None)
         todo = [v for v in range(V) if points[v] is not None]
         if not todo:

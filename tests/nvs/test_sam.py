@@ -78,7 +78,7 @@ def test_matches_plain_sam_predictor():
     from segment_anything import SamPredictor
 
     images, masks = _inputs()
-    cfg = dict(num_points=4, rounds=3, seed=7, encoder_batch=2)  # V=3 views → two encoder chunks
+    cfg = dict(points_per_round=4, rounds=3, seed=7, encoder_batch=2)  # V=3 views → two encoder chunks
     out, scores = _refiner(**cfg).refine(images, masks)
 
     predictor = SamPredictor(_tiny_sam())
@@ -154,14 +154,14 @@ def test_best_of_rounds_kept(monkeypatch, multimask):
     assert not out[1].any()
 
 
-def test_sample_points_inside_distinct_centres():
+def test_sample_points_inside_distinct_pixels_in_sams_convention():
     m = torch.zeros(10, 12, dtype=torch.bool)
     m[2:5, 3:7] = True
     g = torch.Generator().manual_seed(0)
     p = sample_points(m, 5, 4, g)
     assert p.shape == (4, 5, 2)
-    j, i = (p[..., 0] - 0.5).long(), (p[..., 1] - 0.5).long()
-    assert torch.equal(p, torch.stack([j, i], -1).float() + 0.5)  # pixel centres (x, y)
+    j, i = p[..., 0].long(), p[..., 1].long()
+    assert torch.equal(p, torch.stack([j, i], -1).float())  # pixel (i, j) → (x, y) = (j, i): no half pixel added
     assert m[i, j].all()
     for r in range(4):
         assert len({(int(a), int(b)) for a, b in zip(i[r], j[r])}) == 5
@@ -169,6 +169,76 @@ def test_sample_points_inside_distinct_centres():
     small[1, 1] = small[8, 9] = True
     assert sample_points(small, 5, 3, g).shape == (3, 2, 2)
     assert sample_points(torch.zeros(4, 4, dtype=torch.bool), 5, 3, g).shape == (3, 0, 2)
+
+
+PIXELS = [(0, 0), (3, 7), (10, 20), (20, 5), (47, 63)]  # (i, j) of a five-pixel projected mask
+
+
+def _encoded_points(ref: SamRefiner, monkeypatch) -> list:
+    """Record the coordinates SAM's positional encoding receives (after the prompt encoder's own + 0.5)."""
+    seen = []
+    pe = ref.model.prompt_encoder.pe_layer
+    original = pe.forward_with_coords
+
+    def spy(coords_input, image_size):
+        seen.append(coords_input.detach().clone())
+        return original(coords_input, image_size)
+
+    monkeypatch.setattr(pe, "forward_with_coords", spy)
+    return seen
+
+
+def test_points_reach_sam_at_pixel_centres_without_a_double_shift(monkeypatch):
+    """A 48 × 64 image: SAM's resize to the tiny model's 64-pixel long side has scale 1, so the point SAM encodes
+    must be exactly the pixel centre (j + 0.5, i + 0.5) of every mask pixel (the old + 0.5 here gave j + 1)."""
+    h, w = 48, 64
+    mask = torch.zeros(1, h, w, dtype=torch.bool)
+    for i, j in PIXELS:
+        mask[0, i, j] = True
+    images = torch.randint(0, 256, (1, h, w, 3), generator=torch.Generator().manual_seed(1), dtype=torch.uint8)
+    ref = _refiner(rounds=3, points_per_round=5)
+    seen = _encoded_points(ref, monkeypatch)
+    ref.refine(images, mask)
+    coords = seen[-1]  # [rounds, 5 + 1 padding point, 2]
+    assert coords.shape == (3, 6, 2)
+    expected = sorted((j + 0.5, i + 0.5) for i, j in PIXELS)
+    for r in range(3):
+        assert sorted(tuple(map(float, xy)) for xy in coords[r, :5]) == expected  # exact: x.5 values are exact
+    # what sample_points hands SAM: the integer pixel indices (x, y) = (j, i)
+    pts = sample_points(mask[0], 5, 1, torch.Generator().manual_seed(0))
+    assert sorted(tuple(map(float, xy)) for xy in pts[0]) == sorted((float(j), float(i)) for i, j in PIXELS)
+
+
+def test_points_in_sams_resized_frame(monkeypatch):
+    """A 40 × 56 image, resized by SAM to 46 × 64 (ResizeLongestSide: round(40·64/56) = 46): SAM scales the point
+    (j, i) to its resized frame, then adds 0.5 — (j·64/56 + 0.5, i·46/40 + 0.5), its own convention for pixel
+    (i, j), which we follow without shifting."""
+    images, masks = _inputs()
+    ref = _refiner(rounds=2, points_per_round=3, seed=5)
+    seen = _encoded_points(ref, monkeypatch)
+    ref.refine(images[:1], masks[:1])
+    gen = torch.Generator().manual_seed(5)
+    pts = sample_points(masks[0], 3, 2, gen)
+    scale = torch.tensor([64 / 56, 46 / 40])
+    torch.testing.assert_close(seen[-1][:, :3], pts * scale + 0.5, rtol=0, atol=1e-5)
+
+
+def test_defaults_are_ten_rounds_of_five_points(monkeypatch):
+    """OpenMask3D's and the authors' setting: 10 rounds of 5 points, all 10 run (one decoder batch per view)."""
+    cfg = SamConfig(random_weights=True)
+    assert (cfg.rounds, cfg.points_per_round) == (10, 5)
+    ref = _refiner()
+    calls = []
+
+    def fake_predict_torch(point_coords, point_labels, multimask_output=True, **kw):
+        calls.append(tuple(point_coords.shape))
+        r = point_coords.shape[0]
+        return torch.zeros(r, 1, H, W, dtype=torch.bool), torch.linspace(0, 1, r)[:, None], None
+
+    monkeypatch.setattr(ref.predictor, "predict_torch", fake_predict_torch)
+    images, masks = _inputs()
+    ref.refine(images, masks)
+    assert calls == [(10, 5, 2), (10, 5, 2)]  # views 0 and 2 (view 1 is empty)
 
 
 def test_missing_package_install_hint(monkeypatch):
@@ -211,7 +281,7 @@ def test_checkpoint_loads_through_registry(monkeypatch, tmp_path):
 
 def test_config_validation():
     with pytest.raises(UserInputError):
-        SamConfig(num_points=0)
+        SamConfig(points_per_round=0)
     with pytest.raises(UserInputError):
         SamConfig(rounds=0)
     with pytest.raises(UserInputError):
