@@ -12,6 +12,12 @@ Both are written by :func:`nvsmask3d.data.benchmark_io.write_predictions` (the o
 package); this module validates what the pipeline hands over (``[M, N]`` boolean masks over the scene's points in
 Gaussian order, label ids, scores) and removes a previous export of the same scene first, so that no stale mask
 files are left beside the new list.
+
+Order and confidences (docs/method.md#evaluation-protocol): the lines keep the order of the predictions handed
+over, and confidences are written exactly (``repr``). Both matter to the official scripts: each ground-truth
+instance takes the first matching prediction *of the file*, so with the paper's confidence 1.0 for every
+prediction (``--confidence one``) the file order is the only tie-break, and an exported file scores what
+:func:`nvsmask3d.eval.ap.evaluate_instances` gives for the same predictions in memory.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Prediction export: oracle proposals exported in either benchmark format score AP = 1 through ``evaluate_paths``."""
+"""Prediction export: oracle proposals exported in either benchmark format score AP = 1 through ``evaluate_paths``;
+the file keeps the predictions' order, which breaks ties of equal confidences as in memory."""
 
 from __future__ import annotations
 
@@ -90,3 +91,40 @@ def test_export_replaces_a_previous_export_and_validates(tmp_path):
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         export_scannetpp_predictions(tmp_path, "s0", masks[:1], [3], [1.5])
     export_scannet_predictions(tmp_path, "s2", masks[:1], [3], [7.5])  # ScanNet has no such limit
+
+
+@pytest.mark.parametrize("fmt", ["scannet", "scannetpp"])
+def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
+    """Confidence 1.0 for every prediction (the paper's protocol). Chairs 20001 on [0, 100) and 20002 on
+    [100, 200); P = both chairs (IoU 0.5 with each), Q = the first chair. At 0.25 the file order decides:
+    P, Q → P is chair 1's TP, Q a duplicate FP, chair 2 missed: (1/2, 1/2), (1, 0) → AP25 = 3/8;
+    Q, P → Q is chair 1's TP, P a duplicate left free becomes chair 2's TP: (2/3, 1), (1, 0) → AP25 = 5/6.
+    The exported files score exactly what the in-memory evaluation gives for the same order."""
+    from nvsmask3d.data.benchmark_io import evaluate_paths, read_predictions
+    from nvsmask3d.eval.ap import evaluate_instances
+    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+
+    export = export_scannetpp_predictions if fmt == "scannetpp" else export_scannet_predictions
+    replica = get_class_list("replica")
+    chair = replica.name_to_id["chair"]
+    n = 400
+    gt = np.zeros(n, np.int64)
+    gt[:100], gt[100:200] = chair * 1000 + 1, chair * 1000 + 2
+    gt_path = tmp_path / "gt" / "s.txt"
+    gt_path.parent.mkdir()
+    gt_path.write_text("".join(f"{v}\n" for v in gt))
+    p = np.zeros(n, bool)
+    p[:200] = True
+    q = np.zeros(n, bool)
+    q[:100] = True
+    for name, masks, ap25 in (("pq", [p, q], 3 / 8), ("qp", [q, p], 5 / 6)):
+        out = export(tmp_path / name, "s", np.stack(masks), [chair, chair], [1.0, 1.0])
+        assert [ln.split()[2] for ln in out.read_text().splitlines()] == ["1.0", "1.0"]
+        back = read_predictions(out, num_points=n)
+        assert np.array_equal(back.masks.toarray(), np.stack(masks))  # same order as handed over
+        from_files = evaluate_paths(tmp_path / name, gt_path, replica)
+        in_memory = evaluate_instances({"s": gt}, {"s": list(zip(masks, [chair, chair], [1.0, 1.0]))}, replica)
+        assert from_files["per_class"]["chair"]["AP25"] == pytest.approx(ap25, abs=1e-12)
+        assert in_memory["per_class"]["chair"]["AP25"] == pytest.approx(ap25, abs=1e-12)
+        assert from_files["AP25"] == in_memory["AP25"] == pytest.approx(ap25, abs=1e-12)
