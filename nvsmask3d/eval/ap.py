@@ -567,5 +567,6 @@ def print_ap_table(
     n = mean.get("num_scenes", len(per_scene))
     label = f"scene mean, {n} scene{'' if n == 1 else 's'} (headline)"
     table.add_row(f"[bold]{label}[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
-    table.add_row("pooled over scenes (benchmark)" if several else "pooled (benchmark)", *(_fmt(pooled.get(k)) for k in keys))
+    pooled_label = "pooled over scenes (benchmark)" if several else "pooled (benchmark)"
+    table.add_row(pooled_label, *(_fmt(pooled.get(k)) for k in keys))
     console.print(table)

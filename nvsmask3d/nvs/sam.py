@@ -23,10 +23,11 @@ Decisions:
     * Points: ``min(points_per_round, mask pixels)`` distinct pixels per round, uniformly among the mask's pixels,
       all labelled foreground, passed to SAM in SAM's own convention: pixel (i, j) is the point (x, y) = (j, i),
       and SAM's prompt encoder adds the half pixel itself (``PromptEncoder._embed_points``: ``points + 0.5``,
-      "shift to center of pixel"), so the point SAM encodes is the pixel centre (j + 0.5, i + 0.5) of the
-      project's convention (docs/method.md#conventions) — adding 0.5 here as well would move every prompt half a
-      pixel right and down. (OpenMask3D passes the same integer pixel indices.) One ``torch.Generator`` seeded with ``seed`` per
-      :meth:`SamRefiner.refine` call, drawn view after view in order: the same call gives the same masks,
+      "shift to center of pixel") after scaling the point to its resized frame, so SAM encodes the pixel's
+      centre — exactly (j + 0.5, i + 0.5), the project's convention (docs/method.md#conventions), when it does
+      not rescale the image. Adding 0.5 here as well would move every prompt half a pixel right and down.
+      (OpenMask3D and the authors pass the same integer pixel indices.) One ``torch.Generator`` seeded with
+      ``seed`` per :meth:`SamRefiner.refine` call, drawn view after view in order: the same call gives the same masks,
       independent of ``encoder_batch`` and of the device.
     * Best mask: the highest predicted IoU over rounds (and over SAM's three outputs with
       ``multimask_output``); ties go to the earliest round / output.

@@ -359,7 +359,7 @@ def test_confidence_one_duplicate_is_one_tp_and_one_fp():
                   [(span(0, 190), CHAIR, 1.0), (span(0, 200), CHAIR, 1.0)]):
         np.testing.assert_allclose(per_threshold(preds, gt)[0], 0.75, atol=1e-12)
         scene = match_scene(gt, preds, CLASSES.eval_ids)
-        cls, true, score, hard_fn = _match_at(scene, 0.5)
+        _, true, score, hard_fn = _match_at(scene, 0.5)
         assert sorted(true.tolist()) == [0.0, 1.0] and score.tolist() == [1.0, 1.0] and hard_fn.tolist() == [0, 0, 0]
     # with a second chair matched by a third prediction: tp 2, fp 1 → (2/3, 1), (1, 0) → 2/3·1/2 + 1/2 = 5/6
     gt[200:400] = 5002
