@@ -216,7 +216,53 @@ def test_pooled_and_per_scene_differ():
     assert r["per_scene"]["b"]["AP"] == pytest.approx(5 / 8, abs=1e-12)
     assert r["scene_mean"]["AP"] == pytest.approx(13 / 16, abs=1e-12)
     assert r["per_class"]["chair"]["AP"] == pytest.approx(19 / 24, abs=1e-12)
-    assert r["AP"] == pytest.approx(43 / 48, abs=1e-12)
+    assert r["pooled"]["AP"] == pytest.approx(43 / 48, abs=1e-12)
+    # the headline is the scene mean (the paper's), the pooled number beside it
+    assert r["AP"] == r["scene_mean"]["AP"] and r["scene_mean"]["num_scenes"] == 2
+    for key in ("AP", "AP50", "AP25"):  # every threshold is a TP/FP as above: the same fractions
+        assert r[key] == pytest.approx(13 / 16, abs=1e-12)
+        assert r["pooled"][key] == pytest.approx(43 / 48, abs=1e-12)
+
+
+def test_scene_mean_is_the_mean_of_per_scene_aps_over_classes_present():
+    """Scene a: chairs 5001, 5002 and a table; scene b: one lamp and one chair; scene c: only void (wall) points.
+    a: chair TPs 0.9, 0.8 and a FP 0.95 (a chair mask on the table): 0.8T 0.9T 0.95F →
+       (2/3, 1), (1/2, 1/2), (0, 0), (1, 0); widths 1/4, 1/2, 1/4, 0 → 2/3·1/4 + 1/2·1/2 = 5/12; table TP → 1;
+       a lamp FP 0.6 on the table: lamp has no GT in a → NaN, left out. AP(a) = (5/12 + 1)/2 = 17/24.
+    b: lamp missed (AP 0), chair TP 0.5 → 1. AP(b) = 1/2.
+    c: no evaluated ground truth at all → NaN, left out of the mean (num_scenes 2); its chair prediction lies on
+       void points only, so it is ignored everywhere.
+    Scene mean = (17/24 + 1/2)/2 = 29/48 (the mean over scenes of the per-scene means over classes present).
+    Pooled (classes over all scenes): chair 0.5T 0.8T 0.9T 0.95F over 3 GT → 37/72 (derived below); lamp: a's FP
+    0.6 and b's missed lamp → 0 (a's lamp FP costs nothing in a's own AP); table 1 → (37/72 + 0 + 1)/3."""
+    gt_a = scene_gt()
+    gt_b = np.zeros(N, np.int64)
+    gt_b[:200], gt_b[200:400] = LAMP * 1000 + 1, 5001
+    gt_c = np.zeros(N, np.int64)
+    gt_c[:500] = 1001  # wall: void
+    preds = {
+        "a": [(span(0, 200), CHAIR, 0.9), (span(200, 400), CHAIR, 0.8), (span(400, 600), CHAIR, 0.95),
+              (span(400, 600), TABLE, 0.7), (span(400, 600), LAMP, 0.6)],
+        "b": [(span(200, 400), CHAIR, 0.5)],
+        "c": [(span(500, 700), CHAIR, 0.99)],  # on unlabelled points 500..599 and nothing else: void → not a FP
+    }
+    r = evaluate_instances({"a": gt_a, "b": gt_b, "c": gt_c}, preds, CLASSES)
+    assert r["per_scene"]["a"]["AP"] == pytest.approx(17 / 24, abs=1e-12)
+    assert math.isnan(r["per_scene"]["a"]["per_class"]["lamp"]["AP"])
+    assert r["per_scene"]["b"]["AP"] == pytest.approx(0.5, abs=1e-12)
+    assert math.isnan(r["per_scene"]["c"]["AP"])
+    assert r["scene_mean"]["num_scenes"] == 2
+    per_scene = [r["per_scene"][s]["AP"] for s in ("a", "b")]
+    assert r["AP"] == r["scene_mean"]["AP"] == pytest.approx(np.mean(per_scene), abs=1e-15)
+    assert r["AP"] == pytest.approx(29 / 48, abs=1e-12)
+    # pooled: chair entries 0.5T 0.8T 0.9T 0.95F over 3 GT (c's prediction lies on void: ignored)
+    chair = integrate_ap([1, 1, 1, 0], [0.5, 0.8, 0.9, 0.95], 0)
+    # (3/4, 1), (2/3, 2/3), (1/2, 1/3), (0, 0), (1, 0); widths from r = [1, 2/3, 1/3, 0, 0]:
+    # 1/6, 1/3, 1/3, 1/6, 0 → 3/4·1/6 + 2/3·1/3 + 1/2·1/3 + 0 = 1/8 + 2/9 + 1/6 = 37/72
+    assert chair == pytest.approx(37 / 72, abs=1e-12)
+    assert r["per_class"]["chair"]["AP"] == pytest.approx(37 / 72, abs=1e-12)
+    assert r["per_class"]["lamp"]["AP"] == 0.0 and r["per_class"]["table"]["AP"] == 1.0
+    assert r["pooled"]["AP"] == pytest.approx((37 / 72 + 1 + 0) / 3, abs=1e-12)
 
 
 def test_ground_truth_scene_without_predictions_and_prediction_scene_without_ground_truth():
@@ -264,19 +310,90 @@ def test_group_ids_below_1000():
 
 def test_threshold_025_greedy_assignment_quirk():
     """P = chairs 5001 ∪ 5002 (IoU 0.5 with each: a candidate of both at 0.25), Q = chair 5001 exactly.
-    P 0.9, Q 0.8: 5001 takes P (most confident), Q is a duplicate FP; 5002 finds P assigned → missed.
+    As ScanNet's script: each instance assigns ("visits") its first matching unvisited prediction *in file order*,
+    its TP entry carries the highest confidence of its matches, every other match is a duplicate FP with its own
+    confidence, left unvisited.
+    File P 0.9, Q 0.8: 5001 visits P (TP 0.9), Q is a duplicate FP 0.8; 5002 finds P visited → missed.
       0.8F 0.9T, 2 GT: (1/2, 1/2), (1, 1/2), (1, 0); widths 0, 1/4, 1/4 → AP25 = 1/2.
-    Q 0.9, P 0.8: 5001 takes Q, P is a duplicate FP but stays unassigned, so 5002 takes P as its TP too
-    (the official script's behaviour): entries 0.8F 0.8T 0.9T → (2/3, 1), (1, 1/2), (1, 0); widths 1/4, 1/2, 1/4 →
-    AP25 = 1/6 + 1/2 + 1/4 = 11/12. At 0.5 the union (IoU exactly 0.5) matches nothing."""
+    File Q 0.9, P 0.8: 5001 visits Q (TP 0.9), P is a duplicate FP 0.8 but stays unvisited, so 5002 takes P as its
+    TP too (the official script's behaviour): entries 0.8F 0.8T 0.9T → (2/3, 1), (1, 1/2), (1, 0);
+    widths 1/4, 1/2, 1/4 → AP25 = 1/6 + 1/2 + 1/4 = 11/12. At 0.5 the union (IoU exactly 0.5) matches nothing."""
     gt = np.zeros(N, np.int64)
     gt[:100], gt[100:200] = 5001, 5002
     aps = per_threshold([(span(0, 200), CHAIR, 0.9), (span(0, 100), CHAIR, 0.8)], gt)[0]
     assert aps[I25] == pytest.approx(0.5, abs=1e-12)
     # at 0.5: 0.8T 0.9F, 2 GT: (1/2, 1/2), (0, 0), (1, 0); widths 1/4, 1/4, 0 → 1/8
     assert aps[I50] == pytest.approx(1 / 8, abs=1e-12)
-    aps = per_threshold([(span(0, 200), CHAIR, 0.8), (span(0, 100), CHAIR, 0.9)], gt)[0]
+    aps = per_threshold([(span(0, 100), CHAIR, 0.9), (span(0, 200), CHAIR, 0.8)], gt)[0]
     assert aps[I25] == pytest.approx(11 / 12, abs=1e-12)
+
+
+def test_threshold_025_file_order_not_confidence_decides_the_visit():
+    """The same P and Q, listed against their confidence order.
+    File P 0.8, Q 0.9: 5001 visits P (first in the file); its TP entry takes the higher confidence, 0.9, and the
+    duplicate FP the lower one, 0.8 (the script's max / min). 5002 finds P visited → missed.
+      0.8F 0.9T, 2 GT → AP25 = 1/2 as above (visiting the most confident, Q, would give 11/12).
+    File Q 0.8, P 0.9: 5001 visits Q; TP entry 0.9 (P's), FP 0.8; P stays unvisited and is 5002's TP 0.9.
+      0.8F 0.9T 0.9T, 2 GT: (2/3, 1), (1, 1), (1, 0); widths 0, 1/2, 1/2 → AP25 = 1 (visiting P would give 1/2)."""
+    gt = np.zeros(N, np.int64)
+    gt[:100], gt[100:200] = 5001, 5002
+    aps = per_threshold([(span(0, 200), CHAIR, 0.8), (span(0, 100), CHAIR, 0.9)], gt)[0]
+    assert aps[I25] == pytest.approx(0.5, abs=1e-12)
+    aps = per_threshold([(span(0, 100), CHAIR, 0.8), (span(0, 200), CHAIR, 0.9)], gt)[0]
+    assert aps[I25] == pytest.approx(1.0, abs=1e-12)
+    # the loop and the vectorised path agree wherever the fast path applies (t >= 0.5 here)
+    scene = match_scene(gt, [(span(0, 100), CHAIR, 0.8), (span(0, 200), CHAIR, 0.9)], CLASSES.eval_ids)
+    for t in OVERLAPS:
+        a, b = _match_at(scene, float(t)), _match_at(scene, float(t), force_loop=True)
+        assert sorted(zip(*a[:3])) == sorted(zip(*b[:3]))
+
+
+def test_confidence_one_duplicate_is_one_tp_and_one_fp():
+    """Every confidence 1.0 (the paper's protocol). Chair 5001 on [0, 200) is matched by A = [0, 200) and
+    B = [0, 190) (IoU 0.95, above every threshold): A, first in the file, is the TP and B a duplicate FP.
+    One distinct score: tp 1, fp 1, fn 0 → (1/2, 1), then (1, 0); widths from r = [1, 0]: (1-0)/2, (1-0)/2 →
+    AP = 1/2·1/2 + 1·1/2 = 3/4 at every threshold, whichever of A and B comes first."""
+    gt = np.zeros(N, np.int64)
+    gt[:200] = 5001
+    for preds in ([(span(0, 200), CHAIR, 1.0), (span(0, 190), CHAIR, 1.0)],
+                  [(span(0, 190), CHAIR, 1.0), (span(0, 200), CHAIR, 1.0)]):
+        np.testing.assert_allclose(per_threshold(preds, gt)[0], 0.75, atol=1e-12)
+        scene = match_scene(gt, preds, CLASSES.eval_ids)
+        _, true, score, hard_fn = _match_at(scene, 0.5)
+        assert sorted(true.tolist()) == [0.0, 1.0] and score.tolist() == [1.0, 1.0] and hard_fn.tolist() == [0, 0, 0]
+    # with a second chair matched by a third prediction: tp 2, fp 1 → (2/3, 1), (1, 0) → 2/3·1/2 + 1/2 = 5/6
+    gt[200:400] = 5002
+    three = [(span(0, 200), CHAIR, 1.0), (span(0, 190), CHAIR, 1.0), (span(200, 400), CHAIR, 1.0)]
+    assert evaluate(three, gt)["per_class"]["chair"]["AP"] == pytest.approx(5 / 6, abs=1e-12)
+
+
+def test_confidence_one_tie_file_order_decides_which_prediction_matches():
+    """All 1.0. P = chairs 5001 ∪ 5002 (IoU 0.5 with each), Q = chair 5001. At 0.25:
+    file P, Q: 5001 visits P (the TP), Q is a duplicate FP; 5002 finds P visited → missed.
+      tp 1, fp 1, fn 1 → (1/2, 1/2), (1, 0); widths from r = [1/2, 0]: 1/4, 1/4 → AP25 = 1/2·1/4 + 1/4 = 3/8.
+    file Q, P: 5001 visits Q, P is a duplicate FP left unvisited and becomes 5002's TP.
+      tp 2, fp 1, fn 0 → (2/3, 1), (1, 0); widths 1/2, 1/2 → AP25 = 5/6.
+    At 0.5 P matches nothing (IoU exactly 0.5) and lies on evaluated chairs: a FP; Q is 5001's TP; 5002 missed:
+      tp 1, fp 1, fn 1 → 3/8 in both orders."""
+    gt = np.zeros(N, np.int64)
+    gt[:100], gt[100:200] = 5001, 5002
+    p, q = (span(0, 200), CHAIR, 1.0), (span(0, 100), CHAIR, 1.0)
+    pq, qp = per_threshold([p, q], gt)[0], per_threshold([q, p], gt)[0]
+    assert pq[I25] == pytest.approx(3 / 8, abs=1e-12)
+    assert qp[I25] == pytest.approx(5 / 6, abs=1e-12)
+    assert pq[I50] == qp[I50] == pytest.approx(3 / 8, abs=1e-12)
+
+
+def test_ties_form_one_point_of_the_curve():
+    """Ties share one score threshold (np.unique): tp/fp counted over the whole tie, whatever their order.
+    1.0T 1.0F 1.0T 0.5F, 4 GT of which 2 are missed (hard FN 2): thresholds 0.5 and 1.0:
+      s = 0.5: tp 2, fp 2 → (1/2, 2/4); s = 1.0: tp 2, fp 1 → (2/3, 2/4); artificial (1, 0).
+      r = [1/2, 1/2, 0]; widths (1/2-1/2)/2, (1/2-0)/2, (1/2-0)/2 = 0, 1/4, 1/4 → AP = 2/3·1/4 + 1/4 = 5/12."""
+    hard_fn = 2  # 4 GT instances, 2 matched
+    for order in ([0, 1, 2, 3], [3, 1, 0, 2], [2, 0, 3, 1]):
+        true = np.array([1, 0, 1, 0])[order]
+        score = np.array([1.0, 1.0, 1.0, 0.5])[order]
+        assert integrate_ap(true, score, hard_fn) == pytest.approx(5 / 12, abs=1e-12)
 
 
 def random_scene(rng: np.random.Generator, n: int = 3000, num_gt: int = 12, num_pred: int = 30):
@@ -376,3 +493,35 @@ def test_sparse_and_dense_inputs_agree_and_json_and_table():
     print_ap_table(two, console=console)
     text = console.export_text()
     assert "chair" in text and "mean over scenes" in text and "–" in text
+    assert "scene mean, 2 scenes (headline)" in text and "pooled over scenes (benchmark)" in text
+
+
+def test_table_headlines_the_scene_mean_and_prints_pooled_beside_it():
+    """The two-scene case of test_pooled_and_per_scene_differ: scene mean 13/16 = 81.25 % (printed 81.2), pooled
+    43/48 = 89.58 % (89.6); per scene 100.0 and 62.5."""
+    from rich.console import Console
+
+    gt_a = np.zeros(N, np.int64)
+    gt_a[:200] = 5001
+    gt_b = np.zeros(N, np.int64)
+    gt_b[:200], gt_b[400:600] = 5001, 7001
+    preds = {
+        "a": [(span(0, 200), CHAIR, 0.9)],
+        "b": [(span(0, 200), CHAIR, 0.5), (span(400, 600), CHAIR, 0.7), (span(400, 600), TABLE, 0.99)],
+    }
+    r = evaluate_instances({"a": gt_a, "b": gt_b}, preds, CLASSES)
+    console = Console(width=120, record=True)
+    print_ap_table(r, console=console)
+    lines = console.export_text().splitlines()
+    headline = next(ln for ln in lines if "(headline)" in ln)
+    pooled = next(ln for ln in lines if "(benchmark)" in ln)
+    assert [c.strip() for c in headline.split("│")[-4:-1]] == ["81.2", "81.2", "81.2"]
+    assert [c.strip() for c in pooled.split("│")[-4:-1]] == ["89.6", "89.6", "89.6"]
+    assert "scene mean, 2 scenes (headline)" in headline
+    scene_b = next(ln for ln in lines if ln.strip("│ ").startswith("b "))
+    assert [c.strip() for c in scene_b.split("│")[-4:-1]] == ["62.5", "62.5", "62.5"]
+    # one scene: both rows, equal
+    console = Console(width=120, record=True)
+    print_ap_table(evaluate_instances({"b": gt_b}, {"b": preds["b"]}, CLASSES), console=console)
+    text = console.export_text()
+    assert "scene mean, 1 scene (headline)" in text and "pooled (benchmark)" in text and "Per scene" not in text
