@@ -10,7 +10,7 @@ import torch
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol

@@ -22,11 +22,12 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.scene_metadata import Dataset, SceneMetadata
 from nvsmask3d.model import NVSMask3DModel
 from nvsmask3d.nvs.views import SceneCameras
-from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps, sensor_depth_from_metadata
+from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps
 
 DepthSource = Literal["sensor", "rendered"]
 
@@ -138,7 +139,7 @@ def trained_scene_from_pipeline(
     """
     model: NVSMask3DModel = pipeline.model
     outputs = pipeline.datamanager.train_dataparser_outputs
-    meta = scene_metadata_of(outputs.metadata)
+    meta = SceneMetadata.of(outputs.metadata)
     cams = outputs.cameras
     if not (bool((cams.width == cams.width[0]).all()) and bool((cams.height == cams.height[0]).all())):
         raise UserInputError("the training cameras have different image sizes (not supported)")
@@ -149,7 +150,7 @@ def trained_scene_from_pipeline(
     if depth_source is None:
         depth_source = "sensor" if meta.has_sensor_depth else "rendered"
     if depth_source == "sensor":
-        depth = _sensor_depth(meta, num_cameras=len(cams))
+        depth = sensor_depth(meta, num_cameras=len(cams))
     else:
         CONSOLE.print("Depth: rendered from the trained Gaussians")
 
@@ -166,15 +167,6 @@ def trained_scene_from_pipeline(
         frame_indices=torch.as_tensor(meta.frame_indices) if meta.frame_indices else None,
     )
     return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, model_lock)
-
-
-def _sensor_depth(meta: SceneMetadata, num_cameras: int) -> Float[Tensor, "c hd wd"]:
-    """[C, Hd, Wd] sensor depth maps (metres) of the training cameras."""
-    return sensor_depth_from_metadata(
-        {"depth_filenames": meta.depth_filenames, "depth_unit_scale_factor": meta.depth_unit_scale_factor,
-         "depth_size": meta.depth_size},
-        num_cameras=num_cameras,
-    )
 
 
 def scene_proposals(
@@ -199,40 +191,3 @@ def load_scene_proposals(
 ) -> Proposals:
     """The trained scene's proposals (see :func:`scene_proposals`)."""
     return scene_proposals(trained.metadata, trained.scene.points.shape[0], source, path)
-
-
-def scene_metadata_of(metadata: Mapping) -> SceneMetadata:
-    """The :class:`SceneMetadata` a dataparser wrote into its outputs' ``metadata``."""
-    if "scene" in metadata:
-        return SceneMetadata.of(metadata)
-    return _scene_metadata_from_keys(metadata)
-
-
-def _scene_metadata_from_keys(metadata: Mapping) -> SceneMetadata:
-    """Transitional: the record built from the flat ``metadata`` keys the dataparsers wrote before they wrote
-    ``metadata["scene"]`` (delete once they do; :func:`scene_metadata_of` then is ``SceneMetadata.of``)."""
-
-    def path(key: str) -> Optional[Path]:
-        value = metadata.get(key)
-        return Path(value) if value else None
-
-    layout = str(metadata.get("layout") or "")
-    depth = metadata.get("depth_filenames")
-    size = metadata.get("depth_size")
-    return SceneMetadata(
-        dataset="scannetpp" if layout.startswith("scannetpp") else "replica",
-        scene_name=str(metadata.get("scene_name") or "scene"),
-        layout=layout,
-        points_path=path("points_path"),
-        points_source=str(metadata.get("points_source") or ""),
-        proposals_path=path("proposals_path"),
-        gt_path=path("gt_path"),
-        frame_indices=[int(i) for i in metadata.get("frame_indices") or []],
-        depth_filenames=[Path(p) for p in depth] if depth else None,
-        depth_unit_scale_factor=float(metadata.get("depth_unit_scale_factor") or 1.0),
-        depth_size=None if size is None else (int(size[0]), int(size[1])),
-        depth_origin=metadata.get("depth_origin"),
-        ignore_mask_path=path("ignore_mask_path"),
-        frame_names=metadata.get("frame_names"),
-        device=metadata.get("device"),
-    )

@@ -37,6 +37,7 @@ from typing import Dict, List, Optional, Sequence, Union
 import numpy as np
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import read_json
 
 PathLike = Union[str, Path]
@@ -266,8 +267,6 @@ def convert_scannetpp_annotation(
     Returns:
         [N] int64 ids, label ids indexing the semantic class list.
     """
-    from nvsmask3d.eval.classes import get_class_list
-
     scans_dir = Path(scans_dir)
     classes = get_class_list("scannetpp")
     semantic = _class_list_file(None if semantic_classes_path is None else Path(semantic_classes_path), classes.names)

@@ -78,7 +78,7 @@ from rich.console import Console
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.eval.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList, get_class_list
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)
 """IoU thresholds of the benchmark: 0.50, 0.55, …, 0.90 and 0.25 (float64, as the official script builds them)."""

@@ -21,14 +21,14 @@ import torch
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
-from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, SceneFeatures, make_views_config, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
 from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
-from nvsmask3d.scene import TrainedScene, scene_metadata_of, scene_proposals, trained_scene_from_pipeline
+from nvsmask3d.scene import TrainedScene, scene_proposals, trained_scene_from_pipeline
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 
 #: Proposals whose prompt images are kept (each holds k + λ images of 336² pixels).
@@ -99,7 +99,7 @@ class ViewerSession:
         self.model_lock = model_lock
         self.notify = notify or (lambda message: CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {message}"))
         self.encoder_factory = encoder_factory or (lambda: build_encoder(self.config.clip))
-        self.metadata: SceneMetadata = scene_metadata_of(pipeline.datamanager.train_dataparser_outputs.metadata)
+        self.metadata: SceneMetadata = SceneMetadata.of(pipeline.datamanager.train_dataparser_outputs.metadata)
         self.dataset = self.metadata.dataset
         self._trained: Optional[TrainedScene] = None
         self._encoder: Optional[EncoderProtocol] = None

@@ -20,7 +20,7 @@ from nvsmask3d.data.benchmark_io import (
     write_mask_txt,
     write_predictions,
 )
-from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.score_files import evaluate_paths
 
 N = 500

@@ -11,7 +11,7 @@ import pytest
 
 def _oracle(gt, classes):
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.data.classes import get_class_list
 
     props = proposals_from_ground_truth(gt, evaluated_label_ids=set(get_class_list(classes).eval_ids))
     return props.masks, props.gt_labels, props.scores
@@ -102,7 +102,7 @@ def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
     The exported files score exactly what the in-memory evaluation gives for the same order."""
     from nvsmask3d.data.benchmark_io import evaluate_paths, read_predictions
     from nvsmask3d.eval.ap import evaluate_instances
-    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
 
     export = export_scannetpp_predictions if fmt == "scannetpp" else export_scannet_predictions

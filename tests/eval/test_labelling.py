@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from nvsmask3d.eval.classes import get_class_list
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.features.encoder import EncoderProtocol
 from helpers.encoders import ClassTextDouble
 

@@ -7,7 +7,7 @@ from typing import Any, Dict, Optional, Sequence
 
 import torch
 
-from nvsmask3d.eval.classes import ClassList
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.nvs.prompts import PromptBatch
 
 

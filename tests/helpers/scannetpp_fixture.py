@@ -126,7 +126,7 @@ def write_scannetpp_fixture(
     from nerfstudio.data.utils import colmap_parsing_utils as colmap
 
     from nvsmask3d.data import scannetpp_io as sio
-    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.data.classes import get_class_list
 
     demo_dir, c2w, K, depth_m = _read_demo(Path(demo_root))
     num = len(c2w)

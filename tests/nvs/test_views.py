@@ -16,19 +16,22 @@ from nvsmask3d.nvs.prompts import (
     object_pixel_masks,
 )
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, select_views
-from nvsmask3d.nvs.visibility import VisibilityConfig, sensor_depth_from_metadata
+from nvsmask3d.data.depth import sensor_depth
+from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.nvs.visibility import VisibilityConfig
 
 
 def _scene(outputs, points) -> SceneCameras:
     cams = outputs.cameras
-    depth = sensor_depth_from_metadata(outputs.metadata, num_cameras=len(cams))
+    meta = SceneMetadata.of(outputs.metadata)
+    depth = sensor_depth(meta, num_cameras=len(cams))
     return SceneCameras(
         points=points,
         c2w=cams.camera_to_worlds.float(),
         K=cams.get_intrinsics_matrices().float(),
         image_size=(int(cams.width[0]), int(cams.height[0])),
         depth=depth,
-        frame_indices=torch.as_tensor(outputs.metadata["frame_indices"]),
+        frame_indices=torch.as_tensor(meta.frame_indices),
     )
 
 

@@ -145,7 +145,7 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
     import viser
 
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.eval.labelling import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
     from nvsmask3d.viewer.panel import NVSMask3DPanel
@@ -239,13 +239,13 @@ def test_panel_without_proposals_says_so(demo_viewer, monkeypatch) -> None:
 
     import viser
 
-    from nvsmask3d.scene import scene_metadata_of
+    from nvsmask3d.data.scene_metadata import SceneMetadata
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import ViewerSession
 
     pipeline = demo_viewer.pipeline
     metadata = pipeline.datamanager.train_dataparser_outputs.metadata
-    monkeypatch.setitem(metadata, "scene", dataclasses.replace(scene_metadata_of(metadata), proposals_path=None))
+    monkeypatch.setitem(metadata, "scene", dataclasses.replace(SceneMetadata.of(metadata), proposals_path=None))
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         panel = NVSMask3DPanel(server, ViewerSession(pipeline))

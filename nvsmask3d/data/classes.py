@@ -1,6 +1,6 @@
 """Class lists of the instance benchmarks: names, ground-truth label ids and the subset that is evaluated.
 
-The lists are data files packaged in ``nvsmask3d/eval/classes/`` (loaded with :mod:`importlib.resources`):
+The lists are data files packaged in ``nvsmask3d/data/classes/`` (loaded with :mod:`importlib.resources`):
 
 - ``replica``: the 48 Replica instance classes (OpenYOLO3D / OpenMask3D list) with their ground-truth label ids;
   all 48 are evaluated (floor, ceiling, wall and undefined are not in the list, hence void).
@@ -71,7 +71,7 @@ class ClassList:
 
 
 def _read_text(filename: str) -> str:
-    return resources.files("nvsmask3d.eval").joinpath("classes", filename).read_text(encoding="utf-8")
+    return resources.files("nvsmask3d.data").joinpath("classes", filename).read_text(encoding="utf-8")
 
 
 def _read_lines(filename: str) -> Tuple[str, ...]:
