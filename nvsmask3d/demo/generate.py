@@ -92,7 +92,7 @@ def _validate(c: DemoSceneConfig) -> None:
 
 def replica_class_ids() -> Dict[str, int]:
     """Replica class name -> label id, from the packaged ``nvsmask3d/data/classes/replica.json``."""
-    data = json.loads(files("nvsmask3d.eval").joinpath("classes", "replica.json").read_text())
+    data = json.loads(files("nvsmask3d.data").joinpath("classes", "replica.json").read_text())
     return {c["name"]: int(c["id"]) for c in data["classes"]}
 
 
