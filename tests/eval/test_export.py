@@ -100,7 +100,8 @@ def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
     P, Q → P is chair 1's TP, Q a duplicate FP, chair 2 missed: (1/2, 1/2), (1, 0) → AP25 = 3/8;
     Q, P → Q is chair 1's TP, P a duplicate left free becomes chair 2's TP: (2/3, 1), (1, 0) → AP25 = 5/6.
     The exported files score exactly what the in-memory evaluation gives for the same order."""
-    from nvsmask3d.data.benchmark_io import evaluate_paths, read_predictions
+    from nvsmask3d.data.benchmark_io import read_predictions
+    from nvsmask3d.eval.score_files import evaluate_paths
     from nvsmask3d.eval.ap import evaluate_instances
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions

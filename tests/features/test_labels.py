@@ -27,9 +27,18 @@ from nvsmask3d.features.labels import (
 class TableEncoder:
     """Test double: a fixed feature per text (after the template)."""
 
+    random_weights = False
+    image_size = (32, 32)
+
     def __init__(self, table: Dict[str, torch.Tensor]):
         self.table = {k: F.normalize(v.float(), dim=-1) for k, v in table.items()}
         self.calls: List[List[str]] = []
+
+    def cache_key(self) -> Dict[str, str]:
+        return {"type": type(self).__name__}
+
+    def encode_prompts(self, batch):  # pragma: no cover - not used here
+        raise NotImplementedError
 
     @property
     def embedding_dim(self) -> int:
