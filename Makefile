@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip install --disable-pip-version-check -q -c constraints.txt
 # pytest workers: 2 matches the 2-core CI machine; override with `make test PYTEST_WORKERS=0`.
 PYTEST_WORKERS ?= 2
 
-.PHONY: install install-test test demo benchmark clean
+.PHONY: install install-test lint test demo benchmark clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -21,7 +21,15 @@ $(VENV)/.installed-test: pyproject.toml constraints.txt $(VENV)/.installed
 	@touch $@
 
 install: $(VENV)/.installed
-install-test: $(VENV)/.installed-test
+install-# ruff (pinned in the test extra) over the package, tests, benchmarks and tools; rules in pyproject.toml.
+lint: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check nvsmask3d tests benchmarks tools
+
+test: $(VENV)/.installed-test
+
+# ruff (pinned in the test extra) over the package, tests, benchmarks and tools; rules in pyproject.toml.
+lint: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check nvsmask3d tests benchmarks tools
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --durations=15 tests
