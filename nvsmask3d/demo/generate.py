@@ -22,6 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict
 
+import tyro
+from typing_extensions import Annotated
+
 from nvsmask3d.console import CONSOLE, UserInputError
 
 GENERATOR_VERSION = 1
@@ -34,8 +37,8 @@ class DemoSceneConfig:
 
     output: Path = Path("data/demo")
     """Dataset root; the scene goes to <output>/<scene>, ground truth and proposals beside it."""
-    scene: str = "demo"
-    """Scene name (folder and file stem)."""
+    scene: Annotated[str, tyro.conf.arg(aliases=("--name",))] = "demo"
+    """Scene name (folder and file stem); also --name."""
     width: int = 320
     """Frame width in pixels."""
     height: int = 240

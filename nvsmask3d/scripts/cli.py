@@ -11,6 +11,7 @@ from typing_extensions import Annotated
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.demo.generate import DemoSceneConfig
 from nvsmask3d.scripts.ap import AP
+from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
@@ -31,6 +32,7 @@ Commands = Union[
     Annotated[Eval, tyro.conf.subcommand("eval", description="Label the proposals of trained scenes with CLIP and score them (AP, AP50, AP25).")],
     Annotated[Query, tyro.conf.subcommand("query", description="Rank a trained scene's proposals by a free-text query and write them as a coloured PLY.")],
     Annotated[Prompts, tyro.conf.subcommand("prompts", description="Save per-proposal contact sheets of the views and hard visual prompts of a trained scene.")],
+    Annotated[Benchmark, tyro.conf.subcommand("benchmark", description="Train and evaluate every scene of a dataset over a grid of settings (locally or on SLURM) and write the paper's tables.")],
     Annotated[AP, tyro.conf.subcommand("ap", description="Score saved predictions with the ScanNet benchmark protocol (AP, AP50, AP25).")],
 ]
 

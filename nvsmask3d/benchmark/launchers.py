@@ -1,0 +1,176 @@
+"""Running the benchmark's scene workers through submitit: local processes, or a SLURM job array.
+
+- ``local``: one worker process per visible GPU (``CUDA_VISIBLE_DEVICES`` set per worker), one CPU worker without a
+  GPU, or ``--workers N``; the workers claim scenes from a shared list, so a slow scene does not hold up the others.
+- ``slurm``: a job array with one job per scene (``sbatch --array``, at most ``--slurm-array-parallelism`` at once);
+  submitit's own files go to ``DIR/slurm/<array>_<index>/`` and are linked from ``DIR/logs/<scene>/``.
+
+The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files), so ``--collect`` and a later
+``--no-wait`` run can tell a running job from one that died.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+from nvsmask3d.benchmark.jobs import BenchmarkSpec, SceneWorker, log_dir, read_json, write_json
+from nvsmask3d.console import CONSOLE, UserInputError
+
+JOBS_FILE = "jobs.json"
+
+
+@dataclass
+class SlurmOptions:
+    """Resources of every job of the SLURM array."""
+
+    partition: Optional[str] = None
+    """Partition (sbatch --partition); None: the cluster's default."""
+    gpus_per_job: int = 1
+    """GPUs per job (one scene per job)."""
+    cpus_per_job: int = 8
+    """CPU cores per job."""
+    mem_gb: Optional[float] = 64
+    """Memory per job in GB (None: the cluster's default)."""
+    time_min: int = 240
+    """Time limit per job in minutes; submitit requeues a job that reaches it (its work resumes)."""
+    array_parallelism: int = 64
+    """At most this many jobs of the array run at once."""
+    extra: List[str] = field(default_factory=list)
+    """Further sbatch options, KEY=VALUE (e.g. account=mylab, qos=high, constraint=a100); a bare KEY is a flag."""
+
+
+def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
+    params: Dict[str, Any] = {}
+    for item in extra:
+        key, eq, value = item.partition("=")
+        key = key.strip().lstrip("-").replace("-", "_")
+        if not key:
+            raise UserInputError(f"--slurm-extra {item!r}: expected KEY=VALUE (e.g. account=mylab)")
+        params[key] = value if eq else True
+    return params
+
+
+@dataclass
+class LaunchedJob:
+    """A submitted job and the scenes it runs."""
+
+    job: Any
+    """The submitit Job."""
+    scenes: List[str]
+    """Scenes of the job (local workers: the scenes they may claim)."""
+
+
+def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optional[int]]:
+    """GPU index of each local worker (None: a CPU worker)."""
+    import torch
+
+    gpus = torch.cuda.device_count() if device != "cpu" else 0
+    if device == "cuda" and gpus == 0:
+        raise UserInputError("--device cuda, but no GPU is visible here")
+    if requested is not None and requested < 1:
+        raise UserInputError(f"--workers must be >= 1, got {requested}")
+    if gpus == 0:
+        return [None] * (requested or 1)
+    n = requested or gpus
+    return [i % gpus for i in range(n)]
+
+
+def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int]) -> List[LaunchedJob]:
+    """Start the local workers (detached processes that survive this command only as long as it waits)."""
+    import submitit
+
+    gpus = local_workers(workers, spec.train.device)[: max(1, len(scenes))]
+    claims = spec.output / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}" / "claims"
+    launched = []
+    for gpu in gpus:
+        executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
+        params: Dict[str, Any] = {"timeout_min": 60 * 24 * 30, "name": "nvsmask3d-benchmark"}
+        if gpu is not None:
+            params.update(gpus_per_node=1, visible_gpus=(gpu,))
+        executor.update_parameters(**params)
+        job = executor.submit(SceneWorker(spec), list(scenes), str(claims))
+        launched.append(LaunchedJob(job, list(scenes)))
+    label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
+    CONSOLE.print(f"{len(gpus)} local worker(s) ({label}) for {len(scenes)} scene(s)")
+    _record(spec, "local", launched, per_scene=False)
+    return launched
+
+
+def launch_slurm(spec: BenchmarkSpec, scenes: Sequence[str], options: SlurmOptions) -> List[LaunchedJob]:
+    """Submit one SLURM array job per scene."""
+    import shutil
+
+    import submitit
+
+    if shutil.which("sbatch") is None:
+        raise UserInputError("--launcher slurm: sbatch not found on this machine (is SLURM installed and on PATH?)")
+    executor = submitit.AutoExecutor(folder=spec.output / "slurm" / "%A_%a", cluster="slurm")
+    params: Dict[str, Any] = {
+        "name": "nvsmask3d-benchmark",
+        "timeout_min": options.time_min,
+        "cpus_per_task": options.cpus_per_job,
+        "tasks_per_node": 1,
+        "nodes": 1,
+        "slurm_array_parallelism": options.array_parallelism,
+    }
+    if options.gpus_per_job:
+        params["gpus_per_node"] = options.gpus_per_job
+    if options.mem_gb is not None:
+        params["mem_gb"] = options.mem_gb
+    if options.partition:
+        params["slurm_partition"] = options.partition
+    extra = _extra_parameters(options.extra)
+    if extra:
+        params["slurm_additional_parameters"] = extra
+    executor.update_parameters(**params)
+    jobs = executor.map_array(SceneWorker(spec, raise_on_failure=True), [[s] for s in scenes])
+    launched = [LaunchedJob(job, [scene]) for job, scene in zip(jobs, scenes)]
+    CONSOLE.print(f"SLURM array {jobs[0].job_id.split('_')[0]}: {len(jobs)} job(s), one per scene")
+    _record(spec, "slurm", launched, per_scene=True)
+    return launched
+
+
+def _record(spec: BenchmarkSpec, launcher: str, launched: Sequence[LaunchedJob], per_scene: bool) -> None:
+    """Write DIR/jobs.json and, on SLURM, link each job's submitit logs from DIR/logs/<scene>/."""
+    record = read_json(spec.output / JOBS_FILE) or {"scenes": {}}
+    record.update(launcher=launcher, submitted=time.time())
+    for lj in launched:
+        for scene in lj.scenes:
+            entry = {"job_id": str(lj.job.job_id), "launcher": launcher, "stdout": str(lj.job.paths.stdout),
+                     "stderr": str(lj.job.paths.stderr)}
+            record["scenes"][scene] = entry
+            if per_scene:
+                d = log_dir(spec.output, scene)
+                d.mkdir(parents=True, exist_ok=True)
+                for kind in ("stdout", "stderr"):
+                    link = d / f"slurm-{lj.job.job_id}.{'out' if kind == 'stdout' else 'err'}"
+                    if not link.is_symlink():
+                        os.symlink(entry[kind], link)
+    write_json(spec.output / JOBS_FILE, record)
+
+
+def job_of(output: Path, scene: str, launcher: Optional[str] = None):
+    """The submitit job recorded for a scene (None when there is none), to ask its state."""
+    record = read_json(Path(output) / JOBS_FILE) or {}
+    entry = record.get("scenes", {}).get(scene)
+    if entry is None:
+        return None
+    import submitit
+
+    if entry["launcher"] == "slurm":
+        folder = Path(entry["stdout"]).parent
+        return submitit.SlurmJob(folder=folder, job_id=entry["job_id"])
+    return None
+
+
+def scheduler_state(job) -> str:
+    """The scheduler's word for a job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN)."""
+    try:
+        return str(job.state)
+    except Exception:  # sacct unreachable
+        return "UNKNOWN"

@@ -1,0 +1,212 @@
+"""The benchmark's report: the paper's tables (Markdown), a CSV, summary.json and the ablation plot.
+
+For every configuration the finished scenes' predictions are scored together with the evaluation's own
+``score_results``: AP / AP50 / AP25 as the mean over scenes (how the paper reports them) and pooled over scenes
+(the ScanNet benchmark's way), plus every scene on its own (``docs/method.md#evaluation-protocol``). A scene
+without an up-to-date result for a configuration is listed as missing, with its stage, error line and log.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
+from nvsmask3d.benchmark.jobs import (
+    BenchmarkSpec,
+    load_predictions,
+    pending_configs,
+    read_status,
+    scene_dir,
+    write_json,
+)
+from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.io import atomic_write_bytes
+
+KEYS = ("AP", "AP50", "AP25")
+
+
+def _pct(value: Optional[float]) -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100.0 * value:.1f}"
+
+
+def _clean(value: Any) -> Optional[float]:
+    if value is None:
+        return None
+    value = float(value)
+    return None if math.isnan(value) else value
+
+
+def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
+    """Score every configuration over its finished scenes; the content of summary.json."""
+    from nvsmask3d.eval.classes import get_class_list
+    from nvsmask3d.eval.labelling import score_results
+
+    class_list = get_class_list(spec.dataset)
+    done: Dict[str, List[str]] = {c.id: [] for c in spec.configs}
+    for scene in spec.scenes:
+        pending = {c.id for c in pending_configs(spec, scene)}
+        for c in spec.configs:
+            if c.id not in pending:
+                done[c.id].append(scene)
+    configs: Dict[str, Any] = {}
+    for c in spec.configs:
+        results = [load_predictions(scene_dir(spec, s) / c.id / "predictions.pt") for s in done[c.id]]
+        scores = score_results(results, class_list) if results else None
+        entry: Dict[str, Any] = {"overrides": c.overrides, "settings": _settings(spec, c), "scenes": done[c.id],
+                                 "missing": [s for s in spec.scenes if s not in done[c.id]],
+                                 "scene_mean": None, "pooled": None, "per_scene": {}}
+        if scores is not None:
+            entry["scene_mean"] = {k: _clean(scores["scene_mean"][k]) for k in KEYS}
+            entry["pooled"] = {k: _clean(scores[k]) for k in KEYS}
+            entry["per_scene"] = {s: {k: _clean(v[k]) for k in KEYS} for s, v in scores["per_scene"].items()}
+        configs[c.id] = entry
+    missing = {}
+    for scene in spec.scenes:
+        if any(scene in e["missing"] for e in configs.values()):
+            st = read_status(spec.output, scene)
+            missing[scene] = {"stage": st.get("stage", "queued"), "error": st.get("error"), "log": st.get("log"),
+                              "configs": [cid for cid, e in configs.items() if scene in e["missing"]]}
+    return {"dataset": spec.dataset, "data": str(spec.data), "scenes": spec.scenes, "missing": missing,
+            "clip": {"model": spec.clip.model, "pretrained": spec.clip.pretrained,
+                     "checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None},
+            "steps": spec.train.steps, "configs": configs}
+
+
+def _settings(spec: BenchmarkSpec, c: GridConfig) -> Dict[str, Any]:
+    from dataclasses import asdict
+
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(c.settings(spec.settings)).items()}
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Markdown and CSV
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def _md_table(header: List[str], rows: List[List[str]], right_from: int) -> str:
+    align = ["---" if i < right_from else "---:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """tables.md: one table per paper table / grid (rows = configurations), then the per-scene table."""
+    configs = {c.id: c for c in spec.configs}
+    out = [f"# nvsmask3d benchmark: {spec.dataset}", ""]
+    n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
+    out.append(f"{len(spec.scenes)} scene(s), {n_ok} complete; {spec.train.steps} training steps; CLIP "
+               f"{spec.clip.model} ({'weights ' + str(spec.clip.checkpoint) if spec.clip.checkpoint else spec.clip.pretrained or 'random weights'}).")
+    out.append("AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then pooled over scenes.")
+    if summary["missing"]:
+        out += ["", "**Missing scenes** (not in the numbers below):", ""]
+        for scene, m in summary["missing"].items():
+            what = m["stage"] + (f": {m['error']}" if m.get("error") else "")
+            log = f" (log: `{m['log']}`)" if m.get("log") else ""
+            out.append(f"- {scene}: {what}{log}")
+    for name in table_names(spec.configs):
+        spec_t = table_spec(name, spec.configs)
+        header = list(spec_t.columns) + list(KEYS) + [f"{k} pooled" for k in KEYS] + ["scenes"]
+        rows = []
+        for c in spec.configs:
+            for row in c.rows:
+                if row.table != name:
+                    continue
+                cells = dict(row.cells)
+                e = summary["configs"][c.id]
+                mean, pooled = e["scene_mean"] or {}, e["pooled"] or {}
+                rows.append([cells.get(col, "") for col in spec_t.columns] + [_pct(mean.get(k)) for k in KEYS]
+                            + [_pct(pooled.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
+        out += ["", f"## {spec_t.title}", "", _md_table(header, rows, len(spec_t.columns))]
+    header = ["configuration"] + [f"{s} AP / AP50 / AP25" for s in spec.scenes]
+    rows = []
+    for cid in configs:
+        per = summary["configs"][cid]["per_scene"]
+        rows.append([f"`{cid}`"] + [" / ".join(_pct(per[s][k]) for k in KEYS) if s in per else "missing"
+                                    for s in spec.scenes])
+    out += ["", "## Per scene", "", _md_table(header, rows, 1), ""]
+    return "\n".join(out)
+
+
+def csv_text(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """tables.csv: one line per configuration and scope (scene_mean, pooled, or a scene), AP values in %."""
+    buf = io.StringIO()
+    keys = sorted({k for c in spec.configs for k in c.overrides})
+    w = csv.writer(buf)
+    w.writerow(["config_id", "tables", *keys, "scope", "AP", "AP50", "AP25", "scenes"])
+    for c in spec.configs:
+        e = summary["configs"][c.id]
+        tables = ";".join(dict.fromkeys(r.table for r in c.rows))
+        base = [c.id, tables, *[c.overrides.get(k, "") for k in keys]]
+        scopes = [("scene_mean", e["scene_mean"]), ("pooled", e["pooled"])] + list(e["per_scene"].items())
+        for scope, vals in scopes:
+            vals = vals or {}
+            w.writerow(base + [scope] + ["" if vals.get(k) is None else f"{100.0 * vals[k]:.4f}" for k in KEYS]
+                       + [len(e["scenes"]) if scope in ("scene_mean", "pooled") else 1])
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Plot
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> bool:
+    """ablation.png: AP (mean over scenes) against N_interp, one line per prompt kind (and fusion / α / SAM where
+    the configurations vary them). False (no file) when no configuration has a number."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series: Dict[str, List] = {}
+    varied = {k for k in ("fusion", "alpha", "sam") if len({str(c.settings(spec.settings).__dict__[k])
+                                                           for c in spec.configs}) > 1}
+    for c in spec.configs:
+        s = c.settings(spec.settings)
+        mean = summary["configs"][c.id]["scene_mean"]
+        if not mean or mean.get("AP") is None:
+            continue
+        label = s.prompt
+        if "fusion" in varied or "alpha" in varied:
+            label += " · " + ("average" if s.fusion == "average" else f"WFB α={s.alpha:g}")
+        if "sam" in varied and s.sam:
+            label += " + SAM"
+        series.setdefault(label, []).append((s.n_interp, 100.0 * mean["AP"]))
+    if not series:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for label, pts in series.items():
+        pts = sorted(dict(pts).items())
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=label)
+    ns = sorted({n for pts in series.values() for n, _ in pts})
+    ax.set_xticks(ns)
+    ax.set_xlabel("N_interp (novel views between consecutive reference views)")
+    ax.set_ylabel("AP (%) , mean over scenes")
+    n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
+    ax.set_title(f"{spec.dataset}: AP against N_interp ({n_ok}/{len(spec.scenes)} scenes)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return True
+
+
+def write_report(spec: BenchmarkSpec) -> Dict[str, Any]:
+    """Collect and write DIR/tables.md, DIR/tables.csv, DIR/summary.json and DIR/ablation.png; the summary."""
+    summary = collect(spec)
+    out = spec.output
+    atomic_write_bytes(out / "tables.md", markdown(spec, summary).encode())
+    atomic_write_bytes(out / "tables.csv", csv_text(spec, summary).encode())
+    write_json(out / "summary.json", summary)
+    plotted = plot_ablation(spec, summary, out / "ablation.png")
+    CONSOLE.print(f"Tables written to {out / 'tables.md'}, {out / 'tables.csv'}, {out / 'summary.json'}"
+                  + (f", plot {out / 'ablation.png'}" if plotted else ""))
+    return summary

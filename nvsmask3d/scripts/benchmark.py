@@ -1,0 +1,213 @@
+"""``nvsmask3d benchmark``: a dataset root to the paper's tables, on this machine or on a SLURM cluster.
+
+Per scene: train nvsmask3d once (or reuse the finished run), then evaluate every configuration of ``--configs``;
+then pool the results into ``DIR/tables.md``, ``tables.csv``, ``summary.json`` and ``ablation.png``. A rerun does
+only what is missing or out of date. See ``nvsmask3d.benchmark`` for the pieces and
+``docs/method.md#evaluation-protocol`` for the numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Literal, Optional
+
+import tyro
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.eval.labelling import EvalConfig
+
+PAPER_REPLICA_SCENES = ("office0", "office1", "office2", "office3", "office4", "room0", "room1", "room2")
+"""The 8 Replica scenes of the paper."""
+SCANNETPP_VAL_SPLIT = Path("splits") / "nvs_sem_val.txt"
+"""ScanNet++'s validation split list, relative to its root (the paper's 50 scenes)."""
+
+
+@dataclass
+class Benchmark:
+    """Train and evaluate nvsmask3d on every scene of a dataset over a grid of evaluation settings; write the tables."""
+
+    data: Optional[Path] = None
+    """Dataset root (Replica: scene folders; ScanNet++: data/<scene>/, splits/)."""
+    dataset: Literal["replica", "scannetpp"] = "replica"
+    """Which dataset (dataparser, class list, the paper's defaults)."""
+    scenes: Optional[List[str]] = None
+    """Scenes to run; default: the paper's 8 Replica scenes, or ScanNet++'s splits/nvs_sem_val.txt when the root has
+    them, otherwise every scene found."""
+    output: Path = Path("benchmark")
+    """The benchmark folder DIR (scenes/, logs/, tables.md, tables.csv, summary.json, ablation.png)."""
+    configs: List[str] = field(default_factory=list)
+    """Evaluation configurations: KEY=V1,V2 grids (e.g. prompt=crop,segmented-gaussian n_interp=0,1,2,3), presets
+    table1, table1-3d, table2, table3, and + between grids; none: the evaluation options as given."""
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
+    """Evaluation options every configuration starts from (as nvsmask3d eval takes them)."""
+    clip_model: str = "ViT-L-14-336"
+    """open_clip model name."""
+    clip_pretrained: Optional[str] = "openai"
+    """open_clip pretrained tag (weights cached by open_clip on a connected machine); None: random weights."""
+    clip_checkpoint: Optional[Path] = None
+    """A local weights file for --clip-model instead of the pretrained tag (for offline machines and clusters)."""
+    clip_model_config: Optional[Path] = None
+    """An open_clip architecture JSON, registered under its file stem before --clip-model is loaded."""
+    export_predictions: bool = False
+    """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
+    steps: int = 10000
+    """Training steps per scene (the paper: 10k)."""
+    device: Optional[Literal["cuda", "cpu"]] = None
+    """Training and evaluation device; None: cuda when a worker sees a GPU, else cpu."""
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
+    """Render backend (auto: gsplat on CUDA)."""
+    save_every: int = 2000
+    """Training checkpoint interval in steps (a preempted job resumes from the latest)."""
+    train_arg: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
+    """A nerfstudio trainer option, KEY=VALUE (repeatable), e.g. pipeline.datamanager.camera-res-scale-factor=0.5."""
+    launcher: Literal["local", "slurm"] = "local"
+    """local: worker processes on this machine; slurm: a job array with one job per scene."""
+    workers: Optional[int] = None
+    """Local workers (default: one per visible GPU, or one CPU worker)."""
+    slurm_partition: Optional[str] = None
+    """SLURM partition (default: the cluster's)."""
+    slurm_gpus_per_job: int = 1
+    """GPUs per SLURM job."""
+    slurm_cpus_per_job: int = 8
+    """CPU cores per SLURM job."""
+    slurm_mem_gb: Optional[float] = 64
+    """Memory per SLURM job in GB (None: the cluster's default)."""
+    slurm_time_min: int = 240
+    """Time limit per SLURM job in minutes (a job that reaches it is requeued and resumes)."""
+    slurm_array_parallelism: int = 64
+    """At most this many SLURM jobs run at once."""
+    slurm_extra: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
+    """A further sbatch option, KEY=VALUE (repeatable), e.g. account=mylab."""
+    wait: bool = True
+    """Wait for the jobs with the live table, then write the tables (--no-wait: return after submitting; later run
+    nvsmask3d benchmark --collect DIR)."""
+    collect: Optional[Path] = None
+    """Only gather the results of the benchmark folder DIR into its tables (what finished so far)."""
+    live: bool = True
+    """Show the live rich table while waiting (else one status line per change)."""
+
+    # --------------------------------------------------------------------------------------------------------------
+    def main(self) -> None:
+        if self.collect is not None:
+            self._collect(Path(self.collect))
+            return
+        spec = self.spec()
+        self._run(spec)
+
+    def spec(self):
+        """The BenchmarkSpec of these options (validated: a one-line error for every user mistake)."""
+        from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
+        from nvsmask3d.benchmark.jobs import BenchmarkSpec, ClipOptions, TrainOptions, train_args_to_cli
+
+        if self.data is None:
+            raise UserInputError("--data ROOT is needed (or --collect DIR to only gather a benchmark's results)")
+        if not Path(self.data).is_dir():
+            raise UserInputError(f"--data {self.data}: not a folder")
+        if self.steps < 1:
+            raise UserInputError(f"--steps must be >= 1, got {self.steps}")
+        if self.save_every < 1:
+            raise UserInputError(f"--save-every must be >= 1, got {self.save_every}")
+        if self.clip_checkpoint is not None and not Path(self.clip_checkpoint).is_file():
+            raise UserInputError(f"--clip-checkpoint {self.clip_checkpoint}: not found")
+        if self.clip_model_config is not None and not Path(self.clip_model_config).is_file():
+            raise UserInputError(f"--clip-model-config {self.clip_model_config}: not found")
+        self.settings.validate()
+        configs = parse_configs(self.configs)
+        validate_configs(configs, self.settings)
+        train_args_to_cli(self.train_arg)
+        scenes = self.resolve_scenes()
+        CONSOLE.print(f"{len(scenes)} scene(s): {', '.join(scenes)}")
+        CONSOLE.print(f"{len(configs)} configuration(s):\n{describe(configs)}", highlight=False)
+        return BenchmarkSpec(
+            output=Path(self.output).resolve(), dataset=self.dataset, data=Path(self.data).resolve(), scenes=scenes,
+            configs=configs, settings=self.settings,
+            clip=ClipOptions(self.clip_model, self.clip_pretrained,
+                             Path(self.clip_checkpoint).resolve() if self.clip_checkpoint else None,
+                             Path(self.clip_model_config).resolve() if self.clip_model_config else None),
+            train=TrainOptions(self.steps, self.device, self.rasterizer, self.save_every, list(self.train_arg)),
+            export_predictions=self.export_predictions,
+        )
+
+    def resolve_scenes(self) -> List[str]:
+        """The scenes to run (see --scenes), each checked to be present in the dataset root."""
+        if self.dataset == "replica":
+            from nvsmask3d.data.replica import list_scenes
+        else:
+            from nvsmask3d.data.scannetpp import list_scenes
+        root = Path(self.data)
+        found = list_scenes(root)
+        if self.scenes:
+            scenes = list(dict.fromkeys(self.scenes))
+        elif self.dataset == "replica" and all(s in found for s in PAPER_REPLICA_SCENES):
+            scenes = list(PAPER_REPLICA_SCENES)
+        elif self.dataset == "scannetpp" and (root / SCANNETPP_VAL_SPLIT).is_file():
+            scenes = [ln.strip() for ln in (root / SCANNETPP_VAL_SPLIT).read_text().splitlines() if ln.strip()]
+        else:
+            scenes = found
+        if not scenes:
+            raise UserInputError(f"--data {root}: no {self.dataset} scene found")
+        absent = [s for s in scenes if s not in found]
+        if absent:
+            raise UserInputError(f"--data {root}: no scene {', '.join(absent)} (found: {', '.join(found) or 'none'})")
+        return scenes
+
+    # --------------------------------------------------------------------------------------------------------------
+    def _run(self, spec) -> None:
+        from nvsmask3d.benchmark import launchers
+        from nvsmask3d.benchmark.jobs import pending_configs, read_status, write_status
+        from nvsmask3d.benchmark.live import watch
+        from nvsmask3d.benchmark.tables import write_report
+
+        spec.save()
+        pending = []
+        for scene in spec.scenes:
+            todo = pending_configs(spec, scene)
+            if todo:
+                pending.append(scene)
+                write_status(spec.output, scene, stage="queued", config=None, progress=None, error=None,
+                             note=f"{len(todo)} configuration(s) to do", job_id=None, started=None,
+                             train_s=None, eval_s=None)
+            elif read_status(spec.output, scene).get("stage") != "done":
+                write_status(spec.output, scene, stage="done", error=None, note="up to date")
+        done = [s for s in spec.scenes if s not in pending]
+        if done:
+            CONSOLE.print(f"Up to date, skipped: {', '.join(done)}")
+        if pending:
+            CONSOLE.print(f"To run: {', '.join(pending)}")
+            if self.launcher == "local":
+                launched = launchers.launch_local(spec, pending, self.workers)
+            else:
+                launched = launchers.launch_slurm(spec, pending, launchers.SlurmOptions(
+                    self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
+                    self.slurm_time_min, self.slurm_array_parallelism, list(self.slurm_extra)))
+            if not self.wait:
+                CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {spec.output}")
+                return
+            watch(spec.output, spec.scenes, launched, live=self.live)
+        self._report(spec)
+
+    def _report(self, spec) -> None:
+        from nvsmask3d.benchmark.tables import write_report
+
+        summary = write_report(spec)
+        CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
+        for scene, m in summary["missing"].items():
+            CONSOLE.print(f"[bold red]{scene}[/bold red] {m['stage']}: {m.get('error') or 'no result yet'}"
+                          + (f" (log: {m['log']})" if m.get("log") else ""), highlight=False, soft_wrap=True)
+
+    def _collect(self, folder: Path) -> None:
+        from nvsmask3d.benchmark.jobs import BenchmarkSpec
+        from nvsmask3d.benchmark.launchers import job_of, scheduler_state
+        from nvsmask3d.benchmark.live import reconcile, status_table
+
+        spec = BenchmarkSpec.load(folder)
+        for scene in spec.scenes:
+            job = job_of(spec.output, scene)
+            if job is not None:
+                state = scheduler_state(job)
+                finished = state not in ("RUNNING", "PENDING", "REQUEUED", "CONFIGURING", "COMPLETING", "UNKNOWN",
+                                         "SUSPENDED", "RESIZING")
+                reconcile(spec.output, scene, finished, state, str(job.paths.stderr))
+        CONSOLE.print(status_table(spec.output, spec.scenes))
+        self._report(spec)
