@@ -212,11 +212,39 @@ def _stamp(path: Optional[Path]) -> Optional[List[Any]]:
     return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
 
 
+def scene_folder(spec: BenchmarkSpec, scene: str) -> Path:
+    """The scene's data folder in the dataset root."""
+    if spec.dataset == "replica":
+        config.pipeline.datamanager.dataparser.points_dir = scene_dir(spec, scene) / "cache"
+    if spec.dataset == "scannetpp":
+        from nvsmask3d.data.scannetpp import resolve_scene_dir
+
+        return resolve_scene_dir(spec.data, scene)[0]
+    from nvsmask3d.data.replica import resolve_scene_dir
+
+    return resolve_scene_dir(spec.data, scene)
+
+
+def data_fingerprint(folder: Path) -> str:
+    """Digest of the names, sizes and modification times of every file of a scene folder (repaired or replaced
+    data makes a new run)."""
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in sorted(files):
+            p = Path(root) / name
+            st = p.stat()
+            h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:16]
+
+
 def train_hash(spec: BenchmarkSpec, scene: str) -> str:
-    """Digest of everything that decides a scene's training (the run folder's name)."""
+    """Digest of everything that decides a scene's training (the run folder's name): the scene's files, steps,
+    device, rasterizer and trainer options."""
     t = spec.train
     payload = {"dataset": spec.dataset, "data": str(Path(spec.data).resolve()), "scene": scene, "steps": t.steps,
-               "device": t.device, "rasterizer": t.rasterizer, "train_args": list(t.train_args)}
+               "device": t.device, "rasterizer": t.rasterizer, "train_args": list(t.train_args),
+               "files": data_fingerprint(scene_folder(spec, scene))}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -272,6 +300,8 @@ def trainer_config(spec: BenchmarkSpec, scene: str, device_type: str):
         spec.data, scene, scene_dir(spec, scene) / "train", t.steps, rasterizer=t.rasterizer,
         device_type=device_type, eval_interval=0, experiment_name=scene, timestamp=train_hash(spec, scene),
     )
+    if spec.dataset == "replica":
+        config.pipeline.datamanager.dataparser.points_dir = scene_dir(spec, scene) / "cache"
     if spec.dataset == "scannetpp":
         from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
 
@@ -537,7 +567,7 @@ def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None) -> 
             t1 = time.time()
             n = evaluate_scene_configs(spec, scene, run, device_type)
             CONSOLE.print(f"{scene}: done ({n} configuration(s) evaluated)")
-            return write_status(spec.output, scene, stage="done", config=None, progress=None,
+            return write_status(spec.output, scene, stage="done", config=None, progress=None, note=None,
                                 eval_s=time.time() - t1, finished=time.time())
         except (Exception, KeyboardInterrupt) as exc:
             traceback.print_exc()

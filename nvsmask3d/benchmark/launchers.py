@@ -168,9 +168,45 @@ def job_of(output: Path, scene: str, launcher: Optional[str] = None):
     return None
 
 
-def scheduler_state(job) -> str:
-    """The scheduler's word for a job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN)."""
+ENDED_STATES = ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "BOOT_FAIL",
+                "DEADLINE", "PREEMPTED", "REVOKED", "SPECIAL_EXIT", "FINISHED", "INTERRUPTED", "ENDED")
+"""Scheduler states of a job that has ended (SLURM's, and submitit's local ones)."""
+
+
+def _squeue_state(job_id: str) -> Optional[str]:
+    """The job's state from squeue (which keeps ended jobs for MinJobAge seconds); None when squeue does not know
+    the job (long gone), 'UNKNOWN' when squeue cannot be asked."""
+    import subprocess
+
     try:
-        return str(job.state)
-    except Exception:  # sacct unreachable
+        out = subprocess.run(["squeue", "-h", "-t", "all", "-j", job_id, "-o", "%T"], capture_output=True, text=True,
+                             timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
         return "UNKNOWN"
+    if out.returncode != 0:
+        return None if "Invalid job id" in out.stderr else "UNKNOWN"
+    states = [ln.strip() for ln in out.stdout.splitlines() if ln.strip()]
+    return states[0] if states else None
+
+
+def scheduler_state(job) -> str:
+    """The scheduler's word for a job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN): sacct through
+    submitit, else squeue (clusters without accounting)."""
+    try:
+        state = str(job.state)
+    except Exception:  # sacct unreachable
+        state = "UNKNOWN"
+    if state.split(" ")[0] == "UNKNOWN" and type(job).__name__ == "SlurmJob":
+        sq = _squeue_state(str(job.job_id))
+        state = "ENDED" if sq is None else sq
+    return state.split(" ")[0]
+
+
+def job_finished(job) -> bool:
+    """Whether a job has ended (its result is written, or the scheduler says it ended)."""
+    try:
+        if job.done():
+            return True
+    except Exception:  # a scheduler query failed: ask again below
+        pass
+    return type(job).__name__ == "SlurmJob" and scheduler_state(job) in ENDED_STATES

@@ -81,10 +81,10 @@ def watch(output: Path, scenes: Sequence[str], launched: List, refresh_s: float 
     """Show the live table until every job has ended, then settle the scenes of jobs that died."""
     from rich.live import Live
 
-    from nvsmask3d.benchmark.launchers import scheduler_state
+    from nvsmask3d.benchmark.launchers import job_finished, scheduler_state
 
     def settle() -> bool:
-        finished = {id(lj): bool(lj.job.done()) for lj in launched}
+        finished = {id(lj): job_finished(lj.job) for lj in launched}
         for scene in scenes:
             mine = [lj for lj in launched if scene in lj.scenes]
             # A scene is settled only when every job that could run it has ended (local workers share scenes).

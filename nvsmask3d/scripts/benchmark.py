@@ -157,7 +157,6 @@ class Benchmark:
         from nvsmask3d.benchmark import launchers
         from nvsmask3d.benchmark.jobs import pending_configs, read_status, write_status
         from nvsmask3d.benchmark.live import watch
-        from nvsmask3d.benchmark.tables import write_report
 
         spec.save()
         pending = []
@@ -184,7 +183,17 @@ class Benchmark:
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {spec.output}")
                 return
-            watch(spec.output, spec.scenes, launched, live=self.live)
+            try:
+                watch(spec.output, spec.scenes, launched, live=self.live)
+            except KeyboardInterrupt:
+                if self.launcher == "local":
+                    for lj in launched:
+                        lj.job.cancel(check=False)
+                    CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
+                else:
+                    CONSOLE.print(f"[yellow]Interrupted: the SLURM jobs keep running; later run "
+                                  f"nvsmask3d benchmark --collect {spec.output}")
+                raise SystemExit(130) from None
         self._report(spec)
 
     def _report(self, spec) -> None:
@@ -198,16 +207,13 @@ class Benchmark:
 
     def _collect(self, folder: Path) -> None:
         from nvsmask3d.benchmark.jobs import BenchmarkSpec
-        from nvsmask3d.benchmark.launchers import job_of, scheduler_state
+        from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
         from nvsmask3d.benchmark.live import reconcile, status_table
 
         spec = BenchmarkSpec.load(folder)
         for scene in spec.scenes:
             job = job_of(spec.output, scene)
             if job is not None:
-                state = scheduler_state(job)
-                finished = state not in ("RUNNING", "PENDING", "REQUEUED", "CONFIGURING", "COMPLETING", "UNKNOWN",
-                                         "SUSPENDED", "RESIZING")
-                reconcile(spec.output, scene, finished, state, str(job.paths.stderr))
+                reconcile(spec.output, scene, job_finished(job), scheduler_state(job), str(job.paths.stderr))
         CONSOLE.print(status_table(spec.output, spec.scenes))
         self._report(spec)
