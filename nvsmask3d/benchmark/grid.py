@@ -176,10 +176,14 @@ def _value_slug(value: Any) -> str:
     return "".join(ch if ch.isalnum() or ch in "-." else "-" for ch in str(value))
 
 
+_ID_FIRST = ("prompt", "n_interp", "fusion", "alpha")
+
+
 def config_id(overrides: Dict[str, Any]) -> str:
     """A readable, deterministic folder name of a configuration's overrides (``default`` when it has none)."""
     parts = []
-    for key in GRID_FIELDS:
+    order = ("prompt", "n_interp", "fusion", "alpha") + tuple(k for k in GRID_FIELDS if k not in _ID_FIRST)
+    for key in order:
         if key not in overrides:
             continue
         v = overrides[key]
