@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip install --disable-pip-version-check -q -c constraints.txt
 # pytest workers: 2 matches the 2-core CI machine; override with `make test PYTEST_WORKERS=0`.
 PYTEST_WORKERS ?= 2
 
-.PHONY: install install-test test demo benchmark clean
+.PHONY: install install-test test test-slurm demo benchmark clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,14 @@ install-test: $(VENV)/.installed-test
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --durations=15 tests
+
+# The tests marked slurm, on a single-node SLURM that they start and stop (tools/slurm_local.sh); installs Debian's
+# slurm-wlm and munge first when absent (as root, or through sudo).
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+test-slurm: $(VENV)/.installed-test
+	@command -v sbatch >/dev/null && command -v slurmd >/dev/null && command -v munged >/dev/null || \
+	  ($(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq slurm-wlm munge)
+	$(PY) -m pytest -q -n 0 -m slurm --durations=5 tests
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/nvsmask3d demo

@@ -214,8 +214,6 @@ def _stamp(path: Optional[Path]) -> Optional[List[Any]]:
 
 def scene_folder(spec: BenchmarkSpec, scene: str) -> Path:
     """The scene's data folder in the dataset root."""
-    if spec.dataset == "replica":
-        config.pipeline.datamanager.dataparser.points_dir = scene_dir(spec, scene) / "cache"
     if spec.dataset == "scannetpp":
         from nvsmask3d.data.scannetpp import resolve_scene_dir
 
@@ -605,12 +603,16 @@ class SceneWorker(_Checkpointable):
     prompt features from the cache).
     """
 
-    def __init__(self, spec: BenchmarkSpec, raise_on_failure: bool = False) -> None:
+    def __init__(self, spec: BenchmarkSpec, raise_on_failure: bool = False, parent_pid: Optional[int] = None) -> None:
         self.spec = spec
         self.raise_on_failure = raise_on_failure
+        self.parent_pid = parent_pid
+        """Local workers: the launching command's pid; the worker stops (as on Ctrl-C) when that process is gone."""
 
     def __call__(self, scenes: Sequence[str], claims: Optional[str] = None) -> Dict[str, str]:
         job_id = _job_id()
+        if self.parent_pid is not None:
+            _stop_with(self.parent_pid)
         stages: Dict[str, str] = {}
         for scene in scenes:
             if claims is not None and not claim(Path(claims), scene):
@@ -629,6 +631,25 @@ class SceneWorker(_Checkpointable):
             if read_status(self.spec.output, scene).get("stage") in ("training", "evaluating"):
                 write_status(self.spec.output, scene, stage="queued", note="requeued")
         return DelayedSubmission(self, *args, **kwargs)
+
+
+def _stop_with(pid: int, poll_s: float = 2.0) -> None:
+    """Interrupt this process (KeyboardInterrupt in the main thread) once process ``pid`` has ended."""
+    import _thread
+    import threading
+
+    def watch() -> None:
+        while True:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                _thread.interrupt_main()
+                return
+            except PermissionError:  # exists, owned by someone else
+                pass
+            time.sleep(poll_s)
+
+    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
 
 
 def _job_id() -> Optional[str]:

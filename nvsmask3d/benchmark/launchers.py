@@ -80,8 +80,9 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
     return [i % gpus for i in range(n)]
 
 
-def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int]) -> List[LaunchedJob]:
-    """Start the local workers (detached processes that survive this command only as long as it waits)."""
+def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int], wait: bool = True
+                 ) -> List[LaunchedJob]:
+    """Start the local worker processes; with ``wait`` they stop when this command ends (else they run on)."""
     import submitit
 
     gpus = local_workers(workers, spec.train.device)[: max(1, len(scenes))]
@@ -93,7 +94,7 @@ def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[i
         if gpu is not None:
             params.update(gpus_per_node=1, visible_gpus=(gpu,))
         executor.update_parameters(**params)
-        job = executor.submit(SceneWorker(spec), list(scenes), str(claims))
+        job = executor.submit(SceneWorker(spec, parent_pid=os.getpid() if wait else None), list(scenes), str(claims))
         launched.append(LaunchedJob(job, list(scenes)))
     label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
     CONSOLE.print(f"{len(gpus)} local worker(s) ({label}) for {len(scenes)} scene(s)")

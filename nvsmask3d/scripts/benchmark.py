@@ -175,7 +175,7 @@ class Benchmark:
         if pending:
             CONSOLE.print(f"To run: {', '.join(pending)}")
             if self.launcher == "local":
-                launched = launchers.launch_local(spec, pending, self.workers)
+                launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait)
             else:
                 launched = launchers.launch_slurm(spec, pending, launchers.SlurmOptions(
                     self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
