@@ -1,0 +1,46 @@
+"""The live status table and the settling of scenes whose job ended early."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+from nvsmask3d.benchmark.jobs import read_status, write_status
+from nvsmask3d.benchmark.live import reconcile, stage_times, status_table
+
+
+def _render(table) -> str:
+    console = Console(width=200, record=True, color_system=None)
+    console.print(table)
+    return console.export_text()
+
+
+def test_table_shows_every_scene_stage_time_and_failure(tmp_path: Path) -> None:
+    now = time.time()
+    write_status(tmp_path, "a", stage="done", train_s=61.0, eval_s=3725.0, job_id="5_0")
+    write_status(tmp_path, "b", stage="evaluating", started=now - 100, train_s=40.0, config="crop_n1", progress="2/4")
+    write_status(tmp_path, "c", stage="failed", error="OSError: truncated", log="/x/logs/c/worker.log")
+    text = _render(status_table(tmp_path, ["a", "b", "c", "d"]))
+    lines = {ln.split("│")[1].strip(): ln for ln in text.splitlines() if ln.startswith("│") and ln.split("│")[1].strip()}
+    assert "done" in lines["a"] and "1:01" in lines["a"] and "1:02:05" in lines["a"] and "5_0" in lines["a"]
+    assert "evaluating" in lines["b"] and "crop_n1 (2/4)" in lines["b"] and "1:00" in lines["b"]
+    assert "failed" in lines["c"] and "OSError: truncated" in lines["c"]
+    assert "log: /x/logs/c/worker.log" in text
+    assert "queued" in lines["d"]
+    assert "queued: 1  evaluating: 1  done: 1  failed: 1" in text
+    assert stage_times({"stage": "training", "started": now - 30}, now) == {"train": 30.0, "eval": None}
+
+
+def test_a_job_that_ended_early_fails_its_scene_with_the_log_line(tmp_path: Path) -> None:
+    write_status(tmp_path, "s", stage="training", log=str(tmp_path / "worker.log"))
+    (tmp_path / "job.err").write_text("step 3\nslurmstepd: error: *** JOB 9 ON vm CANCELLED AT 2026 ***\n")
+    assert reconcile(tmp_path, "s", False, "RUNNING", str(tmp_path / "job.err"))["stage"] == "training"
+    st = reconcile(tmp_path, "s", True, "CANCELLED", str(tmp_path / "job.err"))
+    assert st["stage"] == "failed"
+    assert st["error"] == ("job ended (CANCELLED) while the scene was training: "
+                           "slurmstepd: error: *** JOB 9 ON vm CANCELLED AT 2026 ***")
+    write_status(tmp_path, "t", stage="done")
+    assert reconcile(tmp_path, "t", True, "COMPLETED", None)["stage"] == "done"
+    assert read_status(tmp_path, "never")["stage"] == "queued"
