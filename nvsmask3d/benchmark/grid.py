@@ -204,12 +204,11 @@ def config_id(overrides: Dict[str, Any]) -> str:
 
 def _grid(pairs: List[Tuple[str, List[Any]]]) -> List[Tuple[Dict[str, Any], TableRow]]:
     keys = [k for k, _ in pairs]
-    varied = [k for k, vals in pairs if len(vals) > 1] or keys
     out = []
     for combo in itertools.product(*(vals for _, vals in pairs)):
         overrides = dict(zip(keys, combo))
         cells = tuple((k, _value_slug(overrides[k]) if not isinstance(overrides[k], bool) else _MARK[overrides[k]])
-                      for k in varied)
+                      for k in keys)
         out.append((overrides, TableRow("grid", cells)))
     return out
 

@@ -73,6 +73,9 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
         assert entry["scenes"] == ["good"] and entry["missing"] == ["broken"]
         row = f"| {100 * alone['scene_mean']['AP']:.1f} | {100 * alone['scene_mean']['AP50']:.1f} |"
         assert row in tables
+    # The broken scene trained (its colour frames are fine) and failed in the evaluation, which reads the depth.
+    first_run = [p.parent for p in (out / "scenes" / "broken" / "train").rglob("train_done.json")]
+    assert len(first_run) == 1
     good_results = {cid: (out / "scenes" / "good" / cid / "results.json").stat().st_mtime_ns for cid in IDS}
 
     # 3. Repaired, a rerun trains and evaluates only the broken scene; then both are in the tables.
@@ -83,9 +86,13 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
     assert "Up to date, skipped: good" in text and "To run: broken" in text
     assert {cid: (out / "scenes" / "good" / cid / "results.json").stat().st_mtime_ns for cid in IDS} == good_results
     assert json.loads((out / "scenes" / "broken" / "status.json").read_text())["stage"] == "done"
-    assert len(list((out / "scenes" / "broken" / "train").rglob("train_done.json"))) == 1
-    log_text = log.read_text()
-    assert log_text.count("reusing the finished run") == 0  # the repaired data made a new run: trained again
+    # The repaired files make a new run: trained again, and evaluated on its checkpoint.
+    runs = [p.parent for p in (out / "scenes" / "broken" / "train").rglob("train_done.json")]
+    (second_run,) = set(runs) - set(first_run)
+    for cid in IDS:
+        checkpoint = json.loads((out / "scenes" / "broken" / cid / "results.json").read_text())["checkpoint"]
+        assert Path(checkpoint).parent.parent == second_run
+    assert "reusing the finished run" not in log.read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["missing"] == {}
     for cid in IDS:
