@@ -22,7 +22,7 @@ import json
 import typing
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.eval.labelling import EvalConfig
@@ -317,10 +317,3 @@ def describe(configs: Sequence[GridConfig]) -> str:
     return "\n".join(f"{c.id}: " + (" ".join(f"{k}={v}" for k, v in c.overrides.items()) or "(defaults)")
                      for c in configs)
 
-
-def optional_float(value: Optional[float]) -> Optional[float]:
-    """NaN-safe float for JSON (None stays None)."""
-    if value is None:
-        return None
-    value = float(value)
-    return None if value != value else value

@@ -118,7 +118,9 @@ class BenchmarkSpec:
     def load(cls, folder: Path) -> "BenchmarkSpec":
         path = Path(folder) / SPEC_FILE
         if not path.is_file():
-            raise UserInputError(f"{folder}: no {SPEC_FILE} here (not a benchmark folder written by nvsmask3d benchmark)")
+            raise UserInputError(
+                f"{folder}: no {SPEC_FILE} here (not a benchmark folder written by nvsmask3d benchmark)"
+            )
         return cls.from_json(json.loads(path.read_text()))
 
 

@@ -99,8 +99,9 @@ def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
     configs = {c.id: c for c in spec.configs}
     out = [f"# nvsmask3d benchmark: {spec.dataset}", ""]
     n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
+    weights = f"weights {spec.clip.checkpoint}" if spec.clip.checkpoint else spec.clip.pretrained or "random weights"
     out.append(f"{len(spec.scenes)} scene(s), {n_ok} complete; {spec.train.steps} training steps; CLIP "
-               f"{spec.clip.model} ({'weights ' + str(spec.clip.checkpoint) if spec.clip.checkpoint else spec.clip.pretrained or 'random weights'}).")
+               f"{spec.clip.model} ({weights}).")
     out.append("AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then pooled over scenes.")
     if summary["missing"]:
         out += ["", "**Missing scenes** (not in the numbers below):", ""]

@@ -23,7 +23,8 @@ def test_table_shows_every_scene_stage_time_and_failure(tmp_path: Path) -> None:
     write_status(tmp_path, "b", stage="evaluating", started=now - 100, train_s=40.0, config="crop_n1", progress="2/4")
     write_status(tmp_path, "c", stage="failed", error="OSError: truncated", log="/x/logs/c/worker.log")
     text = _render(status_table(tmp_path, ["a", "b", "c", "d"]))
-    lines = {ln.split("│")[1].strip(): ln for ln in text.splitlines() if ln.startswith("│") and ln.split("│")[1].strip()}
+    rows = [ln for ln in text.splitlines() if ln.startswith("│") and ln.split("│")[1].strip()]
+    lines = {ln.split("│")[1].strip(): ln for ln in rows}
     assert "done" in lines["a"] and "1:01" in lines["a"] and "1:02:05" in lines["a"] and "5_0" in lines["a"]
     assert "evaluating" in lines["b"] and "crop_n1 (2/4)" in lines["b"] and "1:00" in lines["b"]
     assert "failed" in lines["c"] and "OSError: truncated" in lines["c"]
