@@ -12,6 +12,7 @@ The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files), so 
 from __future__ import annotations
 
 import os
+import shlex
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -65,8 +66,12 @@ class LaunchedJob:
     """Scenes of the job (local workers: the scenes they may claim)."""
 
 
-def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optional[int]]:
-    """GPU index of each local worker (None: a CPU worker)."""
+def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optional[str]]:
+    """The GPU of each local worker, as its CUDA_VISIBLE_DEVICES entry (None: a CPU worker).
+
+    GPUs are the ones this process sees: the entries of its own CUDA_VISIBLE_DEVICES when set (indices or UUIDs),
+    else 0..n-1. ``requested`` workers share them round-robin.
+    """
     import torch
 
     gpus = torch.cuda.device_count() if device != "cpu" else 0
@@ -76,8 +81,9 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
         raise UserInputError(f"--workers must be >= 1, got {requested}")
     if gpus == 0:
         return [None] * (requested or 1)
-    n = requested or gpus
-    return [i % gpus for i in range(n)]
+    visible = [v.strip() for v in os.environ.get("CUDA_VISIBLE_DEVICES", "").split(",") if v.strip()]
+    names = visible[:gpus] if len(visible) >= gpus else [str(i) for i in range(gpus)]
+    return [names[i % gpus] for i in range(requested or gpus)]
 
 
 def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int], wait: bool = True
@@ -90,10 +96,9 @@ def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[i
     launched = []
     for gpu in gpus:
         executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
-        params: Dict[str, Any] = {"timeout_min": 60 * 24 * 30, "name": "nvsmask3d-benchmark"}
-        if gpu is not None:
-            params.update(gpus_per_node=1, visible_gpus=(gpu,))
-        executor.update_parameters(**params)
+        # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts.
+        executor.update_parameters(timeout_min=60 * 24 * 30, name="nvsmask3d-benchmark",
+                                   setup=[f"export CUDA_VISIBLE_DEVICES={shlex.quote(gpu or '')}"])
         job = executor.submit(SceneWorker(spec, parent_pid=os.getpid() if wait else None), list(scenes), str(claims))
         launched.append(LaunchedJob(job, list(scenes)))
     label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
