@@ -97,7 +97,7 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
     assert summary["missing"] == {}
     for cid in IDS:
         entry = summary["configs"][cid]
-        assert entry["scenes"] == ["good", "broken"]
+        assert entry["scenes"] == ["broken", "good"]  # table order: the scenes sorted
         per = entry["per_scene"]
         for k in ("AP", "AP50", "AP25"):
             assert entry["scene_mean"][k] == pytest.approx((per["good"][k] + per["broken"][k]) / 2, abs=1e-12)
