@@ -57,7 +57,7 @@ def _wait(predicate, timeout_s: float, what: str, poll_s: float = 2.0):
 
 
 def test_slurm_array_cancel_collect_and_resume(tmp_path: Path, tiny_clip, cluster) -> None:
-    data = make_scenes(tmp_path / "data", {"alpha": 2, "beta": 3})
+    data = make_scenes(tmp_path / "data", {"alpha": 0, "beta": 1})
     out = tmp_path / "bench"
     args = ["benchmark", "--data", str(data), "--output", str(out), "--configs", "prompt=crop", "n_interp=0",
             "--steps", "150", "--save-every", "25", "--device", "cpu", "--top-k", "2", "--no-live",
