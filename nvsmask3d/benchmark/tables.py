@@ -187,7 +187,7 @@ def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> b
     ns = sorted({n for pts in series.values() for n, _ in pts})
     ax.set_xticks(ns)
     ax.set_xlabel("N_interp (novel views between consecutive reference views)")
-    ax.set_ylabel("AP (%) , mean over scenes")
+    ax.set_ylabel("AP (%), mean over scenes")
     n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
     ax.set_title(f"{spec.dataset}: AP against N_interp ({n_ok}/{len(spec.scenes)} scenes)")
     ax.grid(True, alpha=0.3)
