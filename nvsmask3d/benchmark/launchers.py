@@ -115,7 +115,7 @@ def launch_slurm(spec: BenchmarkSpec, scenes: Sequence[str], options: SlurmOptio
 
     if shutil.which("sbatch") is None:
         raise UserInputError("--launcher slurm: sbatch not found on this machine (is SLURM installed and on PATH?)")
-    executor = submitit.AutoExecutor(folder=spec.output / "slurm" / "%A_%a", cluster="slurm")
+    executor = submitit.AutoExecutor(folder=spec.output / "slurm" / "%j", cluster="slurm")
     params: Dict[str, Any] = {
         "name": "nvsmask3d-benchmark",
         "timeout_min": options.time_min,
