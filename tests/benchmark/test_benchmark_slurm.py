@@ -73,8 +73,12 @@ def test_slurm_array_cancel_collect_and_resume(tmp_path: Path, tiny_clip, cluste
     jobs = json.loads((out / "jobs.json").read_text())["scenes"]
     array = jobs["alpha"]["job_id"].split("_")[0]
     assert (jobs["alpha"]["job_id"], jobs["beta"]["job_id"]) == (f"{array}_0", f"{array}_1")
-    queue = _squeue(cluster)
-    assert {f"{array}_0", f"{array}_1"} <= set(queue) or f"{array}_[0-1]" in queue, queue
+    queue = _squeue(cluster)  # the array, pending as one line ("N_[0-1%2]") or as its tasks
+    assert queue and all(k.startswith(f"{array}_") for k in queue), queue
+    sbatch = next((out / "slurm").rglob("*_submission.sh")).read_text()
+    for line in ("#SBATCH --array=0-1%2", "#SBATCH --comment=nvsmask3d-test", "#SBATCH --cpus-per-task=1",
+                 "#SBATCH --time=60"):
+        assert line in sbatch, sbatch
     assert any(p.is_symlink() for p in (out / "logs" / "beta").iterdir())
 
     # 2. Cancel beta's job mid-training, once it has a checkpoint.
