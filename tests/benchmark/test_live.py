@@ -45,3 +45,39 @@ def test_a_job_that_ended_early_fails_its_scene_with_the_log_line(tmp_path: Path
     write_status(tmp_path, "t", stage="done")
     assert reconcile(tmp_path, "t", True, "COMPLETED", None)["stage"] == "done"
     assert read_status(tmp_path, "never")["stage"] == "queued"
+
+
+class _FakeJob:
+    """A job that ends after ``polls`` calls of done(); its state and stderr path as submitit's jobs give them."""
+
+    def __init__(self, polls: int, state: str, stderr: Path) -> None:
+        self.polls, self._state = polls, state
+        self.paths = type("Paths", (), {"stderr": stderr})()
+
+    def done(self) -> bool:
+        self.polls -= 1
+        return self.polls < 0
+
+    @property
+    def state(self) -> str:
+        return self._state if self.polls < 0 else "RUNNING"
+
+
+def test_watch_draws_the_live_table_until_the_jobs_end(tmp_path: Path, monkeypatch) -> None:
+    import io
+
+    import nvsmask3d.benchmark.live as live
+    from nvsmask3d.benchmark.launchers import LaunchedJob
+
+    buf = io.StringIO()
+    monkeypatch.setattr(live, "CONSOLE", Console(file=buf, force_terminal=True, width=160, color_system=None))
+    write_status(tmp_path, "a", stage="done")
+    write_status(tmp_path, "b", stage="training", log=str(tmp_path / "b.log"))
+    (tmp_path / "b.err").write_text("Killed\n")
+    jobs = [LaunchedJob(_FakeJob(1, "FINISHED", tmp_path / "a.err"), ["a"]),
+            LaunchedJob(_FakeJob(2, "OUT_OF_MEMORY", tmp_path / "b.err"), ["b"])]
+    live.watch(tmp_path, ["a", "b"], jobs, refresh_s=0.01, live=True)
+    assert read_status(tmp_path, "b")["stage"] == "failed"
+    assert read_status(tmp_path, "b")["error"] == "job ended (OUT_OF_MEMORY) while the scene was training: Killed"
+    out = buf.getvalue()
+    assert "nvsmask3d benchmark" in out and "training" in out and "done: 1  failed: 1" in out
