@@ -180,8 +180,11 @@ def results_path(spec: BenchmarkSpec, scene: str, config_id: str) -> Path:
 
 
 def last_error_line(path: Path, max_bytes: int = 65536) -> Optional[str]:
-    """The last line of a log that looks like an error (a Python exception line, 'error' or 'killed'), else the
-    last non-empty line; None when the log is empty or absent."""
+    """The most telling error line of a log's end: the scheduler's verdict (slurmstepd's ``*** JOB ... CANCELLED``,
+    an out-of-memory kill), else the last Python exception or error line, else the last non-empty line; None when
+    the log is empty or absent."""
+    import re
+
     try:
         with open(path, "rb") as f:
             f.seek(0, os.SEEK_END)
@@ -192,13 +195,12 @@ def last_error_line(path: Path, max_bytes: int = 65536) -> Optional[str]:
         return None
     if not lines:
         return None
-    import re
-
-    pattern = re.compile(r"^([A-Za-z_][\w.]*(Error|Exception|Interrupt)\b|.*\b(error|ERROR|Killed|CANCELLED|"
-                         r"OUT_OF_MEMORY|oom-kill|TIMEOUT)\b)")
-    for line in reversed(lines):
-        if pattern.match(line):
-            return line
+    verdict = re.compile(r"\*\*\* (JOB|STEP) .*\*\*\*|oom[-_ ]kill|OUT_OF_MEMORY|Out of memory", re.IGNORECASE)
+    error = re.compile(r"^([A-Za-z_][\w.]*(Error|Exception|Interrupt)\b|.*\b(error|ERROR|Killed|TIMEOUT)\b)")
+    for pattern in (verdict, error):
+        for line in reversed(lines):
+            if pattern.search(line):
+                return line
     return lines[-1]
 
 
