@@ -106,4 +106,4 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
     # 4. Nothing left to do: no worker starts.
     proc = run_cli(_bench(data, out, tiny_clip), cwd=tmp_path)
     text = " ".join((proc.stdout + proc.stderr).split())
-    assert proc.returncode == 0 and "Up to date, skipped: good, broken" in text and "local worker" not in text
+    assert proc.returncode == 0 and "Up to date, skipped: broken, good" in text and "local worker" not in text
