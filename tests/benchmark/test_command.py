@@ -46,3 +46,23 @@ def test_mistakes_are_one_line(tmp_path: Path, args, message) -> None:
                    cwd=tmp_path)
     assert message in _one_line_error(proc)
     assert not (tmp_path / "out").exists()  # nothing written for a refused command
+
+
+def test_default_scenes(tmp_path: Path) -> None:
+    from nvsmask3d.scripts.benchmark import PAPER_REPLICA_SCENES, Benchmark
+
+    replica = tmp_path / "replica"
+    for name in (*PAPER_REPLICA_SCENES, "extra"):
+        (replica / name / "color").mkdir(parents=True)
+    assert Benchmark(data=replica).resolve_scenes() == list(PAPER_REPLICA_SCENES)  # the paper's 8
+    (replica / "office3" / "color").rmdir()
+    (replica / "office3").rmdir()
+    assert Benchmark(data=replica).resolve_scenes() == sorted(set(PAPER_REPLICA_SCENES) - {"office3"} | {"extra"})
+    assert Benchmark(data=replica, scenes=["room1", "office0", "room1"]).resolve_scenes() == ["room1", "office0"]
+    spp = tmp_path / "scannetpp"
+    for name in ("aa11", "bb22", "cc33"):
+        (spp / "data" / name / "dslr").mkdir(parents=True)
+    assert Benchmark(data=spp, dataset="scannetpp").resolve_scenes() == ["aa11", "bb22", "cc33"]
+    (spp / "splits").mkdir()
+    (spp / "splits" / "nvs_sem_val.txt").write_text("cc33\naa11\n")
+    assert Benchmark(data=spp, dataset="scannetpp").resolve_scenes() == ["cc33", "aa11"]  # the validation split
