@@ -7,8 +7,11 @@ cast, forward, L2-normalise. Images per second at each batch size and precision,
 ``torch.utils.flop_counter.FlopCounterMode``) and the card's measured dense matmul TFLOP/s, whose ratio is the floor on time per
 image (the ceiling on images per second). On CPU: one tiny batch in fp32, just to show it runs.
 
-    python benchmarks/clip.py [--batch-sizes 64 256] [--precisions fp16 bf16] [--iters 20] [--compile]
-                              [--json results.json]
+    python benchmarks/clip.py [--batch-sizes 128 256] [--precisions fp16 bf16] [--towers eager fused compiled]
+                              [--iters 10] [--json results.json]
+
+Each variant (precision x ``ClipConfig.image_tower`` x batch size) is also compared with the eager fp32 tower on
+the same weights: the largest relative error ||f - f_fp32|| / ||f_fp32|| over ``--accuracy-images`` images.
 """
 
 from __future__ import annotations
@@ -97,12 +100,17 @@ def count_flops(module, x: torch.Tensor) -> float:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="ViT-L-14-336")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[64, 256])
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[128, 256])
     parser.add_argument("--precisions", nargs="+", default=["fp16", "bf16"], choices=["fp32", "fp16", "bf16"])
-    parser.add_argument("--iters", type=int, default=20)
-    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--towers", nargs="+", default=["eager", "fused", "compiled"],
+                        choices=["eager", "fused", "compiled"], help="ClipConfig.image_tower variants to time")
+    parser.add_argument("--compiled-batch-sizes", type=int, nargs="+", default=[256],
+                        help="batch sizes for the compiled tower (each one compiles once)")
+    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--accuracy-images", type=int, default=32,
+                        help="images compared with the eager fp32 tower (same weights, TF32 off); 0: skip")
     parser.add_argument("--matmul-size", type=int, default=8192)
-    parser.add_argument("--compile", action="store_true", help="also time torch.compile(model.visual)")
     parser.add_argument("--device", default=None, help="default: cuda when available, else cpu")
     parser.add_argument("--json", type=Path, default=None, help="write the numbers to this JSON file")
     args = parser.parse_args(argv)
@@ -114,8 +122,8 @@ def main(argv=None) -> None:
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     if device.type != "cuda":  # just show it runs
-        args.batch_sizes, args.precisions, args.iters, args.warmup = [2], ["fp32"], 1, 0
-        args.matmul_size, args.compile = 1024, False
+        args.batch_sizes, args.compiled_batch_sizes, args.precisions, args.iters, args.warmup = [2], [2], ["fp32"], 1, 0
+        args.matmul_size, args.towers, args.accuracy_images = 1024, ["eager"], 0
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "CPU"
     CONSOLE.print(f"[bold]CLIP benchmark[/bold] {args.model} (random weights) on {name}, torch {torch.__version__}")
 
@@ -123,59 +131,75 @@ def main(argv=None) -> None:
     analytic = analytic_vit_flops(cfg) if cfg and "timm_model_name" not in cfg.get("vision_cfg", {}) else float("nan")
     dtypes = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
     rows: List[Dict] = []
-    flops_per_image = float("nan")
+
+    # One set of random weights for every variant: the fp32 encoder's, copied into the others.
+    torch.manual_seed(0)
+    ref_enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision="fp32", device=str(device),
+                                     image_tower="eager"))
+    weights = {k: v.detach().cpu() for k, v in ref_enc.model.state_dict().items()}
+    size = ref_enc.image_size
+    flops_per_image = count_flops(ref_enc.model.visual, ref_enc.preprocess(torch.rand(1, 3, *size)))
+    acc_images = torch.rand(args.accuracy_images, 3, *size, generator=torch.Generator().manual_seed(1)).to(device)
+    ref_feats = None
+    if args.accuracy_images:
+        tf32 = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
+        torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = False
+        ref_feats = ref_enc.encode_images(acc_images).double()
+        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = tf32
+    if "fp32" not in args.precisions:
+        del ref_enc
+    mm_rates: Dict[str, float] = {}
     for prec in args.precisions:
-        t0 = time.perf_counter()
-        enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device),
-                                     batch_size=max(args.batch_sizes)))
-        build_s = time.perf_counter() - t0
-        size = enc.image_size
-        if flops_per_image != flops_per_image:  # NaN: count once
-            flops_per_image = count_flops(enc.model.visual, enc.preprocess(torch.rand(1, 3, *size)))
-        mm = matmul_tflops(device, dtypes[prec], args.matmul_size, iters=10 if device.type == "cuda" else 1)
-        visual = enc.model.visual
-        compiled = torch.compile(visual) if args.compile else None
-        for bs in args.batch_sizes:
-            images = torch.rand(bs, 3, *size, device=device)
-            if device.type == "cuda":
-                torch.cuda.reset_peak_memory_stats(device)
-            enc_s = _timed(lambda: enc.encode_images(images), device, args.iters, args.warmup)
-            x = enc.preprocess(images)
-
-            def model_only(fn=visual):
-                with torch.inference_mode():
-                    return fn(x)
-
-            model_s = _timed(model_only, device, args.iters, args.warmup)
-            comp_s = float("nan")
-            if compiled is not None:
-                comp_s = _timed(lambda: model_only(compiled), device, args.iters, max(args.warmup, 2))
-            peak = torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else float("nan")
-            flops = analytic if analytic == analytic else flops_per_image
-            ceiling = mm * 1e12 / flops
-            rows.append(dict(precision=prec, batch=bs, images_per_s=bs / enc_s, model_images_per_s=bs / model_s,
-                             compiled_images_per_s=bs / comp_s, ms_per_batch=enc_s * 1e3,
-                             matmul_tflops=mm, ceiling_images_per_s=ceiling,
-                             fraction_of_ceiling=(bs / enc_s) / ceiling, peak_gib=peak, build_s=build_s))
-        del enc, visual, compiled
-        if device.type == "cuda":
-            torch.cuda.empty_cache()
+        mm_rates[prec] = matmul_tflops(device, dtypes[prec], args.matmul_size, iters=10 if device.type == "cuda" else 1)
+        for tower in args.towers:
+            sizes = args.compiled_batch_sizes if tower == "compiled" else args.batch_sizes
+            for bs in sizes:
+                t0 = time.perf_counter()
+                enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device),
+                                             batch_size=bs, image_tower=tower))
+                enc.model.load_state_dict(weights)
+                images = torch.rand(bs, 3, *size, device=device)
+                enc.encode_images(images)  # set-up (and compilation) outside the timing
+                _sync(device)
+                build_s = time.perf_counter() - t0
+                if device.type == "cuda":
+                    torch.cuda.reset_peak_memory_stats(device)
+                enc_s = _timed(lambda: enc.encode_images(images), device, args.iters, args.warmup)
+                err = float("nan")
+                if ref_feats is not None:
+                    f = enc.encode_images(acc_images).double()
+                    err = float(((f - ref_feats).norm(dim=1) / ref_feats.norm(dim=1)).max())
+                peak = torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else float("nan")
+                flops = analytic if analytic == analytic else flops_per_image
+                ceiling = mm_rates[prec] * 1e12 / flops
+                rows.append(dict(precision=prec, tower=enc.image_tower_mode, batch=bs, images_per_s=bs / enc_s,
+                                 ms_per_batch=enc_s * 1e3, matmul_tflops=mm_rates[prec],
+                                 ceiling_images_per_s=ceiling, fraction_of_ceiling=(bs / enc_s) / ceiling,
+                                 rel_err_vs_fp32=err, peak_gib=peak, setup_s=build_s))
+                CONSOLE.log(f"{prec} {enc.image_tower_mode} batch {bs}: {bs / enc_s:.0f} img/s, max rel err "
+                            f"{err:.2e} vs eager fp32, set-up {build_s:.1f} s")
+                del enc, images
+                if device.type == "cuda":
+                    torch.cuda.empty_cache()
 
     table = Table(title=f"{args.model} image encoding, {name} (FLOPs/image {flops_per_image / 1e9:.1f} G counted, "
                         f"{analytic / 1e9:.1f} G analytic)")
-    for col in ("precision", "batch", "encoder img/s", "model img/s", "compiled img/s", "ms/batch",
-                "matmul TFLOP/s", "ceiling img/s", "% of ceiling", "peak GiB"):
+    for col in ("precision", "tower", "batch", "img/s", "ms/batch", "matmul TFLOP/s", "ceiling img/s",
+                "% of ceiling", "max rel err vs fp32", "set-up s", "peak GiB"):
         table.add_column(col, justify="right")
+
     def num(v: float) -> str:
         return "-" if v != v else (f"{v:.0f}" if abs(v) >= 10 else f"{v:.2f}")
 
     for r in rows:
-        table.add_row(r["precision"], str(r["batch"]), num(r["images_per_s"]), num(r["model_images_per_s"]),
-                      num(r["compiled_images_per_s"]), f"{r['ms_per_batch']:.1f}", num(r["matmul_tflops"]),
-                      num(r["ceiling_images_per_s"]), f"{100 * r['fraction_of_ceiling']:.0f}%", num(r["peak_gib"]))
+        table.add_row(r["precision"], r["tower"], str(r["batch"]), num(r["images_per_s"]), f"{r['ms_per_batch']:.1f}",
+                      num(r["matmul_tflops"]), num(r["ceiling_images_per_s"]),
+                      f"{100 * r['fraction_of_ceiling']:.0f}%", f"{r['rel_err_vs_fp32']:.1e}", f"{r['setup_s']:.1f}",
+                      num(r["peak_gib"]))
     CONSOLE.print(table)
-    CONSOLE.print("ceiling = measured dense matmul FLOP/s ÷ analytic FLOPs per image (every FLOP at matmul speed; the "
-                  "counter may miss fused CPU attention); encoder = ClipEncoder.encode_images (normalise + forward + L2), model = model.visual alone.")
+    CONSOLE.print("ceiling = measured dense matmul FLOP/s ÷ analytic FLOPs per image (every FLOP at matmul speed); "
+                  "img/s = ClipEncoder.encode_images (normalise + forward + L2) on images already at the input size; "
+                  "rel err = max over images of ||f - f_fp32|| / ||f_fp32|| (eager fp32 tower, TF32 off).")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(dict(model=args.model, device=name, torch=torch.__version__,

@@ -17,6 +17,7 @@ Stages timed, each next to a floor (the time the stage would take at the card's 
 - fusion (WFB), labels (text features + argmax), AP (ScanNet protocol).
 
     python benchmarks/replica_scale.py [--out DIR] [--steps 10000] [--paths batched one-by-one] [--json FILE]
+                                       [--eval-interval 8] [--train-only] [--profile]
     python benchmarks/replica_scale.py --demo [--steps 500]        # the demo scene (the CPU numbers)
 
 Random CLIP weights make the labels (and AP) meaningless; the times are what a real run takes.
@@ -165,17 +166,37 @@ class Meter:
         return out
 
 
+def heldout_psnr(trainer) -> Optional[float]:
+    """Mean PSNR (dB) of the trained model's renders of the held-out (eval) frames; None when there are none."""
+    dm, model = trainer.pipeline.datamanager, trainer.pipeline.model
+    if not dm.eval_dataset or len(dm.eval_dataset) == 0:
+        return None
+    was_training = model.training
+    model.eval()
+    values = []
+    with torch.no_grad():
+        for camera, batch in dm.fixed_indices_eval_dataloader:
+            out = model.get_outputs(camera)
+            gt = model.composite_with_background(model.get_gt_img(batch["image"]), out["background"])
+            mse = torch.mean((out["rgb"].clamp(0, 1) - gt) ** 2)
+            values.append(float(-10.0 * torch.log10(mse)))
+    model.train(was_training)
+    return float(np.mean(values))
+
+
 def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device,
-                max_seconds: Optional[float] = None) -> Dict:
+                max_seconds: Optional[float] = None, eval_interval: int = 0) -> Dict:
     """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers.
 
-    ``max_seconds``: stop early (through the trainer's own stop flag) and report the steps done."""
+    ``max_seconds``: stop early (through the trainer's own stop flag) and report the steps done.
+    ``eval_interval``: hold every n-th frame out of training (0: none) and report their mean PSNR."""
     import random
     import threading
 
     from nvsmask3d.scripts.train_utils import build_trainer_config
 
-    config = build_trainer_config(root, scene, out, steps, device_type=dev.type, timestamp="bench")
+    config = build_trainer_config(root, scene, out, steps, device_type=dev.type, timestamp="bench",
+                                  eval_interval=eval_interval)
     random.seed(0)
     np.random.seed(0)
     torch.manual_seed(0)
@@ -201,7 +222,9 @@ def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device
     if done < steps:
         CONSOLE.log(f"[yellow]training stopped after {max_seconds:.0f} s at step {done} of {steps}")
     peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
-    return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": done, "peak_gib": peak}
+    psnr = heldout_psnr(trainer) if eval_interval else None
+    return {"trainer": trainer, "setup_s": t_setup, "train_s": t_train, "steps": done, "peak_gib": peak,
+            "heldout_psnr": psnr, "eval_interval": eval_interval}
 
 
 def profile_training(trainer, dev: torch.device, steps: int = 30) -> None:
@@ -301,6 +324,9 @@ def report(dev_name: str, floors: Dict, train: Optional[Dict], evals: List[Dict]
         row(f"training ({train['steps']} steps)", train["train_s"], f"{train['steps'] / train['train_s']:.0f} steps/s",
             train["steps"] * step_floor)
         table.add_row("  trainer set-up (images cached)", _fmt_s(train["setup_s"]), "", "", "")
+        if train.get("heldout_psnr") is not None:
+            table.add_row(f"  held-out PSNR (every {train['eval_interval']}th frame)",
+                          f"{train['heldout_psnr']:.2f} dB", "", "", "")
     for e in evals:
         table.add_section()
         table.add_row(f"[bold]evaluation, {e['path']} path", "", "", "", "")
@@ -331,6 +357,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="synthetic scene: seed")
     ap.add_argument("--steps", type=int, default=None, help="training steps (default 10000; 500 with --demo)")
     ap.add_argument("--max-train-seconds", type=float, default=None, help="stop training early after this long")
+    ap.add_argument("--eval-interval", type=int, default=8,
+                    help="hold every n-th frame out of training and report its PSNR (0: train on all frames)")
+    ap.add_argument("--train-only", action="store_true", help="stop after training (no evaluation)")
     ap.add_argument("--top-k", type=int, default=15, help="reference views per proposal")
     ap.add_argument("--n-interp", type=int, default=1, help="interpolated views per pair")
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"],
@@ -369,9 +398,15 @@ def main() -> None:
         build_synthetic_scene(root, args, dev)
 
     CONSOLE.log(f"training {steps} steps ...")
-    train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds)
+    train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds, args.eval_interval)
     peak = "" if math.isnan(train["peak_gib"]) else f", peak {train['peak_gib']:.2f} GiB"
-    CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s){peak}")
+    psnr = "" if train["heldout_psnr"] is None else f", held-out PSNR {train['heldout_psnr']:.2f} dB"
+    CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s){peak}{psnr}")
+    if args.train_only:
+        if args.json:
+            args.json.write_text(json.dumps({"device": dev_name, "floors": floors,
+                                             "train": {k: v for k, v in train.items() if k != "trainer"}}, indent=1))
+        return
 
     if args.profile:
         profile_training(train["trainer"], dev)

@@ -80,6 +80,14 @@ class ClipConfig:
     """Use QuickGELU activations. None: as the ``pretrained`` tag was trained (True for 'openai')."""
     cache_dir: Optional[Path] = None
     """Where open_clip caches downloaded weights; None: its default (the huggingface_hub cache)."""
+    image_tower: Literal["auto", "eager", "fused", "compiled"] = "auto"
+    """How the image tower runs (same weights, same function; see docs/method.md#clip). 'eager': open_clip's modules
+    as built. 'fused': half-precision LayerNorms read and write the half-precision activations directly (fp32
+    statistics and affine parameters, as open_clip's fp32 LayerNorm computes them) instead of going through fp32
+    copies; attention is torch's fused scaled-dot-product kernel either way. 'compiled': the fused tower through
+    ``torch.compile`` (kernels fused further), run at one fixed batch shape (the last chunk is padded to
+    ``batch_size``); the first call compiles (about a minute), and a failed compile falls back to 'fused'. 'auto':
+    'fused' for half precision on CUDA, 'eager' otherwise."""
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -90,6 +98,8 @@ class ClipConfig:
             self.checkpoint = Path(self.checkpoint)
         if self.pretrained == "":
             self.pretrained = None
+        if self.image_tower not in ("auto", "eager", "fused", "compiled"):
+            raise UserInputError(f"CLIP image tower must be auto, eager, fused or compiled, got {self.image_tower!r}")
 
 
 @runtime_checkable
@@ -293,11 +303,55 @@ class ClipEncoder:
         x = (x - self._mean) / self._std
         return x.to(self._input_dtype)
 
+    @property
+    def image_tower_mode(self) -> str:
+        """The image tower in use: 'eager', 'fused' or 'compiled' (``ClipConfig.image_tower`` resolved)."""
+        mode = getattr(self.config, "image_tower", "auto")
+        if mode == "auto":
+            half = self.precision in ("fp16", "bf16")
+            mode = "fused" if half and self.device.type == "cuda" else "eager"
+        if mode == "compiled" and getattr(self, "_compile_failed", False):
+            mode = "fused"
+        return mode
+
+    def _image_tower(self):
+        """The callable that maps preprocessed images [B, 3, S, S] to unnormalised features [B, D] (set up once)."""
+        mode = self.image_tower_mode
+        cached = getattr(self, "_tower", None)
+        if cached is not None and cached[0] == mode:
+            return cached[1]
+        visual = self.model.visual
+        if mode in ("fused", "compiled"):
+            fuse_layer_norms(visual)
+        fn = visual
+        if mode == "compiled":
+            fn = torch.compile(visual, dynamic=False)
+        self._tower = (mode, fn)
+        return fn
+
+    def _encode_chunk(self, x: Tensor) -> Tensor:
+        """Unnormalised features of one preprocessed chunk [B, 3, S, S], B <= batch_size."""
+        tower = self._image_tower()
+        if self.image_tower_mode != "compiled":
+            return tower(x)
+        bs = self.config.batch_size
+        n = x.shape[0]
+        if n < bs:  # one fixed shape: no recompilation for the last chunk
+            x = torch.cat([x, x.new_zeros((bs - n, *x.shape[1:]))])
+        try:
+            return tower(x)[:n]
+        except Exception as exc:  # inductor/triton missing or failing on this machine: the fused tower instead
+            CONSOLE.print(f"[yellow]torch.compile of the CLIP image tower failed ({_one_line(exc, 160)}); "
+                          "using the fused eager tower[/yellow]")
+            self._compile_failed = True
+            return self._image_tower()(x[:n])
+
     @torch.inference_mode()
     def encode_images(self, images: Float[Tensor, "p 3 s s"]) -> Float[Tensor, "p d"]:
         """L2-normalised float32 features [P, D] (encoder's device) of prompt images [P, 3, S, S] in 0..1.
 
-        Encoded in chunks of ``batch_size``; the result does not depend on the chunking beyond float rounding.
+        Encoded in chunks of ``batch_size`` through the image tower of ``ClipConfig.image_tower``; the result does
+        not depend on the chunking or the tower beyond float rounding.
         """
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"images must be [P, 3, H, W], got {tuple(images.shape)}")
@@ -305,7 +359,7 @@ class ClipEncoder:
         bs = self.config.batch_size
         for start in range(0, images.shape[0], bs):
             x = self.preprocess(images[start : start + bs])
-            f = self.model.encode_image(x)
+            f = self._encode_chunk(x)
             out.append(F.normalize(f.float(), dim=-1))
         if not out:
             return torch.zeros(0, self.embedding_dim, device=self.device)
@@ -330,6 +384,53 @@ class ClipEncoder:
 
     def __repr__(self) -> str:
         return f"ClipEncoder({self.weights_source}, {self.precision} on {self.device}, input {self.image_size})"
+
+
+#: (device type, dtype) -> whether torch's LayerNorm takes that half dtype with fp32 weight/bias on that device.
+_MIXED_LAYER_NORM: Dict[Any, bool] = {}
+
+
+def _mixed_layer_norm_ok(device: torch.device, dtype: torch.dtype) -> bool:
+    key = (device.type, dtype)
+    if key not in _MIXED_LAYER_NORM:
+        x = torch.ones(2, 8, device=device, dtype=dtype)
+        w = torch.ones(8, device=device)
+        try:
+            F.layer_norm(x, (8,), w, torch.zeros_like(w), 1e-5)
+            _MIXED_LAYER_NORM[key] = True
+        except RuntimeError:
+            _MIXED_LAYER_NORM[key] = False
+    return _MIXED_LAYER_NORM[key]
+
+
+def _layer_norm_half_io(self, x: Tensor) -> Tensor:
+    """LayerNorm of half-precision ``x`` with fp32 statistics and fp32 weight/bias, output in ``x``'s dtype: what
+    open_clip's ``LayerNormFp32`` computes, without materialising fp32 copies of the activations."""
+    weight, bias = self.weight, self.bias
+    if x.dtype != torch.float32 and not _MIXED_LAYER_NORM.get((x.device.type, x.dtype), False):
+        weight = None if weight is None else weight.to(x.dtype)  # no mixed-dtype kernel: half weights
+        bias = None if bias is None else bias.to(x.dtype)
+    return F.layer_norm(x, self.normalized_shape, weight, bias, self.eps)
+
+
+def fuse_layer_norms(module: torch.nn.Module) -> int:
+    """Make every open_clip ``LayerNormFp32`` under ``module`` run :func:`_layer_norm_half_io` (in place, once);
+    returns how many were changed. The result is the same function where torch's LayerNorm kernels take half
+    inputs with fp32 weights (they accumulate in fp32; checked once per device and dtype)."""
+    import types
+
+    from open_clip.transformer import LayerNormFp32
+
+    changed = 0
+    for m in module.modules():
+        if isinstance(m, LayerNormFp32) and not getattr(m, "_half_io", False):
+            device = m.weight.device if m.weight is not None else torch.device("cpu")
+            for dtype in (torch.float16, torch.bfloat16):
+                _mixed_layer_norm_ok(device, dtype)
+            m.forward = types.MethodType(_layer_norm_half_io, m)
+            m._half_io = True
+            changed += 1
+    return changed
 
 
 def format_text(text: str, template: Optional[str] = None) -> str:
