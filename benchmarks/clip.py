@@ -151,14 +151,16 @@ def main(argv=None) -> None:
     mm_rates: Dict[str, float] = {}
     for prec in args.precisions:
         mm_rates[prec] = matmul_tflops(device, dtypes[prec], args.matmul_size, iters=10 if device.type == "cuda" else 1)
-        for tower in args.towers:
+        # One encoder per precision; the towers in the order eager -> fused -> compiled (fusing is in place).
+        enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device)))
+        enc.model.load_state_dict(weights)
+        for tower in [t for t in ("eager", "fused", "compiled") if t in args.towers]:
+            enc.config.image_tower, enc._tower = tower, None
             sizes = args.compiled_batch_sizes if tower == "compiled" else args.batch_sizes
             for bs in sizes:
-                t0 = time.perf_counter()
-                enc = ClipEncoder(ClipConfig(model=args.model, pretrained=None, precision=prec, device=str(device),
-                                             batch_size=bs, image_tower=tower))
-                enc.model.load_state_dict(weights)
+                enc.config.batch_size = bs
                 images = torch.rand(bs, 3, *size, device=device)
+                t0 = time.perf_counter()
                 enc.encode_images(images)  # set-up (and compilation) outside the timing
                 _sync(device)
                 build_s = time.perf_counter() - t0
@@ -177,15 +179,16 @@ def main(argv=None) -> None:
                                  ceiling_images_per_s=ceiling, fraction_of_ceiling=(bs / enc_s) / ceiling,
                                  rel_err_vs_fp32=err, peak_gib=peak, setup_s=build_s))
                 CONSOLE.log(f"{prec} {enc.image_tower_mode} batch {bs}: {bs / enc_s:.0f} img/s, max rel err "
-                            f"{err:.2e} vs eager fp32, set-up {build_s:.1f} s")
-                del enc, images
-                if device.type == "cuda":
-                    torch.cuda.empty_cache()
+                            f"{err:.2e} vs eager fp32, first call {build_s:.1f} s")
+                del images
+        del enc
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
 
     table = Table(title=f"{args.model} image encoding, {name} (FLOPs/image {flops_per_image / 1e9:.1f} G counted, "
                         f"{analytic / 1e9:.1f} G analytic)")
     for col in ("precision", "tower", "batch", "img/s", "ms/batch", "matmul TFLOP/s", "ceiling img/s",
-                "% of ceiling", "max rel err vs fp32", "set-up s", "peak GiB"):
+                "% of ceiling", "max rel err vs fp32", "first call s", "peak GiB"):
         table.add_column(col, justify="right")
 
     def num(v: float) -> str:
