@@ -168,13 +168,15 @@ def main() -> None:
     W, H = int(camera.width.item()), int(camera.height.item())
     viewmat = world_to_camera(c2w.to(dev))
 
-    def gsplat_fb(_s):
+    def gsplat_fb(_s, **extra):
         colors = torch.cat((leaves["features_dc"][:, None, :], leaves["features_rest"]), dim=1)
+        kw = dict(packed=False, sh_degree=3)
+        kw.update(extra)
         rgb, alpha, _ = rasterize(
             means=leaves["means"], quats=leaves["quats"], scales=torch.exp(leaves["scales"]),
             opacities=torch.sigmoid(leaves["opacities"]).squeeze(-1), colors=colors, viewmats=viewmat, Ks=K,
-            width=W, height=H, packed=False, near_plane=0.01, far_plane=1e10, render_mode="RGB", sh_degree=3,
-            rasterize_mode=model.config.rasterize_mode)
+            width=W, height=H, near_plane=0.01, far_plane=1e10, render_mode="RGB",
+            rasterize_mode=model.config.rasterize_mode, **kw)
         (rgb.sum() + alpha.sum()).backward()
         for v in leaves.values():
             v.grad = None
@@ -190,6 +192,11 @@ def main() -> None:
 
     res["gsplat_fwd_bwd_ms"] = timed(gsplat_fb, args.iters, S)
     res["gsplat_fwd_ms"] = timed(gsplat_fwd, args.iters, S)
+    if dev.type == "cuda":  # the same render with other gsplat settings (same image up to float rounding)
+        for tile in (8, 32):
+            res[f"gsplat_fwd_bwd_tile{tile}_ms"] = timed(lambda s: gsplat_fb(s, tile_size=tile), args.iters, S)
+        res["gsplat_fwd_bwd_packed_ms"] = timed(lambda s: gsplat_fb(s, packed=True), args.iters, S)
+        res["gsplat_fwd_bwd_sh0_ms"] = timed(lambda s: gsplat_fb(s, sh_degree=0), args.iters, S)
     _, _, info = gsplat_fwd(0)
     res["n_isects"] = int(info["isect_ids"].numel()) if "isect_ids" in info else None
     res["visible_gaussians"] = int((info["radii"] > 0).sum()) if "radii" in info else None

@@ -6,6 +6,10 @@ Keep this module light: every ``ns-*`` command imports it. Class paths and ``met
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
 from nerfstudio.configs.base_config import ViewerConfig
 from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
@@ -19,8 +23,28 @@ from nvsmask3d.model import NVSMask3DModelConfig
 from nvsmask3d.pipeline import NVSMask3DPipelineConfig
 
 
+@dataclass
+class GaussianAdamOptimizerConfig(AdamOptimizerConfig):
+    """Adam for the Gaussian parameters: PyTorch's fused kernel on CUDA (one pass over parameters, gradients and
+    both moments per step, instead of a dozen elementwise passes over the ~56 M values of a 1M-Gaussian scene),
+    the foreach implementation elsewhere. The same update rule and state layout as ``torch.optim.Adam``."""
+
+    fused: Optional[bool] = None
+    """Use the fused kernel; None: when every parameter is on CUDA."""
+
+    def setup(self, params) -> torch.optim.Optimizer:
+        kwargs = vars(self).copy()
+        for key in ("_target", "max_norm", "fused"):
+            kwargs.pop(key)
+        params = list(params)
+        fused = self.fused
+        if fused is None:
+            fused = bool(params) and all(p.is_cuda for p in params)
+        return torch.optim.Adam(params, fused=True if fused else None, **kwargs)
+
+
 def _adam(lr: float) -> dict:
-    return {"optimizer": AdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": None}
+    return {"optimizer": GaussianAdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": None}
 
 
 def make_trainer_config(max_num_iterations: int = 10000) -> TrainerConfig:

@@ -9,14 +9,16 @@ Differences from ``SplatfactoModel`` are all made through its hooks:
   frozen, no densification strategy, LPIPS built lazily so training works offline);
 - ``get_gaussian_param_groups``: leaves out ``means``;
 - ``get_training_callbacks``: drops the strategy's post-backward refinement;
-- ``get_outputs``: renders through an injectable rasterizer (gsplat on CUDA, our torch reference elsewhere).
+- ``get_outputs``: renders through an injectable rasterizer (gsplat on CUDA, our torch reference elsewhere), and
+  reads a training camera's image size from the GPU only once (no per-step host sync);
+- ``get_metrics_dict``: the training PSNR as plain tensor arithmetic.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Literal, Optional, Type, Union
+from typing import Callable, Dict, List, Literal, Optional, Tuple, Type, Union
 
 import torch
 from nerfstudio.cameras.cameras import Cameras
@@ -158,6 +160,8 @@ class NVSMask3DModel(SplatfactoModel):
         self.strategy = None
         self.info: Dict = {}
         self._rasterize_fn: Optional[Callable] = self._injected_rasterize_fn
+        # (training camera index, downscale factor) -> (W, H): see _camera_size
+        self._train_sizes: Dict[Tuple[int, float], Tuple[int, int]] = {}
 
     @property
     def rasterize_fn(self) -> Callable:
@@ -260,6 +264,32 @@ class NVSMask3DModel(SplatfactoModel):
             backgrounds=backgrounds,
         )
 
+    def _camera_size(self, camera: Cameras, scale: float) -> Tuple[int, int]:
+        """(W, H) of a one-camera batch (already rescaled by ``1 / scale``) as Python ints.
+
+        Reading them off a camera on the GPU waits for all queued GPU work. A training camera's size never changes,
+        so it is read once per (training camera index, downscale factor) and remembered: training steps then
+        queue their work without waiting for the previous step to finish."""
+        idx = (camera.metadata or {}).get("cam_idx") if self.training else None
+        key = None if idx is None else (int(idx), float(scale))
+        if key is not None and key in self._train_sizes:
+            return self._train_sizes[key]
+        size = (int(camera.width.item()), int(camera.height.item()))
+        if key is not None:
+            self._train_sizes[key] = size
+        return size
+
+    def get_metrics_dict(self, outputs, batch) -> Dict[str, Tensor]:
+        """Splatfacto's metrics; while training, the PSNR is plain tensor arithmetic (the same value as the
+        torchmetrics metric for one image, without its state bookkeeping), since only every few steps are logged."""
+        if not self.training:
+            return super().get_metrics_dict(outputs, batch)
+        gt = self.composite_with_background(self.get_gt_img(batch["image"]), outputs["background"])
+        mse = torch.mean((outputs["rgb"].detach() - gt) ** 2)
+        metrics: Dict = {"psnr": -10.0 * torch.log10(mse), "gaussian_count": self.num_points}
+        self.camera_optimizer.get_metrics_dict(metrics)
+        return metrics
+
     def get_outputs(self, camera: Cameras) -> Dict[str, Union[Tensor, List]]:
         """Render one camera (splatfacto's output dictionary: rgb, depth, accumulation, background)."""
         if not isinstance(camera, Cameras):
@@ -282,7 +312,7 @@ class NVSMask3DModel(SplatfactoModel):
         scale = self._get_downscale_factor()
         camera.rescale_output_resolution(1 / scale)
         Ks = camera.get_intrinsics_matrices()
-        W, H = int(camera.width.item()), int(camera.height.item())
+        W, H = self._camera_size(camera, scale)
         camera.rescale_output_resolution(scale)
         self.last_size = (H, W)
 
