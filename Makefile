@@ -29,16 +29,24 @@ test: $(VENV)/.installed-test
 demo: $(VENV)/.installed
 	$(VENV)/bin/nvsmask3d demo
 
-# On a CUDA machine: the GPU tests (parity with gsplat, CPU-vs-GPU agreement), then the benchmarks; the logs and
-# JSON land in $(BENCH_OUT). On a CPU-only machine the GPU tests skip and replica_scale runs the demo instead.
+# On a CUDA machine: the GPU tests (parity with gsplat, CPU-vs-GPU agreement, the two evaluation paths, the CLIP
+# towers), then the benchmarks; the logs and JSON land in $(BENCH_OUT). On a CPU-only machine the GPU tests skip and
+# replica_scale runs the demo instead.
+# gsplat compiles its CUDA code on first use (minutes). The build is kept in $(GSPLAT_BUILD): restored before the
+# run when it exists (after gsplat is installed; the restore dates gsplat's installed sources before the build so
+# ninja finds nothing to do) and saved after the first use. Copy that file to a fresh machine to skip the build.
 BENCH_OUT ?= benchmark-results
+GSPLAT_BUILD ?= $(HOME)/.cache/nvsmask3d/gsplat_build.tgz
 benchmark: $(VENV)/.installed-test
 	mkdir -p $(BENCH_OUT)
+	if [ -f $(GSPLAT_BUILD) ]; then $(PY) benchmarks/gsplat_build_cache.py restore $(GSPLAT_BUILD) || true; fi
 	$(PY) -m pytest -q -m gpu tests 2>&1 | tee $(BENCH_OUT)/gpu-tests.txt
 	if $(PY) -c "import torch, sys; sys.exit(not torch.cuda.is_available())"; then \
+	  $(PY) benchmarks/gsplat_build_cache.py save $(GSPLAT_BUILD); \
 	  $(PY) benchmarks/gsplat_parity.py 2>&1 | tee $(BENCH_OUT)/parity.txt; \
 	  $(PY) benchmarks/clip.py --json $(BENCH_OUT)/clip.json 2>&1 | tee $(BENCH_OUT)/clip.txt; \
 	  $(PY) benchmarks/visibility.py --devices cpu cuda 2>&1 | tee $(BENCH_OUT)/visibility.txt; \
+	  $(PY) benchmarks/train_step.py --json $(BENCH_OUT)/train_step.json 2>&1 | tee $(BENCH_OUT)/train_step.txt; \
 	  $(PY) benchmarks/replica_scale.py --paths batched one-by-one --profile \
 	    --json $(BENCH_OUT)/replica_scale.json 2>&1 | tee $(BENCH_OUT)/replica_scale.txt; \
 	else \
