@@ -424,7 +424,12 @@ def main() -> None:
         evaluate(train["trainer"], args, dev, args.paths[0], encoder, class_list)
     for path in args.paths:
         CONSOLE.log(f"evaluating ({path}) ...")
-        evals.append(evaluate(train["trainer"], args, dev, path, encoder, class_list))
+        e = evaluate(train["trainer"], args, dev, path, encoder, class_list)
+        evals.append(e)
+        CONSOLE.log(f"{path}: evaluation {e['eval_s']:.2f} s (load {e['load_s']:.2f}, views "
+                    f"{e['visibility_s'] + e['cameras_s']:.2f}, prompts {e['prompts_s']:.2f} of which renders "
+                    f"{e['render_s']:.2f} in {e['renders']} calls, CLIP {e['clip_s']:.2f} for {e['images']} images, "
+                    f"fusion+labels {e['fusion_s'] + e['labels_s']:.2f}, AP {e['ap_s']:.2f}), AP {e['ap']}")
     flops_img = clip_flops_per_image(args.clip_model)
     table = report(dev_name, floors, train, evals, flops_img)
     rate = None
