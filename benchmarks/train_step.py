@@ -226,13 +226,16 @@ def main() -> None:
         del params, opts
     res["params"] = sum(q.numel() for g in model.get_gaussian_param_groups().values() for q in g)
 
+    CONSOLE.log("parts: " + ", ".join(f"{k} {v:.3f}" for k, v in res.items() if isinstance(v, float)))
     # ---- the whole iteration and the trainer's loop
     res["train_iteration_ms"] = timed(trainer.train_iteration, args.iters, S)
     res["syncs_per_iteration"] = count_syncs(lambda: trainer.train_iteration(S))
     prof = gpu_kernel_ms(trainer.train_iteration, S)
-    res["gpu_kernel_ms_per_iteration"] = prof["kernel_ms_per_step"]
-    res["top_kernels"] = prof["top"]
     print(prof["table"])
+    res["gpu_kernel_ms_per_iteration"] = prof["kernel_ms_per_step"]
+    CONSOLE.log(f"train_iteration {res['train_iteration_ms']:.3f} ms, GPU kernels {prof['kernel_ms_per_step']:.3f} "
+                f"ms/step, {res['syncs_per_iteration']} host syncs per step")
+    res["top_kernels"] = prof["top"]
 
     def loop(n: int) -> float:
         trainer._start_step = S
