@@ -4,15 +4,16 @@ gsplat 1.4.0 ships CUDA sources and compiles them with ``torch.utils.cpp_extensi
 into ``$TORCH_EXTENSIONS_DIR/py<ver>_cu<ver>/gsplat_cuda`` (minutes on an H100). ``save`` packs that folder into a
 tarball; ``restore`` unpacks it on a new machine *after* gsplat is installed and makes ninja see it as up to date.
 
-Why restoring the folder alone is not enough: ninja rebuilds a target when an input is newer than the output
-*or* newer than the output's mtime recorded in the folder's ``.ninja_log``. Installing the wheel again writes
-gsplat's sources with the install time, later than both, so touching the restored objects does not help: the log
-still holds the first build's times (``ninja -d explain`` says "recorded mtime of ... older than most recent
-input"). Touching the objects is even harmful: ninja then finds them newer than the header dependencies it
-recorded in ``.ninja_deps`` and treats those as stale. ``restore`` therefore unpacks the folder with its
-original mtimes and sets the mtimes of gsplat's installed CUDA sources and headers to a fixed past time
-(2020-01-01), so every input is older than every recorded and on-disk output time. It ends with ``ninja -n`` (a dry run) and says whether any work is left. The build is only valid for
-the same gsplat, torch, CUDA and Python versions (the folder name holds the last two; the tarball records all).
+Why restoring the folder alone is not enough (ninja 1.11, seen with ``ninja -n -d explain`` on a torch JIT build):
+installing the wheel again writes gsplat's sources with the install time, so ninja finds every object "older than
+most recent input" and rebuilds. Touching the restored files afterwards does not help either: ninja then finds
+the objects newer than the header dependencies it recorded in ``.ninja_deps`` ("stored deps info out of date") and
+rebuilds too; that holds even with old sources. ``restore`` therefore unpacks the folder with its original mtimes
+(``save`` stores them in whole seconds, rounded down: never later than ninja's records) and sets the mtimes of
+gsplat's installed CUDA sources and headers to a fixed past time (2020-01-01), so every input is older than every
+output and the recorded dependencies still match. It ends with a dry run (``ninja -n``)
+and says whether any work is left. The build is only valid for the same gsplat, torch, CUDA and Python versions
+(the folder name holds the last two; the tarball records all four).
 
     python benchmarks/gsplat_build_cache.py save TARBALL       # after the first build
     python benchmarks/gsplat_build_cache.py restore TARBALL    # on a fresh machine, after installing gsplat
@@ -33,7 +34,7 @@ import sys
 import tarfile
 import time
 from pathlib import Path
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 NAME = "gsplat_cuda"
 PAST = time.mktime((2020, 1, 1, 0, 0, 0, 0, 0, -1))
@@ -58,7 +59,9 @@ def build_dir() -> Path:
 def versions() -> Dict[str, str]:
     import torch
 
-    meta = gsplat_dir().parent.glob("gsplat-*.dist-info")
+    spec = importlib.util.find_spec("gsplat")
+    where = Path(list(spec.submodule_search_locations)[0]).parent if spec and spec.submodule_search_locations else None
+    meta = where.glob("gsplat-*.dist-info") if where else []
     gs = next((p.name[len("gsplat-"):-len(".dist-info")] for p in meta), "unknown")
     return {"gsplat": gs, "torch": torch.__version__, "cuda": str(torch.version.cuda),
             "python": f"{sys.version_info.major}.{sys.version_info.minor}"}
@@ -83,15 +86,22 @@ def age_sources(package: Path) -> int:
     return n
 
 
-def save(tarball: Path) -> None:
-    folder = build_dir()
-    if not (folder / f"{NAME}.so").exists():
-        raise SystemExit(f"no built {NAME}.so in {folder}: run something that uses gsplat first")
+def save(tarball: Path, folder: Optional[Path] = None) -> None:
+    """Pack the build folder (default: gsplat's) into ``tarball``, with the versions it was built with."""
+    folder = build_dir() if folder is None else Path(folder)
+    if not any(folder.glob("*.so")):
+        raise SystemExit(f"no built extension in {folder}: run something that uses gsplat first")
     tarball.parent.mkdir(parents=True, exist_ok=True)
+    def whole_seconds(info: tarfile.TarInfo) -> tarfile.TarInfo:
+        # Whole seconds, rounded down: a pax float mtime can come back a few hundred ns LATER than the original,
+        # and an object newer than its recorded dependencies is rebuilt.
+        info.mtime = int(info.mtime)
+        return info
+
     with tarfile.open(tarball, "w:gz") as tar:
         for path in sorted(folder.iterdir()):
             if path.name != "lock":
-                tar.add(path, arcname=path.name)
+                tar.add(path, arcname=path.name, filter=whole_seconds)
         blob = json.dumps(versions()).encode()
         info = tarfile.TarInfo(STAMP)
         info.size, info.mtime = len(blob), int(time.time())
@@ -99,18 +109,20 @@ def save(tarball: Path) -> None:
     print(f"saved {folder} -> {tarball} ({tarball.stat().st_size / 1e6:.1f} MB), {versions()}")
 
 
-def restore(tarball: Path) -> bool:
-    folder = build_dir()
+def restore(tarball: Path, folder: Optional[Path] = None, package: Optional[Path] = None) -> bool:
+    """Unpack ``tarball`` into the build folder (default: gsplat's), date the package's sources (default: the
+    installed gsplat's) 2020-01-01, and return whether ninja now finds nothing to do."""
+    folder = build_dir() if folder is None else Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     with tarfile.open(tarball) as tar:
-        tar.extractall(folder, filter="data")
+        tar.extractall(folder, filter="data")  # keeps the archive's mtimes
     stamp = folder / STAMP
     saved = json.loads(stamp.read_text()) if stamp.exists() else {}
     if saved and saved != versions():
         print(f"[warning] the build was made with {saved}, this machine has {versions()}: it will be rebuilt")
-    n = age_sources(gsplat_dir())
+    n = age_sources(gsplat_dir() if package is None else Path(package))
     ok, why = ninja_dry_run(folder)
-    print(f"restored {tarball} -> {folder}; {n} gsplat sources dated 2020-01-01; ninja: "
+    print(f"restored {tarball} -> {folder}; {n} sources dated 2020-01-01; ninja: "
           f"{'up to date' if ok else 'WOULD REBUILD'}")
     if not ok:
         print(why[:2000])

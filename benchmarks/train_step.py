@@ -88,8 +88,8 @@ def gpu_kernel_ms(fn: Callable[[int], object], start: int, steps: int = 10) -> D
             total += t
     rows.sort(key=lambda r: -r[1])
     return {"kernel_ms_per_step": total / steps / 1e3, "top": rows[:25],
-            "table": prof.key_averages().table(sort_by="self_cuda_time_total" if cuda else "self_cpu_time_total", row_limit=30,
-                                               max_name_column_width=60)}
+            "table": prof.key_averages().table(sort_by="self_cuda_time_total" if cuda else "self_cpu_time_total",
+                                               row_limit=30, max_name_column_width=60)}
 
 
 def main() -> None:
