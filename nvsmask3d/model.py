@@ -11,7 +11,8 @@ Differences from ``SplatfactoModel`` are all made through its hooks:
 - ``get_training_callbacks``: drops the strategy's post-backward refinement;
 - ``get_outputs``: renders through an injectable rasterizer (gsplat on CUDA, our torch reference elsewhere), and
   reads a training camera's image size from the GPU only once (no per-step host sync);
-- ``get_metrics_dict``: the training PSNR as plain tensor arithmetic.
+- ``get_metrics_dict``: the training PSNR as plain tensor arithmetic;
+- the SSIM of the loss and the metrics is pytorch_msssim's, with its filterings stacked (:class:`StackedSSIM`).
 """
 
 from __future__ import annotations
@@ -53,6 +54,37 @@ class NVSMask3DModelConfig(SplatfactoModelConfig):
     compute_lpips: bool = True
     """Report LPIPS in image metrics. Its AlexNet weights come from the PyTorch hub; when they cannot be loaded
     (offline), LPIPS is reported as NaN with one notice instead of failing."""
+
+
+class StackedSSIM(nn.Module):
+    """pytorch_msssim's ``SSIM(data_range=1, size_average=True, win_size=11, win_sigma=1.5, K=(0.01, 0.03))``, the
+    same function: its five Gaussian filterings (of X, Y, X², Y², XY) run as one grouped filtering of the stacked
+    maps, two convolution launches instead of ten (forward and backward), through pytorch_msssim's own window and
+    filter. Inputs [B, C, H, W]; returns the mean SSIM over images, channels and valid pixels."""
+
+    def __init__(self, channel: int = 3, data_range: float = 1.0, win_size: int = 11, win_sigma: float = 1.5,
+                 K=(0.01, 0.03)) -> None:
+        super().__init__()
+        from pytorch_msssim.ssim import _fspecial_gauss_1d
+
+        self.channel, self.data_range, self.K = channel, data_range, K
+        # [5C, 1, 1, win]: the window of every stacked map
+        self.win = _fspecial_gauss_1d(win_size, win_sigma).repeat([5 * channel, 1, 1, 1])
+
+    def forward(self, X: Tensor, Y: Tensor) -> Tensor:
+        from pytorch_msssim.ssim import gaussian_filter
+
+        assert X.shape == Y.shape and X.ndim == 4 and X.shape[1] == self.channel, (X.shape, Y.shape)
+        C = self.channel
+        C1 = (self.K[0] * self.data_range) ** 2
+        C2 = (self.K[1] * self.data_range) ** 2
+        filtered = gaussian_filter(torch.cat([X, Y, X * X, Y * Y, X * Y], dim=1), self.win.to(X.device, X.dtype))
+        mu1, mu2, xx, yy, xy = filtered.split(C, dim=1)
+        mu1_sq, mu2_sq, mu1_mu2 = mu1.pow(2), mu2.pow(2), mu1 * mu2
+        sigma1_sq, sigma2_sq, sigma12 = xx - mu1_sq, yy - mu2_sq, xy - mu1_mu2
+        cs_map = (2 * sigma12 + C2) / (sigma1_sq + sigma2_sq + C2)
+        ssim_map = ((2 * mu1_mu2 + C1) / (mu1_sq + mu2_sq + C1)) * cs_map
+        return torch.flatten(ssim_map, 2).mean(-1).mean()
 
 
 class LazyLPIPS(nn.Module):
@@ -143,11 +175,10 @@ class NVSMask3DModel(SplatfactoModel):
         )
         self.camera_optimizer = self.config.camera_optimizer.setup(num_cameras=self.num_train_data, device="cpu")
 
-        from pytorch_msssim import SSIM
         from torchmetrics.image import PeakSignalNoiseRatio
 
         self.psnr = PeakSignalNoiseRatio(data_range=1.0)
-        self.ssim = SSIM(data_range=1.0, size_average=True, channel=3)
+        self.ssim = StackedSSIM(channel=3, data_range=1.0)  # pytorch_msssim's SSIM, fewer convolution launches
         self.lpips = LazyLPIPS(enabled=self.config.compute_lpips)
         self.step = 0
         self.crop_box = None
