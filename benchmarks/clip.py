@@ -166,7 +166,7 @@ def main(argv=None) -> None:
                 build_s = time.perf_counter() - t0
                 if device.type == "cuda":
                     torch.cuda.reset_peak_memory_stats(device)
-                enc_s = _timed(lambda: enc.encode_images(images), device, args.iters, args.warmup)
+                enc_s = _timed(lambda: enc.encode_images(images), device, args.iters, args.warmup)  # noqa: F821 (deleted after the loop body)
                 err = float("nan")
                 if ref_feats is not None:
                     f = enc.encode_images(acc_images).double()

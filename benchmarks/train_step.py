@@ -222,7 +222,7 @@ def main() -> None:
         for q in params:
             q.grad = torch.randn_like(q) * 1e-3
         opts = [torch.optim.Adam([q], lr=1e-3, eps=1e-15, **{mode: True}) for q in params]
-        res[f"adam_{mode}_ms"] = timed(lambda s: [o.step() for o in opts], args.iters, S)
+        res[f"adam_{mode}_ms"] = timed(lambda s: [o.step() for o in opts], args.iters, S)  # noqa: F821 (deleted after the loop body)
         del params, opts
     res["params"] = sum(q.numel() for g in model.get_gaussian_param_groups().values() for q in g)
 
