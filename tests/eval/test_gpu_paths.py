@@ -66,7 +66,7 @@ def _majority_labels(trained, gt, classes):
 
 @pytest.mark.parametrize("prompt", ["segmented-gaussian", "crop", "blur"])
 def test_paths_give_equal_prompts_and_labels_on_gpu(gpu_demo, prompt) -> None:
-    from test_labelling import ClassTextDouble
+    from helpers.encoders import ClassTextDouble
 
     from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 
