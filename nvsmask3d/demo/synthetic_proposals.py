@@ -4,7 +4,9 @@ Defects (one set per seed, recorded per mask column):
 - ``merged``: two nearby instances (closer than 5 cm: a box on a box, a vase on furniture, ...) in one mask;
 - ``split``: one large instance cut in two halves along its widest horizontal axis;
 - ``missing``: three instances lose a contiguous 5-20 % chunk (the vertices nearest a random one of theirs);
-- ``spurious``: a rectangular patch of a wall, and a ragged blob of floor away from the objects.
+- ``spurious``: a rectangular patch of a wall, and a ragged blob of floor away from the objects (centred on a
+  vertex at least :data:`WALL_CLEARANCE` / :data:`FLOOR_CLEARANCE` from every object vertex; where a coarse room
+  tessellation has no such vertex, on the one farthest from the objects, so every seed and spacing makes a scene).
 Other instances get one clean mask. Scores: clean (0.6, 0.98), missing (0.45, 0.85), merged (0.4, 0.75),
 split halves (0.3, 0.7), spurious (0.05, 0.35). Columns are shuffled.
 """
@@ -19,6 +21,10 @@ MERGE_DISTANCE = 0.05
 """Two instances closer than this (metres) may be merged."""
 SPLIT_MIN_EXTENT = 0.8
 """Only instances at least this wide (metres, horizontally) are split."""
+WALL_CLEARANCE = 0.6
+"""The wall patch is centred at least this far (metres) from every object vertex, where the wall allows."""
+FLOOR_CLEARANCE = 0.9
+"""The floor blob is centred at least this far (metres) from every object vertex, where the floor allows."""
 
 
 def _nearby_pairs(points: List[np.ndarray], max_dist: float) -> List[Tuple[int, int]]:
@@ -36,6 +42,16 @@ def _nearby_pairs(points: List[np.ndarray], max_dist: float) -> List[Tuple[int, 
             if np.isfinite(d).any():
                 pairs.append((i, j))
     return pairs
+
+
+def _clear_vertex(candidates: np.ndarray, clearance: np.ndarray, min_clearance: float,
+                  rng: np.random.Generator) -> int:
+    """A random one of the vertex indices ``candidates`` [K] whose distance to the objects ``clearance`` [K]
+    exceeds ``min_clearance``; when none does (a coarse tessellation of a furnished room), the farthest one."""
+    clear = candidates[clearance > min_clearance]
+    if len(clear) == 0:
+        return int(candidates[int(np.argmax(clearance))])
+    return int(clear[int(rng.integers(len(clear)))])
 
 
 def make_proposals(
@@ -116,8 +132,10 @@ def make_proposals(
     wall = int(rng.integers(4))
     on_wall = np.flatnonzero(structure_face == wall)
     free, _ = obj_tree.query(vertices[on_wall], k=1)
-    cands = on_wall[(free > 0.6) & (vertices[on_wall, 2] > 0.6) & (vertices[on_wall, 2] < 2.0)]
-    centre = vertices[cands[int(rng.integers(len(cands)))]]
+    band = (vertices[on_wall, 2] > 0.6) & (vertices[on_wall, 2] < 2.0)  # between knee and head height
+    if not band.any():
+        band[:] = True
+    centre = vertices[_clear_vertex(on_wall[band], free[band], WALL_CLEARANCE, rng)]
     along = 1 if wall in (0, 1) else 0  # the horizontal axis along this wall
     sel = on_wall[(np.abs(vertices[on_wall, along] - centre[along]) <= 0.45)
                   & (np.abs(vertices[on_wall, 2] - centre[2]) <= 0.35)]
@@ -126,8 +144,7 @@ def make_proposals(
     # spurious 2: a ragged blob of floor away from the objects
     floor = np.flatnonzero(structure_face == 4)
     free, _ = obj_tree.query(vertices[floor], k=1)
-    cands = floor[free > 0.9]
-    centre = vertices[cands[int(rng.integers(len(cands)))]]
+    centre = vertices[_clear_vertex(floor, free, FLOOR_CLEARANCE, rng)]
     r = np.linalg.norm(vertices[floor, :2] - centre[:2], axis=1)
     wobble = 0.45 + 0.12 * np.sin(3 * np.arctan2(*(vertices[floor, :2] - centre[:2]).T[::-1]) + rng.uniform(0, 6.28))
     sel = floor[r <= wobble]

@@ -84,6 +84,9 @@ class ClipConfig:
     """Use QuickGELU activations. None: as the ``pretrained`` tag was trained (True for 'openai')."""
     cache_dir: Optional[Path] = None
     """Where open_clip caches downloaded weights; None: its default (the huggingface_hub cache)."""
+    model_config: Optional[Path] = None
+    """An open_clip architecture JSON registered under its file stem before the model is created, for custom
+    architectures (``model`` then names that stem)."""
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -92,6 +95,8 @@ class ClipConfig:
             raise UserInputError(f"CLIP precision must be auto, fp32, fp16 or bf16, got {self.precision!r}")
         if self.checkpoint is not None:
             self.checkpoint = Path(self.checkpoint)
+        if self.model_config is not None:
+            self.model_config = Path(self.model_config)
         if self.pretrained == "":
             self.pretrained = None
 
@@ -167,9 +172,19 @@ class ClipEncoder:
             raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip-device cpu")
 
         model_name = config.model
+        registered = ""
+        if config.model_config is not None:
+            arch = config.model_config.expanduser()
+            if not arch.is_file():
+                raise UserInputError(
+                    f"CLIP model config {arch} does not exist: pass --clip-model-config an open_clip architecture JSON"
+                )
+            open_clip.add_model_config(arch)
+            registered = f" (--clip-model-config {arch} registers {arch.stem!r})"
         if not model_name.startswith("hf-hub:") and open_clip.get_model_config(model_name.replace("/", "-")) is None:
             raise UserInputError(
-                f"unknown open_clip model {model_name!r}: pick one of open_clip.list_models() (e.g. ViT-L-14-336)"
+                f"unknown open_clip model {model_name!r}{registered}: pick one of open_clip.list_models() "
+                f"(e.g. ViT-L-14-336)"
             )
 
         # Which weights, from where.

@@ -277,3 +277,40 @@ def test_rejects_bad_options(tmp_path, kw, match):
     with pytest.raises(UserInputError, match=match):
         generate_demo_scene(_config(tmp_path / "root", **kw))
     assert not (tmp_path / "root").exists()
+
+
+def test_clear_vertex_falls_back_to_the_farthest_one():
+    from nvsmask3d.demo.synthetic_proposals import _clear_vertex
+
+    candidates, clearance = np.array([10, 11, 12]), np.array([0.2, 0.5, 0.3])
+    assert _clear_vertex(candidates, clearance, 0.9, np.random.default_rng(0)) == 11  # none clear: the farthest
+    picks = {_clear_vertex(candidates, clearance, 0.25, np.random.default_rng(s)) for s in range(20)}
+    assert picks == {11, 12}  # a random one of those clear enough
+
+
+# The coarse tessellation of the benchmark tests (tests/helpers/benchmark_inputs.py): the floor grid of seed 2's room
+# (also 7 and 11) has no vertex 0.9 m away from every object.
+COARSE = dict(width=48, height=36, num_frames=4, room_spacing=0.25, object_spacing=0.08, texture_spacing=0.025,
+              min_object_vertices=120)
+
+
+@pytest.mark.parametrize("seed", [2, 7, 11])
+def test_every_seed_makes_a_scene_at_a_coarse_room_spacing(tmp_path, seed):
+    generate_demo_scene(DemoSceneConfig(output=tmp_path, scene="s", seed=seed, **COARSE))
+    ply = PlyData.read(str(tmp_path / "s" / "s_mesh.ply"))["vertex"]
+    xyz = np.stack([ply["x"], ply["y"], ply["z"]], 1).astype(np.float64)
+    gt = np.loadtxt(tmp_path / "ground_truth" / "s.txt", dtype=np.int64)
+    masks, _ = torch.load(tmp_path / "replica_masks" / "s.pt")
+    masks = masks.numpy().astype(bool)
+    meta = json.loads((tmp_path / "s" / "demo_scene.json").read_text())
+    spurious = {s["what"]: s["column"] for s in meta["proposals"]["defects"]["spurious"]}
+    assert len(spurious) == 2 and "floor blob" in spurious
+    for column in spurious.values():
+        assert masks[:, column].sum() > 0 and (gt[masks[:, column]] == 0).all()  # structure only
+    # The floor blob is centred on the floor vertex farthest from the objects (none is 0.9 m away).
+    floor = np.flatnonzero((gt == 0) & (np.abs(xyz[:, 2]) < 1e-4))
+    clearance, _ = cKDTree(xyz[gt >= 1000]).query(xyz[floor], k=1)
+    assert clearance.max() <= 0.9
+    centre = xyz[floor[np.argmax(clearance)]]
+    blob = xyz[masks[:, spurious["floor blob"]]]
+    assert (np.abs(blob[:, 2]) < 1e-4).all() and np.linalg.norm(blob[:, :2] - centre[:2], axis=1).max() <= 0.57

@@ -175,3 +175,28 @@ def test_config_validation():
     assert math.isclose(ClipConfig().batch_size, 128)
     cfg = ClipConfig()
     assert (cfg.model, cfg.pretrained, cfg.checkpoint, cfg.precision) == ("ViT-L-14-336", "openai", None, "auto")
+
+
+def test_model_config_registers_a_custom_architecture(tmp_path):
+    """An architecture JSON (open_clip's model_configs format) is registered under its file stem before loading."""
+    import json
+
+    name = "nvsmask3d-custom-json-test"
+    assert open_clip.get_model_config(name) is None
+    with pytest.raises(UserInputError) as exc:
+        ClipEncoder(ClipConfig(model=name, pretrained=None, device="cpu"))
+    assert f"unknown open_clip model {name!r}" in _one_line(exc)
+    missing = tmp_path / f"{name}.json"
+    with pytest.raises(UserInputError) as exc:
+        ClipEncoder(ClipConfig(model=name, pretrained=None, model_config=missing, device="cpu"))
+    msg = _one_line(exc)
+    assert str(missing) in msg and "--clip-model-config" in msg
+    other = tmp_path / "other-stem.json"
+    other.write_text(json.dumps(TINY_TEST_MODEL_CONFIG))
+    with pytest.raises(UserInputError) as exc:
+        ClipEncoder(ClipConfig(model=name, pretrained=None, model_config=str(other), device="cpu"))
+    assert "registers 'other-stem'" in _one_line(exc)
+    missing.write_text(json.dumps(TINY_TEST_MODEL_CONFIG))
+    enc = ClipEncoder(ClipConfig(model=name, pretrained=None, model_config=str(missing), device="cpu"))
+    assert enc.config.model_config == missing and enc.image_size == (32, 32) and enc.embedding_dim == 32
+    assert enc.encode_text(["a chair"]).shape == (1, 32)
