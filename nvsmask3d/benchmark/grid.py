@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.eval import labelling
 from nvsmask3d.eval.labelling import EvalConfig
 
 
@@ -136,8 +137,6 @@ GRID_FIELDS = tuple(
 
 
 def _field_types() -> Dict[str, Any]:
-    import nvsmask3d.eval.labelling as labelling
-
     return typing.get_type_hints(EvalConfig, globalns=vars(labelling))
 
 
@@ -145,9 +144,8 @@ def parse_value(key: str, text: str, annotation: Any) -> Any:
     """``text`` as a value of the EvalConfig field ``key`` of type ``annotation`` (a one-line error otherwise)."""
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
     if origin is typing.Union:
-        if text in ("None", "none", "default"):
-            if type(None) in args:
-                return None
+        if text in ("None", "none", "default") and type(None) in args:
+            return None
         inner = [a for a in args if a is not type(None)]
         return parse_value(key, text, inner[0])
     if origin is typing.Literal:

@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import os
 import shlex
+import shutil
+import subprocess
 import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
-from nvsmask3d.benchmark.jobs import BenchmarkSpec, SceneWorker, log_dir, read_json, write_json
+import torch
+
+from nvsmask3d.benchmark.files import log_dir, read_json, write_json
+from nvsmask3d.benchmark.jobs import SceneWorker
+from nvsmask3d.benchmark.spec import BenchmarkSpec
 from nvsmask3d.console import CONSOLE, UserInputError
 
 JOBS_FILE = "jobs.json"
@@ -72,8 +78,6 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
     GPUs are the ones this process sees: the entries of its own CUDA_VISIBLE_DEVICES when set (indices or UUIDs),
     else 0..n-1. ``requested`` workers share them round-robin.
     """
-    import torch
-
     gpus = torch.cuda.device_count() if device != "cpu" else 0
     if device == "cuda" and gpus == 0:
         raise UserInputError("--device cuda, but no GPU is visible here")
@@ -109,8 +113,6 @@ def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[i
 
 def launch_slurm(spec: BenchmarkSpec, scenes: Sequence[str], options: SlurmOptions) -> List[LaunchedJob]:
     """Submit one SLURM array job per scene."""
-    import shutil
-
     import submitit
 
     if shutil.which("sbatch") is None:
@@ -182,8 +184,6 @@ ENDED_STATES = ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", 
 def _squeue_state(job_id: str) -> Optional[str]:
     """The job's state from squeue (which keeps ended jobs for MinJobAge seconds); None when squeue does not know
     the job (long gone), 'UNKNOWN' when squeue cannot be asked."""
-    import subprocess
-
     try:
         out = subprocess.run(["squeue", "-h", "-t", "all", "-j", job_id, "-o", "%T"], capture_output=True, text=True,
                              timeout=30)

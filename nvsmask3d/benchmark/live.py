@@ -11,9 +11,11 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from rich.live import Live
 from rich.table import Table
 
-from nvsmask3d.benchmark.jobs import last_error_line, read_status, worker_log, write_status
+from nvsmask3d.benchmark.files import last_error_line, read_status, worker_log, write_status
+from nvsmask3d.benchmark.launchers import job_finished, scheduler_state
 from nvsmask3d.console import CONSOLE
 
 STYLE = {"queued": "dim", "training": "yellow", "evaluating": "cyan", "done": "green", "failed": "bold red"}
@@ -79,10 +81,6 @@ def reconcile(output: Path, scene: str, job_finished: bool, job_state: str, job_
 
 def watch(output: Path, scenes: Sequence[str], launched: List, refresh_s: float = 2.0, live: bool = True) -> None:
     """Show the live table until every job has ended, then settle the scenes of jobs that died."""
-    from rich.live import Live
-
-    from nvsmask3d.benchmark.launchers import job_finished, scheduler_state
-
     def settle() -> bool:
         finished = {id(lj): job_finished(lj.job) for lj in launched}
         for scene in scenes:

@@ -11,20 +11,18 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+from nvsmask3d.benchmark.files import read_status, write_json
 from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
-from nvsmask3d.benchmark.jobs import (
-    BenchmarkSpec,
-    load_predictions,
-    pending_configs,
-    read_status,
-    scene_dir,
-    write_json,
-)
+from nvsmask3d.benchmark.results import load_predictions
+from nvsmask3d.benchmark.spec import BenchmarkSpec, pending_configs, scene_dir
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.eval.labelling import score_results
 
 KEYS = ("AP", "AP50", "AP25")
 
@@ -42,9 +40,6 @@ def _clean(value: Any) -> Optional[float]:
 
 def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
     """Score every configuration over its finished scenes; the content of summary.json."""
-    from nvsmask3d.eval.classes import get_class_list
-    from nvsmask3d.eval.labelling import score_results
-
     class_list = get_class_list(spec.dataset)
     done: Dict[str, List[str]] = {c.id: [] for c in spec.configs}
     for scene in spec.scenes:
@@ -77,8 +72,6 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
 
 
 def _settings(spec: BenchmarkSpec, c: GridConfig) -> Dict[str, Any]:
-    from dataclasses import asdict
-
     return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(c.settings(spec.settings)).items()}
 
 

@@ -8,14 +8,24 @@ only what is missing or out of date. See ``nvsmask3d.benchmark`` for the pieces 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import List, Literal, Optional
 
 import tyro
 
+from nvsmask3d.benchmark import launchers
+from nvsmask3d.benchmark.files import read_status, write_status
+from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
+from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
+from nvsmask3d.benchmark.live import reconcile, status_table, watch
+from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_configs
+from nvsmask3d.benchmark.tables import write_report
+from nvsmask3d.benchmark.training import train_args_to_cli
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data import replica, scannetpp
 from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.features.clip import ClipConfig
 
 PAPER_REPLICA_SCENES = ("office0", "office1", "office2", "office3", "office4", "room0", "room1", "room2")
 """The 8 Replica scenes of the paper."""
@@ -41,14 +51,11 @@ class Benchmark:
     table1, table1-3d, table2, table3, and + between grids; none: the evaluation options as given."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
     """Evaluation options every configuration starts from (as nvsmask3d eval takes them)."""
-    clip_model: str = "ViT-L-14-336"
-    """open_clip model name."""
-    clip_pretrained: Optional[str] = "openai"
-    """open_clip pretrained tag (weights cached by open_clip on a connected machine); None: random weights."""
-    clip_checkpoint: Optional[Path] = None
-    """A local weights file for --clip-model instead of the pretrained tag (for offline machines and clusters)."""
-    clip_model_config: Optional[Path] = None
-    """An open_clip architecture JSON, registered under its file stem before --clip-model is loaded."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP model and weights of every configuration, as nvsmask3d eval takes them (--clip.checkpoint FILE for
+    local weights on offline machines and clusters; --clip.model-config JSON for a custom architecture; the
+    earlier spellings --clip-model, --clip-pretrained, --clip-checkpoint, --clip-model-config still work).
+    --clip.device unset: each worker's device."""
     export_predictions: bool = False
     """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
     steps: int = 10000
@@ -95,11 +102,8 @@ class Benchmark:
         spec = self.spec()
         self._run(spec)
 
-    def spec(self):
+    def spec(self) -> BenchmarkSpec:
         """The BenchmarkSpec of these options (validated: a one-line error for every user mistake)."""
-        from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
-        from nvsmask3d.benchmark.jobs import BenchmarkSpec, ClipOptions, TrainOptions, train_args_to_cli
-
         if self.data is None:
             raise UserInputError("--data ROOT is needed (or --collect DIR to only gather a benchmark's results)")
         if not Path(self.data).is_dir():
@@ -108,10 +112,10 @@ class Benchmark:
             raise UserInputError(f"--steps must be >= 1, got {self.steps}")
         if self.save_every < 1:
             raise UserInputError(f"--save-every must be >= 1, got {self.save_every}")
-        if self.clip_checkpoint is not None and not Path(self.clip_checkpoint).is_file():
-            raise UserInputError(f"--clip-checkpoint {self.clip_checkpoint}: not found")
-        if self.clip_model_config is not None and not Path(self.clip_model_config).is_file():
-            raise UserInputError(f"--clip-model-config {self.clip_model_config}: not found")
+        for name in ("checkpoint", "model_config"):
+            path = getattr(self.clip, name)
+            if path is not None and not Path(path).expanduser().is_file():
+                raise UserInputError(f"--clip.{name.replace('_', '-')} {path}: not found")
         self.settings.validate()
         configs = parse_configs(self.configs)
         validate_configs(configs, self.settings)
@@ -122,19 +126,20 @@ class Benchmark:
         return BenchmarkSpec(
             output=Path(self.output).resolve(), dataset=self.dataset, data=Path(self.data).resolve(), scenes=scenes,
             configs=configs, settings=self.settings,
-            clip=ClipOptions(self.clip_model, self.clip_pretrained,
-                             Path(self.clip_checkpoint).resolve() if self.clip_checkpoint else None,
-                             Path(self.clip_model_config).resolve() if self.clip_model_config else None),
+            clip=self._clip_with_absolute_paths(),
             train=TrainOptions(self.steps, self.device, self.rasterizer, self.save_every, list(self.train_arg)),
             export_predictions=self.export_predictions,
         )
 
+    def _clip_with_absolute_paths(self) -> ClipConfig:
+        """The CLIP config with its files as absolute paths (the workers may start in another folder or node)."""
+        paths = {name: Path(p).expanduser().resolve() for name in ("checkpoint", "model_config", "cache_dir")
+                 if (p := getattr(self.clip, name)) is not None}
+        return replace(self.clip, **paths)
+
     def resolve_scenes(self) -> List[str]:
         """The scenes to run (see --scenes), each checked to be present in the dataset root."""
-        if self.dataset == "replica":
-            from nvsmask3d.data.replica import list_scenes
-        else:
-            from nvsmask3d.data.scannetpp import list_scenes
+        list_scenes = replica.list_scenes if self.dataset == "replica" else scannetpp.list_scenes
         root = Path(self.data)
         found = list_scenes(root)
         if self.scenes:
@@ -153,11 +158,7 @@ class Benchmark:
         return scenes
 
     # --------------------------------------------------------------------------------------------------------------
-    def _run(self, spec) -> None:
-        from nvsmask3d.benchmark import launchers
-        from nvsmask3d.benchmark.jobs import pending_configs, read_status, write_status
-        from nvsmask3d.benchmark.live import watch
-
+    def _run(self, spec: BenchmarkSpec) -> None:
         spec.save()
         pending = []
         for scene in spec.scenes:
@@ -196,9 +197,7 @@ class Benchmark:
                 raise SystemExit(130) from None
         self._report(spec)
 
-    def _report(self, spec) -> None:
-        from nvsmask3d.benchmark.tables import write_report
-
+    def _report(self, spec: BenchmarkSpec) -> None:
         summary = write_report(spec)
         CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
         for scene, m in summary["missing"].items():
@@ -206,10 +205,6 @@ class Benchmark:
                           + (f" (log: {m['log']})" if m.get("log") else ""), highlight=False, soft_wrap=True)
 
     def _collect(self, folder: Path) -> None:
-        from nvsmask3d.benchmark.jobs import BenchmarkSpec
-        from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
-        from nvsmask3d.benchmark.live import reconcile, status_table
-
         spec = BenchmarkSpec.load(folder)
         for scene in spec.scenes:
             job = job_of(spec.output, scene)

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Dict
 
 import pytest
-
 from helpers.benchmark_inputs import write_tiny_clip
 
 

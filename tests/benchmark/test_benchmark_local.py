@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from helpers.benchmark_inputs import clip_args, make_scenes, run_cli, truncate
 
 CONFIGS = ["prompt=crop,segmented-gaussian", "n_interp=0", "+", "prompt=segmented-gaussian", "n_interp=1"]
@@ -20,10 +19,11 @@ def _bench(data: Path, out: Path, tiny_clip) -> list:
 
 def _eval_alone(config_yml: Path, tiny_clip, settings, out: Path) -> dict:
     """What `nvsmask3d eval` gives on that scene alone (features recomputed, not read from the cache)."""
+    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.eval import Eval
 
-    Eval(load_config=[config_yml], settings=settings, clip_model=tiny_clip["name"], clip_pretrained=None,
-         clip_checkpoint=tiny_clip["weights"], output=out).main()
+    clip = ClipConfig(model=tiny_clip["name"], pretrained=None, checkpoint=tiny_clip["weights"], device="cpu")
+    Eval(load_config=[config_yml], settings=settings, clip=clip, output=out).main()
     return json.loads(out.read_text())
 
 

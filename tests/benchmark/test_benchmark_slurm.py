@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from helpers.benchmark_inputs import REPO, clip_args, make_scenes, run_cli
 
 BINARIES = ("sbatch", "squeue", "scancel", "sinfo", "slurmctld", "slurmd", "munged")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from helpers.benchmark_inputs import run_cli
 
 
@@ -23,8 +22,49 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
     for opt in ("--dataset", "--data", "--scenes", "--configs", "--steps", "--train-arg", "--launcher", "--workers",
                 "--slurm-partition", "--slurm-gpus-per-job", "--slurm-cpus-per-job", "--slurm-mem-gb",
                 "--slurm-time-min", "--slurm-array-parallelism", "--slurm-extra", "--no-wait", "--collect",
-                "--clip-model", "--clip-pretrained", "--clip-checkpoint", "--prompt", "--n-interp", "--top-k"):
+                "--clip-model", "--clip-pretrained", "--clip-checkpoint", "--prompt", "--n-interp", "--top-k",
+                "--clip.model", "--clip.pretrained", "--clip.checkpoint", "--clip.model-config", "--clip.precision"):
         assert opt in proc.stdout, opt
+
+
+def test_clip_options_are_the_nested_clip_config_and_the_flat_spellings_still_work(tmp_path: Path) -> None:
+    import tyro
+
+    from nvsmask3d.features.clip import ClipConfig
+    from nvsmask3d.scripts.benchmark import Benchmark
+    from nvsmask3d.scripts.cli import Commands, nested_clip_flags
+
+    weights, arch = tmp_path / "w.pt", tmp_path / "tiny.json"
+    nested = ["benchmark", "--data", str(tmp_path), "--clip.model", "tiny", "--clip.pretrained", "None",
+              "--clip.checkpoint", str(weights), "--clip.model-config", str(arch), "--clip.precision", "fp32"]
+    flat = ["benchmark", "--data", str(tmp_path), "--clip-model", "tiny", "--clip-pretrained", "None",
+            f"--clip-checkpoint={weights}", "--clip-model-config", str(arch), "--clip-precision", "fp32"]
+    parsed = [tyro.cli(Commands, args=nested_clip_flags(args)) for args in (nested, flat)]
+    assert all(isinstance(p, Benchmark) for p in parsed) and parsed[0] == parsed[1]
+    assert parsed[0].clip == ClipConfig(model="tiny", pretrained=None, checkpoint=weights, model_config=arch,
+                                        precision="fp32")
+    assert Benchmark().clip == ClipConfig()  # the defaults of nvsmask3d eval
+
+
+def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monkeypatch) -> None:
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.features.clip import ClipConfig
+    from nvsmask3d.scripts.benchmark import Benchmark
+
+    for sub in ("color", "depth", "poses"):
+        (tmp_path / "data" / "s0" / sub).mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.json").write_text("{}")
+    with pytest.raises(UserInputError, match="--clip.checkpoint w.pt: not found"):
+        Benchmark(data=Path("data"), clip=ClipConfig(checkpoint=Path("w.pt"))).spec()
+    with pytest.raises(UserInputError, match="--clip.model-config nope.json: not found"):
+        Benchmark(data=Path("data"), clip=ClipConfig(model_config=Path("nope.json"))).spec()
+    (tmp_path / "w.pt").write_bytes(b"weights")
+    clip = ClipConfig(model="tiny", checkpoint=Path("w.pt"), model_config=Path("tiny.json"), cache_dir=Path("hub"),
+                      batch_size=3)
+    spec = Benchmark(data=Path("data"), clip=clip).spec()
+    assert spec.clip == ClipConfig(model="tiny", checkpoint=tmp_path / "w.pt", model_config=tmp_path / "tiny.json",
+                                   cache_dir=tmp_path / "hub", batch_size=3)
 
 
 @pytest.mark.parametrize(

@@ -45,8 +45,9 @@ def write_tiny_clip(d: Path) -> Dict[str, Path]:
 
 
 def clip_args(tiny_clip: Dict[str, Path]) -> List[str]:
-    return ["--clip-model", str(tiny_clip["name"]), "--clip-model-config", str(tiny_clip["config"]),
-            "--clip-checkpoint", str(tiny_clip["weights"]), "--clip-pretrained", "None"]
+    """The tiny CLIP as ``nvsmask3d benchmark`` options (its architecture JSON registered in every worker)."""
+    return ["--clip.model", str(tiny_clip["name"]), "--clip.model-config", str(tiny_clip["config"]),
+            "--clip.checkpoint", str(tiny_clip["weights"]), "--clip.pretrained", "None"]
 
 
 def run_cli(args: Sequence[str], cwd: Path, env: Dict[str, str] = None, timeout: int = 1800):

@@ -1,0 +1,89 @@
+"""The benchmark's evaluation step: every pending configuration on a trained scene, as ``nvsmask3d eval`` does it.
+
+The scene is loaded once per depth source and CLIP once per scene (``features.clip.build_encoder`` of the spec's
+``ClipConfig``; its device, when unset, is the worker's). Each configuration writes results.json (what
+``nvsmask3d eval`` writes, plus its id, configuration hash and checkpoint) last, after predictions.pt, so a result
+that looks finished is finished. Prompt features are shared through the run's feature cache wherever its key allows
+(``docs/method.md#evaluation-protocol``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import torch
+
+from nvsmask3d.benchmark.files import write_json, write_status
+from nvsmask3d.benchmark.grid import GridConfig
+from nvsmask3d.benchmark.results import save_predictions
+from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir
+from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.eval.ap import jsonable
+from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+from nvsmask3d.eval.labelling import evaluate_scene, score_results
+from nvsmask3d.features.clip import build_encoder
+from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.scene import TrainedScene, load_trained_scene
+
+
+def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, encoder: EncoderProtocol,
+                    config: GridConfig, chash: str, run: Dict[str, Any]) -> Dict[str, Any]:
+    """One configuration on one trained scene: results.json (as ``nvsmask3d eval`` writes it) and predictions.pt."""
+    t0 = time.perf_counter()
+    settings = config.settings(spec.settings)
+    class_list = get_class_list(trained.dataset)
+    with torch.no_grad():
+        result = evaluate_scene(trained, encoder, settings, class_list)
+    scores = score_results([result], class_list)
+    out = scene_dir(spec, scene) / config.id
+    gt_path = trained.metadata.gt_path
+    save_predictions(out / "predictions.pt", result, str(gt_path) if gt_path else None,
+                     int(trained.scene.points.shape[0]))
+    if spec.export_predictions:
+        export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
+        export(out / "predictions", result.name, result.masks, result.label_ids, result.scores)
+    report = {
+        "results": jsonable(scores) if scores is not None else None,
+        "scenes": {result.name: {"proposals": result.num_proposals, "labelled": int(result.label_ids.numel()),
+                                 "dropped_no_view": result.dropped_no_view, "cached_features": result.cached_features,
+                                 "timings_s": result.timings}},
+        "config": {**asdict(settings), "clip_model": spec.clip.model, "clip_pretrained": spec.clip.pretrained,
+                   "clip_checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None,
+                   "scenes": [run["config"]]},
+        "total_time_s": time.perf_counter() - t0,
+        "config_id": config.id,
+        "config_hash": chash,
+        "checkpoint": run["checkpoint"],
+    }
+    if getattr(encoder, "random_weights", False):
+        report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
+    write_json(out / "results.json", report)  # last: its config_hash marks the result done
+    return report
+
+
+def evaluate_scene_configs(spec: BenchmarkSpec, scene: str, run: Dict[str, Any], device_type: str) -> int:
+    """Evaluate the scene's pending configurations (scene loaded once per depth source, one CLIP encoder); how many
+    were evaluated."""
+    pending = pending_configs(spec, scene)
+    if not pending:
+        return 0
+    encoder = build_encoder(replace(spec.clip, device=spec.clip.device or device_type))
+    by_depth: Dict[Optional[str], List[GridConfig]] = {}
+    for c in pending:
+        by_depth.setdefault(c.settings(spec.settings).depth_source, []).append(c)
+    n_done = len(spec.configs) - len(pending)
+    for depth_source, configs in by_depth.items():
+        trained = load_trained_scene(Path(run["config"]), depth_source)
+        for c in configs:
+            write_status(spec.output, scene, stage="evaluating", config=c.id,
+                         progress=f"{n_done + 1}/{len(spec.configs)}")
+            CONSOLE.rule(f"{scene}: {c.id}")
+            evaluate_config(spec, scene, trained, encoder, c, config_hash(spec, scene, c, run["checkpoint_stamp"]),
+                            run)
+            n_done += 1
+        del trained
+    return len(pending)

@@ -1,0 +1,235 @@
+"""What a benchmark run does (:class:`BenchmarkSpec`), and the hashes that decide what is already done.
+
+Everything a scene produces lives under the benchmark folder ``DIR``::
+
+    DIR/benchmark.json                              the specification (scenes, configurations, options)
+    DIR/scenes/<scene>/status.json                  stage, times, error line and log of the scene
+    DIR/scenes/<scene>/train/<scene>/nvsmask3d/<train-hash>/   the nerfstudio run (config.yml, checkpoints,
+                                                    the prompt-feature cache nvsmask3d_cache/, train_done.json)
+    DIR/scenes/<scene>/<config-id>/results.json     what ``nvsmask3d eval`` writes, plus config_id / config_hash
+    DIR/scenes/<scene>/<config-id>/predictions.pt   the labelled proposals (for the pooled tables)
+    DIR/logs/<scene>/worker.log                     the worker's output for the scene
+
+Resumable by construction: a run counts as trained only when its train_done.json carries the train hash (the
+scene's files and the training options), and a configuration counts as done only when its results.json carries the
+configuration hash of the current settings (evaluation settings, the CLIP model and weights, the trained
+checkpoint). Prompt features are shared between configurations through the feature cache beside the run
+(``docs/method.md#evaluation-protocol``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import typing
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Literal, Optional, Sequence, Type, TypeVar
+
+from nvsmask3d.benchmark.files import read_json, write_json
+from nvsmask3d.benchmark.grid import GridConfig, TableRow, settings_hash
+from nvsmask3d.console import UserInputError
+from nvsmask3d.data import replica, scannetpp
+from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.features.clip import ClipConfig
+
+SPEC_FILE = "benchmark.json"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class TrainOptions:
+    """How every scene is trained (nerfstudio's Trainer with the nvsmask3d method)."""
+
+    steps: int = 10000
+    """Training steps per scene (the paper: 10k)."""
+    device: Optional[Literal["cuda", "cpu"]] = None
+    """Where training and evaluation run; None: cuda when the worker sees a GPU, else cpu."""
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
+    """Render backend (auto: gsplat on CUDA, the torch reference on CPU)."""
+    save_every: int = 2000
+    """Checkpoint every this many steps, so a preempted or requeued job resumes its training."""
+    train_args: List[str] = field(default_factory=list)
+    """Further nerfstudio trainer options, KEY=VALUE as on ns-train's command line without the dashes
+    (e.g. pipeline.datamanager.camera-res-scale-factor=0.5); a bare KEY is a flag."""
+
+
+@dataclass
+class BenchmarkSpec:
+    """What a benchmark run does: pickled into every job and saved as ``DIR/benchmark.json``."""
+
+    output: Path
+    """The benchmark folder DIR."""
+    dataset: Literal["replica", "scannetpp"]
+    """Which dataset (selects the dataparser and the class list)."""
+    data: Path
+    """Dataset root."""
+    scenes: List[str]
+    """Scene names, in table order."""
+    configs: List[GridConfig]
+    """The evaluation configurations."""
+    settings: EvalConfig
+    """Evaluation settings every configuration starts from."""
+    clip: ClipConfig
+    """CLIP model of every configuration (its device None: the worker's device)."""
+    train: TrainOptions
+    """Training of every scene."""
+    export_predictions: bool = False
+    """Also write each configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
+
+    def to_json(self) -> Dict[str, Any]:
+        d = asdict(self)
+        d["version"] = FORMAT_VERSION
+        return json.loads(json.dumps(d, default=str))
+
+    @classmethod
+    def from_json(cls, d: Dict[str, Any]) -> "BenchmarkSpec":
+        configs = [GridConfig(c["id"], c["overrides"], [TableRow(r["table"], tuple(tuple(x) for x in r["cells"]))
+                                                        for r in c["rows"]]) for c in d["configs"]]
+        return cls(Path(d["output"]), d["dataset"], Path(d["data"]), list(d["scenes"]), configs,
+                   dataclass_from_json(EvalConfig, d["settings"]), dataclass_from_json(ClipConfig, d["clip"]),
+                   dataclass_from_json(TrainOptions, d["train"]), bool(d.get("export_predictions", False)))
+
+    def save(self) -> None:
+        self.output.mkdir(parents=True, exist_ok=True)
+        write_json(self.output / SPEC_FILE, self.to_json())
+
+    @classmethod
+    def load(cls, folder: Path) -> "BenchmarkSpec":
+        path = Path(folder) / SPEC_FILE
+        if not path.is_file():
+            raise UserInputError(
+                f"{folder}: no {SPEC_FILE} here (not a benchmark folder written by nvsmask3d benchmark)"
+            )
+        return cls.from_json(json.loads(path.read_text()))
+
+
+T = TypeVar("T")
+
+
+def _is_path(annotation: Any) -> bool:
+    """Whether a field's type is Path or Optional[Path]."""
+    return annotation is Path or (typing.get_origin(annotation) is typing.Union and Path in typing.get_args(annotation))
+
+
+def dataclass_from_json(cls: Type[T], d: Dict[str, Any]) -> T:
+    """The dataclass ``cls`` of its ``asdict`` JSON: Path fields become Paths again; fields the JSON lacks keep their
+    defaults."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in d:
+            value = d[f.name]
+            kwargs[f.name] = Path(value) if value is not None and _is_path(hints[f.name]) else value
+    return cls(**kwargs)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Where things are
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def scene_dir(spec: BenchmarkSpec, scene: str) -> Path:
+    """``DIR/scenes/<scene>/``."""
+    return spec.output / "scenes" / scene
+
+
+def results_path(spec: BenchmarkSpec, scene: str, config_id: str) -> Path:
+    """``DIR/scenes/<scene>/<config-id>/results.json``."""
+    return scene_dir(spec, scene) / config_id / "results.json"
+
+
+def scene_folder(spec: BenchmarkSpec, scene: str) -> Path:
+    """The scene's data folder in the dataset root."""
+    if spec.dataset == "scannetpp":
+        return scannetpp.resolve_scene_dir(spec.data, scene)[0]
+    return replica.resolve_scene_dir(spec.data, scene)
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# Hashes: what decides a run and a result
+# ------------------------------------------------------------------------------------------------------------------
+
+
+def file_stamp(path: Optional[Path]) -> Optional[List[Any]]:
+    """[resolved path, mtime_ns, size] of a file (a replaced or rewritten file gets a new stamp); None for None."""
+    if path is None:
+        return None
+    p = Path(path)
+    return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
+
+
+def data_fingerprint(folder: Path) -> str:
+    """Digest of the names, sizes and modification times of every file of a scene folder (repaired or replaced
+    data makes a new run)."""
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in sorted(files):
+            p = Path(root) / name
+            st = p.stat()
+            h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:16]
+
+
+def train_hash(spec: BenchmarkSpec, scene: str) -> str:
+    """Digest of everything that decides a scene's training (the run folder's name): the scene's files, steps,
+    device, rasterizer and trainer options."""
+    t = spec.train
+    payload = {"dataset": spec.dataset, "data": str(Path(spec.data).resolve()), "scene": scene, "steps": t.steps,
+               "device": t.device, "rasterizer": t.rasterizer, "train_args": list(t.train_args),
+               "files": data_fingerprint(scene_folder(spec, scene))}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def run_dir(spec: BenchmarkSpec, scene: str) -> Path:
+    """The nerfstudio run folder of a scene (output_dir / experiment / method / timestamp)."""
+    return scene_dir(spec, scene) / "train" / scene / "nvsmask3d" / train_hash(spec, scene)
+
+
+def finished_run(spec: BenchmarkSpec, scene: str) -> Optional[Dict[str, Any]]:
+    """The train_done.json of the scene's finished run, or None when it has not finished."""
+    done = read_json(run_dir(spec, scene) / "train_done.json")
+    if done is None or done.get("train_hash") != train_hash(spec, scene):
+        return None
+    if not (run_dir(spec, scene) / "config.yml").is_file() or not Path(done.get("checkpoint", "")).is_file():
+        return None
+    return done
+
+
+CLIP_RUNTIME_FIELDS = ("batch_size", "device", "cache_dir")
+"""ClipConfig fields that say where and in what chunks CLIP runs, not which features it gives."""
+
+
+def clip_identity(clip: ClipConfig) -> Dict[str, Any]:
+    """What decides the CLIP features: every ClipConfig field but :data:`CLIP_RUNTIME_FIELDS`, files (weights,
+    architecture JSON) by their :func:`file_stamp`."""
+    out: Dict[str, Any] = {}
+    for f in dataclasses.fields(clip):
+        if f.name not in CLIP_RUNTIME_FIELDS:
+            value = getattr(clip, f.name)
+            out[f.name] = file_stamp(value) if isinstance(value, Path) else value
+    return out
+
+
+def config_hash(spec: BenchmarkSpec, scene: str, config: GridConfig, checkpoint: Optional[Sequence]) -> str:
+    """Digest of what decides one (scene, configuration) result: the full evaluation settings, the CLIP model and
+    weights (:func:`clip_identity`), and the trained checkpoint."""
+    return settings_hash(config.settings(spec.settings), {"clip": clip_identity(spec.clip), "checkpoint": checkpoint,
+                                                          "scene": scene, "dataset": spec.dataset,
+                                                          "version": FORMAT_VERSION})
+
+
+def pending_configs(spec: BenchmarkSpec, scene: str) -> List[GridConfig]:
+    """The configurations of a scene without an up-to-date result (all of them while the scene is untrained)."""
+    done = finished_run(spec, scene)
+    if done is None:
+        return list(spec.configs)
+    out = []
+    for c in spec.configs:
+        r = read_json(results_path(spec, scene, c.id))
+        if r is None or r.get("config_hash") != config_hash(spec, scene, c, done["checkpoint_stamp"]):
+            out.append(c)
+    return out

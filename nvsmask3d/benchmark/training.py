@@ -1,0 +1,117 @@
+"""The benchmark's training step: one nerfstudio run per scene, resumed from its latest checkpoint, reused once done.
+
+The run folder is named by the scene's train hash (:func:`nvsmask3d.benchmark.spec.train_hash`), so repaired data
+or other training options make a new run, and a run counts as finished only when its ``train_done.json`` exists.
+Checkpoints are saved every ``save_every`` steps: a preempted, requeued or cancelled job resumes from the latest one
+that loads.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import torch
+import tyro
+
+from nvsmask3d.benchmark.files import write_json
+from nvsmask3d.benchmark.spec import BenchmarkSpec, file_stamp, finished_run, run_dir, scene_dir, train_hash
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+from nvsmask3d.scripts.train_utils import build_trainer_config, train
+
+
+def trainer_config(spec: BenchmarkSpec, scene: str, device_type: str):
+    """The scene's nerfstudio TrainerConfig: the nvsmask3d method, the dataset's dataparser, the options."""
+    t = spec.train
+    config = build_trainer_config(
+        spec.data, scene, scene_dir(spec, scene) / "train", t.steps, rasterizer=t.rasterizer,
+        device_type=device_type, eval_interval=0, experiment_name=scene, timestamp=train_hash(spec, scene),
+    )
+    if spec.dataset == "replica":
+        config.pipeline.datamanager.dataparser.points_dir = scene_dir(spec, scene) / "cache"
+    if spec.dataset == "scannetpp":
+        config.pipeline.datamanager.dataparser = ScanNetppDataParserConfig(
+            data=Path(spec.data), sequence=scene, depth_cache_dir=scene_dir(spec, scene) / "cache"
+        )
+    config.steps_per_save = max(1, min(t.save_every, t.steps))
+    config.save_only_latest_checkpoint = True
+    if t.train_args:
+        config = apply_train_args(config, t.train_args)
+    return config
+
+
+def train_args_to_cli(train_args: Sequence[str]) -> List[str]:
+    """``KEY=VALUE`` / ``KEY`` → nerfstudio's ``--KEY VALUE`` / ``--KEY``."""
+    argv: List[str] = []
+    for arg in train_args:
+        key, eq, value = arg.partition("=")
+        key = key.strip().lstrip("-")
+        if not key:
+            raise UserInputError(f"--train-arg {arg!r}: expected KEY=VALUE (e.g. pipeline.model.sh-degree=2)")
+        argv.append(f"--{key}")
+        if eq:
+            argv.extend(value.split(" ") if value else [""])
+    return argv
+
+
+def apply_train_args(config, train_args: Sequence[str]):
+    """``config`` with nerfstudio trainer options applied, parsed by tyro as ``ns-train`` parses them."""
+    argv = train_args_to_cli(train_args)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            return tyro.cli(type(config), default=config, args=argv)
+    except SystemExit:
+        raise UserInputError(f"--train-arg {' '.join(train_args)}: not valid nerfstudio trainer options "
+                             f"(see ns-train nvsmask3d --help)") from None
+
+
+def latest_checkpoint(ckpt_dir: Path) -> Optional[Path]:
+    """The run's newest ``step-*.ckpt`` (None when there is none)."""
+    ckpts = sorted(ckpt_dir.glob("step-*.ckpt")) if ckpt_dir.is_dir() else []
+    return ckpts[-1] if ckpts else None
+
+
+def usable_checkpoint(ckpt_dir: Path) -> Optional[Path]:
+    """The latest checkpoint that loads; a torn one (a job killed while saving) is removed."""
+    while True:
+        ckpt = latest_checkpoint(ckpt_dir)
+        if ckpt is None:
+            return None
+        try:
+            torch.load(ckpt, map_location="cpu", weights_only=False)
+            return ckpt
+        except Exception as exc:  # torn or corrupt file
+            CONSOLE.print(f"[yellow]{ckpt}: unreadable ({type(exc).__name__}); removed, training resumes earlier")
+            ckpt.unlink()
+
+
+def train_scene(spec: BenchmarkSpec, scene: str, device_type: str) -> Dict[str, Any]:
+    """Train the scene (resuming from the run's latest checkpoint) unless it has finished; its train_done.json."""
+    done = finished_run(spec, scene)
+    if done is not None:
+        CONSOLE.print(f"{scene}: reusing the finished run {run_dir(spec, scene)}")
+        return done
+    config = trainer_config(spec, scene, device_type)
+    base = config.get_base_dir()
+    ckpt_dir = base / config.relative_model_dir
+    ckpt = usable_checkpoint(ckpt_dir)
+    t0 = time.perf_counter()
+    if ckpt is not None:
+        step = int(ckpt.stem.split("-")[1])
+        remaining = spec.train.steps - 1 - step
+        CONSOLE.print(f"{scene}: resuming training from {ckpt.name} ({remaining} of {spec.train.steps} steps left)")
+        config.load_dir = ckpt_dir
+        config.max_num_iterations = remaining
+    if ckpt is None or config.max_num_iterations > 0:
+        train(config)
+    ckpt = latest_checkpoint(ckpt_dir)
+    if ckpt is None:
+        raise RuntimeError(f"{scene}: training ended without a checkpoint in {ckpt_dir}")
+    done = {"train_hash": train_hash(spec, scene), "config": str(base / "config.yml"), "checkpoint": str(ckpt),
+            "checkpoint_stamp": file_stamp(ckpt), "steps": spec.train.steps, "train_s": time.perf_counter() - t0}
+    write_json(base / "train_done.json", done)
+    return done
