@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from nvsmask3d.benchmark.jobs import read_status, write_status
+from nvsmask3d.benchmark.files import read_status, write_status
 from nvsmask3d.benchmark.live import reconcile, stage_times, status_table
 
 
