@@ -12,7 +12,7 @@ import contextlib
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Literal, Mapping, Optional
+from typing import List, Literal, Optional
 
 import numpy as np
 import torch

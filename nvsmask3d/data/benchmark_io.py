@@ -24,8 +24,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Dict, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np

@@ -94,7 +94,7 @@ def _load_raw(path: Path) -> tuple[np.ndarray, Optional[np.ndarray]]:
             with np.load(path, allow_pickle=False) as z:
                 if "masks" not in z:
                     raise UserInputError(f"{path}: .npz proposals need a 'masks' array [points, masks]; found {list(z.keys())}")
-                return z["masks"], (z["scores"] if "scores" in z else None)
+                return z["masks"], z.get("scores")
         obj = torch.load(path, map_location="cpu", weights_only=False)
     except UserInputError:
         raise

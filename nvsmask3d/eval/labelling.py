@@ -21,10 +21,10 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids, read_ignore
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.io import atomic_open
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
-from nvsmask3d.data.classes import ClassList
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.fusion import FusedFeatures, fuse
 from nvsmask3d.features.labels import classify, text_features_for_classes

@@ -11,8 +11,8 @@ from typing import Dict, Mapping, Sequence, Union
 
 from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.benchmark_io import SCANNETPP_IGNORE_FILE, PathLike, read_ids, read_ignore, read_predictions
-from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 
 OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"
 """What the official script writes into the prediction folder (not a scene)."""

@@ -257,7 +257,7 @@ def cell_chunks(cell: Tensor, max_entries: int) -> List[Tuple[int, int]]:
         Half-open (k0, k1) slices covering [0, K).
     """
     K = cell.numel()
-    if K <= max_entries:
+    if max_entries >= K:
         return [(0, K)] if K else []
     _, starts, _ = _runs(cell)
     starts = starts.cpu()

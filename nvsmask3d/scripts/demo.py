@@ -12,10 +12,10 @@ from typing import Literal, Optional
 import torch
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.eval.ap import jsonable, print_ap_table
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene

@@ -12,9 +12,9 @@ import torch
 import tyro
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.eval.ap import jsonable, print_ap_table
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, SceneFeatures, make_views_config, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol

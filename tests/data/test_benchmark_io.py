@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.data.benchmark_io import (
     read_ids,
     read_ignore,
@@ -21,6 +20,7 @@ from nvsmask3d.data.benchmark_io import (
     write_predictions,
 )
 from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.eval.score_files import evaluate_paths
 
 N = 500

@@ -100,7 +100,6 @@ def expected_gl(c2w_cv: np.ndarray) -> np.ndarray:
 
 def test_openyolo3d_layout(tmp_path):
     import torch
-
     from nerfstudio.cameras.cameras import CameraType
 
     root = tmp_path / "replica"
@@ -504,7 +503,6 @@ def test_bad_input_raises_one_clear_error(tmp_path, layout, case):
 def test_seed_points_reach_the_datamanager(tmp_path):
     """VanillaPipeline takes seed points from datamanager.train_dataparser_outputs.metadata["points3D_*"]."""
     import torch
-
     from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 
     from nvsmask3d.data.replica import ReplicaDataParserConfig

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from helpers.scannetpp_fixture import FISHEYE_DISTORTION, IPHONE_RGB_SCALE, write_scannetpp_fixture
 
 

@@ -79,7 +79,7 @@ def test_layout_and_counts(scene):
     assert 2 * np.degrees(np.arctan(W / 2 / K[0, 0])) == pytest.approx(70.0, abs=1e-6)
     c2w, depth, rgb = _frame(scene, 0)
     assert rgb.shape == (H, W, 3) and depth.shape == (H, W) and depth.dtype == np.uint16
-    assert 0.3 < depth[depth > 0].min() / 6553.5 and depth.max() / 6553.5 < 7.5
+    assert depth[depth > 0].min() / 6553.5 > 0.3 and depth.max() / 6553.5 < 7.5
 
     gt = scene["gt"]
     replica = {c["id"]: c["name"] for c in json.loads(REPLICA_JSON.read_text())["classes"]}

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.eval.ap import (
     OVERLAPS,
     ScenePredictions,
@@ -26,7 +27,6 @@ from nvsmask3d.eval.ap import (
     match_scene,
     print_ap_table,
 )
-from nvsmask3d.data.classes import ClassList
 
 CHAIR, TABLE, LAMP = 5, 7, 9
 CLASSES = ClassList("test", ("chair", "table", "lamp", "wall"), (CHAIR, TABLE, LAMP, 1), ("chair", "table", "lamp"))

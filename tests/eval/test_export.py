@@ -10,8 +10,8 @@ import pytest
 
 
 def _oracle(gt, classes):
-    from nvsmask3d.data.proposals import proposals_from_ground_truth
     from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
 
     props = proposals_from_ground_truth(gt, evaluated_label_ids=set(get_class_list(classes).eval_ids))
     return props.masks, props.gt_labels, props.scores
@@ -24,8 +24,8 @@ def _assert_perfect(result):
 
 def test_replica_ground_truth_round_trips_through_scannet_files(tiny_demo_root, tmp_path):
     from nvsmask3d.data.benchmark_io import read_ids
-    from nvsmask3d.eval.score_files import evaluate_paths
     from nvsmask3d.eval.export import export_scannet_predictions
+    from nvsmask3d.eval.score_files import evaluate_paths
 
     gt_path = tiny_demo_root / "ground_truth" / "demo.txt"
     gt = read_ids(gt_path)
@@ -46,8 +46,8 @@ def test_scannetpp_ground_truth_round_trips_through_submission_files(tiny_demo_r
     from helpers.scannetpp_fixture import write_scannetpp_fixture
 
     from nvsmask3d.data.benchmark_io import read_ids
-    from nvsmask3d.eval.score_files import evaluate_paths
     from nvsmask3d.eval.export import export_scannetpp_predictions
+    from nvsmask3d.eval.score_files import evaluate_paths
 
     fx = write_scannetpp_fixture(tiny_demo_root, tmp_path / "spp", render_depth=False)
     gt_path = fx.root / "ground_truth" / f"{fx.scene_id}.txt"
@@ -101,10 +101,10 @@ def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
     Q, P → Q is chair 1's TP, P a duplicate left free becomes chair 2's TP: (2/3, 1), (1, 0) → AP25 = 5/6.
     The exported files score exactly what the in-memory evaluation gives for the same order."""
     from nvsmask3d.data.benchmark_io import read_predictions
-    from nvsmask3d.eval.score_files import evaluate_paths
-    from nvsmask3d.eval.ap import evaluate_instances
     from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.eval.ap import evaluate_instances
     from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+    from nvsmask3d.eval.score_files import evaluate_paths
 
     export = export_scannetpp_predictions if fmt == "scannetpp" else export_scannet_predictions
     replica = get_class_list("replica")

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers.encoders import ClassTextDouble
 
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.features.encoder import EncoderProtocol
-from helpers.encoders import ClassTextDouble
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +49,11 @@ def test_oracle_chain_gives_ap_one(demo_eval) -> None:
 
 @pytest.mark.slow
 def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_path: Path) -> None:
+    import open_clip
+
     from nvsmask3d.eval.labelling import EvalConfig
     from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, register_tiny_test_model
     from nvsmask3d.scripts.eval import Eval
-
-    import open_clip
 
     register_tiny_test_model()
     weights = tmp_path / "tiny.pt"

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.proposals import proposals_from_ground_truth
+from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.cameras import project_points
 from nvsmask3d.nvs.prompts import (
     KIND_CROP,
@@ -16,8 +18,6 @@ from nvsmask3d.nvs.prompts import (
     object_pixel_masks,
 )
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, select_views
-from nvsmask3d.data.depth import sensor_depth
-from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.visibility import VisibilityConfig
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsmask3d.eval.ap import ScenePredictions
 from nvsmask3d.data.benchmark_io import write_ids, write_predictions
+from nvsmask3d.eval.ap import ScenePredictions
 
 EXE = Path(sys.executable).parent / "nvsmask3d"
 

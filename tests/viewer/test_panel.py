@@ -144,8 +144,8 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
 def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root: Path) -> None:
     import viser
 
-    from nvsmask3d.data.proposals import proposals_from_ground_truth
     from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
     from nvsmask3d.eval.labelling import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
     from nvsmask3d.viewer.panel import NVSMask3DPanel

@@ -63,7 +63,7 @@ def gaussian_blur(images: Float[Tensor, "v h w 3"], kernel: int = 41, sigma: flo
         return images.clone()
     g = gaussian_kernel1d(kernel, sigma, images.dtype, images.device)
     x = images.permute(0, 3, 1, 2)
-    x = F.pad(x, (r, r, r, r), mode="reflect" if (H > r and W > r) else "replicate")
+    x = F.pad(x, (r, r, r, r), mode="reflect" if (r < H and r < W) else "replicate")
     x = F.conv2d(x, g.view(1, 1, 1, kernel).expand(3, 1, 1, kernel), groups=3)
     x = F.conv2d(x, g.view(1, 1, kernel, 1).expand(3, 1, kernel, 1), groups=3)
     return x.permute(0, 2, 3, 1)
