@@ -21,11 +21,7 @@ $(VENV)/.installed-test: pyproject.toml constraints.txt $(VENV)/.installed
 	@touch $@
 
 install: $(VENV)/.installed
-install-# ruff (pinned in the test extra) over the package, tests, benchmarks and tools; rules in pyproject.toml.
-lint: $(VENV)/.installed-test
-	$(VENV)/bin/ruff check nvsmask3d tests benchmarks tools
-
-test: $(VENV)/.installed-test
+install-test: $(VENV)/.installed-test
 
 # ruff (pinned in the test extra) over the package, tests, benchmarks and tools; rules in pyproject.toml.
 lint: $(VENV)/.installed-test
