@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from rich.console import Console
+from rich.markup import escape
 
 CONSOLE = Console(width=120)
 
@@ -31,18 +32,36 @@ class UserInputError(ValueError):
     """
 
 
+INTERRUPTED = "interrupted: stopped before the end; files already written are complete, nothing half-written was left"
+"""The one line printed on Ctrl-C (every file is written atomically, so none is left half-written)."""
+
+
+def print_error(message: object) -> None:
+    """One red ``error:`` line; the message's own brackets are printed as they are (no rich markup)."""
+    CONSOLE.print(f"[bold red]error:[/bold red] {escape(str(message))}", soft_wrap=True, highlight=False)
+
+
+def print_interrupted() -> None:
+    """The one yellow line of a Ctrl-C."""
+    CONSOLE.print(f"[bold yellow]{escape(INTERRUPTED)}[/bold yellow]", soft_wrap=True, highlight=False)
+
+
 _previous_hook = sys.__excepthook__
 
 
 def _user_error_hook(exc_type, exc, tb) -> None:
     if issubclass(exc_type, UserInputError):
-        CONSOLE.print(f"[bold red]error:[/bold red] {exc}", soft_wrap=True, highlight=False)
+        print_error(exc)
+        return
+    if issubclass(exc_type, KeyboardInterrupt):
+        print_interrupted()
         return
     _previous_hook(exc_type, exc, tb)
 
 
 def install_user_error_hook() -> None:
-    """Make an uncaught ``UserInputError`` print one line instead of a traceback (also under ``ns-train``).
+    """Make an uncaught ``UserInputError`` (or Ctrl-C) print one line instead of a traceback (also under
+    ``ns-train``).
 
     Other exceptions go to the previously installed hook unchanged. Idempotent.
     """

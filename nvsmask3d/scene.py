@@ -48,6 +48,8 @@ class TrainedScene:
     """Where prompt features are cached (beside the run's config.yml); None: no caching."""
     checkpoint_dir: Optional[Path] = None
     """The run's checkpoints (part of the cache key)."""
+    depth_source: Optional[DepthSource] = None
+    """The depth of the visibility test: 'sensor' (the dataset's maps) or 'rendered' (from the Gaussians)."""
     model_lock: Optional[AbstractContextManager] = None
     """Held around every render (the viewer's train lock, so that renders never interleave with the viewer's);
     None: renders run unguarded."""
@@ -166,7 +168,8 @@ def trained_scene_from_pipeline(
         depth=depth,
         frame_indices=torch.as_tensor(meta.frame_indices) if meta.frame_indices else None,
     )
-    return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, model_lock)
+    return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, depth_source,
+                        model_lock)
 
 
 def scene_proposals(

@@ -8,11 +8,8 @@ keyed by everything that produced them.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Literal, Optional
 
@@ -21,8 +18,8 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids, read_ignore
-from nvsmask3d.data.io import atomic_open
 from nvsmask3d.data.proposals import Proposals
+from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -34,8 +31,6 @@ from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
 from nvsmask3d.scene import TrainedScene, load_scene_proposals
 
-CACHE_VERSION = 1
-_SCHEDULING_KNOBS = ("render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes", "window_renders")
 
 
 @dataclass
@@ -69,7 +64,10 @@ class EvalConfig:
     template: Optional[str] = None
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
     use_cache: bool = True
-    """Reuse cached prompt features when the configuration that made them is unchanged."""
+    """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
+    hash_inputs: bool = False
+    """Key the feature cache by the SHA-256 of every input file (checkpoint, images, depth, points, proposals)
+    instead of their size and modification time (slower; for files rewritten with preserved timestamps)."""
     batched: bool = True
     """The optimised prompt path: several proposals at once, occlusion renders only in the objects' windows
     (--no-batched: one proposal at a time with full-frame renders, the straightforward path; the same prompts,
@@ -110,27 +108,23 @@ class SceneResult:
     """Whether the prompt features came from the cache."""
 
 
-def _file_stamp(path: Optional[os.PathLike | str]) -> Optional[List]:
-    if not path:
-        return None
-    p = Path(path)
-    return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
-
-
-def features_cache_key(trained: TrainedScene, views_config: ViewsConfig, clip_key: Dict[str, Any],
-                       proposals_key: Dict[str, Any]) -> str:
-    """A digest of everything that determines a scene's prompt features."""
+def features_cache_key(trained: TrainedScene, config: EvalConfig, views_config: ViewsConfig,
+                       clip_key: Dict[str, Any]) -> str:
+    """A digest of everything that determines a scene's prompt features (see :mod:`nvsmask3d.eval.feature_cache`)."""
     ckpt_dir = trained.checkpoint_dir
-    ckpts = sorted(str(p) for p in Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
-    payload = {
-        "version": CACHE_VERSION,
-        "checkpoint": [_file_stamp(c) for c in ckpts],
-        # How the prompts are scheduled does not change them: those knobs stay out of the key.
-        "views": {k: v for k, v in asdict(views_config).items() if k not in _SCHEDULING_KNOBS},
+    ckpts = sorted(Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
+    meta = trained.metadata
+    source = meta.proposals_path if config.proposals == "file" else meta.gt_path
+    inputs = feature_cache.scene_inputs_key(
+        ckpts, trained.image_filenames, meta.points_path, source, trained.depth_source, meta.depth_filenames,
+        hash_contents=config.hash_inputs,
+    )
+    return feature_cache.digest({
+        "inputs": inputs,
+        "eval": feature_cache.config_key(config, feature_cache.NOT_FEATURE_FIELDS),
+        "views": feature_cache.views_key(views_config),
         "clip": clip_key,
-        "proposals": proposals_key,
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    })
 
 
 @dataclass
@@ -178,18 +172,17 @@ def scene_features(
     if config.sam:
         refiner = refiner_override or SamRefiner(SamConfig(checkpoint=config.sam_checkpoint, model_type=config.sam_model_type))
     masks = proposals.masks.to(trained.scene.points.device)
-    source = proposals.source if config.proposals == "file" else trained.metadata.gt_path
-    proposals_key = {"source": config.proposals, "file": _file_stamp(source)}
-    sam_key = {"sam": config.sam, "checkpoint": _file_stamp(str(config.sam_checkpoint) if config.sam_checkpoint else None),
-               "model_type": config.sam_model_type, "override": type(refiner_override).__name__}
-    key = features_cache_key(trained, views_config, {**encoder.cache_key(), **sam_key}, proposals_key)
+    sam_key = {"sam": config.sam,
+               "checkpoint": feature_cache.file_fingerprint(config.sam_checkpoint if config.sam else None),
+               "override": type(refiner_override).__name__}
+    key = features_cache_key(trained, config, views_config, {**encoder.cache_key(), **sam_key})
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
-    if config.use_cache and cache_file is not None and cache_file.exists():
-        cached = torch.load(cache_file, map_location="cpu", weights_only=False)
+    if config.use_cache and cache_file is not None:
+        cached = feature_cache.load_entry(cache_file)
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
-        CONSOLE.print(f"{trained.name}: prompt features from the cache ({cache_file.name})")
+        CONSOLE.print(f"{trained.name}: prompt features from the cache ({cache_file.name})", highlight=False)
         feats, is_interp, instance, camera = (
             cached["features"], cached["is_interpolated"], cached["instance"], cached["camera"]
         )
@@ -207,11 +200,7 @@ def scene_features(
         timings["clip"] = time.perf_counter() - t
         is_interp, instance, camera = batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()
         if cache_file is not None:
-            cache_file.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_open(cache_file) as handle:
-                torch.save(
-                    {"features": feats, "is_interpolated": is_interp, "instance": instance, "camera": camera}, handle
-                )
+            feature_cache.store_entry(cache_file, feats, is_interp, instance, camera)
     t = time.perf_counter()
     # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
     fused = fuse(

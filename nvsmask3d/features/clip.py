@@ -84,6 +84,9 @@ class ClipConfig:
     """Use QuickGELU activations. None: as the ``pretrained`` tag was trained (True for 'openai')."""
     cache_dir: Optional[Path] = None
     """Where open_clip caches downloaded weights; None: its default (the huggingface_hub cache)."""
+    seed: int = 0
+    """Seed of the random weights (``pretrained`` None, no checkpoint): the same seed gives the same model, so a
+    random-weight run is reproducible; part of the feature cache key. Unused when weights are loaded."""
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -206,15 +209,19 @@ class ClipEncoder:
             quick_gelu = bool(tag_cfg.get("quick_gelu", False))
 
         try:
-            model = open_clip.create_model(
-                model_name,
-                pretrained=weights,
-                precision=self.precision,
-                device=self.device,
-                force_quick_gelu=quick_gelu,
-                cache_dir=None if config.cache_dir is None else str(config.cache_dir),
-                load_weights_only=True,
-            )
+            # Random weights come from a private generator state seeded with ``seed``: the same model every run,
+            # whatever ran before, and the caller's RNG state is left as it was.
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(config.seed)
+                model = open_clip.create_model(
+                    model_name,
+                    pretrained=weights,
+                    precision=self.precision,
+                    device=self.device,
+                    force_quick_gelu=quick_gelu,
+                    cache_dir=None if config.cache_dir is None else str(config.cache_dir),
+                    load_weights_only=True,
+                )
         except UserInputError:
             raise
         except Exception as exc:  # open_clip / huggingface_hub / torch.load raise many kinds
@@ -256,12 +263,16 @@ class ClipEncoder:
     # ------------------------------------------------------------------------------------------------------
     def cache_key(self) -> Dict[str, Any]:
         """What identifies these features: the architecture, the weights' source and the precision."""
-        return {
+        key = {
             "type": type(self).__name__,
             "model": self.config.model,
             "weights": self.weights_source,
             "precision": str(self.precision),
+            "quick_gelu": self.config.quick_gelu,
         }
+        if self.random_weights:
+            key["seed"] = int(self.config.seed)
+        return key
 
     @property
     def embedding_dim(self) -> int:

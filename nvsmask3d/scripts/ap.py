@@ -8,6 +8,8 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.scripts.checks import check_output_file
 
 
 @dataclass
@@ -29,11 +31,10 @@ class AP:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
         from nvsmask3d.eval.score_files import evaluate_paths
 
+        if self.output is not None:
+            check_output_file(self.output, "--output")
         results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
         print_ap_table(results, CONSOLE)
         if self.output is not None:
-            self.output.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.output.with_name(self.output.name + ".tmp")
-            tmp.write_text(json.dumps(jsonable(results), indent=2))
-            tmp.replace(self.output)
+            atomic_write_bytes(self.output, json.dumps(jsonable(results), indent=2).encode())
             CONSOLE.print(f"Results written to {self.output}")

@@ -9,10 +9,11 @@ from typing import List, Sequence, Union
 import tyro
 from typing_extensions import Annotated
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip import ClipConfig
 from nvsmask3d.scripts.ap import AP
+from nvsmask3d.scripts.checks import check_output_dir
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
@@ -20,6 +21,7 @@ from nvsmask3d.scripts.query import Query
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:
+    check_output_dir(config.output, "--output")
     path = generate_demo_scene(config)
     CONSOLE.print(f"Demo scene written to {path}")
     CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
@@ -36,15 +38,19 @@ Commands = Union[
 
 
 def run(command) -> None:
-    """Run a parsed subcommand; a user's mistake becomes one red line and exit status 2."""
+    """Run a parsed subcommand; a user's mistake becomes one red line and exit status 2, Ctrl-C one line and
+    status 130."""
     try:
         if isinstance(command, DemoSceneConfig):
             _demo_scene(command)
         else:
             command.main()
     except UserInputError as err:
-        CONSOLE.print(f"[bold red]error:[/bold red] {err}", soft_wrap=True, highlight=False)
+        print_error(err)
         sys.exit(2)
+    except KeyboardInterrupt:
+        print_interrupted()
+        sys.exit(130)
 
 
 #: ``--clip-<field>`` (the flat spelling of earlier versions) → ``--clip.<field>`` of the nested ClipConfig.

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import atomic_write_bytes
@@ -100,12 +101,12 @@ class Demo:
         try:
             encoder = build_encoder(self.clip)
         except UserInputError as err:
-            CONSOLE.print(f"[yellow]{err}")
+            CONSOLE.print(f"[yellow]{escape(str(err))}[/yellow]", soft_wrap=True, highlight=False)
             CONSOLE.print(
                 f"[bold yellow]Using {self.offline_clip_model} with RANDOM weights instead: the AP below measures the "
                 "plumbing (views, prompts, fusion, matching), not CLIP."
             )
-            torch.manual_seed(self.seed)  # the same random weights every run, so the demo's AP is reproducible
+            # Seeded random weights (ClipConfig.seed): the same model every run, so the demo's AP is reproducible.
             encoder = build_encoder(
                 dataclasses.replace(self.clip, model=self.offline_clip_model, pretrained=None, checkpoint=None)
             )

@@ -19,6 +19,7 @@ from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_p
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.scripts.checks import check_eval_inputs, check_scene
 
 
 @dataclass
@@ -38,12 +39,14 @@ class Eval:
 
     def main(self) -> None:
         self.settings.validate()
+        check_eval_inputs(self)
         t_start = time.perf_counter()
         encoder = build_encoder(self.clip)
-        results, datasets = [], set()
+        results, datasets, names = [], set(), {}
         for config_path in self.load_config:
             CONSOLE.rule(f"{config_path}")
             trained = load_trained_scene(config_path, self.settings.depth_source)
+            check_scene(trained, str(config_path), names, self.export_predictions is not None)
             datasets.add(trained.dataset)
             if len(datasets) > 1:
                 raise UserInputError(f"{config_path}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
@@ -82,6 +85,5 @@ class Eval:
             print_ap_table(scores, CONSOLE)
         else:
             CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
-        self.output.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"Results written to {self.output}")

@@ -14,6 +14,7 @@ from nvsmask3d.eval.labelling import EvalConfig, make_views_config
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
 from nvsmask3d.nvs.views import build_view_prompts, select_views
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
+from nvsmask3d.scripts.checks import check_output_dir, check_range, read_run_config
 
 
 @dataclass
@@ -42,6 +43,15 @@ class Prompts:
     def main(self) -> None:
         if self.n_interp < 0:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
+        if self.top_k is not None and self.top_k < 1:
+            raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+        if self.max_proposals is not None and self.max_proposals < 1:
+            raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
+        check_range("--depth-threshold", self.depth_threshold, 0.0, low_open=True)
+        if self.proposals_path is not None and not self.proposals_path.is_file():
+            raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
+        read_run_config(self.load_config)
+        check_output_dir(self.save_prompts, "--save-prompts")
         trained = load_trained_scene(self.load_config)
         proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
         if self.max_proposals is not None:

@@ -11,12 +11,13 @@ import torch
 import tyro
 from rich.table import Table
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import write_ply_points
 from nvsmask3d.eval.labelling import EvalConfig, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.labels import query
-from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.scene import load_scene_proposals, load_trained_scene
+from nvsmask3d.scripts.checks import check_eval_settings, check_output_file, read_run_config
 
 
 @dataclass
@@ -41,9 +42,21 @@ class Query:
     """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
 
     def main(self) -> None:
-        self.settings.validate()
+        check_eval_settings(self.settings)
+        if not self.text.strip():
+            raise UserInputError("--text is empty; pass a description, e.g. --text 'a red chair'")
+        if self.top < 1:
+            raise UserInputError(f"--top must be >= 1, got {self.top}")
+        if self.highlight < 1:
+            raise UserInputError(f"--highlight must be >= 1, got {self.highlight}")
+        read_run_config(self.load_config)
+        if self.output is not None:
+            check_output_file(self.output, "--output")
         encoder = build_encoder(self.clip)
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
+        num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
+        if self.highlight > num_proposals:
+            raise UserInputError(f"--highlight {self.highlight}: the scene has only {num_proposals} proposals")
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
             ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)
@@ -61,6 +74,5 @@ class Query:
             rgb = np.full((xyz.shape[0], 3), 90, dtype=np.uint8)
             for m, _ in ranked[: self.highlight]:
                 rgb[sf.proposals.masks[m].cpu().numpy()] = (230, 30, 30)
-            self.output.parent.mkdir(parents=True, exist_ok=True)
             write_ply_points(self.output, xyz.astype(np.float32), rgb)
             CONSOLE.print(f"Wrote {self.output} (best {min(self.highlight, len(ranked))} match(es) in red)")

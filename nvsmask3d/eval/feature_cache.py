@@ -1,0 +1,174 @@
+"""The prompt-feature cache of a trained scene: keyed by the content of everything that makes a feature
+(docs/method.md#clip, #prompts).
+
+A cached entry is reused only when its key is unchanged. The key covers:
+
+* every file the features are made from: the checkpoint(s), the proposals (or ground truth), the points, the
+  dataset images and, with sensor depth, the depth maps, each as a cheap fingerprint (resolved path, size,
+  modification time) or, with ``hash_contents``, the SHA-256 of its bytes;
+* the depth source actually used (sensor or rendered);
+* every evaluation option that can change a prompt or a feature: all :class:`~nvsmask3d.eval.labelling.EvalConfig`
+  fields except the few in :data:`NOT_FEATURE_FIELDS` (options added later are covered by default), and the
+  resolved view settings except the pure scheduling knobs;
+* the encoder's identity (:meth:`EncoderProtocol.cache_key`: model, weights, precision; a random-weight encoder
+  by its seed) and the SAM refiner's.
+
+Entries are written atomically (temporary file, then rename), so concurrent writers never leave a torn file; an
+entry that cannot be read (truncated, foreign) is reported in one line, deleted and recomputed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, fields, is_dataclass
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Optional, Sequence
+
+import torch
+from rich.markup import escape
+from torch import Tensor
+
+from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.io import atomic_open
+
+CACHE_VERSION = 3
+"""Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5
+shift, the interpolated-view protocol's occlusion handling, content-based keys)."""
+
+NOT_FEATURE_FIELDS = frozenset(
+    {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "save_prompts"}
+)
+"""``EvalConfig`` fields that change neither a prompt nor a prompt feature (they act after the features, or only on
+scheduling); every other field is part of the key."""
+
+SCHEDULING_KNOBS = frozenset(
+    {"render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes", "window_renders"}
+)
+"""View-setting fields that only schedule the work (the prompts are the same); left out of the key."""
+
+ENTRY_KEYS = ("features", "is_interpolated", "instance", "camera")
+"""What an entry holds: [P, D] features and, per prompt, whether it is interpolated, its proposal and camera."""
+
+
+def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = False) -> Optional[List]:
+    """[resolved path, size, mtime_ns] of a file (or [path, size, sha256] with ``hash_contents``); None for no
+    path; [path, None, None] for a file that does not exist."""
+    if not path:
+        return None
+    p = Path(path)
+    if not p.exists():
+        return [str(p), None, None]
+    st = p.stat()
+    if not hash_contents:
+        return [str(p.resolve()), st.st_size, st.st_mtime_ns]
+    digest = hashlib.sha256()
+    with open(p, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return [str(p.resolve()), st.st_size, digest.hexdigest()]
+
+
+def files_fingerprint(paths: Iterable[os.PathLike | str], hash_contents: bool = False) -> Dict[str, Any]:
+    """One digest over the fingerprints of many files (the images, the depth maps), and how many there are."""
+    digest = hashlib.sha256()
+    count = 0
+    for path in paths:
+        digest.update(json.dumps(file_fingerprint(path, hash_contents)).encode())
+        count += 1
+    return {"count": count, "digest": digest.hexdigest()}
+
+
+def config_key(config: Any, exclude: Iterable[str] = ()) -> Dict[str, Any]:
+    """The dataclass ``config`` as a dict, without the fields named in ``exclude`` (values made JSON-able)."""
+    assert is_dataclass(config), type(config)
+    skip = set(exclude)
+    return {f.name: _jsonable(getattr(config, f.name)) for f in fields(config) if f.name not in skip}
+
+
+def _jsonable(value: Any) -> Any:
+    if is_dataclass(value):
+        return {k: _jsonable(v) for k, v in asdict(value).items()}
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)
+
+
+def views_key(views_config: Any) -> Dict[str, Any]:
+    """The resolved view settings without the scheduling knobs (nested configs included)."""
+
+    def strip(d: Any) -> Any:
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k not in SCHEDULING_KNOBS}
+        return d
+
+    return strip(_jsonable(views_config))
+
+
+def digest(payload: Dict[str, Any]) -> str:
+    """A 16-hex-digit key of a JSON-able payload (with the cache version)."""
+    text = json.dumps({"version": CACHE_VERSION, **payload}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def scene_inputs_key(
+    checkpoints: Sequence[os.PathLike | str],
+    image_files: Sequence[os.PathLike | str],
+    points_file: Optional[os.PathLike | str],
+    proposals_file: Optional[os.PathLike | str],
+    depth_source: Optional[str],
+    depth_files: Optional[Sequence[os.PathLike | str]],
+    hash_contents: bool = False,
+) -> Dict[str, Any]:
+    """The file part of the key: checkpoints, images, points, proposals and (sensor depth only) the depth maps."""
+    return {
+        "checkpoints": [file_fingerprint(c, hash_contents) for c in sorted(str(c) for c in checkpoints)],
+        "images": files_fingerprint(image_files, hash_contents),
+        "points": file_fingerprint(points_file, hash_contents),
+        "proposals": file_fingerprint(proposals_file, hash_contents),
+        "depth_source": depth_source,
+        "depth": files_fingerprint(depth_files or [], hash_contents) if depth_source == "sensor" else None,
+    }
+
+
+def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
+    """A cached entry, or None when there is none. An unreadable or malformed entry is reported in one line,
+    deleted, and None returned (the caller recomputes it)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        entry = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(entry, dict) or any(not isinstance(entry.get(k), Tensor) for k in ENTRY_KEYS):
+            raise ValueError(f"expected tensors {', '.join(ENTRY_KEYS)}")
+        n = entry["features"].shape[0]
+        if entry["features"].ndim != 2 or any(entry[k].shape != (n,) for k in ENTRY_KEYS[1:]):
+            raise ValueError("inconsistent tensor shapes")
+    except Exception as err:  # truncated zip, foreign pickle, wrong content: all mean "recompute"
+        reason = " ".join(str(err).split())[:120] or type(err).__name__
+        CONSOLE.print(
+            f"[yellow]{escape(str(path))}: unreadable feature cache entry ({escape(type(err).__name__)}: "
+            f"{escape(reason)}); discarded, recomputing[/yellow]",
+            soft_wrap=True, highlight=False,
+        )
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None
+    return {k: entry[k] for k in ENTRY_KEYS}
+
+
+def store_entry(path: Path, features: Tensor, is_interpolated: Tensor, instance: Tensor, camera: Tensor) -> None:
+    """Write an entry atomically (concurrent writers of one key each rename a complete file into place)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path) as handle:
+        torch.save(
+            {"features": features, "is_interpolated": is_interpolated, "instance": instance, "camera": camera}, handle
+        )

@@ -1,0 +1,182 @@
+"""Checks every command runs on its inputs before any rendering or CLIP work: each failure is one
+:class:`~nvsmask3d.console.UserInputError` line naming the thing and the fix."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from nvsmask3d.console import UserInputError
+from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.features.clip import format_text
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_output_file(path: Path, option: str) -> Path:
+    """``path`` can be written as a file: not a folder, its folder exists or can be created, and is writable.
+    Creates the folder. Returns ``path``."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserInputError(f"{option} {path}: is a folder; pass a file name (e.g. {path / 'results.json'})")
+    parent = path.parent
+    base = _nearest_existing(parent)
+    if not base.is_dir():
+        raise UserInputError(f"{option} {path}: {base} is a file, not a folder; pass a path inside a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UserInputError(f"{option} {path}: {base} is not writable; pass a path in a writable folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserInputError(f"{option} {path}: cannot create {parent} ({err.strerror}); pass another path") from None
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserInputError(f"{option} {path}: exists and is not writable; pass another path")
+    return path
+
+
+def check_output_dir(path: Path, option: str) -> Path:
+    """``path`` is (or can be created as) a writable folder; created. Returns ``path``."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserInputError(f"{option} {path}: is a file; pass a folder")
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise UserInputError(f"{option} {path}: {base} is a file, not a folder; pass a path inside a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UserInputError(f"{option} {path}: {base} is not writable; pass a path in a writable folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserInputError(f"{option} {path}: cannot create it ({err.strerror}); pass another folder") from None
+    return path
+
+
+def read_run_config(path: Path) -> Any:
+    """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
+    binary or foreign file is one line."""
+    import yaml  # nerfstudio writes config.yml with PyYAML's python tags
+    from nerfstudio.engine.trainer import TrainerConfig
+
+    path = Path(path)
+    fix = "pass the config.yml that ns-train nvsmask3d wrote in the run's folder"
+    if not path.is_file():
+        raise UserInputError(f"{path}: not found ({fix})")
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
+    if not data.strip(b" \t\r\n\0"):
+        raise UserInputError(f"{path}: empty ({fix})")
+    if b"\0" in data:
+        raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
+    try:
+        config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
+    except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
+        reason = " ".join(str(err).split())[:100]
+        raise UserInputError(f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})") from None
+    if not isinstance(config, TrainerConfig):
+        raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
+    if config.method_name != "nvsmask3d":
+        raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
+    return config
+
+
+def _scene_identity(config: Any) -> Tuple[str, Optional[str]]:
+    parser = config.pipeline.datamanager.dataparser
+    data = getattr(parser, "data", None)
+    return (str(Path(data).resolve()) if data is not None else "", getattr(parser, "sequence", None))
+
+
+def check_run_configs(paths: Sequence[Path]) -> List[Any]:
+    """Every ``--load-config`` readable (see :func:`read_run_config`), none given twice, no scene trained twice
+    (the same dataset folder and sequence). Returns the configs."""
+    seen: Dict[Path, Path] = {}
+    scenes: Dict[Tuple[str, Optional[str]], Path] = {}
+    configs = []
+    for path in paths:
+        resolved = Path(path).resolve()
+        if resolved in seen:
+            raise UserInputError(f"--load-config {path}: given twice; pass each scene once")
+        seen[resolved] = Path(path)
+        config = read_run_config(path)
+        ident = _scene_identity(config)
+        if ident in scenes and len(paths) > 1:
+            name = ident[1] or Path(ident[0]).name
+            raise UserInputError(
+                f"--load-config {path}: scene {name} is also the scene of {scenes[ident]}; pass each scene once"
+            )
+        scenes[ident] = Path(path)
+        configs.append(config)
+    return configs
+
+
+def check_unique_scene(name: str, seen: Dict[str, str], where: str) -> None:
+    """A scene name not met before (pooled scenes must be distinct); records it."""
+    if name in seen:
+        raise UserInputError(f"{where}: scene {name} is also the scene of {seen[name]}; pass each scene once")
+    seen[name] = where
+
+
+def check_export_scene_name(name: str, where: str) -> None:
+    """A scene name the benchmark formats can hold (their file names): non-empty, no spaces, no separators."""
+    if not name or any(ch.isspace() for ch in name) or "/" in name or os.sep in name:
+        raise UserInputError(
+            f"{where}: scene name {name!r} cannot be exported (the benchmark files need a name without spaces or "
+            f"path separators); rename the scene folder, or drop --export-predictions"
+        )
+
+
+def check_template(template: Optional[str]) -> None:
+    """A text template with exactly one ``{}`` (see :func:`nvsmask3d.features.clip.format_text`)."""
+    format_text("x", template)
+
+
+def check_range(option: str, value: Optional[float], low: Optional[float] = None, high: Optional[float] = None,
+                low_open: bool = False) -> None:
+    """``value`` (when given) within [low, high] (``low_open``: (low, high])."""
+    if value is None:
+        return
+    if value != value:  # NaN
+        raise UserInputError(f"{option} must be a number, got {value}")
+    if low is not None and (value <= low if low_open else value < low):
+        raise UserInputError(f"{option} must be {'>' if low_open else '>='} {low}, got {value}")
+    if high is not None and value > high:
+        raise UserInputError(f"{option} must be <= {high}, got {value}")
+
+
+def check_eval_settings(settings: Any) -> None:
+    """The option ranges of an :class:`~nvsmask3d.eval.labelling.EvalConfig` beyond its own ``validate``."""
+    settings.validate()
+    check_range("--depth-threshold", settings.depth_threshold, 0.0, low_open=True)
+    check_template(settings.template)
+    if settings.sam and settings.sam_checkpoint is not None and not Path(settings.sam_checkpoint).is_file():
+        raise UserInputError(f"--sam-checkpoint {settings.sam_checkpoint}: not found; pass the SAM weights file")
+
+
+def check_eval_inputs(command: Any) -> None:
+    """Everything ``nvsmask3d eval`` can check before the first scene is loaded: settings, configs, scene
+    uniqueness, the output file and the export folder."""
+    check_eval_settings(command.settings)
+    if not command.load_config:
+        raise UserInputError("--load-config: no run given; pass the config.yml of at least one trained scene")
+    check_run_configs(command.load_config)
+    check_output_file(command.output, "--output")
+    if command.export_predictions is not None:
+        check_output_dir(command.export_predictions, "--export-predictions")
+
+
+def check_scene(trained: Any, where: str, seen: Dict[str, str], export: bool) -> None:
+    """A loaded scene, before its labelling: its name is new (and exportable with ``export``), and its ground
+    truth covers its points."""
+    check_unique_scene(trained.name, seen, where)
+    if export:
+        check_export_scene_name(trained.name, where)
+    gt_path = trained.metadata.gt_path
+    if gt_path:
+        read_ids(gt_path, trained.scene.points.shape[0])
