@@ -318,8 +318,8 @@ def read_predictions(
             ) from None
         if not math.isfinite(label_f) or label_f != int(label_f):
             raise UserInputError(f"{where}: label id must be an integer, got {label_s!r}")
-        if not math.isfinite(conf):
-            raise UserInputError(f"{where}: confidence must be finite, got {conf_s!r}")
+        if not math.isfinite(conf) or conf < 0:
+            raise UserInputError(f"{where}: confidence must be a finite number >= 0, got {conf_s!r}")
         if mask_path in entries:
             # The official readers key predictions by mask file: a repeated file keeps its first place, last values.
             CONSOLE.print(f"[yellow]warning:[/yellow] {where}: mask {rel} listed twice; the last line wins")

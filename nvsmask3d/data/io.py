@@ -130,16 +130,26 @@ def read_json(path: Path, what: str):
         raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
 
     Written to a temporary name in the same folder, flushed to disk, then renamed into place: readers never see a
-    half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist.
+    half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist. The file
+    gets the mode of a plain ``open``: 0666 less the umask.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     try:
+        # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
+        os.chmod(tmp, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
             yield handle
             handle.flush()

@@ -142,6 +142,13 @@ def load_proposals(path: Path, num_points: int) -> Proposals:
         scores = np.asarray(scores).reshape(-1)
         if scores.shape[0] != M:
             raise UserInputError(f"{path}: {scores.shape[0]} scores for {M} proposals")
+        scores = scores.astype(np.float64)
+        bad = np.flatnonzero(~np.isfinite(scores) | (scores < 0))
+        if bad.size:
+            raise UserInputError(
+                f"{path}: proposal scores must be finite and >= 0; proposal {int(bad[0])} has {scores[bad[0]]:g}"
+                + (f" ({bad.size} such proposals)" if bad.size > 1 else "")
+            )
         score_t = torch.from_numpy(scores.astype(np.float32))
     proposals = Proposals(bool_masks, score_t, torch.arange(M), source=str(path))
     counts = bool_masks.sum(dim=1)

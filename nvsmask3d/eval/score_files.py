@@ -7,7 +7,9 @@ The file formats are read by :mod:`nvsmask3d.data.benchmark_io`; the scoring is
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, Mapping, Sequence, Union
+from typing import Dict, List, Mapping, Sequence, Union
+
+import numpy as np
 
 from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.benchmark_io import SCANNETPP_IGNORE_FILE, PathLike, read_ids, read_ignore, read_predictions
@@ -98,4 +100,44 @@ def evaluate_paths(
                 predictions[scene] = ScenePredictions(file.masks, file.labels, file.scores)
             if scene in ignore_files:
                 ignore[scene] = read_ignore(ignore_files[scene], n)
-    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
+    results = evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
+    results["coverage"] = class_coverage(gt_ids, predictions, classes)
+    return results
+
+
+def class_coverage(
+    gt_ids: Mapping[str, np.ndarray], predictions: Mapping[str, ScenePredictions], classes: ClassList
+) -> Dict[str, int]:
+    """How much of the input the class list scores: ground-truth instances (ids >= 1000, label_id * 1000 +
+    instance) in all and of an evaluated class; predictions in all and those whose label is not an evaluated class
+    (skipped by the protocol, docs/method.md#evaluation-protocol)."""
+    eval_ids = np.asarray(sorted(classes.eval_ids), dtype=np.int64)
+    gt_total = gt_in = pred_total = pred_skipped = 0
+    for scene, ids in gt_ids.items():
+        inst = np.unique(np.asarray(ids, dtype=np.int64))
+        inst = inst[inst >= 1000]
+        gt_total += int(inst.size)
+        gt_in += int(np.isin(inst // 1000, eval_ids).sum())
+        if scene in predictions:
+            labels = np.asarray(predictions[scene].labels, dtype=np.int64).reshape(-1)
+            pred_total += int(labels.size)
+            pred_skipped += int((~np.isin(labels, eval_ids)).sum())
+    return {"gt_instances": gt_total, "gt_instances_in_classes": gt_in, "predictions": pred_total,
+            "predictions_skipped": pred_skipped}
+
+
+def coverage_warnings(coverage: Mapping[str, int], classes: str) -> List[str]:
+    """The warning lines of a :func:`class_coverage`: most ground truth outside the classes, skipped predictions."""
+    lines = []
+    total, inside = coverage["gt_instances"], coverage["gt_instances_in_classes"]
+    if total and inside * 2 < total:
+        lines.append(
+            f"only {inside} of {total} ground-truth instances are of a --classes {classes} class: the AP covers "
+            f"those alone (is --classes the ground truth's class list?)"
+        )
+    if coverage["predictions_skipped"]:
+        lines.append(
+            f"{coverage['predictions_skipped']} of {coverage['predictions']} predictions have a label id outside "
+            f"--classes {classes}; skipped"
+        )
+    return lines

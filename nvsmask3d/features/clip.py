@@ -138,6 +138,53 @@ def register_tiny_test_model(directory: Optional[Path] = None) -> str:
     return TINY_TEST_MODEL
 
 
+_OFFLINE: Dict[str, bool] = {}
+
+
+def hub_offline(timeout_s: float = 2.0) -> bool:
+    """Whether the Hugging Face hub is out of reach: ``HF_HUB_OFFLINE`` set, or one TCP connection to the hub's
+    host (``HF_ENDPOINT``) failing within ``timeout_s``. Decided once per process, so no command retries."""
+    if "offline" not in _OFFLINE:
+        flag = os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
+        if not flag:
+            import socket
+            from urllib.parse import urlparse
+
+            endpoint = urlparse(os.environ.get("HF_ENDPOINT") or "https://huggingface.co")
+            port = endpoint.port or (80 if endpoint.scheme == "http" else 443)
+            try:
+                socket.create_connection((endpoint.hostname or "huggingface.co", port), timeout=timeout_s).close()
+            except OSError:
+                flag = True
+        _OFFLINE["offline"] = flag
+    return _OFFLINE["offline"]
+
+
+def pretrained_weights_cached(tag_cfg: Dict[str, Any], cache_dir: Optional[Path] = None) -> bool:
+    """Whether the weights of an open_clip pretrained tag (its ``get_pretrained_cfg``) are in the local cache
+    (the huggingface_hub cache for ``hf_hub`` tags, open_clip's ``~/.cache/clip`` for URL tags)."""
+    if "file" in tag_cfg:
+        return Path(tag_cfg["file"]).is_file()
+    hub = tag_cfg.get("hf_hub", "")
+    if hub:
+        from huggingface_hub import try_to_load_from_cache
+
+        repo_id, filename = os.path.split(hub)
+        filename = filename or "open_clip_pytorch_model.bin"
+        stem = os.path.splitext(filename)[0]
+        candidates = [f"{stem}.safetensors", "open_clip_model.safetensors", filename]
+        for name in candidates:
+            found = try_to_load_from_cache(repo_id, name, cache_dir=None if cache_dir is None else str(cache_dir))
+            if isinstance(found, str):
+                return True
+        return False
+    url = tag_cfg.get("url", "")
+    if url:
+        root = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "clip"
+        return (root / os.path.basename(url)).is_file()
+    return False
+
+
 def resolve_device(device: Optional[str]) -> torch.device:
     """The torch device of ``ClipConfig.device`` (None: CUDA when available)."""
     if device is None:
@@ -196,6 +243,12 @@ class ClipEncoder:
                 raise UserInputError(
                     f"open_clip has no pretrained tag {config.pretrained!r} for {model_name} (known: {known}): "
                     f"pass a known tag or --clip-checkpoint FILE"
+                )
+            if tag_cfg and not pretrained_weights_cached(tag_cfg, config.cache_dir) and hub_offline():
+                raise UserInputError(
+                    f"CLIP weights {model_name}/{config.pretrained} are not in the local cache and the hub cannot be "
+                    f"reached (offline): download them on a connected machine (open_clip caches them under "
+                    f"~/.cache/huggingface) or pass --clip.checkpoint FILE"
                 )
             weights = config.pretrained
             self.weights_source = f"{model_name}/{config.pretrained}"

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
+from rich.markup import escape
+
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.scripts.checks import check_output_file
@@ -29,12 +31,14 @@ class AP:
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.eval.score_files import evaluate_paths
+        from nvsmask3d.eval.score_files import coverage_warnings, evaluate_paths
 
         if self.output is not None:
             check_output_file(self.output, "--output")
         results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
         print_ap_table(results, CONSOLE)
+        for line in coverage_warnings(results["coverage"], self.classes):
+            CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
         if self.output is not None:
             atomic_write_bytes(self.output, json.dumps(jsonable(results), indent=2).encode())
             CONSOLE.print(f"Results written to {self.output}")
