@@ -204,6 +204,34 @@ def image_size(path: Path, what: str = "image") -> Tuple[int, int]:
         raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
 
 
+_TAIL_BYTES = 64
+"""How far from a file's end its end marker is looked for (encoders may pad a few bytes after it)."""
+
+
+def check_complete(path: Path, what: str = "image") -> None:
+    """A JPEG or PNG that ends as one must (JPEG's end-of-image marker FF D9, PNG's IEND chunk near the end);
+    a truncated file is one UserInputError line naming it. Reads only the file's last bytes. Other formats pass."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(8)
+            size = handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, size - _TAIL_BYTES))
+            tail = handle.read()
+    except OSError as err:
+        raise UserInputError(f"{path}: unreadable {what} ({err.strerror})") from None
+    if head[:2] == b"\xff\xd8":
+        ok, kind = b"\xff\xd9" in tail, "JPEG"
+    elif head == b"\x89PNG\r\n\x1a\n":
+        ok, kind = b"IEND" in tail, "PNG"
+    else:
+        return
+    if not ok:
+        raise UserInputError(
+            f"{path}: truncated {kind} {what} ({size} bytes, no end marker); restore the file from the dataset"
+        )
+
+
 def read_rgb(path: Path) -> np.ndarray:
     """Decode an 8-bit colour image as [H, W, 3] uint8 RGB."""
     import cv2

@@ -248,7 +248,7 @@ class ClipEncoder:
                 raise UserInputError(
                     f"CLIP weights {model_name}/{config.pretrained} are not in the local cache and the hub cannot be "
                     f"reached (offline): download them on a connected machine (open_clip caches them under "
-                    f"~/.cache/huggingface) or pass --clip.checkpoint FILE"
+                    f"~/.cache/huggingface) or pass --clip-checkpoint FILE"
                 )
             weights = config.pretrained
             self.weights_source = f"{model_name}/{config.pretrained}"
