@@ -71,7 +71,7 @@ def read_run_config(path: Path) -> Any:
         data = path.read_bytes()
     except OSError as err:
         raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
-    if not data.strip(b" \t\r\n\0"):
+    if not data.strip():
         raise UserInputError(f"{path}: empty ({fix})")
     if b"\0" in data:
         raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
@@ -79,7 +79,9 @@ def read_run_config(path: Path) -> Any:
         config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
     except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
         reason = " ".join(str(err).split())[:100]
-        raise UserInputError(f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})") from None
+        raise UserInputError(
+            f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})"
+        ) from None
     if not isinstance(config, TrainerConfig):
         raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
     if config.method_name != "nvsmask3d":

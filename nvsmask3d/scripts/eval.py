@@ -74,6 +74,7 @@ class Eval:
                 for r in results
             },
             "config": {**asdict(self.settings), "clip_model": self.clip.model, "clip_pretrained": self.clip.pretrained,
+                       "clip_seed": self.clip.seed,
                        "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
                        "scenes": [str(p) for p in self.load_config]},
             "total_time_s": time.perf_counter() - t_start,

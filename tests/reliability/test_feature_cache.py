@@ -1,0 +1,123 @@
+"""The prompt-feature cache never serves features of other inputs, and a broken entry is recomputed."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from nvsmask3d.eval import feature_cache
+from nvsmask3d.eval.labelling import EvalConfig, features_cache_key, make_views_config
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_trained_demo):
+    from nvsmask3d.scene import load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    return load_trained_scene(config_path)
+
+
+def _key(trained, config: EvalConfig = EvalConfig(), clip=None) -> str:
+    return features_cache_key(trained, config, make_views_config(trained.dataset, config), clip or {"type": "t"})
+
+
+def _touched(path: Path, key_fn) -> str:
+    """The key with ``path``'s modification time moved 10 s on (restored afterwards)."""
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10_000_000_000))
+    try:
+        return key_fn()
+    finally:
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_key_follows_the_images(trained) -> None:
+    base = _key(trained)
+    assert _touched(Path(trained.image_filenames[3]), lambda: _key(trained)) != base
+    assert _key(trained) == base
+
+
+def test_key_follows_the_sensor_depth(trained) -> None:
+    base = _key(trained)
+    assert trained.depth_source == "sensor"
+    assert _touched(Path(trained.metadata.depth_filenames[5]), lambda: _key(trained)) != base
+
+
+def test_key_follows_the_depth_source(trained) -> None:
+    rendered = dataclasses.replace(trained, depth_source="rendered")
+    assert _key(rendered) != _key(trained)
+    # Rendered depth does not read the depth maps: they are not part of its key.
+    assert _touched(Path(trained.metadata.depth_filenames[5]), lambda: _key(rendered)) == _key(rendered)
+
+
+def test_key_follows_checkpoint_points_and_proposals(trained) -> None:
+    base = _key(trained)
+    ckpt = sorted(Path(trained.checkpoint_dir).glob("*.ckpt"))[-1]
+    for path in (ckpt, trained.metadata.points_path, trained.metadata.proposals_path):
+        assert _touched(Path(path), lambda: _key(trained)) != base, path
+
+
+def test_key_follows_every_feature_option_and_not_the_others(trained) -> None:
+    base = _key(trained)
+    changed = {"n_interp": 2, "top_k": 3, "depth_threshold": 0.2, "prompt": "crop", "multi_level": True,
+               "proposals": "gt"}
+    for name, value in changed.items():
+        assert _key(trained, dataclasses.replace(EvalConfig(), **{name: value})) != base, name
+    same = {"use_cache": False, "batched": False, "alpha": 0.3, "fusion": "average", "template": "a {}."}
+    for name, value in same.items():
+        assert _key(trained, dataclasses.replace(EvalConfig(), **{name: value})) == base, name
+    # Options added later are in the key unless listed as feature-neutral.
+    fields = {f.name for f in dataclasses.fields(EvalConfig)}
+    assert feature_cache.NOT_FEATURE_FIELDS >= {"use_cache", "hash_inputs", "batched", "template", "fusion", "alpha"}
+    assert set(feature_cache.config_key(EvalConfig(), feature_cache.NOT_FEATURE_FIELDS)) == (
+        fields - feature_cache.NOT_FEATURE_FIELDS)
+
+
+def test_key_follows_the_encoder_seed(trained, tiny_clip_args) -> None:
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, build_encoder
+
+    keys = [build_encoder(ClipConfig(model=TINY_TEST_MODEL, pretrained=None, device="cpu", seed=s)).cache_key()
+            for s in (0, 0, 1)]
+    assert keys[0] == keys[1] and keys[0]["seed"] == 0 and keys[2]["seed"] == 1
+    assert _key(trained, clip=keys[0]) == _key(trained, clip=keys[1]) != _key(trained, clip=keys[2])
+
+
+def test_hash_inputs_sees_content_with_an_unchanged_mtime(tmp_path: Path) -> None:
+    f = tmp_path / "0.png"
+    f.write_bytes(b"\x89PNG one")
+    st = f.stat()
+    before = [feature_cache.file_fingerprint(f), feature_cache.file_fingerprint(f, hash_contents=True)]
+    f.write_bytes(b"\x89PNG two")  # same size
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert feature_cache.file_fingerprint(f) == before[0]
+    assert feature_cache.file_fingerprint(f, hash_contents=True) != before[1]
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04truncated", b"\0" * 100])
+def test_unreadable_entry_is_one_line_then_discarded(tmp_path: Path, capsys, content: bytes) -> None:
+    entry = tmp_path / "features_0123456789abcdef.pt"
+    entry.write_bytes(content)
+    assert feature_cache.load_entry(entry) is None
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"{entry}: unreadable feature cache entry (")
+    assert lines[0].endswith("); discarded, recomputing")
+    assert not entry.exists()
+
+
+def test_truncated_real_entry_is_discarded_and_rewritten(tmp_path: Path, capsys) -> None:
+    entry = tmp_path / "features_x.pt"
+    tensors = (torch.rand(6, 4), torch.tensor([0, 1, 0, 1, 0, 1], dtype=torch.bool), torch.arange(6),
+               torch.arange(6))
+    feature_cache.store_entry(entry, *tensors)
+    data = entry.read_bytes()
+    entry.write_bytes(data[: len(data) // 2])
+    assert feature_cache.load_entry(entry) is None and not entry.exists()
+    assert "unreadable feature cache entry" in capsys.readouterr().out
+    feature_cache.store_entry(entry, *tensors)
+    loaded = feature_cache.load_entry(entry)
+    assert all(torch.equal(loaded[k], t) for k, t in zip(feature_cache.ENTRY_KEYS, tensors))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["features_x.pt"]  # no temporary file left
