@@ -7,7 +7,7 @@ The file formats are read by :mod:`nvsmask3d.data.benchmark_io`; the scoring is
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, List, Mapping, Sequence, Union
+from typing import Dict, List, Mapping, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -80,6 +80,26 @@ def evaluate_paths(
     ``<scene>.txt``, ``<scene>/scans/mesh_aligned_0.05_mask.txt`` or ``data/<scene>/scans/...`` (a ScanNet++ root).
     """
     classes = get_class_list(classes) if isinstance(classes, str) else classes
+    gt_ids, predictions, ignore = read_scored_files(pred_path, gt_path, ignore_paths)
+    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
+
+
+def score_paths(
+    pred_path: PathLike,
+    gt_path: PathLike,
+    classes: Union[ClassList, str],
+    ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None,
+) -> Tuple[Dict, Dict[str, int]]:
+    """:func:`evaluate_paths` and the :func:`class_coverage` of the same files (the ``ap`` command's warnings)."""
+    classes = get_class_list(classes) if isinstance(classes, str) else classes
+    gt_ids, predictions, ignore = read_scored_files(pred_path, gt_path, ignore_paths)
+    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore), class_coverage(gt_ids, predictions, classes)
+
+
+def read_scored_files(
+    pred_path: PathLike, gt_path: PathLike, ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None
+) -> Tuple[Dict[str, np.ndarray], Dict[str, ScenePredictions], Dict[str, np.ndarray]]:
+    """Ground truth, predictions and ignore masks of the scenes of :func:`evaluate_paths`, matched by file name."""
     pred_path, gt_path = Path(pred_path), Path(gt_path)
     gt_files = _scene_files(gt_path, "ground-truth")
     pred_files = _scene_files(pred_path, "prediction", skip=(OFFICIAL_OUTPUT,))
@@ -100,9 +120,7 @@ def evaluate_paths(
                 predictions[scene] = ScenePredictions(file.masks, file.labels, file.scores)
             if scene in ignore_files:
                 ignore[scene] = read_ignore(ignore_files[scene], n)
-    results = evaluate_instances(gt_ids, predictions, classes, ignore=ignore)
-    results["coverage"] = class_coverage(gt_ids, predictions, classes)
-    return results
+    return gt_ids, predictions, ignore
 
 
 def class_coverage(

@@ -31,14 +31,14 @@ class AP:
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.eval.score_files import coverage_warnings, evaluate_paths
+        from nvsmask3d.eval.score_files import coverage_warnings, score_paths
 
         if self.output is not None:
             check_output_file(self.output, "--output")
-        results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
+        results, coverage = score_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
         print_ap_table(results, CONSOLE)
-        for line in coverage_warnings(results["coverage"], self.classes):
+        for line in coverage_warnings(coverage, self.classes):
             CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
         if self.output is not None:
-            atomic_write_bytes(self.output, json.dumps(jsonable(results), indent=2).encode())
+            atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage}, indent=2).encode())
             CONSOLE.print(f"Results written to {self.output}")
