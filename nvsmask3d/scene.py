@@ -103,6 +103,38 @@ def render_locked(
             model.train(was_training)
 
 
+def read_run_config(path: Path):
+    """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
+    binary or foreign file is one line."""
+    import yaml  # nerfstudio writes config.yml with PyYAML's python tags
+    from nerfstudio.engine.trainer import TrainerConfig
+
+    path = Path(path)
+    fix = "pass the config.yml that ns-train nvsmask3d wrote in the run's folder"
+    if not path.is_file():
+        raise UserInputError(f"{path}: not found ({fix})")
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
+    if not data.strip():
+        raise UserInputError(f"{path}: empty ({fix})")
+    if b"\0" in data:
+        raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
+    try:
+        config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
+    except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
+        reason = " ".join(str(err).split())[:100]
+        raise UserInputError(
+            f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})"
+        ) from None
+    if not isinstance(config, TrainerConfig):
+        raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
+    if config.method_name != "nvsmask3d":
+        raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
+    return config
+
+
 def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = None) -> TrainedScene:
     """Load a trained nvsmask3d run (``config.yml``) with nerfstudio's ``eval_setup`` and gather its cameras.
 
@@ -113,8 +145,7 @@ def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = 
     from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
 
     config_path = Path(config_path)
-    if not config_path.is_file():
-        raise UserInputError(f"{config_path}: not found (expected a run's config.yml, written by ns-train nvsmask3d)")
+    read_run_config(config_path)  # a missing, broken or foreign config.yml is one line, before nerfstudio reads it
     _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
     if not isinstance(pipeline.model, NVSMask3DModel):
         raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")

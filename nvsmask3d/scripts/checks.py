@@ -10,6 +10,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.features.clip import format_text
+from nvsmask3d.scene import read_run_config
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -55,38 +56,6 @@ def check_output_dir(path: Path, option: str) -> Path:
     except OSError as err:
         raise UserInputError(f"{option} {path}: cannot create it ({err.strerror}); pass another folder") from None
     return path
-
-
-def read_run_config(path: Path) -> Any:
-    """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
-    binary or foreign file is one line."""
-    import yaml  # nerfstudio writes config.yml with PyYAML's python tags
-    from nerfstudio.engine.trainer import TrainerConfig
-
-    path = Path(path)
-    fix = "pass the config.yml that ns-train nvsmask3d wrote in the run's folder"
-    if not path.is_file():
-        raise UserInputError(f"{path}: not found ({fix})")
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
-    if not data.strip():
-        raise UserInputError(f"{path}: empty ({fix})")
-    if b"\0" in data:
-        raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
-    try:
-        config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
-    except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
-        reason = " ".join(str(err).split())[:100]
-        raise UserInputError(
-            f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})"
-        ) from None
-    if not isinstance(config, TrainerConfig):
-        raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
-    if config.method_name != "nvsmask3d":
-        raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
-    return config
 
 
 def _scene_identity(config: Any) -> Tuple[str, Optional[str]]:
