@@ -130,9 +130,35 @@ def read_run_config(path: Path):
         ) from None
     if not isinstance(config, TrainerConfig):
         raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
+    missing = _missing_fields(config)
+    if missing:
+        raise UserInputError(f"{path}: truncated or incomplete config.yml (no {missing}; {fix})")
     if config.method_name != "nvsmask3d":
         raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
     return config
+
+
+def _missing_fields(obj, prefix: str = "", depth: int = 0) -> Optional[str]:
+    """The first field (dotted) a loaded config lacks; None when complete. PyYAML builds the objects without
+    ``__init__``, so a file cut short silently lacks fields. The trainer's own fields (written by the pinned
+    nerfstudio) must all be there; nested configs need only their fields without a plain default (a field added
+    in a later version of the package has one, so older runs still load)."""
+    import dataclasses
+
+    if depth > 8 or not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        return None
+    state = getattr(obj, "__dict__", {})
+    for f in dataclasses.fields(obj):
+        if not f.init:
+            continue
+        if f.name not in state:
+            if depth == 0 or f.default is dataclasses.MISSING:
+                return prefix + f.name
+            continue
+        found = _missing_fields(state[f.name], f"{prefix}{f.name}.", depth + 1)
+        if found:
+            return found
+    return None
 
 
 def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = None) -> TrainedScene:

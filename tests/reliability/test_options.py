@@ -160,3 +160,23 @@ def test_eval_truncated_config(cli, tiny_trained_demo, tmp_path: Path) -> None:
     r = cli("eval", "--load-config", config, "--output", tmp_path / "r.json")
     _one_error(r, str(config), "pass the config.yml that ns-train nvsmask3d wrote")
     assert not (tmp_path / "r.json").exists()
+
+
+def test_config_cut_anywhere_is_one_line_and_the_whole_file_loads(tiny_trained_demo, tmp_path: Path) -> None:
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.scene import read_run_config
+
+    _, config_path = tiny_trained_demo
+    text = config_path.read_text()
+    config = tmp_path / "config.yml"
+    for tenth in range(1, 10):
+        config.write_text(text[: len(text) * tenth // 10])
+        with pytest.raises(UserInputError) as exc:
+            read_run_config(config)
+        assert str(exc.value).startswith(f"{config}: ") and "\n" not in str(exc.value)
+    assert read_run_config(config_path).method_name == "nvsmask3d"
+    # A run written before a field with a default existed (here: the CLIP seed) still loads.
+    older = "".join(line for line in text.splitlines(keepends=True) if line.strip() != "seed: 0")
+    assert older != text
+    config.write_text(older)
+    assert read_run_config(config).pipeline.clip.seed == 0
