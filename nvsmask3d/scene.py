@@ -48,6 +48,8 @@ class TrainedScene:
     """Where prompt features are cached (beside the run's config.yml); None: no caching."""
     checkpoint_dir: Optional[Path] = None
     """The run's checkpoints (part of the cache key)."""
+    depth_source: Optional[DepthSource] = None
+    """The depth of the visibility test: 'sensor' (the dataset's maps) or 'rendered' (from the Gaussians)."""
     model_lock: Optional[AbstractContextManager] = None
     """Held around every render (the viewer's train lock, so that renders never interleave with the viewer's);
     None: renders run unguarded."""
@@ -101,6 +103,64 @@ def render_locked(
             model.train(was_training)
 
 
+def read_run_config(path: Path):
+    """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
+    binary or foreign file is one line."""
+    import yaml  # nerfstudio writes config.yml with PyYAML's python tags
+    from nerfstudio.engine.trainer import TrainerConfig
+
+    path = Path(path)
+    fix = "pass the config.yml that ns-train nvsmask3d wrote in the run's folder"
+    if not path.is_file():
+        raise UserInputError(f"{path}: not found ({fix})")
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
+    if not data.strip():
+        raise UserInputError(f"{path}: empty ({fix})")
+    if b"\0" in data:
+        raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
+    try:
+        config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
+    except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
+        reason = " ".join(str(err).split())[:100]
+        raise UserInputError(
+            f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})"
+        ) from None
+    if not isinstance(config, TrainerConfig):
+        raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")
+    missing = _missing_fields(config)
+    if missing:
+        raise UserInputError(f"{path}: truncated or incomplete config.yml (no {missing}; {fix})")
+    if config.method_name != "nvsmask3d":
+        raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
+    return config
+
+
+def _missing_fields(obj, prefix: str = "", depth: int = 0) -> Optional[str]:
+    """The first field (dotted) a loaded config lacks; None when complete. PyYAML builds the objects without
+    ``__init__``, so a file cut short silently lacks fields. The trainer's own fields (written by the pinned
+    nerfstudio) must all be there; nested configs need only their fields without a plain default (a field added
+    in a later version of the package has one, so older runs still load)."""
+    import dataclasses
+
+    if depth > 8 or not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        return None
+    state = getattr(obj, "__dict__", {})
+    for f in dataclasses.fields(obj):
+        if not f.init:
+            continue
+        if f.name not in state:
+            if depth == 0 or f.default is dataclasses.MISSING:
+                return prefix + f.name
+            continue
+        found = _missing_fields(state[f.name], f"{prefix}{f.name}.", depth + 1)
+        if found:
+            return found
+    return None
+
+
 def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = None) -> TrainedScene:
     """Load a trained nvsmask3d run (``config.yml``) with nerfstudio's ``eval_setup`` and gather its cameras.
 
@@ -111,8 +171,7 @@ def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = 
     from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
 
     config_path = Path(config_path)
-    if not config_path.is_file():
-        raise UserInputError(f"{config_path}: not found (expected a run's config.yml, written by ns-train nvsmask3d)")
+    read_run_config(config_path)  # a missing, broken or foreign config.yml is one line, before nerfstudio reads it
     _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
     if not isinstance(pipeline.model, NVSMask3DModel):
         raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")
@@ -166,7 +225,8 @@ def trained_scene_from_pipeline(
         depth=depth,
         frame_indices=torch.as_tensor(meta.frame_indices) if meta.frame_indices else None,
     )
-    return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, model_lock)
+    return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, depth_source,
+                        model_lock)
 
 
 def scene_proposals(

@@ -130,16 +130,26 @@ def read_json(path: Path, what: str):
         raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
 
     Written to a temporary name in the same folder, flushed to disk, then renamed into place: readers never see a
-    half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist.
+    half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist. The file
+    gets the mode of a plain ``open``: 0666 less the umask.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     try:
+        # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
+        os.chmod(tmp, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
             yield handle
             handle.flush()
@@ -192,6 +202,34 @@ def image_size(path: Path, what: str = "image") -> Tuple[int, int]:
             return int(img.size[0]), int(img.size[1])
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as err:
         raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
+
+
+_TAIL_BYTES = 64
+"""How far from a file's end its end marker is looked for (encoders may pad a few bytes after it)."""
+
+
+def check_complete(path: Path, what: str = "image") -> None:
+    """A JPEG or PNG that ends as one must (JPEG's end-of-image marker FF D9, PNG's IEND chunk near the end);
+    a truncated file is one UserInputError line naming it. Reads only the file's last bytes. Other formats pass."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(8)
+            size = handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, size - _TAIL_BYTES))
+            tail = handle.read()
+    except OSError as err:
+        raise UserInputError(f"{path}: unreadable {what} ({err.strerror})") from None
+    if head[:2] == b"\xff\xd8":
+        ok, kind = b"\xff\xd9" in tail, "JPEG"
+    elif head == b"\x89PNG\r\n\x1a\n":
+        ok, kind = b"IEND" in tail, "PNG"
+    else:
+        return
+    if not ok:
+        raise UserInputError(
+            f"{path}: truncated {kind} {what} ({size} bytes, no end marker); restore the file from the dataset"
+        )
 
 
 def read_rgb(path: Path) -> np.ndarray:

@@ -7,7 +7,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
+from rich.markup import escape
+
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.scripts.checks import check_output_file
 
 
 @dataclass
@@ -27,13 +31,14 @@ class AP:
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
-        from nvsmask3d.eval.score_files import evaluate_paths
+        from nvsmask3d.eval.score_files import coverage_warnings, score_paths
 
-        results = evaluate_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
-        print_ap_table(results, CONSOLE)
         if self.output is not None:
-            self.output.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.output.with_name(self.output.name + ".tmp")
-            tmp.write_text(json.dumps(jsonable(results), indent=2))
-            tmp.replace(self.output)
+            check_output_file(self.output, "--output")
+        results, coverage = score_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
+        print_ap_table(results, CONSOLE)
+        for line in coverage_warnings(coverage, self.classes):
+            CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
+        if self.output is not None:
+            atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage}, indent=2).encode())
             CONSOLE.print(f"Results written to {self.output}")
