@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Optional
 
 import pytest
 import torch
@@ -21,7 +22,8 @@ def trained(tiny_trained_demo):
     return load_trained_scene(config_path)
 
 
-def _key(trained, config: EvalConfig = EvalConfig(), clip=None) -> str:
+def _key(trained, config: Optional[EvalConfig] = None, clip=None) -> str:
+    config = config or EvalConfig()
     return features_cache_key(trained, config, make_views_config(trained.dataset, config), clip or {"type": "t"})
 
 
