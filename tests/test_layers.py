@@ -136,3 +136,12 @@ def test_no_module_is_over_the_size_limit(limit):
     sizes = {str(p.relative_to(PACKAGE.parent)): len(p.read_text().splitlines()) for p in PACKAGE.rglob("*.py")}
     long = {p: n for p, n in sizes.items() if n > limit}
     assert not long, f"modules over {limit} lines: {long}"
+
+
+def test_no_two_modules_share_a_name():
+    """A module's name says what it holds, once: no two files of one name in different folders."""
+    seen: Dict[str, List[str]] = {}
+    for path in PACKAGE.rglob("*.py"):
+        if path.name != "__init__.py":
+            seen.setdefault(path.name, []).append(str(path.relative_to(PACKAGE.parent)))
+    assert not {n: p for n, p in seen.items() if len(p) > 1}
