@@ -63,6 +63,7 @@ class NVSMask3DPipeline(VanillaPipeline):
 
     def instance_ap_metrics(self, encoder: Optional[EncoderProtocol] = None) -> Dict[str, float]:
         """AP / AP50 / AP25 of this scene's proposals labelled with the paper's defaults ({} when not possible).
+        One scene: the scene mean (the paper's headline) and the pooled numbers are the same.
 
         ``encoder``: the encoder to label with; None: built from ``config.clip``."""
         trained = trained_scene_from_pipeline(self)

@@ -14,7 +14,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional
+from typing import Any, Callable, Dict, List, Literal, Optional
 
 import torch
 from torch import Tensor
@@ -27,8 +27,9 @@ from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.fusion import FusedFeatures, fuse
-from nvsmask3d.features.labels import classify, text_features_for_classes
-from nvsmask3d.nvs.prompts import PromptConfig
+from nvsmask3d.features.labels import Confidence, check_confidence, classify, text_features_for_classes
+from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig
 from nvsmask3d.nvs.sam import SamConfig, SamRefiner
 from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
@@ -66,8 +67,30 @@ class EvalConfig:
     """SAM weights file (e.g. sam_vit_h_4b8939.pth); needed with --sam."""
     sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
     """SAM architecture of --sam-checkpoint."""
+    sam_rounds: int = 10
+    """SAM rounds of fresh random points per reference view, the best-scoring mask kept. The paper's authors and
+    OpenMask3D use 10; fewer are cheaper and noisier (docs/method.md#sam)."""
+    sam_points_per_round: int = 5
+    """Positive points sampled from the projected 3D mask per SAM round. The paper: 5 ("five sampled points");
+    more points pin SAM to the whole object at the price of points on its borders (docs/method.md#sam)."""
     template: Optional[str] = None
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
+    confidence: Confidence = "one"
+    """Confidence written for each prediction. 'one' (the paper's protocol): 1.0 for every prediction, as the
+    authors and OpenMask3D write it, so AP ranks the predictions by file order and the ScanNet script's ties.
+    'softmax': softmax(100·cos) of the chosen class; 'cosine': (1 + cos) / 2 of it. Either ranks predictions
+    inside each class, which changes every AP number (usually up) and makes them incomparable with the paper's
+    Table 1 (docs/method.md#evaluation-protocol, #departures)."""
+    drop_occluded_views: bool = False
+    """Cut interpolated views' masks by an occlusion test against the full-scene render and drop those left with
+    fewer than --min-mask-pixels pixels (counted). The paper keeps every interpolated view whose object renders at
+    all ("only the projected 3D masks"; a segmented-Gaussian render shows the object whatever stands in front of
+    it); dropping removes views where the object is hidden or tiny, at the price of fewer views and the
+    full-scene renders (docs/method.md#prompts, #departures)."""
+    min_mask_pixels: int = 10
+    """Fewest object pixels that keep a view: always for reference views, and for interpolated views with
+    --drop-occluded-views (without it one rendered pixel keeps an interpolated view, the paper's protocol). The
+    reference-view rule is ours: a crop of a few pixels gives CLIP nothing to recognise (docs/method.md#prompts)."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration that made them is unchanged."""
     batched: bool = True
@@ -82,6 +105,13 @@ class EvalConfig:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
         if self.top_k is not None and self.top_k < 1:
             raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+        check_confidence(self.confidence)
+        if self.min_mask_pixels < 1:
+            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
+        if self.sam_rounds < 1 or self.sam_points_per_round < 1:
+            raise UserInputError(
+                f"--sam-rounds and --sam-points-per-round must be >= 1, got {self.sam_rounds}, {self.sam_points_per_round}"
+            )
 
 
 @dataclass
@@ -157,18 +187,40 @@ def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336) ->
     return ViewsConfig(
         visibility=VisibilityConfig.for_dataset(dataset, **overrides),
         n_interp=config.n_interp,
-        prompts=PromptConfig(kind=config.prompt, multi_level=config.multi_level or config.sam, clip_size=clip_size),
+        prompts=PromptConfig(
+            kind=config.prompt,
+            multi_level=config.multi_level or config.sam,
+            clip_size=clip_size,
+            drop_occluded_views=config.drop_occluded_views,
+            min_mask_pixels=config.min_mask_pixels,
+        ),
         batched=config.batched,
         window_renders=config.batched,
     )
 
 
+def sam_config(config: EvalConfig) -> SamConfig:
+    """The SAM settings of an evaluation (docs/method.md#sam): the paper's 10 rounds of 5 points unless changed."""
+    return SamConfig(
+        checkpoint=config.sam_checkpoint,
+        model_type=config.sam_model_type,
+        rounds=config.sam_rounds,
+        points_per_round=config.sam_points_per_round,
+    )
+
+
 def scene_features(
-    trained: TrainedScene, encoder: EncoderProtocol, config: EvalConfig, refiner_override: Optional[SamRefiner] = None
+    trained: TrainedScene,
+    encoder: EncoderProtocol,
+    config: EvalConfig,
+    refiner_override: Optional[SamRefiner] = None,
+    on_prompts: Optional[Callable[[Proposals, PromptBatch], None]] = None,
 ) -> SceneFeatures:
     """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
 
     ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
+    ``on_prompts``: called with the proposals and the prompt batch that is encoded. The cache holds features, not
+    images, so with ``on_prompts`` the cache is not read: the prompts are recomputed (and the cache rewritten).
     """
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
@@ -176,7 +228,7 @@ def scene_features(
     views_config = make_views_config(trained.dataset, config, int(encoder.image_size[0]))
     refiner = None
     if config.sam:
-        refiner = refiner_override or SamRefiner(SamConfig(checkpoint=config.sam_checkpoint, model_type=config.sam_model_type))
+        refiner = refiner_override or SamRefiner(sam_config(config))
     masks = proposals.masks.to(trained.scene.points.device)
     source = proposals.source if config.proposals == "file" else trained.metadata.gt_path
     proposals_key = {"source": config.proposals, "file": _file_stamp(source)}
@@ -185,7 +237,7 @@ def scene_features(
     key = features_cache_key(trained, views_config, {**encoder.cache_key(), **sam_key}, proposals_key)
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
-    if config.use_cache and cache_file is not None and cache_file.exists():
+    if config.use_cache and on_prompts is None and cache_file is not None and cache_file.exists():
         cached = torch.load(cache_file, map_location="cpu", weights_only=False)
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
@@ -202,6 +254,8 @@ def scene_features(
             trained.scene, masks, views, trained.render, trained.load_image, views_config, refiner=refiner
         )
         timings["prompts"] = time.perf_counter() - t
+        if on_prompts is not None:
+            on_prompts(proposals, batch)
         t = time.perf_counter()
         feats = encoder.encode_prompts(batch).float().cpu()
         timings["clip"] = time.perf_counter() - t
@@ -222,16 +276,37 @@ def scene_features(
     return SceneFeatures(proposals, fused, timings, cached is not None)
 
 
+def prompt_sheet_writer(directory: Path, scene: str) -> Callable[[Proposals, PromptBatch], None]:
+    """An ``on_prompts`` hook that writes one contact sheet per proposal of ``scene`` into ``directory/scene``
+    (docs/method.md#prompts): exactly the prompt images that are then encoded, and the views that were dropped."""
+
+    def write(proposals: Proposals, batch: PromptBatch) -> None:
+        titles = {m: f"{scene} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
+        paths = save_contact_sheets(Path(directory) / scene, batch.to("cpu"), titles=titles)
+        CONSOLE.print(f"{scene}: {len(batch)} prompts ({batch.num_dropped} views dropped), "
+                      f"{len(paths)} contact sheets in {Path(directory) / scene}")
+
+    return write
+
+
 def evaluate_scene(
-    trained: TrainedScene, encoder: EncoderProtocol, config: EvalConfig, class_list: ClassList
+    trained: TrainedScene,
+    encoder: EncoderProtocol,
+    config: EvalConfig,
+    class_list: ClassList,
+    save_prompts: Optional[Path] = None,
 ) -> SceneResult:
-    """Label every proposal of one trained scene (see the module docstring)."""
-    sf = scene_features(trained, encoder, config)
+    """Label every proposal of one trained scene (see the module docstring).
+
+    ``save_prompts``: also write the contact sheets of the prompts this evaluation encodes into
+    ``save_prompts/<scene>/`` (the prompts are then recomputed, never taken from the feature cache)."""
+    on_prompts = prompt_sheet_writer(save_prompts, trained.name) if save_prompts is not None else None
+    sf = scene_features(trained, encoder, config, on_prompts=on_prompts)
     proposals, fused, timings = sf.proposals, sf.fused, sf.timings
     t = time.perf_counter()
     text = text_features_for_classes(encoder, list(class_list.eval_names), template=config.template).cpu()
     class_ids = torch.as_tensor([class_list.name_to_id[n] for n in class_list.eval_names])
-    labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids)
+    labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids, confidence=config.confidence)
     timings["labels"] = time.perf_counter() - t
     M = proposals.num_proposals
     keep = fused.has_features

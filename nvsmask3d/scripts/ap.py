@@ -23,7 +23,9 @@ class AP:
     ignore_path: Optional[Path] = None
     """ScanNet++ only: vertices the evaluation ignores (a mask file, a folder of them, or the ScanNet++ root)."""
     output: Optional[Path] = None
-    """Write the results as JSON here (AP, AP50, AP25 as fractions; per class; per scene)."""
+    """Write the results as JSON here, as fractions: AP / AP50 / AP25 at the top level are the headline, the mean of
+    the per-scene APs (as the paper reports); "pooled" holds the numbers pooled over scenes (the benchmark
+    server's); "per_scene" and "per_class" (pooled) beside them (docs/method.md#evaluation-protocol)."""
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table

@@ -21,6 +21,11 @@ from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
 
 
+HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
+            "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
+"""What results.json's top-level numbers are (written into it, docs/method.md#evaluation-protocol)."""
+
+
 @dataclass
 class Eval:
     """Open-vocabulary labels for every proposal of one or more trained nvsmask3d scenes, and their AP."""
@@ -32,9 +37,17 @@ class Eval:
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
     output: Path = Path("results.json")
-    """Where results.json is written (AP pooled and per scene, the configuration, timings per stage)."""
+    """Where results.json is written: under "results", AP / AP50 / AP25 at the top level are the headline, the mean
+    of the per-scene APs (as the paper reports), "pooled" holds the numbers pooled over scenes (the benchmark
+    server's), "per_scene" and "per_class" (pooled) beside them; then the configuration (every protocol option)
+    and the timings per stage (docs/method.md#evaluation-protocol)."""
     export_predictions: Optional[Path] = None
-    """Also write the labelled proposals in the ScanNet benchmark format (ScanNet++: its RLE submission format)."""
+    """Also write the labelled proposals in the ScanNet benchmark format (ScanNet++: its RLE submission format),
+    with the confidence of --confidence (the paper: 1.0) and in proposal order, so the files score as here."""
+    save_prompts: Optional[Path] = None
+    """Also write one contact sheet per proposal of exactly the prompts this evaluation gives CLIP, into
+    DIR/<scene>/proposal_<id>.png. The feature cache holds features, not images, so with --save-prompts the
+    prompts are recomputed (the cache is not read, and is rewritten)."""
 
     def main(self) -> None:
         self.settings.validate()
@@ -49,7 +62,7 @@ class Eval:
                 raise UserInputError(f"{config_path}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
             class_list = get_class_list(trained.dataset)
             with torch.no_grad():
-                results.append(evaluate_scene(trained, encoder, self.settings, class_list))
+                results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
         class_list = get_class_list(datasets.pop())
         scores = score_results(results, class_list)
@@ -59,6 +72,7 @@ class Eval:
                 export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
             CONSOLE.print(f"Predictions written to {self.export_predictions}")
         report = {
+            "headline": HEADLINE if scores is not None else None,
             "results": jsonable(scores) if scores is not None else None,
             "scenes": {
                 r.name: {
@@ -72,7 +86,8 @@ class Eval:
             },
             "config": {**asdict(self.settings), "clip_model": self.clip.model, "clip_pretrained": self.clip.pretrained,
                        "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
-                       "scenes": [str(p) for p in self.load_config]},
+                       "scenes": [str(p) for p in self.load_config],
+                       "save_prompts": str(self.save_prompts) if self.save_prompts else None},
             "total_time_s": time.perf_counter() - t_start,
         }
         if encoder.random_weights:

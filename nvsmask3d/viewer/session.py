@@ -230,7 +230,8 @@ class ViewerSession:
         result = classify(sf.fused.features, sf.fused.has_features, text, ids)
         self.labels = [
             InstanceLabel(classes.id_to_name[int(lab)] if int(lab) >= 0 else None, float(score))
-            for lab, score in zip(result.label_ids.tolist(), result.scores.tolist())
+            # The panel shows how sure CLIP is of each class, whatever confidence the AP protocol writes (1.0).
+            for lab, score in zip(result.label_ids.tolist(), result.class_probability.tolist())
         ]
         return self.labels
 

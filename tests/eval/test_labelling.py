@@ -11,7 +11,7 @@ import torch
 
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.features.encoder import EncoderProtocol
-from helpers.encoders import ClassTextDouble
+from nvsmask3d.features.doubles import ClassTextDouble, PixelOracle, majority_labels
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +73,13 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
     assert scene["proposals"] > 0 and scene["labelled"] + scene["dropped_no_view"] == scene["proposals"]
     assert set(scene["timings_s"]) >= {"views", "prompts", "clip", "fusion", "labels"}
     assert report["config"]["top_k"] == 4
+    # The protocol, option by option (the paper's defaults), and which number is the headline.
+    assert {k: report["config"][k] for k in ("confidence", "drop_occluded_views", "min_mask_pixels", "sam_rounds",
+                                             "sam_points_per_round")} == {
+        "confidence": "one", "drop_occluded_views": False, "min_mask_pixels": 10, "sam_rounds": 10,
+        "sam_points_per_round": 5}
+    assert report["headline"].startswith("results.AP / AP50 / AP25: the mean over scenes")
+    assert res["AP"] == res["scene_mean"]["AP"] and set(res["pooled"]) == {"AP", "AP50", "AP25"}
     assert (tmp_path / "pred" / "demo.txt").exists()
     # A second run reuses the cached prompt features and gives the same AP.
     Eval(load_config=[config_path], settings=settings, clip=clip, output=out).main()
@@ -157,23 +164,6 @@ def test_ns_eval_reports_instance_ap(tiny_trained_demo, tmp_path: Path) -> None:
     assert "psnr" in results
 
 
-class PixelOracle(ClassTextDouble):
-    """The proposal's majority ground-truth class, plus a fixed random projection of the prompt's pixels: labels are
-    mostly right (so AP is far from 0 and 1) and every score depends on the prompt images."""
-
-    def __init__(self, class_names, proposal_labels, class_list, pixels: int, weight: float = 0.5) -> None:
-        super().__init__(class_names, proposal_labels, class_list)
-        g = torch.Generator().manual_seed(0)
-        self.projection = torch.randn(pixels, self.embedding_dim, generator=g, dtype=torch.float64)
-        self.weight = weight
-
-    def encode_prompts(self, batch):
-        base = super().encode_prompts(batch).double()
-        pix = batch.images.flatten(1).double().cpu() @ self.projection
-        return (base + self.weight * torch.nn.functional.normalize(pix, dim=1)).float()
-
-
-
 def test_encoder_doubles_implement_the_whole_protocol() -> None:
     """The doubles stand in for ClipEncoder everywhere the evaluation reads an encoder."""
     classes = get_class_list("replica")
@@ -194,14 +184,12 @@ def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
     trained, classes = demo_eval.trained, demo_eval.classes
     gt = torch.from_numpy(demo_eval.gt)
     masks = load_scene_proposals(trained).masks  # the dataset's proposals (merges, splits, spurious masks)
-    labels = gt // 1000
-    majority = torch.stack([torch.bincount(labels[m], minlength=labels.max() + 1).argmax() for m in masks])
-    fallback = torch.tensor(classes.eval_ids[0])
-    majority = torch.where(torch.isin(majority, torch.tensor(classes.eval_ids)), majority, fallback)
+    majority = majority_labels(masks, gt, classes)
     double = PixelOracle(classes.eval_names, majority, classes, pixels=3 * 32 * 32)
     results = {}
     for batched in (False, True):
-        cfg = EvalConfig(top_k=15, n_interp=1, use_cache=False, batched=batched)
+        # Softmax confidences: with the protocol's 1.0 every score would be equal and the comparison empty.
+        cfg = EvalConfig(top_k=15, n_interp=1, use_cache=False, batched=batched, confidence="softmax")
         result = evaluate_scene(trained, double, cfg, classes)
         results[batched] = (result, score_results([result], classes))
     (a, ap_a), (b, ap_b) = results[False], results[True]
@@ -211,3 +199,85 @@ def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
     for key in ("AP", "AP50", "AP25"):
         assert ap_a[key] == pytest.approx(ap_b[key], abs=1e-6)
     assert 0.05 < ap_a["AP50"] < 0.999  # a real ranking, not a degenerate one
+
+
+def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_settings() -> None:
+    """EvalConfig's defaults are the paper's protocol; each departure reaches PromptConfig / SamConfig."""
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.eval.labelling import EvalConfig, make_views_config, sam_config
+
+    paper = EvalConfig()
+    assert paper.confidence == "one" and paper.drop_occluded_views is False and paper.min_mask_pixels == 10
+    assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)
+    prompts = make_views_config("replica", paper).prompts
+    assert prompts.drop_occluded_views is False and prompts.min_mask_pixels == 10
+    assert prompts.min_view_pixels(interpolated=True) == 1 and prompts.min_view_pixels(interpolated=False) == 10
+    sam = sam_config(paper)
+    assert (sam.rounds, sam.points_per_round) == (10, 5)
+
+    departed = EvalConfig(drop_occluded_views=True, min_mask_pixels=25, sam_rounds=3, sam_points_per_round=7)
+    prompts = make_views_config("replica", departed).prompts
+    assert prompts.drop_occluded_views is True and prompts.min_mask_pixels == 25
+    assert prompts.min_view_pixels(interpolated=True) == 25
+    sam = sam_config(departed)
+    assert (sam.rounds, sam.points_per_round) == (3, 7)
+
+    for bad, message in ((EvalConfig(confidence="max"), "confidence must be one of one, softmax, cosine"),
+                         (EvalConfig(min_mask_pixels=0), "--min-mask-pixels must be >= 1"),
+                         (EvalConfig(sam_rounds=0), "--sam-rounds")):
+        with pytest.raises(UserInputError, match=message):
+            bad.validate()
+
+
+@pytest.mark.slow
+def test_confidence_option_reaches_the_predictions(demo_eval) -> None:
+    """--confidence one writes 1.0 for every prediction; softmax writes the chosen class's probability; labels and
+    masks do not change."""
+    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, scene_features
+    from nvsmask3d.features.labels import classify, text_features_for_classes
+
+    trained, classes, double = demo_eval.trained, demo_eval.classes, demo_eval.double
+    base = dict(proposals="gt", top_k=3, use_cache=False)
+    one = evaluate_scene(trained, double, EvalConfig(**base), classes)
+    soft = evaluate_scene(trained, double, EvalConfig(**base, confidence="softmax"), classes)
+    assert torch.equal(one.scores, torch.ones_like(one.scores))
+    assert torch.equal(one.label_ids, soft.label_ids) and torch.equal(one.masks, soft.masks)
+    sf = scene_features(trained, double, EvalConfig(**base))
+    text = text_features_for_classes(double, list(classes.eval_names))
+    ids = torch.as_tensor([classes.name_to_id[n] for n in classes.eval_names])
+    expected = classify(sf.fused.features, sf.fused.has_features, text, ids).class_probability[sf.fused.has_features]
+    assert torch.equal(soft.scores, expected)
+    assert bool((soft.scores < 1.0).all())  # one-hot texts: softmax(100·cos) = e^100 / (e^100 + (T−1)) < 1
+
+
+@pytest.mark.slow
+def test_eval_save_prompts_writes_the_sheets_of_the_encoded_prompts_and_records_the_protocol(
+    demo_eval, tmp_path: Path
+) -> None:
+    """--save-prompts writes one sheet per proposal of the very batch that is encoded, even when the features are
+    cached; results.json records every protocol option and labels its headline."""
+    import dataclasses
+
+    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, scene_features
+
+    trained = dataclasses.replace(demo_eval.trained, cache_dir=tmp_path / "cache")
+    classes = demo_eval.classes
+
+    class Recording(ClassTextDouble):
+        batches = []
+
+        def encode_prompts(self, batch):
+            self.batches.append(batch)
+            return super().encode_prompts(batch)
+
+    double = Recording(classes.eval_names, demo_eval.oracle.gt_labels, classes)
+    cfg = EvalConfig(proposals="gt", top_k=3, drop_occluded_views=True, min_mask_pixels=20)
+    scene_features(trained, double, cfg)  # fills the cache
+    assert len(double.batches) == 1
+    result = evaluate_scene(trained, double, cfg, classes, save_prompts=tmp_path / "sheets")
+    assert result.cached_features is False and len(double.batches) == 2  # recomputed, not read from the cache
+    encoded = double.batches[-1]
+    sheets = sorted((tmp_path / "sheets" / "demo").glob("proposal_*.png"))
+    ids = torch.cat([encoded.instance, encoded.dropped_instance]).unique().tolist()
+    assert [p.name for p in sheets] == [f"proposal_{i:04d}.png" for i in ids]
+    assert torch.equal(encoded.images, double.batches[0].images)  # the same prompts as the cached features

@@ -28,6 +28,18 @@ def test_help_lists_subcommands(tmp_path: Path) -> None:
     assert out.returncode == 0 and "--pred-path" in out.stdout and "--classes" in out.stdout
 
 
+def test_eval_help_names_the_protocol_options_and_what_the_paper_does(tmp_path: Path) -> None:
+    out = _run("eval", "--help", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.replace("│", " ").split())
+    for flag in ("--confidence", "--drop-occluded-views", "--min-mask-pixels", "--sam-rounds",
+                 "--sam-points-per-round", "--save-prompts"):
+        assert flag in text, flag
+    assert "{one,softmax,cosine}" in text
+    assert "The paper keeps every interpolated view whose object renders at all" in text
+    assert "as the authors and OpenMask3D write it" in text
+
+
 def test_ap_scores_saved_predictions(tmp_path: Path) -> None:
     # Two chairs (Replica id 20) of 150 points each; predictions equal to the ground truth.
     n = 400

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers.encoders import ClassTextDouble
+from nvsmask3d.features.doubles import ClassTextDouble
 
 # OpenGL camera axes = viser's OpenCV ones turned by π about x.
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
