@@ -19,6 +19,7 @@ from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.scripts.eval import HEADLINE
 from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
 
@@ -112,11 +113,13 @@ class Demo:
         trained = load_trained_scene(config_path)
         classes = get_class_list("replica")
         with torch.no_grad():
-            result = evaluate_scene(trained, encoder, EvalConfig(), classes)
+            config = EvalConfig()  # the paper's protocol
+            result = evaluate_scene(trained, encoder, config, classes)
         scores = score_results([result], classes)
         title = "Demo scene AP (%)" + (" - random-weight CLIP: plumbing only" if encoder.random_weights else "")
         print_ap_table(scores, CONSOLE, title=title, show_scenes=False)
         out = config_path.parent / "results.json"
-        atomic_write_bytes(out, json.dumps({"results": jsonable(scores), "random_clip_weights": encoder.random_weights,
-                                            "timings_s": result.timings}, indent=2).encode())
+        report = {"headline": HEADLINE, "results": jsonable(scores), "config": dataclasses.asdict(config),
+                  "random_clip_weights": encoder.random_weights, "timings_s": result.timings}
+        atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {out}")
