@@ -12,9 +12,11 @@ every difference between two rows comes from the protocol option alone (docs/met
 
 Each case is evaluated under the paper's protocol (the defaults of ``EvalConfig``) and under each departure that
 the doubles can show, one row each; ``--template`` only changes CLIP's text features and SAM needs its weights,
-so neither is a row. Prints one table and writes ``benchmark-results/protocol.json`` and ``protocol.md``.
+so neither is a row. Every row uses the same top-k (``--top-k``, default 5: on the 60-frame demo Replica's 15
+triples the CPU time and changes no protocol item). Prints one table and writes ``benchmark-results/protocol.json``
+and ``protocol.md``.
 
-    python benchmarks/protocol.py [--load-config outputs/.../config.yml] [--output benchmark-results]
+    python benchmarks/protocol.py [--load-config outputs/.../config.yml] [--output benchmark-results] [--top-k 5]
 
 Without ``--load-config`` it generates the demo scene at 64x48 (60 frames) and trains nvsmask3d on it for 300
 steps on the CPU (torch rasterizer), as the tests' tiny demo; on 2 CPU cores that takes several minutes.
@@ -69,7 +71,7 @@ def train_tiny_demo(work: Path) -> Path:
     return config.get_base_dir() / "config.yml"
 
 
-def run_case(config_path: Path, case: str, cache_dir: Path) -> List[Dict]:
+def run_case(config_path: Path, case: str, cache_dir: Path, top_k: int) -> List[Dict]:
     """Every row of one case: AP / AP50 / AP25 (scene mean = pooled, one scene), views dropped, seconds."""
     classes = get_class_list("replica")
     scenes = {}
@@ -88,7 +90,7 @@ def run_case(config_path: Path, case: str, cache_dir: Path) -> List[Dict]:
             gt = torch.from_numpy(read_ids(trained.metadata.gt_path, trained.scene.points.shape[0]))
             encoder = PixelOracle(classes.eval_names, majority_labels(props.masks, gt, classes), classes,
                                   pixels=3 * 32 * 32)
-        config = EvalConfig(proposals=proposals, **overrides)
+        config = EvalConfig(proposals=proposals, top_k=top_k, **overrides)
         config.validate()
         t = time.perf_counter()
         with torch.no_grad():
@@ -119,13 +121,16 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--load-config", type=Path, default=None, help="a trained demo run's config.yml (default: train one)")
     ap.add_argument("--output", type=Path, default=Path("benchmark-results"), help="folder of protocol.json / .md")
+    ap.add_argument("--top-k", type=int, default=5,
+                    help="reference views per proposal in every row (Replica's 15 triples the CPU time; 5 = ScanNet++'s)")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory(prefix="nvsmask3d-protocol-") as tmp:
         work = Path(tmp)
         config_path = args.load_config or train_tiny_demo(work)
         t0 = time.perf_counter()
-        rows = run_case(config_path, "oracle", work / "cache") + run_case(config_path, "defective", work / "cache")
+        rows = (run_case(config_path, "oracle", work / "cache", args.top_k)
+                + run_case(config_path, "defective", work / "cache", args.top_k))
         elapsed = time.perf_counter() - t0
     table = Table(title="AP (%) of the demo scene under the paper's protocol and each departure (encoder doubles)")
     for col in ("case", "protocol", "option", "AP", "AP50", "AP25", "labelled"):
@@ -135,10 +140,10 @@ def main(argv=None) -> None:
                       f"{100 * r['AP50']:.1f}", f"{100 * r['AP25']:.1f}", f"{r['labelled']}/{r['proposals']}")
     CONSOLE.print(table)
     machine = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}"
-    CONSOLE.print(f"{len(rows)} evaluations in {elapsed:.0f} s on {machine}")
+    CONSOLE.print(f"{len(rows)} evaluations (top-k {args.top_k}) in {elapsed:.0f} s on {machine}")
     args.output.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(args.output / "protocol.json", json.dumps(
-        {"rows": rows, "machine": machine, "seconds": elapsed, "scene": str(config_path)}, indent=2,
+        {"rows": rows, "machine": machine, "seconds": elapsed, "scene": str(config_path), "top_k": args.top_k}, indent=2,
         default=str).encode())
     atomic_write_bytes(args.output / "protocol.md", markdown(rows).encode())
     CONSOLE.print(f"Written to {args.output / 'protocol.json'} and {args.output / 'protocol.md'}")

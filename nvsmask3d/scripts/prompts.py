@@ -38,17 +38,26 @@ class Prompts:
     """Proposals file (default: the dataset's conventional place)."""
     max_proposals: Optional[int] = None
     """Only the first n proposals (quick looks)."""
+    drop_occluded_views: bool = False
+    """Drop interpolated views the full-scene render hides, as ``nvsmask3d eval --drop-occluded-views`` (the paper
+    keeps every interpolated view whose object renders at all; docs/method.md#prompts)."""
+    min_mask_pixels: int = 10
+    """Fewest object pixels that keep a view (reference views always; interpolated views with
+    --drop-occluded-views), as ``nvsmask3d eval --min-mask-pixels``."""
 
     def main(self) -> None:
         if self.n_interp < 0:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
+        if self.min_mask_pixels < 1:
+            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
         trained = load_trained_scene(self.load_config)
         proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
         config = make_views_config(
             trained.dataset,
-            EvalConfig(prompt=self.prompt, n_interp=self.n_interp, top_k=self.top_k, depth_threshold=self.depth_threshold),
+            EvalConfig(prompt=self.prompt, n_interp=self.n_interp, top_k=self.top_k, depth_threshold=self.depth_threshold,
+                       drop_occluded_views=self.drop_occluded_views, min_mask_pixels=self.min_mask_pixels),
         )
         t0 = time.perf_counter()
         masks = proposals.masks.to(trained.scene.points.device)
