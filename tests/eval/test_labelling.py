@@ -231,23 +231,27 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
 
 @pytest.mark.slow
 def test_confidence_option_reaches_the_predictions(demo_eval) -> None:
-    """--confidence one writes 1.0 for every prediction; softmax writes the chosen class's probability; labels and
-    masks do not change."""
+    """--confidence one writes 1.0 for every prediction; softmax the chosen class's probability; cosine
+    (1 + cos) / 2 of it. Labels and masks do not change."""
     from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, scene_features
-    from nvsmask3d.features.labels import classify, text_features_for_classes
+    from nvsmask3d.features.labels import classify, cosine, text_features_for_classes
 
-    trained, classes, double = demo_eval.trained, demo_eval.classes, demo_eval.double
+    trained, classes, oracle = demo_eval.trained, demo_eval.classes, demo_eval.oracle
+    double = PixelOracle(classes.eval_names, oracle.gt_labels, classes, pixels=3 * 32 * 32)
     base = dict(proposals="gt", top_k=3, use_cache=False)
-    one = evaluate_scene(trained, double, EvalConfig(**base), classes)
-    soft = evaluate_scene(trained, double, EvalConfig(**base, confidence="softmax"), classes)
+    one, soft, cos = (evaluate_scene(trained, double, EvalConfig(**base, confidence=c), classes)
+                      for c in ("one", "softmax", "cosine"))
     assert torch.equal(one.scores, torch.ones_like(one.scores))
-    assert torch.equal(one.label_ids, soft.label_ids) and torch.equal(one.masks, soft.masks)
+    for other in (soft, cos):
+        assert torch.equal(one.label_ids, other.label_ids) and torch.equal(one.masks, other.masks)
     sf = scene_features(trained, double, EvalConfig(**base))
+    keep = sf.fused.has_features
     text = text_features_for_classes(double, list(classes.eval_names))
     ids = torch.as_tensor([classes.name_to_id[n] for n in classes.eval_names])
-    expected = classify(sf.fused.features, sf.fused.has_features, text, ids).class_probability[sf.fused.has_features]
-    assert torch.equal(soft.scores, expected)
-    assert bool((soft.scores < 1.0).all())  # one-hot texts: softmax(100·cos) = e^100 / (e^100 + (T−1)) < 1
+    assert torch.equal(soft.scores, classify(sf.fused.features, keep, text, ids).class_probability[keep])
+    best_cos = cosine(sf.fused.features, text).max(dim=-1).values[keep]
+    assert torch.allclose(cos.scores, 0.5 * (1.0 + best_cos), atol=1e-6, rtol=0)
+    assert bool((cos.scores < 0.999).all())  # the pixel term moves every feature off its one-hot class text
 
 
 @pytest.mark.slow
