@@ -71,16 +71,21 @@ def train_tiny_demo(work: Path) -> Path:
     return config.get_base_dir() / "config.yml"
 
 
-def run_case(config_path: Path, case: str, cache_dir: Path, top_k: int) -> List[Dict]:
+def run_case(config_path: Path, case: str, cache_dir: Path, top_k: int, only: Tuple[str, ...] = ()) -> List[Dict]:
     """Every row of one case: AP / AP50 / AP25 (scene mean = pooled, one scene), views dropped, seconds."""
     classes = get_class_list("replica")
     scenes = {}
     rows = []
     for name, overrides, option in DEPARTURES:
+        if only and name not in only:
+            continue
         depth = overrides.get("depth_source")
         if depth not in scenes:
-            # A fresh cache folder: features computed by this run only, shared by rows whose prompts agree.
-            scenes[depth] = dataclasses.replace(load_trained_scene(config_path, depth), cache_dir=cache_dir / case)
+            # A fresh cache folder per case and depth source: features computed by this run only, shared by the
+            # rows whose prompts agree (the depth source is a property of the loaded scene, not of the views
+            # settings the cache key holds, so each depth source gets its own folder).
+            scenes[depth] = dataclasses.replace(load_trained_scene(config_path, depth),
+                                                cache_dir=cache_dir / f"{case}-{depth or 'default'}")
         trained = scenes[depth]
         proposals = "gt" if case == "oracle" else "file"
         props = load_scene_proposals(trained, proposals)
@@ -121,6 +126,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--load-config", type=Path, default=None, help="a trained demo run's config.yml (default: train one)")
     ap.add_argument("--output", type=Path, default=Path("benchmark-results"), help="folder of protocol.json / .md")
+    ap.add_argument("--rows", nargs="*", default=[], metavar="ROW",
+                    help="only these rows (names as in the table, e.g. 'depth rendered'); default: all")
     ap.add_argument("--top-k", type=int, default=5,
                     help="reference views per proposal in every row (Replica's 15 triples the CPU time; 5 = ScanNet++'s)")
     args = ap.parse_args(argv)
@@ -129,8 +136,9 @@ def main(argv=None) -> None:
         work = Path(tmp)
         config_path = args.load_config or train_tiny_demo(work)
         t0 = time.perf_counter()
-        rows = (run_case(config_path, "oracle", work / "cache", args.top_k)
-                + run_case(config_path, "defective", work / "cache", args.top_k))
+        only = tuple(args.rows)
+        rows = (run_case(config_path, "oracle", work / "cache", args.top_k, only)
+                + run_case(config_path, "defective", work / "cache", args.top_k, only))
         elapsed = time.perf_counter() - t0
     table = Table(title="AP (%) of the demo scene under the paper's protocol and each departure (encoder doubles)")
     for col in ("case", "protocol", "option", "AP", "AP50", "AP25", "labelled"):
