@@ -1,7 +1,7 @@
 """Open-vocabulary labels of fused proposal features, and free-text retrieval.
 
 Decisions:
-    * Class texts are the bare class names by default (the paper, REFERENCE.md); ``template`` (e.g.
+    * Class texts are the bare class names by default (the paper; docs/method.md#labels); ``template`` (e.g.
       ``"a photo of a {}."``) is an option.
     * Label = argmax over classes of cos(F, text).
     * Confidence of each prediction (``confidence``, see docs/method.md#evaluation-protocol), computed here only:

@@ -12,13 +12,13 @@ from typing_extensions import Annotated
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip import ClipConfig
-from nvsmask3d.scripts.ap import AP
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
 from nvsmask3d.scripts.query import Query
+from nvsmask3d.scripts.score import AP
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:

@@ -21,7 +21,6 @@ from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_inputs, check_scene
 
-
 HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
             "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
 """What results.json's top-level numbers are (written into it, docs/method.md#evaluation-protocol)."""

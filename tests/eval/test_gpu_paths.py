@@ -66,9 +66,8 @@ def _majority_labels(trained, gt, classes):
 
 @pytest.mark.parametrize("prompt", ["segmented-gaussian", "crop", "blur"])
 def test_paths_give_equal_prompts_and_labels_on_gpu(gpu_demo, prompt) -> None:
-    from nvsmask3d.features.doubles import ClassTextDouble
-
     from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.features.doubles import ClassTextDouble
 
     trained, gt, _ = gpu_demo
     assert trained.model.gauss_params["means"].is_cuda

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from nvsmask3d.features.doubles import ClassTextDouble
 
 # OpenGL camera axes = viser's OpenCV ones turned by π about x.
