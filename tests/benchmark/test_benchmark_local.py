@@ -73,9 +73,10 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
         assert entry["scenes"] == ["good"] and entry["missing"] == ["broken"]
         row = f"| {100 * alone['scene_mean']['AP']:.1f} | {100 * alone['scene_mean']['AP50']:.1f} |"
         assert row in tables
-    # The broken scene trained (its colour frames are fine) and failed in the evaluation, which reads the depth.
+    # The dataparser checks every image and depth map before the first training step, so the broken scene failed
+    # before any run finished.
     first_run = [p.parent for p in (out / "scenes" / "broken" / "train").rglob("train_done.json")]
-    assert len(first_run) == 1
+    assert first_run == []
     good_results = {cid: (out / "scenes" / "good" / cid / "results.json").stat().st_mtime_ns for cid in IDS}
 
     # 3. Repaired, a rerun trains and evaluates only the broken scene; then both are in the tables.
