@@ -20,6 +20,16 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
+def _check_writable_base(path: Path, folder: Path, option: str) -> None:
+    """The nearest existing ancestor of ``folder`` (the folder ``path`` will be written into) is a writable
+    folder."""
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise UserInputError(f"{option} {path}: {base} is a file, not a folder; pass a path inside a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise UserInputError(f"{option} {path}: {base} is not writable; pass a path in a writable folder")
+
+
 def check_output_file(path: Path, option: str) -> Path:
     """``path`` can be written as a file: not a folder, its folder exists or can be created, and is writable.
     Creates the folder. Returns ``path``."""
@@ -27,11 +37,7 @@ def check_output_file(path: Path, option: str) -> Path:
     if path.is_dir():
         raise UserInputError(f"{option} {path}: is a folder; pass a file name (e.g. {path / 'results.json'})")
     parent = path.parent
-    base = _nearest_existing(parent)
-    if not base.is_dir():
-        raise UserInputError(f"{option} {path}: {base} is a file, not a folder; pass a path inside a folder")
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise UserInputError(f"{option} {path}: {base} is not writable; pass a path in a writable folder")
+    _check_writable_base(path, parent, option)
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -46,11 +52,7 @@ def check_output_dir(path: Path, option: str) -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserInputError(f"{option} {path}: is a file; pass a folder")
-    base = _nearest_existing(path)
-    if not base.is_dir():
-        raise UserInputError(f"{option} {path}: {base} is a file, not a folder; pass a path inside a folder")
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise UserInputError(f"{option} {path}: {base} is not writable; pass a path in a writable folder")
+    _check_writable_base(path, path, option)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
