@@ -6,6 +6,7 @@ Plain numpy (plus plyfile, Pillow and OpenCV, imported where used); no nerfstudi
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -13,7 +14,7 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Dict, Iterator, List, Sequence, Tuple
+from typing import BinaryIO, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -186,6 +187,24 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 # ----------------------------------------------------------------------------------------------------------------
 # Images and depth maps
 # ----------------------------------------------------------------------------------------------------------------
+
+
+def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = False) -> Optional[List]:
+    """[resolved path, size, mtime_ns] of a file (or [path, size, sha256] with ``hash_contents``); None for no
+    path; [path, None, None] for a file that does not exist."""
+    if not path:
+        return None
+    p = Path(path)
+    if not p.exists():
+        return [str(p), None, None]
+    st = p.stat()
+    if not hash_contents:
+        return [str(p.resolve()), st.st_size, st.st_mtime_ns]
+    digest = hashlib.sha256()
+    with open(p, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return [str(p.resolve()), st.st_size, digest.hexdigest()]
 
 
 def image_size(path: Path, what: str = "image") -> Tuple[int, int]:

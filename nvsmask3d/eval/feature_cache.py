@@ -24,14 +24,14 @@ import json
 import os
 from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Optional, Sequence
+from typing import Any, Dict, Iterable, Optional, Sequence
 
 import torch
 from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.data.io import atomic_open
+from nvsmask3d.data.io import atomic_open, file_fingerprint
 
 CACHE_VERSION = 3
 """Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5
@@ -50,24 +50,6 @@ SCHEDULING_KNOBS = frozenset(
 
 ENTRY_KEYS = ("features", "is_interpolated", "instance", "camera")
 """What an entry holds: [P, D] features and, per prompt, whether it is interpolated, its proposal and camera."""
-
-
-def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = False) -> Optional[List]:
-    """[resolved path, size, mtime_ns] of a file (or [path, size, sha256] with ``hash_contents``); None for no
-    path; [path, None, None] for a file that does not exist."""
-    if not path:
-        return None
-    p = Path(path)
-    if not p.exists():
-        return [str(p), None, None]
-    st = p.stat()
-    if not hash_contents:
-        return [str(p.resolve()), st.st_size, st.st_mtime_ns]
-    digest = hashlib.sha256()
-    with open(p, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return [str(p.resolve()), st.st_size, digest.hexdigest()]
 
 
 def files_fingerprint(paths: Iterable[os.PathLike | str], hash_contents: bool = False) -> Dict[str, Any]:

@@ -31,6 +31,7 @@ Decisions:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -44,6 +45,7 @@ from jaxtyping import Float
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
 
@@ -318,6 +320,8 @@ class ClipEncoder:
         model.eval()
         model.requires_grad_(False)
         self.model = model
+        # The architecture as open_clip resolved it: a --clip-model-config JSON edited in place changes the key.
+        self._architecture = open_clip.get_model_config(model_name.replace("/", "-"))
         if self.random_weights:
             CONSOLE.print(
                 f"[yellow]CLIP {model_name} has random weights: features measure the plumbing, not CLIP[/yellow]",
@@ -340,11 +344,15 @@ class ClipEncoder:
 
     # ------------------------------------------------------------------------------------------------------
     def cache_key(self) -> Dict[str, Any]:
-        """What identifies these features: the architecture, the weights' source and the precision."""
+        """What identifies these features: the architecture (its resolved open_clip config, not only its name), the
+        weights' source (a checkpoint file by path, size and modification time) and the precision."""
+        arch = json.dumps(self._architecture, sort_keys=True, default=str)
         key = {
             "type": type(self).__name__,
             "model": self.config.model,
+            "architecture": hashlib.sha256(arch.encode()).hexdigest()[:16],
             "weights": self.weights_source,
+            "checkpoint": file_fingerprint(self.config.checkpoint),
             "precision": str(self.precision),
             "quick_gelu": self.config.quick_gelu,
         }

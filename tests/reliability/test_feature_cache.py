@@ -123,3 +123,34 @@ def test_truncated_real_entry_is_discarded_and_rewritten(tmp_path: Path, capsys)
     loaded = feature_cache.load_entry(entry)
     assert all(torch.equal(loaded[k], t) for k, t in zip(feature_cache.ENTRY_KEYS, tensors))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["features_x.pt"]  # no temporary file left
+
+
+def test_key_follows_the_architecture_file_and_the_checkpoint_file(tmp_path: Path, tiny_clip_args) -> None:
+    """A --clip.model-config JSON or a --clip.checkpoint file changed in place under the same path changes the key."""
+    import json
+
+    from nvsmask3d.features.clip import TINY_TEST_MODEL_CONFIG, ClipConfig, build_encoder
+
+    arch = tmp_path / "tiny-edited.json"
+    arch.write_text(json.dumps(TINY_TEST_MODEL_CONFIG))
+
+    def key(**kw):
+        return build_encoder(ClipConfig(model="tiny-edited", model_config=arch, pretrained=None, device="cpu",
+                                        **kw)).cache_key()
+
+    first = key()
+    assert key() == first
+    arch.write_text(json.dumps({**TINY_TEST_MODEL_CONFIG, "embed_dim": 16}))
+    edited = key()
+    assert edited["architecture"] != first["architecture"]
+    assert {k: v for k, v in edited.items() if k != "architecture"} == {
+        k: v for k, v in first.items() if k != "architecture"}
+
+    ckpt = tmp_path / "weights.pt"
+    encoder = build_encoder(ClipConfig(model="tiny-edited", model_config=arch, pretrained=None, device="cpu"))
+    torch.save(encoder.model.state_dict(), ckpt)
+    with_ckpt = key(checkpoint=ckpt)
+    assert with_ckpt["checkpoint"][1] == ckpt.stat().st_size
+    st = ckpt.stat()
+    os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the file rewritten a second later
+    assert key(checkpoint=ckpt)["checkpoint"] != with_ckpt["checkpoint"]
