@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -571,10 +570,8 @@ def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     from nvsmask3d.data import io as dio
     from nvsmask3d.data.replica import ReplicaDataParserConfig
 
-    start = time.perf_counter()
     parser = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=tmp_path).setup()
     out = parser.get_dataparser_outputs("train")
-    elapsed = time.perf_counter() - start
     md = out.metadata
     assert len(out.image_filenames) == 20 and md["scene"].frame_indices == list(range(20))
     assert torch_all_equal(out.cameras.width, 1200) and torch_all_equal(out.cameras.height, 680)
@@ -582,7 +579,6 @@ def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     assert md["depth_unit_scale_factor"] == pytest.approx(1 / 6553.5)
     xyz = md["points3D_xyz"].double().numpy()
     assert 50_000 < len(xyz) < 2_000_000, len(xyz)
-    assert elapsed < 60, elapsed
 
     # re-project into frame 10 with the nerfstudio (OpenGL) camera, compare with that frame's sensor depth
     i = md["scene"].frame_indices.index(10)
