@@ -355,6 +355,8 @@ def main() -> None:
     ap.add_argument("--eval-interval", type=int, default=8,
                     help="hold every n-th frame out of training and report its PSNR (0: train on all frames)")
     ap.add_argument("--train-only", action="store_true", help="stop after training (no evaluation)")
+    ap.add_argument("--scene-only", action="store_true",
+                    help="write the synthetic scene and stop (no gsplat needed: e.g. while gsplat compiles)")
     ap.add_argument("--top-k", type=int, default=15, help="reference views per proposal")
     ap.add_argument("--n-interp", type=int, default=1, help="interpolated views per pair")
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"],
@@ -389,6 +391,8 @@ def main() -> None:
     else:
         scene = SCENE
         build_synthetic_scene(root, args, dev)
+    if args.scene_only:
+        return
 
     CONSOLE.log(f"training {steps} steps ...")
     train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds, args.eval_interval)
