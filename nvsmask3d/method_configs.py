@@ -14,13 +14,13 @@ from nerfstudio.configs.base_config import ViewerConfig
 from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
-from nerfstudio.engine.trainer import TrainerConfig
 from nerfstudio.plugins.types import MethodSpecification
 
 from nvsmask3d.console import install_user_error_hook
 from nvsmask3d.data.replica import ReplicaDataParserConfig
 from nvsmask3d.model import NVSMask3DModelConfig
 from nvsmask3d.pipeline import NVSMask3DPipelineConfig
+from nvsmask3d.trainer import NVSMask3DTrainerConfig
 
 
 @dataclass
@@ -47,9 +47,10 @@ def _adam(lr: float) -> dict:
     return {"optimizer": GaussianAdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": None}
 
 
-def make_trainer_config(max_num_iterations: int = 10000) -> TrainerConfig:
-    """The nvsmask3d trainer config: splatfacto's optimisers minus the frozen means, 10k steps as in the paper."""
-    return TrainerConfig(
+def make_trainer_config(max_num_iterations: int = 10000) -> NVSMask3DTrainerConfig:
+    """The nvsmask3d trainer config: splatfacto's optimisers minus the frozen means, 10k steps as in the paper;
+    the nvsmask3d Trainer (no silent overwrite of a run's checkpoints, atomic saves, Ctrl-C in one line)."""
+    return NVSMask3DTrainerConfig(
         method_name="nvsmask3d",
         steps_per_eval_image=100,
         steps_per_eval_batch=0,

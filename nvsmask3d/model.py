@@ -18,17 +18,22 @@ Differences from ``SplatfactoModel`` are all made through its hooks:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Dict, List, Literal, Optional, Tuple, Type, Union
+from urllib.parse import urlparse
 
 import torch
 from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
 from nerfstudio.models.splatfacto import RGB2SH, SplatfactoModel, SplatfactoModelConfig
+from rich.markup import escape
 from torch import Tensor, nn
 from torch.nn import Parameter
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.offline import host_unreachable
 from nvsmask3d.render.projection import world_to_camera
 
 # splatfacto's eval background (viser's default background colour); also used for segmented-Gaussian prompts.
@@ -87,8 +92,25 @@ class StackedSSIM(nn.Module):
         return torch.flatten(ssim_map, 2).mean(-1).mean()
 
 
+def lpips_backbone_weights() -> Tuple[str, Path]:
+    """(URL, file in the torch hub cache) of the torchvision AlexNet weights behind torchmetrics' LPIPS."""
+    from torchvision.models import AlexNet_Weights
+
+    url = AlexNet_Weights.DEFAULT.url
+    return url, Path(torch.hub.get_dir()) / "checkpoints" / os.path.basename(urlparse(url).path)
+
+
+def _notice(line: str) -> None:
+    """One yellow line, printed as it is (no markup, no wrapping)."""
+    CONSOLE.print(f"[yellow]{escape(line)}[/yellow]", soft_wrap=True, highlight=False)
+
+
 class LazyLPIPS(nn.Module):
-    """LPIPS that is only built when first used, and degrades to NaN when its weights are unavailable."""
+    """LPIPS that is only built when first used, and degrades to NaN when its weights are unavailable.
+
+    Offline is detected once: when the AlexNet weights are not in the torch hub cache and their host cannot be
+    reached (:func:`nvsmask3d.offline.host_unreachable`: ``HF_HUB_OFFLINE``, or one short connection attempt), it
+    prints one line and reports NaN without trying to download."""
 
     def __init__(self, enabled: bool = True) -> None:
         super().__init__()
@@ -96,20 +118,29 @@ class LazyLPIPS(nn.Module):
         self._cache: Dict[str, Optional[nn.Module]] = {}
         self.enabled = enabled
 
+    @staticmethod
+    def _build(device: torch.device) -> Optional[nn.Module]:
+        url, weights = lpips_backbone_weights()
+        if not weights.is_file() and host_unreachable(url):
+            _notice(f"LPIPS is unavailable: the AlexNet weights are not in the torch hub cache ({weights}) and "
+                    f"{urlparse(url).hostname} cannot be reached (offline); reporting NaN. Put the weights there to "
+                    "enable it.")
+            return None
+        try:
+            from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
+
+            return LearnedPerceptualImagePatchSimilarity(normalize=True).to(device)
+        except Exception as err:  # a failed download, or an unreadable weights file
+            reason = f"{type(err).__name__}: {str(err).splitlines()[0][:100]}" if str(err) else type(err).__name__
+            _notice(f"LPIPS is unavailable ({reason}); reporting NaN. Put the AlexNet weights in the torch hub cache "
+                    f"({weights}) to enable it.")
+            return None
+
     def forward(self, a: Tensor, b: Tensor) -> Tensor:
         if not self.enabled:
             return torch.tensor(float("nan"))
         if "metric" not in self._cache:
-            try:
-                from torchmetrics.image.lpip import LearnedPerceptualImagePatchSimilarity
-
-                self._cache["metric"] = LearnedPerceptualImagePatchSimilarity(normalize=True).to(a.device)
-            except Exception as err:  # offline: the AlexNet backbone cannot be downloaded
-                CONSOLE.print(
-                    f"[yellow]LPIPS is unavailable ({type(err).__name__}: {str(err).splitlines()[0][:100]}); "
-                    "reporting NaN. Put torchvision's alexnet weights in the torch hub cache to enable it."
-                )
-                self._cache["metric"] = None
+            self._cache["metric"] = self._build(a.device)
         metric = self._cache["metric"]
         if metric is None:
             return torch.tensor(float("nan"))

@@ -26,6 +26,7 @@ LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d.eval",),
     ("nvsmask3d.viewer",),
     ("nvsmask3d.pipeline",),
+    ("nvsmask3d.trainer",),
     ("nvsmask3d.method_configs",),
     ("nvsmask3d.scripts", "nvsmask3d.benchmark"),
 )

@@ -46,6 +46,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
+from nvsmask3d.offline import host_unreachable
 
 Precision = Literal["auto", "fp32", "fp16", "bf16"]
 
@@ -159,20 +160,7 @@ _OFFLINE: Dict[str, bool] = {}
 def hub_offline(timeout_s: float = 2.0) -> bool:
     """Whether the Hugging Face hub is out of reach: ``HF_HUB_OFFLINE`` set, or one TCP connection to the hub's
     host (``HF_ENDPOINT``) failing within ``timeout_s``. Decided once per process, so no command retries."""
-    if "offline" not in _OFFLINE:
-        flag = os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
-        if not flag:
-            import socket
-            from urllib.parse import urlparse
-
-            endpoint = urlparse(os.environ.get("HF_ENDPOINT") or "https://huggingface.co")
-            port = endpoint.port or (80 if endpoint.scheme == "http" else 443)
-            try:
-                socket.create_connection((endpoint.hostname or "huggingface.co", port), timeout=timeout_s).close()
-            except OSError:
-                flag = True
-        _OFFLINE["offline"] = flag
-    return _OFFLINE["offline"]
+    return host_unreachable(os.environ.get("HF_ENDPOINT") or "https://huggingface.co", timeout_s, cache=_OFFLINE)
 
 
 def pretrained_weights_cached(tag_cfg: Dict[str, Any], cache_dir: Optional[Path] = None) -> bool:

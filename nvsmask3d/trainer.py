@@ -1,0 +1,162 @@
+"""nerfstudio's Trainer for ``ns-train nvsmask3d``: a run never writes over another run's checkpoints, checkpoints
+appear whole or not at all, and Ctrl-C is one line.
+
+* A fresh run (no ``--load-dir`` / ``--load-checkpoint``) whose checkpoint folder already holds ``step-*.ckpt``
+  files (the same ``--output-dir``, experiment and ``--timestamp`` as an earlier run) is refused before its
+  ``config.yml`` is written and before any training: one ``error:`` line naming the folder and the fix, exit 2.
+* Checkpoints are written in a staging folder inside the checkpoint folder and renamed into place, so an
+  interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` keeps its meaning.
+* Ctrl-C while setting up or training prints one line (the step reached, the last complete checkpoint or none)
+  and exits 130, instead of nerfstudio's KeyboardInterrupt traceback.
+
+``config.yml`` files of older runs name nerfstudio's own ``TrainerConfig`` / ``Trainer``; they still load (nothing
+here changes the fields).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Literal, NoReturn, Optional, Type
+
+from nerfstudio.engine.trainer import Trainer, TrainerConfig
+from nerfstudio.utils.decorators import check_main_thread
+from rich.markup import escape
+
+from nvsmask3d.console import CONSOLE, UserInputError, print_error
+from nvsmask3d.data.io import staging_directory
+
+STAGING_PREFIX = ".saving-"
+"""Name prefix of the folder a checkpoint is written in before it is renamed into the checkpoint folder."""
+
+
+def checkpoints_in(folder: Optional[Path]) -> List[Path]:
+    """The ``step-*.ckpt`` files of a checkpoint folder, lowest step first (none when it does not exist)."""
+    if folder is None or not Path(folder).is_dir():
+        return []
+    return sorted(Path(folder).glob("step-*.ckpt"))
+
+
+def _refuse(err: UserInputError) -> NoReturn:
+    """The one ``error:`` line and exit status 2 of every refused input (as the ``nvsmask3d`` command does)."""
+    print_error(err)
+    raise SystemExit(2) from None
+
+
+def _remove_stale_staging(folder: Optional[Path]) -> None:
+    """Remove staging folders a killed save left in a checkpoint folder (nerfstudio parses every entry there)."""
+    if folder is None or not Path(folder).is_dir():
+        return
+    for stale in Path(folder).glob(STAGING_PREFIX + "*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+@dataclass
+class NVSMask3DTrainerConfig(TrainerConfig):
+    """nerfstudio's ``TrainerConfig`` with :class:`NVSMask3DTrainer` as its target."""
+
+    _target: Type = field(default_factory=lambda: NVSMask3DTrainer)
+    """Target class to instantiate."""
+
+    def resumes(self) -> bool:
+        """Whether the run continues from a checkpoint (``--load-dir`` or ``--load-checkpoint``)."""
+        return self.load_dir is not None or self.load_checkpoint is not None
+
+    def check_fresh_run(self) -> None:
+        """Raise :class:`UserInputError` when the run would write over another run's checkpoints: its checkpoint
+        folder already holds ``step-*.ckpt`` files and it does not resume from a checkpoint."""
+        if self.resumes():
+            return
+        ckpt_dir = self.get_checkpoint_dir()
+        found = checkpoints_in(ckpt_dir)
+        if found:
+            raise UserInputError(
+                f"{ckpt_dir} already holds {found[-1].name} of an earlier run, which training again would replace: "
+                f"resume it with --load-dir {ckpt_dir}, or pick another --timestamp, or remove {self.get_base_dir()}"
+            )
+
+    def save_config(self) -> None:
+        """Write ``config.yml`` (nerfstudio's), after refusing a run that would replace another run's checkpoints
+        (so the earlier run's ``config.yml`` is left as it was)."""
+        try:
+            self.check_fresh_run()
+        except UserInputError as err:
+            _refuse(err)
+        super().save_config()
+
+
+class NVSMask3DTrainer(Trainer):
+    """nerfstudio's ``Trainer`` that refuses to replace another run's checkpoints, saves atomically and turns
+    Ctrl-C into one line and exit status 130."""
+
+    config: NVSMask3DTrainerConfig
+
+    def __init__(self, config: TrainerConfig, local_rank: int = 0, world_size: int = 1) -> None:
+        # Callers that skip save_config (in-process training) are checked here, before any set-up.
+        if isinstance(config, NVSMask3DTrainerConfig):
+            try:
+                config.check_fresh_run()
+            except UserInputError as err:
+                _refuse(err)
+        super().__init__(config, local_rank=local_rank, world_size=world_size)
+
+    def setup(self, test_mode: Literal["test", "val", "inference"] = "val") -> None:
+        if self.local_rank == 0:
+            _remove_stale_staging(self.checkpoint_dir)
+            _remove_stale_staging(self.config.load_dir)
+        try:
+            super().setup(test_mode=test_mode)
+        except KeyboardInterrupt:
+            self._interrupted()
+
+    def train(self) -> None:
+        try:
+            super().train()
+        except KeyboardInterrupt:
+            self._interrupted()
+
+    def _train_complete_viewer(self) -> None:
+        # After training, the viewer waits for Ctrl-C: that ends the run normally, with every checkpoint written.
+        try:
+            super()._train_complete_viewer()
+        except KeyboardInterrupt:
+            CONSOLE.print(f"viewer closed; training had finished: {escape(self._on_disk())}", soft_wrap=True,
+                          highlight=False)
+
+    def _on_disk(self) -> str:
+        """What the run has on disk to resume from, in words."""
+        latest = checkpoints_in(self.checkpoint_dir)
+        if not latest:
+            return "no checkpoint was written"
+        return f"the last complete checkpoint is {latest[-1]} (resume with --load-dir {self.checkpoint_dir})"
+
+    def _interrupted(self) -> NoReturn:
+        """The one line of a Ctrl-C, then exit status 130 (a SystemExit, so nerfstudio prints no traceback)."""
+        line = f"interrupted at step {self.step}: {self._on_disk()}"
+        CONSOLE.print(f"[bold yellow]{escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
+        raise SystemExit(130) from None
+
+    @check_main_thread
+    def save_checkpoint(self, step: int) -> None:
+        """nerfstudio's checkpoint, written in a staging folder next to the others, flushed to disk and renamed into
+        place: a reader (or a resumed run) never sees a half-written ``step-*.ckpt``. With
+        ``save_only_latest_checkpoint`` the older ones are removed only once the new one is in place."""
+        final_dir = self.checkpoint_dir
+        final_dir.mkdir(parents=True, exist_ok=True)
+        with staging_directory(final_dir, STAGING_PREFIX) as staging:
+            self.checkpoint_dir = staging
+            try:
+                super().save_checkpoint(step)
+            finally:
+                self.checkpoint_dir = final_dir
+            (written,) = staging.glob("*.ckpt")
+            with open(written, "rb") as handle:
+                os.fsync(handle.fileno())
+            target = final_dir / written.name
+            os.replace(written, target)
+        if self.config.save_only_latest_checkpoint:
+            for old in final_dir.glob("*.ckpt"):
+                if old != target:
+                    old.unlink()
