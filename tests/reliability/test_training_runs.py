@@ -211,3 +211,24 @@ def test_new_runs_name_the_nvsmask3d_trainer_and_older_configs_still_eval(cli, f
     assert r.code == 0, r.text[-3000:]
     assert results.is_file()
     assert not any(line.startswith("error:") for line in r.lines)
+
+
+def test_ctrl_c_before_the_first_checkpoint_says_none_was_written(tiny_demo_root: Path, tmp_path: Path, capsys,
+                                                                  monkeypatch) -> None:
+    from nvsmask3d.scripts.train_utils import train
+    from nvsmask3d.trainer import NVSMask3DTrainer
+
+    def interrupted(self, step):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(NVSMask3DTrainer, "train_iteration", interrupted)
+    config = _config(tiny_demo_root, tmp_path / "out", steps=5)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        train(config)
+    assert exc.value.code == 130
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert [line for line in lines if "interrupted" in line] == ["interrupted at step 0: no checkpoint was written"]
+    assert lines[-1] == "interrupted at step 0: no checkpoint was written"
+    left = [p.name for p in config.get_base_dir().rglob("*") if p.suffix in (".ckpt", ".tmp") or "saving" in p.name]
+    assert left == []
