@@ -32,7 +32,8 @@ def test_user_error_hook_prints_markup_safe_line_and_ctrl_c_line(capsys) -> None
     assert capsys.readouterr().out.splitlines() == ["error: x [bold]y[/bold]", INTERRUPTED]
 
 
-def test_ctrl_c_in_eval_is_one_line_and_leaves_no_results(cli, tiny_trained_demo, tmp_path: Path, monkeypatch) -> None:
+def test_ctrl_c_in_eval_is_one_line_and_leaves_no_results(cli, tiny_trained_demo, tiny_clip_args, tmp_path: Path,
+                                                          monkeypatch) -> None:
     from nvsmask3d.console import INTERRUPTED
     from nvsmask3d.scripts import eval as eval_script
 
@@ -42,8 +43,7 @@ def test_ctrl_c_in_eval_is_one_line_and_leaves_no_results(cli, tiny_trained_demo
     monkeypatch.setattr(eval_script, "evaluate_scene", interrupted)
     _, config_path = tiny_trained_demo
     out = tmp_path / "results.json"
-    r = cli("eval", "--load-config", config_path, "--output", out, "--clip.model", "nvsmask3d-tiny-test",
-            "--clip.pretrained", "None", "--clip.device", "cpu")
+    r = cli("eval", "--load-config", config_path, "--output", out, *tiny_clip_args)
     assert r.code == 130
     assert r.lines[-1] == INTERRUPTED and not any("Traceback" in line for line in r.lines)
     assert list(tmp_path.iterdir()) == []
