@@ -282,19 +282,26 @@ def test_short_ground_truth_is_refused_before_labelling(cli, tiny_demo_root, tin
 
 
 @pytest.mark.xfail(strict=True, reason="eval loads and checks each scene just before labelling it: the second "
-                                       "scene's ground truth is read only after the first scene was labelled")
+                                       "scene's name and ground truth are checked only after the first scene was "
+                                       "labelled")
+@pytest.mark.parametrize("problem", ["short ground truth", "scene name taken"])
 def test_second_scene_is_checked_before_the_first_is_labelled(cli, tiny_demo_root, tiny_trained_demo,
-                                                              tiny_clip_args, labelling_calls,
-                                                              tmp_path: Path) -> None:
+                                                              tiny_clip_args, labelling_calls, tmp_path: Path,
+                                                              problem: str) -> None:
     _, config_path = tiny_trained_demo
     good = _run_copy(config_path, tmp_path / "a")
-    root, bad = _scene_copy(tiny_demo_root, config_path, tmp_path / "b")
-    gt = root / "ground_truth" / "demo.txt"
-    lines = gt.read_text().splitlines(keepends=True)
-    gt.write_text("".join(lines[:-5]))
+    if problem == "short ground truth":
+        root, bad = _scene_copy(tiny_demo_root, config_path, tmp_path / "b", name="demo2")
+        gt = root / "ground_truth" / "demo2.txt"
+        lines = gt.read_text().splitlines(keepends=True)
+        gt.write_text("".join(lines[:-5]))
+        expected = f"error: {gt}: {len(lines) - 5} lines, expected {len(lines)} (one per point)"
+    else:  # another dataset folder with a scene of the same name: the results are keyed by scene name
+        _, bad = _scene_copy(tiny_demo_root, config_path, tmp_path / "b")
+        expected = f"error: {bad}: scene demo is also the scene of {good}; pass each scene once"
     r = cli("eval", "--load-config", good, bad, "--output", tmp_path / "r.json", *tiny_clip_args)
     assert r.code == 2
-    assert r.lines[-1] == f"error: {gt}: {len(lines) - 5} lines, expected {len(lines)} (one per point)"
+    assert r.lines[-1] == expected
     assert labelling_calls == []
 
 
@@ -453,3 +460,22 @@ def test_prompts_min_mask_pixels_leaves_no_folder(cli, tiny_trained_demo, tmp_pa
     r = cli("prompts", "--load-config", config_path, "--min-mask-pixels", "0", "--save-prompts", sheets)
     assert r.code == 2 and r.lines == ["error: --min-mask-pixels must be >= 1, got 0"]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.xfail(strict=True, reason="the viewer panel prints its errors through rich markup, unescaped")
+def test_viewer_panel_prints_error_text_as_is(capsys) -> None:
+    from types import SimpleNamespace
+
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.viewer.panel import NVSMask3DPanel
+
+    def broken():
+        raise UserInputError("masks.pt: shape (5, 7) (it looks transposed: [masks, points]); pass [points, masks]")
+
+    panel = SimpleNamespace(status=SimpleNamespace(content=""))
+    capsys.readouterr()
+    assert NVSMask3DPanel._guarded(panel, broken)() is None
+    assert capsys.readouterr().out == ("nvsmask3d viewer: UserInputError: masks.pt: shape (5, 7) (it looks transposed: "
+                                       "[masks, points]); pass [points, masks]\n")
+    assert panel.status.content == ("**Error:** masks.pt: shape (5, 7) (it looks transposed: [masks, points]); pass "
+                                    "[points, masks]")
