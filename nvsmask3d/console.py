@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+from typing import Optional
 
 from rich.console import Console
 from rich.markup import escape
@@ -32,6 +34,30 @@ class UserInputError(ValueError):
     """
 
 
+def shorten(text: str, limit: int) -> str:
+    """``text`` whitespace-collapsed to one line of at most ``limit`` characters: cut at a word boundary and ended
+    with "…" when longer (mid-word only when no space falls in the second half of the kept part)."""
+    text = " ".join(str(text).split())
+    if len(text) <= limit:
+        return text
+    cut = text[: max(limit - 1, 1)]
+    if text[len(cut)] != " ":  # the cut falls inside a word: end at the last word boundary instead
+        space = cut.rfind(" ")
+        if space >= limit // 2:
+            cut = cut[:space]
+    return cut.rstrip(" ,;:") + "…"
+
+
+def exception_line(exc: BaseException, limit: int = 200) -> str:
+    """``"Type: message"`` of an exception on one line of at most ``limit`` characters (see :func:`shorten`); only
+    ``"Type"`` when the message is empty or merely repeats the type's name."""
+    name = type(exc).__name__
+    message = " ".join(str(exc).split())
+    if not message or message == name:
+        return name
+    return shorten(f"{name}: {message}", limit)
+
+
 INTERRUPTED = "interrupted: stopped before the end; files already written are complete, nothing half-written was left"
 """The one line printed on Ctrl-C (every file is written atomically, so none is left half-written)."""
 
@@ -49,23 +75,52 @@ def print_interrupted() -> None:
 _previous_hook = sys.__excepthook__
 
 
-def _user_error_hook(exc_type, exc, tb) -> None:
+def _user_error_hook(exc_type, exc, tb) -> Optional[int]:
+    """The one line of an uncaught ``UserInputError`` (or Ctrl-C), and the exit status it calls for (2, or 130);
+    any other exception goes to the previous hook (None)."""
     if issubclass(exc_type, UserInputError):
         print_error(exc)
-        return
+        return 2
     if issubclass(exc_type, KeyboardInterrupt):
         print_interrupted()
-        return
+        return 130
     _previous_hook(exc_type, exc, tb)
+    return None
+
+
+def _exit_now(status: int) -> None:
+    """End the process with ``status`` from inside ``sys.excepthook`` (where ``sys.exit`` has no effect and the
+    interpreter would exit with 1): the ``atexit`` handlers run and the streams are flushed first, as on a normal
+    exit."""
+    import atexit
+
+    try:
+        atexit._run_exitfuncs()  # what the interpreter runs on its way out; os._exit skips it
+    except Exception:  # noqa: BLE001 - the handlers' own errors are printed by atexit; the status stays
+        pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
+
+
+def _exiting_user_error_hook(exc_type, exc, tb) -> None:
+    """``sys.excepthook`` of the ``ns-*`` commands: :func:`_user_error_hook`'s line, then exit status 2 for a
+    ``UserInputError`` and 130 for Ctrl-C, as every ``nvsmask3d`` command exits."""
+    status = _user_error_hook(exc_type, exc, tb)
+    if status is not None:
+        _exit_now(status)
 
 
 def install_user_error_hook() -> None:
-    """Make an uncaught ``UserInputError`` (or Ctrl-C) print one line instead of a traceback (also under
-    ``ns-train``).
+    """Make an uncaught ``UserInputError`` (or Ctrl-C) print one line instead of a traceback and end the process
+    with status 2 (130 for Ctrl-C), also under ``ns-train``.
 
     Other exceptions go to the previously installed hook unchanged. Idempotent.
     """
     global _previous_hook
-    if sys.excepthook is not _user_error_hook:
+    if sys.excepthook is not _exiting_user_error_hook:
         _previous_hook = sys.excepthook
-        sys.excepthook = _user_error_hook
+        sys.excepthook = _exiting_user_error_hook

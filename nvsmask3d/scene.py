@@ -20,7 +20,7 @@ from jaxtyping import Bool, Float
 from PIL import Image
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
@@ -124,9 +124,8 @@ def read_run_config(path: Path):
     try:
         config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
     except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
-        reason = " ".join(str(err).split())[:100]
         raise UserInputError(
-            f"{path}: not a readable nerfstudio config.yml ({type(err).__name__}: {reason}; {fix})"
+            f"{path}: not a readable nerfstudio config.yml ({exception_line(err, 160)}; {fix})"
         ) from None
     if not isinstance(config, TrainerConfig):
         raise UserInputError(f"{path}: not a nerfstudio run config (found {type(config).__name__}; {fix})")

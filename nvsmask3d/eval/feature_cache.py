@@ -30,7 +30,7 @@ import torch
 from rich.markup import escape
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, exception_line
 from nvsmask3d.data.io import atomic_open, file_fingerprint
 
 CACHE_VERSION = 3
@@ -132,10 +132,9 @@ def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
         if entry["features"].ndim != 2 or any(entry[k].shape != (n,) for k in ENTRY_KEYS[1:]):
             raise ValueError("inconsistent tensor shapes")
     except Exception as err:  # truncated zip, foreign pickle, wrong content: all mean "recompute"
-        reason = " ".join(str(err).split())[:120] or type(err).__name__
         CONSOLE.print(
-            f"[yellow]{escape(str(path))}: unreadable feature cache entry ({escape(type(err).__name__)}: "
-            f"{escape(reason)}); discarded, recomputing[/yellow]",
+            f"[yellow]{escape(str(path))}: unreadable feature cache entry ({escape(exception_line(err, 140))}); "
+            "discarded, recomputing[/yellow]",
             soft_wrap=True, highlight=False,
         )
         try:

@@ -26,7 +26,8 @@ Decisions:
     * Outputs of :meth:`ClipEncoder.encode_images` and :meth:`ClipEncoder.encode_text` are L2-normalised float32
       on the encoder's device.
     * Offline or missing weights raise :class:`~nvsmask3d.console.UserInputError` with one line saying which tag or
-      file is missing and how to provide it.
+      file is missing and how to provide it. :func:`check_clip_config` makes these checks without creating the
+      model, so commands run it before any scene work and build the encoder only once their own checks passed.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ import torch.nn.functional as F
 from jaxtyping import Float
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
@@ -116,18 +117,12 @@ class ClipConfig:
             raise UserInputError(f"CLIP image tower must be auto, eager, fused or compiled, got {self.image_tower!r}")
 
 
-def _one_line(exc: BaseException, limit: int = 200) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    text = f"{type(exc).__name__}: {text}"
-    return text if len(text) <= limit else text[: limit - 1] + "…"
-
-
 def _import_open_clip():
     try:
         import open_clip  # noqa: F401  (heavy: imported only when an encoder is built)
     except ImportError as exc:
         raise UserInputError(
-            f"open_clip could not be imported ({_one_line(exc)}): pip install open_clip_torch ftfy"
+            f"open_clip could not be imported ({exception_line(exc)}): pip install open_clip_torch ftfy"
         ) from None
     return open_clip
 
@@ -209,7 +204,7 @@ def resolve_device(device: Optional[str]) -> torch.device:
     try:
         return torch.device(device)
     except RuntimeError as exc:
-        raise UserInputError(f"invalid CLIP device {device!r} ({_one_line(exc)})") from None
+        raise UserInputError(f"invalid CLIP device {device!r} ({exception_line(exc)})") from None
 
 
 def resolve_precision(precision: Precision, device: torch.device) -> str:
@@ -217,6 +212,96 @@ def resolve_precision(precision: Precision, device: torch.device) -> str:
     if precision == "auto":
         return "fp16" if device.type == "cuda" else "fp32"
     return precision
+
+
+@dataclass(frozen=True)
+class ClipPlan:
+    """What :func:`check_clip_config` resolved from a :class:`ClipConfig`: the model and the weights to load."""
+
+    model_name: str
+    """open_clip architecture name (or ``hf-hub:org/name``)."""
+    weights: Optional[str]
+    """What open_clip's ``pretrained`` gets: a local file, a pretrained tag, or None (random weights)."""
+    weights_source: str
+    """The weights in words (messages and the feature cache key)."""
+    random_weights: bool
+    """No weights are loaded (``pretrained`` None, no checkpoint)."""
+    quick_gelu: bool
+    """QuickGELU activations (``ClipConfig.quick_gelu``, or the pretrained tag's record)."""
+    device: torch.device
+    """The resolved torch device."""
+    precision: str
+    """The open_clip precision string ('fp32', 'fp16', 'bf16')."""
+
+
+def check_clip_config(config: ClipConfig) -> ClipPlan:
+    """The cheap checks of building a :class:`ClipEncoder`, without creating the model: the device exists, the
+    architecture (and ``model_config`` file) is known, the checkpoint file exists, the pretrained tag is known
+    and its weights are in the local cache or the hub can be reached. Commands call it before any scene work, so
+    a missing-weights error comes at once; the encoder itself is built only when it is needed. Each failure is
+    one :class:`~nvsmask3d.console.UserInputError` line saying what is missing and how to provide it."""
+    open_clip = _import_open_clip()
+    device = resolve_device(config.device)
+    precision = resolve_precision(config.precision, device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip-device cpu")
+
+    model_name = config.model
+    registered = ""
+    if config.model_config is not None:
+        arch = config.model_config.expanduser()
+        if not arch.is_file():
+            raise UserInputError(
+                f"CLIP model config {arch} does not exist: pass --clip-model-config an open_clip architecture JSON"
+            )
+        open_clip.add_model_config(arch)
+        registered = f" (--clip-model-config {arch} registers {arch.stem!r})"
+    if not model_name.startswith("hf-hub:") and open_clip.get_model_config(model_name.replace("/", "-")) is None:
+        raise UserInputError(
+            f"unknown open_clip model {model_name!r}{registered}: pick one of open_clip.list_models() "
+            f"(e.g. ViT-L-14-336)"
+        )
+
+    # Which weights, from where.
+    tag_cfg: Dict[str, Any] = {}
+    if config.pretrained is not None and not os.path.exists(config.pretrained):
+        tag_cfg = open_clip.get_pretrained_cfg(model_name, config.pretrained) or {}
+    weights: Optional[str]
+    if config.checkpoint is not None:
+        ckpt = config.checkpoint.expanduser()
+        if not ckpt.is_file():
+            raise UserInputError(
+                f"CLIP checkpoint {ckpt} does not exist: pass --clip-checkpoint an existing weights file of "
+                f"{model_name} (.pt/.bin/.safetensors)"
+            )
+        weights = str(ckpt)
+        weights_source = f"{model_name} from {ckpt}"
+    elif config.pretrained is not None:
+        if not tag_cfg and not os.path.exists(config.pretrained) and not model_name.startswith("hf-hub:"):
+            tags = list(open_clip.list_pretrained_tags_by_model(model_name))
+            known = ", ".join(tags[:6]) + (f", … ({len(tags)} in all)" if len(tags) > 6 else "") if tags else "none"
+            raise UserInputError(
+                f"open_clip has no pretrained tag {config.pretrained!r} for {model_name} (known: {known}): "
+                f"pass a known tag or --clip-checkpoint FILE"
+            )
+        if tag_cfg and not pretrained_weights_cached(tag_cfg, config.cache_dir) and hub_offline():
+            raise UserInputError(
+                f"CLIP weights {model_name}/{config.pretrained} are not in the local cache and the hub cannot be "
+                f"reached (offline): download them on a connected machine (open_clip caches them under "
+                f"~/.cache/huggingface) or pass --clip-checkpoint FILE"
+            )
+        weights = config.pretrained
+        weights_source = f"{model_name}/{config.pretrained}"
+    else:
+        weights = None
+        weights_source = f"{model_name} (random weights)"
+
+    quick_gelu = config.quick_gelu
+    if quick_gelu is None:
+        quick_gelu = bool(tag_cfg.get("quick_gelu", False))
+    return ClipPlan(model_name=model_name, weights=weights, weights_source=weights_source,
+                    random_weights=weights is None and not model_name.startswith("hf-hub:"),
+                    quick_gelu=bool(quick_gelu), device=device, precision=precision)
 
 
 class ClipEncoder:
@@ -227,66 +312,11 @@ class ClipEncoder:
 
     def __init__(self, config: Optional[ClipConfig] = None) -> None:
         self.config = config = config or ClipConfig()
+        plan = check_clip_config(config)
         open_clip = _import_open_clip()
-        self.device = resolve_device(config.device)
-        self.precision = resolve_precision(config.precision, self.device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip-device cpu")
-
-        model_name = config.model
-        registered = ""
-        if config.model_config is not None:
-            arch = config.model_config.expanduser()
-            if not arch.is_file():
-                raise UserInputError(
-                    f"CLIP model config {arch} does not exist: pass --clip-model-config an open_clip architecture JSON"
-                )
-            open_clip.add_model_config(arch)
-            registered = f" (--clip-model-config {arch} registers {arch.stem!r})"
-        if not model_name.startswith("hf-hub:") and open_clip.get_model_config(model_name.replace("/", "-")) is None:
-            raise UserInputError(
-                f"unknown open_clip model {model_name!r}{registered}: pick one of open_clip.list_models() "
-                f"(e.g. ViT-L-14-336)"
-            )
-
-        # Which weights, from where.
-        tag_cfg: Dict[str, Any] = {}
-        if config.pretrained is not None and not os.path.exists(config.pretrained):
-            tag_cfg = open_clip.get_pretrained_cfg(model_name, config.pretrained) or {}
-        weights: Optional[str]
-        if config.checkpoint is not None:
-            ckpt = config.checkpoint.expanduser()
-            if not ckpt.is_file():
-                raise UserInputError(
-                    f"CLIP checkpoint {ckpt} does not exist: pass --clip-checkpoint an existing weights file of "
-                    f"{model_name} (.pt/.bin/.safetensors)"
-                )
-            weights = str(ckpt)
-            self.weights_source = f"{model_name} from {ckpt}"
-        elif config.pretrained is not None:
-            if not tag_cfg and not os.path.exists(config.pretrained) and not model_name.startswith("hf-hub:"):
-                tags = list(open_clip.list_pretrained_tags_by_model(model_name))
-                known = ", ".join(tags[:6]) + (f", … ({len(tags)} in all)" if len(tags) > 6 else "") if tags else "none"
-                raise UserInputError(
-                    f"open_clip has no pretrained tag {config.pretrained!r} for {model_name} (known: {known}): "
-                    f"pass a known tag or --clip-checkpoint FILE"
-                )
-            if tag_cfg and not pretrained_weights_cached(tag_cfg, config.cache_dir) and hub_offline():
-                raise UserInputError(
-                    f"CLIP weights {model_name}/{config.pretrained} are not in the local cache and the hub cannot be "
-                    f"reached (offline): download them on a connected machine (open_clip caches them under "
-                    f"~/.cache/huggingface) or pass --clip-checkpoint FILE"
-                )
-            weights = config.pretrained
-            self.weights_source = f"{model_name}/{config.pretrained}"
-        else:
-            weights = None
-            self.weights_source = f"{model_name} (random weights)"
-        self.random_weights = weights is None and not model_name.startswith("hf-hub:")
-
-        quick_gelu = config.quick_gelu
-        if quick_gelu is None:
-            quick_gelu = bool(tag_cfg.get("quick_gelu", False))
+        self.device, self.precision = plan.device, plan.precision
+        self.weights_source, self.random_weights = plan.weights_source, plan.random_weights
+        model_name, weights, quick_gelu = plan.model_name, plan.weights, plan.quick_gelu
 
         try:
             # Random weights come from a private generator state seeded with ``seed``: the same model every run,
@@ -307,16 +337,16 @@ class ClipEncoder:
         except Exception as exc:  # open_clip / huggingface_hub / torch.load raise many kinds
             if config.checkpoint is not None:
                 raise UserInputError(
-                    f"could not load CLIP checkpoint {config.checkpoint} as {model_name} ({_one_line(exc)}): pass "
+                    f"could not load CLIP checkpoint {config.checkpoint} as {model_name} ({exception_line(exc)}): pass "
                     f"--clip-checkpoint a weights file of that architecture, or the matching --clip-model"
                 ) from None
             if weights is not None:
                 raise UserInputError(
-                    f"open_clip could not load {model_name}/{weights} (no network? {_one_line(exc, 120)}): download "
+                    f"open_clip could not load {model_name}/{weights} (no network? {exception_line(exc, 120)}): download "
                     f"it on a connected machine (open_clip caches it under ~/.cache/huggingface) or pass "
                     f"--clip-checkpoint FILE"
                 ) from None
-            raise UserInputError(f"open_clip could not build {model_name} ({_one_line(exc)})") from None
+            raise UserInputError(f"open_clip could not build {model_name} ({exception_line(exc)})") from None
         model.eval()
         model.requires_grad_(False)
         self.model = model
@@ -423,7 +453,7 @@ class ClipEncoder:
         try:
             return tower(x)[:n]
         except Exception as exc:  # inductor/triton missing or failing on this machine: the fused tower instead
-            CONSOLE.print(f"[yellow]torch.compile of the CLIP image tower failed ({_one_line(exc, 160)}); "
+            CONSOLE.print(f"[yellow]torch.compile of the CLIP image tower failed ({exception_line(exc, 160)}); "
                           "using the fused eager tower[/yellow]")
             self._compile_failed = True
             return self._image_tower()(x[:n])

@@ -1,16 +1,62 @@
 """Checks every command runs on its inputs before any rendering or CLIP work: each failure is one
-:class:`~nvsmask3d.console.UserInputError` line naming the thing and the fix."""
+:class:`~nvsmask3d.console.UserInputError` line naming the thing and the fix.
+
+The output checks create the folders an output needs and record them (:func:`created_folders`); when a later
+check refuses the run, the command removes them again (:func:`remove_created_folders`), so a refused run leaves
+no empty folder behind.
+"""
 
 from __future__ import annotations
 
+import copy
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from nvsmask3d.console import UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.features.clip import format_text
 from nvsmask3d.scene import read_run_config
+
+_created: List[Path] = []
+"""Folders the output checks created since :func:`forget_created_folders` (absolute paths, in creation order)."""
+
+
+def created_folders() -> List[Path]:
+    """The folders the output checks created since the last :func:`forget_created_folders`, in creation order."""
+    return list(_created)
+
+
+def forget_created_folders() -> None:
+    """Start a new record (a command starts, or its outputs are to stay)."""
+    _created.clear()
+
+
+def remove_created_folders() -> None:
+    """Remove the folders the output checks created, deepest first and only while they are still empty (a file
+    written into one keeps it); then forget them."""
+    for folder in sorted(set(_created), key=lambda p: len(p.parts), reverse=True):
+        try:
+            folder.rmdir()
+        except OSError:
+            pass
+    _created.clear()
+
+
+def _make_folder(folder: Path) -> None:
+    """``folder.mkdir(parents=True, exist_ok=True)``, recording every folder it creates."""
+    folder = Path(os.path.abspath(folder))
+    missing = []
+    p = folder
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    finally:
+        _created.extend(q for q in reversed(missing) if q.is_dir())
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -32,14 +78,14 @@ def _check_writable_base(path: Path, folder: Path, option: str) -> None:
 
 def check_output_file(path: Path, option: str) -> Path:
     """``path`` can be written as a file: not a folder, its folder exists or can be created, and is writable.
-    Creates the folder. Returns ``path``."""
+    Creates the folder (recorded, see :func:`remove_created_folders`). Returns ``path``."""
     path = Path(path)
     if path.is_dir():
         raise UserInputError(f"{option} {path}: is a folder; pass a file name (e.g. {path / 'results.json'})")
     parent = path.parent
     _check_writable_base(path, parent, option)
     try:
-        parent.mkdir(parents=True, exist_ok=True)
+        _make_folder(parent)
     except OSError as err:
         raise UserInputError(f"{option} {path}: cannot create {parent} ({err.strerror}); pass another path") from None
     if path.exists() and not os.access(path, os.W_OK):
@@ -48,13 +94,14 @@ def check_output_file(path: Path, option: str) -> Path:
 
 
 def check_output_dir(path: Path, option: str) -> Path:
-    """``path`` is (or can be created as) a writable folder; created. Returns ``path``."""
+    """``path`` is (or can be created as) a writable folder; created (recorded, see
+    :func:`remove_created_folders`). Returns ``path``."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserInputError(f"{option} {path}: is a file; pass a folder")
     _check_writable_base(path, path, option)
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        _make_folder(path)
     except OSError as err:
         raise UserInputError(f"{option} {path}: cannot create it ({err.strerror}); pass another folder") from None
     return path
@@ -132,16 +179,84 @@ def check_eval_settings(settings: Any) -> None:
         raise UserInputError(f"--sam-checkpoint {settings.sam_checkpoint}: not found; pass the SAM weights file")
 
 
-def check_eval_inputs(command: Any) -> None:
-    """Everything ``nvsmask3d eval`` can check before the first scene is loaded: settings, configs, scene
-    uniqueness, the output file and the export folder."""
+def check_eval_inputs(command: Any) -> List[Any]:
+    """What ``nvsmask3d eval`` checks before any scene is looked at: settings, configs (none twice), the output
+    file and the export folder. Returns the run configs (for :func:`check_scenes`)."""
     check_eval_settings(command.settings)
     if not command.load_config:
         raise UserInputError("--load-config: no run given; pass the config.yml of at least one trained scene")
-    check_run_configs(command.load_config)
+    configs = check_run_configs(command.load_config)
     check_output_file(command.output, "--output")
     if command.export_predictions is not None:
         check_output_dir(command.export_predictions, "--export-predictions")
+    return configs
+
+
+@dataclass(frozen=True)
+class CheckedScene:
+    """A scene as :func:`check_scenes` found it in its run's dataparser outputs."""
+
+    where: str
+    """The ``--load-config`` it came from (messages)."""
+    name: str
+    """Scene name."""
+    dataset: str
+    """'replica' or 'scannetpp'."""
+    num_points: int
+    """Points of the scene (one Gaussian each)."""
+
+
+def training_dataparser_outputs(config: Any) -> Any:
+    """The training split's ``DataparserOutputs`` of a run config, as nerfstudio's datamanager makes them when the
+    run loads, without loading a checkpoint or any image (the dataparser reads poses, image headers and points).
+    What the dataparser prints (a warning about dropped frames) is held back, since it is printed again when the
+    scene loads; it is shown when the dataparser refuses the scene."""
+    parser_config = copy.deepcopy(config.pipeline.datamanager.dataparser)
+    data = getattr(config.pipeline.datamanager, "data", None)
+    if data is not None:  # the datamanager's --data overrides the dataparser's, as when the run loads
+        parser_config.data = Path(data)
+    capture = CONSOLE.capture()
+    try:
+        with capture:
+            outputs = parser_config.setup().get_dataparser_outputs(split="train")
+    except BaseException:
+        CONSOLE.file.write(capture.get())
+        raise
+    return outputs
+
+
+def check_scenes(configs: Sequence[Any], paths: Sequence[Path], export: bool) -> List[CheckedScene]:
+    """Every scene of a multi-scene ``eval`` before any is loaded or labelled, from its run's dataparser
+    outputs: the scene names are distinct (and exportable with ``export``), every ground truth covers its
+    scene's points, and all scenes are of one dataset (they are pooled). ``configs``: the run configs of
+    ``paths`` (:func:`check_run_configs`). Returns what was found, per scene."""
+    checked: List[CheckedScene] = []
+    names: Dict[str, str] = {}
+    datasets: set = set()
+    for config, path in zip(configs, paths):
+        where = str(path)
+        outputs = training_dataparser_outputs(config)
+        meta = SceneMetadata.of(outputs.metadata)
+        num_points = int(outputs.metadata["points3D_xyz"].shape[0])
+        check_unique_scene(meta.scene_name, names, where)
+        if export:
+            check_export_scene_name(meta.scene_name, where)
+        if meta.gt_path:
+            read_ids(meta.gt_path, num_points)
+        datasets.add(meta.dataset)
+        if len(datasets) > 1:
+            raise UserInputError(f"{where}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
+        checked.append(CheckedScene(where, meta.scene_name, meta.dataset, num_points))
+    return checked
+
+
+def check_loaded_scene(trained: Any, checked: CheckedScene, others: Sequence[CheckedScene], export: bool) -> None:
+    """A scene :func:`check_scenes` checked, once loaded: when its name or point count is not what its
+    dataparser gave then (the run's points differ from the dataset's), it is checked again (see
+    :func:`check_scene`) against the other scenes' names."""
+    if trained.name == checked.name and trained.scene.points.shape[0] == checked.num_points:
+        return
+    check_scene(trained, checked.where, {c.name: c.where for c in others if c is not checked}, export)
 
 
 def check_scene(trained: Any, where: str, seen: Dict[str, str], export: bool) -> None:

@@ -13,7 +13,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interr
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip import ClipConfig
 from nvsmask3d.scripts.benchmark import Benchmark
-from nvsmask3d.scripts.checks import check_output_dir
+from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.prompts import Prompts
@@ -41,18 +41,24 @@ Commands = Union[
 
 def run(command) -> None:
     """Run a parsed subcommand; a user's mistake becomes one red line and exit status 2, Ctrl-C one line and
-    status 130."""
+    status 130. Either way the folders the output checks created are removed again while still empty
+    (:func:`~nvsmask3d.scripts.checks.remove_created_folders`), so a refused run leaves none behind."""
+    forget_created_folders()
     try:
         if isinstance(command, DemoSceneConfig):
             _demo_scene(command)
         else:
             command.main()
     except UserInputError as err:
+        remove_created_folders()
         print_error(err)
         sys.exit(2)
     except KeyboardInterrupt:
+        remove_created_folders()
         print_interrupted()
         sys.exit(130)
+    finally:
+        forget_created_folders()
 
 
 #: ``--clip-<field>`` (the flat spelling of earlier versions) → ``--clip.<field>`` of the nested ClipConfig.

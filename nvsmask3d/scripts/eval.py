@@ -11,15 +11,15 @@ from typing import List, Optional
 import torch
 import tyro
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
 from nvsmask3d.scene import load_trained_scene
-from nvsmask3d.scripts.checks import check_eval_inputs, check_scene
+from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
 
 HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
             "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
@@ -51,17 +51,20 @@ class Eval:
 
     def main(self) -> None:
         self.settings.validate()
-        check_eval_inputs(self)
+        configs = check_eval_inputs(self)
         t_start = time.perf_counter()
+        check_clip_config(self.clip)  # missing weights or offline: one line at once, before any scene work
+        export = self.export_predictions is not None
+        # Every scene is checked (names, export names, ground truth, one dataset) before the first is labelled;
+        # the scenes are then loaded one at a time, so only one is in memory.
+        checked = check_scenes(configs, self.load_config, export)
         encoder = build_encoder(self.clip)
-        results, datasets, names = [], set(), {}
-        for config_path in self.load_config:
+        results, datasets = [], set()
+        for config_path, scene in zip(self.load_config, checked):
             CONSOLE.rule(f"{config_path}")
             trained = load_trained_scene(config_path, self.settings.depth_source)
-            check_scene(trained, str(config_path), names, self.export_predictions is not None)
-            datasets.add(trained.dataset)
-            if len(datasets) > 1:
-                raise UserInputError(f"{config_path}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
+            check_loaded_scene(trained, scene, checked, export)
+            datasets.add(trained.dataset)  # one dataset: check_scenes refused a mix
             class_list = get_class_list(trained.dataset)
             with torch.no_grad():
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))

@@ -54,12 +54,12 @@ class Prompts:
         if self.max_proposals is not None and self.max_proposals < 1:
             raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
         check_range("--depth-threshold", self.depth_threshold, 0.0, low_open=True)
+        if self.min_mask_pixels < 1:
+            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
         if self.proposals_path is not None and not self.proposals_path.is_file():
             raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
         read_run_config(self.load_config)
         check_output_dir(self.save_prompts, "--save-prompts")
-        if self.min_mask_pixels < 1:
-            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
         trained = load_trained_scene(self.load_config)
         proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
         if self.max_proposals is not None:

@@ -14,7 +14,7 @@ from rich.table import Table
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import write_ply_points
 from nvsmask3d.eval.labelling import EvalConfig, scene_features
-from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
 from nvsmask3d.features.labels import query
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file, read_run_config
@@ -31,9 +31,9 @@ class Query:
     output: Optional[Path] = None
     """Write the scene's points as a PLY with the best match(es) coloured red (others greyed)."""
     top: int = 5
-    """How many matches to print."""
+    """How many matches to print (at most the scene's proposal count)."""
     highlight: int = 1
-    """How many of the best matches to colour in the PLY."""
+    """How many of the best matches to colour in the PLY (at most the scene's proposal count)."""
     negatives: Tuple[str, ...] = ("object", "things", "stuff", "texture")
     """Canonical phrases the query must beat (LERF-style relevancy)."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
@@ -52,11 +52,14 @@ class Query:
         read_run_config(self.load_config)
         if self.output is not None:
             check_output_file(self.output, "--output")
-        encoder = build_encoder(self.clip)
+        check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
+        if self.top > num_proposals:
+            raise UserInputError(f"--top {self.top}: the scene has only {num_proposals} proposals")
         if self.highlight > num_proposals:
             raise UserInputError(f"--highlight {self.highlight}: the scene has only {num_proposals} proposals")
+        encoder = build_encoder(self.clip)
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
             ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)

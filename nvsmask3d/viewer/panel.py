@@ -20,6 +20,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 import numpy as np
 import yaml
 from PIL import Image
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -123,7 +124,7 @@ class NVSMask3DPanel:
         return (NO_SELECTION,) + tuple(self._option_to_instance) if self._option_to_instance else ()
 
     def _notify(self, message: str) -> None:
-        CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {message}")
+        CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {escape(message)}", soft_wrap=True, highlight=False)
         self.status.content = f"*{message}…*"
         for client in self.server.get_clients().values():
             client.add_notification("NVSMask3D", message, loading=True, with_close_button=True, auto_close=4000)
@@ -136,7 +137,8 @@ class NVSMask3DPanel:
             try:
                 return fn(*args, **kwargs)
             except Exception as err:  # noqa: BLE001 - surfaced to the user, the viewer keeps running
-                CONSOLE.print(f"[yellow]nvsmask3d viewer: {type(err).__name__}: {err}")
+                CONSOLE.print(f"[yellow]nvsmask3d viewer: {escape(type(err).__name__)}: {escape(str(err))}",
+                              soft_wrap=True, highlight=False)
                 self.status.content = f"**Error:** {err}"
                 return None
 

@@ -85,6 +85,22 @@ def labelling_calls(monkeypatch):
     return calls
 
 
+@pytest.fixture
+def encoder_builds(monkeypatch):
+    """Records the CLIP encoders built (``ClipEncoder.__init__``, by model name), still building them."""
+    from nvsmask3d.features import clip
+
+    calls = []
+    real = clip.ClipEncoder.__init__
+
+    def recording(self, config=None):
+        calls.append(config.model if config is not None else None)
+        real(self, config)
+
+    monkeypatch.setattr(clip.ClipEncoder, "__init__", recording)
+    return calls
+
+
 # ----------------------------------------------------------------------------------------- the feature cache
 
 
@@ -171,12 +187,15 @@ def _query_rows(result) -> list:
 
 
 def test_query_with_random_weights_is_reproducible_and_keyed_by_its_seed(cli, tiny_trained_demo, tiny_clip_args,
-                                                                         tmp_path: Path) -> None:
+                                                                         encoder_builds, tmp_path: Path) -> None:
+    from nvsmask3d.features.clip import TINY_TEST_MODEL
+
     _, config_path = tiny_trained_demo
     config = _run_copy(config_path, tmp_path)
     common = ["query", "--load-config", config, "--text", "a chair", "--highlight", "2", *tiny_clip_args]
     first = cli(*common, "--output", tmp_path / "a.ply")
     assert first.code == 0, first.text
+    assert encoder_builds == [TINY_TEST_MODEL]  # one encoder per command (and the spy sees it)
     assert first.lines[-1] == f"Wrote {tmp_path / 'a.ply'} (best 2 match(es) in red)"
     assert len(_query_rows(first)) == 5
     # Another seed is another model: it must not read the seed-0 image features.
@@ -230,7 +249,8 @@ def test_offline_default_clip_is_one_line_at_once(cli, tiny_trained_demo, tmp_pa
 # -------------------------------------------------------------------------------------------------- query options
 
 
-def test_query_highlight_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_args, tmp_path: Path) -> None:
+def test_query_highlight_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_args, encoder_builds,
+                                                  tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
     config = _run_copy(config_path, tmp_path)
     out = tmp_path / "q.ply"
@@ -241,6 +261,37 @@ def test_query_highlight_above_the_proposal_count(cli, tiny_trained_demo, tiny_c
     assert sum(line.startswith("error:") for line in r.lines) == 1
     _no_traceback(r)
     assert not out.exists() and not (config.parent / CACHE).exists()  # refused before any view or CLIP work
+    assert encoder_builds == []  # and before the CLIP encoder was built
+
+
+def test_query_top_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_args, encoder_builds,
+                                            tmp_path: Path) -> None:
+    _, config_path = tiny_trained_demo
+    config = _run_copy(config_path, tmp_path)
+    out = tmp_path / "q.ply"
+    r = cli("query", "--load-config", config, "--text", "a chair", "--top", "24", "--output", out, *tiny_clip_args)
+    assert r.code == 2
+    assert r.lines[-1] == "error: --top 24: the scene has only 23 proposals"
+    assert sum(line.startswith("error:") for line in r.lines) == 1
+    _no_traceback(r)
+    assert not out.exists() and not (config.parent / CACHE).exists() and encoder_builds == []
+    # At the count itself every proposal is ranked.
+    r = cli("query", "--load-config", config, "--text", "a chair", "--top", "23", *tiny_clip_args)
+    assert r.code == 0, r.text
+    assert len(_query_rows(r)) == 23
+
+
+def test_refused_query_leaves_no_output_folder(cli, tiny_trained_demo, tiny_clip_args, tmp_path: Path) -> None:
+    _, config_path = tiny_trained_demo
+    config = _run_copy(config_path, tmp_path)
+    (tmp_path / "kept").mkdir()
+    for out in (tmp_path / "new" / "deeper" / "q.ply", tmp_path / "kept" / "new" / "q.ply"):
+        r = cli("query", "--load-config", config, "--text", "a chair", "--highlight", "24", "--output", out,
+                *tiny_clip_args)
+        assert r.code == 2 and r.lines[-1] == "error: --highlight 24: the scene has only 23 proposals"
+    # The folders the output check made are gone again; the one that was there before stays.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept", "run"]
+    assert list((tmp_path / "kept").iterdir()) == []
 
 
 # --------------------------------------------------------------------------------- scene checks before labelling
@@ -262,10 +313,23 @@ def test_export_of_a_scene_name_with_a_space_is_refused_before_labelling(cli, ti
     _no_traceback(r)
     assert labelling_calls == []
     assert not out.exists() and not any(export.rglob("*")) and not (config.parent / CACHE).exists()
+    assert not export.exists()  # the folder the export check made is removed again
+
+
+def test_refused_eval_leaves_no_folder_it_made(cli, tiny_demo_root, tiny_trained_demo, tiny_clip_args,
+                                               encoder_builds, tmp_path: Path) -> None:
+    _, config_path = tiny_trained_demo
+    _, config = _scene_copy(tiny_demo_root, config_path, tmp_path, name="living room")
+    (tmp_path / "kept").mkdir()
+    out, export = tmp_path / "results" / "run1" / "r.json", tmp_path / "kept" / "pred" / "scannet"
+    r = cli("eval", "--load-config", config, "--output", out, "--export-predictions", export, *tiny_clip_args)
+    assert r.code == 2 and r.lines[-1].startswith(f"error: {config}: scene name 'living room' cannot be exported")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept", "root", "run"]
+    assert list((tmp_path / "kept").iterdir()) == [] and encoder_builds == []
 
 
 def test_short_ground_truth_is_refused_before_labelling(cli, tiny_demo_root, tiny_trained_demo, tiny_clip_args,
-                                                        labelling_calls, tmp_path: Path) -> None:
+                                                        labelling_calls, encoder_builds, tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
     root, config = _scene_copy(tiny_demo_root, config_path, tmp_path)
     gt = root / "ground_truth" / "demo.txt"
@@ -279,11 +343,9 @@ def test_short_ground_truth_is_refused_before_labelling(cli, tiny_demo_root, tin
     _no_traceback(r)
     assert labelling_calls == []
     assert not out.exists() and not (config.parent / CACHE).exists()
+    assert encoder_builds == []  # the CLIP encoder is built only once every scene passed its checks
 
 
-@pytest.mark.xfail(strict=True, reason="eval loads and checks each scene just before labelling it: the second "
-                                       "scene's name and ground truth are checked only after the first scene was "
-                                       "labelled")
 @pytest.mark.parametrize("problem", ["short ground truth", "scene name taken"])
 def test_second_scene_is_checked_before_the_first_is_labelled(cli, tiny_demo_root, tiny_trained_demo,
                                                               tiny_clip_args, labelling_calls, tmp_path: Path,
@@ -400,7 +462,6 @@ def test_ns_train_names_the_truncated_jpeg_in_one_line(ns_train_on_truncated_jpe
     assert list(out.rglob("*.ckpt")) == []  # failed at the dataparser, before any training step
 
 
-@pytest.mark.xfail(strict=True, reason="a UserInputError under ns-train ends through sys.excepthook: exit status 1")
 def test_ns_train_exits_2_on_a_user_error(ns_train_on_truncated_jpeg) -> None:
     proc, _, _, _ = ns_train_on_truncated_jpeg
     assert proc.returncode == 2
@@ -453,7 +514,6 @@ def test_prompts_max_proposals_leaves_no_folder(cli, tiny_trained_demo, tmp_path
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.xfail(strict=True, reason="prompts checks --min-mask-pixels after it created the --save-prompts folder")
 def test_prompts_min_mask_pixels_leaves_no_folder(cli, tiny_trained_demo, tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
     sheets = tmp_path / "sheets"
@@ -462,7 +522,6 @@ def test_prompts_min_mask_pixels_leaves_no_folder(cli, tiny_trained_demo, tmp_pa
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.xfail(strict=True, reason="the viewer panel prints its errors through rich markup, unescaped")
 def test_viewer_panel_prints_error_text_as_is(capsys) -> None:
     from types import SimpleNamespace
 
