@@ -108,9 +108,10 @@ def _exit_now(status: int) -> None:
 
 def _exiting_user_error_hook(exc_type, exc, tb) -> None:
     """``sys.excepthook`` of the ``ns-*`` commands: :func:`_user_error_hook`'s line, then exit status 2 for a
-    ``UserInputError`` and 130 for Ctrl-C, as every ``nvsmask3d`` command exits."""
+    ``UserInputError`` and 130 for Ctrl-C, as every ``nvsmask3d`` command exits (an interactive interpreter, where
+    the hook reports each uncaught exception of a statement, only gets the line)."""
     status = _user_error_hook(exc_type, exc, tb)
-    if status is not None:
+    if status is not None and not (hasattr(sys, "ps1") or sys.flags.interactive):
         _exit_now(status)
 
 
