@@ -210,7 +210,7 @@ def training_dataparser_outputs(config: Any) -> Any:
     """The training split's ``DataparserOutputs`` of a run config, as nerfstudio's datamanager makes them when the
     run loads, without loading a checkpoint or any image (the dataparser reads poses, image headers and points).
     What the dataparser prints (a warning about dropped frames) is held back, since it is printed again when the
-    scene loads; it is shown when the dataparser refuses the scene."""
+    scene loads; it is shown when the dataparser fails."""
     parser_config = copy.deepcopy(config.pipeline.datamanager.dataparser)
     data = getattr(config.pipeline.datamanager, "data", None)
     if data is not None:  # the datamanager's --data overrides the dataparser's, as when the run loads
@@ -219,7 +219,7 @@ def training_dataparser_outputs(config: Any) -> Any:
     try:
         with capture:
             outputs = parser_config.setup().get_dataparser_outputs(split="train")
-    except BaseException:
+    except Exception:  # the refusal follows what the dataparser printed (a Ctrl-C is its one line alone)
         CONSOLE.file.write(capture.get())
         raise
     return outputs

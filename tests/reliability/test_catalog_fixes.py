@@ -138,3 +138,35 @@ def test_two_processes_writing_one_entry_leave_one_complete_entry(tmp_path: Path
     assert torch.equal(loaded["features"], torch.full((rows, 256), value))
     assert torch.equal(loaded["camera"], torch.full((rows,), int(value)))
     assert torch.equal(loaded["instance"], torch.arange(rows))
+
+
+def test_scene_pre_check_holds_back_the_dataparser_lines(tiny_demo_root: Path, tmp_path: Path, capsys) -> None:
+    import shutil
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.scripts.checks import training_dataparser_outputs
+
+    root = tmp_path / "root"
+    shutil.copytree(tiny_demo_root, root)
+    pose = root / "demo" / "poses" / "3.txt"
+    c2w = np.loadtxt(pose)
+    c2w[:3, :3] *= 1.01  # non-rigid: the dataparser drops the frame with a warning
+    np.savetxt(pose, c2w)
+    config = SimpleNamespace(pipeline=SimpleNamespace(datamanager=SimpleNamespace(
+        data=None, dataparser=ReplicaDataParserConfig(data=tmp_path / "elsewhere", sequence="demo"))))
+    config.pipeline.datamanager.data = root  # the datamanager's data wins, as when the run loads
+    capsys.readouterr()
+    outputs = training_dataparser_outputs(config)
+    assert capsys.readouterr().out == ""  # printed again when the scene loads, not twice
+    assert len(outputs.image_filenames) == 59
+    assert config.pipeline.datamanager.dataparser.data == tmp_path / "elsewhere"  # the run config is left as it was
+    jpg = root / "demo" / "color" / "7.jpg"
+    data = jpg.read_bytes()
+    jpg.write_bytes(data[: len(data) // 2])
+    with pytest.raises(UserInputError) as exc:
+        training_dataparser_outputs(config)
+    assert str(exc.value) == (f"{jpg}: truncated JPEG image ({len(data) // 2} bytes, no end marker); restore the "
+                              "file from the dataset")
