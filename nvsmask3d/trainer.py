@@ -4,7 +4,7 @@ appear whole or not at all, and Ctrl-C is one line.
 * A fresh run (no ``--load-dir`` / ``--load-checkpoint``) whose checkpoint folder already holds ``step-*.ckpt``
   files (the same ``--output-dir``, experiment and ``--timestamp`` as an earlier run) is refused before its
   ``config.yml`` is written and before any training: one ``error:`` line naming the folder and the fix, exit 2.
-* Checkpoints are written in a staging folder inside the checkpoint folder and renamed into place, so an
+* Checkpoints are written in a staging folder beside the checkpoint folder and renamed into place, so an
   interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` keeps its meaning.
 * Ctrl-C while setting up or training prints one line (the step reached, the last complete checkpoint or none)
   and exits 130, instead of nerfstudio's KeyboardInterrupt traceback.
@@ -104,8 +104,10 @@ class NVSMask3DTrainer(Trainer):
 
     def setup(self, test_mode: Literal["test", "val", "inference"] = "val") -> None:
         if self.local_rank == 0:
-            _remove_stale_staging(self.checkpoint_dir)
-            _remove_stale_staging(self.config.load_dir)
+            for folder in (self.checkpoint_dir, self.config.load_dir):
+                if folder is not None:
+                    _remove_stale_staging(Path(folder))
+                    _remove_stale_staging(Path(folder).parent)
         try:
             super().setup(test_mode=test_mode)
         except KeyboardInterrupt:
@@ -140,12 +142,14 @@ class NVSMask3DTrainer(Trainer):
 
     @check_main_thread
     def save_checkpoint(self, step: int) -> None:
-        """nerfstudio's checkpoint, written in a staging folder next to the others, flushed to disk and renamed into
+        """nerfstudio's checkpoint, written in a staging folder beside the checkpoint folder (same filesystem), flushed to disk and renamed into
         place: a reader (or a resumed run) never sees a half-written ``step-*.ckpt``. With
         ``save_only_latest_checkpoint`` the older ones are removed only once the new one is in place."""
         final_dir = self.checkpoint_dir
         final_dir.mkdir(parents=True, exist_ok=True)
-        with staging_directory(final_dir, STAGING_PREFIX) as staging:
+        # Staged beside the checkpoint folder, not in it: nerfstudio reads every name in that folder as a step, so
+        # a staging folder left there by a killed save would break loading the run (``ns-eval``, ``nvsmask3d eval``).
+        with staging_directory(final_dir.parent, STAGING_PREFIX) as staging:
             self.checkpoint_dir = staging
             try:
                 super().save_checkpoint(step)

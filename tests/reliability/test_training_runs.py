@@ -121,7 +121,10 @@ def test_an_interrupted_save_leaves_the_previous_checkpoint_and_nothing_else(fir
     assert _listing(ckpt_dir) == ["step-000000001.ckpt"]
     real_save = torch.save
 
+    staged_in = []
+
     def torn_save(obj, f, *args, **kwargs):
+        staged_in.append(Path(f).parent.parent)
         with open(f, "wb") as handle:  # half a file, then Ctrl-C
             handle.write(b"PK\x03\x04 half a checkpoint")
         raise KeyboardInterrupt
@@ -130,6 +133,9 @@ def test_an_interrupted_save_leaves_the_previous_checkpoint_and_nothing_else(fir
     with pytest.raises(KeyboardInterrupt):
         trainer.save_checkpoint(7)
     assert _listing(ckpt_dir) == ["step-000000001.ckpt"]
+    # Staged beside the checkpoint folder (nerfstudio reads every name inside it as a step), and cleaned up.
+    assert staged_in == [ckpt_dir.parent]
+    assert not [p for p in ckpt_dir.parent.iterdir() if p.name.startswith(".saving-")]
     assert torch.load(ckpt_dir / "step-000000001.ckpt", map_location="cpu", weights_only=False)["step"] == 1
     assert trainer.checkpoint_dir == ckpt_dir
 
