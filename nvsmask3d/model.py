@@ -32,7 +32,7 @@ from rich.markup import escape
 from torch import Tensor, nn
 from torch.nn import Parameter
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, exception_line
 from nvsmask3d.offline import host_unreachable
 from nvsmask3d.render.projection import world_to_camera
 
@@ -131,8 +131,7 @@ class LazyLPIPS(nn.Module):
 
             return LearnedPerceptualImagePatchSimilarity(normalize=True).to(device)
         except Exception as err:  # a failed download, or an unreadable weights file
-            reason = f"{type(err).__name__}: {str(err).splitlines()[0][:100]}" if str(err) else type(err).__name__
-            _notice(f"LPIPS is unavailable ({reason}); reporting NaN. Put the AlexNet weights in the torch hub cache "
+            _notice(f"LPIPS is unavailable ({exception_line(err, 120)}); reporting NaN. Put the AlexNet weights in the torch hub cache "
                     f"({weights}) to enable it.")
             return None
 

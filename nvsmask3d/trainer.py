@@ -45,11 +45,11 @@ def _refuse(err: UserInputError) -> NoReturn:
     raise SystemExit(2) from None
 
 
-def _remove_stale_staging(folder: Optional[Path]) -> None:
-    """Remove staging folders a killed save left in a checkpoint folder (nerfstudio parses every entry there)."""
-    if folder is None or not Path(folder).is_dir():
+def _remove_stale_staging(checkpoint_dir: Optional[Path]) -> None:
+    """Remove the staging folders a killed save left beside a checkpoint folder."""
+    if checkpoint_dir is None or not Path(checkpoint_dir).parent.is_dir():
         return
-    for stale in Path(folder).glob(STAGING_PREFIX + "*"):
+    for stale in Path(checkpoint_dir).parent.glob(STAGING_PREFIX + "*"):
         shutil.rmtree(stale, ignore_errors=True)
 
 
@@ -104,10 +104,8 @@ class NVSMask3DTrainer(Trainer):
 
     def setup(self, test_mode: Literal["test", "val", "inference"] = "val") -> None:
         if self.local_rank == 0:
-            for folder in (self.checkpoint_dir, self.config.load_dir):
-                if folder is not None:
-                    _remove_stale_staging(Path(folder))
-                    _remove_stale_staging(Path(folder).parent)
+            _remove_stale_staging(self.checkpoint_dir)
+            _remove_stale_staging(self.config.load_dir)
         try:
             super().setup(test_mode=test_mode)
         except KeyboardInterrupt:

@@ -59,17 +59,16 @@ class Eval:
         # the scenes are then loaded one at a time, so only one is in memory.
         checked = check_scenes(configs, self.load_config, export)
         encoder = build_encoder(self.clip)
-        results, datasets = [], set()
+        results = []
         for config_path, scene in zip(self.load_config, checked):
             CONSOLE.rule(f"{config_path}")
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
-            datasets.add(trained.dataset)  # one dataset: check_scenes refused a mix
             class_list = get_class_list(trained.dataset)
             with torch.no_grad():
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
-        class_list = get_class_list(datasets.pop())
+        class_list = get_class_list(checked[0].dataset)  # one dataset: check_scenes refused a mix
         scores = score_results(results, class_list)
         if self.export_predictions is not None:
             export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions

@@ -102,15 +102,16 @@ def test_resuming_with_load_dir_continues_past_a_stale_staging_folder(tiny_demo_
 
     _, config = first_run
     ckpt_dir = config.get_checkpoint_dir()
-    # What a save killed with SIGKILL leaves: a staging folder holding a torn checkpoint (nerfstudio would try to
-    # parse its name as a step when resuming).
-    stale = ckpt_dir / f"{STAGING_PREFIX}killed"
+    # What a save killed with SIGKILL leaves: a staging folder, beside the checkpoint folder, holding a torn
+    # checkpoint.
+    stale = ckpt_dir.parent / f"{STAGING_PREFIX}killed"
     stale.mkdir()
     (stale / "step-000000009.ckpt").write_bytes(b"PK\x03\x04 torn")
     resumed = _config(tiny_demo_root, tmp_path / "out", steps=2)
     resumed.load_dir = ckpt_dir
     trainer = train(resumed)
     assert trainer._start_step == 2
+    assert not stale.exists()
     assert _listing(ckpt_dir) == ["step-000000003.ckpt"]
     assert torch.load(ckpt_dir / "step-000000003.ckpt", map_location="cpu", weights_only=False)["step"] == 3
 
