@@ -17,7 +17,7 @@ from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.plugins.types import MethodSpecification
 
 from nvsmask3d.console import install_user_error_hook
-from nvsmask3d.data.replica import ReplicaDataParserConfig
+from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 from nvsmask3d.model import NVSMask3DModelConfig
 from nvsmask3d.pipeline import NVSMask3DPipelineConfig
 from nvsmask3d.trainer import NVSMask3DTrainerConfig

@@ -75,7 +75,7 @@ class NVSMask3DPipeline(VanillaPipeline):
         except UserInputError as err:
             CONSOLE.print(f"[yellow]Instance AP not reported: {err}")
             return {}
-        classes = get_class_list(trained.dataset)
+        classes = get_class_list(trained.metadata.defaults.class_list)
         with torch.no_grad():
             result = evaluate_scene(trained, encoder, EvalConfig(), classes)
         scores = score_results([result], classes)

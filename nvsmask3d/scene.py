@@ -12,7 +12,7 @@ import contextlib
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Literal, Optional
+from typing import TYPE_CHECKING, List, Literal, Optional
 
 import numpy as np
 import torch
@@ -24,10 +24,12 @@ from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
-from nvsmask3d.data.scene_metadata import Dataset, SceneMetadata
-from nvsmask3d.model import NVSMask3DModel
+from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps
+
+if TYPE_CHECKING:  # the model imports nerfstudio; the scene record and the labelling stages do not need it
+    from nvsmask3d.model import NVSMask3DModel
 
 DepthSource = Literal["sensor", "rendered"]
 
@@ -55,8 +57,8 @@ class TrainedScene:
     None: renders run unguarded."""
 
     @property
-    def dataset(self) -> Dataset:
-        """'replica' or 'scannetpp' (selects the paper's defaults)."""
+    def dataset(self) -> str:
+        """The scene's dataset profile name (its settings: ``metadata.defaults``)."""
         return self.metadata.dataset
 
     @property
@@ -168,6 +170,8 @@ def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = 
         depth_source: 'sensor' or 'rendered'; None: sensor depth when the dataset has it, rendered otherwise.
     """
     from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
+
+    from nvsmask3d.model import NVSMask3DModel
 
     config_path = Path(config_path)
     read_run_config(config_path)  # a missing, broken or foreign config.yml is one line, before nerfstudio reads it

@@ -39,7 +39,7 @@ def tiny_demo_scene(tiny_demo_root: Path):
     import numpy as np
     import torch
 
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     outputs = ReplicaDataParserConfig(data=tiny_demo_root, sequence="demo").setup().get_dataparser_outputs("train")
     points = outputs.metadata["points3D_xyz"].float()

@@ -20,6 +20,7 @@ LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d", "nvsmask3d.console"),
     ("nvsmask3d.render",),
     ("nvsmask3d.data", "nvsmask3d.demo"),
+    ("nvsmask3d.datasets",),
     ("nvsmask3d.model",),
     ("nvsmask3d.nvs", "nvsmask3d.features"),
     ("nvsmask3d.scene",),
@@ -31,8 +32,14 @@ LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d.scripts", "nvsmask3d.benchmark"),
 )
 
-#: Plain tensor code: no nerfstudio, no trainer (DESIGN: nerfstudio lives at the edges).
+#: Plain tensor code: no nerfstudio import statement, no trainer (nerfstudio lives at the edges).
 CORE = ("nvsmask3d.render", "nvsmask3d.nvs", "nvsmask3d.features", "nvsmask3d.eval.ap")
+
+#: What must import with nerfstudio blocked, as Python runs it (every module of these packages): the tensor core,
+#: the plain data formats, the labelling and scoring, and the trained-scene record they read.
+NERFSTUDIO_FREE = ("nvsmask3d.console", "nvsmask3d.offline", "nvsmask3d.render", "nvsmask3d.data", "nvsmask3d.nvs",
+                   "nvsmask3d.features", "nvsmask3d.eval", "nvsmask3d.scene", "nvsmask3d.datasets.profile",
+                   "nvsmask3d.datasets.registry")
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -140,9 +147,57 @@ def test_no_module_is_over_the_size_limit(limit):
 
 
 def test_no_two_modules_share_a_name():
-    """A module's name says what it holds, once: no two files of one name in different folders."""
+    """A module's name says what it holds, once: no two files of one name in different folders. The dataset
+    folders (nvsmask3d/datasets/<name>/) share one shape on purpose (each has its dataparser.py), so a name repeated
+    only across them is fine."""
     seen: Dict[str, List[str]] = {}
     for path in PACKAGE.rglob("*.py"):
+        if path.parent.parent == PACKAGE / "datasets" and path.name == "dataparser.py":
+            continue
         if path.name != "__init__.py":
             seen.setdefault(path.name, []).append(str(path.relative_to(PACKAGE.parent)))
     assert not {n: p for n, p in seen.items() if len(p) > 1}
+
+
+def test_the_core_imports_with_nerfstudio_blocked():
+    """Every module of :data:`NERFSTUDIO_FREE` imports in a fresh interpreter where ``import nerfstudio`` fails:
+    the rule as Python runs it (a module-top import anywhere in the chain would break it), not as the source reads."""
+    import subprocess
+    import sys
+
+    modules = sorted(
+        name for name in (module_name(p, PACKAGE) for p in PACKAGE.rglob("*.py"))
+        if any(name == m or name.startswith(m + ".") for m in NERFSTUDIO_FREE)
+    )
+    assert len(modules) > 40, modules
+    script = (
+        "import importlib, sys\n"
+        "sys.modules['nerfstudio'] = None  # every import of nerfstudio or a submodule raises ImportError\n"
+        "bad = []\n"
+        f"for name in {modules!r}:\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except ImportError as err:\n"
+        "        bad.append(f'{name}: {err}')\n"
+        "print('\\n'.join(bad))\n"
+        "sys.exit(1 if bad else 0)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=PACKAGE.parent)
+    assert out.returncode == 0, "modules that need nerfstudio:\n" + out.stdout + out.stderr[-2000:]
+
+
+def test_no_module_outside_datasets_branches_on_a_dataset():
+    """What differs between datasets lives in their profiles (nvsmask3d/datasets/): no comparison of a ``dataset``
+    value (a name or attribute called dataset) with a string anywhere else."""
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if module_name(path, PACKAGE).startswith("nvsmask3d.datasets"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Compare):
+                continue
+            sides = [node.left, *node.comparators]
+            names = {s.id if isinstance(s, ast.Name) else s.attr for s in sides if isinstance(s, (ast.Name, ast.Attribute))}
+            if "dataset" in names and any(isinstance(s, (ast.Constant, ast.Tuple, ast.List, ast.Set)) for s in sides):
+                bad.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno}")
+    assert not bad, "dataset branches outside nvsmask3d/datasets/:\n" + "\n".join(bad)

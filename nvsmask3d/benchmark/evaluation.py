@@ -23,7 +23,7 @@ from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.ap import jsonable
-from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
 from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -35,7 +35,7 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     """One configuration on one trained scene: results.json (as ``nvsmask3d eval`` writes it) and predictions.pt."""
     t0 = time.perf_counter()
     settings = config.settings(spec.settings)
-    class_list = get_class_list(trained.dataset)
+    class_list = get_class_list(trained.metadata.defaults.class_list)
     with torch.no_grad():
         result = evaluate_scene(trained, encoder, settings, class_list)
     scores = score_results([result], class_list)
@@ -44,8 +44,8 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     save_predictions(out / "predictions.pt", result, str(gt_path) if gt_path else None,
                      int(trained.scene.points.shape[0]))
     if spec.export_predictions:
-        export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
-        export(out / "predictions", result.name, result.masks, result.label_ids, result.scores)
+        export_predictions(trained.metadata.defaults.export_format, out / "predictions", result.name, result.masks,
+                           result.label_ids, result.scores)
     report = {
         "results": jsonable(scores) if scores is not None else None,
         "scenes": {result.name: {"proposals": result.num_proposals, "labelled": int(result.label_ids.numel()),

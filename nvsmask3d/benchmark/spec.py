@@ -31,7 +31,7 @@ from typing import Any, Dict, List, Literal, Optional, Sequence, Type, TypeVar
 from nvsmask3d.benchmark.files import read_json, write_json
 from nvsmask3d.benchmark.grid import GridConfig, TableRow, settings_hash
 from nvsmask3d.console import UserInputError
-from nvsmask3d.data import replica, scannetpp
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.clip import ClipConfig
 
@@ -62,8 +62,8 @@ class BenchmarkSpec:
 
     output: Path
     """The benchmark folder DIR."""
-    dataset: Literal["replica", "scannetpp"]
-    """Which dataset (selects the dataparser and the class list)."""
+    dataset: str
+    """The dataset profile's name (selects the dataparser, the class list and the paper's defaults)."""
     data: Path
     """Dataset root."""
     scenes: List[str]
@@ -143,9 +143,7 @@ def results_path(spec: BenchmarkSpec, scene: str, config_id: str) -> Path:
 
 def scene_folder(spec: BenchmarkSpec, scene: str) -> Path:
     """The scene's data folder in the dataset root."""
-    if spec.dataset == "scannetpp":
-        return scannetpp.resolve_scene_dir(spec.data, scene)[0]
-    return replica.resolve_scene_dir(spec.data, scene)
+    return get_profile(spec.dataset).resolve_scene_dir(spec.data, scene)
 
 
 # ------------------------------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from nvsmask3d.benchmark.spec import BenchmarkSpec, pending_configs, scene_dir
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.eval.labelling import score_results
 
 KEYS = ("AP", "AP50", "AP25")
@@ -40,7 +41,7 @@ def _clean(value: Any) -> Optional[float]:
 
 def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
     """Score every configuration over its finished scenes; the content of summary.json."""
-    class_list = get_class_list(spec.dataset)
+    class_list = get_class_list(get_profile(spec.dataset).defaults.class_list)
     done: Dict[str, List[str]] = {c.id: [] for c in spec.configs}
     for scene in spec.scenes:
         pending = {c.id for c in pending_configs(spec, scene)}

@@ -20,23 +20,19 @@ import tyro
 from nvsmask3d.benchmark.files import write_json
 from nvsmask3d.benchmark.spec import BenchmarkSpec, file_stamp, finished_run, run_dir, scene_dir, train_hash
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
 
 def trainer_config(spec: BenchmarkSpec, scene: str, device_type: str):
     """The scene's nerfstudio TrainerConfig: the nvsmask3d method, the dataset's dataparser, the options."""
     t = spec.train
+    dataparser = get_profile(spec.dataset).dataparser_config(Path(spec.data), scene, scene_dir(spec, scene) / "cache")
     config = build_trainer_config(
         spec.data, scene, scene_dir(spec, scene) / "train", t.steps, rasterizer=t.rasterizer,
         device_type=device_type, eval_interval=0, experiment_name=scene, timestamp=train_hash(spec, scene),
+        dataparser=dataparser,
     )
-    if spec.dataset == "replica":
-        config.pipeline.datamanager.dataparser.points_dir = scene_dir(spec, scene) / "cache"
-    if spec.dataset == "scannetpp":
-        config.pipeline.datamanager.dataparser = ScanNetppDataParserConfig(
-            data=Path(spec.data), sequence=scene, depth_cache_dir=scene_dir(spec, scene) / "cache"
-        )
     config.steps_per_save = max(1, min(t.save_every, t.steps))
     config.save_only_latest_checkpoint = True
     if t.train_args:

@@ -1,29 +1,50 @@
 """The one record a dataparser hands to the evaluation side: :class:`SceneMetadata`.
 
-Every nvsmask3d dataparser writes ``metadata["dataset"]`` (``"replica"`` or ``"scannetpp"``) and
-``metadata["scene"]`` (a :class:`SceneMetadata`) into its ``DataparserOutputs``, beside nerfstudio's own
-``points3D_xyz`` / ``points3D_rgb``. Consumers read ``SceneMetadata.of(outputs.metadata)`` and never parse string
-keys or sniff the dataparser's class name.
+Every nvsmask3d dataparser writes ``metadata["dataset"]`` (its dataset profile's name) and ``metadata["scene"]`` (a
+:class:`SceneMetadata`) into its ``DataparserOutputs``, beside nerfstudio's own ``points3D_xyz`` / ``points3D_rgb``.
+Consumers read ``SceneMetadata.of(outputs.metadata)`` and never parse string keys, sniff the dataparser's class
+name or compare a dataset's name: what differs between datasets travels in :class:`DatasetDefaults`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List, Literal, Mapping, Optional, Tuple
 
 from nvsmask3d.console import UserInputError
 
-Dataset = Literal["replica", "scannetpp"]
-DATASETS: Tuple[str, ...] = ("replica", "scannetpp")
+ExportFormat = Literal["scannet", "scannetpp"]
+"""The benchmark file formats (:mod:`nvsmask3d.data.benchmark_io`): ScanNet's text masks, ScanNet++'s RLE JSON."""
+
+
+@dataclass(frozen=True)
+class DatasetDefaults:
+    """What differs between datasets on the evaluation side: the paper's settings for the dataset, its class list and
+    its benchmark format. The dataset's profile (:mod:`nvsmask3d.datasets`) holds one; its dataparser copies it into
+    every scene's :class:`SceneMetadata`. The defaults are the paper's Replica settings."""
+
+    depth_tolerance: float = 0.4
+    """Visibility depth tolerance delta in metres (docs/method.md#visibility; paper: 0.4 Replica, 0.05 ScanNet++)."""
+    top_k: int = 15
+    """Reference views per proposal (paper: 15 Replica, 5 ScanNet++)."""
+    class_list: str = "replica"
+    """The packaged class list the scene is labelled with and scored against (:mod:`nvsmask3d.data.classes`)."""
+    export_format: ExportFormat = "scannet"
+    """The format ``--export-predictions`` writes."""
+
+    def __post_init__(self) -> None:
+        if not (self.depth_tolerance >= 0) or self.top_k < 1:
+            raise ValueError(f"DatasetDefaults: depth_tolerance must be >= 0 and top_k >= 1, got "
+                             f"{self.depth_tolerance}, {self.top_k}")
 
 
 @dataclass(frozen=True)
 class SceneMetadata:
     """What the views, prompts and evaluation need to know about a scene, besides its cameras and points."""
 
-    dataset: Dataset
-    """Which dataset's paper defaults apply (top-k, depth tolerance, class list)."""
+    dataset: str
+    """The name of the scene's dataset profile (results, messages); its settings are in ``defaults``."""
     scene_name: str
     """Scene name (results, exports, cache keys)."""
     layout: str
@@ -52,10 +73,13 @@ class SceneMetadata:
     """Dataset frame name of every training camera, when the dataset names frames."""
     device: Optional[str] = None
     """ScanNet++ capture device ('dslr' or 'iphone'); None elsewhere."""
+    defaults: DatasetDefaults = field(default_factory=DatasetDefaults)
+    """The dataset's evaluation settings (top-k, depth tolerance, class list, export format)."""
 
     def __post_init__(self) -> None:
-        if self.dataset not in DATASETS:
-            raise ValueError(f"SceneMetadata.dataset must be one of {DATASETS}, got {self.dataset!r}")
+        if not self.dataset or not isinstance(self.defaults, DatasetDefaults):
+            raise ValueError(f"SceneMetadata needs a dataset name and DatasetDefaults, got {self.dataset!r}, "
+                             f"{type(self.defaults).__name__}")
 
     @property
     def has_sensor_depth(self) -> bool:
@@ -72,7 +96,7 @@ class SceneMetadata:
         scene = metadata.get("scene")
         if not isinstance(scene, SceneMetadata):
             raise UserInputError(
-                "the dataparser of this run wrote no nvsmask3d scene metadata; train with the nvsmask3d-replica or "
-                "nvsmask3d-scannetpp dataparser"
+                "the dataparser of this run wrote no nvsmask3d scene metadata; train with one of the nvsmask3d "
+                "dataparsers (nvsmask3d-<dataset>, listed by ns-train nvsmask3d --help)"
             )
         return scene

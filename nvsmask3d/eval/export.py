@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.scene_metadata import ExportFormat
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -137,3 +138,20 @@ def export_scannetpp_predictions(
     [0, 1]. Masks go under ``predicted_masks/<scene>_<iii>.json``.
     """
     return _export(out_dir, scene, masks, label_ids, scores, "scannetpp", num_points)
+
+
+_EXPORTERS = {"scannet": export_scannet_predictions, "scannetpp": export_scannetpp_predictions}
+
+
+def export_predictions(
+    fmt: ExportFormat,
+    out_dir: Union[str, Path],
+    scene: str,
+    masks: ArrayLike,
+    label_ids: ArrayLike,
+    scores: ArrayLike,
+    num_points: Optional[int] = None,
+) -> Path:
+    """Write one scene's predictions in a benchmark format (a scene's ``SceneMetadata.defaults.export_format``):
+    :func:`export_scannet_predictions` or :func:`export_scannetpp_predictions`, same arguments."""
+    return _EXPORTERS[fmt](out_dir, scene, masks, label_ids, scores, num_points)

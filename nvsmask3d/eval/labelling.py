@@ -20,6 +20,7 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids, read_ignore
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.proposals import Proposals
+from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -170,15 +171,16 @@ class SceneFeatures:
     """Whether the prompt features came from the cache."""
 
 
-def make_views_config(dataset: str, config: EvalConfig, clip_size: int = 336) -> ViewsConfig:
-    """The views/prompt settings of an evaluation: the dataset's paper defaults with the config's overrides."""
+def make_views_config(defaults: DatasetDefaults, config: EvalConfig, clip_size: int = 336) -> ViewsConfig:
+    """The views/prompt settings of an evaluation: the scene's dataset defaults (the paper's) with the config's
+    overrides."""
     overrides = {}
     if config.top_k is not None:
         overrides["top_k"] = config.top_k
     if config.depth_threshold is not None:
         overrides["delta"] = config.depth_threshold
     return ViewsConfig(
-        visibility=VisibilityConfig.for_dataset(dataset, **overrides),
+        visibility=VisibilityConfig.for_scene(defaults, **overrides),
         n_interp=config.n_interp,
         prompts=PromptConfig(
             kind=config.prompt,
@@ -218,7 +220,7 @@ def scene_features(
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
     proposals = load_scene_proposals(trained, config.proposals)
-    views_config = make_views_config(trained.dataset, config, int(encoder.image_size[0]))
+    views_config = make_views_config(trained.metadata.defaults, config, int(encoder.image_size[0]))
     refiner = None
     if config.sam:
         refiner = refiner_override or SamRefiner(sam_config(config))

@@ -31,8 +31,9 @@ twice as fast as 2**22 there, the temporaries stay in the allocator's cache) and
 
 Typical use::
 
-    cfg = VisibilityConfig.for_dataset("replica")
-    depth = sensor_depth(SceneMetadata.of(outputs.metadata), len(c2w))               # nvsmask3d.data.depth
+    meta = SceneMetadata.of(outputs.metadata)
+    cfg = VisibilityConfig.for_scene(meta.defaults)
+    depth = sensor_depth(meta, len(c2w))                                              # nvsmask3d.data.depth
     scores = visibility_scores(points, masks, c2w, K, (W, H), depth, cfg.delta)      # [M, C]
     views, valid = top_k_views(scores, cfg.top_k, frame_indices)                       # [M, k] each
 """
@@ -51,6 +52,7 @@ from torch import Tensor
 from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.depth import load_depth_maps
 from nvsmask3d.data.intrinsics import scale_intrinsics
+from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.nvs.cameras import project_points
 
 DepthSource = Literal["sensor", "rendered"]
@@ -61,12 +63,6 @@ AUTO = 0  # max_elements: the device's default budget
 DEFAULT_MAX_ELEMENTS = {"cpu": 1 << 20, "cuda": 1 << 24}
 DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
 
-# The paper's settings per dataset (docs/method.md#visibility): (delta in metres, top-k).
-_DATASET_DEFAULTS = {
-    "replica": (0.4, 15),
-    "scannetpp": (0.05, 5),
-}
-_DATASET_ALIASES = {"scannet++": "scannetpp", "scannet_pp": "scannetpp", "scannet-pp": "scannetpp"}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -76,7 +72,8 @@ _DATASET_ALIASES = {"scannet++": "scannetpp", "scannet_pp": "scannetpp", "scanne
 
 @dataclass
 class VisibilityConfig:
-    """How reference views are chosen for every proposal (defaults: Replica, as in the paper)."""
+    """How reference views are chosen for every proposal (defaults: the paper's Replica settings; a scene's own:
+    :meth:`for_scene`)."""
 
     delta: float = 0.4
     """Depth tolerance in metres: a point is visible iff |z - depth(u, v)| <= delta (paper: 0.4 Replica,
@@ -107,15 +104,10 @@ class VisibilityConfig:
             )
 
     @classmethod
-    def for_dataset(cls, name: str, **overrides) -> "VisibilityConfig":
-        """The paper's settings for a dataset ('replica' or 'scannetpp'; case-insensitive, 'scannet++' accepted),
+    def for_scene(cls, defaults: DatasetDefaults, **overrides) -> "VisibilityConfig":
+        """The settings a scene's dataset calls for (its ``SceneMetadata.defaults``: the paper's delta and top-k),
         with any field overridden by keyword."""
-        key = name.strip().lower()
-        key = _DATASET_ALIASES.get(key, key)
-        if key not in _DATASET_DEFAULTS:
-            raise ValueError(f"unknown dataset {name!r} for visibility defaults (expected one of: replica, scannetpp)")
-        delta, top_k = _DATASET_DEFAULTS[key]
-        return cls(**{"delta": delta, "top_k": top_k, **overrides})
+        return cls(**{"delta": defaults.depth_tolerance, "top_k": defaults.top_k, **overrides})
 
 
 # ----------------------------------------------------------------------------------------------------------

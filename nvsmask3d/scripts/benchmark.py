@@ -23,14 +23,9 @@ from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_config
 from nvsmask3d.benchmark.tables import write_report
 from nvsmask3d.benchmark.training import train_args_to_cli
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data import replica, scannetpp
+from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.clip import ClipConfig
-
-PAPER_REPLICA_SCENES = ("office0", "office1", "office2", "office3", "office4", "room0", "room1", "room2")
-"""The 8 Replica scenes of the paper."""
-SCANNETPP_VAL_SPLIT = Path("splits") / "nvs_sem_val.txt"
-"""ScanNet++'s validation split list, relative to its root (the paper's 50 scenes)."""
 
 
 @dataclass
@@ -38,12 +33,13 @@ class Benchmark:
     """Train and evaluate nvsmask3d on every scene of a dataset over a grid of evaluation settings; write the tables."""
 
     data: Optional[Path] = None
-    """Dataset root (Replica: scene folders; ScanNet++: data/<scene>/, splits/)."""
-    dataset: Literal["replica", "scannetpp"] = "replica"
-    """Which dataset (dataparser, class list, the paper's defaults)."""
+    """Dataset root, as the dataset's dataparser takes it (docs/datasets.md)."""
+    dataset: str = DEFAULT_DATASET
+    """The dataset: a registered profile's name (its dataparser, class list and the paper's defaults; the built-in
+    ones are in docs/datasets.md, plugins add theirs with nvsmask3d.datasets.registry.register_profile)."""
     scenes: Optional[List[str]] = None
-    """Scenes to run; default: the paper's 8 Replica scenes, or ScanNet++'s splits/nvs_sem_val.txt when the root has
-    them, otherwise every scene found."""
+    """Scenes to run; default: the dataset's benchmark scenes (Replica: the paper's 8; ScanNet++: the root's
+    splits/nvs_sem_val.txt) when the root has them, otherwise every scene found."""
     output: Path = Path("benchmark")
     """The benchmark folder DIR (scenes/, logs/, tables.md, tables.csv, summary.json, ablation.png)."""
     configs: List[str] = field(default_factory=list)
@@ -108,6 +104,7 @@ class Benchmark:
             raise UserInputError("--data ROOT is needed (or --collect DIR to only gather a benchmark's results)")
         if not Path(self.data).is_dir():
             raise UserInputError(f"--data {self.data}: not a folder")
+        dataset = get_profile(self.dataset).name
         if self.steps < 1:
             raise UserInputError(f"--steps must be >= 1, got {self.steps}")
         if self.save_every < 1:
@@ -124,7 +121,7 @@ class Benchmark:
         CONSOLE.print(f"{len(scenes)} scene(s): {', '.join(scenes)}")
         CONSOLE.print(f"{len(configs)} configuration(s):\n{describe(configs)}", highlight=False)
         return BenchmarkSpec(
-            output=Path(self.output).resolve(), dataset=self.dataset, data=Path(self.data).resolve(), scenes=scenes,
+            output=Path(self.output).resolve(), dataset=dataset, data=Path(self.data).resolve(), scenes=scenes,
             configs=configs, settings=self.settings,
             clip=self._clip_with_absolute_paths(),
             train=TrainOptions(self.steps, self.device, self.rasterizer, self.save_every, list(self.train_arg)),
@@ -139,17 +136,13 @@ class Benchmark:
 
     def resolve_scenes(self) -> List[str]:
         """The scenes to run (see --scenes), each checked to be present in the dataset root."""
-        list_scenes = replica.list_scenes if self.dataset == "replica" else scannetpp.list_scenes
+        profile = get_profile(self.dataset)
         root = Path(self.data)
-        found = list_scenes(root)
+        found = profile.list_scenes(root)
         if self.scenes:
             scenes = list(dict.fromkeys(self.scenes))
-        elif self.dataset == "replica" and all(s in found for s in PAPER_REPLICA_SCENES):
-            scenes = list(PAPER_REPLICA_SCENES)
-        elif self.dataset == "scannetpp" and (root / SCANNETPP_VAL_SPLIT).is_file():
-            scenes = [ln.strip() for ln in (root / SCANNETPP_VAL_SPLIT).read_text().splitlines() if ln.strip()]
         else:
-            scenes = found
+            scenes = profile.default_scenes(root, found) or found
         if not scenes:
             raise UserInputError(f"--data {root}: no {self.dataset} scene found")
         absent = [s for s in scenes if s not in found]

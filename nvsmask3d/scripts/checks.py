@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import copy
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids
-from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.scene_metadata import DatasetDefaults, SceneMetadata
 from nvsmask3d.features.clip import format_text
 from nvsmask3d.scene import read_run_config
 
@@ -201,9 +201,11 @@ class CheckedScene:
     name: str
     """Scene name."""
     dataset: str
-    """'replica' or 'scannetpp'."""
+    """The scene's dataset profile name."""
     num_points: int
     """Points of the scene (one Gaussian each)."""
+    defaults: DatasetDefaults = field(default_factory=DatasetDefaults)
+    """The dataset's evaluation settings (class list, export format)."""
 
 
 def training_dataparser_outputs(config: Any) -> Any:
@@ -246,7 +248,7 @@ def check_scenes(configs: Sequence[Any], paths: Sequence[Path], export: bool) ->
         datasets.add(meta.dataset)
         if len(datasets) > 1:
             raise UserInputError(f"{where}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
-        checked.append(CheckedScene(where, meta.scene_name, meta.dataset, num_points))
+        checked.append(CheckedScene(where, meta.scene_name, meta.dataset, num_points, meta.defaults))
     return checked
 
 

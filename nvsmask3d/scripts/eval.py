@@ -15,7 +15,7 @@ from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.eval.ap import jsonable, print_ap_table
-from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
+from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
 from nvsmask3d.scene import load_trained_scene
@@ -64,16 +64,17 @@ class Eval:
             CONSOLE.rule(f"{config_path}")
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
-            class_list = get_class_list(trained.dataset)
+            class_list = get_class_list(trained.metadata.defaults.class_list)
             with torch.no_grad():
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
-        class_list = get_class_list(checked[0].dataset)  # one dataset: check_scenes refused a mix
+        defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
+        class_list = get_class_list(defaults.class_list)
         scores = score_results(results, class_list)
         if self.export_predictions is not None:
-            export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
             for r in results:
-                export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
+                export_predictions(defaults.export_format, self.export_predictions, r.name, r.masks, r.label_ids,
+                                   r.scores)
             CONSOLE.print(f"Predictions written to {self.export_predictions}")
         report = {
             "headline": HEADLINE if scores is not None else None,

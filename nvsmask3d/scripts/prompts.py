@@ -65,7 +65,7 @@ class Prompts:
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
         config = make_views_config(
-            trained.dataset,
+            trained.metadata.defaults,
             EvalConfig(prompt=self.prompt, n_interp=self.n_interp, top_k=self.top_k, depth_threshold=self.depth_threshold,
                        drop_occluded_views=self.drop_occluded_views, min_mask_pixels=self.min_mask_pixels),
         )

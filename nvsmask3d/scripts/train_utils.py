@@ -8,6 +8,7 @@ from typing import Literal, Optional
 
 import numpy as np
 import torch
+from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 
 from nvsmask3d.console import CONSOLE
@@ -24,8 +25,11 @@ def build_trainer_config(
     eval_interval: int = 0,
     experiment_name: Optional[str] = None,
     timestamp: Optional[str] = None,
+    dataparser: Optional[DataParserConfig] = None,
 ) -> TrainerConfig:
-    """The ``nvsmask3d`` TrainerConfig pointed at a Replica-layout scene, with short-run settings.
+    """The ``nvsmask3d`` TrainerConfig pointed at a scene, with short-run settings: ``dataparser`` (a dataset
+    profile's, see :mod:`nvsmask3d.datasets`) or the method's default one (Replica), given ``data_root`` and
+    ``sequence``.
 
     Full-resolution training from step 0 (no coarse-to-fine: short runs would never reach full resolution), no
     viewer, one checkpoint at the end.
@@ -43,6 +47,8 @@ def build_trainer_config(
     config.save_only_latest_checkpoint = True
     config.steps_per_eval_image = steps + 1
     config.steps_per_eval_all_images = steps + 1
+    if dataparser is not None:
+        config.pipeline.datamanager.dataparser = dataparser
     dataparser = config.pipeline.datamanager.dataparser
     dataparser.data = Path(data_root)
     dataparser.sequence = sequence

@@ -27,7 +27,6 @@ from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
 from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
-from nvsmask3d.nvs.visibility import VisibilityConfig
 from nvsmask3d.scene import TrainedScene, scene_proposals, trained_scene_from_pipeline
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 
@@ -143,14 +142,14 @@ class ViewerSession:
 
     def default_top_k(self) -> int:
         """The panel's initial top-k: the features setting, else the dataset's paper default."""
-        return int(self.config.features.top_k or VisibilityConfig.for_dataset(self.dataset).top_k)
+        return int(self.config.features.top_k or self.metadata.defaults.top_k)
 
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:
         """``make_views_config`` of the features settings with the panel's top-k and N interp."""
         settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
         settings.validate()
-        return make_views_config(self.dataset, settings)
+        return make_views_config(self.metadata.defaults, settings)
 
     def views(self, instance: int, top_k: int, n_interp: int) -> ObjectViews:
         """``ObjectViews`` of one proposal (row 0), exactly as ``select_views`` computes them for all proposals."""
@@ -222,7 +221,7 @@ class ViewerSession:
     def label_instances(self) -> List[InstanceLabel]:
         """Class and confidence of every proposal (as ``nvsmask3d eval`` labels them)."""
         sf = self.features()
-        classes = get_class_list(self.dataset)
+        classes = get_class_list(self.metadata.defaults.class_list)
         names = list(classes.eval_names)
         with torch.no_grad():
             text = text_features_for_classes(self.encoder(), names, template=self.config.features.template).cpu()

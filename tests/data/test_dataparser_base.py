@@ -1,4 +1,4 @@
-"""The dataparsers' shared pose check and splits (nvsmask3d.data.dataparser_base)."""
+"""The dataparsers' shared pose check and splits (nvsmask3d.datasets.base)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.data.dataparser_base import RIGID_TOLERANCE, rigid_poses, split_positions, valid_poses
+from nvsmask3d.datasets.base import RIGID_TOLERANCE, rigid_poses, split_positions, valid_poses
 
 
 def _turn(angle: float) -> np.ndarray:

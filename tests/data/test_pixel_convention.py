@@ -25,7 +25,7 @@ pytestmark = [
 
 @pytest.fixture(scope="module")
 def room0(tmp_path_factory):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     cfg = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=tmp_path_factory.mktemp("room0"), voxel_size=VOXEL)
     return cfg.setup().get_dataparser_outputs("train")

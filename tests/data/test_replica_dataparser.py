@@ -83,7 +83,7 @@ def make_niceslam(parent: Path, name: str = "room0", n: int = 6, scale: float = 
 
 
 def parse(split="train", **kwargs):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     return ReplicaDataParserConfig(**kwargs).setup().get_dataparser_outputs(split=split)
 
@@ -218,7 +218,7 @@ def test_proposals_and_gt_defaults(tmp_path):
 
 
 def test_nonfinite_poses_dropped_with_one_warning(tmp_path, capsys):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_openyolo3d(tmp_path)
     (scene / "poses" / "5.txt").write_text("inf inf inf inf\n" * 4)
@@ -239,7 +239,7 @@ def test_nonfinite_poses_dropped_with_one_warning(tmp_path, capsys):
 
 
 def test_nonrigid_poses_dropped_with_one_warning(tmp_path, capsys):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_openyolo3d(tmp_path)
     scaled = pose_of(4)
@@ -283,7 +283,7 @@ def test_nonfinite_trajectory_line_named(tmp_path, capsys):
     ],
 )
 def test_stride_and_eval_interval(tmp_path, stride, interval, train, evals):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_openyolo3d(tmp_path)
     parser = ReplicaDataParserConfig(data=scene, frame_stride=stride, eval_interval=interval).setup()
@@ -504,7 +504,7 @@ def test_seed_points_reach_the_datamanager(tmp_path):
     import torch
     from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_openyolo3d(tmp_path, n=4)
     # cache_images="gpu" caches on the datamanager's device (CPU here); "cpu" calls pin_memory, which needs CUDA
@@ -523,9 +523,9 @@ def test_seed_points_reach_the_datamanager(tmp_path):
 def test_registered_as_nerfstudio_dataparser(monkeypatch):
     from nerfstudio.plugins.registry_dataparser import discover_dataparsers
 
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    monkeypatch.setenv("NERFSTUDIO_DATAPARSER_CONFIGS", "nvsmask3d-replica=nvsmask3d.data:replica_dataparser")
+    monkeypatch.setenv("NERFSTUDIO_DATAPARSER_CONFIGS", "nvsmask3d-replica=nvsmask3d.datasets.replica.dataparser:replica_dataparser")
     configs, descriptions = discover_dataparsers()
     assert isinstance(configs["nvsmask3d-replica"], ReplicaDataParserConfig)
     assert "Replica" in descriptions["nvsmask3d-replica"]
@@ -537,8 +537,8 @@ def test_every_config_field_has_a_docstring_and_cli_parses(tmp_path):
 
     import tyro
 
-    from nvsmask3d.data import replica
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica import dataparser as replica
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     tree = ast.parse(inspect.getsource(replica))
     cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ReplicaDataParserConfig")
@@ -568,7 +568,7 @@ def test_every_config_field_has_a_docstring_and_cli_parses(tmp_path):
 @pytest.mark.skipif(not REAL_ROOM0.is_dir(), reason=f"real Replica frames not found at {REAL_ROOM0}")
 def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     from nvsmask3d.data import io as dio
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     parser = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=tmp_path).setup()
     out = parser.get_dataparser_outputs("train")

@@ -184,7 +184,7 @@ def make_box_room(parent: Path, name: str = "boxroom", n: int = 4) -> Path:
 
 def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
     import nvsmask3d.data.rgbd_fusion as fusion
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_box_room(tmp_path / "data")
     points_dir = tmp_path / "points"
@@ -222,7 +222,7 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
 
 
 def test_default_points_dir_is_outputs_scene(tmp_path, monkeypatch):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_box_room(tmp_path / "data", n=2)
     work = tmp_path / "work"
@@ -238,7 +238,7 @@ def test_empty_fusion_raises_and_writes_nothing(tmp_path):
     import cv2
 
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     scene = make_box_room(tmp_path / "data", n=2)
     for i in range(2):

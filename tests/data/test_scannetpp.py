@@ -32,7 +32,7 @@ def spp_copy(spp, tmp_path):
 def _parse(root, scene_id, cache, split="train", **kw):
     """Parse the fixture; DSLR tests see every usable frame unless they ask for a stride (the default is
     tested by test_dslr_keeps_every_fifth_usable_frame_by_default)."""
-    from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+    from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
     if kw.get("device", "dslr") == "dslr":
         kw.setdefault("frame_stride", 1)
@@ -59,7 +59,7 @@ def test_quaternion_round_trip_and_colmap_convention():
     from nerfstudio.data.utils.colmap_parsing_utils import qvec2rotmat, rotmat2qvec
     from scipy.spatial.transform import Rotation
 
-    from nvsmask3d.data import scannetpp_io as sio
+    from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
 
     rng = np.random.default_rng(0)
     Rs = Rotation.random(200, random_state=1).as_matrix()
@@ -83,7 +83,7 @@ def test_quaternion_round_trip_and_colmap_convention():
 
 
 def test_colmap_text_readers(tmp_path):
-    from nvsmask3d.data import scannetpp_io as sio
+    from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
 
     images = tmp_path / "images.txt"
     images.write_text(
@@ -114,7 +114,7 @@ def test_colmap_text_readers(tmp_path):
 
 
 def test_nerfstudio_permutation_undone():
-    from nvsmask3d.data import scannetpp_io as sio
+    from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
 
     rng = np.random.default_rng(3)
     from scipy.spatial.transform import Rotation
@@ -159,7 +159,7 @@ def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
 
 
 def test_dslr_keeps_every_fifth_usable_frame_by_default(spp, tmp_path):
-    from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+    from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
     cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, depth_cache_dir=tmp_path)
     assert cfg.frame_stride is None
@@ -297,8 +297,8 @@ def test_dslr_fisheye_depth_is_remapped_into_the_undistorted_geometry(spp, tmp_p
     # pixel-exact check of the remap against OpenCV's own fisheye projection of the pinhole pixel centres
     import cv2
 
-    from nvsmask3d.data import scannetpp_io as sio
-    from nvsmask3d.data.scannetpp_depth import remap_depth, undistort_maps
+    from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
+    from nvsmask3d.datasets.scannetpp.scannetpp_depth import remap_depth, undistort_maps
 
     w, h = spp.size
     cam = sio.ColmapCamera(1, "OPENCV_FISHEYE", w, h, np.r_[spp.K[0, 0], spp.K[1, 1], spp.K[0, 2], spp.K[1, 2],
@@ -485,7 +485,7 @@ def test_ns_train_trains_a_few_cpu_steps(spp, tmp_path):
 
     exe = Path(sys.executable).parent / "ns-train"
     env = dict(os.environ, PYTHONUNBUFFERED="1",
-               NERFSTUDIO_DATAPARSER_CONFIGS="nvsmask3d-scannetpp=nvsmask3d.data.scannetpp:scannetpp_dataparser")
+               NERFSTUDIO_DATAPARSER_CONFIGS="nvsmask3d-scannetpp=nvsmask3d.datasets.scannetpp.dataparser:scannetpp_dataparser")
     cmd = [str(exe), "nvsmask3d", "--machine.device-type", "cpu", "--pipeline.model.rasterizer", "torch",
            "--pipeline.model.num-downscales", "0", "--max-num-iterations", "2", "--steps-per-save", "2",
            "--vis", "tensorboard", "--output-dir", str(tmp_path / "outputs"), "--experiment-name", "spp",
@@ -507,10 +507,10 @@ def test_registration_through_the_environment_and_cli_flags(monkeypatch, tmp_pat
     import tyro
     from nerfstudio.plugins.registry_dataparser import discover_dataparsers
 
-    from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
+    from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
     monkeypatch.setenv("NERFSTUDIO_DATAPARSER_CONFIGS",
-                       "nvsmask3d-scannetpp=nvsmask3d.data.scannetpp:scannetpp_dataparser")
+                       "nvsmask3d-scannetpp=nvsmask3d.datasets.scannetpp.dataparser:scannetpp_dataparser")
     configs, descriptions = discover_dataparsers()
     assert isinstance(configs["nvsmask3d-scannetpp"], ScanNetppDataParserConfig)
     assert "ScanNet++" in descriptions["nvsmask3d-scannetpp"]

@@ -366,13 +366,15 @@ def test_top_k_is_deterministic_on_large_ties():
 
 
 def test_config_for_dataset():
-    r = VisibilityConfig.for_dataset("replica")
-    s = VisibilityConfig.for_dataset("ScanNet++")
+    from nvsmask3d.datasets.registry import get_profile
+
+    r = VisibilityConfig.for_scene(get_profile("replica").defaults)
+    s = VisibilityConfig.for_scene(get_profile("ScanNet++").defaults)
     assert (r.delta, r.top_k, r.depth_source) == (0.4, 15, "sensor")
     assert (s.delta, s.top_k) == (0.05, 5)
-    assert VisibilityConfig.for_dataset("scannetpp", depth_source="rendered").depth_source == "rendered"
+    assert VisibilityConfig.for_scene(get_profile("scannetpp").defaults, depth_source="rendered").depth_source == "rendered"
     with pytest.raises(ValueError, match="unknown dataset"):
-        VisibilityConfig.for_dataset("kitti")
+        get_profile("kitti")
     with pytest.raises(ValueError, match="depth_source"):
         VisibilityConfig(depth_source="lidar")
 
@@ -384,7 +386,7 @@ def test_config_for_dataset():
 
 def _room0_via_dataparser(points_dir: Path):
     """The scene as the Replica dataparser gives it (points fused from the 20 frames, 3 cm voxels)."""
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     out = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=points_dir, voxel_size=0.03).setup()
     out = out.get_dataparser_outputs(split="train")

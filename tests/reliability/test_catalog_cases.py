@@ -408,7 +408,7 @@ def test_other_methods_run_config_is_one_line(cli, tiny_trained_demo, tmp_path: 
 
 
 def test_scaled_and_sheared_poses_are_dropped_with_one_warning(tiny_demo_root: Path, tmp_path: Path, capsys) -> None:
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     root = tmp_path / "root"
     shutil.copytree(tiny_demo_root, root)

@@ -146,7 +146,7 @@ def test_scene_pre_check_holds_back_the_dataparser_lines(tiny_demo_root: Path, t
 
     import numpy as np
 
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
     from nvsmask3d.scripts.checks import training_dataparser_outputs
 
     root = tmp_path / "root"

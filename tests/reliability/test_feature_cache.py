@@ -24,7 +24,7 @@ def trained(tiny_trained_demo):
 
 def _key(trained, config: Optional[EvalConfig] = None, clip=None) -> str:
     config = config or EvalConfig()
-    return features_cache_key(trained, config, make_views_config(trained.dataset, config), clip or {"type": "t"})
+    return features_cache_key(trained, config, make_views_config(trained.metadata.defaults, config), clip or {"type": "t"})
 
 
 def _touched(path: Path, key_fn) -> str:

@@ -151,7 +151,7 @@ def test_ground_truth_length_is_checked_before_labelling(tmp_path: Path) -> None
 
 
 def test_truncated_jpeg_is_named_when_the_dataparser_runs(tiny_demo_root: Path, tmp_path: Path) -> None:
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     root = tmp_path / "root"
     shutil.copytree(tiny_demo_root, root)

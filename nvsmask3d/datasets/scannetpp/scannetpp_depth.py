@@ -19,7 +19,7 @@ import numpy as np
 
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
 from nvsmask3d.data import io as dio
-from nvsmask3d.data.scannetpp_io import ColmapCamera
+from nvsmask3d.datasets.scannetpp.scannetpp_io import ColmapCamera
 
 DEPTH_CACHE_VERSION = 1
 """Bumped whenever the remap changes (part of the cache folder's key)."""

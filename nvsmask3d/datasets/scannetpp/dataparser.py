@@ -12,7 +12,7 @@ DSLR (``--device dslr``, the paper's setting):
   ``test_frames`` whose images exist), sorted by name; frames flagged ``is_bad`` are skipped; of that list every
   5th frame is kept by default (positions 0, 5, 10, ...), as the paper samples (``frame_stride``).
 - poses: ``dslr/colmap/images.txt`` (COLMAP world-to-camera, inverted) or, with ``--pose-source nerfstudio``, the
-  JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.data.scannetpp_io`).
+  JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.datasets.scannetpp.scannetpp_io`).
   Both give the same cameras (tested). Frames whose pose is non-finite or not rigid are dropped with a warning.
 - depth: the DSLR has no sensor depth. The toolkit's ``common.render`` renders the mesh into
   ``dslr/render_depth/<stem>.png`` (uint16 mm, 0 invalid) with the *distorted* COLMAP camera
@@ -27,7 +27,7 @@ DSLR (``--device dslr``, the paper's setting):
   remapped maps are written once to a cache folder (``depth_cache_dir``) and reused. Without ``render_depth/``
   (or with ``--dslr-depth gaussians``), the scene record has no ``depth_filenames`` (its ``depth_source`` is
   ``"rendered"``): the visibility stage then renders depth from the trained Gaussians. The remap itself is
-  :mod:`nvsmask3d.data.scannetpp_depth`.
+  :mod:`nvsmask3d.datasets.scannetpp.scannetpp_depth`.
 
 iPhone (``--device iphone``): ``iphone/rgb/frame_%06d.jpg``, ``iphone/depth/frame_%06d.png`` (uint16 mm, 256x192;
 the intrinsics are for the RGB size, the visibility stage scales them to ``depth_size``), poses and intrinsics from
@@ -39,7 +39,7 @@ evaluation ignores) is validated against the vertex count and passed on as ``ign
 Ground truth: ``gt_path``, else ``<root>/ground_truth/<scene>.txt`` or ``<root>/gt/<scene>.txt`` when present, else
 (``gt_from_annotation``) converted once from ``scans/segments_anno.json`` + ``segments.json`` +
 ``metadata/semantic_benchmark/map_benchmark.csv`` exactly as the toolkit does (see
-:mod:`nvsmask3d.data.ground_truth` and :mod:`nvsmask3d.data.scannetpp_gt`). Proposals: ``proposals_path``, else
+:mod:`nvsmask3d.data.ground_truth` and :mod:`nvsmask3d.datasets.scannetpp.scannetpp_gt`). Proposals: ``proposals_path``, else
 ``<root>/mask3d_processed/<scene>.pt``.
 """
 
@@ -55,9 +55,9 @@ from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
-from nvsmask3d.data import scannetpp_io as sio
 from nvsmask3d.data.benchmark_io import read_ignore
-from nvsmask3d.data.dataparser_base import (
+from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
     check_sizes,
@@ -68,9 +68,10 @@ from nvsmask3d.data.dataparser_base import (
     stride_positions,
     valid_poses,
 )
-from nvsmask3d.data.scannetpp_depth import remap_dslr_depths
-from nvsmask3d.data.scannetpp_gt import resolve_gt
-from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.scannetpp import PROFILE
+from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
+from nvsmask3d.datasets.scannetpp.scannetpp_depth import remap_dslr_depths
+from nvsmask3d.datasets.scannetpp.scannetpp_gt import resolve_gt
 
 DEPTH_SCALE_MM = 1000.0
 """ScanNet++ depth PNGs (iPhone and rendered) hold millimetres."""
@@ -451,7 +452,8 @@ class ScanNetppDataParser(SceneDataParser):
             f"{scene.image_size[0]}x{scene.image_size[1]}, {depth}, {len(xyz)} mesh vertices"
         )
         meta = SceneMetadata(
-            dataset="scannetpp",
+            dataset=PROFILE.name,
+            defaults=PROFILE.defaults,
             scene_name=scene.scene_id,
             layout=f"scannetpp-{scene.device}",
             points_path=scene.mesh_path,
@@ -480,8 +482,5 @@ class ScanNetppDataParser(SceneDataParser):
         )
 
 
-scannetpp_dataparser = DataParserSpecification(
-    config=ScanNetppDataParserConfig(),
-    description="ScanNet++ (DSLR undistorted images or iPhone RGB-D); world = mesh frame in metres, points = "
-    "mesh_aligned_0.05.ply vertices in file order",
-)
+scannetpp_dataparser = DataParserSpecification(config=ScanNetppDataParserConfig(), description=PROFILE.description)
+"""The ``nvsmask3d-scannetpp`` entry point (``nerfstudio.dataparser_configs``)."""

@@ -2,7 +2,7 @@
 
 World frame = the mesh frame in metres, untouched (no auto-orientation, centring or scaling), so sensor depth,
 mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world; frames
-whose pose is non-finite or not rigid are dropped with a warning (:mod:`nvsmask3d.data.dataparser_base`).
+whose pose is non-finite or not rigid are dropped with a warning (:mod:`nvsmask3d.datasets.base`).
 
 Intrinsics: both releases give K with integer pixel centres (``cx = 599.5`` for a width of 1200: pixel j centred on
 u = j). They are converted once, on reading, to the project's continuous convention (pixel j covers [j, j + 1)):
@@ -30,11 +30,15 @@ from typing import Any, Dict, List, Optional, Tuple, Type
 
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
+from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
-from nvsmask3d.data.dataparser_base import (
+from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
+from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
+from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
     check_sizes,
@@ -45,9 +49,7 @@ from nvsmask3d.data.dataparser_base import (
     stride_positions,
     valid_poses,
 )
-from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
-from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.replica import PROFILE
 
 LAYOUT_OPENYOLO3D = "openyolo3d"
 LAYOUT_NICESLAM = "nice-slam"
@@ -372,7 +374,8 @@ class ReplicaDataParser(SceneDataParser):
             f"{len(xyz)} points from {source}"
         )
         meta = SceneMetadata(
-            dataset="replica",
+            dataset=PROFILE.name,
+            defaults=PROFILE.defaults,
             scene_name=scene.scene_name,
             layout=scene.layout,
             points_path=points_path,
@@ -399,3 +402,7 @@ class ReplicaDataParser(SceneDataParser):
 
 
 __all__ = ["ReplicaDataParser", "ReplicaDataParserConfig"]
+
+
+replica_dataparser = DataParserSpecification(config=ReplicaDataParserConfig(), description=PROFILE.description)
+"""The ``nvsmask3d-replica`` entry point (``nerfstudio.dataparser_configs``)."""
