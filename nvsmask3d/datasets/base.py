@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import List, Optional, Sequence, Tuple
+from typing import ClassVar, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -29,6 +29,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.profile import DatasetProfile
 
 RIGID_TOLERANCE = 1e-4
 """A pose's rotation R must satisfy max|RᵀR − I| <= this and |det R − 1| <= this."""
@@ -221,8 +222,11 @@ def dataparser_outputs(scene: ParsedScene, split: str, scene_box_margin: float) 
 class SceneDataParser(DataParser):
     """A dataparser that parses its scene once per configuration (:meth:`parse_scene`) and splits it.
 
-    The configuration must have ``scene_box_margin``.
+    The configuration must have ``scene_box_margin``. ``profile``: the dataset the parser reads (its name and
+    defaults go into every scene's ``SceneMetadata``).
     """
+
+    profile: ClassVar[DatasetProfile]
 
     def __init__(self, config):
         super().__init__(config=config)

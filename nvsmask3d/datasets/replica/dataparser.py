@@ -354,6 +354,7 @@ class ReplicaDataParser(SceneDataParser):
     """Replica dataparser: see the module docstring."""
 
     config: ReplicaDataParserConfig
+    profile = PROFILE  # a subclass with another profile is another dataset of the same layout
 
     def __init__(self, config: ReplicaDataParserConfig):
         super().__init__(config=config)
@@ -374,8 +375,8 @@ class ReplicaDataParser(SceneDataParser):
             f"{len(xyz)} points from {source}"
         )
         meta = SceneMetadata(
-            dataset=PROFILE.name,
-            defaults=PROFILE.defaults,
+            dataset=self.profile.name,
+            defaults=self.profile.defaults,
             scene_name=scene.scene_name,
             layout=scene.layout,
             points_path=points_path,

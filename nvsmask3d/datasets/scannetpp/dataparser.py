@@ -415,6 +415,7 @@ class ScanNetppDataParser(SceneDataParser):
     """ScanNet++ dataparser: see the module docstring."""
 
     config: ScanNetppDataParserConfig
+    profile = PROFILE
 
     def __init__(self, config: ScanNetppDataParserConfig):
         super().__init__(config=config)
@@ -452,8 +453,8 @@ class ScanNetppDataParser(SceneDataParser):
             f"{scene.image_size[0]}x{scene.image_size[1]}, {depth}, {len(xyz)} mesh vertices"
         )
         meta = SceneMetadata(
-            dataset=PROFILE.name,
-            defaults=PROFILE.defaults,
+            dataset=self.profile.name,
+            defaults=self.profile.defaults,
             scene_name=scene.scene_id,
             layout=f"scannetpp-{scene.device}",
             points_path=scene.mesh_path,
