@@ -36,8 +36,8 @@ def main() -> None:
 
     from rich.table import Table
 
-    from nvsmask3d.render.parity import PARAMS, compare_with_gsplat
-    from nvsmask3d.render.synthetic import box_room_scene, random_cloud_scene
+    from nvsmask3d.testing.gsplat_parity_check import PARAMS, compare_with_gsplat
+    from nvsmask3d.testing.synthetic_scenes import box_room_scene, random_cloud_scene
 
     image_cols = ["rgb_max_abs", "rgb_frac_over_1e-3", "alpha_max_abs", "alpha_frac_over_1e-3", "depth_max_abs",
                   "radii_mismatch"]

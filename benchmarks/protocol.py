@@ -1,6 +1,6 @@
 """Benchmark: what each departure from the paper's evaluation protocol does to AP / AP50 / AP25 on the demo scene.
 
-It measures the protocol, not CLIP: the encoder is a deterministic double (``nvsmask3d/features/doubles.py``), so
+It measures the protocol, not CLIP: the encoder is a deterministic double (``nvsmask3d/testing/doubles.py``), so
 every difference between two rows comes from the protocol option alone (docs/method.md#evaluation-protocol,
 #departures). Two cases:
 
@@ -41,7 +41,7 @@ from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-from nvsmask3d.features.doubles import ClassTextDouble, PixelOracle, majority_labels
+from nvsmask3d.testing.doubles import ClassTextDouble, PixelOracle, majority_labels
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 
 #: (row name, the EvalConfig overrides of the departure, the option as a user writes it); the first is the paper.
@@ -61,7 +61,7 @@ DEPARTURES: Tuple[Tuple[str, Dict, str], ...] = (
 def train_tiny_demo(work: Path) -> Path:
     """The demo scene at 64x48 trained for 300 CPU steps; returns its config.yml."""
     from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     root = work / "data"
     generate_demo_scene(DemoSceneConfig(output=root, width=64, height=48, num_frames=60, seed=0))

@@ -4,7 +4,7 @@
     python benchmarks/render.py --runs 3 --skip-large
 
 Each case runs in its own subprocess so that its peak RSS (``ru_maxrss``) is its own. Scenes are Gaussians on
-the walls of a box room seen from inside (``nvsmask3d.render.synthetic.box_room_scene``), SH degree 3.
+the walls of a box room seen from inside (``nvsmask3d.testing.synthetic_scenes.box_room_scene``), SH degree 3.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def _timed(fn, device: str, runs: int, warmup: int = 1):
 def worker(case: str, backend: str, device: str, runs: int) -> dict:
     """Run one case and return its numbers (called in a subprocess)."""
     from nvsmask3d.render import rasterization_torch
-    from nvsmask3d.render.synthetic import box_room_scene
+    from nvsmask3d.testing.synthetic_scenes import box_room_scene
 
     cfg = CASES[case]
     scene = box_room_scene(cfg["n"], cfg["width"], cfg["height"], sh_degree=3, seed=0, device=device)

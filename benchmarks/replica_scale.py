@@ -52,7 +52,7 @@ from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results  # noqa: E402
 from nvsmask3d.features.clip import ClipConfig, build_encoder  # noqa: E402
 from nvsmask3d.scene import trained_scene_from_pipeline  # noqa: E402
-from nvsmask3d.scripts.train_utils import build_trainer_config  # noqa: E402
+from nvsmask3d.train_run import build_trainer_config  # noqa: E402
 
 SCENE = "synthetic"
 BYTES_PER_GAUSSIAN = 4 * (3 + 4 + 3 + 1 + 48)  # means, quats, scales, opacity, SH degree 3 (float32)

@@ -112,7 +112,7 @@ def main() -> None:
 
     from nerfstudio.engine.callbacks import TrainingCallbackLocation
 
-    from nvsmask3d.scripts.train_utils import build_trainer_config
+    from nvsmask3d.train_run import build_trainer_config
 
     config = build_trainer_config(root, SCENE, args.out / "runs", 100_000, device_type=dev.type, timestamp="step")
     torch.manual_seed(0)

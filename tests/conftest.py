@@ -50,7 +50,7 @@ def tiny_demo_scene(tiny_demo_root: Path):
 @pytest.fixture(scope="session")
 def tiny_trained_demo(tiny_demo_root: Path, tmp_path_factory):
     """nvsmask3d trained on the tiny demo scene on CPU (torch rasterizer): (model in eval mode, config.yml path)."""
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     out = tmp_path_factory.mktemp("trained")
     config = build_trainer_config(

@@ -29,7 +29,10 @@ LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d.pipeline",),
     ("nvsmask3d.trainer",),
     ("nvsmask3d.method_configs",),
-    ("nvsmask3d.scripts", "nvsmask3d.benchmark"),
+    ("nvsmask3d.train_run",),
+    ("nvsmask3d.benchmark",),
+    ("nvsmask3d.scripts",),
+    ("nvsmask3d.testing",),
 )
 
 #: Plain tensor code: no nerfstudio import statement, no trainer (nerfstudio lives at the edges).

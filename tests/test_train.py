@@ -27,7 +27,7 @@ def _latest_checkpoint(base_dir: Path) -> Path:
 
 @pytest.mark.slow
 def test_cpu_training_keeps_means_and_count(tiny_demo_root: Path, tmp_path: Path) -> None:
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     config = build_trainer_config(
         tiny_demo_root, "demo", tmp_path / "outputs", steps=6, rasterizer="torch", device_type="cpu",

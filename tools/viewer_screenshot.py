@@ -121,7 +121,7 @@ class ViewerScreenshot:
 
     def _train_demo(self) -> Path:
         from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-        from nvsmask3d.scripts.train_utils import build_trainer_config, train
+        from nvsmask3d.train_run import build_trainer_config, train
 
         root = self.work_dir / "data"
         config = build_trainer_config(root, "demo", self.work_dir / "outputs", steps=self.steps, rasterizer="auto",

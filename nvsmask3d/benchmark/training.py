@@ -21,7 +21,7 @@ from nvsmask3d.benchmark.files import write_json
 from nvsmask3d.benchmark.spec import BenchmarkSpec, file_stamp, finished_run, run_dir, scene_dir, train_hash
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.datasets.registry import get_profile
-from nvsmask3d.scripts.train_utils import build_trainer_config, train
+from nvsmask3d.train_run import build_trainer_config, train
 
 
 def trainer_config(spec: BenchmarkSpec, scene: str, device_type: str):

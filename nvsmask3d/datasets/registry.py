@@ -3,14 +3,21 @@ dataparser. ``--dataset`` choices, the benchmark and the entry points come from 
 
 Adding a dataset: a folder ``datasets/<name>/`` exporting a :class:`DatasetProfile` (and its dataparser), one line in
 :data:`PROFILES`, and one ``nerfstudio.dataparser_configs`` entry point in ``pyproject.toml`` (for ``ns-train``).
-A profile can also be added at run time with :func:`register_profile` (plugins, tests).
+
+Outside the package, a profile is added without touching it, as nerfstudio adds dataparsers: an entry point of the
+group ``nvsmask3d.datasets`` in the plugin's own package, or ``NVSMASK3D_DATASETS=module:ATTR[,module:ATTR…]``
+in the environment (inherited by benchmark workers), each naming a :class:`DatasetProfile`; or, in one process,
+:func:`register_profile`.
 """
 
 from __future__ import annotations
 
+import importlib
+import os
+from importlib.metadata import entry_points
 from typing import Dict, List
 
-from nvsmask3d.console import UserInputError
+from nvsmask3d.console import UserInputError, exception_line
 from nvsmask3d.datasets import replica, scannetpp
 from nvsmask3d.datasets.profile import DatasetProfile
 
@@ -24,8 +31,39 @@ DEFAULT_DATASET = "replica"
 """The dataset commands assume when none is named (the method config's default dataparser is Replica's)."""
 
 
+ENTRY_POINT_GROUP = "nvsmask3d.datasets"
+ENV_VAR = "NVSMASK3D_DATASETS"
+_plugins_loaded = False
+
+
+def _load_object(spec: str, where: str) -> DatasetProfile:
+    module, _, attr = spec.strip().partition(":")
+    try:
+        obj = importlib.import_module(module)
+        for part in filter(None, attr.split(".")):
+            obj = getattr(obj, part)
+    except Exception as err:  # a broken plugin is one line naming it, whatever it raised
+        raise UserInputError(f"{where} {spec}: cannot load the dataset profile ({exception_line(err, 160)})") from None
+    if not isinstance(obj, DatasetProfile):
+        raise UserInputError(f"{where} {spec}: not a DatasetProfile (found {type(obj).__name__})")
+    return obj
+
+
+def load_plugins() -> None:
+    """Register the profiles of the ``nvsmask3d.datasets`` entry points and of ``NVSMASK3D_DATASETS`` (once)."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        register_profile(_load_object(ep.value, f"entry point {ep.name} ="), replace=True)
+    for spec in filter(None, (s.strip() for s in os.environ.get(ENV_VAR, "").split(","))):
+        register_profile(_load_object(spec, f"{ENV_VAR}"), replace=True)
+
+
 def profile_names() -> List[str]:
-    """The registered dataset names, in registration order."""
+    """The registered dataset names, in registration order (the plugins' after the built-in ones)."""
+    load_plugins()
     return list(PROFILES)
 
 
@@ -40,6 +78,7 @@ def register_profile(profile: DatasetProfile, replace: bool = False) -> DatasetP
 def get_profile(name: str) -> DatasetProfile:
     """The profile of a dataset name (case-insensitive, aliases accepted); an unknown name is one line listing the
     registered ones."""
+    load_plugins()
     key = str(name).strip().lower()
     if key in PROFILES:
         return PROFILES[key]

@@ -21,7 +21,7 @@ from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.eval import HEADLINE
-from nvsmask3d.scripts.train_utils import build_trainer_config, train
+from nvsmask3d.train_run import build_trainer_config, train
 
 
 @dataclass

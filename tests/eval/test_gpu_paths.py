@@ -30,7 +30,7 @@ def gpu_demo(tiny_demo_root, tmp_path_factory):
 
     from nvsmask3d.data.proposals import proposals_from_ground_truth
     from nvsmask3d.scene import load_trained_scene
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     out = tmp_path_factory.mktemp("trained_gpu")
     config = build_trainer_config(tiny_demo_root, "demo", out, steps=300, rasterizer="gsplat", device_type="cuda",
@@ -67,7 +67,7 @@ def _majority_labels(trained, gt, classes):
 @pytest.mark.parametrize("prompt", ["segmented-gaussian", "crop", "blur"])
 def test_paths_give_equal_prompts_and_labels_on_gpu(gpu_demo, prompt) -> None:
     from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-    from nvsmask3d.features.doubles import ClassTextDouble
+    from nvsmask3d.testing.doubles import ClassTextDouble
 
     trained, gt, _ = gpu_demo
     assert trained.model.gauss_params["means"].is_cuda

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.features.doubles import ClassTextDouble, PixelOracle, majority_labels
 from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.testing.doubles import ClassTextDouble, PixelOracle, majority_labels
 
 
 @pytest.fixture(scope="module")

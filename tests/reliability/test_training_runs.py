@@ -22,7 +22,7 @@ REPO = Path(nvsmask3d.__file__).resolve().parents[1]
 
 
 def _config(root: Path, out: Path, steps: int):
-    from nvsmask3d.scripts.train_utils import build_trainer_config
+    from nvsmask3d.train_run import build_trainer_config
 
     return build_trainer_config(root, "demo", out, steps=steps, rasterizer="torch", device_type="cpu", timestamp="t")
 
@@ -47,7 +47,7 @@ def _env() -> dict:
 @pytest.fixture
 def first_run(tiny_demo_root: Path, tmp_path: Path):
     """A finished 2-step run at ``<tmp>/out/demo/nvsmask3d/t``: (trainer, its config)."""
-    from nvsmask3d.scripts.train_utils import train
+    from nvsmask3d.train_run import train
 
     config = _config(tiny_demo_root, tmp_path / "out", steps=2)
     return train(config), config
@@ -78,7 +78,7 @@ def test_ns_train_with_the_same_timestamp_is_refused_and_leaves_the_run_as_it_wa
 
 
 def test_in_process_training_is_refused_the_same_way(tiny_demo_root: Path, tmp_path: Path, first_run, capsys) -> None:
-    from nvsmask3d.scripts.train_utils import train
+    from nvsmask3d.train_run import train
 
     _, config = first_run
     ckpt_dir = config.get_checkpoint_dir()
@@ -97,7 +97,7 @@ def test_in_process_training_is_refused_the_same_way(tiny_demo_root: Path, tmp_p
 
 def test_resuming_with_load_dir_continues_past_a_stale_staging_folder(tiny_demo_root: Path, tmp_path: Path,
                                                                       first_run) -> None:
-    from nvsmask3d.scripts.train_utils import train
+    from nvsmask3d.train_run import train
     from nvsmask3d.trainer import STAGING_PREFIX
 
     _, config = first_run
@@ -222,7 +222,7 @@ def test_new_runs_name_the_nvsmask3d_trainer_and_older_configs_still_eval(cli, f
 
 def test_ctrl_c_before_the_first_checkpoint_says_none_was_written(tiny_demo_root: Path, tmp_path: Path, capsys,
                                                                   monkeypatch) -> None:
-    from nvsmask3d.scripts.train_utils import train
+    from nvsmask3d.train_run import train
     from nvsmask3d.trainer import NVSMask3DTrainer
 
     def interrupted(self, step):

@@ -15,8 +15,8 @@ W, H = 256, 192
 
 @pytest.mark.parametrize("scene_kind,seed", [("cloud", 0), ("cloud", 1), ("room", 2)])
 def test_images_and_gradients_match_gsplat(scene_kind, seed):
-    from nvsmask3d.render.parity import compare_with_gsplat
-    from nvsmask3d.render.synthetic import box_room_scene, random_cloud_scene
+    from nvsmask3d.testing.gsplat_parity_check import compare_with_gsplat
+    from nvsmask3d.testing.synthetic_scenes import box_room_scene, random_cloud_scene
 
     make = random_cloud_scene if scene_kind == "cloud" else box_room_scene
     scene = make(3000, W, H, n_cams=2, sh_degree=3, seed=seed, device="cuda")
@@ -46,7 +46,7 @@ def test_depth_only_mode_is_the_depth_channel(seed):
     """gsplat's 'ED' render (the occlusion renders) equals the depth channel and alpha of 'RGB+ED', bit for bit."""
     import gsplat
 
-    from nvsmask3d.render.synthetic import random_cloud_scene
+    from nvsmask3d.testing.synthetic_scenes import random_cloud_scene
 
     scene = random_cloud_scene(20000, W, H, n_cams=3, sh_degree=3, seed=seed, device="cuda")
     both, alpha_both, _ = gsplat.rasterization(**scene, width=W, height=H, sh_degree=3, render_mode="RGB+ED")

@@ -390,8 +390,8 @@ def test_get_rasterizer():
 
 def test_depth_only_mode_is_the_depth_channel():
     """'ED' (the occlusion renders) equals the depth channel and alpha of 'RGB+ED', bit for bit."""
-    from nvsmask3d.render.synthetic import random_cloud_scene
     from nvsmask3d.render.torch_ref import rasterization_torch
+    from nvsmask3d.testing.synthetic_scenes import random_cloud_scene
 
     for seed in range(3):
         scene = random_cloud_scene(5000, 96, 64, n_cams=3, seed=seed)

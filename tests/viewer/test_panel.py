@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from nvsmask3d.features.doubles import ClassTextDouble
+from nvsmask3d.testing.doubles import ClassTextDouble
 
 # OpenGL camera axes = viser's OpenCV ones turned by π about x.
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0])

@@ -1,18 +1,24 @@
-"""Training nvsmask3d in-process (what ``ns-train nvsmask3d`` does), for the demo and the tests."""
+"""Training nvsmask3d in-process (what ``ns-train nvsmask3d`` does), for the demo, the benchmark and the tests.
+
+nerfstudio's trainer (and the method config, which imports it) is imported when a function here is called, not
+with the module: the ``nvsmask3d`` command imports this module through its subcommands, and ``nvsmask3d --help``
+must not pay for nerfstudio.
+"""
 
 from __future__ import annotations
 
 import random
 from pathlib import Path
-from typing import Literal, Optional
+from typing import TYPE_CHECKING, Literal, Optional
 
 import numpy as np
 import torch
-from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
-from nerfstudio.engine.trainer import Trainer, TrainerConfig
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.method_configs import make_trainer_config
+
+if TYPE_CHECKING:
+    from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
+    from nerfstudio.engine.trainer import Trainer, TrainerConfig
 
 
 def build_trainer_config(
@@ -34,6 +40,8 @@ def build_trainer_config(
     Full-resolution training from step 0 (no coarse-to-fine: short runs would never reach full resolution), no
     viewer, one checkpoint at the end.
     """
+    from nvsmask3d.method_configs import make_trainer_config
+
     config = make_trainer_config(max_num_iterations=steps)
     if device_type is None:
         device_type = "cuda" if torch.cuda.is_available() else "cpu"
