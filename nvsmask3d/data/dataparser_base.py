@@ -30,8 +30,13 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.scene_metadata import SceneMetadata
 
-RIGID_TOLERANCE = 1e-4
-"""A pose's rotation R must satisfy max|RᵀR − I| <= this and |det R − 1| <= this."""
+RIGID_TOLERANCE = 1e-2
+"""A pose's rotation R counts as rigid when its singular values are within this of 1 and det R > 0 (real trackers
+write rotations orthonormal only to a few 1e-4, text files with 3 decimals to ~1e-3), and its last row is within
+this of (0, 0, 0, 1). Such poses are re-orthonormalised (:func:`nearest_rotations`); others are refused."""
+
+ORTHONORMAL_NOISE = 1e-6
+"""Rotations with max|RᵀR − I| above this are replaced by their nearest rotation (and counted in the note)."""
 
 
 @dataclass
@@ -111,47 +116,102 @@ def checked_split(where: Path, n: int, eval_interval: int) -> Tuple[List[int], L
     return train, evals
 
 
+def nearest_rotations(R: np.ndarray) -> np.ndarray:
+    """[F, 3, 3] the rotation nearest to each matrix in the Frobenius norm: U Vᵀ of its SVD R = U S Vᵀ, with the
+    last column of U negated where det(U Vᵀ) would be -1 (so det is +1)."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    flip = np.linalg.det(U @ Vt) < 0
+    U[flip, :, 2] *= -1
+    return U @ Vt
+
+
+def orthonormal_deviation(R: np.ndarray) -> np.ndarray:
+    """[F] max|RᵀR − I| of [F, 3, 3] matrices."""
+    R = np.asarray(R, dtype=np.float64)
+    return np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
+
+
+def pose_problem(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> Optional[str]:
+    """Why a finite [4, 4] camera-to-world is not a rigid pose within ``tol`` (see :data:`RIGID_TOLERANCE`), in
+    words (reflection, scale, shear, last row), or None when it is one."""
+    c2w = np.asarray(c2w, dtype=np.float64)
+    R = c2w[:3, :3]
+    det = float(np.linalg.det(R))
+    sv = np.linalg.svd(R, compute_uv=False)
+    if det < 0:
+        return f"rotation is a reflection (det {det:.3g})"
+    if np.abs(sv - 1.0).max() > tol:
+        if sv.max() - sv.min() <= tol:  # the same stretch along every axis
+            return f"rotation has scale {float(sv.mean()):.3f}"
+        return f"rotation has shear (singular values {', '.join(f'{v:.3f}' for v in sv)})"
+    last = c2w[3]
+    if np.abs(last - [0.0, 0.0, 0.0, 1.0]).max() > tol:
+        return f"last row is ({', '.join(f'{v:.4g}' for v in last)}), not (0, 0, 0, 1)"
+    return None
+
+
 def rigid_poses(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> np.ndarray:
-    """[F] bool: the pose's rotation is orthonormal with determinant +1 (within ``tol``) and the last row is
-    (0, 0, 0, 1). Non-finite poses are not rigid.
+    """[F] bool: the pose is finite and rigid within ``tol`` (:func:`pose_problem` finds nothing).
 
     Args:
         c2w: [F, 4, 4] camera-to-world.
     """
     c2w = np.asarray(c2w, dtype=np.float64)
     assert c2w.ndim == 3 and c2w.shape[1:] == (4, 4), c2w.shape
-    ok = np.isfinite(c2w).all(axis=(1, 2))
-    R = np.where(ok[:, None, None], c2w[:, :3, :3], np.eye(3))
-    gram = np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
-    last = np.abs(np.where(ok[:, None], c2w[:, 3, :], 0.0) - [0.0, 0.0, 0.0, 1.0]).max(axis=1)
-    return ok & (gram <= tol) & (np.abs(det - 1.0) <= tol) & (last <= tol)
+    return np.array([bool(np.isfinite(m).all()) and pose_problem(m, tol) is None for m in c2w], dtype=bool)
 
 
-def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> np.ndarray:
-    """[F] bool of the frames to keep: poses that are finite and rigid (see :func:`rigid_poses`).
+def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> Tuple[np.ndarray, np.ndarray]:
+    """The frames to keep and their poses made exactly rigid.
 
-    Each kind of bad pose is dropped with one warning naming its frames: non-finite (NaN/inf, some Replica
-    releases have such rows) and non-rigid (a rotation that is not orthonormal with determinant +1, e.g. a scaled
-    or mirrored matrix; nothing downstream could render it). No valid pose at all is a one-line error.
+    Non-finite poses (NaN/inf, some Replica releases have such rows) are dropped with one warning naming them; no
+    finite pose at all is a one-line error. A finite pose that is not rigid within :data:`RIGID_TOLERANCE` (a
+    scaled, sheared or mirrored matrix: nothing downstream could render it, and it means the poses are not what
+    they claim) is a one-line error naming the frame and what is wrong. The rotations of the others are replaced by
+    their nearest rotation where they deviate from one (tracker noise, rounding), with one note saying how many.
+
+    Args:
+        c2w: [F, 4, 4] camera-to-world.
+        names: [F] how each pose is named in messages.
+        where: the file or folder the poses come from (messages).
+
+    Returns:
+        keep: [F] bool, the finite poses; poses: [F, 4, 4] float64, rotations orthonormal (det +1) where kept and
+        the last row (0, 0, 0, 1).
     """
-    finite = np.isfinite(np.asarray(c2w)).all(axis=(1, 2))
-    rigid = rigid_poses(c2w)
-    if not rigid.any():
-        kind = "non-finite" if not finite.any() else "non-finite or non-rigid"
-        raise UserInputError(f"{where}: every selected frame has a {kind} pose ({len(rigid)} frames)")
-    for bad, what in ((~finite, "non-finite poses"),
-                      (finite & ~rigid, f"non-rigid poses (rotation not orthonormal with det +1 within "
-                                        f"{RIGID_TOLERANCE:g})")):
-        if bad.any():
-            listed = [names[k] for k in np.flatnonzero(bad)]
-            CONSOLE.print(
-                f"[bold yellow]Warning:[/bold yellow] {escape(str(where))}: dropping {len(listed)} frame(s) with "
-                f"{what}: {escape(dio.format_frames(listed, 50))}",
-                soft_wrap=True,
-                highlight=False,
-            )
-    return rigid
+    c2w = np.array(c2w, dtype=np.float64, copy=True)
+    finite = np.isfinite(c2w).all(axis=(1, 2))
+    if not finite.any():
+        raise UserInputError(f"{where}: every selected frame has a non-finite pose ({len(finite)} frames)")
+    if not finite.all():
+        listed = [names[k] for k in np.flatnonzero(~finite)]
+        CONSOLE.print(
+            f"[bold yellow]Warning:[/bold yellow] {escape(str(where))}: dropping {len(listed)} frame(s) with "
+            f"non-finite poses: {escape(dio.format_frames(listed, 50))}",
+            soft_wrap=True,
+            highlight=False,
+        )
+    kept = np.flatnonzero(finite)
+    problems = [(k, pose_problem(c2w[k])) for k in kept]
+    bad = [(k, why) for k, why in problems if why is not None]
+    if bad:
+        k, why = bad[0]
+        more = f" (and {len(bad) - 1} more frame(s))" if len(bad) > 1 else ""
+        raise UserInputError(
+            f"{where}: {names[k]}: {why} (not a rigid pose){more}; fix the pose or remove the frame"
+        )
+    deviation = orthonormal_deviation(c2w[kept, :3, :3])
+    fix = kept[deviation > ORTHONORMAL_NOISE]
+    if len(fix):
+        c2w[fix, :3, :3] = nearest_rotations(c2w[fix, :3, :3])
+        CONSOLE.print(
+            f"{escape(str(where))}: re-orthonormalised the rotations of {len(fix)} of {len(kept)} frame(s) "
+            f"(largest max|RᵀR − I| {deviation.max():.2g})",
+            soft_wrap=True,
+            highlight=False,
+        )
+    c2w[kept, 3, :] = [0.0, 0.0, 0.0, 1.0]
+    return finite, c2w
 
 
 def check_sizes(paths: Sequence[Path], what: str) -> Tuple[int, int]:

@@ -2,7 +2,8 @@
 
 World frame = the mesh frame in metres, untouched (no auto-orientation, centring or scaling), so sensor depth,
 mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world; frames
-whose pose is non-finite or not rigid are dropped with a warning (:mod:`nvsmask3d.data.dataparser_base`).
+whose pose is non-finite are dropped with a warning, rotations are re-orthonormalised and clearly non-rigid poses
+refused (:mod:`nvsmask3d.data.dataparser_base`).
 
 Intrinsics: both releases give K with integer pixel centres (``cx = 599.5`` for a width of 1200: pixel j centred on
 u = j). They are converted once, on reading, to the project's continuous convention (pixel j covers [j, j + 1)):
@@ -235,7 +236,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     else:
         raise UserInputError(f"{scene_dir}: not a Replica scene folder (no color/ + poses/, nor results/ + traj.txt)")
 
-    finite = valid_poses(c2w, pose_names, scene_dir)  # non-finite or non-rigid poses: dropped, one warning each
+    finite, c2w = valid_poses(c2w, pose_names, scene_dir)  # non-finite: dropped; non-rigid: refused
     keep = [p for p, ok in zip(positions, finite) if ok]
     c2w = c2w[finite]
 

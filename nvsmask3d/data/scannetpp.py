@@ -13,7 +13,8 @@ DSLR (``--device dslr``, the paper's setting):
   5th frame is kept by default (positions 0, 5, 10, ...), as the paper samples (``frame_stride``).
 - poses: ``dslr/colmap/images.txt`` (COLMAP world-to-camera, inverted) or, with ``--pose-source nerfstudio``, the
   JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.data.scannetpp_io`).
-  Both give the same cameras (tested). Frames whose pose is non-finite or not rigid are dropped with a warning.
+  Both give the same cameras (tested). Frames whose pose is non-finite are dropped with a warning; non-rigid
+  poses are refused.
 - depth: the DSLR has no sensor depth. The toolkit's ``common.render`` renders the mesh into
   ``dslr/render_depth/<stem>.png`` (uint16 mm, 0 invalid) with the *distorted* COLMAP camera
   (``dslr/colmap/cameras.txt``, OPENCV_FISHEYE), i.e. in the geometry of ``resized_images``, not of the undistorted
@@ -279,7 +280,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     else:
         raise UserInputError(f"{tf_path}: unknown pose_source {config.pose_source!r} (expected colmap or nerfstudio)")
 
-    finite = valid_poses(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
+    finite, c2w = valid_poses(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
     frames = [f for f, ok in zip(frames, finite) if ok]
     c2w = c2w[finite]
     names = [f.file_path for f in frames]
@@ -371,7 +372,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
     if absent:
         raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
     c2w = np.stack([poses[n].c2w for n in names])
-    finite = valid_poses(c2w, names, json_path)
+    finite, c2w = valid_poses(c2w, names, json_path)
     keep = np.flatnonzero(finite)
     names = [names[k] for k in keep]
     image_paths = [images[k][1] for k in keep]

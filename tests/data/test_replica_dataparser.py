@@ -238,27 +238,27 @@ def test_nonfinite_poses_dropped_with_one_warning(tmp_path, capsys):
     np.testing.assert_allclose(c2w[5], expected_gl(pose_of(6)), atol=1e-6)  # frames stay paired with their poses
 
 
-def test_nonrigid_poses_dropped_with_one_warning(tmp_path, capsys):
+def test_noisy_rotations_corrected_and_nonrigid_poses_refused(tmp_path, capsys):
+    from nvsmask3d.console import UserInputError
     from nvsmask3d.data.replica import ReplicaDataParserConfig
 
     scene = make_openyolo3d(tmp_path)
-    scaled = pose_of(4)
-    scaled[:3, :3] *= 1.001  # RᵀR - I = (1.001² - 1)·I ≈ 2e-3 > 1e-4
-    np.savetxt(scene / "poses" / "4.txt", scaled)
-    mirrored = pose_of(8)
-    mirrored[:3, 0] *= -1  # orthonormal, det -1
-    np.savetxt(scene / "poses" / "8.txt", mirrored)
     nearly = pose_of(9)
-    nearly[:3, :3] *= 1 + 3e-5  # RᵀR - I ≈ 6e-5, det - 1 ≈ 9e-5: within 1e-4, kept
+    nearly[:3, :3] *= 1 + 3e-3  # tracker noise: kept, its rotation made exact
     np.savetxt(scene / "poses" / "9.txt", nearly)
     train = ReplicaDataParserConfig(data=scene).setup().get_dataparser_outputs("train")
     out = capsys.readouterr().out
-    assert out.count("non-rigid") == 1 and "non-finite" not in out
-    assert "poses/4.txt" in out and "poses/8.txt" in out and "poses/9.txt" not in out
-    expected = [i for i in range(12) if i not in (4, 8)]
-    assert train.metadata["scene"].frame_indices == expected
+    assert "re-orthonormalised the rotations of 1 of 12 frame(s)" in out and "non-finite" not in out
+    assert train.metadata["scene"].frame_indices == list(range(12))
     c2w = train.cameras.camera_to_worlds.double().numpy()
-    np.testing.assert_allclose(c2w[4], expected_gl(pose_of(5)), atol=1e-6)  # frames stay paired with their poses
+    np.testing.assert_allclose(c2w[9], expected_gl(pose_of(9)), atol=1e-6)
+    mirrored = pose_of(8)
+    mirrored[:3, 0] *= -1  # orthonormal, det -1
+    np.savetxt(scene / "poses" / "8.txt", mirrored)
+    with pytest.raises(UserInputError) as exc:
+        ReplicaDataParserConfig(data=scene).setup().get_dataparser_outputs("train")
+    assert str(exc.value) == (f"{scene}: poses/8.txt: rotation is a reflection (det -1) (not a rigid pose); fix the "
+                              "pose or remove the frame")
 
 
 def test_nonfinite_trajectory_line_named(tmp_path, capsys):

@@ -176,20 +176,27 @@ def test_dslr_keeps_every_fifth_usable_frame_by_default(spp, tmp_path):
     assert iphone.frame_indices == list(range(0, len(spp.c2w_cv), 5))
 
 
-def test_iphone_nonrigid_poses_dropped_with_one_warning(spp, spp_copy, tmp_path, capsys):
+def test_iphone_nonrigid_poses_refused_and_noise_corrected(spp, spp_copy, tmp_path, capsys):
+    from nvsmask3d.console import UserInputError
+
     path = spp_copy / "data" / spp.scene_id / "iphone" / "pose_intrinsic_imu.json"
     poses = json.loads(path.read_text())
-    for name, scale in (("frame_000010", 0.99), ("frame_000020", 1.0 + 2e-4)):  # det - 1 ≈ -3e-2, 6e-4
-        c2w = np.array(poses[name]["aligned_pose"])
-        c2w[:3, :3] *= scale
-        poses[name]["aligned_pose"] = c2w.tolist()
+    c2w = np.array(poses["frame_000020"]["aligned_pose"])
+    c2w[:3, :3] *= 1.0 + 2e-4  # tracker noise: corrected
+    poses["frame_000020"]["aligned_pose"] = c2w.tolist()
     path.write_text(json.dumps(poses))
     md = _parse(spp_copy, spp.scene_id, tmp_path, device="iphone").metadata
     out = capsys.readouterr().out
-    assert out.count("non-rigid") == 1 and "frame_000010" in out and "frame_000020" in out
-    assert "frame_000015" not in out
-    expected = [i for i in range(0, len(spp.c2w_cv), 5) if i not in (10, 20)]
-    assert md["scene"].frame_indices == expected
+    assert out.count("re-orthonormalised the rotations of 1 of") == 1
+    assert md["scene"].frame_indices == list(range(0, len(spp.c2w_cv), 5))
+    c2w = np.array(poses["frame_000010"]["aligned_pose"])
+    c2w[:3, :3] *= 0.95
+    poses["frame_000010"]["aligned_pose"] = c2w.tolist()
+    path.write_text(json.dumps(poses))
+    with pytest.raises(UserInputError) as exc:
+        _parse(spp_copy, spp.scene_id, tmp_path, device="iphone")
+    assert str(exc.value) == (f"{path}: frame_000010: rotation has scale 0.950 (not a rigid pose); fix the pose or "
+                              "remove the frame")
 
 
 def test_dslr_pose_sources_agree_and_test_frames_option(spp, tmp_path):

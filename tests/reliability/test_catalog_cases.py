@@ -407,7 +407,8 @@ def test_other_methods_run_config_is_one_line(cli, tiny_trained_demo, tmp_path: 
 # ------------------------------------------------------------------------------------------------ poses, images
 
 
-def test_scaled_and_sheared_poses_are_dropped_with_one_warning(tiny_demo_root: Path, tmp_path: Path, capsys) -> None:
+def test_scaled_and_sheared_poses_are_refused_by_name(tiny_demo_root: Path, tmp_path: Path) -> None:
+    from nvsmask3d.console import UserInputError
     from nvsmask3d.data.replica import ReplicaDataParserConfig
 
     root = tmp_path / "root"
@@ -417,19 +418,14 @@ def test_scaled_and_sheared_poses_are_dropped_with_one_warning(tiny_demo_root: P
         path = root / "demo" / "poses" / f"{i}.txt"
         c2w = np.loadtxt(path)
         if i % 2:
-            c2w[:3, :3] *= 1.01  # scaled
+            c2w[:3, :3] *= 1.05  # scaled
         else:
             c2w[:3, :3] = c2w[:3, :3] @ np.array([[1.0, 0.05, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # sheared
         np.savetxt(path, c2w)
-    capsys.readouterr()
-    outputs = ReplicaDataParserConfig(data=root, sequence="demo").setup().get_dataparser_outputs("train")
-    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
-    warnings = [line for line in lines if "Warning" in line]
-    assert warnings == [
-        f"Warning: {root / 'demo'}: dropping 20 frame(s) with non-rigid poses (rotation not orthonormal with det +1 "
-        f"within 0.0001): {', '.join(f'poses/{i}.txt' for i in bad)}"
-    ]
-    assert outputs.metadata["scene"].frame_indices == [i for i in range(60) if i not in bad]
+    with pytest.raises(UserInputError) as exc:
+        ReplicaDataParserConfig(data=root, sequence="demo").setup().get_dataparser_outputs("train")
+    assert str(exc.value) == (f"{root / 'demo'}: poses/0.txt: rotation has shear (singular values 1.025, 1.000, "
+                              "0.975) (not a rigid pose) (and 19 more frame(s)); fix the pose or remove the frame")
 
 
 @pytest.fixture(scope="module")

@@ -153,7 +153,7 @@ def test_scene_pre_check_holds_back_the_dataparser_lines(tiny_demo_root: Path, t
     shutil.copytree(tiny_demo_root, root)
     pose = root / "demo" / "poses" / "3.txt"
     c2w = np.loadtxt(pose)
-    c2w[:3, :3] *= 1.01  # non-rigid: the dataparser drops the frame with a warning
+    c2w[:3, :3] *= 1.001  # tracker noise: the dataparser corrects the rotation and says so
     np.savetxt(pose, c2w)
     config = SimpleNamespace(pipeline=SimpleNamespace(datamanager=SimpleNamespace(
         data=None, dataparser=ReplicaDataParserConfig(data=tmp_path / "elsewhere", sequence="demo"))))
@@ -161,7 +161,7 @@ def test_scene_pre_check_holds_back_the_dataparser_lines(tiny_demo_root: Path, t
     capsys.readouterr()
     outputs = training_dataparser_outputs(config)
     assert capsys.readouterr().out == ""  # printed again when the scene loads, not twice
-    assert len(outputs.image_filenames) == 59
+    assert len(outputs.image_filenames) == 60
     assert config.pipeline.datamanager.dataparser.data == tmp_path / "elsewhere"  # the run config is left as it was
     jpg = root / "demo" / "color" / "7.jpg"
     data = jpg.read_bytes()
