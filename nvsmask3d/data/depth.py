@@ -88,6 +88,54 @@ def load_depth_maps(
                 raise
     return out if device is None else out.to(device)
 
+PLAUSIBLE_DEPTH_M = (0.05, 100.0)
+"""The median measured depth of a scene's maps, in metres, lies in this range for any indoor or outdoor capture; one
+outside it means the depth scale (values per metre) does not fit the maps."""
+
+DEPTH_CHECK_SAMPLES = 8
+"""How many depth maps (spread over the frames) :func:`check_depth_maps` decodes; headers are read for all."""
+
+_DEPTH_MODES = {"I;16": "16-bit", "I;16B": "16-bit", "I;16L": "16-bit", "I": "32-bit integer", "F": "float"}
+"""Pillow image modes that can hold depth (other modes are 8-bit or colour)."""
+
+
+def check_depth_maps(paths: Sequence[Path], units_per_metre: float) -> None:
+    """One-line errors for depth maps that cannot be right, before any training: a map that is not single-channel
+    16-bit (every header is read), or, over :data:`DEPTH_CHECK_SAMPLES` maps spread over the frames, no valid
+    (non-zero) pixel at all or a median depth outside :data:`PLAUSIBLE_DEPTH_M` at ``units_per_metre``.
+
+    Args:
+        paths: the scene's depth maps in frame order.
+        units_per_metre: the dataset's depth scale (stored value per metre, e.g. 6553.5 for Replica).
+    """
+    from PIL import Image
+
+    for path in paths:
+        with Image.open(path) as img:
+            mode = img.mode
+        if mode not in _DEPTH_MODES:
+            raise UserInputError(
+                f"{path}: depth map is 8-bit or colour (image mode {mode}); expected a single-channel 16-bit PNG "
+                "(8 bits cannot hold depth: export the sensor depth at 16 bits)"
+            )
+    picks = sorted({int(round(k)) for k in np.linspace(0, len(paths) - 1, min(len(paths), DEPTH_CHECK_SAMPLES))})
+    valid = [raw[raw > 0] for raw in (read_depth_png(paths[k]) for k in picks)]
+    measured = np.concatenate(valid)
+    if measured.size == 0:
+        raise UserInputError(
+            f"{paths[picks[0]]}: depth map has no valid pixel (all 0), nor have the {len(picks) - 1} other depth "
+            f"maps checked of {len(paths)}; restore the depth maps from the dataset"
+        )
+    median = float(np.median(measured)) / units_per_metre
+    low, high = PLAUSIBLE_DEPTH_M
+    if not low <= median <= high:
+        raise UserInputError(
+            f"{paths[picks[0]]}: median depth of {len(picks)} depth maps is {median:.3g} m at a depth scale of "
+            f"{units_per_metre:g} values per metre, outside the plausible {low:g} to {high:g} m; check the depth "
+            "scale (depth_scale) or the depth maps"
+        )
+
+
 def sensor_depth(
     meta: SceneMetadata, num_cameras: Optional[int] = None, device: Optional[Union[str, torch.device]] = None
 ) -> Float[Tensor, "c hd wd"]:

@@ -268,11 +268,11 @@ def read_depth_png(path: Path) -> np.ndarray:
     depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if depth is None:
         raise UserInputError(f"{path}: unreadable depth map (expected a 16-bit single-channel PNG)")
-    if depth.ndim != 2 or depth.dtype not in (np.uint16, np.uint8):
+    if depth.ndim != 2 or depth.dtype != np.uint16:  # 8 bits cannot hold depth at any useful scale
         raise UserInputError(
             f"{path}: depth map must be a single-channel 16-bit PNG, got {depth.dtype} with shape {depth.shape}"
         )
-    return depth.astype(np.uint16, copy=False)
+    return depth
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -46,6 +46,7 @@ from nvsmask3d.data.dataparser_base import (
     stride_positions,
     valid_poses,
 )
+from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -255,8 +256,9 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         K = scale_intrinsics(K, K_size, size)
 
     scale = float(depth_scale) if depth_scale is not None else float(dataset_scale)
-    if not scale > 0:
-        raise UserInputError(f"{scene_dir}: depth scale must be positive, got {scale}")
+    if not (scale > 0 and np.isfinite(scale)):
+        raise UserInputError(f"{scene_dir}: depth scale must be a positive number, got {scale}")
+    check_depth_maps(depth_paths, scale)  # 8-bit, empty or mis-scaled depth: refused before any training
     mesh_path = next((p for p in mesh_candidates if p.is_file()), None)
     return ReplicaScene(
         scene_dir=scene_dir,

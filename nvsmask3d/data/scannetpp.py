@@ -69,6 +69,7 @@ from nvsmask3d.data.dataparser_base import (
     stride_positions,
     valid_poses,
 )
+from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.scannetpp_depth import remap_dslr_depths
 from nvsmask3d.data.scannetpp_gt import resolve_gt
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -323,6 +324,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
                 f"{absent[0]}: missing depth render ({len(absent)} of {len(sources)} frames lack one); re-run the "
                 "toolkit's common.render or pass --dslr-depth gaussians"
             )
+        check_depth_maps(sources, DEPTH_SCALE_MM)
         cache = _cache_root(config, scene_dir.name)
         depth_paths = remap_dslr_depths(sources, cam_of, tf.K, (tf.width, tf.height), cache)
         origin = "mesh-remapped"
@@ -387,6 +389,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
             f"{depth_paths[0]}: depth map is {depth_size[0]}x{depth_size[1]}, not a scaled copy of the "
             f"{size[0]}x{size[1]} RGB frames (expected the same aspect ratio, e.g. 256x192 for 1920x1440)"
         )
+    check_depth_maps(depth_paths, DEPTH_SCALE_MM)
     return ScanNetppScene(
         scene_dir=scene_dir,
         scene_id=scene_dir.name,

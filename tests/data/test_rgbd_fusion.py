@@ -235,15 +235,12 @@ def test_default_points_dir_is_outputs_scene(tmp_path, monkeypatch):
 
 
 def test_empty_fusion_raises_and_writes_nothing(tmp_path):
-    import cv2
-
     from nvsmask3d.console import UserInputError
     from nvsmask3d.data.replica import ReplicaDataParserConfig
 
     scene = make_box_room(tmp_path / "data", n=2)
-    for i in range(2):
-        cv2.imwrite(str(scene / "results" / f"depth{i:06d}.png"), np.zeros((H_TEST, W_TEST), np.uint16))
     points_dir = tmp_path / "points"
-    with pytest.raises(UserInputError, match=str(scene) + ".*empty point cloud"):
-        ReplicaDataParserConfig(data=scene, points_dir=points_dir).setup().get_dataparser_outputs()
+    with pytest.raises(UserInputError, match=str(scene) + ".*empty point cloud"):  # every depth beyond 1 mm
+        parser = ReplicaDataParserConfig(data=scene, points_dir=points_dir, fusion_max_depth=0.001).setup()
+        parser.get_dataparser_outputs()
     assert not points_dir.exists()
