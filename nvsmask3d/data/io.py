@@ -53,7 +53,8 @@ def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
         path: the .ply file.
 
     Returns:
-        xyz: [N, 3] float32 positions; rgb: [N, 3] uint8 colours (mid grey where the file has none).
+        xyz: [N, 3] float32 positions, all finite (else a one-line error with the count); rgb: [N, 3] uint8
+        colours (mid grey where the file has none).
     """
     from plyfile import PlyData, PlyElementParseError, PlyParseError
 
@@ -74,7 +75,13 @@ def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
     names = vertex.dtype.names or ()
     if not {"x", "y", "z"} <= set(names):
         raise UserInputError(f"{path}: PLY vertices lack x, y, z properties (found: {', '.join(names)})")
-    xyz = np.stack([np.asarray(vertex[k], dtype=np.float32) for k in ("x", "y", "z")], axis=1)
+    with np.errstate(over="ignore"):  # beyond float32: inf, refused below
+        xyz = np.stack([np.asarray(vertex[k], dtype=np.float32) for k in ("x", "y", "z")], axis=1)
+    bad = int(np.count_nonzero(~np.isfinite(xyz).all(axis=1)))
+    if bad:  # one Gaussian per vertex: a NaN position would break the scene box, the k-NN scales and rendering
+        raise UserInputError(
+            f"{path}: {bad} of {len(xyz)} vertices have NaN or infinite coordinates; repair or re-export the points"
+        )
     colour_keys = next(
         (keys for keys in (("red", "green", "blue"), ("r", "g", "b")) if set(keys) <= set(names)),
         None,
@@ -331,9 +338,21 @@ def read_intrinsics_txt(path: Path) -> np.ndarray:
     if mat.shape not in ((3, 3), (4, 4)):
         raise UserInputError(f"{path}: intrinsics must be a 3x3 or 4x4 matrix, got {mat.shape[0]}x{mat.shape[1]}")
     K = mat[:3, :3].copy()
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise UserInputError(f"{path}: intrinsics need finite, positive focal lengths (got fx={K[0, 0]}, fy={K[1, 1]})")
+    check_camera_matrix(K, str(path))
     return K
+
+
+def check_camera_matrix(K: np.ndarray, where: str) -> None:
+    """One line naming the field of a [3, 3] camera matrix that is wrong: non-finite or non-positive focal
+    lengths, a non-finite principal point, any other non-finite entry (skew, last row)."""
+    fx, fy = K[0, 0], K[1, 1]
+    if not (np.isfinite(fx) and np.isfinite(fy) and fx > 0 and fy > 0):
+        raise UserInputError(f"{where}: intrinsics need finite, positive focal lengths (got fx={fx}, fy={fy})")
+    cx, cy = K[0, 2], K[1, 2]
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        raise UserInputError(f"{where}: intrinsics need a finite principal point (got cx={cx}, cy={cy})")
+    if not np.all(np.isfinite(K)):
+        raise UserInputError(f"{where}: intrinsics hold a non-finite value (got {K.tolist()})")
 
 
 def read_cam_params_json(path: Path) -> Dict[str, float]:
@@ -353,6 +372,10 @@ def read_cam_params_json(path: Path) -> Dict[str, float]:
             f'{path}: expected JSON {{"camera": {{"w", "h", "fx", "fy", "cx", "cy", "scale"}}}} '
             f"({type(err).__name__}: {err})"
         ) from None
+    check_camera_matrix(np.array([[out["fx"], 0.0, out["cx"]], [0.0, out["fy"], out["cy"]], [0.0, 0.0, 1.0]]),
+                        str(path))
+    if not all(np.isfinite(out[k]) and out[k] >= 1 for k in ("w", "h")):
+        raise UserInputError(f"{path}: image size must be at least 1x1 (got w={out['w']}, h={out['h']})")
     return out
 
 

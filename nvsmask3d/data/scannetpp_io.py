@@ -26,7 +26,7 @@ import numpy as np
 from nerfstudio.data.utils import colmap_parsing_utils as colmap
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.data.io import read_json
+from nvsmask3d.data.io import check_camera_matrix, read_json
 
 LEGACY_APPLIED_TRANSFORM = np.array([[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0]])
 """nerfstudio's world permutation for COLMAP data written before ``applied_transform`` existed (ScanNet++'s)."""
@@ -277,6 +277,8 @@ def read_transforms_json(path: Path) -> Transforms:
         raise UserInputError(
             f"{path}: focal lengths and image size must be positive (fl_x={fx}, fl_y={fy}, w={width}, h={height})"
         )
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        raise UserInputError(f"{path}: the principal point must be finite (cx={cx}, cy={cy})")
     distortion = {k: float(meta[k]) for k in ("k1", "k2", "k3", "k4", "p1", "p2") if k in meta}
     if "applied_transform" in meta:
         applied = np.asarray(meta["applied_transform"], dtype=np.float64)
@@ -362,7 +364,6 @@ def read_pose_intrinsic_imu_json(path: Path) -> Dict[str, IphoneFrame]:
             raise UserInputError(f"{path}: frame {name} needs 'intrinsic' (3x3) and 'aligned_pose' (4x4)")
         K = _matrix(entry["intrinsic"], (3, 3), path, f"{name}.intrinsic")
         c2w = _matrix(entry["aligned_pose"], (4, 4), path, f"{name}.aligned_pose")
-        if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise UserInputError(f"{path}: {name}.intrinsic needs finite, positive focal lengths")
+        check_camera_matrix(K, f"{path}: {name}.intrinsic")
         frames[str(name)] = IphoneFrame(str(name), K, c2w)
     return frames
