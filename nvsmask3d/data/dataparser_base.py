@@ -78,7 +78,13 @@ def optional_file(given: Optional[Path], default: Path, what: str = "file") -> O
         if not given.is_file():
             raise UserInputError(f"{given}: {what} not found")
         return given
-    return default if default.is_file() else None
+    return default if is_file(default) else None
+
+
+def is_file(path: Path) -> bool:
+    """``path.is_file()``, False for a name too long to exist (a default named after a long scene name) instead
+    of the OSError ``stat`` raises for it."""
+    return dio.fits_file_name(path.name) and path.is_file()
 
 
 def stride_positions(n: int, stride: int) -> List[int]:

@@ -145,6 +145,30 @@ def _umask() -> int:
     return mask
 
 
+NAME_MAX = 255
+"""The longest file name, in bytes, of the filesystems the project writes to (ext4, xfs, btrfs, tmpfs)."""
+
+_TEMP_PREFIX_MAX = 64
+"""Temporary names beside a file keep at most this many bytes of the file's name (tempfile adds 8 random
+characters and a suffix), so a file name that fits :data:`NAME_MAX` always has a temporary name that fits too."""
+
+
+def short_prefix(prefix: str) -> str:
+    """``prefix`` for a temporary name, cut to :data:`_TEMP_PREFIX_MAX` bytes with a hash of the whole when longer
+    (still telling which file it is for, and distinct for names that share their start)."""
+    raw = prefix.encode("utf-8", "surrogateescape")
+    if len(raw) <= _TEMP_PREFIX_MAX:
+        return prefix
+    digest = hashlib.sha256(raw).hexdigest()[:8]
+    head = raw[: _TEMP_PREFIX_MAX - len(digest) - 2].decode("utf-8", "ignore")  # never half a character
+    return f"{head}~{digest}."
+
+
+def fits_file_name(name: str) -> bool:
+    """``name`` is short enough to be a file name (:data:`NAME_MAX` bytes in UTF-8)."""
+    return len(name.encode("utf-8", "surrogateescape")) <= NAME_MAX
+
+
 @contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
@@ -154,7 +178,7 @@ def atomic_open(path: Path) -> Iterator[BinaryIO]:
     gets the mode of a plain ``open``: 0666 less the umask.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    fd, tmp = tempfile.mkstemp(prefix=short_prefix(f".{path.name}."), suffix=".tmp", dir=str(path.parent))
     try:
         # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
         os.chmod(tmp, 0o666 & ~_umask())
@@ -183,8 +207,9 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 
     It sits on the destination's filesystem, so its entries can be moved into place with ``os.replace``; it is
     removed, with whatever is still in it, when the block ends (success, failure or Ctrl-C). ``parent`` must exist.
+    A long ``prefix`` (one built from a scene name) is shortened (:func:`short_prefix`).
     """
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=str(parent)))
+    tmp = Path(tempfile.mkdtemp(prefix=short_prefix(prefix), dir=str(parent)))
     try:
         yield tmp
     finally:

@@ -41,6 +41,7 @@ from nvsmask3d.data.dataparser_base import (
     check_sizes,
     check_split_options,
     checked_split,
+    is_file,
     optional_file,
     require,
     stride_positions,
@@ -259,7 +260,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     if not (scale > 0 and np.isfinite(scale)):
         raise UserInputError(f"{scene_dir}: depth scale must be a positive number, got {scale}")
     check_depth_maps(depth_paths, scale)  # 8-bit, empty or mis-scaled depth: refused before any training
-    mesh_path = next((p for p in mesh_candidates if p.is_file()), None)
+    mesh_path = next((p for p in mesh_candidates if is_file(p)), None)
     return ReplicaScene(
         scene_dir=scene_dir,
         scene_name=name,
@@ -296,7 +297,10 @@ def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: Replica
     }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
     points_dir = config.points_dir if config.points_dir is not None else Path("outputs") / scene.scene_name
-    return Path(points_dir) / f"{scene.scene_name}_fused_{digest}.ply"
+    name = f"{scene.scene_name}_fused_{digest}.ply"
+    if not dio.fits_file_name(name):  # the digest keys the scene, its name is only for people
+        name = f"{dio.short_prefix(scene.scene_name)}_fused_{digest}.ply"
+    return Path(points_dir) / name
 
 
 def load_or_fuse_points(

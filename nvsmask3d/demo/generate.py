@@ -26,7 +26,7 @@ import tyro
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
-from nvsmask3d.data.io import staging_directory
+from nvsmask3d.data.io import NAME_MAX, fits_file_name, staging_directory
 from nvsmask3d.demo import writer
 from nvsmask3d.demo.layout import build_layout
 from nvsmask3d.demo.mesh import tessellate, to_uint8
@@ -72,18 +72,23 @@ class DemoSceneConfig:
 
 
 def _validate(c: DemoSceneConfig) -> None:
-    if not c.scene or c.scene.startswith(".") or any(ch in c.scene for ch in "/\\"):
+    if not c.scene or c.scene.startswith(".") or any(ch in c.scene for ch in "/\\\0"):
         raise UserInputError(f"invalid scene name {c.scene!r}: use a plain folder name")
+    if not fits_file_name(f"{c.scene}_mesh.ply"):  # the longest file named after the scene
+        raise UserInputError(
+            f"--scene: a name of {len(c.scene.encode('utf-8', 'surrogateescape'))} bytes is too long for the scene's "
+            f"files (<scene>_mesh.ply must fit in {NAME_MAX} bytes); use at most {NAME_MAX - len('_mesh.ply')} bytes"
+        )
     if c.width < 16 or c.height < 16:
         raise UserInputError(f"frame size {c.width}x{c.height} is too small (at least 16x16)")
     if c.num_frames < 2:
         raise UserInputError(f"num_frames must be at least 2, got {c.num_frames}")
     if not 10.0 <= c.hfov_deg <= 150.0:
         raise UserInputError(f"hfov_deg must be within [10, 150], got {c.hfov_deg}")
-    for name in ("room_spacing", "object_spacing", "texture_spacing"):
-        v = getattr(c, name)
-        if not 0.002 <= v <= 0.5:
-            raise UserInputError(f"{name} must be within [0.002, 0.5] metres, got {v}")
+    for name, high in (("room_spacing", 0.5), ("object_spacing", 0.5), ("texture_spacing", 0.06)):
+        v = getattr(c, name)  # texture_spacing: the smallest photo (0.48 m high) keeps a few texels inside its border
+        if not 0.002 <= v <= high:
+            raise UserInputError(f"{name} must be within [0.002, {high}] metres, got {v}")
     if not 1 <= c.jpeg_quality <= 100:
         raise UserInputError(f"jpeg_quality must be within [1, 100], got {c.jpeg_quality}")
     if c.eval_every < 1:

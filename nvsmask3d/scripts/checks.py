@@ -16,6 +16,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.data.io import NAME_MAX, fits_file_name
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.features.clip import format_text
 from nvsmask3d.scene import read_run_config
@@ -149,6 +150,12 @@ def check_export_scene_name(name: str, where: str) -> None:
         raise UserInputError(
             f"{where}: scene name {name!r} cannot be exported (the benchmark files need a name without spaces or "
             f"path separators); rename the scene folder, or drop --export-predictions"
+        )
+    if not fits_file_name(f"{name}_{10 ** 6}.txt"):  # its mask files: pred_mask/<scene>_<i>.txt
+        raise UserInputError(
+            f"{where}: scene name of {len(name.encode('utf-8', 'surrogateescape'))} bytes is too long to be exported "
+            f"(the mask files <scene>_<i>.txt must fit in {NAME_MAX} bytes); rename the scene folder, or drop "
+            "--export-predictions"
         )
 
 
