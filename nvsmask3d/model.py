@@ -32,7 +32,7 @@ from rich.markup import escape
 from torch import Tensor, nn
 from torch.nn import Parameter
 
-from nvsmask3d.console import CONSOLE, exception_line
+from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.offline import host_unreachable
 from nvsmask3d.render.projection import world_to_camera
 
@@ -56,6 +56,13 @@ class NVSMask3DModelConfig(SplatfactoModelConfig):
     """Initial opacity of every Gaussian (stored as its logit)."""
     min_init_scale: float = 1e-4
     """Lower bound (metres) for the initial scale, so duplicate points do not start with log(0)."""
+
+    def validate(self) -> None:
+        """One line for an option outside its range (the opacity is stored as its logit, the scale as its log)."""
+        if not 0.0 < self.init_opacity < 1.0:
+            raise UserInputError(f"--pipeline.model.init-opacity must be in (0, 1), got {self.init_opacity}")
+        if not self.min_init_scale > 0.0:
+            raise UserInputError(f"--pipeline.model.min-init-scale must be > 0, got {self.min_init_scale}")
     compute_lpips: bool = True
     """Report LPIPS in image metrics. Its AlexNet weights come from the PyTorch hub; when they cannot be loaded
     (offline), LPIPS is reported as NaN with one notice instead of failing."""

@@ -65,8 +65,12 @@ class NVSMask3DTrainerConfig(TrainerConfig):
         return self.load_dir is not None or self.load_checkpoint is not None
 
     def check_fresh_run(self) -> None:
-        """Raise :class:`UserInputError` when the run would write over another run's checkpoints: its checkpoint
-        folder already holds ``step-*.ckpt`` files and it does not resume from a checkpoint."""
+        """Raise :class:`UserInputError` for a model option out of its range, or when the run would write over
+        another run's checkpoints: its checkpoint folder already holds ``step-*.ckpt`` files and it does not resume
+        from a checkpoint."""
+        validate = getattr(self.pipeline.model, "validate", None)  # the nvsmask3d model's option ranges
+        if validate is not None:
+            validate()
         if self.resumes():
             return
         ckpt_dir = self.get_checkpoint_dir()

@@ -476,6 +476,8 @@ class ClipEncoder:
         if isinstance(texts, str):
             texts = [texts]
         strings = [format_text(t, template) for t in texts]
+        for text in strings:
+            check_clip_text(text, self.tokenizer)
         out: List[Tensor] = []
         bs = self.config.batch_size
         for start in range(0, len(strings), bs):
@@ -544,6 +546,23 @@ def format_text(text: str, template: Optional[str] = None) -> str:
     if template.count("{}") != 1:
         raise UserInputError(f"text template must contain exactly one {{}} (e.g. 'a photo of a {{}}.'), got {template!r}")
     return template.format(text)
+
+
+def check_clip_text(text: str, tokenizer: Any) -> None:
+    """One line for a text CLIP cannot read as given: empty, or longer than the tokenizer's context (77 tokens for
+    open_clip's models, start and end tokens included), which the tokenizer would silently cut."""
+    if not text.strip():
+        raise UserInputError(f"CLIP text {text!r} is empty; pass a word or phrase (class names, template, query)")
+    context = getattr(tokenizer, "context_length", None)
+    encode = getattr(tokenizer, "encode", None)
+    if context is None or encode is None:  # a tokenizer without a public encode: nothing to count with
+        return
+    count = len(encode(text)) + 2  # the start and end tokens
+    if count > context:
+        short = text if len(text) <= 60 else text[:57] + "..."
+        raise UserInputError(
+            f"CLIP text {short!r} is {count} tokens, more than the {context} CLIP reads; shorten it"
+        )
 
 
 def build_encoder(config: Union[ClipConfig, EncoderProtocol, None] = None) -> EncoderProtocol:

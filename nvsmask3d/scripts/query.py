@@ -45,6 +45,9 @@ class Query:
         check_eval_settings(self.settings)
         if not self.text.strip():
             raise UserInputError("--text is empty; pass a description, e.g. --text 'a red chair'")
+        empty = [n for n in self.negatives if not n.strip()]
+        if empty:
+            raise UserInputError(f"--negatives: {empty[0]!r} is empty; pass phrases, or none at all")
         if self.top < 1:
             raise UserInputError(f"--top must be >= 1, got {self.top}")
         if self.highlight < 1:
