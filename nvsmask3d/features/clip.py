@@ -565,6 +565,15 @@ def check_clip_text(text: str, tokenizer: Any) -> None:
         )
 
 
+def check_clip_texts(config: ClipConfig, texts: Sequence[str], template: Optional[str] = None) -> None:
+    """:func:`check_clip_text` of every text (formatted with ``template``) with the tokenizer of ``config.model``,
+    before any model is loaded (the tokenizer needs no weights)."""
+    open_clip = _import_open_clip()
+    tokenizer = open_clip.get_tokenizer(config.model)
+    for text in texts:
+        check_clip_text(format_text(text, template), tokenizer)
+
+
 def build_encoder(config: Union[ClipConfig, EncoderProtocol, None] = None) -> EncoderProtocol:
     """The one factory of encoders: a :class:`ClipEncoder` loaded from ``config`` (None: the default
     :class:`ClipConfig`), or an encoder passed in, unchanged (so callers may take either)."""

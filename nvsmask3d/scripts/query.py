@@ -14,7 +14,7 @@ from rich.table import Table
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import write_ply_points
 from nvsmask3d.eval.labelling import EvalConfig, scene_features
-from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
+from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
 from nvsmask3d.features.labels import query
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file, read_run_config
@@ -56,6 +56,7 @@ class Query:
         if self.output is not None:
             check_output_file(self.output, "--output")
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
+        check_clip_texts(self.clip, [self.text, *self.negatives])  # too long for CLIP: one line, before the scene
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
         if self.top > num_proposals:
