@@ -17,7 +17,7 @@ from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
+from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
 
@@ -58,6 +58,8 @@ class Eval:
         # Every scene is checked (names, export names, ground truth, one dataset) before the first is labelled;
         # the scenes are then loaded one at a time, so only one is in memory.
         checked = check_scenes(configs, self.load_config, export)
+        # the texts CLIP will read: a template too long with the longest class name is one line before any labelling
+        check_clip_texts(self.clip, get_class_list(checked[0].dataset).eval_names, self.settings.template)
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):
