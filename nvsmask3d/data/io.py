@@ -53,7 +53,8 @@ def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
         path: the .ply file.
 
     Returns:
-        xyz: [N, 3] float32 positions; rgb: [N, 3] uint8 colours (mid grey where the file has none).
+        xyz: [N, 3] float32 positions, all finite (else a one-line error with the count); rgb: [N, 3] uint8
+        colours (mid grey where the file has none).
     """
     from plyfile import PlyData, PlyElementParseError, PlyParseError
 
@@ -74,7 +75,13 @@ def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
     names = vertex.dtype.names or ()
     if not {"x", "y", "z"} <= set(names):
         raise UserInputError(f"{path}: PLY vertices lack x, y, z properties (found: {', '.join(names)})")
-    xyz = np.stack([np.asarray(vertex[k], dtype=np.float32) for k in ("x", "y", "z")], axis=1)
+    with np.errstate(over="ignore"):  # beyond float32: inf, refused below
+        xyz = np.stack([np.asarray(vertex[k], dtype=np.float32) for k in ("x", "y", "z")], axis=1)
+    bad = int(np.count_nonzero(~np.isfinite(xyz).all(axis=1)))
+    if bad:  # one Gaussian per vertex: a NaN position would break the scene box, the k-NN scales and rendering
+        raise UserInputError(
+            f"{path}: {bad} of {len(xyz)} vertices have NaN or infinite coordinates; repair or re-export the points"
+        )
     colour_keys = next(
         (keys for keys in (("red", "green", "blue"), ("r", "g", "b")) if set(keys) <= set(names)),
         None,
@@ -138,6 +145,30 @@ def _umask() -> int:
     return mask
 
 
+NAME_MAX = 255
+"""The longest file name, in bytes, of the filesystems the project writes to (ext4, xfs, btrfs, tmpfs)."""
+
+_TEMP_PREFIX_MAX = 64
+"""Temporary names beside a file keep at most this many bytes of the file's name (tempfile adds 8 random
+characters and a suffix), so a file name that fits :data:`NAME_MAX` always has a temporary name that fits too."""
+
+
+def short_prefix(prefix: str) -> str:
+    """``prefix`` for a temporary name, cut to :data:`_TEMP_PREFIX_MAX` bytes with a hash of the whole when longer
+    (still telling which file it is for, and distinct for names that share their start)."""
+    raw = prefix.encode("utf-8", "surrogateescape")
+    if len(raw) <= _TEMP_PREFIX_MAX:
+        return prefix
+    digest = hashlib.sha256(raw).hexdigest()[:8]
+    head = raw[: _TEMP_PREFIX_MAX - len(digest) - 2].decode("utf-8", "ignore")  # never half a character
+    return f"{head}~{digest}."
+
+
+def fits_file_name(name: str) -> bool:
+    """``name`` is short enough to be a file name (:data:`NAME_MAX` bytes in UTF-8)."""
+    return len(name.encode("utf-8", "surrogateescape")) <= NAME_MAX
+
+
 @contextmanager
 def atomic_open(path: Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
@@ -147,7 +178,7 @@ def atomic_open(path: Path) -> Iterator[BinaryIO]:
     gets the mode of a plain ``open``: 0666 less the umask.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    fd, tmp = tempfile.mkstemp(prefix=short_prefix(f".{path.name}."), suffix=".tmp", dir=str(path.parent))
     try:
         # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
         os.chmod(tmp, 0o666 & ~_umask())
@@ -176,8 +207,9 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 
     It sits on the destination's filesystem, so its entries can be moved into place with ``os.replace``; it is
     removed, with whatever is still in it, when the block ends (success, failure or Ctrl-C). ``parent`` must exist.
+    A long ``prefix`` (one built from a scene name) is shortened (:func:`short_prefix`).
     """
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=str(parent)))
+    tmp = Path(tempfile.mkdtemp(prefix=short_prefix(prefix), dir=str(parent)))
     try:
         yield tmp
     finally:
@@ -268,11 +300,11 @@ def read_depth_png(path: Path) -> np.ndarray:
     depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if depth is None:
         raise UserInputError(f"{path}: unreadable depth map (expected a 16-bit single-channel PNG)")
-    if depth.ndim != 2 or depth.dtype not in (np.uint16, np.uint8):
+    if depth.ndim != 2 or depth.dtype != np.uint16:  # 8 bits cannot hold depth at any useful scale
         raise UserInputError(
             f"{path}: depth map must be a single-channel 16-bit PNG, got {depth.dtype} with shape {depth.shape}"
         )
-    return depth.astype(np.uint16, copy=False)
+    return depth
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -331,9 +363,21 @@ def read_intrinsics_txt(path: Path) -> np.ndarray:
     if mat.shape not in ((3, 3), (4, 4)):
         raise UserInputError(f"{path}: intrinsics must be a 3x3 or 4x4 matrix, got {mat.shape[0]}x{mat.shape[1]}")
     K = mat[:3, :3].copy()
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise UserInputError(f"{path}: intrinsics need finite, positive focal lengths (got fx={K[0, 0]}, fy={K[1, 1]})")
+    check_camera_matrix(K, str(path))
     return K
+
+
+def check_camera_matrix(K: np.ndarray, where: str) -> None:
+    """One line naming the field of a [3, 3] camera matrix that is wrong: non-finite or non-positive focal
+    lengths, a non-finite principal point, any other non-finite entry (skew, last row)."""
+    fx, fy = K[0, 0], K[1, 1]
+    if not (np.isfinite(fx) and np.isfinite(fy) and fx > 0 and fy > 0):
+        raise UserInputError(f"{where}: intrinsics need finite, positive focal lengths (got fx={fx}, fy={fy})")
+    cx, cy = K[0, 2], K[1, 2]
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        raise UserInputError(f"{where}: intrinsics need a finite principal point (got cx={cx}, cy={cy})")
+    if not np.all(np.isfinite(K)):
+        raise UserInputError(f"{where}: intrinsics hold a non-finite value (got {K.tolist()})")
 
 
 def read_cam_params_json(path: Path) -> Dict[str, float]:
@@ -353,6 +397,10 @@ def read_cam_params_json(path: Path) -> Dict[str, float]:
             f'{path}: expected JSON {{"camera": {{"w", "h", "fx", "fy", "cx", "cy", "scale"}}}} '
             f"({type(err).__name__}: {err})"
         ) from None
+    check_camera_matrix(np.array([[out["fx"], 0.0, out["cx"]], [0.0, out["fy"], out["cy"]], [0.0, 0.0, 1.0]]),
+                        str(path))
+    if not all(np.isfinite(out[k]) and out[k] >= 1 for k in ("w", "h")):
+        raise UserInputError(f"{path}: image size must be at least 1x1 (got w={out['w']}, h={out['h']})")
     return out
 
 

@@ -2,7 +2,8 @@
 
 World frame = the mesh frame in metres, untouched (no auto-orientation, centring or scaling), so sensor depth,
 mesh points and cameras agree. Poses are converted once from OpenCV to nerfstudio's OpenGL camera-to-world; frames
-whose pose is non-finite or not rigid are dropped with a warning (:mod:`nvsmask3d.datasets.base`).
+whose pose is non-finite are dropped with a warning, rotations are re-orthonormalised and clearly non-rigid poses
+refused (:mod:`nvsmask3d.datasets.base`).
 
 Intrinsics: both releases give K with integer pixel centres (``cx = 599.5`` for a width of 1200: pixel j centred on
 u = j). They are converted once, on reading, to the project's continuous convention (pixel j covers [j, j + 1)):
@@ -35,6 +36,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
+from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -44,6 +46,7 @@ from nvsmask3d.datasets.base import (
     check_sizes,
     check_split_options,
     checked_split,
+    is_file,
     optional_file,
     require,
     stride_positions,
@@ -237,7 +240,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     else:
         raise UserInputError(f"{scene_dir}: not a Replica scene folder (no color/ + poses/, nor results/ + traj.txt)")
 
-    finite = valid_poses(c2w, pose_names, scene_dir)  # non-finite or non-rigid poses: dropped, one warning each
+    finite, c2w = valid_poses(c2w, pose_names, scene_dir)  # non-finite: dropped; non-rigid: refused
     keep = [p for p, ok in zip(positions, finite) if ok]
     c2w = c2w[finite]
 
@@ -256,9 +259,10 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         K = scale_intrinsics(K, K_size, size)
 
     scale = float(depth_scale) if depth_scale is not None else float(dataset_scale)
-    if not scale > 0:
-        raise UserInputError(f"{scene_dir}: depth scale must be positive, got {scale}")
-    mesh_path = next((p for p in mesh_candidates if p.is_file()), None)
+    if not (scale > 0 and np.isfinite(scale)):
+        raise UserInputError(f"{scene_dir}: depth scale must be a positive number, got {scale}")
+    check_depth_maps(depth_paths, scale)  # 8-bit, empty or mis-scaled depth: refused before any training
+    mesh_path = next((p for p in mesh_candidates if is_file(p)), None)
     return ReplicaScene(
         scene_dir=scene_dir,
         scene_name=name,
@@ -295,7 +299,10 @@ def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: Replica
     }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
     points_dir = config.points_dir if config.points_dir is not None else Path("outputs") / scene.scene_name
-    return Path(points_dir) / f"{scene.scene_name}_fused_{digest}.ply"
+    name = f"{scene.scene_name}_fused_{digest}.ply"
+    if not dio.fits_file_name(name):  # the digest keys the scene, its name is only for people
+        name = f"{dio.short_prefix(scene.scene_name)}_fused_{digest}.ply"
+    return Path(points_dir) / name
 
 
 def load_or_fuse_points(

@@ -13,7 +13,8 @@ DSLR (``--device dslr``, the paper's setting):
   5th frame is kept by default (positions 0, 5, 10, ...), as the paper samples (``frame_stride``).
 - poses: ``dslr/colmap/images.txt`` (COLMAP world-to-camera, inverted) or, with ``--pose-source nerfstudio``, the
   JSON's ``transform_matrix`` with ScanNet++'s world permutation undone (see :mod:`nvsmask3d.datasets.scannetpp.scannetpp_io`).
-  Both give the same cameras (tested). Frames whose pose is non-finite or not rigid are dropped with a warning.
+  Both give the same cameras (tested). Frames whose pose is non-finite are dropped with a warning; non-rigid
+  poses are refused.
 - depth: the DSLR has no sensor depth. The toolkit's ``common.render`` renders the mesh into
   ``dslr/render_depth/<stem>.png`` (uint16 mm, 0 invalid) with the *distorted* COLMAP camera
   (``dslr/colmap/cameras.txt``, OPENCV_FISHEYE), i.e. in the geometry of ``resized_images``, not of the undistorted
@@ -56,6 +57,7 @@ from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.benchmark_io import read_ignore
+from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.base import (
     ParsedScene,
@@ -280,7 +282,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     else:
         raise UserInputError(f"{tf_path}: unknown pose_source {config.pose_source!r} (expected colmap or nerfstudio)")
 
-    finite = valid_poses(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
+    finite, c2w = valid_poses(c2w, names, images_txt if config.pose_source == "colmap" else tf_path)
     frames = [f for f, ok in zip(frames, finite) if ok]
     c2w = c2w[finite]
     names = [f.file_path for f in frames]
@@ -323,6 +325,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
                 f"{absent[0]}: missing depth render ({len(absent)} of {len(sources)} frames lack one); re-run the "
                 "toolkit's common.render or pass --dslr-depth gaussians"
             )
+        check_depth_maps(sources, DEPTH_SCALE_MM)
         cache = _cache_root(config, scene_dir.name)
         depth_paths = remap_dslr_depths(sources, cam_of, tf.K, (tf.width, tf.height), cache)
         origin = "mesh-remapped"
@@ -372,7 +375,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
     if absent:
         raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
     c2w = np.stack([poses[n].c2w for n in names])
-    finite = valid_poses(c2w, names, json_path)
+    finite, c2w = valid_poses(c2w, names, json_path)
     keep = np.flatnonzero(finite)
     names = [names[k] for k in keep]
     image_paths = [images[k][1] for k in keep]
@@ -387,6 +390,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
             f"{depth_paths[0]}: depth map is {depth_size[0]}x{depth_size[1]}, not a scaled copy of the "
             f"{size[0]}x{size[1]} RGB frames (expected the same aspect ratio, e.g. 256x192 for 1920x1440)"
         )
+    check_depth_maps(depth_paths, DEPTH_SCALE_MM)
     return ScanNetppScene(
         scene_dir=scene_dir,
         scene_id=scene_dir.name,
