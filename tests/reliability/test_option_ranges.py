@@ -14,7 +14,7 @@ LONG_TEXT = " ".join(["chair"] * 80)  # 80 words: 82 tokens with the start and e
 @pytest.fixture(scope="module")
 def two_step_run(tiny_demo_root: Path, tmp_path_factory) -> Path:
     """A 2-step nvsmask3d run on the tiny demo scene; its config.yml."""
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     config = build_trainer_config(tiny_demo_root, "demo", tmp_path_factory.mktemp("run"), steps=2, rasterizer="torch",
                                   device_type="cpu", timestamp="t")
@@ -57,7 +57,7 @@ def test_query_options_out_of_range(cli, tmp_path: Path, flags, message) -> None
 
 
 def test_model_init_opacity_out_of_range_stops_training(tiny_demo_root: Path, tmp_path: Path, capsys) -> None:
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.train_run import build_trainer_config, train
 
     config = build_trainer_config(tiny_demo_root, "demo", tmp_path / "out", steps=2, rasterizer="torch",
                                   device_type="cpu", timestamp="t")

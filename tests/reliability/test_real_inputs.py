@@ -26,7 +26,7 @@ def _demo_copy(tiny_demo_root: Path, tmp_path: Path) -> Path:
 
 
 def _parse(data: Path, **kwargs):
-    from nvsmask3d.data.replica import ReplicaDataParserConfig
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     return ReplicaDataParserConfig(data=data, **kwargs).setup().get_dataparser_outputs("train")
 
@@ -74,8 +74,8 @@ def room0_3_decimals(tmp_path_factory) -> Path:
 
 @needs_room0
 def test_poses_with_3_decimals_keep_every_frame_and_train(room0_3_decimals: Path, tmp_path: Path, capsys) -> None:
-    from nvsmask3d.data.dataparser_base import orthonormal_deviation
-    from nvsmask3d.scripts.train_utils import build_trainer_config, train
+    from nvsmask3d.datasets.base import orthonormal_deviation
+    from nvsmask3d.train_run import build_trainer_config, train
 
     rounded = np.loadtxt(room0_3_decimals / "traj.txt").reshape(-1, 4, 4)
     deviation = orthonormal_deviation(rounded[:, :3, :3])
@@ -272,7 +272,7 @@ def test_temporary_names_beside_a_255_byte_file_fit(tmp_path: Path) -> None:
 def test_fused_cloud_of_a_long_scene_name_gets_a_short_file_name(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
-    from nvsmask3d.data.replica import ReplicaDataParserConfig, fused_points_path
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig, fused_points_path
 
     name = "r" * 250
     scene = SimpleNamespace(scene_dir=tmp_path / name, scene_name=name, layout="nice-slam", frame_indices=[0],
