@@ -5,7 +5,9 @@ Plain tensor functions: no nerfstudio import, no model; the device follows the i
 orchestration (:mod:`nvsmask3d.nvs.views`) renders (full scene and object-only) and passes the renders here as
 tensors. One module per concern:
 
-* :mod:`~nvsmask3d.nvs.prompts.batch`: the result, :class:`PromptBatch`, prompt-kind codes and chunking;
+* :mod:`~nvsmask3d.nvs.prompts.kinds`: the prompt kinds, one :class:`PromptKindSpec` each in :data:`PROMPT_KINDS`
+  (the renders it needs, its builder, its name in the paper's tables);
+* :mod:`~nvsmask3d.nvs.prompts.batch`: the result, :class:`PromptBatch`, and chunking;
 * :mod:`~nvsmask3d.nvs.prompts.config`: the settings, :class:`PromptConfig`;
 * :mod:`~nvsmask3d.nvs.prompts.masks`: pixel masks of projected points, closing, tight boxes;
 * :mod:`~nvsmask3d.nvs.prompts.occlusion`: the masks of interpolated views (the paper's, or occlusion-aware);
@@ -29,16 +31,7 @@ Typical use (per camera-size group; :mod:`nvsmask3d.nvs.views` does this)::
                           object_images=object_rgb, object_masks=oa[..., 0] > cfg.alpha_threshold)
 """
 
-from nvsmask3d.nvs.prompts.batch import (
-    DEFAULT_MAX_CHUNK_BYTES,
-    KIND_BLUR,
-    KIND_CROP,
-    KIND_SEGMENTED,
-    PROMPT_KINDS,
-    PromptBatch,
-    kind_code,
-    views_per_chunk,
-)
+from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES, PromptBatch, views_per_chunk
 from nvsmask3d.nvs.prompts.blur import (
     blur_crop_boxes,
     blur_prompts,
@@ -47,8 +40,20 @@ from nvsmask3d.nvs.prompts.blur import (
     gaussian_kernel1d,
 )
 from nvsmask3d.nvs.prompts.build import build_prompts
-from nvsmask3d.nvs.prompts.config import SEGMENTED_BACKGROUND, OcclusionRule, PromptConfig, PromptKind
+from nvsmask3d.nvs.prompts.config import SEGMENTED_BACKGROUND, OcclusionRule, PromptConfig
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, gather_patches, multi_level_boxes
+from nvsmask3d.nvs.prompts.kinds import (
+    KIND_BLUR,
+    KIND_CROP,
+    KIND_SEGMENTED,
+    PROMPT_KINDS,
+    KindInputs,
+    PromptKind,
+    PromptKindSpec,
+    ReferenceKind,
+    kind_code,
+    prompt_kind,
+)
 from nvsmask3d.nvs.prompts.masks import box_wh, close_mask, mask_boxes, object_pixel_masks, pixel_index, view_maps
 from nvsmask3d.nvs.prompts.occlusion import (
     interpolated_prompt_masks,
@@ -66,10 +71,13 @@ __all__ = [
     "KIND_SEGMENTED",
     "PROMPT_KINDS",
     "SEGMENTED_BACKGROUND",
+    "KindInputs",
     "OcclusionRule",
     "PromptBatch",
     "PromptConfig",
     "PromptKind",
+    "PromptKindSpec",
+    "ReferenceKind",
     "blur_crop_boxes",
     "blur_prompts",
     "blur_reverse_mask",
@@ -90,6 +98,7 @@ __all__ = [
     "object_silhouettes",
     "pixel_index",
     "projected_object_masks",
+    "prompt_kind",
     "view_maps",
     "views_per_chunk",
     "visible_in_render",

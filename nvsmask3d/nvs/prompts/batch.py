@@ -9,22 +9,13 @@ Prompt functions process views and crops in chunks whose working memory stays wi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple, Union
+from typing import Optional, Sequence, Union
 
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-#: Prompt kinds, in the order of the integer codes stored in :attr:`PromptBatch.kind`.
-PROMPT_KINDS: Tuple[str, ...] = ("crop", "blur", "segmented-gaussian")
-KIND_CROP, KIND_BLUR, KIND_SEGMENTED = 0, 1, 2
-
 DEFAULT_MAX_CHUNK_BYTES = 1 << 29  # working memory of one chunk of views / crops (about 0.5 GB)
-
-
-def kind_code(kind: str) -> int:
-    """The integer code of a prompt kind (its index in :data:`PROMPT_KINDS`)."""
-    return PROMPT_KINDS.index(kind)
 
 
 def views_per_chunk(bytes_per_view: int, max_chunk_bytes: Optional[int]) -> int:
@@ -56,7 +47,8 @@ class PromptBatch:
     level: Int[Tensor, " p"]
     """Multi-level crop level (0 = tight box; always 0 for blur and segmented-Gaussian prompts)."""
     kind: Int[Tensor, " p"]
-    """Prompt kind code, an index into :data:`PROMPT_KINDS`."""
+    """Prompt kind code, :attr:`~nvsmask3d.nvs.prompts.kinds.PromptKindSpec.code` (the kind's position in
+    :data:`~nvsmask3d.nvs.prompts.kinds.PROMPT_KINDS`)."""
     dropped_instance: Int[Tensor, " d"]
     """Proposal id of every dropped view."""
     dropped_camera: Int[Tensor, " d"]

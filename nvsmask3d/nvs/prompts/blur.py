@@ -11,15 +11,19 @@ and blurs only the square plus a margin, with the full image's result.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 import torch.nn.functional as F
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.nvs.prompts.batch import views_per_chunk
-from nvsmask3d.nvs.prompts.config import PromptConfig
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, gather_patches
 from nvsmask3d.nvs.prompts.masks import box_wh, close_mask
+
+if TYPE_CHECKING:  # the settings import the kinds table, which holds this prompt's builder
+    from nvsmask3d.nvs.prompts.config import PromptConfig
 
 
 def blur_crop_boxes(boxes: Int[Tensor, "v 4"], W: int, H: int, scale: float = 0.7) -> Int[Tensor, "v 4"]:

@@ -26,10 +26,9 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from nvsmask3d.nvs.prompts.batch import KIND_BLUR, KIND_CROP, KIND_SEGMENTED, PromptBatch, kind_code
-from nvsmask3d.nvs.prompts.blur import blur_prompts
+from nvsmask3d.nvs.prompts.batch import PromptBatch
 from nvsmask3d.nvs.prompts.config import PromptConfig
-from nvsmask3d.nvs.prompts.crops import crop_and_resize, multi_level_boxes
+from nvsmask3d.nvs.prompts.kinds import PROMPT_KINDS, KindInputs
 from nvsmask3d.nvs.prompts.masks import mask_boxes
 
 
@@ -94,46 +93,18 @@ def build_prompts(
     keep = counts >= least
     kinds = torch.where(
         is_interpolated,
-        torch.full((V,), kind_code(config.kind), device=dev),
-        torch.full((V,), kind_code(config.reference_kind), device=dev),
+        torch.full((V,), config.spec.code, device=dev),
+        torch.full((V,), PROMPT_KINDS[config.reference_kind].code, device=dev),
     )
     boxes, _ = mask_boxes(masks)
+    views = KindInputs(images, masks, boxes, object_images, object_masks)
 
+    # Each kind's views through its builder (PROMPT_KINDS, in code order).
     parts: List[Tuple[Tensor, Tensor, Tensor]] = []  # (view index [n], level [n], images [n, 3, S, S])
-
-    # Crops: the view's own image, tight (or multi-level) box of the mask.
-    idx = torch.nonzero(keep & (kinds == KIND_CROP)).flatten()
-    if idx.numel() > 0:
-        L = config.num_levels
-        b = multi_level_boxes(boxes[idx], W, H, L, config.level_expansion) if L > 1 else boxes[idx][:, None]
-        imgs = crop_and_resize(
-            images,
-            b.reshape(-1, 4),
-            S,
-            image_index=idx.repeat_interleave(L),
-            max_chunk_bytes=config.max_chunk_bytes,
-        )
-        levels = torch.arange(L, device=dev).repeat(idx.numel())
-        parts.append((idx.repeat_interleave(L), levels, imgs))
-
-    # Blur reverse mask: closed mask, blurred outside, square crop around the box.
-    idx = torch.nonzero(keep & (kinds == KIND_BLUR)).flatten()
-    if idx.numel() > 0:
-        parts.append((idx, torch.zeros_like(idx), blur_prompts(images, masks, idx, boxes[idx], config)))
-
-    # Segmented Gaussian: the object-only render, cropped on the object's box.
-    idx = torch.nonzero(keep & (kinds == KIND_SEGMENTED)).flatten()
-    if idx.numel() > 0:
-        if object_images is None:
-            raise ValueError("kind='segmented-gaussian' needs object_images (object-only renders of the views)")
-        assert object_images.shape == images.shape, (tuple(object_images.shape), tuple(images.shape))
-        b = boxes[idx]
-        if object_masks is not None:
-            assert object_masks.shape == (V, H, W) and object_masks.dtype == torch.bool, tuple(object_masks.shape)
-            b, _ = mask_boxes(object_masks.to(dev)[idx] | masks[idx])
-        src = object_images.to(device=dev, dtype=images.dtype)
-        imgs = crop_and_resize(src, b, S, image_index=idx, max_chunk_bytes=config.max_chunk_bytes)
-        parts.append((idx, torch.zeros_like(idx), imgs))
+    for spec in PROMPT_KINDS.values():
+        idx = torch.nonzero(keep & (kinds == spec.code)).flatten()
+        if idx.numel() > 0:
+            parts.append(spec.build(views, idx, config))
 
     dropped = ~keep
     if parts:

@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Tuple
 
-from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES, PROMPT_KINDS
+from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES
+from nvsmask3d.nvs.prompts.kinds import PROMPT_KINDS, PromptKind, PromptKindSpec, ReferenceKind
 
-PromptKind = Literal["crop", "blur", "segmented-gaussian"]
 OcclusionRule = Literal["object-render", "points"]
 
 #: splatfacto's eval background (``nvsmask3d.model.EVAL_BACKGROUND``; repeated here because the core does not import
@@ -27,7 +27,7 @@ class PromptConfig:
     """Prompt of the interpolated (rendered) views: 'crop' (tight box of the visible object, optionally
     multi-level), 'blur' (blur reverse mask + square crop) or 'segmented-gaussian' (object-only render, cropped;
     the paper's best)."""
-    reference_kind: Literal["crop", "blur"] = "crop"
+    reference_kind: ReferenceKind = "crop"
     """Prompt of the reference (dataset) views, always on the dataset image. Segmented Gaussians are not defined
     for dataset images (the paper's reference views are the original top-k crops)."""
     multi_level: bool = False
@@ -78,9 +78,11 @@ class PromptConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in PROMPT_KINDS:
-            raise ValueError(f"PromptConfig.kind must be one of {PROMPT_KINDS}, got {self.kind!r}")
-        if self.reference_kind not in ("crop", "blur"):
-            raise ValueError(f"PromptConfig.reference_kind must be 'crop' or 'blur', got {self.reference_kind!r}")
+            raise ValueError(f"PromptConfig.kind must be one of {tuple(PROMPT_KINDS)}, got {self.kind!r}")
+        on_images = [k for k, spec in PROMPT_KINDS.items() if spec.dataset_image]
+        if self.reference_kind not in on_images:
+            names = " or ".join(repr(k) for k in on_images)
+            raise ValueError(f"PromptConfig.reference_kind must be {names}, got {self.reference_kind!r}")
         if self.occlusion not in ("object-render", "points"):
             raise ValueError(f"PromptConfig.occlusion must be 'object-render' or 'points', got {self.occlusion!r}")
         if self.levels < 1:
@@ -95,6 +97,11 @@ class PromptConfig:
             raise ValueError("PromptConfig.blur_sigma and blur_square_scale must be > 0, level_expansion >= 0")
         if self.occlusion_rel_tol < 0 or self.occlusion_abs_tol < 0:
             raise ValueError("PromptConfig occlusion tolerances must be >= 0")
+
+    @property
+    def spec(self) -> PromptKindSpec:
+        """The record of the interpolated views' prompt kind (``kind``)."""
+        return PROMPT_KINDS[self.kind]
 
     @property
     def num_levels(self) -> int:
