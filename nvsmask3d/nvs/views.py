@@ -324,7 +324,7 @@ class _Stages:
         return (
             self.config.window_renders
             and pcfg.drop_occluded_views
-            and pcfg.kind == "segmented-gaussian"
+            and not pcfg.spec.scene_rgb  # only depth and alpha are read, inside the object renders' windows
             and pcfg.occlusion == "object-render"
         )
 
@@ -373,31 +373,34 @@ class _Stages:
         images = full["rgb"].to(dev) if "rgb" in full else obj["rgb"].to(dev)
         if "rgb" in obj:
             object_images, object_masks = obj["rgb"].to(dev), (obj["alpha"][..., 0] > pcfg.alpha_threshold).to(dev)
-        else:  # crop / blur prompts without object renders: nothing reads these
+        else:  # prompts made from the full-scene render, no object renders: nothing reads these
             object_images, object_masks = images, int_masks
         out.add(images, int_masks, object_images, object_masks, True, m, rows)
 
 
 def _object_render_needed(config: PromptConfig) -> bool:
-    """The object-only renders are the segmented-Gaussian prompt, and the 'object-render' occlusion test's input
-    with drop_occluded_views; crop and blur prompts under the paper's protocol need none."""
-    return config.kind == "segmented-gaussian" or (config.drop_occluded_views and config.occlusion == "object-render")
+    """The object-only renders are the image of the kinds made from them (segmented Gaussians), and the
+    'object-render' occlusion test's input with drop_occluded_views; crop and blur prompts under the paper's
+    protocol need none."""
+    return config.spec.object_render or (config.drop_occluded_views and config.occlusion == "object-render")
 
 
 def _points_needed(config: PromptConfig) -> bool:
     """The object's points projected into the interpolated views: the mask of crop and blur prompts under the
-    paper's protocol, and the 'points' occlusion test's input with drop_occluded_views."""
+    paper's protocol (kinds whose mask is not the object-only render's silhouette), and the 'points' occlusion
+    test's input with drop_occluded_views."""
     if config.drop_occluded_views:
         return config.occlusion == "points"
-    return config.kind != "segmented-gaussian"
+    return not config.spec.object_render
 
 
 def _scene_render_keys(config: PromptConfig) -> Tuple[str, ...]:
-    """What the full-scene renders of interpolated views must hold: the colours for crop and blur prompts (their
-    image), depth and alpha for the occlusion test of drop_occluded_views. Segmented-Gaussian prompts show the
-    object-only render, so under the paper's protocol they need no full-scene render at all."""
+    """What the full-scene renders of interpolated views must hold: the colours for the kinds made from them (crop
+    and blur, ``PromptKindSpec.scene_rgb``), depth and alpha for the occlusion test of drop_occluded_views.
+    Segmented-Gaussian prompts show the object-only render, so under the paper's protocol they need no full-scene
+    render at all."""
     occlusion = ("depth", "alpha") if config.drop_occluded_views else ()
-    return occlusion if config.kind == "segmented-gaussian" else ("rgb",) + occlusion
+    return (("rgb",) if config.spec.scene_rgb else ()) + occlusion
 
 
 def build_view_prompts(

@@ -177,9 +177,9 @@ def interpolated_prompt_masks(
     """The mask of every interpolated view's prompt (its crop box, blur mask and drop decision).
 
     With ``config.drop_occluded_views``: :func:`interpolated_view_masks` (occlusion-aware; needs the full-scene
-    render). Otherwise the paper's masks: :func:`object_silhouettes` of ``object_alpha`` for 'segmented-gaussian',
-    :func:`projected_object_masks` of ``uv``, ``z`` for 'crop' and 'blur' (no full-scene render needed for the
-    mask).
+    render). Otherwise the paper's masks: :func:`object_silhouettes` of ``object_alpha`` for the kinds made from
+    the object-only render (``PromptKindSpec.object_render``: 'segmented-gaussian'), :func:`projected_object_masks`
+    of ``uv``, ``z`` for the others ('crop' and 'blur'; no full-scene render needed for the mask).
     """
     if config.drop_occluded_views:
         if scene_depth is None:
@@ -188,7 +188,7 @@ def interpolated_prompt_masks(
             config, scene_depth=scene_depth, scene_alpha=scene_alpha, object_alpha=object_alpha,
             object_depth=object_depth, uv=uv, z=z,
         )
-    if config.kind == "segmented-gaussian":
+    if config.spec.object_render:  # the prompt shows the object-only render: its mask is the silhouette there
         if object_alpha is None:
             raise ValueError("segmented-Gaussian views need the object-only render's alpha")
         return object_silhouettes(object_alpha, config.alpha_threshold)
