@@ -27,6 +27,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 from nvsmask3d.console import UserInputError
 from nvsmask3d.eval import labelling
 from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.nvs.prompts import PROMPT_KINDS
 
 
 @dataclass(frozen=True)
@@ -94,13 +95,10 @@ def _table1(with_sam: bool) -> List[Tuple[Dict[str, Any], TableRow]]:
     return rows
 
 
-_PROMPT_NAMES = {"crop": "Cropping", "blur": "Blur Reverse Mask", "segmented-gaussian": "Segmented Gaussian"}
-
-
 def _table2() -> List[Tuple[Dict[str, Any], TableRow]]:
     out = []
     for prompt, n in (("crop", 0), ("crop", 1), ("blur", 1), ("segmented-gaussian", 1)):
-        cells = (("Visual prompt", _PROMPT_NAMES[prompt]), ("Interp", _MARK[n > 0]))
+        cells = (("Visual prompt", PROMPT_KINDS[prompt].title), ("Interp", _MARK[n > 0]))  # the paper's names
         out.append(({"prompt": prompt, "n_interp": n, "fusion": "wfb", "alpha": 0.5, "sam": False},
                     TableRow("table2", cells)))
     return out

@@ -27,7 +27,7 @@ from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.fusion import FusedFeatures, fuse
 from nvsmask3d.features.labels import Confidence, check_confidence, classify, text_features_for_classes
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig
+from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig, PromptKind
 from nvsmask3d.nvs.sam import SamConfig, SamRefiner
 from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
@@ -38,7 +38,7 @@ from nvsmask3d.scene import TrainedScene, load_scene_proposals
 class EvalConfig:
     """Every knob of the evaluation (the paper's ablations); None means the dataset's default."""
 
-    prompt: Literal["crop", "blur", "segmented-gaussian"] = "segmented-gaussian"
+    prompt: PromptKind = "segmented-gaussian"
     """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
     n_interp: int = 1
     """Novel views between consecutive top-k views (0: reference views only, the OpenMask3D-like baseline)."""

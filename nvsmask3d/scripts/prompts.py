@@ -12,6 +12,7 @@ import torch
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.eval.labelling import EvalConfig, make_views_config
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+from nvsmask3d.nvs.prompts import PromptKind
 from nvsmask3d.nvs.views import build_view_prompts, select_views
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 from nvsmask3d.scripts.checks import check_output_dir, check_range, read_run_config
@@ -25,7 +26,7 @@ class Prompts:
     """A trained nvsmask3d run's config.yml."""
     save_prompts: Path = Path("prompts")
     """Folder for one PNG contact sheet per proposal (reference crops, interpolated renders, segmented Gaussians)."""
-    prompt: Literal["crop", "blur", "segmented-gaussian"] = "segmented-gaussian"
+    prompt: PromptKind = "segmented-gaussian"
     """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
     n_interp: int = 1
     """Novel views between consecutive top-k views."""
