@@ -9,11 +9,10 @@ live in :mod:`~nvsmask3d.benchmark.training` and :mod:`~nvsmask3d.benchmark.eval
 
 from __future__ import annotations
 
-import _thread
 import contextlib
 import os
+import signal
 import sys
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -22,7 +21,8 @@ from typing import Any, Dict, Iterator, Optional, Sequence
 import torch
 
 from nvsmask3d.benchmark.evaluation import evaluate_scene_configs
-from nvsmask3d.benchmark.files import read_status, worker_log, write_status
+from nvsmask3d.benchmark.files import read_status, relative_to_folder, worker_log, write_status
+from nvsmask3d.benchmark.processes import Heartbeat, die_with_parent, watch_command, worker_identity
 from nvsmask3d.benchmark.spec import BenchmarkSpec
 from nvsmask3d.benchmark.training import train_scene
 from nvsmask3d.console import CONSOLE, UserInputError
@@ -62,33 +62,50 @@ def resolve_device(requested: Optional[str]) -> str:
     return requested or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None) -> Dict[str, Any]:
-    """Train and evaluate one scene; never raises for the scene's own failures (they go to its status)."""
+def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None,
+              heartbeat: Optional[Heartbeat] = None) -> Dict[str, Any]:
+    """Train and evaluate one scene; never raises for the scene's own failures (they go to its status). Ctrl-C
+    (KeyboardInterrupt, or the trainer's exit status 130) is written to the status and raised again."""
     log = worker_log(spec.output, scene)
     started = time.time()
-    write_status(spec.output, scene, stage="training", config=None, progress=None, error=None, log=str(log),
-                 job_id=job_id, host=os.uname().nodename, started=started, train_s=None, eval_s=None)
-    with redirect_output(log):
-        CONSOLE.rule(f"{scene} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
-        try:
-            device_type = resolve_device(spec.train.device)
-            t0 = time.time()
-            run = train_scene(spec, scene, device_type)
-            train_s = time.time() - t0
-            write_status(spec.output, scene, stage="evaluating", train_s=train_s)
-            t1 = time.time()
-            n = evaluate_scene_configs(spec, scene, run, device_type)
-            CONSOLE.print(f"{scene}: done ({n} configuration(s) evaluated)")
-            return write_status(spec.output, scene, stage="done", config=None, progress=None, note=None,
-                                eval_s=time.time() - t1, finished=time.time())
-        except (Exception, KeyboardInterrupt) as exc:
+    if heartbeat is not None:  # first: a status naming this worker is never read with the last worker's heartbeat
+        heartbeat.beat_for(scene)
+    write_status(spec.output, scene, stage="training", config=None, progress=None, error=None,
+                 log=relative_to_folder(spec.output, log), started=started, train_s=None, eval_s=None,
+                 **worker_identity(job_id))
+    try:
+        with redirect_output(log):
+            return _train_and_evaluate(spec, scene, job_id)
+    finally:
+        if heartbeat is not None:
+            heartbeat.beat_for(None)
+
+
+def _train_and_evaluate(spec: BenchmarkSpec, scene: str, job_id: Optional[str]) -> Dict[str, Any]:
+    CONSOLE.rule(f"{scene} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
+    try:
+        device_type = resolve_device(spec.train.device)
+        t0 = time.time()
+        run = train_scene(spec, scene, device_type)
+        train_s = time.time() - t0
+        write_status(spec.output, scene, stage="evaluating", train_s=train_s)
+        t1 = time.time()
+        n = evaluate_scene_configs(spec, scene, run, device_type)
+        CONSOLE.print(f"{scene}: done ({n} configuration(s) evaluated)")
+        return write_status(spec.output, scene, stage="done", config=None, progress=None, note=None,
+                            eval_s=time.time() - t1, finished=time.time())
+    except (Exception, KeyboardInterrupt, SystemExit) as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt) or (isinstance(exc, SystemExit) and exc.code == 130)
+        if interrupted:
+            line = f"interrupted at {time.strftime('%Y-%m-%d %H:%M:%S')} (Ctrl-C); a rerun resumes the scene"
+        else:
             traceback.print_exc()
             line = f"{type(exc).__name__}: {' '.join(str(exc).split())}".strip()
-            CONSOLE.print(f"[bold red]{scene} failed: {line}")
-            status = write_status(spec.output, scene, stage="failed", error=line, finished=time.time())
-            if isinstance(exc, KeyboardInterrupt):
-                raise
-            return status
+        CONSOLE.print(f"[bold red]{scene} failed: {line}")
+        status = write_status(spec.output, scene, stage="failed", error=line, finished=time.time())
+        if interrupted:
+            raise KeyboardInterrupt from None
+        return status
 
 
 def claim(claims: Path, scene: str) -> bool:
@@ -111,21 +128,30 @@ class SceneWorker(_Checkpointable):
     prompt features from the cache).
     """
 
-    def __init__(self, spec: BenchmarkSpec, raise_on_failure: bool = False, parent_pid: Optional[int] = None) -> None:
+    def __init__(self, spec: BenchmarkSpec, raise_on_failure: bool = False, parent_pid: Optional[int] = None,
+                 parent_started: Optional[float] = None) -> None:
         self.spec = spec
         self.raise_on_failure = raise_on_failure
         self.parent_pid = parent_pid
-        """Local workers: the launching command's pid; the worker stops (as on Ctrl-C) when that process is gone."""
+        """Local workers: the launching command's pid; the worker ends when that process is gone
+        (:mod:`~nvsmask3d.benchmark.processes`)."""
+        self.parent_started = parent_started
+        """Start time of the launching command (so a recycled pid is not taken for it)."""
 
     def __call__(self, scenes: Sequence[str], claims: Optional[str] = None) -> Dict[str, str]:
         job_id = _job_id()
         if self.parent_pid is not None:
-            _stop_with(self.parent_pid)
+            die_with_parent()
+            watch_command(self.parent_pid, self.parent_started)
+            # The launcher starts workers with SIGINT ignored (so submitit's controller prints no traceback on
+            # Ctrl-C); a worker tied to its command takes Ctrl-C again, to write "interrupted" and stop.
+            signal.signal(signal.SIGINT, _interrupt_once)
+        heartbeat = Heartbeat(self.spec.output, job_id)
         stages: Dict[str, str] = {}
         for scene in scenes:
             if claims is not None and not claim(Path(claims), scene):
                 continue
-            stages[scene] = run_scene(self.spec, scene, job_id)["stage"]
+            stages[scene] = run_scene(self.spec, scene, job_id, heartbeat)["stage"]
         failed = [s for s, st in stages.items() if st == "failed"]
         if failed and self.raise_on_failure:
             errors = "; ".join(f"{s}: {read_status(self.spec.output, s).get('error')}" for s in failed)
@@ -141,21 +167,12 @@ class SceneWorker(_Checkpointable):
         return DelayedSubmission(self, *args, **kwargs)
 
 
-def _stop_with(pid: int, poll_s: float = 2.0) -> None:
-    """Interrupt this process (KeyboardInterrupt in the main thread) once process ``pid`` has ended."""
-
-    def watch() -> None:
-        while True:
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                _thread.interrupt_main()
-                return
-            except PermissionError:  # exists, owned by someone else
-                pass
-            time.sleep(poll_s)
-
-    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
+def _interrupt_once(signum: int, frame: Any) -> None:
+    """SIGINT handler: one KeyboardInterrupt, later ones ignored. A Ctrl-C in the terminal reaches the worker and
+    the command, which then stops the worker with SIGINT again: a second KeyboardInterrupt would cut the writing
+    of the "interrupted" status short."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def _job_id() -> Optional[str]:

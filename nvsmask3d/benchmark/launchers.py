@@ -5,15 +5,18 @@
 - ``slurm``: a job array with one job per scene (``sbatch --array``, at most ``--slurm-array-parallelism`` at once);
   submitit's own files go to ``DIR/slurm/<array>_<index>/`` and are linked from ``DIR/logs/<scene>/``.
 
-The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files), so ``--collect`` and a later
-``--no-wait`` run can tell a running job from one that died.
+The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files, relative to DIR), so ``--collect``
+and a later ``--no-wait`` run can tell a running job from one that died. Local workers end with the command
+(:mod:`~nvsmask3d.benchmark.processes`); :func:`stop_local` is its Ctrl-C.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import time
 import uuid
@@ -21,10 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
+import psutil
 import torch
 
-from nvsmask3d.benchmark.files import log_dir, read_json, write_json
+from nvsmask3d.benchmark.files import in_folder, log_dir, read_json, relative_to_folder, write_json
 from nvsmask3d.benchmark.jobs import SceneWorker
+from nvsmask3d.benchmark.processes import start_time
 from nvsmask3d.benchmark.spec import BenchmarkSpec
 from nvsmask3d.console import CONSOLE, UserInputError
 
@@ -90,20 +95,26 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
     return [names[i % gpus] for i in range(requested or gpus)]
 
 
-def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int], wait: bool = True
-                 ) -> List[LaunchedJob]:
-    """Start the local worker processes; with ``wait`` they stop when this command ends (else they run on)."""
+def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int], wait: bool = True,
+                 into: Optional[List[LaunchedJob]] = None) -> List[LaunchedJob]:
+    """Start the local worker processes; with ``wait`` they end when this command ends (else they run on). Each
+    started job is appended to ``into`` at once (so a Ctrl-C between two starts still knows the first)."""
     import submitit
 
     gpus = local_workers(workers, spec.train.device)[: max(1, len(scenes))]
     claims = spec.output / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}" / "claims"
-    launched = []
+    launched = [] if into is None else into
+    me = os.getpid()
+    worker = SceneWorker(spec, parent_pid=me if wait else None, parent_started=start_time(me) if wait else None)
     for gpu in gpus:
         executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
-        # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts.
+        # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts. SIGINT is
+        # ignored from the shell down: a Ctrl-C in the terminal reaches the whole process group, and submitit's
+        # controller would print a KeyboardInterrupt traceback; the command stops the workers itself
+        # (stop_local), and a worker tied to the command takes SIGINT again (SceneWorker).
         executor.update_parameters(timeout_min=60 * 24 * 30, name="nvsmask3d-benchmark",
-                                   setup=[f"export CUDA_VISIBLE_DEVICES={shlex.quote(gpu or '')}"])
-        job = executor.submit(SceneWorker(spec, parent_pid=os.getpid() if wait else None), list(scenes), str(claims))
+                                   setup=["trap '' INT", f"export CUDA_VISIBLE_DEVICES={shlex.quote(gpu or '')}"])
+        job = executor.submit(worker, list(scenes), str(claims))
         launched.append(LaunchedJob(job, list(scenes)))
     label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
     CONSOLE.print(f"{len(gpus)} local worker(s) ({label}) for {len(scenes)} scene(s)")
@@ -149,21 +160,23 @@ def _record(spec: BenchmarkSpec, launcher: str, launched: Sequence[LaunchedJob],
     record.update(launcher=launcher, submitted=time.time())
     for lj in launched:
         for scene in lj.scenes:
-            entry = {"job_id": str(lj.job.job_id), "launcher": launcher, "stdout": str(lj.job.paths.stdout),
-                     "stderr": str(lj.job.paths.stderr)}
+            entry = {"job_id": str(lj.job.job_id), "launcher": launcher,
+                     "stdout": relative_to_folder(spec.output, lj.job.paths.stdout),
+                     "stderr": relative_to_folder(spec.output, lj.job.paths.stderr)}
             record["scenes"][scene] = entry
             if per_scene:
                 d = log_dir(spec.output, scene)
                 d.mkdir(parents=True, exist_ok=True)
                 for kind in ("stdout", "stderr"):
                     link = d / f"slurm-{lj.job.job_id}.{'out' if kind == 'stdout' else 'err'}"
-                    if not link.is_symlink():
-                        os.symlink(entry[kind], link)
+                    if not link.is_symlink():  # relative: the link still works in a copied or moved folder
+                        os.symlink(os.path.relpath(in_folder(spec.output, entry[kind]), d), link)
     write_json(spec.output / JOBS_FILE, record)
 
 
-def job_of(output: Path, scene: str, launcher: Optional[str] = None):
-    """The submitit job recorded for a scene (None when there is none), to ask its state."""
+def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None):
+    """The submitit job recorded for a scene (None when there is none), to ask its state; its files are read in
+    ``output`` (see :func:`~nvsmask3d.benchmark.files.in_folder` for ``recorded_output``)."""
     record = read_json(Path(output) / JOBS_FILE) or {}
     entry = record.get("scenes", {}).get(scene)
     if entry is None:
@@ -171,9 +184,30 @@ def job_of(output: Path, scene: str, launcher: Optional[str] = None):
     import submitit
 
     if entry["launcher"] == "slurm":
-        folder = Path(entry["stdout"]).parent
+        folder = in_folder(output, entry["stdout"], recorded_output).parent
         return submitit.SlurmJob(folder=folder, job_id=entry["job_id"])
     return None
+
+
+def stop_local(launched: Sequence[LaunchedJob], grace_s: float = 10.0) -> None:
+    """Stop the local workers (Ctrl-C): SIGINT to every process of each job (the worker writes "interrupted" to its
+    scene's status and ends; the shell and submitit's controller ignore it), SIGKILL to whatever is left after
+    ``grace_s`` seconds. Returns once all of them are gone."""
+    procs: List[psutil.Process] = []
+    for lj in launched:
+        try:
+            top = psutil.Process(int(lj.job.job_id))
+            procs += [top, *top.children(recursive=True)]
+        except (psutil.Error, ValueError):  # already ended
+            continue
+    for proc in procs:
+        with contextlib.suppress(psutil.Error):  # ended meanwhile
+            proc.send_signal(signal.SIGINT)
+    _, alive = psutil.wait_procs(procs, timeout=grace_s)
+    for proc in alive:
+        with contextlib.suppress(psutil.Error):
+            proc.kill()
+    psutil.wait_procs(alive, timeout=grace_s)
 
 
 ENDED_STATES = ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "BOOT_FAIL",

@@ -14,11 +14,13 @@ from typing import Dict, List, Optional, Sequence
 from rich.live import Live
 from rich.table import Table
 
-from nvsmask3d.benchmark.files import last_error_line, read_status, worker_log, write_status
+from nvsmask3d.benchmark.files import last_error_line, read_status, relative_to_folder, worker_log, write_status
 from nvsmask3d.benchmark.launchers import job_finished, scheduler_state
+from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.console import CONSOLE
 
-STYLE = {"queued": "dim", "training": "yellow", "evaluating": "cyan", "done": "green", "failed": "bold red"}
+STYLE = {"queued": "dim", "training": "yellow", "evaluating": "cyan", "done": "green", "failed": "bold red",
+         "stale": "bold magenta"}
 
 
 def _fmt_s(seconds: Optional[float]) -> str:
@@ -41,26 +43,28 @@ def stage_times(status: Dict, now: float) -> Dict[str, Optional[float]]:
 
 
 def status_table(output: Path, scenes: Sequence[str], title: str = "nvsmask3d benchmark") -> Table:
-    """The rich table of every scene's stage, configuration, times, job and note (error line for failures)."""
+    """The rich table of every scene's stage, configuration, times, job and note (error line for failures; a
+    running stage whose worker is gone shows as stale, see :func:`~nvsmask3d.benchmark.processes.stale_reason`)."""
     now = time.time()
     table = Table(title=title, expand=False)
     for col in ("scene", "stage", "configuration", "train", "eval", "job", "note"):
         table.add_column(col, overflow="fold", max_width=70 if col == "note" else None)
     counts: Dict[str, int] = {}
     for scene in scenes:
-        st = read_status(output, scene)
+        st = current_status(output, scene)
         stage = st.get("stage", "queued")
         counts[stage] = counts.get(stage, 0) + 1
-        times = stage_times(st, now)
+        times = stage_times(st, now) if stage != "stale" else {"train": st.get("train_s"), "eval": st.get("eval_s")}
         config = st.get("config") or ""
         if st.get("progress"):
             config = f"{config} ({st['progress']})"
         note = st.get("error") or st.get("note") or ""
-        if stage == "failed" and st.get("log"):
-            note = f"{note}\nlog: {st['log']}"
+        if stage in ("failed", "stale") and st.get("log"):
+            note = f"{note}\nlog: {worker_log(output, scene)}"
         table.add_row(scene, f"[{STYLE.get(stage, '')}]{stage}", config, _fmt_s(times["train"]),
                       _fmt_s(times["eval"]), str(st.get("job_id") or ""), note)
-    table.caption = "  ".join(f"{k}: {counts[k]}" for k in ("queued", "training", "evaluating", "done", "failed")
+    table.caption = "  ".join(f"{k}: {counts[k]}" for k in ("queued", "training", "evaluating", "done", "failed",
+                                                            "stale")
                               if counts.get(k))
     return table
 
@@ -70,13 +74,14 @@ def reconcile(output: Path, scene: str, job_finished: bool, job_state: str, job_
     st = read_status(output, scene)
     if not job_finished or st.get("stage") in ("done", "failed"):
         return st
-    logs = [p for p in (job_log, st.get("log"), str(worker_log(output, scene))) if p]
+    logs = [p for p in (job_log, str(worker_log(output, scene))) if p]
     line = next((ln for ln in (last_error_line(Path(p)) for p in logs) if ln), None)
     error = f"job ended ({job_state}) while the scene was {st.get('stage', 'queued')}"
     if line:
         error += f": {line}"
     return write_status(output, scene, stage="failed", error=error,
-                        log=st.get("log") or str(worker_log(output, scene)), finished=time.time())
+                        log=st.get("log") or relative_to_folder(output, worker_log(output, scene)),
+                        finished=time.time())
 
 
 def watch(output: Path, scenes: Sequence[str], launched: List, refresh_s: float = 2.0, live: bool = True) -> None:

@@ -15,8 +15,9 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-from nvsmask3d.benchmark.files import read_status, write_json
+from nvsmask3d.benchmark.files import worker_log, write_json
 from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
+from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, pending_configs, scene_dir
 from nvsmask3d.console import CONSOLE
@@ -62,8 +63,9 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
     missing = {}
     for scene in spec.scenes:
         if any(scene in e["missing"] for e in configs.values()):
-            st = read_status(spec.output, scene)
-            missing[scene] = {"stage": st.get("stage", "queued"), "error": st.get("error"), "log": st.get("log"),
+            st = current_status(spec.output, scene)  # a scene whose worker is gone is "stale", with the reason
+            log = str(worker_log(spec.output, scene)) if st.get("log") else None  # in this folder, wherever it is
+            missing[scene] = {"stage": st.get("stage", "queued"), "error": st.get("error"), "log": log,
                               "configs": [cid for cid, e in configs.items() if scene in e["missing"]]}
     return {"dataset": spec.dataset, "data": str(spec.data), "scenes": spec.scenes, "missing": missing,
             "clip": {"model": spec.clip.model, "pretrained": spec.clip.pretrained,

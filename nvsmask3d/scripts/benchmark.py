@@ -8,6 +8,7 @@ only what is missing or out of date. See ``nvsmask3d.benchmark`` for the pieces 
 
 from __future__ import annotations
 
+import signal
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import List, Literal, Optional
@@ -19,6 +20,7 @@ from nvsmask3d.benchmark.files import read_status, write_status
 from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
 from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
 from nvsmask3d.benchmark.live import reconcile, status_table, watch
+from nvsmask3d.benchmark.processes import running_worker
 from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_configs
 from nvsmask3d.benchmark.tables import write_report
 from nvsmask3d.benchmark.training import train_args_to_cli
@@ -160,23 +162,38 @@ class Benchmark:
     # --------------------------------------------------------------------------------------------------------------
     def _run(self, spec: BenchmarkSpec) -> None:
         spec.save()
-        pending = []
+        pending, running = [], {}
         for scene in spec.scenes:
             todo = pending_configs(spec, scene)
-            if todo:
+            worker = running_worker(spec.output, scene) if todo else None
+            if worker is not None:  # another benchmark command's worker has it; a stale one is redone
+                running[scene] = worker
+            elif todo:
                 pending.append(scene)
                 write_status(spec.output, scene, stage="queued", config=None, progress=None, error=None,
                              note=f"{len(todo)} configuration(s) to do", job_id=None, started=None,
                              train_s=None, eval_s=None)
             elif read_status(spec.output, scene).get("stage") != "done":
                 write_status(spec.output, scene, stage="done", error=None, note="up to date")
-        done = [s for s in spec.scenes if s not in pending]
+        done = [s for s in spec.scenes if s not in pending and s not in running]
         if done:
             CONSOLE.print(f"Up to date, skipped: {', '.join(done)}")
+        if running:
+            CONSOLE.print("Still running, skipped: " + ", ".join(f"{s} ({w})" for s, w in running.items()))
         if pending:
             CONSOLE.print(f"To run: {', '.join(pending)}")
+            self._launch_and_watch(spec, pending)
+            if not self.wait:
+                return
+        self._report(spec)
+
+    def _launch_and_watch(self, spec: BenchmarkSpec, pending: List[str]) -> None:
+        """Start the workers and, unless --no-wait, show the live table until they end. Ctrl-C at any point (jobs
+        submitted or not) is one line and exit status 130; local workers are stopped first."""
+        launched: List[launchers.LaunchedJob] = []
+        try:
             if self.launcher == "local":
-                launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait)
+                launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait, into=launched)
             else:
                 launched = launchers.launch_slurm(spec, pending, launchers.SlurmOptions(
                     self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
@@ -184,18 +201,20 @@ class Benchmark:
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {spec.output}")
                 return
-            try:
-                watch(spec.output, spec.scenes, launched, live=self.live)
-            except KeyboardInterrupt:
-                if self.launcher == "local":
-                    for lj in launched:
-                        lj.job.cancel(check=False)
-                    CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
-                else:
-                    CONSOLE.print(f"[yellow]Interrupted: the SLURM jobs keep running; later run "
-                                  f"nvsmask3d benchmark --collect {spec.output}")
-                raise SystemExit(130) from None
-        self._report(spec)
+            watch(spec.output, spec.scenes, launched, live=self.live)
+        except KeyboardInterrupt:
+            self._interrupted(spec, launched)
+
+    def _interrupted(self, spec: BenchmarkSpec, launched: List) -> None:
+        """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if self.launcher == "local" or not launched:
+            launchers.stop_local([lj for lj in launched if self.launcher == "local"])
+            CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
+        else:
+            CONSOLE.print(f"[yellow]Interrupted: the SLURM jobs keep running; later run "
+                          f"nvsmask3d benchmark --collect {spec.output}")
+        raise SystemExit(130) from None
 
     def _report(self, spec: BenchmarkSpec) -> None:
         summary = write_report(spec)
@@ -205,10 +224,16 @@ class Benchmark:
                           + (f" (log: {m['log']})" if m.get("log") else ""), highlight=False, soft_wrap=True)
 
     def _collect(self, folder: Path) -> None:
+        """Gather the folder's results (whether it was copied or moved: only this folder is read and written; the
+        dataset stays where benchmark.json names it)."""
         spec = BenchmarkSpec.load(folder)
         for scene in spec.scenes:
-            job = job_of(spec.output, scene)
+            job = job_of(spec.output, scene, spec.recorded_output)
             if job is not None:
                 reconcile(spec.output, scene, job_finished(job), scheduler_state(job), str(job.paths.stderr))
         CONSOLE.print(status_table(spec.output, spec.scenes))
+        if not Path(spec.data).is_dir():
+            raise UserInputError(f"--collect {folder}: its dataset {spec.data} (recorded in benchmark.json) is not "
+                                 f"here; the tables need it (its files tell which results are current, its ground "
+                                 f"truth scores them): run --collect where the dataset is")
         self._report(spec)

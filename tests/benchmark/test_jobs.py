@@ -22,7 +22,7 @@ def test_a_failing_scene_is_reported_in_its_status_and_log(tmp_path: Path, capsy
     log = tmp_path / "out" / "logs" / "gone" / "worker.log"
     assert status["stage"] == "failed" and status["error"].startswith("UserInputError: ")
     assert str(tmp_path / "data") in status["error"]
-    assert status["log"] == str(log) and status["job_id"] == "7_1" and status["host"] == os.uname().nodename
+    assert status["log"] == "logs/gone/worker.log" and status["job_id"] == "7_1" and status["host"] == os.uname().nodename
     assert json.loads((tmp_path / "out" / "scenes" / "gone" / "status.json").read_text()) == status
     text = " ".join(log.read_text().split())
     assert "Traceback" in text and f"gone failed: {status['error'][:40]}" in text

@@ -17,18 +17,20 @@ def _render(table) -> str:
     return console.export_text()
 
 
-def test_table_shows_every_scene_stage_time_and_failure(tmp_path: Path) -> None:
+def test_table_shows_every_scene_stage_time_and_failure(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    tmp_path = Path("out")  # short, so the log path is not folded
     now = time.time()
     write_status(tmp_path, "a", stage="done", train_s=61.0, eval_s=3725.0, job_id="5_0")
     write_status(tmp_path, "b", stage="evaluating", started=now - 100, train_s=40.0, config="crop_n1", progress="2/4")
-    write_status(tmp_path, "c", stage="failed", error="OSError: truncated", log="/x/logs/c/worker.log")
+    write_status(tmp_path, "c", stage="failed", error="OSError: truncated", log="logs/c/worker.log")
     text = _render(status_table(tmp_path, ["a", "b", "c", "d"]))
     rows = [ln for ln in text.splitlines() if ln.startswith("│") and ln.split("│")[1].strip()]
     lines = {ln.split("│")[1].strip(): ln for ln in rows}
     assert "done" in lines["a"] and "1:01" in lines["a"] and "1:02:05" in lines["a"] and "5_0" in lines["a"]
     assert "evaluating" in lines["b"] and "crop_n1 (2/4)" in lines["b"] and "1:00" in lines["b"]
     assert "failed" in lines["c"] and "OSError: truncated" in lines["c"]
-    assert "log: /x/logs/c/worker.log" in text
+    assert "log: out/logs/c/worker.log" in text  # where the log is in the folder now
     assert "queued" in lines["d"]
     assert "queued: 1  evaluating: 1  done: 1  failed: 1" in text
     assert stage_times({"stage": "training", "started": now - 30}, now) == {"train": 30.0, "eval": None}
