@@ -36,6 +36,30 @@ def read_json(path: Path) -> Optional[Dict[str, Any]]:
         return None
 
 
+def relative_to_folder(output: Path, path: Path) -> str:
+    """``path`` as recorded in the folder's files: relative to the benchmark folder when inside it (so a copied or
+    moved folder still finds it), else absolute."""
+    try:
+        return Path(path).relative_to(output).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def in_folder(output: Path, recorded: str, recorded_output: Optional[Path] = None) -> Path:
+    """A path recorded by :func:`relative_to_folder`, in the folder ``output``: relative ones under it; absolute
+    ones (folders written by earlier versions) moved under it when they were under ``recorded_output`` (where the
+    folder was then), else as they are."""
+    p = Path(recorded)
+    if not p.is_absolute():
+        return Path(output) / p
+    if recorded_output is not None:
+        try:
+            return Path(output) / p.relative_to(recorded_output)
+        except ValueError:
+            pass
+    return p
+
+
 def log_dir(output: Path, scene: str) -> Path:
     """``DIR/logs/<scene>/``: the worker's log and, on SLURM, links to the job's own logs."""
     return Path(output) / "logs" / scene

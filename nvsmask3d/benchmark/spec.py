@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Literal, Optional, Sequence, Type, TypeVar
 
-from nvsmask3d.benchmark.files import read_json, write_json
+from nvsmask3d.benchmark.files import in_folder, read_json, write_json
 from nvsmask3d.benchmark.grid import GridConfig, TableRow, settings_hash
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data import replica, scannetpp
@@ -78,19 +78,30 @@ class BenchmarkSpec:
     """Training of every scene."""
     export_predictions: bool = False
     """Also write each configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
+    recorded_output: Optional[Path] = field(default=None, compare=False, repr=False)
+    """Where an earlier version recorded the folder (an absolute ``output`` in benchmark.json): absolute paths
+    under it are read under :attr:`output` (the folder may have been copied or moved). Not saved."""
 
     def to_json(self) -> Dict[str, Any]:
+        """The JSON of benchmark.json: ``output`` is ``"."`` (the folder holding the file), so the folder can be
+        copied or moved; the dataset and CLIP files (outside it) stay absolute."""
         d = asdict(self)
+        d.pop("recorded_output")
+        d["output"] = "."
         d["version"] = FORMAT_VERSION
         return json.loads(json.dumps(d, default=str))
 
     @classmethod
-    def from_json(cls, d: Dict[str, Any]) -> "BenchmarkSpec":
+    def from_json(cls, d: Dict[str, Any], folder: Path) -> "BenchmarkSpec":
+        """The spec of benchmark.json's JSON ``d``, found in ``folder`` (its output, whatever ``d`` recorded)."""
         configs = [GridConfig(c["id"], c["overrides"], [TableRow(r["table"], tuple(tuple(x) for x in r["cells"]))
                                                         for r in c["rows"]]) for c in d["configs"]]
-        return cls(Path(d["output"]), d["dataset"], Path(d["data"]), list(d["scenes"]), configs,
+        output = Path(folder).resolve()
+        recorded = Path(d.get("output") or ".")
+        return cls(output, d["dataset"], Path(d["data"]), list(d["scenes"]), configs,
                    dataclass_from_json(EvalConfig, d["settings"]), dataclass_from_json(ClipConfig, d["clip"]),
-                   dataclass_from_json(TrainOptions, d["train"]), bool(d.get("export_predictions", False)))
+                   dataclass_from_json(TrainOptions, d["train"]), bool(d.get("export_predictions", False)),
+                   recorded_output=recorded if recorded.is_absolute() and recorded != output else None)
 
     def save(self) -> None:
         self.output.mkdir(parents=True, exist_ok=True)
@@ -103,7 +114,11 @@ class BenchmarkSpec:
             raise UserInputError(
                 f"{folder}: no {SPEC_FILE} here (not a benchmark folder written by nvsmask3d benchmark)"
             )
-        return cls.from_json(json.loads(path.read_text()))
+        try:
+            return cls.from_json(json.loads(path.read_text()), folder)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise UserInputError(f"{path}: not a readable benchmark specification ({type(exc).__name__}: {exc})"
+                                 ) from None
 
 
 T = TypeVar("T")
@@ -189,12 +204,23 @@ def run_dir(spec: BenchmarkSpec, scene: str) -> Path:
     return scene_dir(spec, scene) / "train" / scene / "nvsmask3d" / train_hash(spec, scene)
 
 
+def run_file(spec: BenchmarkSpec, scene: str, recorded: str) -> Path:
+    """A file of train_done.json (recorded relative to the run folder; absolute in earlier versions) where it is
+    now."""
+    if Path(recorded).is_absolute():
+        return in_folder(spec.output, recorded, spec.recorded_output)
+    return run_dir(spec, scene) / recorded
+
+
 def finished_run(spec: BenchmarkSpec, scene: str) -> Optional[Dict[str, Any]]:
-    """The train_done.json of the scene's finished run, or None when it has not finished."""
+    """The train_done.json of the scene's finished run (its config and checkpoint as paths where the folder is
+    now), or None when it has not finished."""
     done = read_json(run_dir(spec, scene) / "train_done.json")
-    if done is None or done.get("train_hash") != train_hash(spec, scene):
+    if done is None or done.get("train_hash") != train_hash(spec, scene) or not done.get("checkpoint"):
         return None
-    if not (run_dir(spec, scene) / "config.yml").is_file() or not Path(done.get("checkpoint", "")).is_file():
+    done = {**done, "config": str(run_dir(spec, scene) / "config.yml"),
+            "checkpoint": str(run_file(spec, scene, done["checkpoint"]))}
+    if not Path(done["config"]).is_file() or not Path(done["checkpoint"]).is_file():
         return None
     return done
 

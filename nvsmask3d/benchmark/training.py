@@ -111,7 +111,9 @@ def train_scene(spec: BenchmarkSpec, scene: str, device_type: str) -> Dict[str, 
     ckpt = latest_checkpoint(ckpt_dir)
     if ckpt is None:
         raise RuntimeError(f"{scene}: training ended without a checkpoint in {ckpt_dir}")
-    done = {"train_hash": train_hash(spec, scene), "config": str(base / "config.yml"), "checkpoint": str(ckpt),
-            "checkpoint_stamp": file_stamp(ckpt), "steps": spec.train.steps, "train_s": time.perf_counter() - t0}
+    # Paths relative to the run folder, so a copied or moved benchmark folder still finds them.
+    done = {"train_hash": train_hash(spec, scene), "config": "config.yml",
+            "checkpoint": ckpt.relative_to(base).as_posix(), "checkpoint_stamp": file_stamp(ckpt),
+            "steps": spec.train.steps, "train_s": time.perf_counter() - t0}
     write_json(base / "train_done.json", done)
-    return done
+    return {**done, "config": str(base / "config.yml"), "checkpoint": str(ckpt)}

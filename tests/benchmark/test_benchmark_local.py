@@ -45,7 +45,7 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
     assert json.loads((out / "scenes" / "good" / "status.json").read_text())["stage"] == "done"
     status = json.loads((out / "scenes" / "broken" / "status.json").read_text())
     log = out / "logs" / "broken" / "worker.log"
-    assert status["stage"] == "failed" and status["log"] == str(log) and log.is_file()
+    assert status["stage"] == "failed" and status["log"] == "logs/broken/worker.log" and log.is_file()
     assert "3.png" in status["error"], status["error"]
     assert status["error"] in log.read_text().replace("\n", " ") or status["error"].split(": ")[0] in log.read_text()
     assert f"broken failed: {status['error'][:40]}" in " ".join(log.read_text().split())
