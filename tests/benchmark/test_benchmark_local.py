@@ -58,11 +58,13 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
     assert (out / "tables.csv").is_file() and (out / "ablation.png").read_bytes()[:4] == b"\x89PNG"
 
     # 2. The good scene's numbers equal `nvsmask3d eval` on that scene alone.
-    done = json.loads(next((out / "scenes" / "good" / "train").rglob("train_done.json")).read_text())
+    done_file = next((out / "scenes" / "good" / "train").rglob("train_done.json"))
+    done = json.loads(done_file.read_text())
+    assert done["config"] == "config.yml"  # relative to the run folder (the benchmark folder may move)
     for cid, overrides in zip(IDS, [dict(prompt="crop", n_interp=0), dict(prompt="segmented-gaussian", n_interp=0),
                                     dict(prompt="segmented-gaussian", n_interp=1)]):
         settings = replace(EvalConfig(top_k=2, use_cache=False), **overrides)
-        alone = _eval_alone(Path(done["config"]), tiny_clip, settings, tmp_path / f"eval_{cid}.json")["results"]
+        alone = _eval_alone(done_file.parent / done["config"], tiny_clip, settings, tmp_path / f"eval_{cid}.json")["results"]
         mine = json.loads((out / "scenes" / "good" / cid / "results.json").read_text())["results"]
         assert mine["per_class"] == alone["per_class"]
         entry = summary["configs"][cid]
