@@ -26,13 +26,13 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 import scipy.sparse as sp
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import atomic_open
+from nvsmask3d.data.io import atomic_open, atomic_write_bytes
 
 PathLike = Union[str, Path]
 PredictionFormat = Literal["scannet", "scannetpp"]
@@ -171,11 +171,16 @@ def read_mask_txt(path: PathLike, num_points: Optional[int] = None) -> np.ndarra
 def write_mask_txt(path: PathLike, mask: np.ndarray) -> Path:
     """Write a bool/0-1 mask [N] as one 0/1 per line."""
     path = Path(path)
+    atomic_write_bytes(path, _mask_txt_bytes(mask))
+    return path
+
+
+def _mask_txt_bytes(mask: np.ndarray) -> bytes:
+    """A bool/0-1 mask [N] as ``"0\\n"`` / ``"1\\n"`` lines."""
     mask = np.asarray(mask).reshape(-1) != 0
     out = np.full(2 * mask.shape[0], 10, dtype=np.uint8)
     out[0::2] = 48 + mask.astype(np.uint8)
-    path.write_bytes(out.tobytes())
-    return path
+    return out.tobytes()
 
 
 def read_ignore(path: PathLike, num_points: int) -> np.ndarray:
@@ -248,18 +253,15 @@ def _check_scene_name(scene: str) -> None:
         raise ValueError(f"scene name {scene!r} must be non-empty, without spaces or path separators")
 
 
-def write_predictions(
-    out_dir: PathLike,
+def prediction_files(
     scene: str,
     predictions: PredictionsLike,
     fmt: PredictionFormat = "scannet",
     num_points: Optional[int] = None,
-) -> Path:
-    """Write one scene's predictions in the ScanNet (0/1 text masks) or ScanNet++ (run-length JSON) format.
-
-    Returns ``<out_dir>/<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
+) -> Iterator[Tuple[str, bytes]]:
+    """The files of one scene's predictions, one at a time: (path relative to the prediction folder, content), the
+    masks in prediction order, then ``<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
     _check_scene_name(scene)
-    out_dir = Path(out_dir)
     preds = _as_prediction_file(predictions, num_points)
     if fmt == "scannet":
         mask_dir, ext = SCANNET_MASK_DIR, "txt"
@@ -267,21 +269,37 @@ def write_predictions(
         mask_dir, ext = SCANNETPP_MASK_DIR, "json"
     else:
         raise ValueError(f"unknown prediction format {fmt!r}: 'scannet' or 'scannetpp'")
-    (out_dir / mask_dir).mkdir(parents=True, exist_ok=True)
     lines = []
     masks = preds.masks.tocsr()
     for i in range(len(preds)):
         mask = np.zeros(preds.num_points, bool)
         mask[masks.indices[masks.indptr[i] : masks.indptr[i + 1]]] = True
-        rel = f"{mask_dir}/{scene}_{i:03d}.{ext}" if fmt == "scannetpp" else f"{mask_dir}/{scene}_{i}.{ext}"
         if fmt == "scannetpp":
-            (out_dir / rel).write_text(json.dumps(rle_encode(mask)))
+            rel, data = f"{mask_dir}/{scene}_{i:03d}.{ext}", json.dumps(rle_encode(mask)).encode()
         else:
-            write_mask_txt(out_dir / rel, mask)
+            rel, data = f"{mask_dir}/{scene}_{i}.{ext}", _mask_txt_bytes(mask)
+        yield rel, data
         lines.append(f"{rel} {int(preds.labels[i])} {float(preds.scores[i])!r}\n")
-    path = out_dir / f"{scene}.txt"
-    path.write_text("".join(lines))
-    return path
+    yield f"{scene}.txt", "".join(lines).encode()
+
+
+def write_predictions(
+    out_dir: PathLike,
+    scene: str,
+    predictions: PredictionsLike,
+    fmt: PredictionFormat = "scannet",
+    num_points: Optional[int] = None,
+) -> Path:
+    """Write one scene's predictions in the ScanNet (0/1 text masks) or ScanNet++ (run-length JSON) format
+    (:func:`prediction_files`), each file atomically, ``<scene>.txt`` last. Returns ``<out_dir>/<scene>.txt``.
+
+    A failure leaves the files written before it; :func:`nvsmask3d.eval.export.export_scannet_predictions` stages
+    a whole scene and swaps it in, so an earlier export stays whole."""
+    out_dir = Path(out_dir)
+    for rel, data in prediction_files(scene, predictions, fmt, num_points):
+        (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(out_dir / rel, data)
+    return out_dir / f"{scene}.txt"
 
 
 def read_predictions(

@@ -6,7 +6,9 @@ Plain numpy (plus plyfile, Pillow and OpenCV, imported where used); no nerfstudi
 
 from __future__ import annotations
 
+import errno
 import hashlib
+import io
 import json
 import os
 import re
@@ -14,11 +16,11 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import BinaryIO, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from nvsmask3d.console import UserInputError
+from nvsmask3d.console import UserInputError, print_error
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL/nerfstudio axes (x right, y up, z backward):
 # flip the camera's y and z axes, i.e. right-multiply camera-to-world by diag(1, -1, -1, 1).
@@ -115,8 +117,9 @@ def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
         vertex[key] = xyz[:, i].astype(np.float32)
     for i, key in enumerate(("red", "green", "blue")):
         vertex[key] = rgb[:, i].astype(np.uint8)
-    with atomic_open(Path(path)) as handle:
-        PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(handle)
+    buf = io.BytesIO()  # in memory first: the size is known, so a full disk says how much it needed
+    PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(buf)
+    atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def read_json(path: Path, what: str):
@@ -138,36 +141,163 @@ def _umask() -> int:
     return mask
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# Atomic writes, and a full disk in one line
+# ----------------------------------------------------------------------------------------------------------------
+
+_FULL_DISK = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded"}
+"""The errors of a write that did not fit, and how the one line words them."""
+
+
+def format_bytes(n: int) -> str:
+    """A byte count for people, in decimal units: ``0 B``, ``512 B``, ``1.5 kB``, ``12.3 MB``."""
+    if n < 1000:
+        return f"{int(n)} B"
+    units = ("kB", "MB", "GB", "TB")
+    power = 1
+    while power < len(units) and n / 1000**power >= 999.95:  # 999.96 kB would print as "1000.0 kB"
+        power += 1
+    return f"{n / 1000**power:.1f} {units[power - 1]}"
+
+
+def free_bytes(path: Path) -> Optional[int]:
+    """Bytes an unprivileged user can still write on the filesystem of ``path`` (or of its nearest existing
+    folder); None when that cannot be told."""
+    path = Path(path).absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
+
+
+def full_disk_cause(exc: BaseException) -> Optional[OSError]:
+    """The ENOSPC / EDQUOT ``OSError`` behind ``exc``: itself, or one in its cause/context chain (torch.save turns
+    a failed write of a real file into a RuntimeError whose context is the OSError)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in _FULL_DISK:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+class DiskFullError(UserInputError):
+    """Output that did not fit: its disk (or the user's quota) is full. Printed as the one line
+    ``<path>: no space left on the device (needs about 12.3 MB, 0 B free); free some space[ or pass another
+    --option]`` and exit status 2, like every other refused input."""
+
+    def __init__(self, path: Path, needed: Optional[int] = None, code: int = errno.ENOSPC,
+                 option: Optional[str] = None):
+        self.path, self.needed, self.code, self.option = Path(path), needed, code, option
+        # A quota is per user, not per filesystem: the filesystem's free space would mislead.
+        self.free = free_bytes(self.path) if code == errno.ENOSPC else None
+        super().__init__(f"{self.path}: {self.reason}; free some space" + (f" or pass another {option}" if option
+                                                                          else ""))
+
+    @property
+    def reason(self) -> str:
+        """``no space left on the device (needs about 12.3 MB, 0 B free)``: what failed, without the path."""
+        sizes = ([f"needs about {format_bytes(self.needed)}"] if self.needed is not None else []) + (
+            [f"{format_bytes(self.free)} free"] if self.free is not None else [])
+        return _FULL_DISK[self.code] + (f" ({', '.join(sizes)})" if sizes else "")
+
+    def replaced(self, path: Optional[Path] = None, needed: Optional[int] = None,
+                 option: Optional[str] = None) -> "DiskFullError":
+        """The same failure told of ``path`` (needing ``needed``) and pointing at ``option``; None keeps a field."""
+        return DiskFullError(self.path if path is None else path, self.needed if needed is None else needed,
+                             self.code, self.option if option is None else option)
+
+    def __reduce__(self):
+        # Crosses process boundaries (benchmark workers) as the plain one-line error it prints.
+        return UserInputError, (str(self),)
+
+
 @contextmanager
-def atomic_open(path: Path) -> Iterator[BinaryIO]:
+def full_disk_reported(path: Optional[Path] = None, needed: Union[None, int, Callable[[], int]] = None,
+                       option: Optional[str] = None) -> Iterator[None]:
+    """Make a full disk inside the block the one :class:`DiskFullError` line.
+
+    An ENOSPC / EDQUOT failure (also one wrapped by torch) becomes a DiskFullError naming ``path``; one raised
+    already (by :func:`atomic_open`) is told of ``path`` when given, else of its own file. ``needed``: the bytes the
+    block writes (or a function that tells them, called only on failure); ``option``: the command-line option that
+    names another place for this output. Without ``path``, an OSError that is not yet a DiskFullError passes.
+    """
+    try:
+        yield
+    except DiskFullError as err:
+        raise err.replaced(path, needed() if callable(needed) else needed, option) from None
+    except Exception as exc:
+        cause = full_disk_cause(exc)
+        if cause is None or path is None:
+            raise
+        raise DiskFullError(path, needed() if callable(needed) else needed, cause.errno, option) from None
+
+
+def write_each(writes: Sequence[Tuple[str, Callable[[], None]]]) -> None:
+    """Run every ``(option, write)`` even when an earlier one finds its disk full, so each output that fits is
+    written; then the full disks: one error line each (pointing at the option), the last raised (exit status 2)."""
+    failures = []
+    for option, write in writes:
+        try:
+            with full_disk_reported(option=option):
+                write()
+        except DiskFullError as err:
+            failures.append(err)
+    for err in failures[:-1]:
+        print_error(err)
+    if failures:
+        raise failures[-1]
+
+
+@contextmanager
+def atomic_open(path: Path, size: Optional[int] = None) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
 
     Written to a temporary name in the same folder, flushed to disk, then renamed into place: readers never see a
     half-written file and a failure (or Ctrl-C) leaves nothing behind. The parent folder must exist. The file
-    gets the mode of a plain ``open``: 0666 less the umask.
+    gets the mode of a plain ``open``: 0666 less the umask. A full disk is a :class:`DiskFullError` naming
+    ``path`` and ``size``, the bytes the block writes when the caller knows them.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-    try:
-        # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
-        os.chmod(tmp, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
+    with full_disk_reported(path, size):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
         try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+            # mkstemp makes the file 0600; give it the mode a plain open() would (0666 less the umask).
+            os.chmod(tmp, 0o666 & ~_umask())
+            with os.fdopen(fd, "wb") as handle:
+                yield handle
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+            raise
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (see :func:`atomic_open`)."""
-    with atomic_open(path) as handle:
+    with atomic_open(path, len(data)) as handle:
         handle.write(data)
+
+
+def fsync_directory(folder: Path) -> None:
+    """Flush a folder's entries (the renames into it) to disk; a no-op where folders cannot be opened."""
+    try:
+        fd = os.open(str(folder), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 @contextmanager
