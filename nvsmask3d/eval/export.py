@@ -10,8 +10,16 @@
 
 Both are written by :func:`nvsmask3d.data.benchmark_io.write_predictions` (the one writer/reader pair of the
 package); this module validates what the pipeline hands over (``[M, N]`` boolean masks over the scene's points in
-Gaussian order, label ids, scores) and removes a previous export of the same scene first, so that no stale mask
-files are left beside the new list.
+Gaussian order, label ids, scores) and replaces an earlier export of the same scene whole:
+
+* the scene's files are written and flushed to disk in a staging folder inside the export folder (same
+  filesystem, a hidden name ``.exporting-<scene>.*`` that no reader takes for a scene), while the earlier export
+  stays as it was: a full disk or any other failure there leaves it untouched, and the staging folder is removed;
+* only then are they renamed into place: the earlier ``<scene>.txt`` first (so no reader ever pairs it with new
+  masks), its masks aside, the new masks in, the new ``<scene>.txt`` last. Renames need no room; should one fail,
+  the earlier export is put back. The earlier export's masks are deleted once the new one is complete, so no stale
+  mask file is left beside the new list;
+* a staging folder of the same scene that a killed run left behind is removed by the next export of the scene.
 
 Order and confidences (docs/method.md#evaluation-protocol): the lines keep the order of the predictions handed
 over, and confidences are written exactly (``repr``). Both matter to the official scripts: each ground-truth
@@ -22,14 +30,17 @@ prediction (``--confidence one``) the file order is the only tie-break, and an e
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
 from pathlib import Path
-from typing import Optional, Union
+from typing import List, Optional, Tuple, Union
 
 import numpy as np
 import torch
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.io import fsync_directory, full_disk_reported, staging_directory
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -61,22 +72,62 @@ def _validate(masks: ArrayLike, label_ids: ArrayLike, scores: ArrayLike, num_poi
     return m, labels.astype(np.int64), conf
 
 
-def _remove_previous(out_dir: Path, scene: str, mask_dir: str, ext: str) -> int:
-    """Delete mask files of an earlier export of ``scene`` (only names this module writes)."""
+STAGING_PREFIX = ".exporting-"
+"""Name prefix of the folder, inside the export folder, in which a scene's export is built before it is swapped
+in (followed by the scene name, a dot and the 8 random characters of ``tempfile.mkdtemp``)."""
+
+
+def _stale_staging(out_dir: Path, scene: str) -> List[Path]:
+    """Staging folders of ``scene`` (and of no other scene) left in ``out_dir`` by a run that was killed."""
+    pattern = re.compile(re.escape(f"{STAGING_PREFIX}{scene}.") + r"[A-Za-z0-9_]{8}")
+    return [p for p in out_dir.iterdir() if p.is_dir() and pattern.fullmatch(p.name)]
+
+
+def _previous_masks(out_dir: Path, scene: str, mask_dir: str, ext: str) -> List[Path]:
+    """Mask files of an earlier export of ``scene`` (only names this module writes)."""
     folder = out_dir / mask_dir
     if not folder.is_dir():
-        return 0
+        return []
     pattern = re.compile(re.escape(scene) + r"_\d+\." + ext)
-    removed = 0
-    for path in folder.iterdir():
-        if pattern.fullmatch(path.name) and path.is_file():
-            path.unlink()
-            removed += 1
-    return removed
+    return sorted(p for p in folder.iterdir() if pattern.fullmatch(p.name) and p.is_file())
+
+
+def _swap_in(staging: Path, out_dir: Path, scene: str, mask_dir: str, ext: str) -> int:
+    """Move the complete export built in ``staging`` into ``out_dir`` in place of an earlier one (renames only);
+    returns how many earlier mask files it replaced. On any failure the earlier export is put back."""
+    old_masks = _previous_masks(out_dir, scene, mask_dir, ext)
+    aside = staging / "replaced"
+    (aside / mask_dir).mkdir(parents=True)
+    moves: List[Tuple[Path, Path]] = []
+
+    def move(src: Path, dst: Path) -> None:
+        os.replace(src, dst)
+        moves.append((src, dst))
+
+    scene_file = out_dir / f"{scene}.txt"
+    try:
+        if scene_file.exists():
+            move(scene_file, aside / scene_file.name)  # first: the old list never meets a new mask
+        for old in old_masks:
+            move(old, aside / mask_dir / old.name)
+        new_masks = sorted((staging / mask_dir).iterdir()) if (staging / mask_dir).is_dir() else []
+        if new_masks:
+            (out_dir / mask_dir).mkdir(exist_ok=True)
+        for new in new_masks:
+            move(new, out_dir / mask_dir / new.name)
+        move(staging / scene_file.name, scene_file)  # the new export is complete from here
+    except BaseException:
+        for src, dst in reversed(moves):
+            os.replace(dst, src)
+        raise
+    for folder in (out_dir / mask_dir, out_dir):
+        if folder.is_dir():
+            fsync_directory(folder)
+    return len(old_masks)
 
 
 def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
-    from nvsmask3d.data.benchmark_io import SCANNET_MASK_DIR, SCANNETPP_MASK_DIR, write_predictions
+    from nvsmask3d.data.benchmark_io import SCANNET_MASK_DIR, SCANNETPP_MASK_DIR, prediction_files, write_predictions
     from nvsmask3d.eval.ap import ScenePredictions
 
     m, labels, conf = _validate(masks, label_ids, scores, num_points)
@@ -89,9 +140,20 @@ def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
             )
     out_dir = Path(out_dir)
     mask_dir, ext = (SCANNETPP_MASK_DIR, "json") if fmt == "scannetpp" else (SCANNET_MASK_DIR, "txt")
-    removed = _remove_previous(out_dir, scene, mask_dir, ext)
     preds = ScenePredictions(m, labels, conf)
-    path = write_predictions(out_dir, scene, preds, fmt=fmt)
+
+    def needed() -> int:  # only on a full disk: the bytes of the whole scene's export
+        return sum(len(data) for _, data in prediction_files(scene, preds, fmt))
+
+    with full_disk_reported(out_dir, needed):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for stale in _stale_staging(out_dir, scene):
+            shutil.rmtree(stale, ignore_errors=True)
+        with staging_directory(out_dir, f"{STAGING_PREFIX}{scene}.") as staging:
+            write_predictions(staging, scene, preds, fmt=fmt)  # each file flushed to disk (atomic_open)
+            fsync_directory(staging / mask_dir)
+            removed = _swap_in(staging, out_dir, scene, mask_dir, ext)
+    path = out_dir / f"{scene}.txt"
     CONSOLE.log(
         f"Wrote {len(labels)} {'ScanNet++' if fmt == 'scannetpp' else 'ScanNet'} predictions of {scene} to {path}"
         + (f" (replaced {removed} old mask files)" if removed else "")

@@ -129,3 +129,101 @@ def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
         assert from_files["per_class"]["chair"]["AP25"] == pytest.approx(ap25, abs=1e-12)
         assert in_memory["per_class"]["chair"]["AP25"] == pytest.approx(ap25, abs=1e-12)
         assert from_files["AP25"] == in_memory["AP25"] == pytest.approx(ap25, abs=1e-12)
+
+
+def _tree(folder):
+    """Every file under ``folder`` (hidden ones included) by relative path, with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _two_exports(tmp_path):
+    """An export folder with scenes s0 (5 masks) and s1 (1 mask), and the new predictions of s0 (2 masks)."""
+    from nvsmask3d.eval.export import export_scannet_predictions
+
+    rng = np.random.default_rng(1)
+    masks = rng.random((5, 300)) < 0.5
+    export_scannet_predictions(tmp_path, "s0", masks, [3, 4, 5, 6, 7], np.linspace(0.1, 0.9, 5))
+    export_scannet_predictions(tmp_path, "s1", masks[:1], [3], [0.5])
+    return ~masks[:2], [8, 9], [0.2, 0.3]
+
+
+def test_full_disk_while_staging_leaves_the_earlier_export_whole(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from nvsmask3d.data import benchmark_io
+    from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, format_bytes, free_bytes
+    from nvsmask3d.eval.export import export_scannet_predictions
+
+    new = _two_exports(tmp_path)
+    before = _tree(tmp_path)
+    written = []
+
+    def second_write_fails(path, data):
+        if written:
+            raise DiskFullError(path, len(data), errno.ENOSPC)
+        written.append(path)
+        atomic_write_bytes(path, data)
+
+    monkeypatch.setattr(benchmark_io, "atomic_write_bytes", second_write_fails)
+    with pytest.raises(DiskFullError) as caught:
+        export_scannet_predictions(tmp_path, "s0", *new)
+    assert written[0].parent.parent.name.startswith(".exporting-s0.")  # staged inside the export folder
+    needed = 2 * (2 * 300) + len("pred_mask/s0_0.txt 8 0.2\npred_mask/s0_1.txt 9 0.3\n")
+    assert str(caught.value) == (f"{tmp_path}: no space left on the device (needs about {format_bytes(needed)}, "
+                                 f"{format_bytes(free_bytes(tmp_path))} free); free some space")
+    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["pred_mask", "s0.txt", "s1.txt"]
+
+
+@pytest.mark.parametrize("failing_move", [0, 3, 7, 8])
+def test_a_failed_swap_puts_the_earlier_export_back(tmp_path, monkeypatch, failing_move):
+    """Moves: old s0.txt aside (0), its 5 masks aside (1-5), 2 new masks in (6, 7), the new s0.txt (8)."""
+    import os
+
+    from nvsmask3d.eval import export
+    from nvsmask3d.eval.export import export_scannet_predictions
+
+    new = _two_exports(tmp_path)
+    before = _tree(tmp_path)
+    real_replace, moves, failed = os.replace, [], []
+
+    def replace(src, dst):
+        if str(src).endswith(".tmp"):  # a file of the staged export put in place (atomic_open)
+            return real_replace(src, dst)
+        if len(moves) == failing_move and not failed:  # once: the moves back succeed
+            failed.append(src)
+            raise OSError(5, "Input/output error")
+        moves.append((src, dst))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(export.os, "replace", replace)
+    with pytest.raises(OSError, match="Input/output error"):
+        export_scannet_predictions(tmp_path, "s0", *new)
+    monkeypatch.setattr(export.os, "replace", real_replace)
+    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["pred_mask", "s0.txt", "s1.txt"]
+    # The first move takes the old list away, before any mask: no reader pairs it with a new mask.
+    assert len(moves) == 2 * failing_move  # each move done was moved back
+    assert failing_move == 0 or str(moves[0][0]) == str(tmp_path / "s0.txt")
+
+
+def test_re_export_swaps_in_whole_and_cleans_a_killed_runs_staging(tmp_path):
+    import os
+
+    from nvsmask3d.data.benchmark_io import read_predictions
+    from nvsmask3d.eval.export import export_scannet_predictions
+
+    new = _two_exports(tmp_path)
+    s1_before = {k: v for k, v in _tree(tmp_path).items() if "s1" in k}
+    stale = tmp_path / ".exporting-s0.k1ll3d_x"  # what a killed export of s0 left
+    (stale / "pred_mask").mkdir(parents=True)
+    (stale / "pred_mask" / "s0_0.txt").write_text("0\n1\n")
+    others = [tmp_path / ".exporting-s1.abcdefgh", tmp_path / ".exporting-s0.x.abcdefgh"]  # other scenes'
+    for folder in others:
+        folder.mkdir()
+    export_scannet_predictions(tmp_path, "s0", *new)
+    assert sorted(os.listdir(tmp_path)) == [".exporting-s0.x.abcdefgh", ".exporting-s1.abcdefgh", "pred_mask",
+                                            "s0.txt", "s1.txt"]
+    assert sorted(os.listdir(tmp_path / "pred_mask")) == ["s0_0.txt", "s0_1.txt", "s1_0.txt"]
+    back = read_predictions(tmp_path / "s0.txt", num_points=300)
+    assert np.array_equal(back.masks.toarray(), new[0]) and back.labels.tolist() == [8, 9]
+    assert {k: v for k, v in _tree(tmp_path).items() if "s1" in k} == s1_before
