@@ -14,12 +14,14 @@ A cached entry is reused only when its key is unchanged. The key covers:
   by its seed) and the SAM refiner's.
 
 Entries are written atomically (temporary file, then rename), so concurrent writers never leave a torn file; an
-entry that cannot be read (truncated, foreign) is reported in one line, deleted and recomputed.
+entry that cannot be read (truncated, foreign) is reported in one line, deleted and recomputed. The cache is best
+effort: an entry that cannot be written (full disk, read-only folder) is one warning line, and the run goes on.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 from dataclasses import asdict, fields, is_dataclass
@@ -31,7 +33,7 @@ from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, exception_line
-from nvsmask3d.data.io import atomic_open, file_fingerprint
+from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
 
 CACHE_VERSION = 3
 """Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5
@@ -145,11 +147,24 @@ def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
     return {k: entry[k] for k in ENTRY_KEYS}
 
 
-def store_entry(path: Path, features: Tensor, is_interpolated: Tensor, instance: Tensor, camera: Tensor) -> None:
-    """Write an entry atomically (concurrent writers of one key each rename a complete file into place)."""
+def store_entry(path: Path, features: Tensor, is_interpolated: Tensor, instance: Tensor, camera: Tensor) -> bool:
+    """Write an entry atomically (concurrent writers of one key each rename a complete file into place).
+
+    Best effort: the cache only saves time, so a cache that cannot be written (full disk, read-only folder) is one
+    warning line and False; the evaluation goes on without it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(path) as handle:
-        torch.save(
-            {"features": features, "is_interpolated": is_interpolated, "instance": instance, "camera": camera}, handle
+    entry = {"features": features, "is_interpolated": is_interpolated, "instance": instance, "camera": camera}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        buf = io.BytesIO()  # in memory first: the size is known, so a full disk says how much it needed
+        torch.save(entry, buf)
+        atomic_write_bytes(path, buf.getvalue())
+    except (OSError, DiskFullError) as err:
+        reason = err.reason if isinstance(err, DiskFullError) else (err.strerror or exception_line(err, 140))
+        CONSOLE.print(
+            f"[yellow]warning:[/yellow] {escape(str(path))}: prompt features not cached: {escape(reason)}; "
+            "the evaluation goes on without the cache",
+            soft_wrap=True, highlight=False,
         )
+        return False
+    return True

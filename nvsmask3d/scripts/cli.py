@@ -10,6 +10,7 @@ import tyro
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
+from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip import ClipConfig
 from nvsmask3d.scripts.benchmark import Benchmark
@@ -23,7 +24,8 @@ from nvsmask3d.scripts.score import AP
 
 def _demo_scene(config: DemoSceneConfig) -> None:
     check_output_dir(config.output, "--output")
-    path = generate_demo_scene(config)
+    with full_disk_reported(config.output, option="--output"):  # a failed scene leaves nothing (staged)
+        path = generate_demo_scene(config)
     CONSOLE.print(f"Demo scene written to {path}")
     CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
 

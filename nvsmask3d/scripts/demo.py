@@ -14,7 +14,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
@@ -122,5 +122,6 @@ class Demo:
         out = config_path.parent / "results.json"
         report = {"headline": HEADLINE, "results": jsonable(scores), "config": dataclasses.asdict(config),
                   "random_clip_weights": encoder.random_weights, "timings_s": result.timings}
-        atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
+        with full_disk_reported(option="--output-dir"):
+            atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {out}")

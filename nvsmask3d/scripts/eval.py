@@ -13,10 +13,10 @@ import tyro
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
-from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.eval.labelling import EvalConfig, SceneResult, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
@@ -65,16 +65,11 @@ class Eval:
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
             class_list = get_class_list(trained.dataset)
-            with torch.no_grad():
+            with torch.no_grad(), full_disk_reported(option="--save-prompts"):  # the only writes in there
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
         class_list = get_class_list(checked[0].dataset)  # one dataset: check_scenes refused a mix
         scores = score_results(results, class_list)
-        if self.export_predictions is not None:
-            export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
-            for r in results:
-                export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
-            CONSOLE.print(f"Predictions written to {self.export_predictions}")
         report = {
             "headline": HEADLINE if scores is not None else None,
             "results": jsonable(scores) if scores is not None else None,
@@ -93,7 +88,6 @@ class Eval:
                        "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
                        "scenes": [str(p) for p in self.load_config],
                        "save_prompts": str(self.save_prompts) if self.save_prompts else None},
-            "total_time_s": time.perf_counter() - t_start,
         }
         if encoder.random_weights:
             report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
@@ -102,5 +96,19 @@ class Eval:
             print_ap_table(scores, CONSOLE)
         else:
             CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
+        # The export and results.json are written independently: a full disk at one still writes the other.
+        writes = [("--output", lambda: self._write_report(report, t_start))]
+        if self.export_predictions is not None:
+            writes.insert(0, ("--export-predictions", lambda: self._export(results, class_list.name)))
+        write_each(writes)
+
+    def _export(self, results: List[SceneResult], dataset: str) -> None:
+        export = export_scannetpp_predictions if dataset == "scannetpp" else export_scannet_predictions
+        for r in results:
+            export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
+        CONSOLE.print(f"Predictions written to {self.export_predictions}")
+
+    def _write_report(self, report: dict, t_start: float) -> None:
+        report["total_time_s"] = time.perf_counter() - t_start
         atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"Results written to {self.output}")

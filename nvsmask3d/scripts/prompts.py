@@ -10,6 +10,7 @@ from typing import Literal, Optional
 import torch
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.eval.labelling import EvalConfig, make_views_config
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
 from nvsmask3d.nvs.views import build_view_prompts, select_views
@@ -78,7 +79,8 @@ class Prompts:
         batch = build_view_prompts(trained.scene, masks, views, trained.render, trained.load_image, config)
         elapsed = time.perf_counter() - t0
         titles = {m: f"{trained.name} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
-        paths = save_contact_sheets(self.save_prompts, batch.to("cpu"), titles=titles)
+        with full_disk_reported(option="--save-prompts"):
+            paths = save_contact_sheets(self.save_prompts, batch.to("cpu"), titles=titles)
         CONSOLE.print(
             f"{len(batch)} prompts from {int(views.top_k.valid.sum())} reference and "
             f"{views.interpolated.poses.shape[0]} interpolated views ({batch.num_dropped} dropped for a too small "

@@ -12,7 +12,7 @@ import tyro
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import write_ply_points
+from nvsmask3d.data.io import full_disk_reported, write_ply_points
 from nvsmask3d.eval.labelling import EvalConfig, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config
 from nvsmask3d.features.labels import query
@@ -77,5 +77,6 @@ class Query:
             rgb = np.full((xyz.shape[0], 3), 90, dtype=np.uint8)
             for m, _ in ranked[: self.highlight]:
                 rgb[sf.proposals.masks[m].cpu().numpy()] = (230, 30, 30)
-            write_ply_points(self.output, xyz.astype(np.float32), rgb)
+            with full_disk_reported(option="--output"):
+                write_ply_points(self.output, xyz.astype(np.float32), rgb)
             CONSOLE.print(f"Wrote {self.output} (best {min(self.highlight, len(ranked))} match(es) in red)")

@@ -10,7 +10,7 @@ from typing import Literal, Optional
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.scripts.checks import check_output_file
 
 
@@ -42,5 +42,7 @@ class AP:
         for line in coverage_warnings(coverage, self.classes):
             CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
         if self.output is not None:
-            atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage}, indent=2).encode())
+            with full_disk_reported(option="--output"):
+                atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage},
+                                                           indent=2).encode())
             CONSOLE.print(f"Results written to {self.output}")
