@@ -13,7 +13,8 @@ Formats:
 Scoring a folder of these files is :func:`nvsmask3d.eval.score_files.evaluate_paths` (this module reads and writes
 only; it knows no class list and no AP).
 
-Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand).
+Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand),
+symbolic links resolved (:func:`nvsmask3d.data.io.resolve_inside`).
 The format of each line is told by its mask's extension (``.json``: run-length, anything else: 0/1 text), so a
 prediction folder of either format (or a mix) is read alike. Readers check everything and raise one-line
 ``UserInputError`` messages that name the file.
@@ -32,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import atomic_open
+from nvsmask3d.data.io import atomic_open, resolve_inside
 
 PathLike = Union[str, Path]
 PredictionFormat = Literal["scannet", "scannetpp"]
@@ -111,6 +112,9 @@ def _as_prediction_file(predictions: PredictionsLike, num_points: Optional[int])
 # --------------------------------------------------------------------------------------------------------------------
 
 
+_INT64 = np.iinfo(np.int64)
+
+
 def _read_int_lines(path: Path, what: str) -> np.ndarray:
     if not path.is_file():
         raise UserInputError(f"{path}: {what} file not found")
@@ -124,25 +128,47 @@ def _read_int_lines(path: Path, what: str) -> np.ndarray:
         lines = lines[:-1]
     try:
         return np.array([line.strip() for line in lines], dtype=np.int64) if lines else np.zeros(0, np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):
         for n, line in enumerate(lines, start=1):
             try:
-                int(line.strip())
+                value = int(line.strip())
             except ValueError:
                 raise UserInputError(
                     f"{path}:{n}: expected one integer per line, got {line.decode(errors='replace')!r}"
                 ) from None
+            if not _INT64.min <= value <= _INT64.max:
+                raise UserInputError(f"{path}:{n}: {value} does not fit a 64-bit integer") from None
         raise UserInputError(f"{path}: expected one integer per line") from None
 
 
 def read_ids(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
-    """Ground-truth ids [N] int64 of a ``<scene>.txt`` (one integer per line: label_id * 1000 + instance)."""
+    """Ids [N] int64 of a ``<scene>.txt`` (one integer per line: label_id * 1000 + instance), any int64 value;
+    ground truth to be scored is read with :func:`read_ground_truth`, which checks the values."""
     path = Path(path)
     ids = _read_int_lines(path, "ground-truth")
     if ids.size == 0:
         raise UserInputError(f"{path}: ground-truth file is empty")
     if num_points is not None and ids.shape[0] != num_points:
         raise UserInputError(f"{path}: {ids.shape[0]} lines, expected {num_points} (one per point)")
+    return ids
+
+
+def read_ground_truth(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
+    """Ground-truth ids [N] int64 to be scored: :func:`read_ids`, every id >= 0 as the benchmarks write them
+    (0: unlabelled).
+
+    A negative id is refused: the AP's floor division would make it label -1 (void), so its points would silently
+    drop out of the evaluation. A label id outside the class list is accepted: by the benchmark's rules its points
+    are void (``nvsmask3d ap`` warns when most of the ground truth is outside ``--classes``)."""
+    ids = read_ids(path, num_points)
+    negative = np.flatnonzero(ids < 0)
+    if negative.size:
+        rest = negative.size - 1
+        more = f" (and {rest} more line{'s' if rest > 1 else ''})" if rest else ""
+        raise UserInputError(
+            f"{path}:{negative[0] + 1}: ground-truth id {ids[negative[0]]} is negative; ids are label_id * 1000 + "
+            f"instance, >= 0 (0: unlabelled){more}"
+        )
     return ids
 
 
@@ -295,7 +321,8 @@ def read_predictions(
     if not pred_file.is_file():
         raise UserInputError(f"{pred_file}: prediction file not found")
     base = pred_file.parent
-    root_abs = os.path.abspath(root if root is not None else base)
+    root = Path(root) if root is not None else base
+    root_abs = os.path.abspath(root)
     entries: Dict[str, tuple] = {}
     for n, line in enumerate(pred_file.read_text(errors="replace").splitlines(), start=1):
         if not line.strip():
@@ -328,11 +355,12 @@ def read_predictions(
             entries[mask_path] = (rel, int(label_f), conf)
 
     indptr, indices, labels, scores = [0], [], [], []
-    for mask_path, (rel, label, conf) in entries.items():
-        path = Path(mask_path)
+    for rel, label, conf in entries.values():
+        # Resolved before anything is read, so a link to a file elsewhere is refused and never quoted.
+        path = resolve_inside(Path(os.path.normpath(base / rel)), root, "predictions folder")
         if not path.is_file():
             raise UserInputError(f"{pred_file}: mask file {rel} not found")
-        if path.suffix.lower() == ".json":
+        if Path(rel).suffix.lower() == ".json":  # the line's name tells the format, not a link's target
             try:
                 rle = json.loads(path.read_text())
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:

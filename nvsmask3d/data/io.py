@@ -131,6 +131,24 @@ def read_json(path: Path, what: str):
         raise UserInputError(f"{path}: not a readable JSON {what} ({type(err).__name__}: {err})") from None
 
 
+def resolve_inside(path: Path, root: Path, what: str) -> Path:
+    """``path`` with every symbolic link resolved, refused when it ends outside ``root`` (itself resolved, so a
+    linked root the user named is followed): a link inside a folder must not make a reader open, and quote in its
+    messages, a file elsewhere. ``what`` names the root in the message ("predictions folder").
+
+    Returns:
+        The resolved path (read that one, not ``path``, so the link is followed once).
+    """
+    resolved = Path(os.path.realpath(path))
+    base = Path(os.path.realpath(root))
+    if resolved != base and base not in resolved.parents:
+        raise UserInputError(
+            f"{path}: resolves to {resolved}, outside the {what} {root}; copy the file into {root} instead of "
+            "linking to it"
+        )
+    return resolved
+
+
 def _umask() -> int:
     """The process's umask (read by setting it and putting it back)."""
     mask = os.umask(0o022)
