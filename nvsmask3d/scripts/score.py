@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal, Optional, Tuple
 
 from rich.markup import escape
 
@@ -16,12 +16,24 @@ from nvsmask3d.scripts.checks import check_output_file
 
 @dataclass
 class AP:
-    """Score predictions in the ScanNet benchmark (or ScanNet++ submission) format against ground truth."""
+    """Score predictions in the ScanNet benchmark (or ScanNet++ submission) format against ground truth.
+
+    The AP covers exactly the scenes of the prediction folder, each of which needs its ground truth. A ground-truth
+    scene without a prediction file is an error naming it (the AP would otherwise count it as all missed, or cover
+    fewer scenes than the folder holds): pass --scenes to score only some scenes of a ground-truth folder, or write
+    an empty <scene>.txt for a scene that has no predictions. Every file read, linked ones included, must lie
+    inside the folder it was found in (a folder named here may itself be a link). The ``ap`` subcommand's --help
+    shows the field docstrings (its description is set in cli.py), so --scenes repeats the rule."""
 
     pred_path: Path
     """Folder of ``<scene>.txt`` prediction files (ScanNet per-point masks or ScanNet++ RLE JSON), or one file."""
     gt_path: Path
     """Folder of ``<scene>.txt`` ground-truth files (label_id * 1000 + instance per point), or one file."""
+    scenes: Optional[Tuple[str, ...]] = None
+    """Score these scenes alone (each needs a ground-truth and a prediction file). Default: the scenes of
+    --pred-path, which must be those of --gt-path: a ground-truth scene without a prediction file is an error
+    naming it, never silently counted as all missed (write an empty <scene>.txt to score a scene with no
+    predictions)."""
     classes: Literal["replica", "scannetpp", "scannet"] = "replica"
     """Class list: Replica (48), ScanNet++ (84 instance classes of the top-100), ScanNet (18)."""
     ignore_path: Optional[Path] = None
@@ -37,7 +49,9 @@ class AP:
 
         if self.output is not None:
             check_output_file(self.output, "--output")
-        results, coverage = score_paths(self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path)
+        results, coverage = score_paths(
+            self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path, scenes=self.scenes
+        )
         print_ap_table(results, CONSOLE)
         for line in coverage_warnings(coverage, self.classes):
             CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
