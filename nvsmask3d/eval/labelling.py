@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.benchmark_io import read_ids, read_ignore
+from nvsmask3d.data.benchmark_io import read_ground_truth, read_ignore
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.eval import feature_cache
@@ -302,7 +302,7 @@ def evaluate_scene(
     if dropped:
         CONSOLE.print(f"[yellow]{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
     gt_path = trained.metadata.gt_path
-    gt = torch.from_numpy(read_ids(gt_path, trained.scene.points.shape[0])) if gt_path else None
+    gt = torch.from_numpy(read_ground_truth(gt_path, trained.scene.points.shape[0])) if gt_path else None
     ignore = trained.metadata.ignore_mask_path
     return SceneResult(
         name=trained.name,

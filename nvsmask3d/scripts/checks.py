@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.benchmark_io import read_ids
+from nvsmask3d.data.benchmark_io import read_ground_truth
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.features.clip import format_text
 from nvsmask3d.scene import read_run_config
@@ -204,6 +204,8 @@ class CheckedScene:
     """'replica' or 'scannetpp'."""
     num_points: int
     """Points of the scene (one Gaussian each)."""
+    has_ground_truth: bool = False
+    """Whether the scene has ground truth (is scored)."""
 
 
 def training_dataparser_outputs(config: Any) -> Any:
@@ -242,12 +244,27 @@ def check_scenes(configs: Sequence[Any], paths: Sequence[Path], export: bool) ->
         if export:
             check_export_scene_name(meta.scene_name, where)
         if meta.gt_path:
-            read_ids(meta.gt_path, num_points)
+            read_ground_truth(meta.gt_path, num_points)
         datasets.add(meta.dataset)
         if len(datasets) > 1:
             raise UserInputError(f"{where}: scenes of different datasets ({sorted(datasets)}) cannot be pooled")
-        checked.append(CheckedScene(where, meta.scene_name, meta.dataset, num_points))
+        checked.append(CheckedScene(where, meta.scene_name, meta.dataset, num_points, bool(meta.gt_path)))
+    check_all_or_none_scored(checked)
     return checked
+
+
+def check_all_or_none_scored(checked: Sequence[CheckedScene]) -> None:
+    """Scenes with ground truth and scenes without are not evaluated together: the AP would cover only the
+    former, a number for fewer scenes than the command names (the ``ap`` command refuses the same mismatch)."""
+    without = [c for c in checked if not c.has_ground_truth]
+    if not without or len(without) == len(checked):
+        return
+    first = without[0]
+    more = f" (and {len(without) - 1} more: {', '.join(c.name for c in without[1:])})" if len(without) > 1 else ""
+    raise UserInputError(
+        f"{first.where}: scene {first.name} has no ground truth{more}, the other scenes have: the AP would cover "
+        "only those. Evaluate the scenes without ground truth in a run of their own"
+    )
 
 
 def check_loaded_scene(trained: Any, checked: CheckedScene, others: Sequence[CheckedScene], export: bool) -> None:
@@ -267,4 +284,4 @@ def check_scene(trained: Any, where: str, seen: Dict[str, str], export: bool) ->
         check_export_scene_name(trained.name, where)
     gt_path = trained.metadata.gt_path
     if gt_path:
-        read_ids(gt_path, trained.scene.points.shape[0])
+        read_ground_truth(gt_path, trained.scene.points.shape[0])
