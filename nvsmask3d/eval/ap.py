@@ -7,7 +7,8 @@ behaviours it reproduces are listed here and pinned by ``tests/eval/test_ap.py``
 Ground truth (one integer per point, ``label_id * 1000 + instance``):
 
 - every distinct non-zero id whose ``id // 1000`` is an evaluated class id is a ground-truth instance of that class
-  (id 0 is never an instance; ``//`` is floor division, so negative "unlabelled" ids are label -1, i.e. void);
+  (id 0 is never an instance; ``//`` is floor division, so negative "unlabelled" ids are label -1, i.e. void;
+  ground-truth files are read with ``benchmark_io.read_ground_truth``, which refuses them);
 - of those, ids below 1000 ("groups": only possible when class id 0 is evaluated) and instances of fewer than
   ``min_region_size`` (100) points are *not* matched and not counted as false negatives: they are ignored;
 - points whose ``id // 1000`` is not an evaluated class id are *void*.
