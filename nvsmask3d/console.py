@@ -9,7 +9,10 @@ from typing import Optional
 from rich.console import Console
 from rich.markup import escape
 
-CONSOLE = Console(width=120)
+CONSOLE = Console(width=120, emoji=False)
+"""The package's console. Emoji codes are off, so a path such as ``a:x:b`` prints as it is; rich markup stays on
+for the package's own styles, so text from users (paths, names, messages) goes through ``escape`` or
+:func:`print_warning` / :func:`print_error`."""
 
 
 def progress_bar(description: str, transient: bool = True, disable: bool = False):
@@ -65,6 +68,11 @@ INTERRUPTED = "interrupted: stopped before the end; files already written are co
 def print_error(message: object) -> None:
     """One red ``error:`` line; the message's own brackets are printed as they are (no rich markup)."""
     CONSOLE.print(f"[bold red]error:[/bold red] {escape(str(message))}", soft_wrap=True, highlight=False)
+
+
+def print_warning(message: object) -> None:
+    """One yellow line; the message is printed as it is (no rich markup), unwrapped (a path in it stays copyable)."""
+    CONSOLE.print(f"[yellow]{escape(str(message))}[/yellow]", soft_wrap=True, highlight=False)
 
 
 def print_interrupted() -> None:

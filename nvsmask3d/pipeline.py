@@ -9,7 +9,7 @@ from typing import Any, Dict, Optional, Type
 import torch
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder
@@ -73,7 +73,7 @@ class NVSMask3DPipeline(VanillaPipeline):
         try:
             encoder = build_encoder(encoder or self.config.clip)
         except UserInputError as err:
-            CONSOLE.print(f"[yellow]Instance AP not reported: {err}")
+            print_warning(f"Instance AP not reported: {err}")
             return {}
         classes = get_class_list(trained.dataset)
         with torch.no_grad():

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.benchmark.files import write_json, write_status
 from nvsmask3d.benchmark.grid import GridConfig
@@ -81,7 +82,7 @@ def evaluate_scene_configs(spec: BenchmarkSpec, scene: str, run: Dict[str, Any],
         for c in configs:
             write_status(spec.output, scene, stage="evaluating", config=c.id,
                          progress=f"{n_done + 1}/{len(spec.configs)}")
-            CONSOLE.rule(f"{scene}: {c.id}")
+            CONSOLE.rule(f"{escape(scene)}: {escape(c.id)}")
             evaluate_config(spec, scene, trained, encoder, c, config_hash(spec, scene, c, run["checkpoint_stamp"]),
                             run)
             n_done += 1

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Dict, Iterator, Optional, Sequence
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.benchmark.evaluation import evaluate_scene_configs
 from nvsmask3d.benchmark.files import read_status, worker_log, write_status
@@ -69,7 +70,7 @@ def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None) -> 
     write_status(spec.output, scene, stage="training", config=None, progress=None, error=None, log=str(log),
                  job_id=job_id, host=os.uname().nodename, started=started, train_s=None, eval_s=None)
     with redirect_output(log):
-        CONSOLE.rule(f"{scene} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
+        CONSOLE.rule(f"{escape(scene)} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
         try:
             device_type = resolve_device(spec.train.device)
             t0 = time.time()
@@ -78,13 +79,13 @@ def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None) -> 
             write_status(spec.output, scene, stage="evaluating", train_s=train_s)
             t1 = time.time()
             n = evaluate_scene_configs(spec, scene, run, device_type)
-            CONSOLE.print(f"{scene}: done ({n} configuration(s) evaluated)")
+            CONSOLE.print(f"{escape(scene)}: done ({n} configuration(s) evaluated)")
             return write_status(spec.output, scene, stage="done", config=None, progress=None, note=None,
                                 eval_s=time.time() - t1, finished=time.time())
         except (Exception, KeyboardInterrupt) as exc:
             traceback.print_exc()
             line = f"{type(exc).__name__}: {' '.join(str(exc).split())}".strip()
-            CONSOLE.print(f"[bold red]{scene} failed: {line}")
+            CONSOLE.print(f"[bold red]{escape(f'{scene} failed: {line}')}", soft_wrap=True, highlight=False)
             status = write_status(spec.output, scene, stage="failed", error=line, finished=time.time())
             if isinstance(exc, KeyboardInterrupt):
                 raise

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.benchmark.files import last_error_line, read_status, worker_log, write_status
@@ -58,8 +59,8 @@ def status_table(output: Path, scenes: Sequence[str], title: str = "nvsmask3d be
         note = st.get("error") or st.get("note") or ""
         if stage == "failed" and st.get("log"):
             note = f"{note}\nlog: {st['log']}"
-        table.add_row(scene, f"[{STYLE.get(stage, '')}]{stage}", config, _fmt_s(times["train"]),
-                      _fmt_s(times["eval"]), str(st.get("job_id") or ""), note)
+        table.add_row(escape(scene), f"[{STYLE.get(stage, '')}]{escape(stage)}", escape(config), _fmt_s(times["train"]),
+                      _fmt_s(times["eval"]), escape(str(st.get("job_id") or "")), escape(note))
     table.caption = "  ".join(f"{k}: {counts[k]}" for k in ("queued", "training", "evaluating", "done", "failed")
                               if counts.get(k))
     return table
@@ -96,7 +97,7 @@ def watch(output: Path, scenes: Sequence[str], launched: List, refresh_s: float 
         while not settle():
             line = status_table(output, scenes).caption
             if line != last:
-                CONSOLE.print(f"[dim]{time.strftime('%H:%M:%S')}[/dim] {line}")
+                CONSOLE.print(f"[dim]{time.strftime('%H:%M:%S')}[/dim] {escape(line)}", soft_wrap=True)
                 last = line
             time.sleep(refresh_s)
     else:

@@ -15,6 +15,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+from rich.markup import escape
+
 from nvsmask3d.benchmark.files import read_status, write_json
 from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
 from nvsmask3d.benchmark.results import load_predictions
@@ -201,6 +203,7 @@ def write_report(spec: BenchmarkSpec) -> Dict[str, Any]:
     atomic_write_bytes(out / "tables.csv", csv_text(spec, summary).encode())
     write_json(out / "summary.json", summary)
     plotted = plot_ablation(spec, summary, out / "ablation.png")
-    CONSOLE.print(f"Tables written to {out / 'tables.md'}, {out / 'tables.csv'}, {out / 'summary.json'}"
+    CONSOLE.print(f"Tables written to {escape(str(out / 'tables.md'))}, {escape(str(out / 'tables.csv'))}, "
+                  f"{escape(str(out / 'summary.json'))}"
                   + (f", plot {out / 'ablation.png'}" if plotted else ""))
     return summary

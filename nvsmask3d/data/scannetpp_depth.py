@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
 from nvsmask3d.data import io as dio
@@ -139,7 +140,7 @@ def remap_dslr_depths(
                 manifest[src.name] = stat_key(src)
                 progress.advance(task)
         dio.atomic_write_bytes(manifest_path, json.dumps(manifest, sort_keys=True).encode("utf-8"))
-        CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {out_dir}")
+        CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {escape(str(out_dir))}")
     else:
-        CONSOLE.log(f"Reusing {len(outputs)} remapped DSLR depth maps from {out_dir}")
+        CONSOLE.log(f"Reusing {len(outputs)} remapped DSLR depth maps from {escape(str(out_dir))}")
     return outputs

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
@@ -85,12 +86,12 @@ def gt_from_annotation(root: Path, scene_dir: Path, cache_dir: Path, num_points:
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
     out = Path(cache_dir) / f"{scene_id}_inst_gt_{digest}.txt"
     if out.is_file():
-        CONSOLE.log(f"Reusing ground truth converted from the raw annotation: {out}")
+        CONSOLE.log(f"Reusing ground truth converted from the raw annotation: {escape(str(out))}")
         return out
     ids = convert_scannetpp_annotation(scans, inputs[2], semantic, instance, num_points=num_points)
     write_ids(out, ids)  # atomic
     CONSOLE.log(
-        f"Converted {scans / 'segments_anno.json'} into instance ground truth "
-        f"({len(np.unique(ids[ids >= 1000]))} instances): {out}"
+        f"Converted {escape(str(scans / 'segments_anno.json'))} into instance ground truth "
+        f"({len(np.unique(ids[ids >= 1000]))} instances): {escape(str(out))}"
     )
     return out

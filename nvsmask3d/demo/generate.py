@@ -23,6 +23,7 @@ from typing import Dict
 
 import numpy as np
 import tyro
+from rich.markup import escape
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
@@ -132,7 +133,7 @@ def generate_demo_scene(config: DemoSceneConfig) -> Path:
             _commit(tmp, paths, config.scene)
             done = True
         CONSOLE.print(
-            f"Demo scene [bold]{config.scene}[/bold]: {stats['num_vertices']} vertices, "
+            f"Demo scene [bold]{escape(config.scene)}[/bold]: {stats['num_vertices']} vertices, "
             f"{stats['num_instances']} instances of {stats['num_classes']} classes, "
             f"{config.num_frames} frames {config.width}x{config.height} in {time.perf_counter() - t0:.1f} s"
         )

@@ -75,6 +75,7 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.sparse as sp
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
@@ -553,7 +554,7 @@ def print_ap_table(
         for key in keys:
             scenes.add_column(key, justify="right")
         for scene, vals in per_scene.items():
-            scenes.add_row(scene, *(_fmt(vals.get(k)) for k in keys))
+            scenes.add_row(escape(scene), *(_fmt(vals.get(k)) for k in keys))
         scenes.add_section()
         scenes.add_row("[bold]mean over scenes[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
         console.print(scenes)
@@ -562,7 +563,7 @@ def print_ap_table(
     for key in keys:
         table.add_column(key, justify="right")
     for name, vals in results.get("per_class", {}).items():
-        table.add_row(name, *(_fmt(vals.get(k)) for k in keys))
+        table.add_row(escape(name), *(_fmt(vals.get(k)) for k in keys))
     table.add_section()
     n = mean.get("num_scenes", len(per_scene))
     label = f"scene mean, {n} scene{'' if n == 1 else 's'} (headline)"

@@ -28,6 +28,7 @@ from typing import Optional, Union
 
 import numpy as np
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 
@@ -93,7 +94,7 @@ def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
     preds = ScenePredictions(m, labels, conf)
     path = write_predictions(out_dir, scene, preds, fmt=fmt)
     CONSOLE.log(
-        f"Wrote {len(labels)} {'ScanNet++' if fmt == 'scannetpp' else 'ScanNet'} predictions of {scene} to {path}"
+        f"Wrote {len(labels)} {'ScanNet++' if fmt == 'scannetpp' else 'ScanNet'} predictions of {escape(scene)} to {escape(str(path))}"
         + (f" (replaced {removed} old mask files)" if removed else "")
     )
     return path

@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Literal, Optional
 
 import torch
+from rich.markup import escape
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.benchmark_io import read_ids, read_ignore
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.proposals import Proposals
@@ -233,7 +234,7 @@ def scene_features(
         cached = feature_cache.load_entry(cache_file)
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
-        CONSOLE.print(f"{trained.name}: prompt features from the cache ({cache_file.name})", highlight=False)
+        CONSOLE.print(f"{escape(trained.name)}: prompt features from the cache ({escape(cache_file.name)})", highlight=False)
         feats, is_interp, instance, camera = (
             cached["features"], cached["is_interpolated"], cached["instance"], cached["camera"]
         )
@@ -271,8 +272,8 @@ def prompt_sheet_writer(directory: Path, scene: str) -> Callable[[Proposals, Pro
     def write(proposals: Proposals, batch: PromptBatch) -> None:
         titles = {m: f"{scene} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
         paths = save_contact_sheets(Path(directory) / scene, batch.to("cpu"), titles=titles)
-        CONSOLE.print(f"{scene}: {len(batch)} prompts ({batch.num_dropped} views dropped), "
-                      f"{len(paths)} contact sheets in {Path(directory) / scene}")
+        CONSOLE.print(f"{escape(scene)}: {len(batch)} prompts ({batch.num_dropped} views dropped), "
+                      f"{len(paths)} contact sheets in {escape(str(Path(directory) / scene))}")
 
     return write
 
@@ -300,7 +301,7 @@ def evaluate_scene(
     keep = fused.has_features
     dropped = int((~keep).sum())
     if dropped:
-        CONSOLE.print(f"[yellow]{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
+        print_warning(f"{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
     gt_path = trained.metadata.gt_path
     gt = torch.from_numpy(read_ids(gt_path, trained.scene.points.shape[0])) if gt_path else None
     ignore = trained.metadata.ignore_mask_path

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import List, Literal, Optional
 
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.benchmark import launchers
 from nvsmask3d.benchmark.files import read_status, write_status
@@ -22,7 +23,7 @@ from nvsmask3d.benchmark.live import reconcile, status_table, watch
 from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_configs
 from nvsmask3d.benchmark.tables import write_report
 from nvsmask3d.benchmark.training import train_args_to_cli
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data import replica, scannetpp
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.clip import ClipConfig
@@ -121,8 +122,8 @@ class Benchmark:
         validate_configs(configs, self.settings)
         train_args_to_cli(self.train_arg)
         scenes = self.resolve_scenes()
-        CONSOLE.print(f"{len(scenes)} scene(s): {', '.join(scenes)}")
-        CONSOLE.print(f"{len(configs)} configuration(s):\n{describe(configs)}", highlight=False)
+        CONSOLE.print(f"{len(scenes)} scene(s): {escape(', '.join(scenes))}")
+        CONSOLE.print(f"{len(configs)} configuration(s):\n{escape(describe(configs))}", highlight=False)
         return BenchmarkSpec(
             output=Path(self.output).resolve(), dataset=self.dataset, data=Path(self.data).resolve(), scenes=scenes,
             configs=configs, settings=self.settings,
@@ -172,9 +173,9 @@ class Benchmark:
                 write_status(spec.output, scene, stage="done", error=None, note="up to date")
         done = [s for s in spec.scenes if s not in pending]
         if done:
-            CONSOLE.print(f"Up to date, skipped: {', '.join(done)}")
+            CONSOLE.print(f"Up to date, skipped: {escape(', '.join(done))}")
         if pending:
-            CONSOLE.print(f"To run: {', '.join(pending)}")
+            CONSOLE.print(f"To run: {escape(', '.join(pending))}")
             if self.launcher == "local":
                 launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait)
             else:
@@ -182,7 +183,7 @@ class Benchmark:
                     self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
                     self.slurm_time_min, self.slurm_array_parallelism, list(self.slurm_extra)))
             if not self.wait:
-                CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {spec.output}")
+                CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return
             try:
                 watch(spec.output, spec.scenes, launched, live=self.live)
@@ -192,7 +193,7 @@ class Benchmark:
                         lj.job.cancel(check=False)
                     CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
                 else:
-                    CONSOLE.print(f"[yellow]Interrupted: the SLURM jobs keep running; later run "
+                    print_warning(f"Interrupted: the SLURM jobs keep running; later run "
                                   f"nvsmask3d benchmark --collect {spec.output}")
                 raise SystemExit(130) from None
         self._report(spec)
@@ -201,8 +202,8 @@ class Benchmark:
         summary = write_report(spec)
         CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
         for scene, m in summary["missing"].items():
-            CONSOLE.print(f"[bold red]{scene}[/bold red] {m['stage']}: {m.get('error') or 'no result yet'}"
-                          + (f" (log: {m['log']})" if m.get("log") else ""), highlight=False, soft_wrap=True)
+            line = f"{m['stage']}: {m.get('error') or 'no result yet'}" + (f" (log: {m['log']})" if m.get("log") else "")
+            CONSOLE.print(f"[bold red]{escape(scene)}[/bold red] {escape(line)}", highlight=False, soft_wrap=True)
 
     def _collect(self, folder: Path) -> None:
         spec = BenchmarkSpec.load(folder)

@@ -7,6 +7,7 @@ import sys
 from typing import List, Sequence, Union
 
 import tyro
+from rich.markup import escape
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
@@ -24,8 +25,8 @@ from nvsmask3d.scripts.score import AP
 def _demo_scene(config: DemoSceneConfig) -> None:
     check_output_dir(config.output, "--output")
     path = generate_demo_scene(config)
-    CONSOLE.print(f"Demo scene written to {path}")
-    CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
+    CONSOLE.print(f"Demo scene written to {escape(str(path))}")
+    CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {escape(str(path))}")
 
 
 Commands = Union[

@@ -58,12 +58,12 @@ class Demo:
         t0 = time.perf_counter()
         if not scene_dir.exists():
             width = self.width or (640 if cuda else 160)
-            CONSOLE.rule(f"Generating the demo scene ({width}x{width * 3 // 4}) in {self.data}")
+            CONSOLE.rule(f"Generating the demo scene ({width}x{width * 3 // 4}) in {escape(str(self.data))}")
             generate_demo_scene(
                 DemoSceneConfig(output=self.data, scene=self.scene, width=width, height=width * 3 // 4, seed=self.seed)
             )
         else:
-            CONSOLE.print(f"Using the existing demo scene {scene_dir}")
+            CONSOLE.print(f"Using the existing demo scene {escape(str(scene_dir))}")
         t_scene = time.perf_counter() - t0
         steps = self.steps or (3000 if cuda else 500)
         CONSOLE.rule(f"Training nvsmask3d for {steps} steps on {'GPU (gsplat)' if cuda else 'CPU (torch rasterizer)'}")
@@ -91,11 +91,12 @@ class Demo:
             del trainer, pipeline
             self._evaluate(config_path)
         CONSOLE.print("Next:")
-        CONSOLE.print(f"  ns-viewer --load-config {config_path}")
-        CONSOLE.print(f"  nvsmask3d eval --load-config {config_path}")
-        CONSOLE.print(f"  nvsmask3d prompts --load-config {config_path} --save-prompts prompts/")
-        CONSOLE.print(f"  nvsmask3d query --load-config {config_path} --text 'something to sit on' --output query.ply")
-        CONSOLE.print(f"  ns-train nvsmask3d --data {scene_dir}     # the same scene through nerfstudio's CLI")
+        config, data = escape(str(config_path)), escape(str(scene_dir))
+        CONSOLE.print(f"  ns-viewer --load-config {config}")
+        CONSOLE.print(f"  nvsmask3d eval --load-config {config}")
+        CONSOLE.print(f"  nvsmask3d prompts --load-config {config} --save-prompts prompts/")
+        CONSOLE.print(f"  nvsmask3d query --load-config {config} --text 'something to sit on' --output query.ply")
+        CONSOLE.print(f"  ns-train nvsmask3d --data {data}     # the same scene through nerfstudio's CLI")
 
     def _evaluate(self, config_path: Path) -> None:
         CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
@@ -104,7 +105,7 @@ class Demo:
         except UserInputError as err:
             CONSOLE.print(f"[yellow]{escape(str(err))}[/yellow]", soft_wrap=True, highlight=False)
             CONSOLE.print(
-                f"[bold yellow]Using {self.offline_clip_model} with RANDOM weights instead: the AP below measures the "
+                f"[bold yellow]Using {escape(self.offline_clip_model)} with RANDOM weights instead: the AP below measures the "
                 "plumbing (views, prompts, fusion, matching), not CLIP."
             )
             # Seeded random weights (ClipConfig.seed): the same model every run, so the demo's AP is reproducible.
@@ -123,4 +124,4 @@ class Demo:
         report = {"headline": HEADLINE, "results": jsonable(scores), "config": dataclasses.asdict(config),
                   "random_clip_weights": encoder.random_weights, "timings_s": result.timings}
         atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
-        CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {out}")
+        CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {escape(str(out))}")

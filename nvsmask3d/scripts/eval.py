@@ -10,6 +10,7 @@ from typing import List, Optional
 
 import torch
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
@@ -61,7 +62,7 @@ class Eval:
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):
-            CONSOLE.rule(f"{config_path}")
+            CONSOLE.rule(escape(str(config_path)))
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
             class_list = get_class_list(trained.dataset)
@@ -74,7 +75,7 @@ class Eval:
             export = export_scannetpp_predictions if class_list.name == "scannetpp" else export_scannet_predictions
             for r in results:
                 export(self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
-            CONSOLE.print(f"Predictions written to {self.export_predictions}")
+            CONSOLE.print(f"Predictions written to {escape(str(self.export_predictions))}")
         report = {
             "headline": HEADLINE if scores is not None else None,
             "results": jsonable(scores) if scores is not None else None,
@@ -103,4 +104,4 @@ class Eval:
         else:
             CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
         atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
-        CONSOLE.print(f"Results written to {self.output}")
+        CONSOLE.print(f"Results written to {escape(str(self.output))}")

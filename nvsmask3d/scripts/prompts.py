@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.eval.labelling import EvalConfig, make_views_config
@@ -82,5 +83,5 @@ class Prompts:
         CONSOLE.print(
             f"{len(batch)} prompts from {int(views.top_k.valid.sum())} reference and "
             f"{views.interpolated.poses.shape[0]} interpolated views ({batch.num_dropped} dropped for a too small "
-            f"mask) in {elapsed:.1f} s; {len(paths)} contact sheets in {self.save_prompts}"
+            f"mask) in {elapsed:.1f} s; {len(paths)} contact sheets in {escape(str(self.save_prompts))}"
         )

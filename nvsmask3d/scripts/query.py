@@ -9,6 +9,7 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 import tyro
+from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
@@ -63,7 +64,7 @@ class Query:
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
             ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)
-        table = Table(title=f"'{self.text}' in {trained.name}")
+        table = Table(title=escape(f"'{self.text}' in {trained.name}"))
         for col in ("rank", "proposal", "points", "score"):
             table.add_column(col, justify="right")
         for rank, (m, score) in enumerate(ranked[: self.top], start=1):
@@ -78,4 +79,4 @@ class Query:
             for m, _ in ranked[: self.highlight]:
                 rgb[sf.proposals.masks[m].cpu().numpy()] = (230, 30, 30)
             write_ply_points(self.output, xyz.astype(np.float32), rgb)
-            CONSOLE.print(f"Wrote {self.output} (best {min(self.highlight, len(ranked))} match(es) in red)")
+            CONSOLE.print(f"Wrote {escape(str(self.output))} (best {min(self.highlight, len(ranked))} match(es) in red)")

@@ -43,4 +43,4 @@ class AP:
             CONSOLE.print(f"[bold yellow]warning: {escape(line)}[/bold yellow]", soft_wrap=True, highlight=False)
         if self.output is not None:
             atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage}, indent=2).encode())
-            CONSOLE.print(f"Results written to {self.output}")
+            CONSOLE.print(f"Results written to {escape(str(self.output))}")

@@ -9,6 +9,7 @@ from typing import Literal, Optional
 import numpy as np
 import torch
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.method_configs import make_trainer_config
@@ -65,5 +66,5 @@ def train(config: TrainerConfig) -> Trainer:
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
     trainer.train()
-    CONSOLE.log(f"Checkpoint written under {trainer.checkpoint_dir}")
+    CONSOLE.log(f"Checkpoint written under {escape(str(trainer.checkpoint_dir))}")
     return trainer

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Optional
 
 from nerfstudio.viewer.viewer_elements import ViewerControl
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import print_warning
 
 if TYPE_CHECKING:
     from nvsmask3d.viewer.panel import NVSMask3DPanel
@@ -31,4 +31,4 @@ class NVSMask3DViewerControl(ViewerControl):
         try:
             self.panel = panel_for_viewer(viewer)
         except Exception as err:  # noqa: BLE001 - a broken panel must not take the viewer down
-            CONSOLE.print(f"[yellow]nvsmask3d viewer panel unavailable ({type(err).__name__}: {err})")
+            print_warning(f"nvsmask3d viewer panel unavailable ({type(err).__name__}: {err})")

@@ -17,6 +17,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.classes import get_class_list
@@ -97,7 +98,7 @@ class ViewerSession:
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.checkpoint_dir = None if checkpoint_dir is None else Path(checkpoint_dir)
         self.model_lock = model_lock
-        self.notify = notify or (lambda message: CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {message}"))
+        self.notify = notify or (lambda message: CONSOLE.print(f"[bold]nvsmask3d viewer:[/bold] {escape(message)}", soft_wrap=True, highlight=False))
         self.encoder_factory = encoder_factory or (lambda: build_encoder(self.config.clip))
         self.metadata: SceneMetadata = SceneMetadata.of(pipeline.datamanager.train_dataparser_outputs.metadata)
         self.dataset = self.metadata.dataset
