@@ -23,6 +23,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
+from nvsmask3d.data.io import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.scene_metadata import Dataset, SceneMetadata
 from nvsmask3d.model import NVSMask3DModel
@@ -170,8 +171,19 @@ def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = 
     from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
 
     config_path = Path(config_path)
-    read_run_config(config_path)  # a missing, broken or foreign config.yml is one line, before nerfstudio reads it
-    _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
+    config = read_run_config(config_path)  # a broken config.yml is one line, before nerfstudio reads it
+    allow_numpy_in_checkpoints()  # nerfstudio's schedulers leave numpy floats in the checkpoint
+    try:
+        _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
+    except Exception as err:  # noqa: BLE001 - only a refused checkpoint load is reworded; the rest propagates
+        refused = refused_torch_load(err)  # nerfstudio loads the checkpoint as data only (torch's default)
+        if refused is None:
+            raise
+        found = sorted(config.get_checkpoint_dir().glob("step-*.ckpt"))
+        raise UserInputError(
+            f"{found[-1] if found else config.get_checkpoint_dir()}: this checkpoint holds {refused}, not loaded "
+            f"for safety; pass the config.yml of a run whose checkpoints ns-train nvsmask3d wrote"
+        ) from None
     if not isinstance(pipeline.model, NVSMask3DModel):
         raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")
     return trained_scene_from_pipeline(pipeline, config_path.parent / "nvsmask3d_cache", Path(checkpoint).parent,

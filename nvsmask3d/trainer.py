@@ -6,6 +6,8 @@ appear whole or not at all, and Ctrl-C is one line.
   ``config.yml`` is written and before any training: one ``error:`` line naming the folder and the fix, exit 2.
 * Checkpoints are written in a staging folder beside the checkpoint folder and renamed into place, so an
   interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` keeps its meaning.
+* Resuming reads the checkpoint as data only (torch's ``weights_only``, with numpy numbers allowed: nerfstudio's
+  schedulers store them); a checkpoint holding pickled objects is one ``error:`` line, exit 2, never unpickled.
 * Ctrl-C while setting up or training prints one line (the step reached, the last complete checkpoint or none)
   and exits 130, instead of nerfstudio's KeyboardInterrupt traceback.
 
@@ -26,7 +28,10 @@ from nerfstudio.utils.decorators import check_main_thread
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
-from nvsmask3d.data.io import staging_directory
+from nvsmask3d.data.io import allow_numpy_in_checkpoints, refused_torch_load, staging_directory
+
+# Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
+allow_numpy_in_checkpoints()
 
 STAGING_PREFIX = ".saving-"
 """Name prefix of the folder a checkpoint is written in before it is renamed into the checkpoint folder."""
@@ -110,6 +115,29 @@ class NVSMask3DTrainer(Trainer):
             super().setup(test_mode=test_mode)
         except KeyboardInterrupt:
             self._interrupted()
+
+    def _load_checkpoint(self) -> None:
+        """nerfstudio's resume; its ``torch.load`` reads the checkpoint as data only (torch's default), and a file
+        holding more (pickled objects) is one ``error:`` line naming it, exit 2, instead of a traceback."""
+        try:
+            super()._load_checkpoint()
+        except Exception as err:  # noqa: BLE001 - only a refused load is reworded; the rest propagates
+            refused = refused_torch_load(err)
+            if refused is None:
+                raise
+            _refuse(UserInputError(
+                f"{self._resumed_checkpoint()}: this checkpoint holds {refused}, not loaded for safety; "
+                f"resume from a checkpoint that ns-train nvsmask3d wrote"
+            ))
+
+    def _resumed_checkpoint(self) -> Optional[Path]:
+        """The checkpoint nerfstudio resumes from: --load-checkpoint, or --load-step / the latest in --load-dir."""
+        if self.config.load_checkpoint is not None:
+            return self.config.load_checkpoint
+        if self.config.load_step is not None:
+            return Path(self.config.load_dir) / f"step-{self.config.load_step:09d}.ckpt"
+        found = checkpoints_in(self.config.load_dir)
+        return found[-1] if found else self.config.load_dir
 
     def train(self) -> None:
         try:

@@ -13,7 +13,7 @@ from typing import Optional
 import torch
 
 from nvsmask3d.data.benchmark_io import read_ids
-from nvsmask3d.data.io import atomic_open
+from nvsmask3d.data.io import atomic_open, load_torch_file
 from nvsmask3d.eval.labelling import SceneResult
 
 
@@ -34,7 +34,9 @@ def save_predictions(path: Path, result: SceneResult, gt_path: Optional[str], nu
 
 def load_predictions(path: Path) -> SceneResult:
     """The :class:`~nvsmask3d.eval.labelling.SceneResult` of a saved predictions.pt (with its ground truth)."""
-    p = torch.load(path, map_location="cpu", weights_only=False)
+    # Read as data only: a predictions.pt from elsewhere that holds pickled objects is refused, never unpickled.
+    fix = f"remove {Path(path).parent} and run the benchmark again, which evaluates that configuration anew"
+    p = load_torch_file(path, "predictions file", fix)
     n, offsets = p["num_points"], p["offsets"]
     masks = torch.zeros(len(offsets) - 1, n, dtype=torch.bool)
     for i in range(len(offsets) - 1):

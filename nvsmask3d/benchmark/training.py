@@ -14,12 +14,13 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
-import torch
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.benchmark.files import write_json
 from nvsmask3d.benchmark.spec import BenchmarkSpec, file_stamp, finished_run, run_dir, scene_dir, train_hash
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
+from nvsmask3d.data.io import load_torch_file
 from nvsmask3d.data.scannetpp import ScanNetppDataParserConfig
 from nvsmask3d.scripts.train_utils import build_trainer_config, train
 
@@ -75,17 +76,24 @@ def latest_checkpoint(ckpt_dir: Path) -> Optional[Path]:
     return ckpts[-1] if ckpts else None
 
 
+CHECKPOINT_INSTEAD = "remove it to resume from an earlier checkpoint, or start the benchmark in a new folder"
+"""What to do with a checkpoint that holds more than nerfstudio writes (tensors, numbers, strings)."""
+
+
 def usable_checkpoint(ckpt_dir: Path) -> Optional[Path]:
-    """The latest checkpoint that loads; a torn one (a job killed while saving) is removed."""
+    """The latest checkpoint that loads as data (nerfstudio writes only tensors, numbers and strings); a torn one
+    (a job killed while saving) is removed. One holding pickled objects is refused (UserInputError), never loaded."""
     while True:
         ckpt = latest_checkpoint(ckpt_dir)
         if ckpt is None:
             return None
         try:
-            torch.load(ckpt, map_location="cpu", weights_only=False)
+            load_torch_file(ckpt, "checkpoint", CHECKPOINT_INSTEAD, numpy=True)
             return ckpt
+        except UserInputError:
+            raise
         except Exception as exc:  # torn or corrupt file
-            CONSOLE.print(f"[yellow]{ckpt}: unreadable ({type(exc).__name__}); removed, training resumes earlier")
+            print_warning(f"{ckpt}: unreadable ({type(exc).__name__}); removed, training resumes earlier")
             ckpt.unlink()
 
 
@@ -93,7 +101,7 @@ def train_scene(spec: BenchmarkSpec, scene: str, device_type: str) -> Dict[str, 
     """Train the scene (resuming from the run's latest checkpoint) unless it has finished; its train_done.json."""
     done = finished_run(spec, scene)
     if done is not None:
-        CONSOLE.print(f"{scene}: reusing the finished run {run_dir(spec, scene)}")
+        CONSOLE.print(f"{escape(scene)}: reusing the finished run {escape(str(run_dir(spec, scene)))}")
         return done
     config = trainer_config(spec, scene, device_type)
     base = config.get_base_dir()
@@ -103,7 +111,7 @@ def train_scene(spec: BenchmarkSpec, scene: str, device_type: str) -> Dict[str, 
     if ckpt is not None:
         step = int(ckpt.stem.split("-")[1])
         remaining = spec.train.steps - 1 - step
-        CONSOLE.print(f"{scene}: resuming training from {ckpt.name} ({remaining} of {spec.train.steps} steps left)")
+        CONSOLE.print(f"{escape(scene)}: resuming training from {escape(ckpt.name)} ({remaining} of {spec.train.steps} steps left)")
         config.load_dir = ckpt_dir
         config.max_num_iterations = remaining
     if ckpt is None or config.max_num_iterations > 0:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import re
 import shutil
 import tempfile
@@ -390,3 +391,76 @@ def format_frames(names: Sequence[str], limit: int = 20) -> str:
     if len(names) <= limit:
         return ", ".join(names)
     return ", ".join(names[:limit]) + f" and {len(names) - limit} more"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Files from elsewhere: no pickled code
+# ----------------------------------------------------------------------------------------------------------------
+
+
+_REFUSED_GLOBAL = re.compile(r"GLOBAL (\S+) (?:was not an allowed global|whose module \S+ is blocked)")
+
+
+def refused_torch_load(err: BaseException) -> Optional[str]:
+    """What a ``weights_only`` ``torch.load`` refused to build, in words ("pickled Python objects (io.open)"); None
+    when ``err`` is another failure (a missing, torn or foreign file)."""
+    message = str(err)
+    if isinstance(err, pickle.UnpicklingError):
+        names = sorted(set(_REFUSED_GLOBAL.findall(message)))
+        return f"pickled Python objects ({', '.join(names)})" if names else "pickled Python data other than tensors"
+    if isinstance(err, RuntimeError) and "TorchScript archives" in message:
+        return "a TorchScript archive (code)"
+    return None
+
+
+def numpy_globals() -> List[Tuple[object, str]]:
+    """What ``torch.save`` of numeric numpy arrays and numbers needs to load back: numpy's array, number and dtype
+    constructors, which build arrays and numbers from raw bytes and nothing else, and the numeric and boolean
+    dtype classes (object, string and structured dtypes stay refused), under numpy 2's module names and numpy 1's."""
+    try:
+        from numpy._core.multiarray import _reconstruct, scalar
+    except ImportError:  # numpy 1
+        from numpy.core.multiarray import _reconstruct, scalar
+
+    codes = "?" + np.typecodes["AllInteger"] + np.typecodes["AllFloat"]
+    dtype_classes = {type(np.dtype(code)) for code in codes}
+    names: List = [(np.ndarray, "numpy.ndarray"), (np.dtype, "numpy.dtype")]
+    names += sorted(dtype_classes, key=lambda cls: cls.__name__)
+    for module in ("numpy._core", "numpy.core"):
+        names += [(_reconstruct, f"{module}.multiarray._reconstruct"), (scalar, f"{module}.multiarray.scalar")]
+    return names
+
+
+def allow_numpy_in_checkpoints() -> None:
+    """Let every ``weights_only`` ``torch.load`` of the process (nerfstudio's own too) read numpy numbers and
+    arrays: nerfstudio's learning-rate schedulers leave numpy floats in a checkpoint's scheduler and optimizer
+    state, which ``weights_only`` refuses by default. Only :func:`numpy_globals` is added. Idempotent."""
+    import torch
+
+    torch.serialization.add_safe_globals(numpy_globals())
+
+
+def load_torch_file(path: os.PathLike | str, what: str, instead: str, numpy: bool = False):
+    """``torch.load`` (on CPU) of a file someone may have handed over: tensors, numbers, strings, None and
+    containers of them only (``weights_only=True``), so no code in the file ever runs.
+
+    Args:
+        path: the file.
+        what: what it is, for the message ("proposals file").
+        instead: what to pass instead, for the message ("save the masks as a .npy array").
+        numpy: also accept numpy arrays and numbers (tools that use numpy save them with ``torch.save``).
+
+    A file holding anything more is one UserInputError line naming it, saying what it holds and ``instead``;
+    other failures (missing, truncated, not a torch file) propagate for the caller to word.
+    """
+    import torch
+
+    allowed = numpy_globals() if numpy else []
+    try:
+        with torch.serialization.safe_globals(allowed):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError) as err:
+        refused = refused_torch_load(err)
+        if refused is None:
+            raise
+        raise UserInputError(f"{path}: this {what} holds {refused}, not loaded for safety; {instead}") from None

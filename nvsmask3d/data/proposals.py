@@ -5,6 +5,9 @@ Accepted files (all in the scene's point order, one row per point):
 - OpenMask3D form: a float16 numpy array ``[N, M]`` saved with ``torch.save``;
 - ``.npy`` (an ``[N, M]`` array) and ``.npz`` (``masks`` ``[N, M]`` and optionally ``scores`` ``[M]``).
 
+Files are read as data only: a ``.pt`` holding pickled Python objects (anything beyond tensors, numpy arrays, numbers
+and containers) is refused, never unpickled, and ``.npy``/``.npz`` are read without pickles.
+
 Inside the package proposals are ``[M, N]`` boolean masks (instances × points): row i of the file is point i is
 Gaussian i. Filters are off by default, as in the paper.
 """
@@ -19,7 +22,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
+from nvsmask3d.data.io import load_torch_file
+
+PLAIN_FORMATS = "pass the masks as a .npy or .npz array, or torch.save only tensors or numpy arrays (masks, scores)"
+"""What a proposals file must be, for messages."""
 
 
 @dataclass
@@ -95,7 +102,7 @@ def _load_raw(path: Path) -> tuple[np.ndarray, Optional[np.ndarray]]:
                 if "masks" not in z:
                     raise UserInputError(f"{path}: .npz proposals need a 'masks' array [points, masks]; found {list(z.keys())}")
                 return z["masks"], z.get("scores")
-        obj = torch.load(path, map_location="cpu", weights_only=False)
+        obj = load_torch_file(path, "proposals file", PLAIN_FORMATS, numpy=True)
     except UserInputError:
         raise
     except Exception as err:
@@ -156,7 +163,7 @@ def load_proposals(path: Path, num_points: int) -> Proposals:
     if bool(empty.all()):
         raise UserInputError(f"{path}: all {M} proposals are empty (no points)")
     if bool(empty.any()):
-        CONSOLE.print(f"[yellow]{path.name}: dropped {int(empty.sum())} of {M} empty proposals (no points)")
+        print_warning(f"{path.name}: dropped {int(empty.sum())} of {M} empty proposals (no points)")
         proposals = proposals.subset(~empty)
     return proposals
 

@@ -27,11 +27,10 @@ from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Sequence
 
 import torch
-from rich.markup import escape
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, exception_line
-from nvsmask3d.data.io import atomic_open, file_fingerprint
+from nvsmask3d.console import UserInputError, exception_line, print_warning
+from nvsmask3d.data.io import atomic_open, file_fingerprint, load_torch_file
 
 CACHE_VERSION = 3
 """Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5
@@ -125,18 +124,17 @@ def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
     if not path.is_file():
         return None
     try:
-        entry = torch.load(path, map_location="cpu", weights_only=True)
+        entry = load_torch_file(path, "feature cache entry", "discarded, recomputing")
         if not isinstance(entry, dict) or any(not isinstance(entry.get(k), Tensor) for k in ENTRY_KEYS):
             raise ValueError(f"expected tensors {', '.join(ENTRY_KEYS)}")
         n = entry["features"].shape[0]
         if entry["features"].ndim != 2 or any(entry[k].shape != (n,) for k in ENTRY_KEYS[1:]):
             raise ValueError("inconsistent tensor shapes")
-    except Exception as err:  # truncated zip, foreign pickle, wrong content: all mean "recompute"
-        CONSOLE.print(
-            f"[yellow]{escape(str(path))}: unreadable feature cache entry ({escape(exception_line(err, 140))}); "
-            "discarded, recomputing[/yellow]",
-            soft_wrap=True, highlight=False,
-        )
+    except Exception as err:  # truncated zip, pickled objects, wrong content: all mean "recompute"
+        if isinstance(err, UserInputError):  # pickled objects: refused, never unpickled
+            print_warning(err)
+        else:
+            print_warning(f"{path}: unreadable feature cache entry ({exception_line(err, 140)}); discarded, recomputing")
         try:
             path.unlink()
         except OSError:

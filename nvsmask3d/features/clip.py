@@ -9,9 +9,9 @@ Decisions:
     * Weights come from exactly one source: ``checkpoint`` (a local file) if given, else the open_clip
       ``pretrained`` tag (downloaded and cached by open_clip / huggingface_hub on a connected machine), else random
       weights when ``pretrained`` is None (tests, plumbing checks; :attr:`ClipEncoder.random_weights` says so).
-      A local file is handed to open_clip as ``pretrained=<path>``, so every format open_clip loads works:
-      open_clip state dicts (``.pt``/``.bin``/``.safetensors``, also wrapped as ``{"state_dict": ...}``) and
-      OpenAI's TorchScript ``.pt`` archives.
+      A local file is handed to open_clip as ``pretrained=<path>``: open_clip state dicts (``.pt``/``.bin``/
+      ``.safetensors``, also wrapped as ``{"state_dict": ...}``), loaded as data only (``weights_only``); a file
+      holding pickled objects or TorchScript code (OpenAI's ``.pt`` archives) is refused in one line.
     * QuickGELU: OpenAI's weights were trained with QuickGELU while open_clip's plain ``ViT-L-14-336`` config uses
       GELU. ``quick_gelu=None`` follows the ``pretrained`` tag's own record (True for ``openai``), also when the
       weights come from ``checkpoint`` (the file is taken to hold the weights of that tag); set it explicitly for
@@ -43,10 +43,11 @@ from typing import Any, Dict, List, Literal, Optional, Sequence, Union
 import torch
 import torch.nn.functional as F
 from jaxtyping import Float
+from rich.markup import escape
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError, exception_line
-from nvsmask3d.data.io import file_fingerprint
+from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning
+from nvsmask3d.data.io import file_fingerprint, refused_torch_load
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable
@@ -76,8 +77,8 @@ class ClipConfig:
     loading when ``checkpoint`` is given (it still decides QuickGELU, see ``quick_gelu``). None, with no
     checkpoint: random weights (tests and plumbing checks only; the numbers then do not measure CLIP)."""
     checkpoint: Optional[Path] = None
-    """Local weights file for ``model``: an open_clip state dict (``.pt``/``.bin``/``.safetensors``) or OpenAI's
-    ``.pt`` archive. Takes precedence over ``pretrained``; no network is used."""
+    """Local weights file for ``model``: an open_clip state dict of tensors (``.pt``/``.bin``/``.safetensors``).
+    Takes precedence over ``pretrained``; no network is used."""
     batch_size: int = 128
     """Images (or texts) per forward pass."""
     precision: Precision = "auto"
@@ -323,6 +324,13 @@ class ClipEncoder:
         except UserInputError:
             raise
         except Exception as exc:  # open_clip / huggingface_hub / torch.load raise many kinds
+            refused = refused_torch_load(exc)  # open_clip loads with weights_only: pickled code never runs
+            if refused is not None:
+                source = config.checkpoint if config.checkpoint is not None else f"{model_name}/{weights}"
+                raise UserInputError(
+                    f"{source}: this CLIP checkpoint holds {refused}, not loaded for safety; pass --clip-checkpoint "
+                    f"a state dict of tensors (.pt/.bin/.safetensors)"
+                ) from None
             if config.checkpoint is not None:
                 raise UserInputError(
                     f"could not load CLIP checkpoint {config.checkpoint} as {model_name} ({exception_line(exc)}): pass "
@@ -342,7 +350,7 @@ class ClipEncoder:
         self._architecture = open_clip.get_model_config(model_name.replace("/", "-"))
         if self.random_weights:
             CONSOLE.print(
-                f"[yellow]CLIP {model_name} has random weights: features measure the plumbing, not CLIP[/yellow]",
+                f"[yellow]CLIP {escape(model_name)} has random weights: features measure the plumbing, not CLIP[/yellow]",
                 highlight=False,
             )
 
@@ -441,8 +449,8 @@ class ClipEncoder:
         try:
             return tower(x)[:n]
         except Exception as exc:  # inductor/triton missing or failing on this machine: the fused tower instead
-            CONSOLE.print(f"[yellow]torch.compile of the CLIP image tower failed ({exception_line(exc, 160)}); "
-                          "using the fused eager tower[/yellow]")
+            print_warning(f"torch.compile of the CLIP image tower failed ({exception_line(exc, 160)}); "
+                          "using the fused eager tower")
             self._compile_failed = True
             return self._image_tower()(x[:n])
 

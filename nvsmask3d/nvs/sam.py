@@ -47,6 +47,7 @@ from jaxtyping import Bool, Float, Shaped
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.io import load_torch_file
 
 if TYPE_CHECKING:  # pragma: no cover
     from segment_anything.modeling import Sam
@@ -131,14 +132,17 @@ def load_sam(config: SamConfig) -> "Sam":
                 f"SAM checkpoint not found: {path} (the {config.model_type} weights, "
                 f"{CHECKPOINT_NAMES[config.model_type]}, from the segment-anything model list)"
             )
-        # Built without weights, then loaded here: map_location (the official files load on CPU-only hosts) and
-        # weights_only (a state dict needs no pickled code).
+        # Built without weights, then loaded here: on CPU (the official files load on CPU-only hosts) and as data
+        # only (a state dict needs no pickled code; a file with pickled objects is refused, never unpickled).
         model = build(checkpoint=None)
         try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            state = load_torch_file(path, "SAM checkpoint",
+                                    f"pass a state dict of tensors, such as {CHECKPOINT_NAMES[config.model_type]}")
             if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
                 state = state["model"]
             model.load_state_dict(state)
+        except UserInputError:
+            raise
         except Exception as e:  # noqa: BLE001 - any failure here means a wrong or corrupt file
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise UserInputError(
