@@ -394,8 +394,22 @@ def format_frames(names: Sequence[str], limit: int = 20) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# Files from elsewhere: no pickled code
+# Files from elsewhere: no pickled code, no reads outside the dataset
 # ----------------------------------------------------------------------------------------------------------------
+
+
+def resolve_inside(path: os.PathLike | str, root: os.PathLike | str, what: str) -> Path:
+    """``path`` with its links resolved, when it stays inside ``root`` (itself resolved); else one UserInputError
+    line naming ``what`` the path is, the path and the root.
+
+    For paths that a file of the dataset names (a transforms listing, a folder's entries): an absolute path, a
+    ``..`` or a symlink must not make the package read a file outside the data the user pointed it at.
+    """
+    resolved, base = Path(path).resolve(), Path(root).resolve()
+    if not resolved.is_relative_to(base):
+        via = "" if Path(os.path.abspath(path)) == resolved else f" (it resolves to {resolved})"
+        raise UserInputError(f"{path}: {what} leads outside {root}{via}; only files inside it are read")
+    return resolved
 
 
 _REFUSED_GLOBAL = re.compile(r"GLOBAL (\S+) (?:was not an allowed global|whose module \S+ is blocked)")

@@ -174,6 +174,14 @@ def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]
             )
 
 
+def frames_inside(scene_dir: Path, paths: List[Path], what: str) -> List[Path]:
+    """``paths`` (as given) when every one stays inside the scene folder once links are resolved; a frame file that
+    links out of it is one UserInputError line (see :func:`nvsmask3d.data.io.resolve_inside`)."""
+    for path in paths:
+        dio.resolve_inside(path, scene_dir, f"{what} of the scene")
+    return paths
+
+
 def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[float] = None) -> ReplicaScene:
     """Find, validate and read the frames, poses and intrinsics of one Replica scene.
 
@@ -202,6 +210,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
         K_size: Optional[Tuple[int, int]] = None  # intrinsics are for the colour images
         dataset_scale = DEFAULT_DEPTH_SCALE
         positions = stride_positions(len(images), frame_stride)
+        frames_inside(scene_dir, [poses[i][1] for i in positions], "pose file")
         c2w = np.stack([dio.read_pose_txt(poses[i][1]) for i in positions])
         pose_names = [f"poses/{poses[i][1].name}" for i in positions]
         mesh_candidates = [scene_dir / f"{name}_mesh.ply"]
@@ -239,8 +248,8 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     keep = [p for p, ok in zip(positions, finite) if ok]
     c2w = c2w[finite]
 
-    image_paths = [images[i][1] for i in keep]
-    depth_paths = [depths[i][1] for i in keep]
+    image_paths = frames_inside(scene_dir, [images[i][1] for i in keep], "image")
+    depth_paths = frames_inside(scene_dir, [depths[i][1] for i in keep], "depth map")
     frame_indices = [images[i][0] for i in keep]
 
     # Sizes from the headers; every used image and depth map must be readable and share its kind's size.
@@ -367,7 +376,7 @@ class ReplicaDataParser(SceneDataParser):
         gt = optional_file(cfg.gt_path, scene.root / "ground_truth" / f"{scene.scene_name}.txt")
         xyz, rgb, points_path, source = load_or_fuse_points(scene, train, cfg)
         CONSOLE.log(
-            f"Replica scene {scene.scene_name} ({scene.layout}): {n} frames "
+            f"Replica scene {escape(scene.scene_name)} ({scene.layout}): {n} frames "
             f"({len(train)} train, {len(evals)} eval), {scene.image_size[0]}x{scene.image_size[1]}, "
             f"{len(xyz)} points from {source}"
         )

@@ -52,6 +52,7 @@ from typing import Dict, List, Literal, Optional, Sequence, Tuple, Type
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
@@ -235,6 +236,8 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     if any(abs(v) > 0 for v in tf.distortion.values()):
         raise UserInputError(f"{tf_path}: has non-zero distortion coefficients, expected an undistorted PINHOLE camera")
 
+    for f in tf.frames:  # every listed image, used or not: a listing that points out of the scene is refused
+        dio.resolve_inside(image_dir / f.file_path, scene_dir, f"file_path {f.file_path!r} of {tf_path.name}")
     all_frames = sorted(tf.frames, key=lambda f: f.file_path)
     index_of = {f.file_path: i for i, f in enumerate(all_frames)}
     if len(index_of) != len(all_frames):
@@ -244,12 +247,12 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
     # Hidden test views of test-set scenes have no images: skip test frames without one (train frames must exist).
     test_missing = [f for f in frames if f.is_test and not (image_dir / f.file_path).is_file()]
     if test_missing:
-        CONSOLE.log(f"{tf_path}: {len(test_missing)} test frame(s) have no undistorted image; not used")
+        CONSOLE.log(f"{escape(str(tf_path))}: {len(test_missing)} test frame(s) have no undistorted image; not used")
         frames = [f for f in frames if not (f.is_test and not (image_dir / f.file_path).is_file())]
     bad = [f for f in frames if f.is_bad]
     if bad:
         listed = dio.format_frames([f.file_path for f in bad], 10)
-        CONSOLE.log(f"{tf_path}: skipping {len(bad)} frame(s) flagged is_bad: {listed}")
+        CONSOLE.log(f"{escape(str(tf_path))}: skipping {len(bad)} frame(s) flagged is_bad: {escape(listed)}")
         frames = [f for f in frames if not f.is_bad]
     if not frames:
         raise UserInputError(f"{tf_path}: no usable frames (all flagged is_bad or without images)")
@@ -316,6 +319,8 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
                 raise UserInputError(f"{cams_txt}: no camera {unknown[0]} (used in {images_txt})")
             cam_of = [cameras[c] for c in cam_ids]
         sources = [depth_dir / f"{n.split('.')[0]}.png" for n in names]  # the toolkit's naming
+        for source in sources:
+            dio.resolve_inside(source, scene_dir, "depth render of the scene")
         absent = [p for p in sources if not p.is_file()]
         if absent:
             raise UserInputError(
@@ -367,6 +372,8 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
             f"{json_path}: no entry for {len(missing)} frame(s) of {rgb_dir.name}/: {dio.format_frames(missing, 5)}"
         )
     depth_paths = [depth_dir / f"{n}.png" for n in names]
+    for path in [p for _, p in images] + depth_paths:  # folder entries may be links: none may lead out of the scene
+        dio.resolve_inside(path, scene_dir, "frame file of the scene")
     absent = [p for p in depth_paths if not p.is_file()]
     if absent:
         raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
@@ -447,7 +454,7 @@ class ScanNetppDataParser(SceneDataParser):
             else "no depth files (depth rendered from the Gaussians)"
         )
         CONSOLE.log(
-            f"ScanNet++ scene {scene.scene_id} ({scene.device}): {n} frames ({len(train)} train, {len(evals)} eval), "
+            f"ScanNet++ scene {escape(scene.scene_id)} ({scene.device}): {n} frames ({len(train)} train, {len(evals)} eval), "
             f"{scene.image_size[0]}x{scene.image_size[1]}, {depth}, {len(xyz)} mesh vertices"
         )
         meta = SceneMetadata(
