@@ -407,7 +407,7 @@ def resolve_inside(path: os.PathLike | str, root: os.PathLike | str, what: str) 
     """
     resolved, base = Path(path).resolve(), Path(root).resolve()
     if not resolved.is_relative_to(base):
-        via = "" if Path(os.path.abspath(path)) == resolved else f" (it resolves to {resolved})"
+        via = "" if Path(path) == resolved else f" (it resolves to {resolved})"
         raise UserInputError(f"{path}: {what} leads outside {root}{via}; only files inside it are read")
     return resolved
 
@@ -469,7 +469,9 @@ def load_torch_file(path: os.PathLike | str, what: str, instead: str, numpy: boo
     """
     import torch
 
-    allowed = numpy_globals() if numpy else []
+    # Only what is not allowed yet: leaving the context removes its globals, also ones the process had allowed.
+    present = torch.serialization.get_safe_globals()
+    allowed = [item for item in numpy_globals() if item not in present] if numpy else []
     try:
         with torch.serialization.safe_globals(allowed):
             return torch.load(path, map_location="cpu", weights_only=True)
