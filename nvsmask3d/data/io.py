@@ -413,6 +413,7 @@ def resolve_inside(path: os.PathLike | str, root: os.PathLike | str, what: str) 
 
 
 _REFUSED_GLOBAL = re.compile(r"GLOBAL (\S+) (?:was not an allowed global|whose module \S+ is blocked)")
+_REFUSED_BUILD = "Can only build Tensor, Parameter, OrderedDict or types allowlisted"
 
 
 def refused_torch_load(err: BaseException) -> Optional[str]:
@@ -421,7 +422,9 @@ def refused_torch_load(err: BaseException) -> Optional[str]:
     message = str(err)
     if isinstance(err, pickle.UnpicklingError):
         names = sorted(set(_REFUSED_GLOBAL.findall(message)))
-        return f"pickled Python objects ({', '.join(names)})" if names else "pickled Python data other than tensors"
+        if names:
+            return f"pickled Python objects ({', '.join(names)})"
+        return "pickled Python data other than tensors" if _REFUSED_BUILD in message else None
     if isinstance(err, RuntimeError) and "TorchScript archives" in message:
         return "a TorchScript archive (code)"
     return None
@@ -477,6 +480,8 @@ def load_torch_file(path: os.PathLike | str, what: str, instead: str, numpy: boo
             return torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError) as err:
         refused = refused_torch_load(err)
-        if refused is None:
-            raise
-        raise UserInputError(f"{path}: this {what} holds {refused}, not loaded for safety; {instead}") from None
+        if refused is not None:
+            raise UserInputError(f"{path}: this {what} holds {refused}, not loaded for safety; {instead}") from None
+        if isinstance(err, pickle.UnpicklingError):  # torch's text would advise weights_only=False: not for users
+            raise pickle.UnpicklingError("not a torch.save file, or a damaged one") from None
+        raise

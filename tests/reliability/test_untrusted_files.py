@@ -11,6 +11,7 @@ import json
 import os
 import pickle
 import shutil
+import zipfile
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -84,6 +85,19 @@ def test_proposals_in_a_numpy_object_array_are_refused(tmp_path: Path, marker: P
     assert not marker.exists()
 
 
+def test_a_plain_pickle_as_proposals_is_refused(tmp_path: Path, marker: Path) -> None:
+    from nvsmask3d.data.proposals import load_proposals
+
+    path = tmp_path / "proposals.pt"
+    path.write_bytes(pickle.dumps(Marker(marker)))
+    with pytest.raises(UserInputError) as err:
+        load_proposals(path, num_points=4)
+    assert str(err.value) == (
+        f"{path}: could not read proposals (UnpicklingError: not a torch.save file, or a damaged one)"
+    )
+    assert not marker.exists()
+
+
 @pytest.mark.parametrize("numpy_module", ["numpy._core.multiarray", "numpy.core.multiarray"])
 def test_numpy_array_proposals_still_load(tmp_path: Path, monkeypatch, numpy_module: str) -> None:
     # OpenMask3D saves a float16 numpy array with torch.save; files made under numpy 1 name numpy.core.
@@ -96,7 +110,8 @@ def test_numpy_array_proposals_still_load(tmp_path: Path, monkeypatch, numpy_mod
     path = tmp_path / "openmask3d.pt"
     torch.save(masks, path)
     monkeypatch.undo()
-    assert numpy_module + "._reconstruct" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    with zipfile.ZipFile(path) as archive:  # the pickle names numpy's constructor under that module
+        assert numpy_module.encode() in archive.read(next(n for n in archive.namelist() if n.endswith("data.pkl")))
     proposals = load_proposals(path, num_points=3)
     assert proposals.masks.tolist() == [[True, True, False], [False, True, True]]
 
