@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Dict, Iterator, Optional, Sequence
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.benchmark.evaluation import evaluate_scene_configs
 from nvsmask3d.benchmark.files import read_status, relative_to_folder, worker_log, write_status
@@ -82,7 +83,7 @@ def run_scene(spec: BenchmarkSpec, scene: str, job_id: Optional[str] = None,
 
 
 def _train_and_evaluate(spec: BenchmarkSpec, scene: str, job_id: Optional[str]) -> Dict[str, Any]:
-    CONSOLE.rule(f"{scene} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
+    CONSOLE.rule(f"{escape(scene)} (job {job_id or 'local'}, {time.strftime('%Y-%m-%d %H:%M:%S')})")
     try:
         device_type = resolve_device(spec.train.device)
         t0 = time.time()
@@ -91,7 +92,7 @@ def _train_and_evaluate(spec: BenchmarkSpec, scene: str, job_id: Optional[str]) 
         write_status(spec.output, scene, stage="evaluating", train_s=train_s)
         t1 = time.time()
         n = evaluate_scene_configs(spec, scene, run, device_type)
-        CONSOLE.print(f"{scene}: done ({n} configuration(s) evaluated)")
+        CONSOLE.print(f"{escape(scene)}: done ({n} configuration(s) evaluated)")
         return write_status(spec.output, scene, stage="done", config=None, progress=None, note=None,
                             eval_s=time.time() - t1, finished=time.time())
     except (Exception, KeyboardInterrupt, SystemExit) as exc:
@@ -101,7 +102,7 @@ def _train_and_evaluate(spec: BenchmarkSpec, scene: str, job_id: Optional[str]) 
         else:
             traceback.print_exc()
             line = f"{type(exc).__name__}: {' '.join(str(exc).split())}".strip()
-        CONSOLE.print(f"[bold red]{scene} failed: {line}")
+        CONSOLE.print(f"[bold red]{escape(f'{scene} failed: {line}')}", soft_wrap=True, highlight=False)
         status = write_status(spec.output, scene, stage="failed", error=line, finished=time.time())
         if interrupted:
             raise KeyboardInterrupt from None

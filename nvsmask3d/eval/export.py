@@ -38,6 +38,7 @@ from typing import List, Optional, Tuple, Union
 
 import numpy as np
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.io import fsync_directory, full_disk_reported, staging_directory
@@ -155,7 +156,7 @@ def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
             removed = _swap_in(staging, out_dir, scene, mask_dir, ext)
     path = out_dir / f"{scene}.txt"
     CONSOLE.log(
-        f"Wrote {len(labels)} {'ScanNet++' if fmt == 'scannetpp' else 'ScanNet'} predictions of {scene} to {path}"
+        f"Wrote {len(labels)} {'ScanNet++' if fmt == 'scannetpp' else 'ScanNet'} predictions of {escape(scene)} to {escape(str(path))}"
         + (f" (replaced {removed} old mask files)" if removed else "")
     )
     return path

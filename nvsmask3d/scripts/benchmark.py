@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import List, Literal, Optional
 
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.benchmark import launchers
 from nvsmask3d.benchmark.files import read_status, write_status
@@ -24,7 +25,7 @@ from nvsmask3d.benchmark.processes import running_worker
 from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_configs
 from nvsmask3d.benchmark.tables import write_report
 from nvsmask3d.benchmark.training import train_args_to_cli
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data import replica, scannetpp
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.clip import ClipConfig
@@ -123,8 +124,8 @@ class Benchmark:
         validate_configs(configs, self.settings)
         train_args_to_cli(self.train_arg)
         scenes = self.resolve_scenes()
-        CONSOLE.print(f"{len(scenes)} scene(s): {', '.join(scenes)}")
-        CONSOLE.print(f"{len(configs)} configuration(s):\n{describe(configs)}", highlight=False)
+        CONSOLE.print(f"{len(scenes)} scene(s): {escape(', '.join(scenes))}")
+        CONSOLE.print(f"{len(configs)} configuration(s):\n{escape(describe(configs))}", highlight=False)
         return BenchmarkSpec(
             output=Path(self.output).resolve(), dataset=self.dataset, data=Path(self.data).resolve(), scenes=scenes,
             configs=configs, settings=self.settings,
@@ -177,11 +178,11 @@ class Benchmark:
                 write_status(spec.output, scene, stage="done", error=None, note="up to date")
         done = [s for s in spec.scenes if s not in pending and s not in running]
         if done:
-            CONSOLE.print(f"Up to date, skipped: {', '.join(done)}")
+            CONSOLE.print(f"Up to date, skipped: {escape(', '.join(done))}")
         if running:
-            CONSOLE.print("Still running, skipped: " + ", ".join(f"{s} ({w})" for s, w in running.items()))
+            CONSOLE.print("Still running, skipped: " + escape(", ".join(f"{s} ({w})" for s, w in running.items())))
         if pending:
-            CONSOLE.print(f"To run: {', '.join(pending)}")
+            CONSOLE.print(f"To run: {escape(', '.join(pending))}")
             self._launch_and_watch(spec, pending)
             if not self.wait:
                 return
@@ -199,7 +200,7 @@ class Benchmark:
                     self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
                     self.slurm_time_min, self.slurm_array_parallelism, list(self.slurm_extra)))
             if not self.wait:
-                CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {spec.output}")
+                CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return
             watch(spec.output, spec.scenes, launched, live=self.live)
         except KeyboardInterrupt:
@@ -212,7 +213,7 @@ class Benchmark:
             launchers.stop_local([lj for lj in launched if self.launcher == "local"])
             CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
         else:
-            CONSOLE.print(f"[yellow]Interrupted: the SLURM jobs keep running; later run "
+            print_warning(f"Interrupted: the SLURM jobs keep running; later run "
                           f"nvsmask3d benchmark --collect {spec.output}")
         raise SystemExit(130) from None
 
@@ -220,8 +221,8 @@ class Benchmark:
         summary = write_report(spec)
         CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
         for scene, m in summary["missing"].items():
-            CONSOLE.print(f"[bold red]{scene}[/bold red] {m['stage']}: {m.get('error') or 'no result yet'}"
-                          + (f" (log: {m['log']})" if m.get("log") else ""), highlight=False, soft_wrap=True)
+            line = f"{m['stage']}: {m.get('error') or 'no result yet'}" + (f" (log: {m['log']})" if m.get("log") else "")
+            CONSOLE.print(f"[bold red]{escape(scene)}[/bold red] {escape(line)}", highlight=False, soft_wrap=True)
 
     def _collect(self, folder: Path) -> None:
         """Gather the folder's results (whether it was copied or moved: only this folder is read and written; the

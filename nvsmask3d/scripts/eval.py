@@ -10,6 +10,7 @@ from typing import List, Optional
 
 import torch
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
@@ -63,7 +64,7 @@ class Eval:
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):
-            CONSOLE.rule(f"{config_path}")
+            CONSOLE.rule(escape(str(config_path)))
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
             class_list = get_class_list(trained.dataset)
@@ -113,4 +114,4 @@ class Eval:
     def _write_report(self, report: dict, t_start: float) -> None:
         report["total_time_s"] = time.perf_counter() - t_start
         atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
-        CONSOLE.print(f"Results written to {self.output}")
+        CONSOLE.print(f"Results written to {escape(str(self.output))}")

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
@@ -84,5 +85,5 @@ class Prompts:
         CONSOLE.print(
             f"{len(batch)} prompts from {int(views.top_k.valid.sum())} reference and "
             f"{views.interpolated.poses.shape[0]} interpolated views ({batch.num_dropped} dropped for a too small "
-            f"mask) in {elapsed:.1f} s; {len(paths)} contact sheets in {self.save_prompts}"
+            f"mask) in {elapsed:.1f} s; {len(paths)} contact sheets in {escape(str(self.save_prompts))}"
         )

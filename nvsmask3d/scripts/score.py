@@ -59,4 +59,4 @@ class AP:
             with full_disk_reported(option="--output"):
                 atomic_write_bytes(self.output, json.dumps({**jsonable(results), "coverage": coverage},
                                                            indent=2).encode())
-            CONSOLE.print(f"Results written to {self.output}")
+            CONSOLE.print(f"Results written to {escape(str(self.output))}")
