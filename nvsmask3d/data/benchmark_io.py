@@ -32,7 +32,7 @@ from typing import Any, Dict, Iterator, Literal, Mapping, Optional, Protocol, Se
 import numpy as np
 import scipy.sparse as sp
 
-from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.console import UserInputError, print_warning
 from nvsmask3d.data.io import atomic_open, atomic_write_bytes, resolve_inside
 
 PathLike = Union[str, Path]
@@ -367,7 +367,7 @@ def read_predictions(
             raise UserInputError(f"{where}: confidence must be a finite number >= 0, got {conf_s!r}")
         if mask_path in entries:
             # The official readers key predictions by mask file: a repeated file keeps its first place, last values.
-            CONSOLE.print(f"[yellow]warning:[/yellow] {where}: mask {rel} listed twice; the last line wins")
+            print_warning(f"{where}: mask {rel} listed twice; the last line wins")
             entries[mask_path] = (entries[mask_path][0], int(label_f), conf)
         else:
             entries[mask_path] = (rel, int(label_f), conf)
