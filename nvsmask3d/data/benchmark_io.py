@@ -367,7 +367,7 @@ def read_predictions(
             raise UserInputError(f"{where}: confidence must be a finite number >= 0, got {conf_s!r}")
         if mask_path in entries:
             # The official readers key predictions by mask file: a repeated file keeps its first place, last values.
-            print_warning(f"{where}: mask {rel} listed twice; the last line wins")
+            print_warning(f"warning: {where}: mask {rel} listed twice; the last line wins")
             entries[mask_path] = (entries[mask_path][0], int(label_f), conf)
         else:
             entries[mask_path] = (rel, int(label_f), conf)
