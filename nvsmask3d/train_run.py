@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Literal, Optional
 
 import numpy as np
 import torch
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 
@@ -79,5 +80,5 @@ def train(config: TrainerConfig) -> Trainer:
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
     trainer.train()
-    CONSOLE.log(f"Checkpoint written under {trainer.checkpoint_dir}")
+    CONSOLE.log(f"Checkpoint written under {escape(str(trainer.checkpoint_dir))}")
     return trainer

@@ -13,7 +13,8 @@ Formats:
 Scoring a folder of these files is :func:`nvsmask3d.eval.score_files.evaluate_paths` (this module reads and writes
 only; it knows no class list and no AP).
 
-Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand).
+Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand),
+symbolic links resolved (:func:`nvsmask3d.data.io.resolve_inside`).
 The format of each line is told by its mask's extension (``.json``: run-length, anything else: 0/1 text), so a
 prediction folder of either format (or a mix) is read alike. Readers check everything and raise one-line
 ``UserInputError`` messages that name the file.
@@ -26,13 +27,13 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, Literal, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 import scipy.sparse as sp
 
-from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import atomic_open
+from nvsmask3d.console import UserInputError, print_warning
+from nvsmask3d.data.io import atomic_open, atomic_write_bytes, resolve_inside
 
 PathLike = Union[str, Path]
 PredictionFormat = Literal["scannet", "scannetpp"]
@@ -111,6 +112,9 @@ def _as_prediction_file(predictions: PredictionsLike, num_points: Optional[int])
 # --------------------------------------------------------------------------------------------------------------------
 
 
+_INT64 = np.iinfo(np.int64)
+
+
 def _read_int_lines(path: Path, what: str) -> np.ndarray:
     if not path.is_file():
         raise UserInputError(f"{path}: {what} file not found")
@@ -124,25 +128,47 @@ def _read_int_lines(path: Path, what: str) -> np.ndarray:
         lines = lines[:-1]
     try:
         return np.array([line.strip() for line in lines], dtype=np.int64) if lines else np.zeros(0, np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):
         for n, line in enumerate(lines, start=1):
             try:
-                int(line.strip())
+                value = int(line.strip())
             except ValueError:
                 raise UserInputError(
                     f"{path}:{n}: expected one integer per line, got {line.decode(errors='replace')!r}"
                 ) from None
+            if not _INT64.min <= value <= _INT64.max:
+                raise UserInputError(f"{path}:{n}: {value} does not fit a 64-bit integer") from None
         raise UserInputError(f"{path}: expected one integer per line") from None
 
 
 def read_ids(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
-    """Ground-truth ids [N] int64 of a ``<scene>.txt`` (one integer per line: label_id * 1000 + instance)."""
+    """Ids [N] int64 of a ``<scene>.txt`` (one integer per line: label_id * 1000 + instance), any int64 value;
+    ground truth to be scored is read with :func:`read_ground_truth`, which checks the values."""
     path = Path(path)
     ids = _read_int_lines(path, "ground-truth")
     if ids.size == 0:
         raise UserInputError(f"{path}: ground-truth file is empty")
     if num_points is not None and ids.shape[0] != num_points:
         raise UserInputError(f"{path}: {ids.shape[0]} lines, expected {num_points} (one per point)")
+    return ids
+
+
+def read_ground_truth(path: PathLike, num_points: Optional[int] = None) -> np.ndarray:
+    """Ground-truth ids [N] int64 to be scored: :func:`read_ids`, every id >= 0 as the benchmarks write them
+    (0: unlabelled).
+
+    A negative id is refused: the AP's floor division would make it label -1 (void), so its points would silently
+    drop out of the evaluation. A label id outside the class list is accepted: by the benchmark's rules its points
+    are void (``nvsmask3d ap`` warns when most of the ground truth is outside ``--classes``)."""
+    ids = read_ids(path, num_points)
+    negative = np.flatnonzero(ids < 0)
+    if negative.size:
+        rest = negative.size - 1
+        more = f" (and {rest} more line{'s' if rest > 1 else ''})" if rest else ""
+        raise UserInputError(
+            f"{path}:{negative[0] + 1}: ground-truth id {ids[negative[0]]} is negative; ids are label_id * 1000 + "
+            f"instance, >= 0 (0: unlabelled){more}"
+        )
     return ids
 
 
@@ -171,11 +197,16 @@ def read_mask_txt(path: PathLike, num_points: Optional[int] = None) -> np.ndarra
 def write_mask_txt(path: PathLike, mask: np.ndarray) -> Path:
     """Write a bool/0-1 mask [N] as one 0/1 per line."""
     path = Path(path)
+    atomic_write_bytes(path, _mask_txt_bytes(mask))
+    return path
+
+
+def _mask_txt_bytes(mask: np.ndarray) -> bytes:
+    """A bool/0-1 mask [N] as ``"0\\n"`` / ``"1\\n"`` lines."""
     mask = np.asarray(mask).reshape(-1) != 0
     out = np.full(2 * mask.shape[0], 10, dtype=np.uint8)
     out[0::2] = 48 + mask.astype(np.uint8)
-    path.write_bytes(out.tobytes())
-    return path
+    return out.tobytes()
 
 
 def read_ignore(path: PathLike, num_points: int) -> np.ndarray:
@@ -248,18 +279,15 @@ def _check_scene_name(scene: str) -> None:
         raise ValueError(f"scene name {scene!r} must be non-empty, without spaces or path separators")
 
 
-def write_predictions(
-    out_dir: PathLike,
+def prediction_files(
     scene: str,
     predictions: PredictionsLike,
     fmt: PredictionFormat = "scannet",
     num_points: Optional[int] = None,
-) -> Path:
-    """Write one scene's predictions in the ScanNet (0/1 text masks) or ScanNet++ (run-length JSON) format.
-
-    Returns ``<out_dir>/<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
+) -> Iterator[Tuple[str, bytes]]:
+    """The files of one scene's predictions, one at a time: (path relative to the prediction folder, content), the
+    masks in prediction order, then ``<scene>.txt``. Confidences are written with ``repr`` (exact round trip)."""
     _check_scene_name(scene)
-    out_dir = Path(out_dir)
     preds = _as_prediction_file(predictions, num_points)
     if fmt == "scannet":
         mask_dir, ext = SCANNET_MASK_DIR, "txt"
@@ -267,21 +295,37 @@ def write_predictions(
         mask_dir, ext = SCANNETPP_MASK_DIR, "json"
     else:
         raise ValueError(f"unknown prediction format {fmt!r}: 'scannet' or 'scannetpp'")
-    (out_dir / mask_dir).mkdir(parents=True, exist_ok=True)
     lines = []
     masks = preds.masks.tocsr()
     for i in range(len(preds)):
         mask = np.zeros(preds.num_points, bool)
         mask[masks.indices[masks.indptr[i] : masks.indptr[i + 1]]] = True
-        rel = f"{mask_dir}/{scene}_{i:03d}.{ext}" if fmt == "scannetpp" else f"{mask_dir}/{scene}_{i}.{ext}"
         if fmt == "scannetpp":
-            (out_dir / rel).write_text(json.dumps(rle_encode(mask)))
+            rel, data = f"{mask_dir}/{scene}_{i:03d}.{ext}", json.dumps(rle_encode(mask)).encode()
         else:
-            write_mask_txt(out_dir / rel, mask)
+            rel, data = f"{mask_dir}/{scene}_{i}.{ext}", _mask_txt_bytes(mask)
+        yield rel, data
         lines.append(f"{rel} {int(preds.labels[i])} {float(preds.scores[i])!r}\n")
-    path = out_dir / f"{scene}.txt"
-    path.write_text("".join(lines))
-    return path
+    yield f"{scene}.txt", "".join(lines).encode()
+
+
+def write_predictions(
+    out_dir: PathLike,
+    scene: str,
+    predictions: PredictionsLike,
+    fmt: PredictionFormat = "scannet",
+    num_points: Optional[int] = None,
+) -> Path:
+    """Write one scene's predictions in the ScanNet (0/1 text masks) or ScanNet++ (run-length JSON) format
+    (:func:`prediction_files`), each file atomically, ``<scene>.txt`` last. Returns ``<out_dir>/<scene>.txt``.
+
+    A failure leaves the files written before it; :func:`nvsmask3d.eval.export.export_scannet_predictions` stages
+    a whole scene and swaps it in, so an earlier export stays whole."""
+    out_dir = Path(out_dir)
+    for rel, data in prediction_files(scene, predictions, fmt, num_points):
+        (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(out_dir / rel, data)
+    return out_dir / f"{scene}.txt"
 
 
 def read_predictions(
@@ -295,7 +339,8 @@ def read_predictions(
     if not pred_file.is_file():
         raise UserInputError(f"{pred_file}: prediction file not found")
     base = pred_file.parent
-    root_abs = os.path.abspath(root if root is not None else base)
+    root = Path(root) if root is not None else base
+    root_abs = os.path.abspath(root)
     entries: Dict[str, tuple] = {}
     for n, line in enumerate(pred_file.read_text(errors="replace").splitlines(), start=1):
         if not line.strip():
@@ -322,17 +367,18 @@ def read_predictions(
             raise UserInputError(f"{where}: confidence must be a finite number >= 0, got {conf_s!r}")
         if mask_path in entries:
             # The official readers key predictions by mask file: a repeated file keeps its first place, last values.
-            CONSOLE.print(f"[yellow]warning:[/yellow] {where}: mask {rel} listed twice; the last line wins")
+            print_warning(f"warning: {where}: mask {rel} listed twice; the last line wins")
             entries[mask_path] = (entries[mask_path][0], int(label_f), conf)
         else:
             entries[mask_path] = (rel, int(label_f), conf)
 
     indptr, indices, labels, scores = [0], [], [], []
-    for mask_path, (rel, label, conf) in entries.items():
-        path = Path(mask_path)
+    for rel, label, conf in entries.values():
+        # Resolved before anything is read, so a link to a file elsewhere is refused and never quoted.
+        path = resolve_inside(Path(os.path.normpath(base / rel)), root, "predictions folder")
         if not path.is_file():
             raise UserInputError(f"{pred_file}: mask file {rel} not found")
-        if path.suffix.lower() == ".json":
+        if Path(rel).suffix.lower() == ".json":  # the line's name tells the format, not a link's target
             try:
                 rle = json.loads(path.read_text())
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:

@@ -7,7 +7,8 @@ behaviours it reproduces are listed here and pinned by ``tests/eval/test_ap.py``
 Ground truth (one integer per point, ``label_id * 1000 + instance``):
 
 - every distinct non-zero id whose ``id // 1000`` is an evaluated class id is a ground-truth instance of that class
-  (id 0 is never an instance; ``//`` is floor division, so negative "unlabelled" ids are label -1, i.e. void);
+  (id 0 is never an instance; ``//`` is floor division, so negative "unlabelled" ids are label -1, i.e. void;
+  ground-truth files are read with ``benchmark_io.read_ground_truth``, which refuses them);
 - of those, ids below 1000 ("groups": only possible when class id 0 is evaluated) and instances of fewer than
   ``min_region_size`` (100) points are *not* matched and not counted as false negatives: they are ignored;
 - points whose ``id // 1000`` is not an evaluated class id are *void*.
@@ -75,6 +76,7 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.sparse as sp
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
@@ -553,7 +555,7 @@ def print_ap_table(
         for key in keys:
             scenes.add_column(key, justify="right")
         for scene, vals in per_scene.items():
-            scenes.add_row(scene, *(_fmt(vals.get(k)) for k in keys))
+            scenes.add_row(escape(scene), *(_fmt(vals.get(k)) for k in keys))
         scenes.add_section()
         scenes.add_row("[bold]mean over scenes[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
         console.print(scenes)
@@ -562,7 +564,7 @@ def print_ap_table(
     for key in keys:
         table.add_column(key, justify="right")
     for name, vals in results.get("per_class", {}).items():
-        table.add_row(name, *(_fmt(vals.get(k)) for k in keys))
+        table.add_row(escape(name), *(_fmt(vals.get(k)) for k in keys))
     table.add_section()
     n = mean.get("num_scenes", len(per_scene))
     label = f"scene mean, {n} scene{'' if n == 1 else 's'} (headline)"

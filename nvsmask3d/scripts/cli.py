@@ -7,9 +7,11 @@ import sys
 from typing import List, Sequence, Union
 
 import tyro
+from rich.markup import escape
 from typing_extensions import Annotated
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
+from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip import ClipConfig
 from nvsmask3d.scripts.benchmark import Benchmark
@@ -23,9 +25,10 @@ from nvsmask3d.scripts.score import AP
 
 def _demo_scene(config: DemoSceneConfig) -> None:
     check_output_dir(config.output, "--output")
-    path = generate_demo_scene(config)
-    CONSOLE.print(f"Demo scene written to {path}")
-    CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {path}")
+    with full_disk_reported(config.output, option="--output"):  # a failed scene leaves nothing (staged)
+        path = generate_demo_scene(config)
+    CONSOLE.print(f"Demo scene written to {escape(str(path))}")
+    CONSOLE.print(f"Train on it: ns-train nvsmask3d --data {escape(str(path))}")
 
 
 Commands = Union[

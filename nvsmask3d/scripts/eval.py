@@ -10,13 +10,15 @@ from typing import List, Optional
 
 import torch
 import tyro
+from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
+from nvsmask3d.data.scene_metadata import ExportFormat
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.export import export_predictions
-from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.eval.labelling import EvalConfig, SceneResult, evaluate_scene, score_results
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
@@ -59,25 +61,20 @@ class Eval:
         # the scenes are then loaded one at a time, so only one is in memory.
         checked = check_scenes(configs, self.load_config, export)
         # the texts CLIP will read: a template too long with the longest class name is one line before any labelling
-        check_clip_texts(self.clip, get_class_list(checked[0].dataset).eval_names, self.settings.template)
+        check_clip_texts(self.clip, get_class_list(checked[0].defaults.class_list).eval_names, self.settings.template)
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):
-            CONSOLE.rule(f"{config_path}")
+            CONSOLE.rule(escape(str(config_path)))
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
             class_list = get_class_list(trained.metadata.defaults.class_list)
-            with torch.no_grad():
+            with torch.no_grad(), full_disk_reported(option="--save-prompts"):  # the only writes in there
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
         defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
         class_list = get_class_list(defaults.class_list)
         scores = score_results(results, class_list)
-        if self.export_predictions is not None:
-            for r in results:
-                export_predictions(defaults.export_format, self.export_predictions, r.name, r.masks, r.label_ids,
-                                   r.scores)
-            CONSOLE.print(f"Predictions written to {self.export_predictions}")
         report = {
             "headline": HEADLINE if scores is not None else None,
             "results": jsonable(scores) if scores is not None else None,
@@ -96,7 +93,6 @@ class Eval:
                        "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
                        "scenes": [str(p) for p in self.load_config],
                        "save_prompts": str(self.save_prompts) if self.save_prompts else None},
-            "total_time_s": time.perf_counter() - t_start,
         }
         if encoder.random_weights:
             report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
@@ -105,5 +101,18 @@ class Eval:
             print_ap_table(scores, CONSOLE)
         else:
             CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
+        # The export and results.json are written independently: a full disk at one still writes the other.
+        writes = [("--output", lambda: self._write_report(report, t_start))]
+        if self.export_predictions is not None:
+            writes.insert(0, ("--export-predictions", lambda: self._export(results, defaults.export_format)))
+        write_each(writes)
+
+    def _export(self, results: List[SceneResult], export_format: ExportFormat) -> None:
+        for r in results:
+            export_predictions(export_format, self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
+        CONSOLE.print(f"Predictions written to {self.export_predictions}")
+
+    def _write_report(self, report: dict, t_start: float) -> None:
+        report["total_time_s"] = time.perf_counter() - t_start
         atomic_write_bytes(self.output, json.dumps(report, indent=2, default=str).encode())
-        CONSOLE.print(f"Results written to {self.output}")
+        CONSOLE.print(f"Results written to {escape(str(self.output))}")

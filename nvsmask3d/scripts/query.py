@@ -9,10 +9,11 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 import tyro
+from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import write_ply_points
+from nvsmask3d.data.io import full_disk_reported, write_ply_points
 from nvsmask3d.eval.labelling import EvalConfig, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
 from nvsmask3d.features.labels import query
@@ -67,7 +68,7 @@ class Query:
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
             ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)
-        table = Table(title=f"'{self.text}' in {trained.name}")
+        table = Table(title=escape(f"'{self.text}' in {trained.name}"))
         for col in ("rank", "proposal", "points", "score"):
             table.add_column(col, justify="right")
         for rank, (m, score) in enumerate(ranked[: self.top], start=1):
@@ -81,5 +82,6 @@ class Query:
             rgb = np.full((xyz.shape[0], 3), 90, dtype=np.uint8)
             for m, _ in ranked[: self.highlight]:
                 rgb[sf.proposals.masks[m].cpu().numpy()] = (230, 30, 30)
-            write_ply_points(self.output, xyz.astype(np.float32), rgb)
-            CONSOLE.print(f"Wrote {self.output} (best {min(self.highlight, len(ranked))} match(es) in red)")
+            with full_disk_reported(option="--output"):
+                write_ply_points(self.output, xyz.astype(np.float32), rgb)
+            CONSOLE.print(f"Wrote {escape(str(self.output))} (best {min(self.highlight, len(ranked))} match(es) in red)")
