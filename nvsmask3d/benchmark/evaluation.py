@@ -18,8 +18,8 @@ import torch
 
 from nvsmask3d.benchmark.files import write_json, write_status
 from nvsmask3d.benchmark.grid import GridConfig
-from nvsmask3d.benchmark.results import save_predictions
-from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir
+from nvsmask3d.benchmark.results import keep_truth, save_predictions
+from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.ap import jsonable
@@ -57,6 +57,8 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
         "total_time_s": time.perf_counter() - t0,
         "config_id": config.id,
         "config_hash": chash,
+        "settings_digest": settings_digest(spec, scene, config),
+        "train_hash": run["train_hash"],
         "checkpoint": run["checkpoint"],
     }
     if getattr(encoder, "random_weights", False):
@@ -78,6 +80,7 @@ def evaluate_scene_configs(spec: BenchmarkSpec, scene: str, run: Dict[str, Any],
     n_done = len(spec.configs) - len(pending)
     for depth_source, configs in by_depth.items():
         trained = load_trained_scene(Path(run["config"]), depth_source)
+        keep_truth(scene_dir(spec, scene), trained.metadata.gt_path, trained.metadata.ignore_mask_path)
         for c in configs:
             write_status(spec.output, scene, stage="evaluating", config=c.id,
                          progress=f"{n_done + 1}/{len(spec.configs)}")

@@ -248,6 +248,48 @@ def config_hash(spec: BenchmarkSpec, scene: str, config: GridConfig, checkpoint:
                                                           "version": FORMAT_VERSION})
 
 
+def settings_digest(spec: BenchmarkSpec, scene: str, config: GridConfig) -> str:
+    """Digest of what the grid decides of a result (the evaluation settings, the scene, the dataset), without the
+    files: recorded in results.json so that the tables can tell a current result without the dataset."""
+    return settings_hash(config.settings(spec.settings), {"scene": scene, "dataset": spec.dataset,
+                                                          "version": FORMAT_VERSION})
+
+
+def recorded_run(spec: BenchmarkSpec, scene: str) -> Optional[Dict[str, Any]]:
+    """The scene's latest finished run as its train_done.json recorded it (the run folder's name is its train
+    hash), found in the benchmark folder alone: the dataset is not read."""
+    runs = scene_dir(spec, scene) / "train" / scene / "nvsmask3d"
+    done = [(p.stat().st_mtime_ns, p) for p in runs.glob("*/train_done.json")] if runs.is_dir() else []
+    for _, path in sorted(done, reverse=True):
+        record = read_json(path)
+        if record is not None and record.get("train_hash") == path.parent.name:
+            return record
+    return None
+
+
+def recorded_configs(spec: BenchmarkSpec, scene: str) -> List[GridConfig]:
+    """The configurations with a result recorded for the scene's latest finished run under today's settings:
+    what the tables and ``--collect`` report, decided from the hashes written when the results were (no walk of
+    the dataset, which may be elsewhere). Results of earlier versions, which recorded no settings digest, are
+    checked against the dataset as :func:`pending_configs` does, when it is there."""
+    run = recorded_run(spec, scene)
+    if run is None:
+        return []
+    done, unrecorded = [], []
+    for c in spec.configs:
+        r = read_json(results_path(spec, scene, c.id))
+        if r is None:
+            continue
+        if "settings_digest" not in r:
+            unrecorded.append(c)
+        elif r["settings_digest"] == settings_digest(spec, scene, c) and r.get("train_hash") == run["train_hash"]:
+            done.append(c)
+    if unrecorded and Path(spec.data).is_dir():
+        pending = {c.id for c in pending_configs(spec, scene)}
+        done += [c for c in unrecorded if c.id not in pending]
+    return [c for c in spec.configs if c in done]
+
+
 def pending_configs(spec: BenchmarkSpec, scene: str) -> List[GridConfig]:
     """The configurations of a scene without an up-to-date result (all of them while the scene is untrained)."""
     done = finished_run(spec, scene)

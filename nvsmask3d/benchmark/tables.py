@@ -19,7 +19,7 @@ from nvsmask3d.benchmark.files import worker_log, write_json
 from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
-from nvsmask3d.benchmark.spec import BenchmarkSpec, pending_configs, scene_dir
+from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
@@ -44,10 +44,8 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
     class_list = get_class_list(spec.dataset)
     done: Dict[str, List[str]] = {c.id: [] for c in spec.configs}
     for scene in spec.scenes:
-        pending = {c.id for c in pending_configs(spec, scene)}
-        for c in spec.configs:
-            if c.id not in pending:
-                done[c.id].append(scene)
+        for c in recorded_configs(spec, scene):
+            done[c.id].append(scene)
     configs: Dict[str, Any] = {}
     for c in spec.configs:
         results = [load_predictions(scene_dir(spec, s) / c.id / "predictions.pt") for s in done[c.id]]

@@ -232,8 +232,4 @@ class Benchmark:
             if job is not None:
                 reconcile(spec.output, scene, job_finished(job), scheduler_state(job), str(job.paths.stderr))
         CONSOLE.print(status_table(spec.output, spec.scenes))
-        if not Path(spec.data).is_dir():
-            raise UserInputError(f"--collect {folder}: its dataset {spec.data} (recorded in benchmark.json) is not "
-                                 f"here; the tables need it (its files tell which results are current, its ground "
-                                 f"truth scores them): run --collect where the dataset is")
-        self._report(spec)
+        self._report(spec)  # from the benchmark folder alone: the dataset need not be here

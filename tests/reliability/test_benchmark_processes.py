@@ -192,20 +192,23 @@ def test_collect_on_a_moved_folder_works(tmp_path: Path, finished: Path) -> None
 
 
 @pytest.mark.slow
-def test_collect_without_the_dataset_is_one_line(tmp_path: Path, finished: Path) -> None:
+def test_collect_without_the_dataset_still_writes_the_tables(tmp_path: Path, finished: Path) -> None:
+    """The tables come from the benchmark folder alone (the hashes recorded with each result, the scene's copy of
+    its ground truth): the dataset moved away changes none of them."""
     folder = tmp_path / "elsewhere"
     shutil.copytree(finished, folder, symlinks=True)
     spec = json.loads((folder / "benchmark.json").read_text())
     spec["data"] = str(tmp_path / "gone")
     (folder / "benchmark.json").write_text(json.dumps(spec))
-    before = _snapshot(folder)
+    for name in ("tables.md", "tables.csv", "summary.json"):
+        (folder / name).unlink()
     proc = run_cli(["benchmark", "--collect", str(folder)], cwd=tmp_path)
-    assert proc.returncode == 2 and "Traceback" not in proc.stdout + proc.stderr
-    assert proc.stdout.strip().splitlines()[-1] == (
-        f"error: --collect {folder}: its dataset {tmp_path / 'gone'} (recorded in benchmark.json) is not here; the "
-        "tables need it (its files tell which results are current, its ground truth scores them): run --collect "
-        "where the dataset is")
-    assert _snapshot(folder) == before  # the tables of the earlier --collect are left as they were
+    assert proc.returncode == 0 and "Traceback" not in proc.stdout + proc.stderr, (proc.stdout + proc.stderr)[-3000:]
+    expected = {**json.loads((finished / "summary.json").read_text()), "data": str(tmp_path / "gone")}
+    assert json.loads((folder / "summary.json").read_text()) == expected
+    assert expected["missing"] == {} and expected["configs"]["crop_n0"]["scenes"] == ["good"]
+    assert (folder / "tables.md").read_text() == (finished / "tables.md").read_text()
+    assert (folder / "scenes" / "good" / "truth" / "ground_truth.txt").is_file()
 
 
 def test_an_older_absolute_folder_still_loads_where_it_is_now(tmp_path: Path) -> None:
