@@ -25,6 +25,7 @@ from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.io import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
+from nvsmask3d.data.run_config_yaml import load_run_config_text
 from nvsmask3d.data.scene_metadata import Dataset, SceneMetadata
 from nvsmask3d.model import NVSMask3DModel
 from nvsmask3d.nvs.views import SceneCameras
@@ -107,7 +108,7 @@ def render_locked(
 def read_run_config(path: Path):
     """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
     binary or foreign file is one line."""
-    import yaml  # nerfstudio writes config.yml with PyYAML's python tags
+    import yaml
     from nerfstudio.engine.trainer import TrainerConfig
 
     path = Path(path)
@@ -123,7 +124,9 @@ def read_run_config(path: Path):
     if b"\0" in data:
         raise UserInputError(f"{path}: not a text file (it holds NUL bytes; {fix})")
     try:
-        config = yaml.load(data.decode("utf-8"), Loader=yaml.Loader)
+        # nerfstudio writes config.yml with PyYAML's python tags; only what a run config holds is built, so a
+        # handed-over file cannot run code (nerfstudio's own loader then reads the file this one accepted).
+        config = load_run_config_text(data.decode("utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError, TypeError, ValueError, AttributeError, ImportError) as err:
         raise UserInputError(
             f"{path}: not a readable nerfstudio config.yml ({exception_line(err, 160)}; {fix})"

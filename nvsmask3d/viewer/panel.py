@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
-import yaml
 from PIL import Image
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.data.run_config_yaml import load_run_config_text
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.viewer.frustums import VISER_NERFSTUDIO_SCALE_RATIO as SCALE
 from nvsmask3d.viewer.frustums import FrustumSpec
@@ -303,7 +303,7 @@ def _checkpoint_dir(base_dir: Path) -> Path:
     """The run's checkpoint folder, as eval_setup finds it (``relative_model_dir`` of its config.yml)."""
     relative = Path("nerfstudio_models")
     with contextlib.suppress(Exception):
-        config = yaml.load((base_dir / "config.yml").read_text(), Loader=yaml.Loader)
+        config = load_run_config_text((base_dir / "config.yml").read_text())
         relative = Path(config.relative_model_dir)
     return base_dir / relative
 

@@ -422,3 +422,45 @@ def test_replica_frame_symlink_leading_out_is_refused(tiny_demo_root: Path, tmp_
         f"{frame}: depth map of the scene leads outside {root / 'demo'} (it resolves to {outside.resolve()}); "
         "only files inside it are read"
     )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# config.yml: PyYAML's python tags build only what a run config holds
+# ----------------------------------------------------------------------------------------------------------------
+
+_HOSTILE_CONFIGS = {
+    "a call": "!!python/object/apply:os.system ['touch {marker}']\n",
+    "a call in a field": "!!python/object:nvsmask3d.trainer.NVSMask3DTrainerConfig\n"
+                         "method_name: !!python/object/apply:subprocess.check_call [['touch', '{marker}']]\n",
+    "a function as a class": "!!python/object:nvsmask3d.trainer.NVSMask3DTrainerConfig\n"
+                             "_target: !!python/name:os.system\n",
+    "a new object": "!!python/object/new:subprocess.Popen [['touch', '{marker}']]\n",
+    "a module": "!!python/module:antigravity\n",
+}
+
+
+@pytest.mark.parametrize("case", sorted(_HOSTILE_CONFIGS))
+def test_a_config_yml_that_names_code_is_refused_without_running_it(tmp_path: Path, case: str) -> None:
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.scene import read_run_config
+
+    marker = tmp_path / "ran"
+    config = tmp_path / "config.yml"
+    config.write_text(_HOSTILE_CONFIGS[case].format(marker=marker))
+    with pytest.raises(UserInputError) as err:
+        read_run_config(config)
+    assert str(err.value).startswith(f"{config}: not a readable nerfstudio config.yml (ConstructorError")
+    assert "pass the config.yml that ns-train nvsmask3d wrote" in str(err.value)
+    assert not marker.exists()
+
+
+def test_a_real_run_config_still_loads(tiny_trained_demo) -> None:
+    import yaml
+
+    from nvsmask3d.data.run_config_yaml import load_run_config_text
+    from nvsmask3d.scene import read_run_config
+
+    path = tiny_trained_demo[1]
+    config = read_run_config(path)
+    assert config.method_name == "nvsmask3d"
+    assert repr(load_run_config_text(path.read_text())) == repr(yaml.load(path.read_text(), Loader=yaml.Loader))
