@@ -34,10 +34,12 @@ DEFAULT_DATASET = "replica"
 ENTRY_POINT_GROUP = "nvsmask3d.datasets"
 ENV_VAR = "NVSMASK3D_DATASETS"
 _plugins_loaded = False
+_plugin_modules: List[str] = []
 
 
 def _load_object(spec: str, where: str) -> DatasetProfile:
     module, _, attr = spec.strip().partition(":")
+    _plugin_modules.append(module)
     try:
         obj = importlib.import_module(module)
         for part in filter(None, attr.split(".")):
@@ -59,6 +61,12 @@ def load_plugins() -> None:
         register_profile(_load_object(ep.value, f"entry point {ep.name} ="), replace=True)
     for spec in filter(None, (s.strip() for s in os.environ.get(ENV_VAR, "").split(","))):
         register_profile(_load_object(spec, f"{ENV_VAR}"), replace=True)
+
+
+def plugin_modules() -> List[str]:
+    """The modules the dataset plugins were loaded from (their run configs name classes there)."""
+    load_plugins()
+    return list(dict.fromkeys(_plugin_modules))
 
 
 def profile_names() -> List[str]:
