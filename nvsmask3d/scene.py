@@ -23,10 +23,10 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
-from nvsmask3d.data.io import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.run_config_yaml import load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.registry import plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps

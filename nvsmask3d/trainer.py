@@ -28,7 +28,8 @@ from nerfstudio.utils.decorators import check_main_thread
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
-from nvsmask3d.data.io import allow_numpy_in_checkpoints, refused_torch_load, staging_directory
+from nvsmask3d.data.io import staging_directory
+from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
 allow_numpy_in_checkpoints()

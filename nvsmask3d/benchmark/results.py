@@ -17,7 +17,8 @@ from typing import Optional
 import torch
 
 from nvsmask3d.data.benchmark_io import read_ids
-from nvsmask3d.data.io import atomic_open, atomic_write_bytes, load_torch_file
+from nvsmask3d.data.io import atomic_open, atomic_write_bytes
+from nvsmask3d.data.untrusted import load_torch_file
 from nvsmask3d.eval.labelling import SceneResult
 
 

@@ -14,7 +14,7 @@ Scoring a folder of these files is :func:`nvsmask3d.eval.score_files.evaluate_pa
 only; it knows no class list and no AP).
 
 Mask paths are relative to the prediction file's folder and must stay inside it (as the official readers demand),
-symbolic links resolved (:func:`nvsmask3d.data.io.resolve_inside`).
+symbolic links resolved (:func:`nvsmask3d.data.untrusted.resolve_inside`).
 The format of each line is told by its mask's extension (``.json``: run-length, anything else: 0/1 text), so a
 prediction folder of either format (or a mix) is read alike. Readers check everything and raise one-line
 ``UserInputError`` messages that name the file.
@@ -33,7 +33,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from nvsmask3d.console import UserInputError, print_warning
-from nvsmask3d.data.io import atomic_open, atomic_write_bytes, resolve_inside
+from nvsmask3d.data.io import atomic_open, atomic_write_bytes
+from nvsmask3d.data.untrusted import resolve_inside
 
 PathLike = Union[str, Path]
 PredictionFormat = Literal["scannet", "scannetpp"]

@@ -23,7 +23,7 @@ import torch
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
-from nvsmask3d.data.io import load_torch_file
+from nvsmask3d.data.untrusted import load_torch_file
 
 PLAIN_FORMATS = "pass the masks as a .npy or .npz array, or torch.save only tensors or numpy arrays (masks, scores)"
 """What a proposals file must be, for messages."""

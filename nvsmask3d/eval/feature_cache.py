@@ -33,7 +33,8 @@ from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning
-from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint, load_torch_file
+from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
+from nvsmask3d.data.untrusted import load_torch_file
 
 CACHE_VERSION = 3
 """Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5

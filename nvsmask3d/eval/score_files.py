@@ -20,7 +20,8 @@ from nvsmask3d.data.benchmark_io import (
     read_predictions,
 )
 from nvsmask3d.data.classes import ClassList, get_class_list
-from nvsmask3d.data.io import format_frames, resolve_inside
+from nvsmask3d.data.io import format_frames
+from nvsmask3d.data.untrusted import resolve_inside
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 
 OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"

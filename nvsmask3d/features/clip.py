@@ -47,7 +47,8 @@ from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning
-from nvsmask3d.data.io import file_fingerprint, refused_torch_load
+from nvsmask3d.data.io import file_fingerprint
+from nvsmask3d.data.untrusted import refused_torch_load
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable

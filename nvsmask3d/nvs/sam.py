@@ -47,7 +47,7 @@ from jaxtyping import Bool, Float, Shaped
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.io import load_torch_file
+from nvsmask3d.data.untrusted import load_torch_file
 
 if TYPE_CHECKING:  # pragma: no cover
     from segment_anything.modeling import Sam

@@ -62,10 +62,11 @@ def _one_error_line(proc: subprocess.CompletedProcess) -> str:
 
 @pytest.fixture(scope="module")
 def room0_3_decimals(tmp_path_factory) -> Path:
-    """room0 with its trajectory written with 3 decimals (rotations orthonormal only to ~1e-3), frames linked."""
+    """room0 with its trajectory written with 3 decimals (rotations orthonormal only to ~1e-3), frames copied (the
+    dataparser reads no frame through a link that leaves the scene folder)."""
     scene = tmp_path_factory.mktemp("room0_rounded") / "room0"
     scene.mkdir()
-    os.symlink(REAL_ROOM0 / "results", scene / "results")
+    shutil.copytree(REAL_ROOM0 / "results", scene / "results")
     shutil.copy(REAL_ROOM0 / "cam_params.json", scene / "cam_params.json")
     traj = np.loadtxt(REAL_ROOM0 / "traj.txt")
     np.savetxt(scene / "traj.txt", traj, fmt="%.3f")

@@ -155,7 +155,7 @@ def test_ignore_mask_linked_outside_its_folder_is_refused(tmp_path: Path) -> Non
 
 
 def test_resolve_inside(tmp_path: Path) -> None:
-    from nvsmask3d.data.io import resolve_inside
+    from nvsmask3d.data.untrusted import resolve_inside
 
     (tmp_path / "root").mkdir()
     (tmp_path / "root" / "a.txt").write_text("a")

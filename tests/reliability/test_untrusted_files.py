@@ -313,7 +313,7 @@ def test_feature_cache_entry_with_a_pickled_object_is_discarded(tmp_path: Path, 
 
 
 def test_resolve_listed(tmp_path: Path) -> None:
-    from nvsmask3d.data.io import resolve_listed
+    from nvsmask3d.data.untrusted import resolve_listed
 
     root = tmp_path / "root"
     (root / "a").mkdir(parents=True)

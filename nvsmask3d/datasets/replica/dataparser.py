@@ -40,6 +40,7 @@ from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.untrusted import resolve_listed
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
@@ -181,9 +182,9 @@ def _check_frame_sets(scene: Path, named: List[Tuple[str, List[Tuple[int, Path]]
 
 def frames_inside(scene_dir: Path, paths: List[Path], what: str) -> List[Path]:
     """``paths`` (as given) when every one stays inside the scene folder once links are resolved; a frame file that
-    links out of it is one UserInputError line (see :func:`nvsmask3d.data.io.resolve_listed`)."""
+    links out of it is one UserInputError line (see :func:`nvsmask3d.data.untrusted.resolve_listed`)."""
     for path in paths:
-        dio.resolve_listed(path, scene_dir, f"{what} of the scene")
+        resolve_listed(path, scene_dir, f"{what} of the scene")
     return paths
 
 

@@ -60,6 +60,7 @@ from nvsmask3d.data import io as dio
 from nvsmask3d.data.benchmark_io import read_ignore
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.untrusted import resolve_listed
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
@@ -240,7 +241,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
         raise UserInputError(f"{tf_path}: has non-zero distortion coefficients, expected an undistorted PINHOLE camera")
 
     for f in tf.frames:  # every listed image, used or not: a listing that points out of the scene is refused
-        dio.resolve_listed(image_dir / f.file_path, scene_dir, f"file_path {f.file_path!r} of {tf_path.name}")
+        resolve_listed(image_dir / f.file_path, scene_dir, f"file_path {f.file_path!r} of {tf_path.name}")
     all_frames = sorted(tf.frames, key=lambda f: f.file_path)
     index_of = {f.file_path: i for i, f in enumerate(all_frames)}
     if len(index_of) != len(all_frames):
@@ -323,7 +324,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
             cam_of = [cameras[c] for c in cam_ids]
         sources = [depth_dir / f"{n.split('.')[0]}.png" for n in names]  # the toolkit's naming
         for source in sources:
-            dio.resolve_listed(source, scene_dir, "depth render of the scene")
+            resolve_listed(source, scene_dir, "depth render of the scene")
         absent = [p for p in sources if not p.is_file()]
         if absent:
             raise UserInputError(
@@ -377,7 +378,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
         )
     depth_paths = [depth_dir / f"{n}.png" for n in names]
     for path in [p for _, p in images] + depth_paths:  # folder entries may be links: none may lead out of the scene
-        dio.resolve_listed(path, scene_dir, "frame file of the scene")
+        resolve_listed(path, scene_dir, "frame file of the scene")
     absent = [p for p in depth_paths if not p.is_file()]
     if absent:
         raise UserInputError(f"{absent[0]}: depth map missing ({len(absent)} of {len(names)} selected frames lack one)")
