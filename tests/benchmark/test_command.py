@@ -89,7 +89,8 @@ def test_mistakes_are_one_line(tmp_path: Path, args, message) -> None:
 
 
 def test_default_scenes(tmp_path: Path) -> None:
-    from nvsmask3d.scripts.benchmark import PAPER_REPLICA_SCENES, Benchmark
+    from nvsmask3d.datasets.replica import PAPER_SCENES as PAPER_REPLICA_SCENES
+    from nvsmask3d.scripts.benchmark import Benchmark
 
     replica = tmp_path / "replica"
     for name in (*PAPER_REPLICA_SCENES, "extra"):
