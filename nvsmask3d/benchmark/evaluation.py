@@ -10,7 +10,7 @@ that looks finished is finished. Prompt features are shared through the run's fe
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
@@ -23,9 +23,9 @@ from nvsmask3d.benchmark.results import keep_truth, save_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.eval.ap import jsonable
 from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
+from nvsmask3d.eval.report import results_report
 from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.scene import TrainedScene, load_trained_scene
@@ -47,23 +47,15 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     if spec.export_predictions:
         export_predictions(trained.metadata.defaults.export_format, out / "predictions", result.name, result.masks,
                            result.label_ids, result.scores)
-    report = {
-        "results": jsonable(scores) if scores is not None else None,
-        "scenes": {result.name: {"proposals": result.num_proposals, "labelled": int(result.label_ids.numel()),
-                                 "dropped_no_view": result.dropped_no_view, "cached_features": result.cached_features,
-                                 "timings_s": result.timings}},
-        "config": {**asdict(settings), "clip_model": spec.clip.model, "clip_pretrained": spec.clip.pretrained,
-                   "clip_checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None,
-                   "scenes": [run["config"]]},
+    report = results_report([result], scores, settings, spec.clip, [run["config"]], encoder.random_weights)
+    report.update({
         "total_time_s": time.perf_counter() - t0,
         "config_id": config.id,
         "config_hash": chash,
         "settings_digest": settings_digest(spec, scene, config),
         "train_hash": run["train_hash"],
         "checkpoint": run["checkpoint"],
-    }
-    if getattr(encoder, "random_weights", False):
-        report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
+    })
     write_json(out / "results.json", report)  # last: its config_hash marks the result done
     return report
 

@@ -18,9 +18,9 @@ from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.eval.ap import jsonable, print_ap_table
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+from nvsmask3d.eval.report import HEADLINE
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.scene import load_trained_scene
-from nvsmask3d.scripts.eval import HEADLINE
 from nvsmask3d.train_run import build_trainer_config, train
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List, Optional
 
@@ -16,16 +16,13 @@ from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.data.scene_metadata import ExportFormat
-from nvsmask3d.eval.ap import jsonable, print_ap_table
+from nvsmask3d.eval.ap import print_ap_table
 from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import EvalConfig, SceneResult, evaluate_scene, score_results
+from nvsmask3d.eval.report import results_report
 from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
 from nvsmask3d.scene import load_trained_scene
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
-
-HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
-            "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
-"""What results.json's top-level numbers are (written into it, docs/method.md#evaluation-protocol)."""
 
 
 @dataclass
@@ -75,27 +72,9 @@ class Eval:
         defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
         class_list = get_class_list(defaults.class_list)
         scores = score_results(results, class_list)
-        report = {
-            "headline": HEADLINE if scores is not None else None,
-            "results": jsonable(scores) if scores is not None else None,
-            "scenes": {
-                r.name: {
-                    "proposals": r.num_proposals,
-                    "labelled": int(r.label_ids.numel()),
-                    "dropped_no_view": r.dropped_no_view,
-                    "cached_features": r.cached_features,
-                    "timings_s": r.timings,
-                }
-                for r in results
-            },
-            "config": {**asdict(self.settings), "clip_model": self.clip.model, "clip_pretrained": self.clip.pretrained,
-                       "clip_seed": self.clip.seed,
-                       "clip_checkpoint": str(self.clip.checkpoint) if self.clip.checkpoint else None,
-                       "scenes": [str(p) for p in self.load_config],
-                       "save_prompts": str(self.save_prompts) if self.save_prompts else None},
-        }
-        if encoder.random_weights:
-            report["warning"] = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
+        report = results_report(results, scores, self.settings, self.clip, self.load_config, encoder.random_weights,
+                                str(self.save_prompts) if self.save_prompts else None)
+        if "warning" in report:
             CONSOLE.print(f"[bold yellow]{report['warning']}")
         if scores is not None:
             print_ap_table(scores, CONSOLE)

@@ -3,21 +3,21 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Optional
 
 import torch
+import tyro
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.eval.labelling import EvalConfig, make_views_config
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-from nvsmask3d.nvs.prompts import PromptKind
 from nvsmask3d.nvs.views import build_view_prompts, select_views
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
-from nvsmask3d.scripts.checks import check_output_dir, check_range, read_run_config
+from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir, read_run_config
 
 
 @dataclass
@@ -28,50 +28,28 @@ class Prompts:
     """A trained nvsmask3d run's config.yml."""
     save_prompts: Path = Path("prompts")
     """Folder for one PNG contact sheet per proposal (reference crops, interpolated renders, segmented Gaussians)."""
-    prompt: PromptKind = "segmented-gaussian"
-    """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
-    n_interp: int = 1
-    """Novel views between consecutive top-k views."""
-    top_k: Optional[int] = None
-    """Reference views per proposal; default: the dataset's (15 Replica, 5 ScanNet++)."""
-    depth_threshold: Optional[float] = None
-    """Visibility depth tolerance in metres; default: the dataset's (0.4 Replica, 0.05 ScanNet++)."""
-    proposals: Literal["file", "gt"] = "file"
-    """Proposals from the dataset's file, or the ground-truth instances (oracle)."""
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
+    """The view and prompt options, as ``nvsmask3d eval`` takes them (--prompt, --n-interp, --top-k,
+    --depth-threshold, --proposals, --drop-occluded-views, --min-mask-pixels, --no-batched; the labelling options,
+    such as --fusion or --sam, do not change what is shown and are ignored here)."""
     proposals_path: Optional[Path] = None
     """Proposals file (default: the dataset's conventional place)."""
     max_proposals: Optional[int] = None
     """Only the first n proposals (quick looks)."""
-    drop_occluded_views: bool = False
-    """Drop interpolated views the full-scene render hides, as ``nvsmask3d eval --drop-occluded-views`` (the paper
-    keeps every interpolated view whose object renders at all; docs/method.md#prompts)."""
-    min_mask_pixels: int = 10
-    """Fewest object pixels that keep a view (reference views always; interpolated views with
-    --drop-occluded-views), as ``nvsmask3d eval --min-mask-pixels``."""
 
     def main(self) -> None:
-        if self.n_interp < 0:
-            raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
-        if self.top_k is not None and self.top_k < 1:
-            raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+        check_eval_settings(self.settings)  # the ranges nvsmask3d eval checks, in the one place they are checked
         if self.max_proposals is not None and self.max_proposals < 1:
             raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
-        check_range("--depth-threshold", self.depth_threshold, 0.0, low_open=True)
-        if self.min_mask_pixels < 1:
-            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
         if self.proposals_path is not None and not self.proposals_path.is_file():
             raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
         read_run_config(self.load_config)
         check_output_dir(self.save_prompts, "--save-prompts")
         trained = load_trained_scene(self.load_config)
-        proposals = load_scene_proposals(trained, self.proposals, self.proposals_path)
+        proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path)
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
-        config = make_views_config(
-            trained.metadata.defaults,
-            EvalConfig(prompt=self.prompt, n_interp=self.n_interp, top_k=self.top_k, depth_threshold=self.depth_threshold,
-                       drop_occluded_views=self.drop_occluded_views, min_mask_pixels=self.min_mask_pixels),
-        )
+        config = make_views_config(trained.metadata.defaults, self.settings)
         t0 = time.perf_counter()
         masks = proposals.masks.to(trained.scene.points.device)
         views = select_views(trained.scene, masks, config)

@@ -38,7 +38,8 @@ def test_table_keys_are_the_cli_choices() -> None:
     assert typing.get_type_hints(labelling.EvalConfig, globalns=vars(labelling))["prompt"] == PromptKind
     from nvsmask3d.scripts import prompts as prompts_script
 
-    assert typing.get_type_hints(prompts_script.Prompts, globalns=vars(prompts_script))["prompt"] == PromptKind
+    # nvsmask3d prompts takes its prompt option from EvalConfig (one definition of every setting)
+    assert typing.get_type_hints(prompts_script.Prompts, globalns=vars(prompts_script))["settings"] is labelling.EvalConfig
     assert typing.get_type_hints(PromptConfig)["kind"] == PromptKind
     # Reference views take exactly the kinds defined on a dataset image.
     assert typing.get_args(ReferenceKind) == tuple(k for k, s in PROMPT_KINDS.items() if s.dataset_image)

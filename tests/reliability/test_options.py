@@ -180,3 +180,17 @@ def test_config_cut_anywhere_is_one_line_and_the_whole_file_loads(tiny_trained_d
     assert older != text
     config.write_text(older)
     assert read_run_config(config).pipeline.clip.seed == 0
+
+
+def test_prompts_takes_the_eval_options(cli) -> None:
+    """nvsmask3d prompts declares none of the view options itself: they are EvalConfig's, checked in one place."""
+    import dataclasses
+
+    from nvsmask3d.eval.labelling import EvalConfig
+    from nvsmask3d.scripts.prompts import Prompts
+
+    own = {f.name for f in dataclasses.fields(Prompts)}
+    assert own == {"load_config", "save_prompts", "settings", "proposals_path", "max_proposals"}
+    assert not own & {f.name for f in dataclasses.fields(EvalConfig)}
+    r = cli("prompts", "--load-config", "nowhere/config.yml", "--alpha", "2")
+    assert (r.code, r.lines) == (2, ["error: --alpha must be in (0, 1], got 2.0"])
