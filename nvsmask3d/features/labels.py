@@ -24,7 +24,7 @@ Decisions:
 
 from __future__ import annotations
 
-from typing import List, Literal, NamedTuple, Optional, Sequence, Tuple, get_args
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -32,22 +32,18 @@ from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.features.confidence import (  # noqa: F401  (re-exported; kept apart for torch-free options)
+    CONFIDENCE_MODES,
+    DEFAULT_CONFIDENCE,
+    Confidence,
+    check_confidence,
+)
 
 #: CLIP's logit scale (exp of OpenAI's clamped ``logit_scale``), the default classification temperature.
 CLIP_LOGIT_SCALE = 100.0
 #: LERF's relevancy temperature, the default for free-text queries.
 QUERY_TEMPERATURE = 10.0
 DEFAULT_NEGATIVES: Tuple[str, ...] = ("object", "things", "stuff", "texture")
-
-Confidence = Literal["one", "softmax", "cosine"]
-"""How a prediction's confidence is computed: ``"one"`` 1.0 for every prediction (the paper, the authors and
-OpenMask3D), ``"softmax"`` softmax(temperature·cos) of the chosen class, ``"cosine"`` (1 + cos) / 2 of the chosen
-class (docs/method.md#labels)."""
-CONFIDENCE_MODES: Tuple[str, ...] = get_args(Confidence)
-"""The values of :data:`Confidence`, the paper's first."""
-DEFAULT_CONFIDENCE: Confidence = "one"
-"""The paper's protocol (docs/method.md#evaluation-protocol)."""
-
 
 class Classification(NamedTuple):
     """Labels of M proposals over T class texts (unpacks as ``label_ids, scores, probabilities``)."""
@@ -88,13 +84,6 @@ def cosine(features: Float[Tensor, "m d"], text_features: Float[Tensor, "t d"]) 
     a = F.normalize(features.float(), dim=-1)
     b = F.normalize(text_features.to(features.device).float(), dim=-1)
     return a @ b.T
-
-
-def check_confidence(confidence: str) -> Confidence:
-    """``confidence`` if it is one of :data:`CONFIDENCE_MODES`, else a one-line :class:`UserInputError`."""
-    if confidence not in CONFIDENCE_MODES:
-        raise UserInputError(f"confidence must be one of {', '.join(CONFIDENCE_MODES)}, got {confidence!r}")
-    return confidence  # type: ignore[return-value]
 
 
 def confidence_scores(

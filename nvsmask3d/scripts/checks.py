@@ -4,6 +4,9 @@
 The output checks create the folders an output needs and record them (:func:`created_folders`); when a later
 check refuses the run, the command removes them again (:func:`remove_created_folders`), so a refused run leaves
 no empty folder behind.
+
+The scene, ground-truth and CLIP modules are imported inside the checks that use them: ``nvsmask3d ap`` and
+``nvsmask3d --help`` import this module and must not import torch.
 """
 
 from __future__ import annotations
@@ -15,11 +18,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.benchmark_io import read_ground_truth
 from nvsmask3d.data.io import NAME_MAX, fits_file_name
 from nvsmask3d.data.scene_metadata import DatasetDefaults, SceneMetadata
-from nvsmask3d.features.clip import format_text
-from nvsmask3d.scene import read_run_config
 
 _created: List[Path] = []
 """Folders the output checks created since :func:`forget_created_folders` (absolute paths, in creation order)."""
@@ -117,6 +117,8 @@ def _scene_identity(config: Any) -> Tuple[str, Optional[str]]:
 def check_run_configs(paths: Sequence[Path]) -> List[Any]:
     """Every ``--load-config`` readable (see :func:`read_run_config`), none given twice, no scene trained twice
     (the same dataset folder and sequence). Returns the configs."""
+    from nvsmask3d.scene import read_run_config
+
     seen: Dict[Path, Path] = {}
     scenes: Dict[Tuple[str, Optional[str]], Path] = {}
     configs = []
@@ -161,6 +163,8 @@ def check_export_scene_name(name: str, where: str) -> None:
 
 def check_template(template: Optional[str]) -> None:
     """A text template with exactly one ``{}`` (see :func:`nvsmask3d.features.clip.format_text`)."""
+    from nvsmask3d.features.clip import format_text
+
     format_text("x", template)
 
 
@@ -241,6 +245,8 @@ def check_scenes(configs: Sequence[Any], paths: Sequence[Path], export: bool) ->
     outputs: the scene names are distinct (and exportable with ``export``), every ground truth covers its
     scene's points, and all scenes are of one dataset (they are pooled). ``configs``: the run configs of
     ``paths`` (:func:`check_run_configs`). Returns what was found, per scene."""
+    from nvsmask3d.data.benchmark_io import read_ground_truth
+
     checked: List[CheckedScene] = []
     names: Dict[str, str] = {}
     datasets: set = set()
@@ -294,4 +300,6 @@ def check_scene(trained: Any, where: str, seen: Dict[str, str], export: bool) ->
         check_export_scene_name(trained.name, where)
     gt_path = trained.metadata.gt_path
     if gt_path:
+        from nvsmask3d.data.benchmark_io import read_ground_truth
+
         read_ground_truth(gt_path, trained.scene.points.shape[0])

@@ -23,6 +23,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
+from nvsmask3d.nvs.prompt_kind_names import PromptKind  # noqa: F401  (re-exported; kept apart for torch-free options)
 from nvsmask3d.nvs.prompts.blur import blur_prompts
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, multi_level_boxes
 from nvsmask3d.nvs.prompts.masks import mask_boxes
@@ -30,9 +31,6 @@ from nvsmask3d.nvs.prompts.masks import mask_boxes
 if TYPE_CHECKING:  # config.py validates its kinds against this table
     from nvsmask3d.nvs.prompts.config import PromptConfig
 
-#: The prompt kinds as command-line choices (``PromptConfig.kind``, ``nvsmask3d eval --prompt``); equal to the keys
-#: of :data:`PROMPT_KINDS`.
-PromptKind = Literal["crop", "blur", "segmented-gaussian"]
 #: The kinds defined on a dataset image (``PromptConfig.reference_kind``); those with ``dataset_image``.
 ReferenceKind = Literal["crop", "blur"]
 

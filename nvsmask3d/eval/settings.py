@@ -1,0 +1,90 @@
+"""The evaluation options (:class:`EvalConfig`), apart from the labelling in :mod:`nvsmask3d.eval.labelling`: the
+commands' command lines are built from them, so this module imports no torch (``nvsmask3d --help`` stays fast)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+from nvsmask3d.console import UserInputError
+from nvsmask3d.features.confidence import Confidence, check_confidence
+from nvsmask3d.nvs.prompt_kind_names import PromptKind
+
+
+@dataclass
+class EvalConfig:
+    """Every knob of the evaluation (the paper's ablations); None means the dataset's default."""
+
+    prompt: PromptKind = "segmented-gaussian"
+    """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
+    n_interp: int = 1
+    """Novel views between consecutive top-k views (0: reference views only, the OpenMask3D-like baseline)."""
+    top_k: Optional[int] = None
+    """Reference views per proposal (default: 15 Replica, 5 ScanNet++)."""
+    alpha: float = 0.5
+    """WFB weight of the interpolated views, α in (0, 1]."""
+    fusion: Literal["wfb", "average"] = "wfb"
+    """Weighted Feature Balancing (the paper) or plain averaging of all view features (ablation)."""
+    depth_threshold: Optional[float] = None
+    """Visibility depth tolerance in metres (default: 0.4 Replica, 0.05 ScanNet++)."""
+    depth_source: Optional[Literal["sensor", "rendered"]] = None
+    """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
+    proposals: Literal["file", "gt"] = "file"
+    """Proposals from the dataset's proposals file, or the ground-truth instances (oracle upper bound)."""
+    multi_level: bool = False
+    """OpenMask3D's 3-level crops for the crop prompts."""
+    sam: bool = False
+    """Refine reference-view masks with SAM (pip install nvsmask3d[sam]), then 3-level crops (the paper's +SAM rows)."""
+    sam_checkpoint: Optional[Path] = None
+    """SAM weights file (e.g. sam_vit_h_4b8939.pth); needed with --sam."""
+    sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
+    """SAM architecture of --sam-checkpoint."""
+    sam_rounds: int = 10
+    """SAM rounds of fresh random points per reference view, the best-scoring mask kept. The paper's authors and
+    OpenMask3D use 10; fewer are cheaper and noisier (docs/method.md#sam)."""
+    sam_points_per_round: int = 5
+    """Positive points sampled from the projected 3D mask per SAM round. The paper: 5 ("five sampled points");
+    more points pin SAM to the whole object at the price of points on its borders (docs/method.md#sam)."""
+    template: Optional[str] = None
+    """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
+    confidence: Confidence = "one"
+    """Confidence written for each prediction. 'one' (the paper's protocol): 1.0 for every prediction, as the
+    authors and OpenMask3D write it, so AP ranks the predictions by file order and the ScanNet script's ties.
+    'softmax': softmax(100·cos) of the chosen class; 'cosine': (1 + cos) / 2 of it. Either ranks predictions
+    inside each class, which changes every AP number (usually up) and makes them incomparable with the paper's
+    Table 1 (docs/method.md#evaluation-protocol, #departures)."""
+    drop_occluded_views: bool = False
+    """Cut interpolated views' masks by an occlusion test against the full-scene render and drop those left with
+    fewer than --min-mask-pixels pixels (counted). The paper keeps every interpolated view whose object renders at
+    all ("only the projected 3D masks"; a segmented-Gaussian render shows the object whatever stands in front of
+    it); dropping removes views where the object is hidden or tiny, at the price of fewer views and the
+    full-scene renders (docs/method.md#prompts, #departures)."""
+    min_mask_pixels: int = 10
+    """Fewest object pixels that keep a view: always for reference views, and for interpolated views with
+    --drop-occluded-views (without it one rendered pixel keeps an interpolated view, the paper's protocol). The
+    reference-view rule is ours: a crop of a few pixels gives CLIP nothing to recognise (docs/method.md#prompts)."""
+    use_cache: bool = True
+    """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
+    hash_inputs: bool = False
+    """Key the feature cache by the SHA-256 of every input file (checkpoint, images, depth, points, proposals)
+    instead of their size and modification time (slower; for files rewritten with preserved timestamps)."""
+    batched: bool = True
+    """The optimised prompt path: several proposals at once, occlusion renders only in the objects' windows
+    (--no-batched: one proposal at a time with full-frame renders, the straightforward path; the same prompts,
+    slower)."""
+
+    def validate(self) -> None:
+        if not (0 < self.alpha <= 1):
+            raise UserInputError(f"--alpha must be in (0, 1], got {self.alpha}")
+        if self.n_interp < 0:
+            raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
+        if self.top_k is not None and self.top_k < 1:
+            raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+        check_confidence(self.confidence)
+        if self.min_mask_pixels < 1:
+            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
+        if self.sam_rounds < 1 or self.sam_points_per_round < 1:
+            raise UserInputError(
+                f"--sam-rounds and --sam-points-per-round must be >= 1, got {self.sam_rounds}, {self.sam_points_per_round}"
+            )
