@@ -11,24 +11,20 @@ from __future__ import annotations
 import signal
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import List, Literal, Optional
+from typing import TYPE_CHECKING, List, Literal, Optional
 
 import tyro
 from rich.markup import escape
 
-from nvsmask3d.benchmark import launchers
-from nvsmask3d.benchmark.files import read_status, write_status
-from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
-from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
-from nvsmask3d.benchmark.live import reconcile, status_table, watch
-from nvsmask3d.benchmark.processes import running_worker
-from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, pending_configs
-from nvsmask3d.benchmark.tables import write_report
-from nvsmask3d.benchmark.training import train_args_to_cli
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
-from nvsmask3d.eval.labelling import EvalConfig
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
+
+# The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
+# must not import torch.
+if TYPE_CHECKING:
+    from nvsmask3d.benchmark.spec import BenchmarkSpec
 
 
 @dataclass
@@ -103,6 +99,10 @@ class Benchmark:
 
     def spec(self) -> BenchmarkSpec:
         """The BenchmarkSpec of these options (validated: a one-line error for every user mistake)."""
+        from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
+        from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions
+        from nvsmask3d.benchmark.training import train_args_to_cli
+
         if self.data is None:
             raise UserInputError("--data ROOT is needed (or --collect DIR to only gather a benchmark's results)")
         if not Path(self.data).is_dir():
@@ -155,6 +155,10 @@ class Benchmark:
 
     # --------------------------------------------------------------------------------------------------------------
     def _run(self, spec: BenchmarkSpec) -> None:
+        from nvsmask3d.benchmark.files import read_status, write_status
+        from nvsmask3d.benchmark.processes import running_worker
+        from nvsmask3d.benchmark.spec import pending_configs
+
         spec.save()
         pending, running = [], {}
         for scene in spec.scenes:
@@ -184,6 +188,9 @@ class Benchmark:
     def _launch_and_watch(self, spec: BenchmarkSpec, pending: List[str]) -> None:
         """Start the workers and, unless --no-wait, show the live table until they end. Ctrl-C at any point (jobs
         submitted or not) is one line and exit status 130; local workers are stopped first."""
+        from nvsmask3d.benchmark import launchers
+        from nvsmask3d.benchmark.live import watch
+
         launched: List[launchers.LaunchedJob] = []
         try:
             if self.launcher == "local":
@@ -201,6 +208,8 @@ class Benchmark:
 
     def _interrupted(self, spec: BenchmarkSpec, launched: List) -> None:
         """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""
+        from nvsmask3d.benchmark import launchers
+
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if self.launcher == "local" or not launched:
             launchers.stop_local([lj for lj in launched if self.launcher == "local"])
@@ -211,6 +220,8 @@ class Benchmark:
         raise SystemExit(130) from None
 
     def _report(self, spec: BenchmarkSpec) -> None:
+        from nvsmask3d.benchmark.tables import write_report
+
         summary = write_report(spec)
         CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
         for scene, m in summary["missing"].items():
@@ -220,6 +231,10 @@ class Benchmark:
     def _collect(self, folder: Path) -> None:
         """Gather the folder's results (whether it was copied or moved: only this folder is read and written; the
         dataset stays where benchmark.json names it)."""
+        from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
+        from nvsmask3d.benchmark.live import reconcile, status_table
+        from nvsmask3d.benchmark.spec import BenchmarkSpec
+
         spec = BenchmarkSpec.load(folder)
         for scene in spec.scenes:
             job = job_of(spec.output, scene, spec.recorded_output)

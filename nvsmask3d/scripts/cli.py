@@ -1,4 +1,7 @@
-"""The ``nvsmask3d`` command: one console script with tyro subcommands."""
+"""The ``nvsmask3d`` command: one console script with tyro subcommands.
+
+Every subcommand module imports only its options at module top (torch, nerfstudio and open_clip where its
+``main`` runs), so ``nvsmask3d --help`` and ``nvsmask3d ap`` start without them (tests/scripts/test_startup.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from typing_extensions import Annotated
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo

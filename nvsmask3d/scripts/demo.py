@@ -9,19 +9,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
-import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.eval.ap import jsonable, print_ap_table
-from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-from nvsmask3d.features.clip import ClipConfig, build_encoder
-from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.eval import HEADLINE
-from nvsmask3d.train_run import build_trainer_config, train
+
+# torch, training, CLIP and the labelling are imported where used: `nvsmask3d --help` must not import torch.
 
 
 @dataclass
@@ -53,6 +51,10 @@ class Demo:
     runs (its AP measures the plumbing, not CLIP)."""
 
     def main(self) -> None:
+        import torch
+
+        from nvsmask3d.train_run import build_trainer_config, train
+
         cuda = torch.cuda.is_available() and self.rasterizer != "torch"
         scene_dir = self.data / self.scene
         t0 = time.perf_counter()
@@ -99,6 +101,13 @@ class Demo:
         CONSOLE.print(f"  ns-train nvsmask3d --data {data}     # the same scene through nerfstudio's CLI")
 
     def _evaluate(self, config_path: Path) -> None:
+        import torch
+
+        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.labelling import evaluate_scene, score_results
+        from nvsmask3d.features.clip import build_encoder
+        from nvsmask3d.scene import load_trained_scene
+
         CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
         try:
             encoder = build_encoder(self.clip)

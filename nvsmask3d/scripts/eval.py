@@ -6,9 +6,8 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
-import torch
 import tyro
 from rich.markup import escape
 
@@ -16,12 +15,13 @@ from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.data.scene_metadata import ExportFormat
-from nvsmask3d.eval.ap import jsonable, print_ap_table
-from nvsmask3d.eval.export import export_predictions
-from nvsmask3d.eval.labelling import EvalConfig, SceneResult, evaluate_scene, score_results
-from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
-from nvsmask3d.scene import load_trained_scene
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
+
+# torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
+if TYPE_CHECKING:
+    from nvsmask3d.eval.labelling import SceneResult
 
 HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
             "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
@@ -52,6 +52,13 @@ class Eval:
     prompts are recomputed (the cache is not read, and is rewritten)."""
 
     def main(self) -> None:
+        import torch
+
+        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.labelling import evaluate_scene, score_results
+        from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
+        from nvsmask3d.scene import load_trained_scene
+
         self.settings.validate()
         configs = check_eval_inputs(self)
         t_start = time.perf_counter()
@@ -108,6 +115,8 @@ class Eval:
         write_each(writes)
 
     def _export(self, results: List[SceneResult], export_format: ExportFormat) -> None:
+        from nvsmask3d.eval.export import export_predictions
+
         for r in results:
             export_predictions(export_format, self.export_predictions, r.name, r.masks, r.label_ids, r.scores)
         CONSOLE.print(f"Predictions written to {self.export_predictions}")

@@ -7,17 +7,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
-from nvsmask3d.eval.labelling import EvalConfig, make_views_config
-from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-from nvsmask3d.nvs.prompts import PromptKind
-from nvsmask3d.nvs.views import build_view_prompts, select_views
-from nvsmask3d.scene import load_scene_proposals, load_trained_scene
-from nvsmask3d.scripts.checks import check_output_dir, check_range, read_run_config
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.nvs.prompt_kind_names import PromptKind
+from nvsmask3d.scripts.checks import check_output_dir, check_range
+
+# torch, the scene and the views are imported in main(): `nvsmask3d --help` must not import torch.
 
 
 @dataclass
@@ -50,6 +48,13 @@ class Prompts:
     --drop-occluded-views), as ``nvsmask3d eval --min-mask-pixels``."""
 
     def main(self) -> None:
+        import torch
+
+        from nvsmask3d.eval.labelling import make_views_config
+        from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+        from nvsmask3d.nvs.views import build_view_prompts, select_views
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
+
         if self.n_interp < 0:
             raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
         if self.top_k is not None and self.top_k < 1:

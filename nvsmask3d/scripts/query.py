@@ -7,18 +7,17 @@ from pathlib import Path
 from typing import Optional, Tuple
 
 import numpy as np
-import torch
 import tyro
 from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported, write_ply_points
-from nvsmask3d.eval.labelling import EvalConfig, scene_features
-from nvsmask3d.features.clip import ClipConfig, build_encoder, check_clip_config, check_clip_texts
-from nvsmask3d.features.labels import query
-from nvsmask3d.scene import load_scene_proposals, load_trained_scene
-from nvsmask3d.scripts.checks import check_eval_settings, check_output_file, read_run_config
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
+
+# torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 
 
 @dataclass
@@ -43,6 +42,13 @@ class Query:
     """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
 
     def main(self) -> None:
+        import torch
+
+        from nvsmask3d.eval.labelling import scene_features
+        from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
+        from nvsmask3d.features.labels import query
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
+
         check_eval_settings(self.settings)
         if not self.text.strip():
             raise UserInputError("--text is empty; pass a description, e.g. --text 'a red chair'")
