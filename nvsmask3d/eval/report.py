@@ -10,11 +10,14 @@ stage, and the configuration (every evaluation option, the CLIP identity, the sc
 from __future__ import annotations
 
 from dataclasses import asdict
-from typing import Any, Dict, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Dict, Optional, Sequence
 
 from nvsmask3d.eval.ap import jsonable
-from nvsmask3d.eval.labelling import EvalConfig, SceneResult
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
+
+if TYPE_CHECKING:  # the labelling imports torch; the report (and `nvsmask3d --help`, through the demo) does not
+    from nvsmask3d.eval.labelling import SceneResult
 
 HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
             "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")

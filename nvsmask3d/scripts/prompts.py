@@ -7,17 +7,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import torch
 import tyro
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
-from nvsmask3d.eval.labelling import EvalConfig, make_views_config
-from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-from nvsmask3d.nvs.views import build_view_prompts, select_views
-from nvsmask3d.scene import load_scene_proposals, load_trained_scene
-from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir, read_run_config
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir
+
+# torch, the scene and the views are imported in main(): `nvsmask3d --help` must not import torch.
 
 
 @dataclass
@@ -38,6 +36,13 @@ class Prompts:
     """Only the first n proposals (quick looks)."""
 
     def main(self) -> None:
+        import torch
+
+        from nvsmask3d.eval.labelling import make_views_config
+        from nvsmask3d.nvs.contact_sheet import save_contact_sheets
+        from nvsmask3d.nvs.views import build_view_prompts, select_views
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
+
         check_eval_settings(self.settings)  # the ranges nvsmask3d eval checks, in the one place they are checked
         if self.max_proposals is not None and self.max_proposals < 1:
             raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
