@@ -2,7 +2,7 @@
 
 - ``local``: one worker process per visible GPU (``CUDA_VISIBLE_DEVICES`` set per worker), one CPU worker without a
   GPU, or ``--workers N``; the workers claim scenes from a shared list, so a slow scene does not hold up the others.
-- ``slurm``: a job array with one job per scene (``sbatch --array``, at most ``--slurm-array-parallelism`` at once);
+- ``slurm``: a job array with one job per scene (``sbatch --array``, at most ``--slurm.array-parallelism`` at once);
   submitit's own files go to ``DIR/slurm/<array>_<index>/`` and are linked from ``DIR/logs/<scene>/``.
 
 The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files, relative to DIR), so ``--collect``
@@ -38,22 +38,23 @@ JOBS_FILE = "jobs.json"
 
 @dataclass
 class SlurmOptions:
-    """Resources of every job of the SLURM array."""
+    """Resources of every job of the SLURM array (--launcher slurm)."""
 
     partition: Optional[str] = None
-    """Partition (sbatch --partition); None: the cluster's default."""
+    """SLURM partition (sbatch --partition); None: the cluster's default."""
     gpus_per_job: int = 1
-    """GPUs per job (one scene per job)."""
+    """GPUs per SLURM job (one scene per job)."""
     cpus_per_job: int = 8
-    """CPU cores per job."""
+    """CPU cores per SLURM job."""
     mem_gb: Optional[float] = 64
-    """Memory per job in GB (None: the cluster's default)."""
+    """Memory per SLURM job in GB (None: the cluster's default)."""
     time_min: int = 240
-    """Time limit per job in minutes; submitit requeues a job that reaches it (its work resumes)."""
+    """Time limit per SLURM job in minutes; submitit requeues a job that reaches it (its work resumes)."""
     array_parallelism: int = 64
-    """At most this many jobs of the array run at once."""
+    """At most this many SLURM jobs of the array run at once."""
     extra: List[str] = field(default_factory=list)
-    """Further sbatch options, KEY=VALUE (e.g. account=mylab, qos=high, constraint=a100); a bare KEY is a flag."""
+    """A further sbatch option, KEY=VALUE (repeatable; e.g. account=mylab, qos=high, constraint=a100); a bare KEY
+    is a flag."""
 
 
 def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
@@ -62,7 +63,7 @@ def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
         key, eq, value = item.partition("=")
         key = key.strip().lstrip("-").replace("-", "_")
         if not key:
-            raise UserInputError(f"--slurm-extra {item!r}: expected KEY=VALUE (e.g. account=mylab)")
+            raise UserInputError(f"--slurm.extra {item!r}: expected KEY=VALUE (e.g. account=mylab)")
         params[key] = value if eq else True
     return params
 

@@ -71,20 +71,10 @@ class Benchmark:
     """local: worker processes on this machine; slurm: a job array with one job per scene."""
     workers: Optional[int] = None
     """Local workers (default: one per visible GPU, or one CPU worker)."""
-    slurm_partition: Optional[str] = None
-    """SLURM partition (default: the cluster's)."""
-    slurm_gpus_per_job: int = 1
-    """GPUs per SLURM job."""
-    slurm_cpus_per_job: int = 8
-    """CPU cores per SLURM job."""
-    slurm_mem_gb: Optional[float] = 64
-    """Memory per SLURM job in GB (None: the cluster's default)."""
-    slurm_time_min: int = 240
-    """Time limit per SLURM job in minutes (a job that reaches it is requeued and resumes)."""
-    slurm_array_parallelism: int = 64
-    """At most this many SLURM jobs run at once."""
-    slurm_extra: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
-    """A further sbatch option, KEY=VALUE (repeatable), e.g. account=mylab."""
+    slurm: tyro.conf.UseAppendAction[launchers.SlurmOptions] = field(default_factory=launchers.SlurmOptions)
+    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab (the
+    earlier spellings --slurm-partition, --slurm-gpus-per-job, --slurm-cpus-per-job, --slurm-mem-gb,
+    --slurm-time-min, --slurm-array-parallelism, --slurm-extra still work)."""
     wait: bool = True
     """Wait for the jobs with the live table, then write the tables (--no-wait: return after submitting; later run
     nvsmask3d benchmark --collect DIR)."""
@@ -189,9 +179,7 @@ class Benchmark:
             if self.launcher == "local":
                 launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait, into=launched)
             else:
-                launched = launchers.launch_slurm(spec, pending, launchers.SlurmOptions(
-                    self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
-                    self.slurm_time_min, self.slurm_array_parallelism, list(self.slurm_extra)))
+                launched = launchers.launch_slurm(spec, pending, self.slurm)
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return

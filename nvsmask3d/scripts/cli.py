@@ -10,6 +10,7 @@ import tyro
 from rich.markup import escape
 from typing_extensions import Annotated
 
+from nvsmask3d.benchmark.launchers import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
@@ -64,24 +65,30 @@ def run(command) -> None:
         forget_created_folders()
 
 
-#: ``--clip-<field>`` (the flat spelling of earlier versions) → ``--clip.<field>`` of the nested ClipConfig.
-_FLAT_CLIP_FLAGS = {f"--clip-{f.name.replace('_', '-')}": f"--clip.{f.name.replace('_', '-')}"
-                    for f in dataclasses.fields(ClipConfig)}
+#: The nested configs whose fields earlier versions took as flat flags: ``--clip-<field>`` → ``--clip.<field>``
+#: (the ClipConfig of eval, query and benchmark), ``--slurm-<field>`` → ``--slurm.<field>`` (benchmark's SlurmOptions).
+_FLAT_FLAGS = {f"--{prefix}-{name}": f"--{prefix}.{name}"
+               for prefix, config in (("clip", ClipConfig), ("slurm", SlurmOptions))
+               for name in (f.name.replace("_", "-") for f in dataclasses.fields(config))}
 
 
-def nested_clip_flags(args: Sequence[str]) -> List[str]:
-    """The command line with the flat CLIP flags (``--clip-model M``, ``--clip-checkpoint=F``) spelled as the
-    nested ones tyro parses (``--clip.model M``); everything else unchanged."""
+def nested_flags(args: Sequence[str]) -> List[str]:
+    """The command line with the flat flags of the nested configs (``--clip-model M``, ``--slurm-partition=P``)
+    spelled as the nested ones tyro parses (``--clip.model M``, ``--slurm.partition=P``); everything else
+    unchanged."""
     out = []
     for arg in args:
         flag, sep, value = arg.partition("=")
-        out.append(_FLAT_CLIP_FLAGS.get(flag, flag) + sep + value if flag in _FLAT_CLIP_FLAGS else arg)
+        out.append(_FLAT_FLAGS[flag] + sep + value if flag in _FLAT_FLAGS else arg)
     return out
+
+
+nested_clip_flags = nested_flags  # its name from when only the CLIP flags had a flat spelling
 
 
 def entrypoint() -> None:
     tyro.extras.set_accent_color("bright_yellow")
-    run(tyro.cli(Commands, args=nested_clip_flags(sys.argv[1:])))
+    run(tyro.cli(Commands, args=nested_flags(sys.argv[1:])))
 
 
 if __name__ == "__main__":

@@ -46,6 +46,34 @@ def test_clip_options_are_the_nested_clip_config_and_the_flat_spellings_still_wo
     assert Benchmark().clip == ClipConfig()  # the defaults of nvsmask3d eval
 
 
+def test_slurm_options_are_the_nested_slurm_options_and_the_flat_spellings_still_work(tmp_path: Path) -> None:
+    import tyro
+
+    from nvsmask3d.benchmark.launchers import SlurmOptions
+    from nvsmask3d.scripts.benchmark import Benchmark
+    from nvsmask3d.scripts.cli import Commands, nested_flags
+
+    nested = ["benchmark", "--data", str(tmp_path), "--launcher", "slurm", "--slurm.partition", "gpu",
+              "--slurm.gpus-per-job", "2", "--slurm.cpus-per-job", "4", "--slurm.mem-gb", "None",
+              "--slurm.time-min", "60", "--slurm.array-parallelism", "3", "--slurm.extra", "account=mylab",
+              "--slurm.extra", "exclusive"]
+    flat = ["benchmark", "--data", str(tmp_path), "--launcher", "slurm", "--slurm-partition=gpu",
+            "--slurm-gpus-per-job", "2", "--slurm-cpus-per-job", "4", "--slurm-mem-gb", "None",
+            "--slurm-time-min=60", "--slurm-array-parallelism", "3", "--slurm-extra", "account=mylab",
+            "--slurm-extra", "exclusive"]
+    assert nested_flags(nested) == nested
+    assert nested_flags(flat) == [*nested[:5], "--slurm.partition=gpu", *nested[7:13], "--slurm.time-min=60",
+                                  *nested[15:]]
+    parsed = [tyro.cli(Commands, args=nested_flags(args)) for args in (nested, flat)]
+    assert all(isinstance(p, Benchmark) for p in parsed) and parsed[0] == parsed[1]
+    assert parsed[0].slurm == SlurmOptions(partition="gpu", gpus_per_job=2, cpus_per_job=4, mem_gb=None,
+                                           time_min=60, array_parallelism=3, extra=["account=mylab", "exclusive"])
+    assert Benchmark().slurm == SlurmOptions() == SlurmOptions(None, 1, 8, 64, 240, 64, [])
+    # A flag that only begins like one of them is left alone.
+    assert nested_flags(["--slurm-partitions", "x", "--slurm.extra=a=b"]) == ["--slurm-partitions", "x",
+                                                                               "--slurm.extra=a=b"]
+
+
 def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monkeypatch) -> None:
     from nvsmask3d.console import UserInputError
     from nvsmask3d.features.clip import ClipConfig
