@@ -7,7 +7,8 @@
 
 The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files, relative to DIR), so ``--collect``
 and a later ``--no-wait`` run can tell a running job from one that died. Local workers end with the command
-(:mod:`~nvsmask3d.benchmark.processes`); :func:`stop_local` is its Ctrl-C.
+(:mod:`~nvsmask3d.benchmark.processes`); :meth:`LocalLauncher.stop` is its Ctrl-C. The rest of the benchmark asks
+the :class:`Launcher` of a job (its ``launcher``) what it needs to know of it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, ClassVar, Dict, List, Literal, Optional, Protocol, Sequence, Type, runtime_checkable
 
 import psutil
 import torch
@@ -68,6 +69,44 @@ def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
     return params
 
 
+@runtime_checkable
+class Launcher(Protocol):
+    """A way of running the scene workers (:class:`LocalLauncher`, :class:`SlurmLauncher`): what the benchmark asks
+    of it and of the jobs it launched."""
+
+    name: ClassVar[str]
+    """Its --launcher name, as DIR/jobs.json records it."""
+    scheduled: ClassVar[bool]
+    """Whether its jobs are a scheduler's: they run on when the command ends, and the scheduler can be asked their
+    state (also from a later command); else they are processes of the command, which stops them."""
+
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+        """Start the workers of ``scenes``; each started job is appended to ``into`` at once (so a Ctrl-C between
+        two starts still knows the first), which is returned."""
+        ...
+
+    def stop(self, launched: Sequence[LaunchedJob]) -> None:
+        """The Ctrl-C of its launched jobs; returns once the ones it stops are gone."""
+        ...
+
+    def state(self, job: Any) -> str:
+        """The scheduler's word for a job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN)."""
+        ...
+
+    def job_id(self, job: Any) -> str:
+        """The job's id (local: its process id; SLURM: ARRAY_INDEX)."""
+        ...
+
+    def log_path(self, job: Any, stream: Literal["stdout", "stderr"]) -> Path:
+        """The job's own stdout or stderr file (submitit's)."""
+        ...
+
+    def reattach(self, folder: Path, job_id: str) -> Optional[Any]:
+        """The job of a DIR/jobs.json entry (its submitit folder and id), to ask its state from a later command;
+        None where there is none to ask."""
+        ...
+
+
 @dataclass
 class LaunchedJob:
     """A submitted job and the scenes it runs."""
@@ -76,6 +115,25 @@ class LaunchedJob:
     """The submitit Job."""
     scenes: List[str]
     """Scenes of the job (local workers: the scenes they may claim)."""
+    launcher: Launcher = field(default_factory=lambda: LocalLauncher())
+    """The launcher that started it (it answers for the job)."""
+
+
+class _SubmititJobs:
+    """What the launchers' submitit jobs answer alike."""
+
+    def job_id(self, job: Any) -> str:
+        return str(job.job_id)
+
+    def log_path(self, job: Any, stream: Literal["stdout", "stderr"]) -> Path:
+        return Path(getattr(job.paths, stream))
+
+    def state(self, job: Any) -> str:
+        try:
+            state = str(job.state)
+        except Exception:  # sacct unreachable
+            state = "UNKNOWN"
+        return state.split(" ")[0]
 
 
 def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optional[str]]:
@@ -96,40 +154,109 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
     return [names[i % gpus] for i in range(requested or gpus)]
 
 
-def launch_local(spec: BenchmarkSpec, scenes: Sequence[str], workers: Optional[int], wait: bool = True,
-                 into: Optional[List[LaunchedJob]] = None) -> List[LaunchedJob]:
-    """Start the local worker processes; with ``wait`` they end when this command ends (else they run on). Each
-    started job is appended to ``into`` at once (so a Ctrl-C between two starts still knows the first)."""
-    import submitit
+@dataclass
+class LocalLauncher(_SubmititJobs):
+    """Worker processes on this machine that claim scenes from a shared list; with ``wait`` they end when the
+    command ends (else they run on)."""
 
-    gpus = local_workers(workers, spec.train.device)[: max(1, len(scenes))]
-    claims = spec.output / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}" / "claims"
-    launched = [] if into is None else into
-    me = os.getpid()
-    worker = SceneWorker(spec, parent_pid=me if wait else None, parent_started=start_time(me) if wait else None)
-    for gpu in gpus:
-        executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
-        # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts. SIGINT is
-        # ignored from the shell down: a Ctrl-C in the terminal reaches the whole process group, and submitit's
-        # controller would print a KeyboardInterrupt traceback; the command stops the workers itself
-        # (stop_local), and a worker tied to the command takes SIGINT again (SceneWorker).
-        executor.update_parameters(timeout_min=60 * 24 * 30, name="nvsmask3d-benchmark",
-                                   setup=["trap '' INT", f"export CUDA_VISIBLE_DEVICES={shlex.quote(gpu or '')}"])
-        job = executor.submit(worker, list(scenes), str(claims))
-        launched.append(LaunchedJob(job, list(scenes)))
-    label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
-    CONSOLE.print(f"{len(gpus)} local worker(s) ({label}) for {len(scenes)} scene(s)")
-    _record(spec, "local", launched, per_scene=False)
-    return launched
+    workers: Optional[int] = None
+    """Local workers (None: one per visible GPU, or one CPU worker)."""
+    wait: bool = True
+    """Whether the workers are tied to this command (it waits for them)."""
+    name: ClassVar[str] = "local"
+    scheduled: ClassVar[bool] = False
+
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+        import submitit
+
+        gpus = local_workers(self.workers, spec.train.device)[: max(1, len(scenes))]
+        claims = spec.output / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}" / "claims"
+        me = os.getpid()
+        worker = SceneWorker(spec, parent_pid=me if self.wait else None,
+                             parent_started=start_time(me) if self.wait else None)
+        for gpu in gpus:
+            executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
+            # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts. SIGINT
+            # is ignored from the shell down: a Ctrl-C in the terminal reaches the whole process group, and
+            # submitit's controller would print a KeyboardInterrupt traceback; the command stops the workers itself
+            # (stop), and a worker tied to the command takes SIGINT again (SceneWorker).
+            executor.update_parameters(timeout_min=60 * 24 * 30, name="nvsmask3d-benchmark",
+                                       setup=["trap '' INT", f"export CUDA_VISIBLE_DEVICES={shlex.quote(gpu or '')}"])
+            job = executor.submit(worker, list(scenes), str(claims))
+            into.append(LaunchedJob(job, list(scenes), self))
+        label = ", ".join(f"GPU {g}" if g is not None else "CPU" for g in gpus)
+        CONSOLE.print(f"{len(gpus)} local worker(s) ({label}) for {len(scenes)} scene(s)")
+        _record(spec, self, into, per_scene=False)
+        return into
+
+    def stop(self, launched: Sequence[LaunchedJob], grace_s: float = 10.0) -> None:
+        """SIGINT to every process of each job (the worker writes "interrupted" to its scene's status and ends; the
+        shell and submitit's controller ignore it), SIGKILL to whatever is left after ``grace_s`` seconds."""
+        procs: List[psutil.Process] = []
+        for lj in launched:
+            try:
+                top = psutil.Process(int(self.job_id(lj.job)))
+                procs += [top, *top.children(recursive=True)]
+            except (psutil.Error, ValueError):  # already ended
+                continue
+        for proc in procs:
+            with contextlib.suppress(psutil.Error):  # ended meanwhile
+                proc.send_signal(signal.SIGINT)
+        _, alive = psutil.wait_procs(procs, timeout=grace_s)
+        for proc in alive:
+            with contextlib.suppress(psutil.Error):
+                proc.kill()
+        psutil.wait_procs(alive, timeout=grace_s)
+
+    def reattach(self, folder: Path, job_id: str) -> None:
+        return None  # another command's worker: its heartbeats tell whether it runs (processes)
 
 
-def launch_slurm(spec: BenchmarkSpec, scenes: Sequence[str], options: SlurmOptions) -> List[LaunchedJob]:
-    """Submit one SLURM array job per scene."""
-    import submitit
+@dataclass
+class SlurmLauncher(_SubmititJobs):
+    """A SLURM job array with one job per scene."""
 
-    if shutil.which("sbatch") is None:
-        raise UserInputError("--launcher slurm: sbatch not found on this machine (is SLURM installed and on PATH?)")
-    executor = submitit.AutoExecutor(folder=spec.output / "slurm" / "%j", cluster="slurm")
+    options: SlurmOptions = field(default_factory=SlurmOptions)
+    """Resources of every job."""
+    name: ClassVar[str] = "slurm"
+    scheduled: ClassVar[bool] = True
+
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+        import submitit
+
+        if shutil.which("sbatch") is None:
+            raise UserInputError("--launcher slurm: sbatch not found on this machine (is SLURM installed and on PATH?)")
+        executor = submitit.AutoExecutor(folder=spec.output / "slurm" / "%j", cluster="slurm")
+        executor.update_parameters(**_executor_parameters(self.options))
+        jobs = executor.map_array(SceneWorker(spec, raise_on_failure=True), [[s] for s in scenes])
+        into += [LaunchedJob(job, [scene], self) for job, scene in zip(jobs, scenes)]
+        CONSOLE.print(f"SLURM array {jobs[0].job_id.split('_')[0]}: {len(jobs)} job(s), one per scene")
+        _record(spec, self, into, per_scene=True)
+        return into
+
+    def stop(self, launched: Sequence[LaunchedJob]) -> None:
+        return None  # the jobs run on (scancel stops them); a later --collect gathers what they did
+
+    def state(self, job: Any) -> str:
+        """sacct through submitit, else squeue (clusters without accounting)."""
+        state = super().state(job)
+        if state == "UNKNOWN":
+            sq = _squeue_state(self.job_id(job))
+            state = "ENDED" if sq is None else sq.split(" ")[0]
+        return state
+
+    def reattach(self, folder: Path, job_id: str) -> Any:
+        import submitit
+
+        return submitit.SlurmJob(folder=folder, job_id=job_id)
+
+
+LAUNCHERS: Dict[str, Type[Launcher]] = {"local": LocalLauncher, "slurm": SlurmLauncher}
+"""The launchers by --launcher name."""
+
+
+def _executor_parameters(options: SlurmOptions) -> Dict[str, Any]:
+    """submitit's AutoExecutor parameters of the SLURM options."""
     params: Dict[str, Any] = {
         "name": "nvsmask3d-benchmark",
         "timeout_min": options.time_min,
@@ -147,68 +274,41 @@ def launch_slurm(spec: BenchmarkSpec, scenes: Sequence[str], options: SlurmOptio
     extra = _extra_parameters(options.extra)
     if extra:
         params["slurm_additional_parameters"] = extra
-    executor.update_parameters(**params)
-    jobs = executor.map_array(SceneWorker(spec, raise_on_failure=True), [[s] for s in scenes])
-    launched = [LaunchedJob(job, [scene]) for job, scene in zip(jobs, scenes)]
-    CONSOLE.print(f"SLURM array {jobs[0].job_id.split('_')[0]}: {len(jobs)} job(s), one per scene")
-    _record(spec, "slurm", launched, per_scene=True)
-    return launched
+    return params
 
 
-def _record(spec: BenchmarkSpec, launcher: str, launched: Sequence[LaunchedJob], per_scene: bool) -> None:
-    """Write DIR/jobs.json and, on SLURM, link each job's submitit logs from DIR/logs/<scene>/."""
+def _record(spec: BenchmarkSpec, launcher: Launcher, launched: Sequence[LaunchedJob], per_scene: bool) -> None:
+    """Write DIR/jobs.json and, with ``per_scene`` jobs, link each job's logs from DIR/logs/<scene>/."""
     record = read_json(spec.output / JOBS_FILE) or {"scenes": {}}
-    record.update(launcher=launcher, submitted=time.time())
+    record.update(launcher=launcher.name, submitted=time.time())
     for lj in launched:
+        job_id = launcher.job_id(lj.job)
         for scene in lj.scenes:
-            entry = {"job_id": str(lj.job.job_id), "launcher": launcher,
-                     "stdout": relative_to_folder(spec.output, lj.job.paths.stdout),
-                     "stderr": relative_to_folder(spec.output, lj.job.paths.stderr)}
+            entry = {"job_id": job_id, "launcher": launcher.name,
+                     **{kind: relative_to_folder(spec.output, launcher.log_path(lj.job, kind))
+                        for kind in ("stdout", "stderr")}}
             record["scenes"][scene] = entry
             if per_scene:
                 d = log_dir(spec.output, scene)
                 d.mkdir(parents=True, exist_ok=True)
                 for kind in ("stdout", "stderr"):
-                    link = d / f"slurm-{lj.job.job_id}.{'out' if kind == 'stdout' else 'err'}"
+                    link = d / f"slurm-{job_id}.{'out' if kind == 'stdout' else 'err'}"
                     if not link.is_symlink():  # relative: the link still works in a copied or moved folder
                         os.symlink(os.path.relpath(in_folder(spec.output, entry[kind]), d), link)
     write_json(spec.output / JOBS_FILE, record)
 
 
-def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None):
-    """The submitit job recorded for a scene (None when there is none), to ask its state; its files are read in
+def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None) -> Optional[LaunchedJob]:
+    """The job recorded for a scene, to ask its state (None when there is none to ask); its files are read in
     ``output`` (see :func:`~nvsmask3d.benchmark.files.in_folder` for ``recorded_output``)."""
     record = read_json(Path(output) / JOBS_FILE) or {}
     entry = record.get("scenes", {}).get(scene)
-    if entry is None:
+    launcher_type = LAUNCHERS.get(entry["launcher"]) if entry is not None else None
+    if launcher_type is None:
         return None
-    import submitit
-
-    if entry["launcher"] == "slurm":
-        folder = in_folder(output, entry["stdout"], recorded_output).parent
-        return submitit.SlurmJob(folder=folder, job_id=entry["job_id"])
-    return None
-
-
-def stop_local(launched: Sequence[LaunchedJob], grace_s: float = 10.0) -> None:
-    """Stop the local workers (Ctrl-C): SIGINT to every process of each job (the worker writes "interrupted" to its
-    scene's status and ends; the shell and submitit's controller ignore it), SIGKILL to whatever is left after
-    ``grace_s`` seconds. Returns once all of them are gone."""
-    procs: List[psutil.Process] = []
-    for lj in launched:
-        try:
-            top = psutil.Process(int(lj.job.job_id))
-            procs += [top, *top.children(recursive=True)]
-        except (psutil.Error, ValueError):  # already ended
-            continue
-    for proc in procs:
-        with contextlib.suppress(psutil.Error):  # ended meanwhile
-            proc.send_signal(signal.SIGINT)
-    _, alive = psutil.wait_procs(procs, timeout=grace_s)
-    for proc in alive:
-        with contextlib.suppress(psutil.Error):
-            proc.kill()
-    psutil.wait_procs(alive, timeout=grace_s)
+    launcher = launcher_type()
+    job = launcher.reattach(in_folder(output, entry["stdout"], recorded_output).parent, entry["job_id"])
+    return None if job is None else LaunchedJob(job, [scene], launcher)
 
 
 ENDED_STATES = ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "BOOT_FAIL",
@@ -230,24 +330,16 @@ def _squeue_state(job_id: str) -> Optional[str]:
     return states[0] if states else None
 
 
-def scheduler_state(job) -> str:
-    """The scheduler's word for a job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN): sacct through
-    submitit, else squeue (clusters without accounting)."""
-    try:
-        state = str(job.state)
-    except Exception:  # sacct unreachable
-        state = "UNKNOWN"
-    if state.split(" ")[0] == "UNKNOWN" and type(job).__name__ == "SlurmJob":
-        sq = _squeue_state(str(job.job_id))
-        state = "ENDED" if sq is None else sq
-    return state.split(" ")[0]
+def scheduler_state(launched: LaunchedJob) -> str:
+    """The scheduler's word for a launched job (RUNNING, PENDING, COMPLETED, CANCELLED, FAILED, ... or UNKNOWN)."""
+    return launched.launcher.state(launched.job)
 
 
-def job_finished(job) -> bool:
-    """Whether a job has ended (its result is written, or the scheduler says it ended)."""
+def job_finished(launched: LaunchedJob) -> bool:
+    """Whether a launched job has ended (its result is written, or its scheduler says it ended)."""
     try:
-        if job.done():
+        if launched.job.done():
             return True
     except Exception:  # a scheduler query failed: ask again below
         pass
-    return type(job).__name__ == "SlurmJob" and scheduler_state(job) in ENDED_STATES
+    return launched.launcher.scheduled and scheduler_state(launched) in ENDED_STATES

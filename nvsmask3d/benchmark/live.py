@@ -88,13 +88,13 @@ def reconcile(output: Path, scene: str, job_finished: bool, job_state: str, job_
 def watch(output: Path, scenes: Sequence[str], launched: List, refresh_s: float = 2.0, live: bool = True) -> None:
     """Show the live table until every job has ended, then settle the scenes of jobs that died."""
     def settle() -> bool:
-        finished = {id(lj): job_finished(lj.job) for lj in launched}
+        finished = {id(lj): job_finished(lj) for lj in launched}
         for scene in scenes:
             mine = [lj for lj in launched if scene in lj.scenes]
             # A scene is settled only when every job that could run it has ended (local workers share scenes).
             if mine and all(finished[id(lj)] for lj in mine):
                 last = mine[-1]
-                reconcile(output, scene, True, scheduler_state(last.job), str(last.job.paths.stderr))
+                reconcile(output, scene, True, scheduler_state(last), str(last.launcher.log_path(last.job, "stderr")))
         return all(finished.values())
 
     if not live or not CONSOLE.is_terminal:

@@ -175,27 +175,31 @@ class Benchmark:
         """Start the workers and, unless --no-wait, show the live table until they end. Ctrl-C at any point (jobs
         submitted or not) is one line and exit status 130; local workers are stopped first."""
         launched: List[launchers.LaunchedJob] = []
+        launcher = self._launcher()
         try:
-            if self.launcher == "local":
-                launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait, into=launched)
-            else:
-                launched = launchers.launch_slurm(spec, pending, self.slurm)
+            launcher.launch(spec, pending, into=launched)
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return
             watch(spec.output, spec.scenes, launched, live=self.live)
         except KeyboardInterrupt:
-            self._interrupted(spec, launched)
+            self._interrupted(spec, launcher, launched)
 
-    def _interrupted(self, spec: BenchmarkSpec, launched: List) -> None:
+    def _launcher(self) -> launchers.Launcher:
+        """The launcher of --launcher, with its options."""
+        if self.launcher == "slurm":
+            return launchers.SlurmLauncher(self.slurm)
+        return launchers.LocalLauncher(self.workers, wait=self.wait)
+
+    def _interrupted(self, spec: BenchmarkSpec, launcher: launchers.Launcher, launched: List) -> None:
         """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if self.launcher == "local" or not launched:
-            launchers.stop_local([lj for lj in launched if self.launcher == "local"])
-            CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
-        else:
+        if launcher.scheduled and launched:
             print_warning(f"Interrupted: the SLURM jobs keep running; later run "
                           f"nvsmask3d benchmark --collect {spec.output}")
+        else:
+            launcher.stop(launched)
+            CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
         raise SystemExit(130) from None
 
     def _report(self, spec: BenchmarkSpec) -> None:
@@ -212,6 +216,7 @@ class Benchmark:
         for scene in spec.scenes:
             job = job_of(spec.output, scene, spec.recorded_output)
             if job is not None:
-                reconcile(spec.output, scene, job_finished(job), scheduler_state(job), str(job.paths.stderr))
+                reconcile(spec.output, scene, job_finished(job), scheduler_state(job),
+                          str(job.launcher.log_path(job.job, "stderr")))
         CONSOLE.print(status_table(spec.output, spec.scenes))
         self._report(spec)  # from the benchmark folder alone: the dataset need not be here
