@@ -54,8 +54,7 @@ class SlurmOptions:
     array_parallelism: int = 64
     """At most this many SLURM jobs of the array run at once."""
     extra: List[str] = field(default_factory=list)
-    """A further sbatch option, KEY=VALUE (repeatable; e.g. account=mylab, qos=high, constraint=a100); a bare KEY
-    is a flag."""
+    """A further sbatch option: KEY=VALUE (e.g. account=mylab, qos=high, constraint=a100), or a bare KEY for a flag."""
 
 
 def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
