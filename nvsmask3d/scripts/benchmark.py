@@ -67,20 +67,10 @@ class Benchmark:
     """local: worker processes on this machine; slurm: a job array with one job per scene."""
     workers: Optional[int] = None
     """Local workers (default: one per visible GPU, or one CPU worker)."""
-    slurm_partition: Optional[str] = None
-    """SLURM partition (default: the cluster's)."""
-    slurm_gpus_per_job: int = 1
-    """GPUs per SLURM job."""
-    slurm_cpus_per_job: int = 8
-    """CPU cores per SLURM job."""
-    slurm_mem_gb: Optional[float] = 64
-    """Memory per SLURM job in GB (None: the cluster's default)."""
-    slurm_time_min: int = 240
-    """Time limit per SLURM job in minutes (a job that reaches it is requeued and resumes)."""
-    slurm_array_parallelism: int = 64
-    """At most this many SLURM jobs run at once."""
-    slurm_extra: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
-    """A further sbatch option, KEY=VALUE (repeatable), e.g. account=mylab."""
+    slurm: tyro.conf.UseAppendAction[launchers.SlurmOptions] = field(default_factory=launchers.SlurmOptions)
+    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab (the
+    earlier spellings --slurm-partition, --slurm-gpus-per-job, --slurm-cpus-per-job, --slurm-mem-gb,
+    --slurm-time-min, --slurm-array-parallelism, --slurm-extra still work)."""
     wait: bool = True
     """Wait for the jobs with the live table, then write the tables (--no-wait: return after submitting; later run
     nvsmask3d benchmark --collect DIR)."""
@@ -192,31 +182,33 @@ class Benchmark:
         from nvsmask3d.benchmark.live import watch
 
         launched: List[launchers.LaunchedJob] = []
+        launcher = self._launcher()
         try:
-            if self.launcher == "local":
-                launched = launchers.launch_local(spec, pending, self.workers, wait=self.wait, into=launched)
-            else:
-                launched = launchers.launch_slurm(spec, pending, launchers.SlurmOptions(
-                    self.slurm_partition, self.slurm_gpus_per_job, self.slurm_cpus_per_job, self.slurm_mem_gb,
-                    self.slurm_time_min, self.slurm_array_parallelism, list(self.slurm_extra)))
+            launcher.launch(spec, pending, into=launched)
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return
             watch(spec.output, spec.scenes, launched, live=self.live)
         except KeyboardInterrupt:
-            self._interrupted(spec, launched)
+            self._interrupted(spec, launcher, launched)
 
-    def _interrupted(self, spec: BenchmarkSpec, launched: List) -> None:
+    def _launcher(self) -> launchers.Launcher:
+        """The launcher of --launcher, with its options."""
+        if self.launcher == "slurm":
+            return launchers.SlurmLauncher(self.slurm)
+        return launchers.LocalLauncher(self.workers, wait=self.wait)
+
+    def _interrupted(self, spec: BenchmarkSpec, launcher: launchers.Launcher, launched: List) -> None:
         """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""
         from nvsmask3d.benchmark import launchers
 
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if self.launcher == "local" or not launched:
-            launchers.stop_local([lj for lj in launched if self.launcher == "local"])
-            CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
-        else:
+        if launcher.scheduled and launched:
             print_warning(f"Interrupted: the SLURM jobs keep running; later run "
                           f"nvsmask3d benchmark --collect {spec.output}")
+        else:
+            launcher.stop(launched)
+            CONSOLE.print("[yellow]Interrupted: local workers stopped; a rerun resumes where they were")
         raise SystemExit(130) from None
 
     def _report(self, spec: BenchmarkSpec) -> None:
@@ -239,6 +231,7 @@ class Benchmark:
         for scene in spec.scenes:
             job = job_of(spec.output, scene, spec.recorded_output)
             if job is not None:
-                reconcile(spec.output, scene, job_finished(job), scheduler_state(job), str(job.paths.stderr))
+                reconcile(spec.output, scene, job_finished(job), scheduler_state(job),
+                          str(job.launcher.log_path(job.job, "stderr")))
         CONSOLE.print(status_table(spec.output, spec.scenes))
         self._report(spec)  # from the benchmark folder alone: the dataset need not be here
