@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.eval import labelling
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.nvs.prompts import PROMPT_KINDS
 
@@ -135,7 +134,7 @@ GRID_FIELDS = tuple(
 
 
 def _field_types() -> Dict[str, Any]:
-    return typing.get_type_hints(EvalConfig, globalns=vars(labelling))
+    return typing.get_type_hints(EvalConfig)
 
 
 def parse_value(key: str, text: str, annotation: Any) -> Any:

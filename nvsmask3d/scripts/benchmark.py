@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, List, Literal, Optional
 import tyro
 from rich.markup import escape
 
+from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.settings import EvalConfig
@@ -24,6 +25,7 @@ from nvsmask3d.features.clip_config import ClipConfig
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
 # must not import torch.
 if TYPE_CHECKING:
+    from nvsmask3d.benchmark import launchers
     from nvsmask3d.benchmark.spec import BenchmarkSpec
 
 
@@ -67,7 +69,7 @@ class Benchmark:
     """local: worker processes on this machine; slurm: a job array with one job per scene."""
     workers: Optional[int] = None
     """Local workers (default: one per visible GPU, or one CPU worker)."""
-    slurm: tyro.conf.UseAppendAction[launchers.SlurmOptions] = field(default_factory=launchers.SlurmOptions)
+    slurm: tyro.conf.UseAppendAction[SlurmOptions] = field(default_factory=SlurmOptions)
     """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab (the
     earlier spellings --slurm-partition, --slurm-gpus-per-job, --slurm-cpus-per-job, --slurm-mem-gb,
     --slurm-time-min, --slurm-array-parallelism, --slurm-extra still work)."""
@@ -178,7 +180,6 @@ class Benchmark:
     def _launch_and_watch(self, spec: BenchmarkSpec, pending: List[str]) -> None:
         """Start the workers and, unless --no-wait, show the live table until they end. Ctrl-C at any point (jobs
         submitted or not) is one line and exit status 130; local workers are stopped first."""
-        from nvsmask3d.benchmark import launchers
         from nvsmask3d.benchmark.live import watch
 
         launched: List[launchers.LaunchedJob] = []
@@ -194,13 +195,14 @@ class Benchmark:
 
     def _launcher(self) -> launchers.Launcher:
         """The launcher of --launcher, with its options."""
+        from nvsmask3d.benchmark import launchers
+
         if self.launcher == "slurm":
             return launchers.SlurmLauncher(self.slurm)
         return launchers.LocalLauncher(self.workers, wait=self.wait)
 
     def _interrupted(self, spec: BenchmarkSpec, launcher: launchers.Launcher, launched: List) -> None:
         """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""
-        from nvsmask3d.benchmark import launchers
 
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if launcher.scheduled and launched:

@@ -13,7 +13,7 @@ import tyro
 from rich.markup import escape
 from typing_extensions import Annotated
 
-from nvsmask3d.benchmark.launchers import SlurmOptions
+from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene

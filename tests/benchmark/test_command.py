@@ -49,7 +49,7 @@ def test_clip_options_are_the_nested_clip_config_and_the_flat_spellings_still_wo
 def test_slurm_options_are_the_nested_slurm_options_and_the_flat_spellings_still_work(tmp_path: Path) -> None:
     import tyro
 
-    from nvsmask3d.benchmark.launchers import SlurmOptions
+    from nvsmask3d.benchmark.slurm_options import SlurmOptions
     from nvsmask3d.scripts.benchmark import Benchmark
     from nvsmask3d.scripts.cli import Commands, nested_flags
 
