@@ -18,6 +18,12 @@ and says whether any work is left. The build is only valid for the same gsplat, 
     python benchmarks/gsplat_build_cache.py save TARBALL       # after the first build
     python benchmarks/gsplat_build_cache.py restore TARBALL    # on a fresh machine, after installing gsplat
     python benchmarks/gsplat_build_cache.py check              # dry run: would ninja rebuild? (and why)
+    python benchmarks/gsplat_build_cache.py keep               # after reinstalling gsplat where its build is
+                                                               # already (a warm machine): date the sources again
+
+``keep`` is for the machine that still holds the build: reinstalling the wheels there (``pip install --upgrade``)
+writes gsplat's sources anew, and the next use rebuilds for minutes (seen on an H100: 383 s) unless the sources are
+dated back again.
 
 Importing gsplat is never needed here (the import itself would start the build).
 """
@@ -129,15 +135,32 @@ def restore(tarball: Path, folder: Optional[Path] = None, package: Optional[Path
     return ok
 
 
+def keep(folder: Optional[Path] = None, package: Optional[Path] = None) -> bool:
+    """Date the installed gsplat's sources 2020-01-01 so that the build already in ``folder`` (default: gsplat's)
+    stays up to date after a reinstall; whether ninja now finds nothing to do (False also when there is no build)."""
+    folder = build_dir() if folder is None else Path(folder)
+    if not any(folder.glob("*.so")):
+        print(f"no build in {folder}: nothing to keep")
+        return False
+    n = age_sources(gsplat_dir() if package is None else Path(package))
+    ok, why = ninja_dry_run(folder)
+    print(f"kept {folder}; {n} sources dated 2020-01-01; ninja: {'up to date' if ok else 'WOULD REBUILD'}")
+    if not ok:
+        print(why[:2000])
+    return ok
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("action", choices=["save", "restore", "check"])
+    ap.add_argument("action", choices=["save", "restore", "check", "keep"])
     ap.add_argument("tarball", nargs="?", type=Path)
     args = ap.parse_args()
     if args.action == "check":
         ok, why = ninja_dry_run(build_dir())
         print(f"{build_dir()}: {'up to date' if ok else 'would rebuild'}\n{why[:2000]}")
         sys.exit(0 if ok else 1)
+    if args.action == "keep":
+        sys.exit(0 if keep() else 1)
     if args.tarball is None:
         ap.error(f"{args.action} needs TARBALL")
     if args.action == "save":

@@ -86,3 +86,17 @@ def test_restore_after_a_reinstall_leaves_ninja_nothing_to_do(tmp_path, monkeypa
 def test_save_refuses_a_folder_without_a_build(tmp_path) -> None:
     with pytest.raises(SystemExit, match="no built extension"):
         cache.save(tmp_path / "x.tgz", tmp_path)
+
+
+def test_keep_after_a_reinstall_on_the_machine_that_holds_the_build(tmp_path) -> None:
+    """A warm machine reinstalls the wheels: its build would be redone unless the sources are dated back."""
+    package, build = tmp_path / "site" / "gsplat", tmp_path / "build"
+    _build(build, _install_sources(package))
+    time.sleep(1.1)
+    _install_sources(package)  # pip install --upgrade again: sources newer than the objects
+    ok, why = cache.ninja_dry_run(build)
+    assert not ok and "older than most recent input" in why, why
+    assert cache.keep(build, package)
+    run = subprocess.run(["ninja", "-C", str(build)], capture_output=True, text=True, check=True)
+    assert "no work to do" in run.stdout, run.stdout
+    assert not cache.keep(tmp_path / "empty", package)  # no build: nothing to keep
