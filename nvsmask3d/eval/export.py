@@ -203,9 +203,6 @@ def export_scannetpp_predictions(
     return _export(out_dir, scene, masks, label_ids, scores, "scannetpp", num_points)
 
 
-_EXPORTERS = {"scannet": export_scannet_predictions, "scannetpp": export_scannetpp_predictions}
-
-
 def export_predictions(
     fmt: ExportFormat,
     out_dir: Union[str, Path],
@@ -217,4 +214,4 @@ def export_predictions(
 ) -> Path:
     """Write one scene's predictions in a benchmark format (a scene's ``SceneMetadata.defaults.export_format``):
     :func:`export_scannet_predictions` or :func:`export_scannetpp_predictions`, same arguments."""
-    return _EXPORTERS[fmt](out_dir, scene, masks, label_ids, scores, num_points)
+    return _export(out_dir, scene, masks, label_ids, scores, fmt, num_points)
