@@ -71,8 +71,9 @@ def _no_traceback(result) -> None:
 
 @pytest.fixture
 def labelling_calls(monkeypatch):
-    """Records the scenes ``nvsmask3d eval`` labels (views, prompts, CLIP), still labelling them."""
-    from nvsmask3d.scripts import eval as eval_script
+    """Records the scenes ``nvsmask3d eval`` labels (views, prompts, CLIP), still labelling them (the command imports
+    ``evaluate_scene`` from the labelling module when it runs)."""
+    from nvsmask3d.eval import labelling as eval_script
 
     calls = []
     real = eval_script.evaluate_scene

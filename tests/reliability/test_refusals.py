@@ -35,7 +35,7 @@ def test_user_error_hook_prints_markup_safe_line_and_ctrl_c_line(capsys) -> None
 def test_ctrl_c_in_eval_is_one_line_and_leaves_no_results(cli, tiny_trained_demo, tiny_clip_args, tmp_path: Path,
                                                           monkeypatch) -> None:
     from nvsmask3d.console import INTERRUPTED
-    from nvsmask3d.scripts import eval as eval_script
+    from nvsmask3d.eval import labelling as eval_script  # where the command takes evaluate_scene from
 
     def interrupted(*_args, **_kwargs):
         raise KeyboardInterrupt
