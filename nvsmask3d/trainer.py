@@ -28,7 +28,7 @@ from nerfstudio.utils.decorators import check_main_thread
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
-from nvsmask3d.data.io import staging_directory
+from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
@@ -95,6 +95,20 @@ class NVSMask3DTrainerConfig(TrainerConfig):
         except UserInputError as err:
             _refuse(err)
         super().save_config()
+
+
+_FULL_AFTER_WRITE_FAILED = 64 << 20
+"""Free bytes under which a failed checkpoint write is taken for a full disk (torch's zip writer reports a failed
+write as "file write failed", without the errno)."""
+
+
+def _disk_full(err: BaseException, folder: Path) -> bool:
+    """Whether a checkpoint save failed for want of space: an ENOSPC/EDQUOT behind ``err``, or torch's zip writer's
+    failed write with the disk (nearly) full."""
+    if full_disk_cause(err) is not None:
+        return True
+    free = free_bytes(folder)
+    return "write failed" in str(err) and free is not None and free < _FULL_AFTER_WRITE_FAILED
 
 
 class NVSMask3DTrainer(Trainer):
@@ -184,6 +198,10 @@ class NVSMask3DTrainer(Trainer):
             self.checkpoint_dir = staging
             try:
                 super().save_checkpoint(step)
+            except (OSError, RuntimeError) as err:
+                if _disk_full(err, staging):  # one line naming the folder; the staging folder goes with it
+                    raise DiskFullError(final_dir, option="--output-dir") from None
+                raise
             finally:
                 self.checkpoint_dir = final_dir
             (written,) = staging.glob("*.ckpt")

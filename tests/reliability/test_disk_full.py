@@ -232,3 +232,33 @@ def test_unwritable_feature_cache_is_one_warning(tmp_path: Path, capsys, monkeyp
     assert lines == [f"warning: {entry}: prompt features not cached: Read-only file system; the evaluation goes on "
                      "without the cache"]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_a_full_disk_at_a_checkpoint_is_one_line_and_leaves_no_staging(tiny_demo_root: Path, tmp_path: Path,
+                                                                       monkeypatch) -> None:
+    """torch's zip writer reports a write that did not fit as "file write failed" (no errno): with the disk full
+    that is the one line of a full disk, naming the checkpoint folder, and the staging folder is gone."""
+    import torch
+
+    import nvsmask3d.data.io as dio
+    import nvsmask3d.trainer as trainer_module
+    from nvsmask3d.data.io import DiskFullError
+    from nvsmask3d.train_run import build_trainer_config, train
+
+    def no_room(*args, **kwargs):
+        raise RuntimeError("[enforce fail at inline_container.cc:664] . unexpected pos 64 vs 0 "
+                           "PytorchStreamWriter failed writing file data/0: file write failed")
+
+    config = build_trainer_config(tiny_demo_root, "demo", tmp_path / "out", steps=2, rasterizer="torch",
+                                  device_type="cpu", timestamp="t")
+    monkeypatch.setattr(torch, "save", no_room)
+    monkeypatch.setattr(dio, "free_bytes", lambda path: 0)
+    monkeypatch.setattr(trainer_module, "free_bytes", lambda path: 0)
+    with pytest.raises(DiskFullError) as err:
+        train(config)
+    models = config.get_base_dir() / "nerfstudio_models"
+    assert str(err.value) == (f"{models}: no space left on the device (0 B free); free some space or pass another "
+                              "--output-dir")
+    run = config.get_base_dir()
+    assert not list(models.glob("*.ckpt")) and not [p for p in run.iterdir() if p.name.startswith(".saving")]
