@@ -21,6 +21,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.scripts.checks import check_eval_settings
 
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
 # must not import torch.
@@ -108,7 +109,7 @@ class Benchmark:
             path = getattr(self.clip, name)
             if path is not None and not Path(path).expanduser().is_file():
                 raise UserInputError(f"--clip.{name.replace('_', '-')} {path}: not found")
-        self.settings.validate()
+        check_eval_settings(self.settings)  # the ranges nvsmask3d eval checks, in the one place they are checked
         configs = parse_configs(self.configs)
         validate_configs(configs, self.settings)
         train_args_to_cli(self.train_arg)

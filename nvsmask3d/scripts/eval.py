@@ -56,8 +56,7 @@ class Eval:
         from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
         from nvsmask3d.scene import load_trained_scene
 
-        self.settings.validate()
-        configs = check_eval_inputs(self)
+        configs = check_eval_inputs(self)  # every option range (check_eval_settings), configs, outputs
         t_start = time.perf_counter()
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before any scene work
         export = self.export_predictions is not None
