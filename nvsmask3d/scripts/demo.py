@@ -122,7 +122,7 @@ class Demo:
                 dataclasses.replace(self.clip, model=self.offline_clip_model, pretrained=None, checkpoint=None)
             )
         trained = load_trained_scene(config_path)
-        classes = get_class_list("replica")
+        classes = get_class_list(trained.metadata.defaults.class_list)  # the demo is a Replica-layout scene
         with torch.no_grad():
             config = EvalConfig()  # the paper's protocol
             result = evaluate_scene(trained, encoder, config, classes)
