@@ -16,8 +16,12 @@ $(VENV)/.installed: pyproject.toml constraints.txt | $(PY)
 	$(PIP) -e .
 	@touch $@
 
+# The screenshot tests drive Debian's headless chromium; it is installed here when absent (as root, or through sudo).
 $(VENV)/.installed-test: pyproject.toml constraints.txt $(VENV)/.installed
 	$(PIP) -e ".[test]"
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+	  ($(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq --no-install-recommends chromium fonts-dejavu-core) || \
+	  echo "chromium could not be installed: the screenshot tests skip (and fail under CI=true)"
 	@touch $@
 
 install: $(VENV)/.installed

@@ -60,3 +60,18 @@ def tiny_trained_demo(tiny_demo_root: Path, tmp_path_factory):
     model = trainer.pipeline.model
     model.eval()
     return model, config.get_base_dir() / "config.yml"
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """The headless Chromium of the screenshot tests. ``make install-test`` installs it; without it the tests skip
+    on a developer's machine and fail under CI (``CI=true``), where a skipped screenshot test would hide a defect."""
+    from nvsmask3d.testing.browser import find_chromium
+
+    binary = find_chromium()
+    if binary is None:
+        message = "no Chromium for the screenshot tests (apt-get install chromium, or set NVSMASK3D_CHROMIUM)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(message)
+        pytest.skip(message)
+    return binary
