@@ -6,7 +6,11 @@ The lists are data files packaged in ``nvsmask3d/data/classes/`` (loaded with :m
   all 48 are evaluated (floor, ceiling, wall and undefined are not in the list, hence void).
 - ``scannetpp``: the ScanNet++ top-100 semantic classes, label id = 0-based line index in ``scannetpp_top100.txt``;
   the instance benchmark evaluates the 84 names of ``scannetpp_top100_instance.txt`` (in that file's order).
-- ``scannet``: the 18 ScanNet v2 instance classes with their NYU40 ids, all evaluated.
+- ``scannet`` (also ``scannet20``): the 18 ScanNet v2 instance classes with their NYU40 ids, all evaluated (the
+  benchmark's 20 NYU40 classes less wall and floor, ScanNet's own convention).
+- ``scannet200``: ScanNet200's 200 classes (``scannet200_constants.py``: label ids of the ``id`` column of
+  ``scannetv2-labels.combined.tsv``), 198 evaluated (all but wall and floor), with the head / common / tail split
+  of ``scannet200_splits.py`` as :attr:`ClassList.groups` (docs/scannet.md).
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ from typing import Dict, Literal, Tuple
 
 from nvsmask3d.console import UserInputError
 
-ClassListName = Literal["replica", "scannetpp", "scannet"]
-CLASS_LIST_NAMES: Tuple[str, ...] = ("replica", "scannetpp", "scannet")
+ClassListName = Literal["replica", "scannetpp", "scannet", "scannet20", "scannet200"]
+CLASS_LIST_NAMES: Tuple[str, ...] = ("replica", "scannetpp", "scannet", "scannet20", "scannet200")
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,9 @@ class ClassList:
     """Ground-truth label id of each of ``names``."""
     eval_names: Tuple[str, ...]
     """Names of the evaluated classes (a subset of ``names``), in reporting order."""
+    groups: Dict[str, Tuple[str, ...]] = field(default_factory=dict, hash=False)
+    """Named subsets of the classes reported beside the overall AP (ScanNet200: ``head``, ``common``, ``tail``),
+    each in class-list order; empty for lists without such a split. Only a group's evaluated classes are scored."""
     eval_ids: Tuple[int, ...] = field(init=False)
     """Label ids of ``eval_names``."""
 
@@ -55,6 +62,10 @@ class ClassList:
         if len(set(self.eval_names)) != len(self.eval_names):
             raise ValueError(f"class list {self.name}: evaluated classes must be unique")
         object.__setattr__(self, "eval_ids", tuple(int(lookup[n]) for n in self.eval_names))
+        for group, members in self.groups.items():
+            unknown = [n for n in members if n not in lookup]
+            if unknown:
+                raise ValueError(f"class list {self.name}: group {group} names classes {unknown} not in the label space")
 
     @property
     def id_to_name(self) -> Dict[int, str]:
@@ -79,19 +90,27 @@ def _read_lines(filename: str) -> Tuple[str, ...]:
 
 
 def _from_json(name: str, filename: str) -> ClassList:
-    entries = json.loads(_read_text(filename))["classes"]
-    names = tuple(str(e["name"]) for e in entries)
-    ids = tuple(int(e["id"]) for e in entries)
-    return ClassList(name=name, names=names, ids=ids, eval_names=names)
+    """A list from its JSON: ``classes`` ([{id, name}]), optionally ``not_evaluated`` (names in the label space the
+    benchmark does not score) and ``groups`` ({group: [names]})."""
+    doc = json.loads(_read_text(filename))
+    names = tuple(str(e["name"]) for e in doc["classes"])
+    ids = tuple(int(e["id"]) for e in doc["classes"])
+    void = set(doc.get("not_evaluated", ()))
+    groups = {str(g): tuple(str(n) for n in members) for g, members in doc.get("groups", {}).items()}
+    return ClassList(name=name, names=names, ids=ids, eval_names=tuple(n for n in names if n not in void),
+                     groups=groups)
 
 
 @lru_cache(maxsize=None)
 def get_class_list(name: ClassListName) -> ClassList:
-    """The class list of a benchmark: ``"replica"`` (48), ``"scannetpp"`` (100, 84 evaluated) or ``"scannet"`` (18)."""
+    """The class list of a benchmark: ``"replica"`` (48), ``"scannetpp"`` (100, 84 evaluated), ``"scannet"`` or
+    ``"scannet20"`` (18) or ``"scannet200"`` (200, 198 evaluated, head / common / tail groups)."""
     if name == "replica":
         return _from_json("replica", "replica.json")
-    if name == "scannet":
-        return _from_json("scannet", "scannet.json")
+    if name in ("scannet", "scannet20"):
+        return _from_json(name, "scannet.json")
+    if name == "scannet200":
+        return _from_json("scannet200", "scannet200.json")
     if name == "scannetpp":
         semantic = _read_lines("scannetpp_top100.txt")
         instance = _read_lines("scannetpp_top100_instance.txt")

@@ -34,8 +34,9 @@ class AP:
     --pred-path, which must be those of --gt-path: a ground-truth scene without a prediction file is an error
     naming it, never silently counted as all missed (write an empty <scene>.txt to score a scene with no
     predictions)."""
-    classes: Literal["replica", "scannetpp", "scannet"] = "replica"
-    """Class list: Replica (48), ScanNet++ (84 instance classes of the top-100), ScanNet (18)."""
+    classes: Literal["replica", "scannetpp", "scannet", "scannet20", "scannet200"] = "replica"
+    """Class list: Replica (48), ScanNet++ (84 instance classes of the top-100), ScanNet (scannet or scannet20: 18),
+    ScanNet200 (198, with AP over its head / common / tail classes)."""
     ignore_path: Optional[Path] = None
     """ScanNet++ only: vertices the evaluation ignores (a mask file, a folder of them, or the ScanNet++ root)."""
     output: Optional[Path] = None
