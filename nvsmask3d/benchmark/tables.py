@@ -2,7 +2,8 @@
 
 For every configuration the finished scenes' predictions are scored together with the evaluation's own
 ``score_results``: AP / AP50 / AP25 as the mean over scenes (how the paper reports them) and pooled over scenes
-(the ScanNet benchmark's way), plus every scene on its own (``docs/method.md#evaluation-protocol``). A scene
+(the ScanNet benchmark's way), plus every scene on its own (``docs/method.md#evaluation-protocol``) and, for a
+class list with groups (ScanNet200), AP over each group's classes (``groups``: head / common / tail). A scene
 without an up-to-date result for a configuration is listed as missing, with its stage, error line and log.
 """
 
@@ -58,7 +59,9 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
                                  "scene_mean": None, "pooled": None, "per_scene": {}}
         if scores is not None:
             entry["scene_mean"] = {k: _clean(scores["scene_mean"][k]) for k in KEYS}
-            entry["pooled"] = {k: _clean(scores[k]) for k in KEYS}
+            entry["pooled"] = {k: _clean(scores["pooled"][k]) for k in KEYS}
+            if "groups" in scores:
+                entry["groups"] = {g: {k: _clean(v[k]) for k in KEYS} for g, v in scores["groups"].items()}
             entry["per_scene"] = {s: {k: _clean(v[k]) for k in KEYS} for s, v in scores["per_scene"].items()}
         configs[c.id] = entry
     missing = {}
@@ -119,6 +122,7 @@ def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
                 rows.append([cells.get(col, "") for col in spec_t.columns] + [_pct(mean.get(k)) for k in KEYS]
                             + [_pct(pooled.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
         out += ["", f"## {spec_t.title}", "", _md_table(header, rows, len(spec_t.columns))]
+    out += _group_table(summary)
     header = ["configuration"] + [f"{s} AP / AP50 / AP25" for s in spec.scenes]
     rows = []
     for cid in configs:
@@ -127,6 +131,19 @@ def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
                                     for s in spec.scenes])
     out += ["", "## Per scene", "", _md_table(header, rows, 1), ""]
     return "\n".join(out)
+
+
+def _group_table(summary: Dict[str, Any]) -> List[str]:
+    """Markdown lines of the per-group table (ScanNet200's head / common / tail), none without groups."""
+    with_groups = {cid: e["groups"] for cid, e in summary["configs"].items() if e.get("groups")}
+    if not with_groups:
+        return []
+    names = list(next(iter(with_groups.values())))
+    header = ["configuration"] + [f"{g} {k}" for g in names for k in KEYS]
+    rows = [[f"`{cid}`"] + [_pct(groups.get(g, {}).get(k)) for g in names for k in KEYS]
+            for cid, groups in with_groups.items()]
+    return ["", "## AP over class groups (mean of the pooled per-class AP of each group's classes)", "",
+            _md_table(header, rows, 1)]
 
 
 def csv_text(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
@@ -139,11 +156,13 @@ def csv_text(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
         e = summary["configs"][c.id]
         tables = ";".join(dict.fromkeys(r.table for r in c.rows))
         base = [c.id, tables, *[c.overrides.get(k, "") for k in keys]]
-        scopes = [("scene_mean", e["scene_mean"]), ("pooled", e["pooled"])] + list(e["per_scene"].items())
+        groups = [(f"group:{g}", v) for g, v in (e.get("groups") or {}).items()]
+        scopes = [("scene_mean", e["scene_mean"]), ("pooled", e["pooled"])] + groups + list(e["per_scene"].items())
         for scope, vals in scopes:
             vals = vals or {}
+            pooled = scope in ("scene_mean", "pooled") or scope.startswith("group:")
             w.writerow(base + [scope] + ["" if vals.get(k) is None else f"{100.0 * vals[k]:.4f}" for k in KEYS]
-                       + [len(e["scenes"]) if scope in ("scene_mean", "pooled") else 1])
+                       + [len(e["scenes"]) if pooled else 1])
     return buf.getvalue()
 
 

@@ -81,6 +81,7 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.eval.ap_groups import group_scores
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)
 """IoU thresholds of the benchmark: 0.50, 0.55, …, 0.90 and 0.25 (float64, as the official script builds them)."""
@@ -484,7 +485,9 @@ def evaluate_instances(
          "scene_mean": {"AP", "AP50", "AP25", "num_scenes"},
          "pooled": {"AP", "AP50", "AP25"},
          "per_class": {name: {"AP", "AP50", "AP25"}}  (pooled over scenes: the benchmark's per-class numbers),
-         "per_scene": {scene: {"AP", "AP50", "AP25", "per_class"}}}
+         "per_scene": {scene: {"AP", "AP50", "AP25", "per_class"}},
+         "groups": {group: {"AP", "AP50", "AP25"}}  (only for a class list with groups, e.g. ScanNet200's head /
+                   common / tail: the mean of the group's pooled per-class values, :mod:`nvsmask3d.eval.ap_groups`)}
 
     A scene's AP is the mean over the classes with an evaluated ground-truth instance in that scene (the others are
     NaN there: a scene's false positives of classes absent from its ground truth do not lower its AP, while they
@@ -505,13 +508,16 @@ def evaluate_instances(
     per_scene = {s: summarise(ap_matrix([matches[s]], num_classes), classes.eval_names) for s in scenes}
     scene_mean: Dict = {key: _nanmean([per_scene[s][key] for s in scenes]) for key in ("AP", "AP50", "AP25")}
     scene_mean["num_scenes"] = int(sum(not np.isnan(per_scene[s]["AP"]) for s in scenes))
-    return {
+    out = {
         **{key: scene_mean[key] for key in ("AP", "AP50", "AP25")},
         "scene_mean": scene_mean,
         "pooled": {key: pooled[key] for key in ("AP", "AP50", "AP25")},
         "per_class": pooled["per_class"],
         "per_scene": per_scene,
     }
+    if classes.groups:
+        out["groups"] = group_scores(pooled["per_class"], classes)
+    return out
 
 
 def jsonable(results: Dict) -> Dict:
@@ -571,4 +577,6 @@ def print_ap_table(
     table.add_row(f"[bold]{label}[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
     pooled_label = "pooled over scenes (benchmark)" if several else "pooled (benchmark)"
     table.add_row(pooled_label, *(_fmt(pooled.get(k)) for k in keys))
+    for group, vals in (results.get("groups") or {}).items():  # ScanNet200's head / common / tail
+        table.add_row(f"{escape(group)} classes (pooled)", *(_fmt(vals.get(k)) for k in keys))
     console.print(table)

@@ -2,7 +2,8 @@
 
 Under ``results`` the scores (:func:`nvsmask3d.eval.labelling.score_results`): AP / AP50 / AP25 at the top level as
 the headline (the mean of the per-scene APs, as the paper reports), ``pooled`` (the benchmark server's), ``per_scene``
-and ``per_class``; a ``headline`` line says which is which. Then, per scene, what was labelled and the time of every
+and ``per_class``, and ``groups`` (AP over the head / common / tail classes) for a class list with groups
+(ScanNet200); a ``headline`` line says which is which. Then, per scene, what was labelled and the time of every
 stage, and the configuration (every evaluation option, the CLIP identity, the scenes). Callers add their own keys
 (the benchmark's config id and hashes).
 """
