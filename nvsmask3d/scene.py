@@ -243,6 +243,8 @@ def trained_scene_from_pipeline(
         image_size=(W, H),
         depth=depth,
         frame_indices=torch.as_tensor(meta.frame_indices) if meta.frame_indices else None,
+        depth_K=None if depth_source != "sensor" or meta.depth_K is None  # rendered depth: the colour camera's
+        else torch.tensor(meta.depth_K, dtype=torch.float32, device=device).expand(len(cams), 3, 3).clone(),
     )
     return TrainedScene(model, scene, meta, list(outputs.image_filenames), cache_dir, checkpoint_dir, depth_source,
                         model_lock)

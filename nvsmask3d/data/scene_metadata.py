@@ -65,6 +65,10 @@ class SceneMetadata:
     """Metres per stored depth unit."""
     depth_size: Optional[Tuple[int, int]] = None
     """(width, height) of the depth maps when they differ from the images; None: read from the first file."""
+    depth_K: Optional[Tuple[Tuple[float, float, float], ...]] = None
+    """3x3 matrix of the depth camera at ``depth_size`` (continuous convention) when depth comes from a camera of
+    its own sharing the colour camera's pose (ScanNet's ``intrinsic_depth.txt``); None: the colour camera scaled to
+    ``depth_size``."""
     depth_origin: Optional[str] = None
     """Where the depth maps came from ('sensor', 'remap', ...); None: the dataset's sensor."""
     ignore_mask_path: Optional[Path] = None

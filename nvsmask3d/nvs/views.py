@@ -126,6 +126,9 @@ class SceneCameras:
     """Depth per camera in metres, 0 = invalid (sensor depth read once, or rendered)."""
     frame_indices: Optional[Int[Tensor, " c"]] = None
     """Dataset frame number of every camera (time order for the top-k); None: camera order."""
+    depth_K: Optional[Float[Tensor, "c 3 3"]] = None
+    """The depth camera at the depth resolution when the depth maps come from a camera of their own (ScanNet);
+    None: K scaled to the depth resolution."""
 
     def __post_init__(self) -> None:
         C = self.c2w.shape[0]
@@ -160,7 +163,8 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
     """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once."""
     vis = config.visibility
     scores = visibility_scores(
-        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements
+        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
+        depth_K=scene.depth_K,
     )
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
@@ -306,6 +310,7 @@ class _Stages:
         visible = visible_points(
             pts, scene.c2w[ref], scene.K[ref], scene.image_size, self.depth[ref.to(self.depth.device)],
             cfg.visibility.delta, max_elements=cfg.visibility.max_elements,
+            depth_K=None if scene.depth_K is None else scene.depth_K[ref],
         )
         uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
         ref_masks = object_pixel_masks(uv, visible, self.H, self.W)

@@ -20,6 +20,9 @@ Conventions:
       sx = Wd / W on fx, skew and cx, sy = Hd / H on fy and cy (equivalently u_d = sx·u, v_d = sy·v). The image
       bounds are those of the RGB image (:func:`nvsmask3d.data.intrinsics.scale_intrinsics`; the authors' code does
       not rescale, ``docs/method.md#visibility``).
+    * Depth from a camera of its own (``depth_K``: ScanNet's depth sensor, same pose, other intrinsics): the depth
+      pixel of an image point is (u_d, v_d, 1) = K_d K⁻¹ (u, v, 1), exact for two pinhole cameras with one centre
+      and axes; the point must then lie inside both images.
     * Scores are exact integer counts ([M, C] int64) and do not depend on the chunking or the device: the
       projection runs in float64 by default and the counting is a float32 product of 0/1 matrices over point
       chunks of fewer than 2**24 points, which is exact.
@@ -242,6 +245,7 @@ def _visible_chunk(
     h: int,
     depth: Tensor,  # [c, hd, wd] compute device
     delta: float,
+    depth_K: Optional[Tensor] = None,  # [c, 3, 3] compute dtype: the depth camera; None: K scaled
 ) -> Tensor:
     """visible [c, n] bool for one chunk (no checks)."""
     c = c2w.shape[0]
@@ -250,7 +254,12 @@ def _visible_chunk(
     u, v = uv[..., 0], uv[..., 1]
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0)  # NaN compares False
     zero = torch.zeros((), dtype=u.dtype, device=u.device)
-    if (wd, hd) != (w, h):  # depth pixel coordinates: K scaled by (Wd/W, Hd/H)
+    if depth_K is not None:  # the depth camera's pixel of the same ray: K_d K⁻¹ (u, v, 1)
+        A = depth_K @ torch.linalg.inv(K)  # [c, 3, 3], affine (last row 0, 0, 1)
+        u, v = (A[:, 0, 0:1] * u + A[:, 0, 1:2] * v + A[:, 0, 2:3],
+                A[:, 1, 0:1] * u + A[:, 1, 1:2] * v + A[:, 1, 2:3])
+        inside &= (u >= 0) & (u < wd) & (v >= 0) & (v < hd)
+    elif (wd, hd) != (w, h):  # depth pixel coordinates: K scaled by (Wd/W, Hd/H)
         u = u * (wd / w)
         v = v * (hd / h)
     ui = torch.where(inside, u, zero).floor_().to(torch.long).clamp_(0, wd - 1)
@@ -270,6 +279,7 @@ def visible_points(
     *,
     max_elements: Optional[int] = AUTO,
     compute_dtype: torch.dtype = torch.float64,
+    depth_K: Optional[Float[Tensor, "c 3 3"]] = None,
 ) -> Bool[Tensor, "c n"]:
     """Per-camera, per-point visibility: inside the image, z > 0, valid depth and |z − depth| <= delta.
 
@@ -285,6 +295,8 @@ def visible_points(
         delta: depth tolerance in metres.
         max_elements: (camera, point) pairs per chunk; 0: the device's default; None: everything at once.
         compute_dtype: dtype of the projection (float64 keeps results device-independent).
+        depth_K: [C, 3, 3] the depth camera at the depth resolution when it is not K scaled (see the module
+            docstring); None: K scaled to the depth resolution.
 
     Returns:
         [C, N] bool on the points' device.
@@ -301,6 +313,7 @@ def visible_points(
     pts = points.to(compute_dtype)
     c2w_ = c2w.to(device=dev, dtype=compute_dtype)
     K_ = K.to(device=dev, dtype=compute_dtype)
+    Kd = None if depth_K is None else depth_K.to(device=dev, dtype=compute_dtype)
     w, h = int(image_size[0]), int(image_size[1])
     out = torch.zeros((c, n), dtype=torch.bool, device=dev)
     if n == 0 or c == 0:
@@ -311,7 +324,8 @@ def visible_points(
         d = depth[c0:c1].to(dev)
         for p0 in range(0, n, pc):
             p1 = min(n, p0 + pc)
-            out[c0:c1, p0:p1] = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta)
+            out[c0:c1, p0:p1] = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
+                                               None if Kd is None else Kd[c0:c1])
     return out
 
 
@@ -358,6 +372,7 @@ def visibility_scores(
     camera_chunk: Optional[int] = None,
     compute_dtype: torch.dtype = torch.float64,
     progress: bool = False,
+    depth_K: Optional[Float[Tensor, "c 3 3"]] = None,
 ) -> Int[Tensor, "m c"]:
     """Camera pose visibility scores: S[m, c] = number of proposal m's points visible from camera c.
 
@@ -380,6 +395,7 @@ def visibility_scores(
         camera_chunk: cameras per chunk (overrides the budget).
         compute_dtype: dtype of the projection (float64: results independent of device and chunking).
         progress: show a progress bar over the chunks.
+        depth_K: [C, 3, 3] the depth camera at the depth resolution (ScanNet's depth sensor); None: K scaled.
 
     Returns:
         [M, C] int64 scores on the points' device. A proposal without points gets a zero row.
@@ -414,6 +430,7 @@ def visibility_scores(
     pts = points[union].to(compute_dtype)
     c2w_ = c2w.to(device=dev, dtype=compute_dtype)
     K_ = K.to(device=dev, dtype=compute_dtype)
+    Kd = None if depth_K is None else depth_K.to(device=dev, dtype=compute_dtype)
     w, h = int(image_size[0]), int(image_size[1])
     pc, cc = _chunk_sizes(nu, c, m, _budget(max_elements, dev), point_chunk, camera_chunk)
     if depth.device == dev:  # points outer: each point chunk's mask block is built once
@@ -430,7 +447,8 @@ def visibility_scores(
                 block, block_at = masks[:, union[p0:p1]].to(torch.float32), p0
             if depth_at != c0:
                 d, depth_at = depth[c0:c1].to(dev), c0
-            vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta)  # [c, p]
+            vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
+                                 None if Kd is None else Kd[c0:c1])  # [c, p]
             counts = block @ vis.to(torch.float32).T  # [M, c], exact integers
             scores[:, c0:c1] += counts.to(torch.long)
             advance()

@@ -1,0 +1,126 @@
+"""ScanNet instance ground truth from ScanNet's own files, in the benchmark's per-vertex ids.
+
+Inputs of a scene ``<scene>`` (ScanNet v2 ``scans/<scene>/``):
+
+- ``<scene>_vh_clean_2.0.010000.segs.json``: ``segIndices``, one segment id per vertex of ``<scene>_vh_clean_2.ply``;
+- ``<scene>.aggregation.json`` (or ``<scene>_vh_clean.aggregation.json``): ``segGroups``, each an object
+  (``objectId``, 0-based) with its raw ``label`` and its ``segments``;
+- ``scannetv2-labels.combined.tsv``: ``raw_category`` → ``nyu40id`` (ScanNet20) or ``id`` (ScanNet200: the ids of
+  ``scannet200_constants.py``).
+
+Output, per vertex: ``label_id * 1000 + objectId + 1`` for vertices of an object, 0 for the others (ScanNet's
+``export_train_mesh_for_evaluation.py`` numbers instances ``objectId + 1``; the ``label * 1000 + instance`` ids are
+what ``evaluate_semantic_instance.py`` reads). Objects are written in the file's order, so a vertex claimed by two
+objects gets the later one (as ScanNet's export). A raw label missing from the tsv (or with an empty id) gives label
+id 0, i.e. void, as do the classes the benchmark does not evaluate (their ids are not in the class list).
+The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.ground_truth`).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+from typing import Dict, List, Literal, Optional
+
+import numpy as np
+from rich.markup import escape
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.benchmark_io import write_ids
+from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
+from nvsmask3d.datasets.scannetpp.scannetpp_depth import stat_key
+
+LabelSpace = Literal["scannet20", "scannet200"]
+LABEL_COLUMN: Dict[str, str] = {"scannet20": "nyu40id", "scannet200": "id"}
+"""The tsv column that gives a raw category its label id, per class list."""
+LABELS_TSV = "scannetv2-labels.combined.tsv"
+GT_CACHE_VERSION = 1
+"""Bumped whenever the conversion changes (part of the cached file's key)."""
+
+
+def read_label_map(path: Path, column: str) -> Dict[str, int]:
+    """``scannetv2-labels.combined.tsv`` → {raw_category: int(column)}; rows whose ``column`` is empty are left out."""
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle, delimiter="\t"))
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserInputError(f"{path}: cannot read the ScanNet label table ({err})") from None
+    if not rows or "raw_category" not in rows[0] or column not in rows[0]:
+        raise UserInputError(f"{path}: expected a tab-separated table with columns raw_category and {column}")
+    out: Dict[str, int] = {}
+    for k, row in enumerate(rows):
+        value = (row.get(column) or "").strip()
+        if not value:
+            continue
+        try:
+            out[row["raw_category"]] = int(value)
+        except ValueError:
+            raise UserInputError(f"{path}: line {k + 2}: {column} {value!r} is not an integer") from None
+    return out
+
+
+def convert_scannet_annotation(segs_json: Path, aggregation_json: Path, label_map: Dict[str, int],
+                               num_points: int) -> np.ndarray:
+    """[N] int64 instance ids (``label_id * 1000 + objectId + 1``, 0 unannotated) of a scene's vertices.
+
+    Args:
+        segs_json: ``<scene>_vh_clean_2.0.010000.segs.json`` (must list ``num_points`` vertices).
+        aggregation_json: ``<scene>.aggregation.json``.
+        label_map: raw category → label id (:func:`read_label_map`).
+        num_points: vertices of ``<scene>_vh_clean_2.ply``.
+    """
+    seg = read_segments_json(segs_json, num_points)
+    ids = np.zeros(num_points, dtype=np.int64)
+    for k, group in enumerate(read_segments_anno_json(aggregation_json)):
+        object_id = k if group.object_id is None else group.object_id
+        if object_id < 0 or object_id >= 999:
+            raise UserInputError(f"{aggregation_json}: segGroups[{k}] has objectId {object_id}, outside 0..998")
+        ids[np.isin(seg, group.segments)] = label_map.get(group.label, 0) * 1000 + object_id + 1
+    return ids
+
+
+def annotation_files(scene_dir: Path, scene: str) -> Optional[List[Path]]:
+    """(segs.json, aggregation.json) of a scene folder, or None when either is missing."""
+    segs = scene_dir / f"{scene}_vh_clean_2.0.010000.segs.json"
+    aggs = [scene_dir / f"{scene}.aggregation.json", scene_dir / f"{scene}_vh_clean.aggregation.json"]
+    agg = next((p for p in aggs if p.is_file()), None)
+    return [segs, agg] if segs.is_file() and agg is not None else None
+
+
+def find_labels_tsv(given: Optional[Path], scene_dir: Path) -> Optional[Path]:
+    """The label table: ``given`` (must exist), else the first ``scannetv2-labels.combined.tsv`` in the scene
+    folder, the dataset root or the root's parent (where ScanNet's download script puts it)."""
+    if given is not None:
+        if not Path(given).is_file():
+            raise UserInputError(f"{given}: label table not found (ScanNet's {LABELS_TSV})")
+        return Path(given)
+    for folder in (scene_dir, scene_dir.parent, scene_dir.parent.parent, scene_dir.parent.parent.parent):
+        if (folder / LABELS_TSV).is_file():
+            return folder / LABELS_TSV
+    return None
+
+
+def gt_from_annotation(scene_dir: Path, scene: str, labels: LabelSpace, labels_tsv: Optional[Path],
+                       cache_dir: Path, num_points: int) -> Optional[Path]:
+    """The scene's ground truth converted once (:func:`convert_scannet_annotation`) into ``cache_dir``, keyed by its
+    inputs and the label space; None when the annotation or the label table is missing."""
+    files = annotation_files(scene_dir, scene)
+    tsv = find_labels_tsv(labels_tsv, scene_dir)
+    if files is None or tsv is None:
+        return None
+    inputs = files + [tsv]
+    key = {"version": GT_CACHE_VERSION, "labels": labels,
+           "inputs": {str(p.resolve()): stat_key(p) for p in inputs}}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    out = Path(cache_dir) / f"{scene}_{labels}_gt_{digest}.txt"
+    if out.is_file():
+        CONSOLE.log(f"Reusing ground truth converted from the ScanNet annotation: {escape(str(out))}")
+        return out
+    ids = convert_scannet_annotation(files[0], files[1], read_label_map(tsv, LABEL_COLUMN[labels]), num_points)
+    write_ids(out, ids)  # atomic
+    CONSOLE.log(f"Converted {escape(str(files[1]))} into {labels} ground truth "
+                f"({len(np.unique(ids[ids >= 1000]))} labelled instances): {escape(str(out))}")
+    return out
