@@ -1,0 +1,163 @@
+"""The ScanNet dataparser on a scene written in ScanNet's own formats, and the ground-truth conversion against
+values derived by hand."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.scannet_fixture import INVALID_FRAME, SCENE, write_scannet_scene
+
+from nvsmask3d.console import UserInputError
+from nvsmask3d.datasets.scannet.scannet_gt import convert_scannet_annotation, read_label_map
+
+TSV = ("id\traw_category\tcategory\tcount\tnyu40id\teigen13id\tnyuClass\tnyu40class\n"
+       "2\tchair\tchair\t4923\t5\t4\tchair\tchair\n"
+       "1\twall\twall\t8277\t1\t12\twall\twall\n"
+       "4\ttable\ttable\t1170\t7\t8\ttable\ttable\n"
+       "1300\tvase\tvase\t20\t40\t\tvase\totherprop\n"
+       "1301\tmystery\tmystery\t1\t\t\t\t\n")
+
+
+def _write_annotation(tmp: Path):
+    segs = tmp / "s_vh_clean_2.0.010000.segs.json"
+    segs.write_text(json.dumps({"segIndices": [7, 7, 3, 3, 9, 9, 5, 5, 1, 1, 8, 8]}))
+    agg = tmp / "s.aggregation.json"
+    agg.write_text(json.dumps({"segGroups": [
+        {"objectId": 0, "label": "chair", "segments": [7, 3]},     # vertices 0-3
+        {"objectId": 1, "label": "wall", "segments": [9]},         # vertices 4-5
+        {"objectId": 2, "label": "unknown thing", "segments": [5]},  # vertices 6-7: not in the tsv
+        {"objectId": 3, "label": "table", "segments": [5, 1]},     # vertices 6-9: later object wins 6-7
+        {"objectId": 4, "label": "vase", "segments": [42]},        # a segment no vertex has
+    ]}))
+    tsv = tmp / "labels.tsv"
+    tsv.write_text(TSV)
+    return segs, agg, tsv
+
+
+def test_ground_truth_from_scannets_files_derived_by_hand(tmp_path):
+    segs, agg, tsv = _write_annotation(tmp_path)
+    # vertex:          0     1     2     3     4     5     6     7     8     9    10 11 (segment 8: unannotated)
+    # ScanNet200 ids: chair 2, wall 1, table 4; instance = objectId + 1
+    want200 = [2001, 2001, 2001, 2001, 1002, 1002, 4004, 4004, 4004, 4004, 0, 0]
+    # NYU40 ids: chair 5, wall 1, table 7
+    want20 = [5001, 5001, 5001, 5001, 1002, 1002, 7004, 7004, 7004, 7004, 0, 0]
+    got200 = convert_scannet_annotation(segs, agg, read_label_map(tsv, "id"), 12)
+    got20 = convert_scannet_annotation(segs, agg, read_label_map(tsv, "nyu40id"), 12)
+    assert got200.tolist() == want200 and got20.tolist() == want20
+    assert read_label_map(tsv, "nyu40id") == {"chair": 5, "wall": 1, "table": 7, "vase": 40}  # empty id: left out
+
+
+def test_ground_truth_refusals_are_one_line(tmp_path):
+    segs, agg, tsv = _write_annotation(tmp_path)
+    with pytest.raises(UserInputError, match=re.escape(f"{segs}: 12 segIndices, expected 13 (one per mesh vertex)")):
+        convert_scannet_annotation(segs, agg, read_label_map(tsv, "id"), 13)
+    bad = tmp_path / "bad.tsv"
+    bad.write_text("id\tname\n1\twall\n")
+    with pytest.raises(UserInputError, match=re.escape(f"{bad}: expected a tab-separated table with columns "
+                                                       "raw_category and nyu40id")):
+        read_label_map(bad, "nyu40id")
+
+
+@pytest.fixture(scope="module")
+def scannet_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scannet") / "root"
+    return root, write_scannet_scene(root)
+
+
+def _parse(root: Path, tmp: Path, **kw):
+    from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig
+
+    cfg = ScanNetDataParserConfig(data=root, sequence=SCENE, frame_stride=1, cache_dir=tmp / "cache", **kw)
+    return cfg.setup().get_dataparser_outputs("train")
+
+
+def test_the_sens_layout_two_cameras_and_the_inf_pose(scannet_root, tmp_path, capsys):
+    from nvsmask3d.data.scene_metadata import SceneMetadata
+
+    root, info = scannet_root
+    outputs = _parse(root, tmp_path)
+    meta = SceneMetadata.of(outputs.metadata)
+    out = capsys.readouterr().out
+    assert f"dropping 1 frame(s) with non-finite poses: pose/{INVALID_FRAME}.txt" in " ".join(out.split())
+    assert (meta.dataset, meta.layout, meta.defaults.class_list) == ("scannet200", "sens", "scannet200")
+    assert (meta.defaults.top_k, meta.defaults.depth_tolerance) == (5, 0.2)
+    assert meta.frame_indices == [i for i in info["frames"] if i != INVALID_FRAME]
+    assert meta.depth_size == (40, 30) and np.allclose(meta.depth_K, info["K_depth"], atol=1e-6)
+    K = outputs.cameras.get_intrinsics_matrices()[0].double().numpy()
+    assert np.allclose(K, info["K"], atol=1e-4)  # ScanNet's integer-centre K, +0.5 on the principal point
+    assert int(outputs.cameras.width[0]) == info["size"][0] and len(outputs.metadata["points3D_xyz"]) == info[
+        "num_points"]
+    assert meta.proposals_path == root / "scannet_masks" / f"{SCENE}.pt"
+    gt = np.loadtxt(meta.gt_path, dtype=np.int64)
+    for obj in info["groups"]:  # converted ids: the tsv's ScanNet200 id * 1000 + objectId + 1, or void
+        verts = np.isin(info["seg"], obj["segments"])
+        expected = {"chair": 2, "table": 4, "lamp": 28, "couch": 6, "wall": 1, "floor": 3, "vase": 1300}.get(
+            obj["label"])
+        if expected is not None:
+            assert set(gt[verts].tolist()) == {expected * 1000 + obj["objectId"] + 1}, obj["label"]
+        elif obj["label"] == "tv screen":
+            assert set(gt[verts].tolist()) == {obj["objectId"] + 1}  # not in the tsv: label 0, void
+
+
+def test_scannet20_labels_with_nyu40_ids(scannet_root, tmp_path):
+    from nvsmask3d.data.scene_metadata import SceneMetadata
+
+    root, info = scannet_root
+    meta = SceneMetadata.of(_parse(root, tmp_path, classes="scannet20").metadata)
+    assert (meta.dataset, meta.defaults.class_list) == ("scannet", "scannet20")
+    gt = np.loadtxt(meta.gt_path, dtype=np.int64)
+    chair = next(g for g in info["groups"] if g["label"] == "chair")
+    assert set(gt[np.isin(info["seg"], chair["segments"])].tolist()) == {5000 + chair["objectId"] + 1}
+
+
+def test_the_openyolo3d_layout_uses_the_colour_camera_scaled(scannet_root, tmp_path):
+    from nvsmask3d.data.scene_metadata import SceneMetadata
+
+    root, info = scannet_root
+    copy = tmp_path / "oy" / SCENE
+    src = info["scene_dir"]
+    for sub in ("color", "depth"):
+        shutil.copytree(src / sub, copy / sub)
+    shutil.copytree(src / "pose", copy / "poses")
+    shutil.copy(src / "intrinsic" / "intrinsic_color.txt", copy / "intrinsics.txt")
+    shutil.copy(src / f"{SCENE}_vh_clean_2.ply", copy / f"{SCENE}_vh_clean_2.ply")
+    (tmp_path / "oy" / "ground_truth").mkdir()
+    (tmp_path / "oy" / "ground_truth" / f"{SCENE}.txt").write_text("0\n" * info["num_points"])
+    meta = SceneMetadata.of(_parse(tmp_path / "oy", tmp_path).metadata)
+    assert (meta.layout, meta.depth_K, meta.gt_path) == ("openyolo3d", None,
+                                                         tmp_path / "oy" / "ground_truth" / f"{SCENE}.txt")
+
+
+def test_a_missing_depth_map_and_a_root_without_sequence_are_one_line(scannet_root, tmp_path):
+    root, info = scannet_root
+    copy = tmp_path / "r"
+    shutil.copytree(root, copy)
+    (copy / "scans" / SCENE / "depth" / "5.png").unlink()
+    with pytest.raises(UserInputError, match=re.escape(f"{copy / 'scans' / SCENE / 'depth'}: no depth map for 1 "
+                                                       "selected frame(s): 5")):
+        _parse(copy, tmp_path)
+    from nvsmask3d.datasets.scannet.dataparser import resolve_scene_dir
+
+    with pytest.raises(UserInputError, match=re.escape(f"{copy}: is a dataset root; pass --sequence, e.g. one of: "
+                                                       f"{SCENE}")):
+        resolve_scene_dir(copy, None)
+
+
+def test_the_profiles_registry_and_entry_point():
+    import tomllib
+
+    from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.datasets.scannet.dataparser import scannet_dataparser
+
+    assert get_profile("scannet200").defaults.class_list == "scannet200"
+    assert get_profile("ScanNet").defaults.class_list == get_profile("scannet20").defaults.class_list == "scannet20"
+    assert get_profile("scannet200").frame_stride == 10
+    project = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+    entry = project["project"]["entry-points"]["nerfstudio.dataparser_configs"]["nvsmask3d-scannet"]
+    assert entry == "nvsmask3d.datasets.scannet.dataparser:scannet_dataparser"
+    assert scannet_dataparser.config.classes == "scannet200"
