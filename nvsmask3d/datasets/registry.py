@@ -18,12 +18,13 @@ from importlib.metadata import entry_points
 from typing import Dict, List
 
 from nvsmask3d.console import UserInputError, exception_line
-from nvsmask3d.datasets import replica, scannetpp
+from nvsmask3d.datasets import capture, replica, scannetpp
 from nvsmask3d.datasets.profile import DatasetProfile
 
 PROFILES: Dict[str, DatasetProfile] = {
     "replica": replica.PROFILE,
     "scannetpp": scannetpp.PROFILE,
+    "capture": capture.PROFILE,
 }
 
 

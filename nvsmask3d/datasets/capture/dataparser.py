@@ -1,0 +1,324 @@
+"""Own-capture dataparser (``nvsmask3d-capture``): the folder ``ns-process-data`` writes (``transforms.json``,
+images, optional depth maps, ``ply_file_path``), read as the other nvsmask3d dataparsers read their datasets.
+
+World frame = the frame of ``transforms.json`` (ns-process-data's, after its ``applied_transform``), untouched: no
+re-orientation, centring or scaling (nerfstudio's own dataparser does those; here poses, depth and points must keep
+agreeing). Poses go from nerfstudio's OpenGL camera axes to OpenCV once
+(:func:`~nvsmask3d.datasets.capture.transforms.nerfstudio_c2w_to_opencv`); non-rigid poses are refused, rotations
+re-orthonormalised (:mod:`nvsmask3d.datasets.base`). Lens distortion is not modelled: frames with distortion
+coefficients are used as pinhole frames, with one note.
+
+Points: the vertices of ``ply_file_path`` in file order (COLMAP's ``sparse_pc.ply``, a Polycam mesh), or, without
+a PLY, the depth maps of the training frames fused into a voxel-averaged cloud cached under ``cache_dir``. A capture
+with neither is refused in one line. Proposals: ``proposals_path``, else the built-in geometric generator
+(:mod:`nvsmask3d.data.geometric_proposals`), written once as ``.npz`` under ``cache_dir`` and read from there like
+any proposals file. Ground truth: ``gt_path`` (one label_id*1000+instance per point), when you have one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type
+
+import numpy as np
+from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
+from nerfstudio.plugins.registry_dataparser import DataParserSpecification
+from rich.markup import escape
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data import io as dio
+from nvsmask3d.data.depth import check_depth_maps
+from nvsmask3d.data.geometric_proposals import GeometricProposalConfig, geometric_proposals, write_proposals_npz
+from nvsmask3d.data.intrinsics import scale_intrinsics
+from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
+from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.datasets.base import (
+    ParsedScene,
+    SceneDataParser,
+    check_sizes,
+    check_split_options,
+    checked_split,
+    stride_positions,
+    valid_poses,
+)
+from nvsmask3d.datasets.capture import PROFILE
+from nvsmask3d.datasets.capture.transforms import (
+    TRANSFORMS_NAME,
+    CaptureListing,
+    nerfstudio_c2w_to_opencv,
+    read_transforms,
+)
+
+LAYOUT = "nerfstudio"
+_CACHE_VERSION = 1
+
+
+@dataclass
+class CaptureDataParserConfig(DataParserConfig):
+    """Own captures processed by ns-process-data (transforms.json), world = the poses' frame, untouched."""
+
+    _target: Type = field(default_factory=lambda: CaptureDataParser)
+    """Target class to instantiate."""
+    data: Path = Path("capture")
+    """The folder ns-process-data wrote (holding transforms.json), or a folder of such folders (then --sequence)."""
+    sequence: Optional[str] = None
+    """Capture folder under --data; may be omitted when --data is the capture folder."""
+    downscale_factor: int = 1
+    """Read the images from images_<factor>/ (ns-process-data writes images_2, _4, _8); 1: the listed ones."""
+    depth_unit_scale_factor: float = 1e-3
+    """Scene units per stored depth value (nerfstudio's convention: 1e-3, depth PNGs in millimetres)."""
+    frame_stride: int = 1
+    """Use every N-th frame (of the frames sorted by file path), before the train/eval split."""
+    eval_interval: int = 0
+    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
+    N-th frame is held out of training and forms the eval split."""
+    voxel_size: float = 0.01
+    """Voxel side (scene units) of the cloud fused from the depth maps (only without ply_file_path)."""
+    fusion_pixel_stride: int = 2
+    """Back-project every N-th depth pixel in both directions when fusing."""
+    fusion_max_depth: Optional[float] = None
+    """Ignore depths beyond this (scene units) when fusing; None keeps all."""
+    cache_dir: Optional[Path] = None
+    """Folder for the fused cloud and the generated proposals. None: outputs/<capture>/ of the working directory;
+    ns-train nvsmask3d sets it under its --output-dir."""
+    proposals_path: Optional[Path] = None
+    """3D mask proposals in the point order of the scene cloud (.pt, .npy or .npz). None: generated from the
+    points by the built-in geometric generator (a fallback) and cached under cache_dir."""
+    generator: GeometricProposalConfig = field(default_factory=GeometricProposalConfig)
+    """Settings of the built-in proposal generator (used without proposals_path)."""
+    gt_path: Optional[Path] = None
+    """Instance ground truth (one label_id*1000+instance per point), when there is one."""
+    scene_box_margin: float = 0.1
+    """Margin (scene units) added on every side of the points' bounding box to form the scene box."""
+
+    cache_dir_field: ClassVar[str] = "cache_dir"
+    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
+
+
+def is_capture(folder: Path) -> bool:
+    return (Path(folder) / TRANSFORMS_NAME).is_file()
+
+
+def list_scenes(root: Path) -> List[str]:
+    """Names of the sub-folders of ``root`` holding a transforms.json, sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and is_capture(p))
+
+
+def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Path:
+    """The capture folder for ``--data`` and ``--sequence`` (see :class:`CaptureDataParserConfig`)."""
+    data = Path(data)
+    if not data.is_dir():
+        raise UserInputError(f"{data}: capture folder not found (expected the folder ns-process-data wrote)")
+    if is_capture(data) and (sequence is None or sequence == data.name):
+        return data
+    if sequence is None:
+        found = list_scenes(data)
+        if found:
+            raise UserInputError(f"{data}: holds several captures; pass --sequence, one of: {', '.join(found)}")
+        raise UserInputError(
+            f"{data}: no {TRANSFORMS_NAME} here; process the images first: ns-process-data images --data <photos> "
+            f"--output-dir {data}"
+        )
+    scene = data / sequence
+    if not is_capture(scene):
+        found = list_scenes(data)
+        raise UserInputError(f"{scene}: no {TRANSFORMS_NAME}; captures in {data}: {', '.join(found) or 'none'}")
+    return scene
+
+
+def given_file(path: Optional[Path], option: str) -> Optional[Path]:
+    """``path`` when it is a file, None when not given; a missing one is one line naming the option."""
+    if path is None:
+        return None
+    if not Path(path).is_file():
+        raise UserInputError(f"{option} {path}: file not found")
+    return Path(path)
+
+
+def _digest(key: Dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode("utf-8")).hexdigest()[:16]
+
+
+def cache_folder(config: CaptureDataParserConfig, name: str) -> Path:
+    return Path(config.cache_dir) if config.cache_dir is not None else Path("outputs") / name
+
+
+def cache_file(folder: Path, name: str, kind: str, digest: str, suffix: str) -> Path:
+    """``<folder>/<name>_<kind>_<digest><suffix>``, the name shortened where it would not fit a file name."""
+    file_name = f"{name}_{kind}_{digest}{suffix}"
+    if not dio.fits_file_name(file_name):  # the digest keys the file, the name is only for people
+        file_name = f"{dio.short_prefix(name)}_{kind}_{digest}{suffix}"
+    return folder / file_name
+
+
+@dataclass
+class CaptureFrames:
+    """The usable frames of a capture (after the stride, with finite poses)."""
+
+    image_paths: List[Path]
+    depth_paths: Optional[List[Path]]
+    c2w_cv: np.ndarray
+    """[F, 4, 4] camera-to-world, OpenCV axes."""
+    K: np.ndarray
+    """[F, 3, 3] at ``size``, continuous pixel convention."""
+    size: Tuple[int, int]
+    positions: List[int]
+    """Index of each frame in the path-sorted listing (time order for the top-k views)."""
+
+
+def usable_frames(folder: Path, listing: CaptureListing, stride: int) -> CaptureFrames:
+    """The frames of ``listing`` to train on: strided, finite and rigid poses, one image size, intrinsics at it."""
+    picked = [listing.frames[i] for i in stride_positions(len(listing.frames), stride)]
+    has_depth = [f.depth_path is not None for f in picked]
+    if any(has_depth) and not all(has_depth):
+        missing = next(f.name for f in picked if f.depth_path is None)
+        raise UserInputError(
+            f"{listing.path}: {has_depth.count(True)} of {len(picked)} frames have a depth_file_path, {missing} has "
+            "none; give every frame a depth map or none"
+        )
+    c2w = nerfstudio_c2w_to_opencv(np.stack([f.c2w_gl for f in picked]))
+    finite, c2w = valid_poses(c2w, [f.name for f in picked], listing.path)
+    kept = [f for f, ok in zip(picked, finite) if ok]
+    positions = [p for p, ok in zip(stride_positions(len(listing.frames), stride), finite) if ok]
+    images = [f.image_path for f in kept]
+    size = check_sizes(images, "image")
+    K = np.stack([scale_intrinsics(f.K, f.size, size) if f.size != size else f.K for f in kept])
+    distorted = [f for f in kept if f.distortion]
+    if distorted:
+        coeffs = ", ".join(f"{k}={v:.3g}" for k, v in distorted[0].distortion.items())
+        CONSOLE.print(f"{escape(str(listing.path))}: lens distortion ({coeffs}) is not modelled; the "
+                      f"{len(distorted)} frame(s) are used as pinhole images", soft_wrap=True, highlight=False)
+    depths = [f.depth_path for f in kept] if all(has_depth) else None
+    return CaptureFrames(images, depths, c2w[finite], K, size, positions)
+
+
+def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames, train: List[int],
+                   config: CaptureDataParserConfig, name: str) -> Tuple[np.ndarray, np.ndarray, Path, str]:
+    """The points: ``ply_file_path``'s vertices, or the (cached) fusion of the training frames' depth maps.
+
+    Returns:
+        xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they come from, and "ply" or "fused".
+    """
+    if listing.ply_path is not None:
+        xyz, rgb = dio.read_ply_points(listing.ply_path)
+        if len(xyz) == 0:
+            raise UserInputError(f"{listing.ply_path}: the PLY has no vertices (expected the scene points)")
+        return xyz, rgb, listing.ply_path, "ply"
+    if frames.depth_paths is None:
+        raise UserInputError(
+            f"{listing.path}: no ply_file_path and no depth maps, so no scene points; process the capture with "
+            "COLMAP (ns-process-data writes sparse_pc.ply) or from a device with depth"
+        )
+    if not config.voxel_size > 0 or config.fusion_pixel_stride < 1:
+        raise UserInputError(f"{folder}: voxel_size must be > 0 and fusion_pixel_stride >= 1, got "
+                             f"{config.voxel_size}, {config.fusion_pixel_stride}")
+    key = {"version": _CACHE_VERSION, "capture": str(folder.resolve()), "train": train,
+           "depths": [dio.file_fingerprint(frames.depth_paths[i]) for i in train],
+           "images": [str(frames.image_paths[i]) for i in train], "scale": config.depth_unit_scale_factor,
+           "voxel": config.voxel_size, "stride": config.fusion_pixel_stride, "max": config.fusion_max_depth,
+           "K": frames.K[train].tolist(), "poses": hashlib.sha256(frames.c2w_cv[train].tobytes()).hexdigest()}
+    path = cache_file(cache_folder(config, name), name, "fused", _digest(key), ".ply")
+    if path.is_file():
+        CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
+    else:
+        start = time.perf_counter()
+        rgbd = [RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
+        xyz, rgb = fuse_rgbd(rgbd, depth_scale=1.0 / config.depth_unit_scale_factor, voxel_size=config.voxel_size,
+                             pixel_stride=config.fusion_pixel_stride, max_depth=config.fusion_max_depth)
+        if len(xyz) == 0:
+            raise UserInputError(f"{folder}: fusing {len(rgbd)} depth maps gave no points (check the depth maps and "
+                                 f"depth_unit_scale_factor={config.depth_unit_scale_factor})")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        dio.write_ply_points(path, xyz, rgb)
+        CONSOLE.log(f"Fused {len(rgbd)} depth maps into {len(xyz)} points in {time.perf_counter() - start:.1f} s: "
+                    f"{escape(str(path))}")
+    xyz, rgb = dio.read_ply_points(path)  # read back, so every run has bit-identical points
+    return xyz, rgb, path, "fused"
+
+
+def generated_proposals(xyz: np.ndarray, points_path: Path, config: CaptureDataParserConfig, name: str) -> Path:
+    """The built-in generator's proposals of the points, written once under ``cache_dir`` (keyed by the points
+    and the settings) in the ``.npz`` form every proposals reader takes."""
+    key = {"version": _CACHE_VERSION, "points": hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest(),
+           "generator": asdict(config.generator)}
+    path = cache_file(cache_folder(config, name), name, "proposals", _digest(key), ".npz")
+    if path.is_file():
+        return path
+    start = time.perf_counter()
+    found = geometric_proposals(xyz, config.generator)
+    if len(found.masks) == 0:
+        raise UserInputError(
+            f"{points_path}: the geometric proposal generator found no object (every cluster is under "
+            f"min_cluster_points={config.generator.min_cluster_points} points); pass --proposals-path or lower it"
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_proposals_npz(path, found.masks)
+    CONSOLE.log(f"Geometric proposals: {len(found.masks)} clusters after removing {len(found.planes)} plane(s), "
+                f"{time.perf_counter() - start:.1f} s: {escape(str(path))}")
+    return path
+
+
+@dataclass
+class CaptureDataParser(SceneDataParser):
+    """Own-capture dataparser: see the module docstring."""
+
+    config: CaptureDataParserConfig
+    profile = PROFILE
+
+    def __init__(self, config: CaptureDataParserConfig):
+        super().__init__(config=config)
+
+    def parse_scene(self) -> ParsedScene:
+        cfg = self.config
+        check_split_options(cfg.data, cfg.eval_interval, cfg.frame_stride)
+        if cfg.downscale_factor < 1 or not cfg.depth_unit_scale_factor > 0:
+            raise UserInputError(f"{cfg.data}: downscale_factor must be >= 1 and depth_unit_scale_factor > 0, got "
+                                 f"{cfg.downscale_factor}, {cfg.depth_unit_scale_factor}")
+        folder = resolve_scene_dir(cfg.data, cfg.sequence)
+        name = folder.resolve().name
+        listing = read_transforms(folder, cfg.downscale_factor)
+        frames = usable_frames(folder, listing, cfg.frame_stride)
+        n = len(frames.image_paths)
+        train, evals = checked_split(folder, n, cfg.eval_interval)
+        if frames.depth_paths is not None:
+            check_sizes(frames.depth_paths, "depth map")
+            check_depth_maps(frames.depth_paths, 1.0 / cfg.depth_unit_scale_factor)
+        xyz, rgb, points_path, source = capture_points(folder, listing, frames, train, cfg, name)
+        proposals = given_file(cfg.proposals_path, "--proposals-path")
+        if proposals is None:
+            proposals = generated_proposals(xyz, points_path, cfg, name)
+        gt = given_file(cfg.gt_path, "--gt-path")
+        CONSOLE.log(f"Capture {escape(name)}: {n} frames ({len(train)} train, {len(evals)} eval), "
+                    f"{frames.size[0]}x{frames.size[1]}, {len(xyz)} points from {source}")
+        depth_size = dio.image_size(frames.depth_paths[0], "depth map") if frames.depth_paths else None
+        meta = SceneMetadata(
+            dataset=self.profile.name,
+            defaults=self.profile.defaults,
+            scene_name=name,
+            layout=LAYOUT,
+            points_path=points_path,
+            points_source=source,
+            proposals_path=proposals,
+            gt_path=gt,
+            frame_indices=list(frames.positions),
+            depth_filenames=list(frames.depth_paths) if frames.depth_paths else None,
+            depth_unit_scale_factor=cfg.depth_unit_scale_factor,
+            depth_size=depth_size,
+            depth_origin="sensor" if frames.depth_paths else None,
+        )
+        return ParsedScene(meta=meta, image_paths=frames.image_paths, c2w_cv=frames.c2w_cv, K=frames.K,
+                           image_size=frames.size, xyz=xyz, rgb=rgb, train=train, evals=evals)
+
+
+__all__ = ["CaptureDataParser", "CaptureDataParserConfig"]
+
+
+capture_dataparser = DataParserSpecification(config=CaptureDataParserConfig(), description=PROFILE.description)
+"""The ``nvsmask3d-capture`` entry point (``nerfstudio.dataparser_configs``)."""

@@ -1,0 +1,54 @@
+"""An own capture written from the demo scene, in the form ``ns-process-data`` writes one: ``transforms.json``
+(nerfstudio's OpenGL camera-to-world, ``fl_x``/``fl_y``/``cx``/``cy``/``w``/``h``), ``images/``, optionally
+``depth/`` (16-bit millimetre PNGs, nerfstudio's convention) and ``sparse_pc.ply`` (the mesh vertices, so the demo's
+ground truth indexes the points). For tests and benchmarks of ``nvsmask3d-capture``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from nvsmask3d.data.io import read_depth_png
+from nvsmask3d.datasets.capture.transforms import NERFSTUDIO_TO_OPENCV
+from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
+
+
+def write_capture_from_demo(root: Path, scene: str, out: Path, depth: bool = True, ply: bool = True,
+                            ground_truth: bool = True) -> Path:
+    """Write the Replica-layout demo scene ``root/scene`` as a capture folder ``out``; returns ``out``.
+
+    ``depth``: also write the depth maps (``depth_file_path``); ``ply``: also the points (``ply_file_path``);
+    ``ground_truth``: copy the demo's ground truth to ``out/ground_truth.txt`` (it indexes the PLY's vertices).
+    """
+    parsed = ReplicaDataParserConfig(data=Path(root), sequence=scene).setup().parsed()
+    out = Path(out)
+    (out / "images").mkdir(parents=True)
+    frames = []
+    for i, image in enumerate(parsed.image_paths):
+        name = f"frame_{i + 1:05d}{image.suffix}"
+        shutil.copyfile(image, out / "images" / name)
+        c2w_gl = parsed.c2w_cv[i] @ NERFSTUDIO_TO_OPENCV  # the matrix is its own inverse
+        frame = {"file_path": f"images/{name}", "transform_matrix": c2w_gl.tolist()}
+        if depth:
+            (out / "depth").mkdir(exist_ok=True)
+            metres = read_depth_png(parsed.meta.depth_filenames[i]) * parsed.meta.depth_unit_scale_factor
+            Image.fromarray(np.round(metres * 1000.0).astype(np.uint16)).save(out / "depth" / f"frame_{i + 1:05d}.png")
+            frame["depth_file_path"] = f"depth/frame_{i + 1:05d}.png"
+        frames.append(frame)
+    K = parsed.K[0]
+    w, h = parsed.image_size
+    meta = {"camera_model": "OPENCV", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "w": w, "h": h,
+            "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "frames": frames,
+            "applied_transform": np.eye(4)[:3].tolist()}
+    if ply:
+        shutil.copyfile(parsed.meta.points_path, out / "sparse_pc.ply")
+        meta["ply_file_path"] = "sparse_pc.ply"
+    (out / "transforms.json").write_text(json.dumps(meta, indent=2))
+    if ground_truth and parsed.meta.gt_path is not None:
+        shutil.copyfile(parsed.meta.gt_path, out / "ground_truth.txt")
+    return out
