@@ -6,6 +6,10 @@ appear whole or not at all, and Ctrl-C is one line.
   ``config.yml`` is written and before any training: one ``error:`` line naming the folder and the fix, exit 2.
 * Checkpoints are written in a staging folder beside the checkpoint folder and renamed into place, so an
   interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` keeps its meaning.
+* A dataparser that writes no nvsmask3d scene metadata (nerfstudio's colmap, nerfstudio-data, ...) is refused
+  before anything is written or parsed, in one line naming the nvsmask3d dataparsers; the files an nvsmask3d
+  dataparser derives (fused clouds, depth caches, generated proposals) go under ``<output-dir>/<experiment>/``
+  unless its cache folder is set.
 * Resuming reads the checkpoint as data only (torch's ``weights_only``, with numpy numbers allowed: nerfstudio's
   schedulers store them); a checkpoint holding pickled objects is one ``error:`` line, exit 2, never unpickled.
 * Ctrl-C while setting up or training prints one line (the step reached, the last complete checkpoint or none)
@@ -30,6 +34,8 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
 from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
+from nvsmask3d.datasets.base import SceneDataParser
+from nvsmask3d.datasets.registry import profile_names
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
 allow_numpy_in_checkpoints()
@@ -43,6 +49,13 @@ def checkpoints_in(folder: Optional[Path]) -> List[Path]:
     if folder is None or not Path(folder).is_dir():
         return []
     return sorted(Path(folder).glob("step-*.ckpt"))
+
+
+def dataparser_name(parser) -> str:
+    """The name ``ns-train`` gives a dataparser config (its subcommand), else its class name."""
+    from nerfstudio.plugins.registry_dataparser import dataparsers
+
+    return next((name for name, config in dataparsers.items() if type(config) is type(parser)), type(parser).__name__)
 
 
 def _refuse(err: UserInputError) -> NoReturn:
@@ -70,10 +83,28 @@ class NVSMask3DTrainerConfig(TrainerConfig):
         """Whether the run continues from a checkpoint (``--load-dir`` or ``--load-checkpoint``)."""
         return self.load_dir is not None or self.load_checkpoint is not None
 
+    def check_dataparser(self) -> None:
+        """Raise :class:`UserInputError` for a dataparser that writes no nvsmask3d scene metadata (nothing after
+        training could read the run); point the dataparser's cache folder, when unset, under ``--output-dir``."""
+        parser = self.pipeline.datamanager.dataparser
+        target = getattr(parser, "_target", None)
+        if not (isinstance(target, type) and issubclass(target, SceneDataParser)):
+            ours = ", ".join(f"nvsmask3d-{name}" for name in profile_names())
+            raise UserInputError(
+                f"ns-train nvsmask3d: the dataparser {dataparser_name(parser)} writes no nvsmask3d scene metadata, so "
+                f"eval, query and the viewer could not read the run; use one of {ours} (your own capture: "
+                "ns-train nvsmask3d nvsmask3d-capture --data <ns-process-data folder>)"
+            )
+        cache_field = getattr(parser, "cache_dir_field", None)
+        if cache_field is not None and getattr(parser, cache_field) is None:
+            self.set_experiment_name()
+            setattr(parser, cache_field, Path(self.output_dir) / str(self.experiment_name))
+
     def check_fresh_run(self) -> None:
         """Raise :class:`UserInputError` for a model option out of its range, or when the run would write over
         another run's checkpoints: its checkpoint folder already holds ``step-*.ckpt`` files and it does not resume
         from a checkpoint."""
+        self.check_dataparser()
         validate = getattr(self.pipeline.model, "validate", None)  # the nvsmask3d model's option ranges
         if validate is not None:
             validate()

@@ -41,7 +41,8 @@ CACHE_VERSION = 3
 shift, the interpolated-view protocol's occlusion handling, content-based keys)."""
 
 NOT_FEATURE_FIELDS = frozenset(
-    {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "save_prompts"}
+    {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "save_prompts",
+     "vocabulary"}
 )
 """``EvalConfig`` fields that change neither a prompt nor a prompt feature (they act after the features, or only on
 scheduling); every other field is part of the key."""

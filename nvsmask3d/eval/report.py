@@ -10,8 +10,9 @@ stage, and the configuration (every evaluation option, the CLIP identity, the sc
 from __future__ import annotations
 
 from dataclasses import asdict
-from typing import TYPE_CHECKING, Any, Dict, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence
 
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.eval.ap import jsonable
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
@@ -35,6 +36,7 @@ def results_report(
     scenes: Sequence[str],
     random_weights: bool,
     save_prompts: Optional[str] = None,
+    class_list: Optional[ClassList] = None,
 ) -> Dict[str, Any]:
     """The content of results.json (without ``total_time_s``, which the writer adds last).
 
@@ -46,6 +48,8 @@ def results_report(
         scenes: the run configs the scenes came from (as given).
         random_weights: whether CLIP had random weights (then the report carries a warning).
         save_prompts: where the contact sheets went, if anywhere.
+        class_list: the classes the scenes were labelled with; given, every scene also lists its labelled instances
+            (:func:`scene_instances`) and the class names.
     """
     report: Dict[str, Any] = {
         "headline": HEADLINE if scores is not None else None,
@@ -64,6 +68,19 @@ def results_report(
                    "clip_seed": clip.seed, "clip_checkpoint": str(clip.checkpoint) if clip.checkpoint else None,
                    "scenes": [str(s) for s in scenes], "save_prompts": save_prompts},
     }
+    if class_list is not None:
+        for r in results:
+            report["scenes"][r.name]["class_names"] = list(class_list.eval_names)
+            report["scenes"][r.name]["instances"] = scene_instances(r, class_list)
     if random_weights:
         report["warning"] = RANDOM_WEIGHTS_WARNING
     return report
+
+
+def scene_instances(result: SceneResult, class_list: ClassList) -> List[Dict[str, Any]]:
+    """One entry per labelled proposal, in proposal order: ``{"id": its index in the proposals file, "label": the
+    class name, "label_id": the class's id, "score": the confidence}``."""
+    names = class_list.id_to_name
+    ids = result.proposal_ids.tolist() if result.proposal_ids is not None else range(int(result.label_ids.numel()))
+    return [{"id": int(i), "label": names[int(label)], "label_id": int(label), "score": float(score)}
+            for i, label, score in zip(ids, result.label_ids.tolist(), result.scores.tolist())]

@@ -46,6 +46,10 @@ class EvalConfig:
     sam_points_per_round: int = 5
     """Positive points sampled from the projected 3D mask per SAM round. The paper: 5 ("five sampled points");
     more points pin SAM to the whole object at the price of points on its borders (docs/method.md#sam)."""
+    vocabulary: Optional[str] = None
+    """Label with your own class names instead of the dataset's list: "chair, lamp, potted plant" or a file with
+    one name per line. AP is computed only when the scenes have ground truth and every name is one of its classes;
+    otherwise the labels and scores are written without AP."""
     template: Optional[str] = None
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
     confidence: Confidence = "one"

@@ -20,6 +20,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import NAME_MAX, fits_file_name
 from nvsmask3d.data.scene_metadata import DatasetDefaults, SceneMetadata
+from nvsmask3d.data.vocabulary import vocabulary_names
 
 _created: List[Path] = []
 """Folders the output checks created since :func:`forget_created_folders` (absolute paths, in creation order)."""
@@ -186,6 +187,8 @@ def check_eval_settings(settings: Any) -> None:
     settings.validate()
     check_range("--depth-threshold", settings.depth_threshold, 0.0, low_open=True)
     check_template(settings.template)
+    if settings.vocabulary is not None:
+        vocabulary_names(settings.vocabulary)  # an empty or repeated name: one line before any scene is read
     if settings.sam and settings.sam_checkpoint is not None and not Path(settings.sam_checkpoint).is_file():
         raise UserInputError(f"--sam-checkpoint {settings.sam_checkpoint}: not found; pass the SAM weights file")
 

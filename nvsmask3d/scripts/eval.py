@@ -15,6 +15,7 @@ from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.data.scene_metadata import ExportFormat
+from nvsmask3d.data.vocabulary import labelling_classes
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
@@ -63,29 +64,31 @@ class Eval:
         # Every scene is checked (names, export names, ground truth, one dataset) before the first is labelled;
         # the scenes are then loaded one at a time, so only one is in memory.
         checked = check_scenes(configs, self.load_config, export)
+        defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
+        # --vocabulary (or the dataset's list); scored only where the ground truth can score every name
+        class_list, no_ap = labelling_classes(self.settings.vocabulary, get_class_list(defaults.class_list),
+                                              all(c.has_ground_truth for c in checked))
         # the texts CLIP will read: a template too long with the longest class name is one line before any labelling
-        check_clip_texts(self.clip, get_class_list(checked[0].defaults.class_list).eval_names, self.settings.template)
+        check_clip_texts(self.clip, class_list.eval_names, self.settings.template)
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):
             CONSOLE.rule(escape(str(config_path)))
             trained = load_trained_scene(config_path, self.settings.depth_source)
             check_loaded_scene(trained, scene, checked, export)
-            class_list = get_class_list(trained.metadata.defaults.class_list)
             with torch.no_grad(), full_disk_reported(option="--save-prompts"):  # the only writes in there
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
             del trained
-        defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
-        class_list = get_class_list(defaults.class_list)
-        scores = score_results(results, class_list)
+        scores = score_results(results, class_list) if no_ap is None else None
         report = results_report(results, scores, self.settings, self.clip, self.load_config, encoder.random_weights,
-                                str(self.save_prompts) if self.save_prompts else None)
+                                str(self.save_prompts) if self.save_prompts else None, class_list)
         if "warning" in report:
             CONSOLE.print(f"[bold yellow]{report['warning']}")
         if scores is not None:
             print_ap_table(scores, CONSOLE)
         else:
-            CONSOLE.print("[yellow]No ground truth for these scenes: labels exported, no AP")
+            CONSOLE.print(f"[yellow]No AP computed: {escape(str(no_ap))}; the labels and scores go to {escape(str(self.output))}",
+                          soft_wrap=True)
         # The export and results.json are written independently: a full disk at one still writes the other.
         writes = [("--output", lambda: self._write_report(report, t_start))]
         if self.export_predictions is not None:

@@ -27,7 +27,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple, Type
+from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type
 
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
@@ -86,7 +86,8 @@ class ReplicaDataParserConfig(DataParserConfig):
     fusion_max_depth: Optional[float] = None
     """Ignore depths beyond this many metres when fusing; None keeps all."""
     points_dir: Optional[Path] = None
-    """Folder for fused point clouds. None: outputs/<scene>/ relative to the working directory."""
+    """Folder for fused point clouds. None: outputs/<scene>/ relative to the working directory; ns-train nvsmask3d
+    sets it under its --output-dir."""
     proposals_path: Optional[Path] = None
     """3D mask proposals (torch .pt, in the point order of the scene cloud).
     None: <root>/replica_masks/<scene>.pt if that exists."""
@@ -95,6 +96,9 @@ class ReplicaDataParserConfig(DataParserConfig):
     None: <root>/ground_truth/<scene>.txt if that exists."""
     scene_box_margin: float = 0.1
     """Margin in metres added on every side of the points' bounding box to form the scene box."""
+
+    cache_dir_field: ClassVar[str] = "points_dir"
+    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass

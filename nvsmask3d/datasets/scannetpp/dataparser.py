@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Sequence, Tuple, Type
+from typing import ClassVar, Dict, List, Literal, Optional, Sequence, Tuple, Type
 
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
@@ -119,7 +119,7 @@ class ScanNetppDataParserConfig(DataParserConfig):
     N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
     depth_cache_dir: Optional[Path] = None
     """Folder for the remapped DSLR depth maps and converted ground truth. None: outputs/<scene>/ relative to the
-    working directory."""
+    working directory; ns-train nvsmask3d sets it under its --output-dir."""
     proposals_path: Optional[Path] = None
     """3D mask proposals (torch .pt, mesh vertex order). None: <root>/mask3d_processed/<scene>.pt if it exists."""
     gt_path: Optional[Path] = None
@@ -132,6 +132,9 @@ class ScanNetppDataParserConfig(DataParserConfig):
     """Vertices the evaluation ignores. None: scans/mesh_aligned_0.05_mask.txt if it exists."""
     scene_box_margin: float = 0.1
     """Margin in metres added on every side of the points' bounding box to form the scene box."""
+
+    cache_dir_field: ClassVar[str] = "depth_cache_dir"
+    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass
