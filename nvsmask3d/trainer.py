@@ -53,9 +53,9 @@ def checkpoints_in(folder: Optional[Path]) -> List[Path]:
 
 def dataparser_name(parser) -> str:
     """The name ``ns-train`` gives a dataparser config (its subcommand), else its class name."""
-    from nerfstudio.plugins.registry_dataparser import dataparsers
+    from nerfstudio.configs.dataparser_configs import all_dataparsers
 
-    return next((name for name, config in dataparsers.items() if type(config) is type(parser)), type(parser).__name__)
+    return next((name for name, config in all_dataparsers.items() if type(config) is type(parser)), type(parser).__name__)
 
 
 def _refuse(err: UserInputError) -> NoReturn:
