@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 import tyro
@@ -13,6 +13,7 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported, write_ply_points
+from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
@@ -63,7 +64,8 @@ class Query:
         if self.output is not None:
             check_output_file(self.output, "--output")
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
-        check_clip_texts(self.clip, [self.text, *self.negatives])  # too long for CLIP: one line, before the scene
+        words = list(parse_vocabulary(self.settings.vocabulary).names) if self.settings.vocabulary else []
+        check_clip_texts(self.clip, [self.text, *self.negatives, *words])  # too long for CLIP: one line, before the scene
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
         if self.top > num_proposals:
@@ -74,12 +76,13 @@ class Query:
         with torch.no_grad():
             sf = scene_features(trained, encoder, self.settings)
             ranked = query(sf.fused.features, sf.fused.has_features, encoder, self.text, negatives=self.negatives)
+            labels = self._vocabulary_labels(sf, encoder) if self.settings.vocabulary else None
         table = Table(title=escape(f"'{self.text}' in {trained.name}"))
-        for col in ("rank", "proposal", "points", "score"):
+        for col in ("rank", "proposal", "points", "score") + (("label",) if labels else ()):
             table.add_column(col, justify="right")
         for rank, (m, score) in enumerate(ranked[: self.top], start=1):
             table.add_row(str(rank), str(int(sf.proposals.source_index[m])), str(int(sf.proposals.masks[m].sum())),
-                          f"{score:.3f}")
+                          f"{score:.3f}", *((escape(labels[m]),) if labels else ()))
         CONSOLE.print(table)
         if encoder.random_weights:
             CONSOLE.print("[bold yellow]CLIP has random weights: the ranking measures the plumbing, not CLIP")
@@ -91,3 +94,14 @@ class Query:
             with full_disk_reported(option="--output"):
                 write_ply_points(self.output, xyz.astype(np.float32), rgb)
             CONSOLE.print(f"Wrote {escape(str(self.output))} (best {min(self.highlight, len(ranked))} match(es) in red)")
+
+    def _vocabulary_labels(self, sf, encoder) -> List[str]:
+        """Each proposal's class among ``--vocabulary`` (as eval labels it), for the table's label column."""
+        import torch
+
+        from nvsmask3d.features.labels import classify, text_features_for_classes
+
+        words = parse_vocabulary(self.settings.vocabulary)
+        text = text_features_for_classes(encoder, list(words.names), template=self.settings.template).cpu()
+        labels = classify(sf.fused.features, sf.fused.has_features, text, torch.as_tensor(words.ids)).label_ids
+        return [words.names[int(i)] if int(i) >= 0 else "(no view)" for i in labels.tolist()]

@@ -88,6 +88,7 @@ class NVSMask3DPanel:
             self.show_median = gui.add_checkbox("Geometric median", True)
             self.label_button = gui.add_button("Label instances", disabled=not has,
                                                hint="loads CLIP; labels every proposal as nvsmask3d eval does")
+            self.vocabulary_text = self._add_vocabulary_field(gui, has)
             self.prompt_markdown = gui.add_markdown("*Click a frustum to see its prompt.*",
                                                     image_root=Path(tempfile.gettempdir()))
             self.query_text = gui.add_text("Query", initial_value="", disabled=not has, hint="e.g. a red chair")
@@ -103,6 +104,21 @@ class NVSMask3DPanel:
         self.label_button.on_click(self._guarded_event(self.label_instances))
         self.query_button.on_click(self._guarded_event(lambda: self.run_query(self.query_text.value)))
         self.clear_button.on_click(self._guarded_event(lambda: self.set_highlight(None)))
+
+    def _add_vocabulary_field(self, gui, enabled: bool):
+        """A text field of class names ("chair, lamp") that replaces the dataset's class list for the labels;
+        emptied, the dataset's list again. Labels already shown are redone with the new names."""
+        field = gui.add_text("Vocabulary", initial_value=self.session.config.features.vocabulary or "",
+                             disabled=not enabled, hint="your class names, comma-separated; empty: the dataset's")
+
+        def changed() -> None:
+            relabel = self.session.labels is not None
+            self.session.set_vocabulary(field.value)
+            if relabel:
+                self.label_instances()
+
+        field.on_update(self._guarded_event(changed))
+        return field
 
     def _summary(self) -> str:
         s = self.session

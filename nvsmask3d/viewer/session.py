@@ -20,9 +20,10 @@ import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.data.classes import ClassList, get_class_list
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.labelling import EvalConfig, SceneFeatures, make_views_config, scene_features
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -222,7 +223,7 @@ class ViewerSession:
     def label_instances(self) -> List[InstanceLabel]:
         """Class and confidence of every proposal (as ``nvsmask3d eval`` labels them)."""
         sf = self.features()
-        classes = get_class_list(self.metadata.defaults.class_list)
+        classes = self.labelling_classes()
         names = list(classes.eval_names)
         with torch.no_grad():
             text = text_features_for_classes(self.encoder(), names, template=self.config.features.template).cpu()
@@ -234,6 +235,20 @@ class ViewerSession:
             for lab, score in zip(result.label_ids.tolist(), result.class_probability.tolist())
         ]
         return self.labels
+
+    def labelling_classes(self) -> ClassList:
+        """The classes proposals are labelled with: the vocabulary of the features settings, else the dataset's."""
+        vocabulary = self.config.features.vocabulary
+        return parse_vocabulary(vocabulary) if vocabulary else get_class_list(self.metadata.defaults.class_list)
+
+    def set_vocabulary(self, text: str) -> None:
+        """Label with these class names from now on ("" or blanks: the dataset's list again); a bad list is one
+        UserInputError line and changes nothing. Drops the labels made with the previous classes."""
+        vocabulary = text if text.strip() else None
+        if vocabulary is not None:
+            parse_vocabulary(vocabulary)
+        self.config.features.vocabulary = vocabulary
+        self.labels = None
 
     def query(self, text: str) -> List[Tuple[int, float]]:
         """The best ``query_top`` proposals for a free-text query, (proposal index, score), best first (the

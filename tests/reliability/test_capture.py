@@ -220,3 +220,22 @@ def test_eval_labels_a_capture_with_a_vocabulary_writes_labels_and_predictions_a
     assert [i["id"] for i in instances] == sorted(i["id"] for i in instances)
     listed = (tmp_path / "pred" / "depth.txt").read_text().splitlines()
     assert [int(line.split()[1]) for line in listed] == [i["label_id"] for i in instances]
+
+
+def test_query_labels_its_matches_with_a_vocabulary(cli, trained_capture, tiny_clip_args) -> None:
+    config_yml, _, _ = trained_capture
+    result = cli("query", "--load-config", config_yml, "--text", "a chair", "--vocabulary", "chair, lamp",
+                 "--top", "2", "--top-k", "2", *tiny_clip_args)
+    assert result.code == 0, result.text
+    header = next(line for line in result.lines if "rank" in line)
+    assert header.split("┃")[1:-1] == [" rank ", " proposal ", " points ", " score ", " label "]
+    rows = [line for line in result.lines if line.startswith("│")]
+    assert len(rows) == 2 and all(row.split("│")[5].strip() in ("chair", "lamp") for row in rows)
+
+
+def test_query_refuses_a_bad_vocabulary_in_one_line(cli, trained_capture, tiny_clip_args) -> None:
+    config_yml, _, _ = trained_capture
+    result = cli("query", "--load-config", config_yml, "--text", "a chair", "--vocabulary", "chair, chair",
+                 *tiny_clip_args)
+    assert result.code == 2
+    assert result.lines == ["error: --vocabulary: 'chair' is given twice (as 'chair' before); list each class once"]

@@ -196,6 +196,43 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
         server.stop()
 
 
+def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer, tiny_demo_root: Path) -> None:
+    import viser
+
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.eval.labelling import EvalConfig
+    from nvsmask3d.viewer.panel import NVSMask3DPanel
+    from nvsmask3d.viewer.session import PanelConfig, ViewerSession
+
+    classes = get_class_list("replica")
+    oracle = proposals_from_ground_truth(np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64))
+    double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
+    features = EvalConfig(proposals="gt", top_k=3, n_interp=0, use_cache=False)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    panel = None
+    try:
+        session = ViewerSession(demo_viewer.pipeline, PanelConfig(features=features), encoder_factory=lambda: double)
+        panel = NVSMask3DPanel(server, session)
+        assert panel.vocabulary_text.label == "Vocabulary" and panel.vocabulary_text.value == ""
+        with pytest.raises(UserInputError, match="^--vocabulary: name 2 of 3 is empty; remove the extra comma$"):
+            session.set_vocabulary("chair,,table")
+        assert session.config.features.vocabulary is None
+        session.set_vocabulary("chair, table")
+        panel.label_instances()
+        named = [lab.name for lab in session.labels if lab.name is not None]
+        assert named and set(named) <= {"chair", "table"}
+        chairs = [m for m in range(oracle.num_proposals) if classes.id_to_name[int(oracle.gt_labels[m])] == "chair"]
+        assert chairs and all(session.labels[m].name in ("chair", None) for m in chairs)
+        session.set_vocabulary(" ")  # empty: the dataset's list again
+        assert session.config.features.vocabulary is None and session.labels is None
+    finally:
+        if panel is not None:
+            panel.close()
+        server.stop()
+
+
 @pytest.mark.slow
 def test_highlight_mask_renders_only_those_gaussians_outside_training(demo_viewer) -> None:
     pipeline = demo_viewer.pipeline
