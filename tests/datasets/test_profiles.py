@@ -76,6 +76,23 @@ def test_registry_names_aliases_and_unknown_datasets():
         get_profile("kitti")
 
 
+def test_every_built_in_dataparser_names_the_folder_ns_train_puts_under_its_output_dir(tmp_path):
+    """The files a dataparser derives go under the run's --output-dir: each built-in dataparser config names its
+    cache folder (``cache_dir_field``), an optional path that the profile's config sets."""
+    import dataclasses
+    import typing
+
+    from nvsmask3d.datasets.registry import PROFILES
+
+    for name in ("replica", "scannetpp", "scannet200", "scannet", "capture"):
+        config = PROFILES[name].dataparser_config(tmp_path, "scene", tmp_path / "cache")
+        field_name = type(config).cache_dir_field
+        hints = typing.get_type_hints(type(config))
+        assert field_name in {f.name for f in dataclasses.fields(config)}, name
+        assert hints[field_name] == typing.Optional[Path], name
+        assert getattr(config, field_name) == tmp_path / "cache", name
+
+
 def test_a_broken_plugin_is_one_line(monkeypatch):
     from nvsmask3d.console import UserInputError
     from nvsmask3d.datasets import registry

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Literal, Optional, Tuple, Type
+from typing import ClassVar, List, Literal, Optional, Tuple, Type
 
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
@@ -90,7 +90,8 @@ class ScanNetDataParserConfig(DataParserConfig):
     depth_scale: float = DEPTH_UNITS_PER_METRE
     """Depth PNG value per metre (ScanNet: millimetres)."""
     cache_dir: Optional[Path] = None
-    """Folder for ground truth converted from the annotation. None: outputs/<scene>/ under the working directory."""
+    """Folder for ground truth converted from the annotation. None: outputs/<scene>/ under the working directory;
+    ns-train nvsmask3d sets it under its --output-dir."""
     proposals_path: Optional[Path] = None
     """3D mask proposals over the mesh vertices. None: <root>/scannet_masks/<scene>.pt or <scene>/<scene>_masks.pt."""
     gt_path: Optional[Path] = None
@@ -103,6 +104,9 @@ class ScanNetDataParserConfig(DataParserConfig):
     """scannetv2-labels.combined.tsv. None: looked up in the scene folder, the root and the root's parent."""
     scene_box_margin: float = 0.1
     """Margin in metres added on every side of the points' bounding box to form the scene box."""
+
+    cache_dir_field: ClassVar[str] = "cache_dir"
+    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass
