@@ -35,7 +35,6 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_error
 from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.base import SceneDataParser
-from nvsmask3d.datasets.registry import profile_names
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
 allow_numpy_in_checkpoints()
@@ -56,6 +55,17 @@ def dataparser_name(parser) -> str:
     from nerfstudio.configs.dataparser_configs import all_dataparsers
 
     return next((name for name, config in all_dataparsers.items() if type(config) is type(parser)), type(parser).__name__)
+
+
+def scene_dataparser_names() -> List[str]:
+    """The ``ns-train`` names of the dataparsers that write nvsmask3d scene metadata (plugins' included)."""
+    from nerfstudio.configs.dataparser_configs import all_dataparsers
+
+    def ours(config) -> bool:
+        target = getattr(config, "_target", None)
+        return isinstance(target, type) and issubclass(target, SceneDataParser)
+
+    return sorted(name for name, config in all_dataparsers.items() if ours(config))
 
 
 def _refuse(err: UserInputError) -> NoReturn:
@@ -83,13 +93,25 @@ class NVSMask3DTrainerConfig(TrainerConfig):
         """Whether the run continues from a checkpoint (``--load-dir`` or ``--load-checkpoint``)."""
         return self.load_dir is not None or self.load_checkpoint is not None
 
+    def set_experiment_name(self) -> None:
+        """nerfstudio names the experiment after the top-level ``--data``; given to the dataparser instead
+        (``ns-train nvsmask3d nvsmask3d-capture --data capture``), the run is named after the dataparser's scene
+        (``--sequence``, else the data folder), not ``unnamed``."""
+        parser = self.pipeline.datamanager.dataparser
+        top_level = self.data or self.pipeline.datamanager.data  # ns-train copies --data to the datamanager
+        if self.experiment_name is None and top_level is None and hasattr(parser, "data"):
+            data = Path(parser.data)
+            scene = getattr(parser, "sequence", None) or (data.parent if data.suffix else data).name
+            self.experiment_name = str(scene) or None
+        super().set_experiment_name()
+
     def check_dataparser(self) -> None:
         """Raise :class:`UserInputError` for a dataparser that writes no nvsmask3d scene metadata (nothing after
         training could read the run); point the dataparser's cache folder, when unset, under ``--output-dir``."""
         parser = self.pipeline.datamanager.dataparser
         target = getattr(parser, "_target", None)
         if not (isinstance(target, type) and issubclass(target, SceneDataParser)):
-            ours = ", ".join(f"nvsmask3d-{name}" for name in profile_names())
+            ours = ", ".join(scene_dataparser_names())
             raise UserInputError(
                 f"ns-train nvsmask3d: the dataparser {dataparser_name(parser)} writes no nvsmask3d scene metadata, so "
                 f"eval, query and the viewer could not read the run; use one of {ours} (your own capture: "

@@ -162,10 +162,28 @@ def test_ns_train_refuses_a_dataparser_without_nvsmask3d_metadata_before_anythin
     errors = [line for line in capsys.readouterr().out.splitlines() if line.startswith("error:")]
     assert errors == [
         f"error: ns-train nvsmask3d: the dataparser {dataparser} writes no nvsmask3d scene metadata, so eval, query "
-        "and the viewer could not read the run; use one of nvsmask3d-replica, nvsmask3d-scannetpp, nvsmask3d-capture "
+        "and the viewer could not read the run; use one of nvsmask3d-capture, nvsmask3d-replica, nvsmask3d-scannet, "
+        "nvsmask3d-scannetpp "
         "(your own capture: ns-train nvsmask3d nvsmask3d-capture --data <ns-process-data folder>)"
     ]
     assert not (tmp_path / "out").exists()  # refused before config.yml
+
+
+@pytest.mark.parametrize("args, name", [
+    (["nvsmask3d-capture", "--data", "{d}/garden"], "garden"),
+    (["nvsmask3d-capture", "--data", "{d}/garden/transforms.json"], "garden"),
+    (["nvsmask3d-replica", "--data", "{d}/replica", "--sequence", "office0"], "office0"),
+    (["--data", "{d}/kitchen", "nvsmask3d-capture", "--data", "{d}/garden"], "kitchen"),  # nerfstudio's rule
+    (["--experiment-name", "mine", "nvsmask3d-capture", "--data", "{d}/garden"], "mine"),
+])
+def test_a_run_is_named_after_the_dataparsers_scene_when_data_goes_to_the_dataparser(
+        args, name, tmp_path: Path) -> None:
+    import tyro
+    from nerfstudio.configs.method_configs import AnnotatedBaseConfigUnion
+
+    config = tyro.cli(AnnotatedBaseConfigUnion, args=["nvsmask3d", *(a.format(d=tmp_path) for a in args)])
+    config.set_experiment_name()
+    assert config.experiment_name == name
 
 
 @pytest.fixture(scope="module")

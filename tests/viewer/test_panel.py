@@ -215,7 +215,7 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
     try:
         session = ViewerSession(demo_viewer.pipeline, PanelConfig(features=features), encoder_factory=lambda: double)
         panel = NVSMask3DPanel(server, session)
-        assert panel.vocabulary_text.label == "Vocabulary" and panel.vocabulary_text.value == ""
+        assert panel.vocabulary_text._impl.label == "Vocabulary" and panel.vocabulary_text.value == ""
         with pytest.raises(UserInputError, match="^--vocabulary: name 2 of 3 is empty; remove the extra comma$"):
             session.set_vocabulary("chair,,table")
         assert session.config.features.vocabulary is None
