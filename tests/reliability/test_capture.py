@@ -182,6 +182,8 @@ def test_a_run_is_named_after_the_dataparsers_scene_when_data_goes_to_the_datapa
     from nerfstudio.configs.method_configs import AnnotatedBaseConfigUnion
 
     config = tyro.cli(AnnotatedBaseConfigUnion, args=["nvsmask3d", *(a.format(d=tmp_path) for a in args)])
+    if config.data:
+        config.pipeline.datamanager.data = config.data  # as ns-train's main() does before naming the run
     config.set_experiment_name()
     assert config.experiment_name == name
 
