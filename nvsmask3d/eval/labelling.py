@@ -60,6 +60,8 @@ class SceneResult:
     """Seconds per stage."""
     cached_features: bool = False
     """Whether the prompt features came from the cache."""
+    proposal_rows: Optional[Tensor] = None
+    """[M] the rows of the scene's proposals (``load_scene_proposals``) that ``masks`` are (the label cache)."""
 
 
 def features_cache_key(trained: TrainedScene, config: EvalConfig, views_config: ViewsConfig,
@@ -242,6 +244,7 @@ def evaluate_scene(
         ignore_path=str(ignore) if ignore else None,
         timings=timings,
         cached_features=sf.cached,
+        proposal_rows=torch.nonzero(keep.cpu()).flatten(),
     )
 
 

@@ -22,6 +22,7 @@ from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
 from nvsmask3d.scripts.eval import Eval
+from nvsmask3d.scripts.export_labels import Export
 from nvsmask3d.scripts.prompts import Prompts
 from nvsmask3d.scripts.query import Query
 from nvsmask3d.scripts.score import AP
@@ -39,6 +40,7 @@ Commands = Union[
     Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
     Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
     Annotated[Eval, tyro.conf.subcommand("eval", description="Label the proposals of trained scenes with CLIP and score them (AP, AP50, AP25).")],
+    Annotated[Export, tyro.conf.subcommand("export", description="Write trained scenes as PLYs coloured by instance and by predicted class, a legend and a class-coloured splat PLY.")],
     Annotated[Query, tyro.conf.subcommand("query", description="Rank a trained scene's proposals by a free-text query and write them as a coloured PLY.")],
     Annotated[Prompts, tyro.conf.subcommand("prompts", description="Save per-proposal contact sheets of the views and hard visual prompts of a trained scene.")],
     Annotated[Benchmark, tyro.conf.subcommand("benchmark", description="Train and evaluate every scene of a dataset over a grid of settings (locally or on SLURM) and write the paper's tables.")],

@@ -51,6 +51,7 @@ class Eval:
         import torch
 
         from nvsmask3d.eval.ap import print_ap_table
+        from nvsmask3d.eval.label_cache import store_labels
         from nvsmask3d.eval.labelling import evaluate_scene, score_results
         from nvsmask3d.eval.report import results_report
         from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
@@ -74,6 +75,7 @@ class Eval:
             class_list = get_class_list(trained.metadata.defaults.class_list)
             with torch.no_grad(), full_disk_reported(option="--save-prompts"):  # the only writes in there
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
+            store_labels(trained, self.settings, self.clip, results[-1], class_list)  # for export and the viewer
             del trained
         defaults = checked[0].defaults  # one dataset: check_scenes refused a mix
         class_list = get_class_list(defaults.class_list)

@@ -17,7 +17,7 @@ from nvsmask3d.data.benchmark_io import write_ids, write_predictions
 from nvsmask3d.eval.ap import ScenePredictions
 
 HEAVY = ("torch", "nerfstudio", "open_clip")
-SUBCOMMANDS = ("demo-scene", "demo", "eval", "query", "prompts", "benchmark", "ap")
+SUBCOMMANDS = ("demo-scene", "demo", "eval", "export", "query", "prompts", "benchmark", "ap")
 
 #: Runs the command in-process on the given arguments, then prints the heavy modules it imported as JSON on the last
 #: line (``--help`` ends in SystemExit 0, which is caught).

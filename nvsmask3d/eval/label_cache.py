@@ -1,0 +1,188 @@
+"""The labels ``nvsmask3d eval`` gave a scene, kept beside its feature cache for ``nvsmask3d export`` and the viewer
+(docs/export.md#labels).
+
+One JSON file per scene and configuration, ``<run>/nvsmask3d_cache/labels_<key>.json``. The key covers what makes
+the labels: the scene's input files (checkpoints, images, points, proposals, sensor depth; the fingerprints of the
+feature cache), every evaluation option except the pure scheduling ones (:data:`NOT_LABEL_FIELDS`) and the CLIP
+identity (:func:`clip_identity`: which weights, not where they run). An entry holds the rows of the scene's
+proposals that got a label, their label ids, the class names, their scores, and the class list they were chosen
+from, so a class list other than the dataset's (a vocabulary) reaches the export unchanged.
+
+The entry is data only (JSON, read with checks on every field, never unpickled); one that cannot be read or does
+not fit the scene is one warning line, deleted, and the labels are recomputed. Writing is best effort, like the
+feature cache: a full disk is one warning line and the command goes on.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
+from rich.markup import escape
+
+from nvsmask3d.console import CONSOLE, exception_line, print_warning
+from nvsmask3d.data.classes import ClassList
+from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
+from nvsmask3d.eval import feature_cache
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip_config import ClipConfig
+
+LABEL_CACHE_VERSION = 1
+"""Bumped when the entries' content changes."""
+
+NOT_LABEL_FIELDS = frozenset({"use_cache", "hash_inputs", "batched"})
+"""``EvalConfig`` fields that never change a label or a score (caching and scheduling only)."""
+
+CLIP_RUNTIME_FIELDS = frozenset({"batch_size", "device", "cache_dir", "image_tower"})
+"""``ClipConfig`` fields that say how CLIP runs, not which CLIP it is."""
+
+
+@dataclass(frozen=True)
+class CachedLabels:
+    """The labelled proposals of one scene."""
+
+    rows: np.ndarray
+    """[K] int64 rows of the scene's proposals that got a label."""
+    label_ids: np.ndarray
+    """[K] int64 label ids."""
+    label_names: Tuple[str, ...]
+    """[K] class names of the label ids."""
+    scores: np.ndarray
+    """[K] float64 scores."""
+    class_list: ClassList
+    """The classes the labels were chosen from."""
+    num_proposals: int
+    """Proposals of the scene when it was labelled."""
+    num_points: int
+    """Points of the scene when it was labelled."""
+
+
+def clip_identity(clip: ClipConfig) -> Dict[str, Any]:
+    """Which CLIP made the features: its options without :data:`CLIP_RUNTIME_FIELDS`, the weight and architecture
+    files by fingerprint (read without loading the model, so a cached entry is found without CLIP)."""
+    key = feature_cache.config_key(clip, CLIP_RUNTIME_FIELDS)
+    key["checkpoint"] = file_fingerprint(clip.checkpoint)
+    key["model_config"] = file_fingerprint(clip.model_config)
+    if clip.pretrained is not None or clip.checkpoint is not None:
+        key.pop("seed")  # only random weights depend on it
+    return key
+
+
+def labels_key(trained: Any, settings: EvalConfig, clip: ClipConfig) -> str:
+    """The 16-hex-digit key of a scene's labels (see the module docstring); ``trained`` a
+    :class:`~nvsmask3d.scene.TrainedScene`."""
+    ckpt_dir = trained.checkpoint_dir
+    ckpts = sorted(Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
+    meta = trained.metadata
+    source = meta.proposals_path if settings.proposals == "file" else meta.gt_path
+    inputs = feature_cache.scene_inputs_key(ckpts, trained.image_filenames, meta.points_path, source,
+                                            trained.depth_source, meta.depth_filenames)
+    return feature_cache.digest({
+        "labels": LABEL_CACHE_VERSION,
+        "inputs": inputs,
+        "eval": feature_cache.config_key(settings, NOT_LABEL_FIELDS),
+        "clip": clip_identity(clip),
+    })
+
+
+def labels_path(trained: Any, settings: EvalConfig, clip: ClipConfig) -> Optional[Path]:
+    """Where the scene's labels of these settings are cached; None when the scene has no cache folder."""
+    if trained.cache_dir is None:
+        return None
+    return Path(trained.cache_dir) / f"labels_{labels_key(trained, settings, clip)}.json"
+
+
+def store_labels(trained: Any, settings: EvalConfig, clip: ClipConfig, result: Any,
+                 class_list: ClassList) -> Optional[Path]:
+    """Cache the labels of ``result`` (a :class:`~nvsmask3d.eval.labelling.SceneResult` of ``trained``) chosen from
+    ``class_list``. Returns the file, or None when nothing was written (no cache folder, a full disk)."""
+    rows = getattr(result, "proposal_rows", None)
+    if rows is None or trained.cache_dir is None:
+        return None
+    path = labels_path(trained, settings, clip)
+    names = class_list.id_to_name
+    label_ids = [int(i) for i in result.label_ids.tolist()]
+    entry = {
+        "version": LABEL_CACHE_VERSION,
+        "scene": trained.name,
+        "num_points": int(trained.scene.points.shape[0]),
+        "num_proposals": int(result.num_proposals),
+        "class_list": {"name": class_list.name, "names": list(class_list.names), "ids": list(class_list.ids),
+                       "eval_names": list(class_list.eval_names)},
+        "rows": [int(r) for r in rows.tolist()],
+        "label_ids": label_ids,
+        "label_names": [names.get(i, "") for i in label_ids],
+        "scores": [float(s) for s in result.scores.tolist()],
+    }
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, json.dumps(entry, indent=1).encode())
+    except (OSError, DiskFullError) as err:
+        reason = err.reason if isinstance(err, DiskFullError) else (err.strerror or exception_line(err, 140))
+        CONSOLE.print(f"[yellow]warning:[/yellow] {escape(str(path))}: labels not cached: {escape(reason)}",
+                      soft_wrap=True, highlight=False)
+        return None
+    return path
+
+
+def _int_list(value: Any, what: str) -> np.ndarray:
+    if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+        raise ValueError(f"{what} must be a list of integers")
+    return np.asarray(value, dtype=np.int64)
+
+
+def parse_entry(text: str, num_points: int, num_proposals: int) -> CachedLabels:
+    """The :class:`CachedLabels` of an entry's JSON text, checked field by field against a scene of
+    ``num_points`` points and ``num_proposals`` proposals; ValueError says what is wrong."""
+    entry = json.loads(text)
+    if not isinstance(entry, dict) or entry.get("version") != LABEL_CACHE_VERSION:
+        raise ValueError(f"not a version {LABEL_CACHE_VERSION} label entry")
+    if entry.get("num_points") != num_points or entry.get("num_proposals") != num_proposals:
+        raise ValueError(f"made for {entry.get('num_points')} points and {entry.get('num_proposals')} proposals, "
+                         f"the scene has {num_points} and {num_proposals}")
+    classes = entry.get("class_list")
+    if not isinstance(classes, dict) or not isinstance(classes.get("name"), str):
+        raise ValueError("no class list")
+    names, evaluated = classes.get("names"), classes.get("eval_names")
+    if any(not isinstance(n, list) or any(not isinstance(s, str) for s in n) for n in (names, evaluated)):
+        raise ValueError("class names must be lists of strings")
+    class_list = ClassList(classes["name"], tuple(names), tuple(_int_list(classes.get("ids"), "class ids").tolist()),
+                           tuple(evaluated))
+    rows = _int_list(entry.get("rows"), "rows")
+    label_ids = _int_list(entry.get("label_ids"), "label ids")
+    label_names = entry.get("label_names")
+    scores = entry.get("scores")
+    if not isinstance(scores, list) or any(isinstance(s, bool) or not isinstance(s, (int, float)) for s in scores):
+        raise ValueError("scores must be a list of numbers")
+    if not isinstance(label_names, list) or not (len(rows) == len(label_ids) == len(label_names) == len(scores)):
+        raise ValueError("rows, label ids, label names and scores differ in length")
+    if len(rows) and (rows.min() < 0 or rows.max() >= num_proposals or len(set(rows.tolist())) != len(rows)):
+        raise ValueError("rows must be distinct proposal rows")
+    lookup = class_list.id_to_name
+    for label, name in zip(label_ids.tolist(), label_names):
+        if lookup.get(label) != name:
+            raise ValueError(f"label id {label} is not the class {name!r} of the class list")
+    if not np.all(np.isfinite(np.asarray(scores, dtype=np.float64))):
+        raise ValueError("scores must be finite")
+    return CachedLabels(rows, label_ids, tuple(label_names), np.asarray(scores, dtype=np.float64), class_list,
+                        num_proposals, num_points)
+
+
+def load_labels(trained: Any, settings: EvalConfig, clip: ClipConfig, num_proposals: int) -> Optional[CachedLabels]:
+    """The cached labels of ``trained`` (with ``num_proposals`` proposals) for these settings, or None when there
+    are none. An entry that cannot be read or does not fit the scene is one warning line and deleted."""
+    path = labels_path(trained, settings, clip)
+    if path is None or not path.is_file():
+        return None
+    try:
+        return parse_entry(path.read_text(encoding="utf-8"), int(trained.scene.points.shape[0]), num_proposals)
+    except Exception as err:  # torn, foreign or stale content: all mean "label again"
+        print_warning(f"{path}: unusable label cache entry ({exception_line(err, 160)}); discarded, labelling again")
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None
