@@ -160,6 +160,10 @@ class NVSMask3DModel(SplatfactoModel):
     highlight_mask: Optional[Tensor] = None
     """[N] bool over the Gaussians, or None (default). When set, renders outside training (the viewer) show only
     these Gaussians: the viewer panel's text-query highlight. Never applied while training."""
+    colour_override: Optional[Tensor] = None
+    """[N, 3] RGB in [0, 1] per Gaussian, or None (default). When set, renders outside training (the viewer) draw
+    each Gaussian in this colour, the same from every side: the viewer panel's "Colour by". Never applied while
+    training."""
 
     def __init__(self, *args, rasterize_fn: Optional[Callable] = None, **kwargs) -> None:
         self._injected_rasterize_fn = rasterize_fn
@@ -280,6 +284,7 @@ class NVSMask3DModel(SplatfactoModel):
         render_mode: str = "RGB+ED",
         backgrounds: Optional[Tensor] = None,
         sh_degree: Optional[int] = -1,
+        colours: Optional[Tensor] = None,
     ):
         """Rasterize the Gaussians (or a subset) for a batch of pinhole cameras of one size.
 
@@ -290,6 +295,7 @@ class NVSMask3DModel(SplatfactoModel):
             render_mode: gsplat render mode ("RGB", "RGB+ED", ...).
             backgrounds: optional [C, 3] colours composited by the rasterizer.
             sh_degree: SH degree to evaluate; -1 means the model's current degree.
+            colours: optional [N, 3] RGB in [0, 1] that replace the Gaussians' own colours (no SH).
 
         Returns:
             (render [C, H, W, D], alpha [C, H, W, 1], info dict) as gsplat's ``rasterization``.
@@ -309,6 +315,10 @@ class NVSMask3DModel(SplatfactoModel):
         colors = torch.cat((dc[:, None, :], rest), dim=1)
         if self.config.sh_degree == 0:
             colors = torch.sigmoid(colors).squeeze(1)
+            degree = None
+        if colours is not None:
+            colors = colours.to(self.device).float()
+            colors = colors[point_mask.to(self.device)] if point_mask is not None else colors
             degree = None
         viewmats = world_to_camera(camera_to_worlds.to(self.device))
         return self.rasterize_fn(
@@ -386,7 +396,8 @@ class NVSMask3DModel(SplatfactoModel):
 
         render_mode = "RGB+ED" if (self.config.output_depth_during_training or not self.training) else "RGB"
         render, alpha, self.info = self.rasterize(
-            camera_to_worlds.reshape(-1, 3, 4)[:1], Ks.reshape(-1, 3, 3)[:1], W, H, point_mask, render_mode
+            camera_to_worlds.reshape(-1, 3, 4)[:1], Ks.reshape(-1, 3, 3)[:1], W, H, point_mask, render_mode,
+            colours=None if self.training else self.colour_override,
         )
         background = self._get_background_color()
         rgb = torch.clamp(render[..., :3] + (1 - alpha) * background, 0.0, 1.0)

@@ -24,6 +24,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.run_config_yaml import load_run_config_text
 from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.viewer.colour_by import ColourBy
 from nvsmask3d.viewer.frustums import VISER_NERFSTUDIO_SCALE_RATIO as SCALE
 from nvsmask3d.viewer.frustums import FrustumSpec
 from nvsmask3d.viewer.session import PanelConfig, ViewerSession
@@ -86,6 +87,7 @@ class NVSMask3DPanel:
             self.show_reference = gui.add_checkbox("Reference cameras", True, hint="top-k dataset views (orange)")
             self.show_interpolated = gui.add_checkbox("Interpolated cameras", True, hint="novel views (blue)")
             self.show_median = gui.add_checkbox("Geometric median", True)
+            self.colour_by = ColourBy(self)  # "Colour by": render, instances, classes (with the legend)
             self.label_button = gui.add_button("Label instances", disabled=not has,
                                                hint="loads CLIP; labels every proposal as nvsmask3d eval does")
             self.prompt_markdown = gui.add_markdown("*Click a frustum to see its prompt.*",
@@ -281,6 +283,7 @@ class NVSMask3DPanel:
         with self._lock:
             self._clear_nodes()
             self.session.set_highlight(None)
+            self.colour_by.close()
             self.folder.remove()
 
 

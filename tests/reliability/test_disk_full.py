@@ -109,12 +109,15 @@ def test_full_feature_cache_is_one_warning_and_results_are_written(cli, run_conf
     r = cli("eval", "--load-config", run_config, "--output", out, *tiny_clip_args)
     assert r.code == 0, r.text
     assert _errors(r) == []
-    (entry_size,) = disk.refused
+    entry_size, labels_size = disk.refused
     warnings = [line for line in r.lines if line.startswith("warning:")]
-    assert len(warnings) == 1, r.text
+    assert len(warnings) == 2, r.text
     assert warnings[0].startswith(f"warning: {cache}/features_") and warnings[0].endswith(
         f".pt: prompt features not cached: no space left on the device (needs about {dio.format_bytes(entry_size)},"
         " 0 B free); the evaluation goes on without the cache")
+    assert warnings[1].startswith(f"warning: {cache}/labels_") and warnings[1].endswith(
+        f".json: labels not cached: no space left on the device (needs about {dio.format_bytes(labels_size)},"
+        " 0 B free)")
     report = json.loads(out.read_text())
     assert report["results"]["AP"] >= 0 and report["scenes"]["demo"]["cached_features"] is False
     assert list(cache.iterdir()) == []  # no temporary file left
