@@ -89,9 +89,12 @@ class Demo:
         CONSOLE.print(f"scene: {t_scene:.1f} s, training: {t_train:.1f} s ({steps} steps)")
         CONSOLE.print(f"PSNR on {n_eval} held-out frames: [bold]{metrics['psnr']:.2f} dB[/bold], SSIM {metrics['ssim']:.3f}")
         config_path = config.get_base_dir() / "config.yml"
+        exports = None
         if self.evaluate:
             del trainer, pipeline
-            self._evaluate(config_path)
+            clip = self._evaluate(config_path)
+            exports = self._export(config_path, clip)
+        self._print_outputs(exports)
         CONSOLE.print("Next:")
         config, data = escape(str(config_path)), escape(str(scene_dir))
         CONSOLE.print(f"  ns-viewer --load-config {config}")
@@ -100,17 +103,37 @@ class Demo:
         CONSOLE.print(f"  nvsmask3d query --load-config {config} --text 'something to sit on' --output query.ply")
         CONSOLE.print(f"  ns-train nvsmask3d --data {data}     # the same scene through nerfstudio's CLI")
 
-    def _evaluate(self, config_path: Path) -> None:
+    def _export(self, config_path: Path, clip: ClipConfig) -> Path:
+        """``nvsmask3d export`` of the demo run into ``<run>/exports`` (the labels the evaluation just cached)."""
+        from nvsmask3d.scripts.export_labels import Export
+
+        CONSOLE.rule("Coloured exports of the demo scene")
+        out = config_path.parent / "exports"
+        Export(load_config=[config_path], output=out, clip=clip).main()
+        return out / self.scene
+
+    @staticmethod
+    def _print_outputs(exports: Optional[Path]) -> None:
+        """The demo's last word: where its results are (one place, so every output is listed together)."""
+        if exports is not None:
+            CONSOLE.print(f"Coloured PLYs (instances, classes), legend and splat: {escape(str(exports))} "
+                          "(docs/export.md says how to open them)", soft_wrap=True, highlight=False)
+
+    def _evaluate(self, config_path: Path) -> ClipConfig:
+        """Label and score the demo run; returns the CLIP it used (the offline fallback's when the weights are
+        missing), whose cached labels the export then reads."""
         import torch
 
         from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.label_cache import store_labels
         from nvsmask3d.eval.labelling import evaluate_scene, score_results
         from nvsmask3d.features.clip import build_encoder
         from nvsmask3d.scene import load_trained_scene
 
         CONSOLE.rule("Open-vocabulary labels and AP on the demo scene")
+        clip = self.clip
         try:
-            encoder = build_encoder(self.clip)
+            encoder = build_encoder(clip)
         except UserInputError as err:
             CONSOLE.print(f"[yellow]{escape(str(err))}[/yellow]", soft_wrap=True, highlight=False)
             CONSOLE.print(
@@ -118,14 +141,14 @@ class Demo:
                 "plumbing (views, prompts, fusion, matching), not CLIP."
             )
             # Seeded random weights (ClipConfig.seed): the same model every run, so the demo's AP is reproducible.
-            encoder = build_encoder(
-                dataclasses.replace(self.clip, model=self.offline_clip_model, pretrained=None, checkpoint=None)
-            )
+            clip = dataclasses.replace(self.clip, model=self.offline_clip_model, pretrained=None, checkpoint=None)
+            encoder = build_encoder(clip)
         trained = load_trained_scene(config_path)
         classes = get_class_list(trained.metadata.defaults.class_list)  # the demo is a Replica-layout scene
         with torch.no_grad():
             config = EvalConfig()  # the paper's protocol
             result = evaluate_scene(trained, encoder, config, classes)
+        store_labels(trained, config, clip, result, classes)  # for the export that follows
         scores = score_results([result], classes)
         title = "Demo scene AP (%)" + (" - random-weight CLIP: plumbing only" if encoder.random_weights else "")
         print_ap_table(scores, CONSOLE, title=title, show_scenes=False)
@@ -135,3 +158,4 @@ class Demo:
         with full_disk_reported(option="--output-dir"):
             atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
         CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {escape(str(out))}")
+        return clip

@@ -287,3 +287,19 @@ def test_export_options_are_the_four_fields() -> None:
     from nvsmask3d.scripts.export_labels import Export
 
     assert [f.name for f in dataclasses.fields(Export)] == ["load_config", "output", "settings", "clip"]
+
+
+@pytest.mark.slow
+def test_demo_ends_by_exporting_the_run_and_saying_where(cli, tiny_clip_args, tmp_path: Path) -> None:
+    out = tmp_path / "outputs"
+    r = cli("demo", "--data", tmp_path / "data", "--output-dir", out, "--steps", "2", "--width", "32",
+            "--rasterizer", "torch", *tiny_clip_args)
+    assert r.code == 0, r.text[-3000:]
+    (run,) = out.glob("demo/nvsmask3d/*")
+    exports = run / "exports" / "demo"
+    assert any(line.startswith("demo: ") and line.endswith(f"(labels from the label cache) in {exports}")
+               for line in r.lines), r.text[-3000:]
+    assert f"Coloured PLYs (instances, classes), legend and splat: {exports} (docs/export.md says how to open them)" \
+        in r.lines
+    assert sorted(p.name for p in exports.iterdir()) == ["demo_classes.ply", "demo_instances.ply", "demo_legend.png",
+                                                          "demo_splat.ply"]
