@@ -62,6 +62,8 @@ class SceneResult:
     """Whether the prompt features came from the cache."""
     proposal_ids: Optional[Tensor] = None
     """[M] the labelled proposals' columns in the proposals file (their ids across runs)."""
+    proposal_rows: Optional[Tensor] = None
+    """[M] the rows of the scene's proposals (``load_scene_proposals``) that ``masks`` are (the label cache)."""
 
 
 def features_cache_key(trained: TrainedScene, config: EvalConfig, views_config: ViewsConfig,
@@ -245,6 +247,7 @@ def evaluate_scene(
         timings=timings,
         cached_features=sf.cached,
         proposal_ids=proposals.source_index[keep].cpu(),
+        proposal_rows=torch.nonzero(keep.cpu()).flatten(),
     )
 
 

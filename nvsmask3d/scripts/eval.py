@@ -52,6 +52,7 @@ class Eval:
         import torch
 
         from nvsmask3d.eval.ap import print_ap_table
+        from nvsmask3d.eval.label_cache import store_labels
         from nvsmask3d.eval.labelling import evaluate_scene, score_results
         from nvsmask3d.eval.report import results_report
         from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
@@ -78,6 +79,7 @@ class Eval:
             check_loaded_scene(trained, scene, checked, export)
             with torch.no_grad(), full_disk_reported(option="--save-prompts"):  # the only writes in there
                 results.append(evaluate_scene(trained, encoder, self.settings, class_list, self.save_prompts))
+            store_labels(trained, self.settings, self.clip, results[-1], class_list)  # for export and the viewer
             del trained
         scores = score_results(results, class_list) if no_ap is None else None
         report = results_report(results, scores, self.settings, self.clip, self.load_config, encoder.random_weights,
