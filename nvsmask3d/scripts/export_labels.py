@@ -53,7 +53,7 @@ class Export:
         """Export every scene; returns their folders."""
         from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 
-        check_eval_settings(self.settings)
+        check_eval_settings(self.settings)  # --vocabulary included: a bad list is one line before any scene
         if not self.load_config:
             raise UserInputError("--load-config: no run given; pass the config.yml of at least one trained scene")
         configs = check_run_configs(self.load_config)
@@ -84,6 +84,7 @@ class Export:
         import torch
 
         from nvsmask3d.data.classes import get_class_list
+        from nvsmask3d.data.vocabulary import labelling_classes
         from nvsmask3d.eval import labelling
         from nvsmask3d.eval.label_cache import load_labels, store_labels
 
@@ -91,7 +92,9 @@ class Export:
             cached = load_labels(trained, self.settings, self.clip, proposals.num_proposals)
             if cached is not None:
                 return cached, "the label cache"
-        class_list = get_class_list(trained.metadata.defaults.class_list)
+        # the classes eval would label with: --vocabulary, else the dataset's list (the same ids as eval's)
+        class_list, _ = labelling_classes(self.settings.vocabulary, get_class_list(trained.metadata.defaults.class_list),
+                                          bool(trained.metadata.gt_path))
         encoder = self._clip(class_list.eval_names)
         with torch.no_grad():
             result = labelling.evaluate_scene(trained, encoder, self.settings, class_list)

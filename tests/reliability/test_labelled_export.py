@@ -217,6 +217,27 @@ def test_export_reads_the_labels_eval_cached_and_labels_again_when_they_do_not_f
     assert not list(out.glob(".*"))  # no staging folder left
 
 
+def test_export_labels_with_the_vocabulary_and_then_finds_the_labels_eval_made_of_it(
+        cli, run_config, tiny_clip_args, double_builds, labelling_calls, tmp_path: Path) -> None:
+    from nvsmask3d.data.classes import get_class_list
+
+    words = ["--vocabulary", "chair, table"]
+    out = tmp_path / "exports"
+    r = cli("export", "--load-config", run_config, *FAST, *words, "--output", out, *tiny_clip_args)
+    assert r.code == 0 and labelling_calls == ["demo"], r.text
+    assert any(line.endswith(f"(labels from a labelling now) in {out / 'demo'}") for line in r.lines), r.text
+    labels = _vertices(out / "demo" / "demo_classes.ply")["label"]
+    replica = get_class_list("replica").name_to_id  # the scene has ground truth: the dataset's ids of the names
+    assert set(labels[labels >= 0].tolist()) == {replica["chair"], replica["table"]}
+    r = cli("eval", "--load-config", run_config, *FAST, *words, "--output", tmp_path / "r.json", *tiny_clip_args)
+    assert r.code == 0 and labelling_calls == ["demo", "demo"], r.text
+    r = cli("export", "--load-config", run_config, *FAST, *words, "--output", out, *tiny_clip_args)
+    assert r.code == 0 and labelling_calls == ["demo", "demo"], r.text  # eval's labels of the same vocabulary
+    assert any(line.endswith(f"(labels from the label cache) in {out / 'demo'}") for line in r.lines), r.text
+    r = cli("export", "--load-config", run_config, *FAST, "--output", out, *tiny_clip_args)
+    assert r.code == 0 and labelling_calls == ["demo"] * 3, r.text  # the dataset's list: other labels
+
+
 def test_an_entry_that_does_not_fit_the_scene_is_refused_field_by_field() -> None:
     from nvsmask3d.eval.label_cache import LABEL_CACHE_VERSION, parse_entry
 
