@@ -121,9 +121,13 @@ class Export:
         points = point_labels(labels)
         shown = sorted(set(points.owner[points.owner >= 0].tolist()))
         classes = {int(labels.label_ids[k]) for k in shown}
-        CONSOLE.print(f"{escape(trained.name)}: {len(shown)} instances of {len(classes)} classes (labels from "
+        CONSOLE.print(f"{escape(trained.name)}: {_count(len(shown), 'instance')} of {_count(len(classes), 'class')} (labels from "
                       f"{source}) in {escape(str(folder))}", soft_wrap=True, highlight=False)
         return folder
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}{'es' if noun.endswith('s') else 's'}"
 
 
 def _in_memory(trained, result, class_list) -> Optional[Any]:
