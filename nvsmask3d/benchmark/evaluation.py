@@ -21,6 +21,7 @@ from nvsmask3d.benchmark.files import write_json, write_status
 from nvsmask3d.benchmark.grid import GridConfig
 from nvsmask3d.benchmark.results import keep_truth, save_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
+from nvsmask3d.benchmark.thumbnails import PROMPTS_DIR, keeper_for
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.export import export_predictions
@@ -37,10 +38,14 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     t0 = time.perf_counter()
     settings = config.settings(spec.settings)
     class_list = get_class_list(trained.metadata.defaults.class_list)
-    with torch.no_grad():
-        result = evaluate_scene(trained, encoder, settings, class_list)
-    scores = score_results([result], class_list)
     out = scene_dir(spec, scene) / config.id
+    # The report's "what CLIP saw": kept by the scene's first evaluation only (see benchmark.thumbnails).
+    keeper = keeper_for(spec.report_prompts, scene, scene_dir(spec, scene), [c.id for c in spec.configs])
+    with torch.no_grad():
+        result = evaluate_scene(trained, encoder, settings, class_list, on_prompts=keeper)
+    if keeper is not None:
+        keeper.write(out / PROMPTS_DIR, result.label_ids, result.scores, class_list)
+    scores = score_results([result], class_list)
     gt_path = trained.metadata.gt_path
     save_predictions(out / "predictions.pt", result, str(gt_path) if gt_path else None,
                      int(trained.scene.points.shape[0]))

@@ -78,6 +78,8 @@ class BenchmarkSpec:
     """Training of every scene."""
     export_predictions: bool = False
     """Also write each configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
+    report_prompts: int = 4
+    """Proposals per scene whose prompt images (what CLIP saw) the report shows as small contact sheets; 0: none."""
     recorded_output: Optional[Path] = field(default=None, compare=False, repr=False)
     """Where an earlier version recorded the folder (an absolute ``output`` in benchmark.json): absolute paths
     under it are read under :attr:`output` (the folder may have been copied or moved). Not saved."""
@@ -101,6 +103,7 @@ class BenchmarkSpec:
         return cls(output, d["dataset"], Path(d["data"]), list(d["scenes"]), configs,
                    dataclass_from_json(EvalConfig, d["settings"]), dataclass_from_json(ClipConfig, d["clip"]),
                    dataclass_from_json(TrainOptions, d["train"]), bool(d.get("export_predictions", False)),
+                   report_prompts=int(d.get("report_prompts", 4)),
                    recorded_output=recorded if recorded.is_absolute() and recorded != output else None)
 
     def save(self) -> None:

@@ -1,4 +1,4 @@
-"""The benchmark's report: the paper's tables (Markdown), a CSV, summary.json and the ablation plot.
+"""The benchmark's numbers: the paper's tables (Markdown), a CSV, summary.json and the ablation plot.
 
 For every configuration the finished scenes' predictions are scored together with the evaluation's own
 ``score_results``: AP / AP50 / AP25 as the mean over scenes (how the paper reports them) and pooled over scenes
@@ -13,16 +13,13 @@ import io
 import math
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
-from rich.markup import escape
-
-from nvsmask3d.benchmark.files import worker_log, write_json
+from nvsmask3d.benchmark.files import worker_log
 from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
-from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.registry import get_profile
@@ -31,7 +28,7 @@ from nvsmask3d.eval.labelling import score_results
 KEYS = ("AP", "AP50", "AP25")
 
 
-def _pct(value: Optional[float]) -> str:
+def pct(value: Optional[float]) -> str:
     return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100.0 * value:.1f}"
 
 
@@ -55,11 +52,15 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
         scores = score_results(results, class_list) if results else None
         entry: Dict[str, Any] = {"overrides": c.overrides, "settings": _settings(spec, c), "scenes": done[c.id],
                                  "missing": [s for s in spec.scenes if s not in done[c.id]],
-                                 "scene_mean": None, "pooled": None, "per_scene": {}}
+                                 "scene_mean": None, "pooled": None, "per_scene": {}, "per_class": {}}
         if scores is not None:
             entry["scene_mean"] = {k: _clean(scores["scene_mean"][k]) for k in KEYS}
             entry["pooled"] = {k: _clean(scores[k]) for k in KEYS}
             entry["per_scene"] = {s: {k: _clean(v[k]) for k in KEYS} for s, v in scores["per_scene"].items()}
+            # Pooled over the scenes (the benchmark's per-class numbers), and the class groups when the list has.
+            entry["per_class"] = {n: {k: _clean(v[k]) for k in KEYS} for n, v in scores["per_class"].items()}
+            if scores.get("groups"):
+                entry["groups"] = {g: {k: _clean(v[k]) for k in KEYS} for g, v in scores["groups"].items()}
         configs[c.id] = entry
     missing = {}
     for scene in spec.scenes:
@@ -90,21 +91,10 @@ def _md_table(header: List[str], rows: List[List[str]], right_from: int) -> str:
     return "\n".join(lines)
 
 
-def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
-    """tables.md: one table per paper table / grid (rows = configurations), then the per-scene table."""
-    configs = {c.id: c for c in spec.configs}
-    out = [f"# nvsmask3d benchmark: {spec.dataset}", ""]
-    n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
-    weights = f"weights {spec.clip.checkpoint}" if spec.clip.checkpoint else spec.clip.pretrained or "random weights"
-    out.append(f"{len(spec.scenes)} scene(s), {n_ok} complete; {spec.train.steps} training steps; CLIP "
-               f"{spec.clip.model} ({weights}).")
-    out.append("AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then pooled over scenes.")
-    if summary["missing"]:
-        out += ["", "**Missing scenes** (not in the numbers below):", ""]
-        for scene, m in summary["missing"].items():
-            what = m["stage"] + (f": {m['error']}" if m.get("error") else "")
-            log = f" (log: `{m['log']}`)" if m.get("log") else ""
-            out.append(f"- {scene}: {what}{log}")
+def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[Tuple[str, List[str], List[List[str]], int]]:
+    """Every paper table / grid as (title, header, rows of cells, index of the first number column): the rows of
+    tables.md and report.html."""
+    out = []
     for name in table_names(spec.configs):
         spec_t = table_spec(name, spec.configs)
         header = list(spec_t.columns) + list(KEYS) + [f"{k} pooled" for k in KEYS] + ["scenes"]
@@ -116,17 +106,51 @@ def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
                 cells = dict(row.cells)
                 e = summary["configs"][c.id]
                 mean, pooled = e["scene_mean"] or {}, e["pooled"] or {}
-                rows.append([cells.get(col, "") for col in spec_t.columns] + [_pct(mean.get(k)) for k in KEYS]
-                            + [_pct(pooled.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
-        out += ["", f"## {spec_t.title}", "", _md_table(header, rows, len(spec_t.columns))]
+                rows.append([cells.get(col, "") for col in spec_t.columns] + [pct(mean.get(k)) for k in KEYS]
+                            + [pct(pooled.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
+        out.append((spec_t.title, header, rows, len(spec_t.columns)))
+    return out
+
+
+def per_scene_table(spec: BenchmarkSpec, summary: Dict[str, Any]) -> Tuple[List[str], List[List[str]]]:
+    """(header, rows): per configuration, each scene's AP / AP50 / AP25 in % ("missing" where it has none)."""
     header = ["configuration"] + [f"{s} AP / AP50 / AP25" for s in spec.scenes]
     rows = []
-    for cid in configs:
-        per = summary["configs"][cid]["per_scene"]
-        rows.append([f"`{cid}`"] + [" / ".join(_pct(per[s][k]) for k in KEYS) if s in per else "missing"
-                                    for s in spec.scenes])
+    for c in spec.configs:
+        per = summary["configs"][c.id]["per_scene"]
+        rows.append([c.id] + [" / ".join(pct(per[s][k]) for k in KEYS) if s in per else "missing"
+                              for s in spec.scenes])
+    return header, rows
+
+
+def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """tables.md: one table per paper table / grid (rows = configurations), then the per-scene table."""
+    out = [f"# nvsmask3d benchmark: {spec.dataset}", ""]
+    out += [headline(spec, summary), "AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then "
+            "pooled over scenes."]
+    if summary["missing"]:
+        out += ["", "**Missing scenes** (not in the numbers below):", ""]
+        for scene, m in summary["missing"].items():
+            out.append(f"- {scene}: {missing_line(m)}" + (f" (log: `{m['log']}`)" if m.get("log") else ""))
+    for title, header, rows, right_from in paper_tables(spec, summary):
+        out += ["", f"## {title}", "", _md_table(header, rows, right_from)]
+    header, rows = per_scene_table(spec, summary)
+    rows = [[f"`{r[0]}`"] + r[1:] for r in rows]
     out += ["", "## Per scene", "", _md_table(header, rows, 1), ""]
     return "\n".join(out)
+
+
+def headline(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """The line under the title: scenes (complete), training steps, CLIP model and weights."""
+    n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
+    weights = f"weights {spec.clip.checkpoint}" if spec.clip.checkpoint else spec.clip.pretrained or "random weights"
+    return (f"{len(spec.scenes)} scene(s), {n_ok} complete; {spec.train.steps} training steps; CLIP "
+            f"{spec.clip.model} ({weights}).")
+
+
+def missing_line(m: Dict[str, Any]) -> str:
+    """A missing scene's stage and its last error line, as the tables print it."""
+    return m["stage"] + (f": {m['error']}" if m.get("error") else "")
 
 
 def csv_text(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
@@ -194,17 +218,3 @@ def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> b
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
     return True
-
-
-def write_report(spec: BenchmarkSpec) -> Dict[str, Any]:
-    """Collect and write DIR/tables.md, DIR/tables.csv, DIR/summary.json and DIR/ablation.png; the summary."""
-    summary = collect(spec)
-    out = spec.output
-    atomic_write_bytes(out / "tables.md", markdown(spec, summary).encode())
-    atomic_write_bytes(out / "tables.csv", csv_text(spec, summary).encode())
-    write_json(out / "summary.json", summary)
-    plotted = plot_ablation(spec, summary, out / "ablation.png")
-    CONSOLE.print(f"Tables written to {escape(str(out / 'tables.md'))}, {escape(str(out / 'tables.csv'))}, "
-                  f"{escape(str(out / 'summary.json'))}"
-                  + (f", plot {out / 'ablation.png'}" if plotted else ""))
-    return summary

@@ -209,12 +209,15 @@ def evaluate_scene(
     config: EvalConfig,
     class_list: ClassList,
     save_prompts: Optional[Path] = None,
+    on_prompts: Optional[Callable[[Proposals, PromptBatch], None]] = None,
 ) -> SceneResult:
     """Label every proposal of one trained scene (see the module docstring).
 
     ``save_prompts``: also write the contact sheets of the prompts this evaluation encodes into
-    ``save_prompts/<scene>/`` (the prompts are then recomputed, never taken from the feature cache)."""
-    on_prompts = prompt_sheet_writer(save_prompts, trained.name) if save_prompts is not None else None
+    ``save_prompts/<scene>/`` (the prompts are then recomputed, never taken from the feature cache).
+    ``on_prompts``: instead, a hook given the proposals and the prompt batch (as :func:`scene_features` takes it)."""
+    if save_prompts is not None:
+        on_prompts = prompt_sheet_writer(save_prompts, trained.name)
     sf = scene_features(trained, encoder, config, on_prompts=on_prompts)
     proposals, fused, timings = sf.proposals, sf.fused, sf.timings
     t = time.perf_counter()

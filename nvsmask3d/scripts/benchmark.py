@@ -1,8 +1,8 @@
 """``nvsmask3d benchmark``: a dataset root to the paper's tables, on this machine or on a SLURM cluster.
 
 Per scene: train nvsmask3d once (or reuse the finished run), then evaluate every configuration of ``--configs``;
-then pool the results into ``DIR/tables.md``, ``tables.csv``, ``summary.json`` and ``ablation.png``. A rerun does
-only what is missing or out of date. See ``nvsmask3d.benchmark`` for the pieces and
+then pool the results into ``DIR/tables.md``, ``tables.csv``, ``summary.json``, ``ablation.png`` and the page
+``report.html``. A rerun does only what is missing or out of date. See ``nvsmask3d.benchmark`` for the pieces and
 ``docs/method.md#evaluation-protocol`` for the numbers.
 """
 
@@ -43,7 +43,7 @@ class Benchmark:
     """Scenes to run; default: the dataset's benchmark scenes (Replica: the paper's 8; ScanNet++: the root's
     splits/nvs_sem_val.txt) when the root has them, otherwise every scene found."""
     output: Path = Path("benchmark")
-    """The benchmark folder DIR (scenes/, logs/, tables.md, tables.csv, summary.json, ablation.png)."""
+    """The benchmark folder DIR (scenes/, logs/, tables.md, tables.csv, summary.json, ablation.png, report.html)."""
     configs: List[str] = field(default_factory=list)
     """Evaluation configurations: KEY=V1,V2 grids (e.g. prompt=crop,segmented-gaussian n_interp=0,1,2,3), presets
     table1, table1-3d, table2, table3, and + between grids; none: the evaluation options as given."""
@@ -56,6 +56,9 @@ class Benchmark:
     --clip.device unset: each worker's device."""
     export_predictions: bool = False
     """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
+    report_prompts: int = 4
+    """Proposals per scene whose prompt images (what CLIP saw) DIR/report.html shows, as small contact sheets of
+    the first configuration evaluated on the scene; 0: none. Cheap: that evaluation computes its prompts anyway."""
     steps: int = 10000
     """Training steps per scene (the paper: 10k)."""
     device: Optional[Literal["cuda", "cpu"]] = None
@@ -103,6 +106,8 @@ class Benchmark:
         dataset = get_profile(self.dataset).name
         if self.steps < 1:
             raise UserInputError(f"--steps must be >= 1, got {self.steps}")
+        if self.report_prompts < 0:
+            raise UserInputError(f"--report-prompts must be >= 0, got {self.report_prompts}")
         if self.save_every < 1:
             raise UserInputError(f"--save-every must be >= 1, got {self.save_every}")
         for name in ("checkpoint", "model_config"):
@@ -121,7 +126,7 @@ class Benchmark:
             configs=configs, settings=self.settings,
             clip=self._clip_with_absolute_paths(),
             train=TrainOptions(self.steps, self.device, self.rasterizer, self.save_every, list(self.train_arg)),
-            export_predictions=self.export_predictions,
+            export_predictions=self.export_predictions, report_prompts=self.report_prompts,
         )
 
     def _clip_with_absolute_paths(self) -> ClipConfig:
@@ -215,7 +220,7 @@ class Benchmark:
         raise SystemExit(130) from None
 
     def _report(self, spec: BenchmarkSpec) -> None:
-        from nvsmask3d.benchmark.tables import write_report
+        from nvsmask3d.benchmark.report_files import write_report
 
         summary = write_report(spec)
         CONSOLE.print((spec.output / "tables.md").read_text(), highlight=False, markup=False)
