@@ -55,8 +55,10 @@ def data_uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
-def _img(png: bytes, alt: str) -> str:
-    return f'<img alt="{_e(alt)}" src="{data_uri(png)}">'
+def _img(png: bytes, alt: str, width: int = 0) -> str:
+    """An inline picture; ``width`` (pixels, 0: its own) caps how wide it shows."""
+    style = f' style="max-width: {width}px"' if width else ""
+    return f'<img alt="{_e(alt)}"{style} src="{data_uri(png)}">'
 
 
 def html_table(header: Sequence[str], rows: Sequence[Sequence[str]], right_from: int, row_class: str = "") -> str:
@@ -192,7 +194,7 @@ def render_html(spec: BenchmarkSpec, summary: Dict[str, Any], ablation_png: Opti
         body += [f"<h2>{_e(table_title)}</h2>", html_table(header, rows, right_from)]
     body.append(_groups_section(spec, summary))
     if ablation_png is not None:
-        body += ['<h2 id="ablation">AP against N_interp</h2>', _img(ablation_png, "ablation plot")]
+        body += ['<h2 id="ablation">AP against N_interp</h2>', _img(ablation_png, "ablation plot", 640)]
     body.append(_class_section(spec, summary))
     header, rows = per_scene_table(spec, summary)
     body += ['<h2 id="scenes">Per scene</h2>', html_table(header, rows, 1), _sheets_section(spec)]
