@@ -15,19 +15,44 @@ for the package's own styles, so text from users (paths, names, messages) goes t
 :func:`print_warning` / :func:`print_error`."""
 
 
-def progress_bar(description: str, transient: bool = True, disable: bool = False):
-    """The package's progress bar (description, bar, n/total, time left) on the shared console."""
+def progress_bar(description: str, transient: bool = True, disable: bool = False, unit: str = "it"):
+    """The package's progress bar on the shared console: description, bar, done/total, the rate (``unit``/s) and
+    the time left. None is drawn when the console is not a terminal (a log file, CI), so logs stay short."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(
-        TextColumn(f"[bold]{description}"),
+        TextColumn(f"[bold]{escape(description)}"),
         BarColumn(),
         MofNCompleteColumn(),
+        _rate_column(unit),
         TimeRemainingColumn(),
         console=CONSOLE,
         transient=transient,
-        disable=disable,
+        disable=disable or not CONSOLE.is_terminal,
     )
+
+
+def format_rate(speed: Optional[float], unit: str) -> str:
+    """A rate as the bars show it: ``"12.5 prompts/s"``, ``"1,234 prompts/s"``, ``"0.25 frames/s"``, ``"? it/s"``
+    while unknown."""
+    if speed is None:
+        return f"? {unit}/s"
+    if speed >= 100:
+        return f"{speed:,.0f} {unit}/s"
+    return f"{speed:.1f} {unit}/s" if speed >= 1 else f"{speed:.2f} {unit}/s"
+
+
+def _rate_column(unit: str):
+    """A rich column of a task's rate (rich's own speed columns are for bytes)."""
+    from rich.progress import ProgressColumn
+    from rich.text import Text
+
+    class RateColumn(ProgressColumn):
+        def render(self, task) -> Text:
+            speed = task.finished_speed if task.finished else task.speed
+            return Text(format_rate(speed, unit), style="progress.data.speed")
+
+    return RateColumn()
 
 
 class UserInputError(ValueError):

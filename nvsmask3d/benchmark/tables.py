@@ -20,6 +20,7 @@ from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
+from nvsmask3d.console import progress_bar
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.registry import get_profile
@@ -48,7 +49,12 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
             done[c.id].append(scene)
     configs: Dict[str, Any] = {}
     for c in spec.configs:
-        results = [load_predictions(scene_dir(spec, s) / c.id / "predictions.pt") for s in done[c.id]]
+        results = []
+        with progress_bar(f"reading {c.id}", unit="scenes", disable=len(done[c.id]) < 2) as bar:
+            task = bar.add_task("scenes", total=len(done[c.id]))
+            for s in done[c.id]:
+                results.append(load_predictions(scene_dir(spec, s) / c.id / "predictions.pt"))
+                bar.advance(task)
         scores = score_results(results, class_list) if results else None
         entry: Dict[str, Any] = {"overrides": c.overrides, "settings": _settings(spec, c), "scenes": done[c.id],
                                  "missing": [s for s in spec.scenes if s not in done[c.id]],

@@ -75,7 +75,7 @@ def load_depth_maps(
             )
         np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
 
-    with progress_bar("reading depth maps") as progress:
+    with progress_bar("reading depth maps", unit="maps") as progress:
         task = progress.add_task("depth", total=len(paths))
         with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
             futures = [pool.submit(read, i) for i in range(len(paths))]

@@ -216,7 +216,7 @@ def fuse_rgbd(
         xyz: [V, 3] float32; rgb: [V, 3] uint8, deterministic order (increasing voxel index).
     """
     acc = VoxelAccumulator(voxel_size)
-    with progress_bar("fusing RGB-D frames", disable=not show_progress) as progress:
+    with progress_bar("fusing RGB-D frames", unit="frames", disable=not show_progress) as progress:
         for frame in progress.track(frames):
             raw = read_depth_png(frame.depth_path)
             rgb = read_rgb(frame.rgb_path)

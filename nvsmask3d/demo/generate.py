@@ -215,7 +215,7 @@ def _build(config: DemoSceneConfig, root: Path) -> Dict[str, int]:
     verts32 = mesh.vertices.astype(np.float32).astype(np.float64)
     visible_frames = np.zeros(len(layout.objects), dtype=np.int64)
     poses = trajectory(layout.keyframes, config.num_frames)
-    with progress_bar("rendering demo frames") as progress:
+    with progress_bar("rendering demo frames", unit="frames") as progress:
         task = progress.add_task("frames", total=len(poses))
         for i, c2w in enumerate(poses):
             text = writer.matrix_text(c2w)

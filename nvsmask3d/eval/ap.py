@@ -79,7 +79,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from nvsmask3d.console import CONSOLE
+from nvsmask3d.console import CONSOLE, progress_bar
 from nvsmask3d.data.classes import ClassList, get_class_list
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)
@@ -497,9 +497,12 @@ def evaluate_instances(
         raise ValueError(f"predictions for scene(s) without ground truth: {', '.join(extra)}")
     ignore = ignore or {}
     scenes = sorted(gt_ids)
-    matches = {
-        s: match_scene(gt_ids[s], predictions.get(s), classes.eval_ids, ignore.get(s), min_region_size) for s in scenes
-    }
+    matches = {}
+    with progress_bar("matching instances", unit="scenes", disable=len(scenes) < 2) as bar:
+        task = bar.add_task("scenes", total=len(scenes))
+        for s in scenes:
+            matches[s] = match_scene(gt_ids[s], predictions.get(s), classes.eval_ids, ignore.get(s), min_region_size)
+            bar.advance(task)
     num_classes = len(classes.eval_ids)
     pooled = summarise(ap_matrix([matches[s] for s in scenes], num_classes), classes.eval_names)
     per_scene = {s: summarise(ap_matrix([matches[s]], num_classes), classes.eval_names) for s in scenes}

@@ -179,7 +179,7 @@ def read_scored_files(
     ignore_files = _ignore_files(ignore_paths, scenes)
     pred_root = pred_path if pred_path.is_dir() else pred_path.parent
     gt_ids, predictions, ignore = {}, {}, {}
-    with progress_bar("reading predictions", disable=len(scenes) < 2) as progress:
+    with progress_bar("reading predictions", unit="scenes", disable=len(scenes) < 2) as progress:
         for scene in progress.track(scenes):
             gt_ids[scene] = read_ground_truth(gt_files[scene])
             n = gt_ids[scene].shape[0]

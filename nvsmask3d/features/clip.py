@@ -46,7 +46,7 @@ from jaxtyping import Float
 from rich.markup import escape
 from torch import Tensor
 
-from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning
+from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning, progress_bar
 from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.data.untrusted import refused_torch_load
 from nvsmask3d.features.clip_config import ClipConfig, Precision  # noqa: F401  (re-exported: the options moved)
@@ -411,10 +411,15 @@ class ClipEncoder:
             raise ValueError(f"images must be [P, 3, H, W], got {tuple(images.shape)}")
         out: List[Tensor] = []
         bs = self.config.batch_size
-        for start in range(0, images.shape[0], bs):
-            x = self.preprocess(images[start : start + bs])
-            f = self._encode_chunk(x)
-            out.append(F.normalize(f.float(), dim=-1))
+        n = images.shape[0]
+        # On a CPU this is the longest stage; one chunk (a viewer query) needs no bar.
+        with progress_bar("CLIP image features", unit="prompts", disable=n <= bs) as bar:
+            task = bar.add_task("clip", total=n)
+            for start in range(0, n, bs):
+                x = self.preprocess(images[start : start + bs])
+                f = self._encode_chunk(x)
+                out.append(F.normalize(f.float(), dim=-1))
+                bar.advance(task, x.shape[0])
         if not out:
             return torch.zeros(0, self.embedding_dim, device=self.device)
         return torch.cat(out, dim=0)
@@ -434,10 +439,13 @@ class ClipEncoder:
             check_clip_text(text, self.tokenizer)
         out: List[Tensor] = []
         bs = self.config.batch_size
-        for start in range(0, len(strings), bs):
-            tokens = self.tokenizer(strings[start : start + bs]).to(self.device)
-            f = self.model.encode_text(tokens)
-            out.append(F.normalize(f.float(), dim=-1))
+        with progress_bar("CLIP text features", unit="texts", disable=len(strings) <= bs) as bar:
+            task = bar.add_task("clip", total=len(strings))
+            for start in range(0, len(strings), bs):
+                tokens = self.tokenizer(strings[start : start + bs]).to(self.device)
+                f = self.model.encode_text(tokens)
+                out.append(F.normalize(f.float(), dim=-1))
+                bar.advance(task, tokens.shape[0])
         if not out:
             return torch.zeros(0, self.embedding_dim, device=self.device)
         return torch.cat(out, dim=0)

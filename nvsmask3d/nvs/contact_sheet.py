@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 import torch
 
+from nvsmask3d.console import progress_bar
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.nvs.prompts import KIND_BLUR, KIND_CROP, KIND_SEGMENTED, PromptBatch
 
@@ -218,14 +219,17 @@ def save_contact_sheets(
     else:
         ids = [int(i) for i in instances]
     out = {}
-    for i in ids:
-        out[i] = save_contact_sheet(
-            directory / f"proposal_{i:04d}.png",
-            batch,
-            i,
-            (titles or {}).get(i, ""),
-            (labels or {}).get(i),
-            tile=tile,
-            max_cols=max_cols,
-        )
+    with progress_bar("contact sheets", unit="sheets", disable=len(ids) < 2) as bar:
+        task = bar.add_task("sheets", total=len(ids))
+        for i in ids:
+            out[i] = save_contact_sheet(
+                directory / f"proposal_{i:04d}.png",
+                batch,
+                i,
+                (titles or {}).get(i, ""),
+                (labels or {}).get(i),
+                tile=tile,
+                max_cols=max_cols,
+            )
+            bar.advance(task)
     return out

@@ -160,7 +160,8 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
     """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once."""
     vis = config.visibility
     scores = visibility_scores(
-        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements
+        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
+        progress=True,
     )
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
@@ -467,7 +468,7 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
     stages = _Stages(scene, masks, views, render, config, refiner, image, scene.depth)
     interp = views.interpolated
     batches: List[PromptBatch] = []
-    with progress_bar("views and prompts", disable=not progress) as bar:
+    with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
             out = _ViewSet.empty()
@@ -518,7 +519,7 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
         groups[-1].append(m)
         n_group += n
     batches: List[PromptBatch] = []
-    with progress_bar("views and prompts", disable=not progress) as bar:
+    with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
             # Object renders first (their windows bound the scene renders), then the group's scene renders in

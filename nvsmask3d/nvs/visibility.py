@@ -149,7 +149,7 @@ def render_depth_maps(
     wd, hd = (w, h) if size is None else (int(size[0]), int(size[1]))
     Kd = scale_intrinsics(K, (w, h), (wd, hd))
     out: Optional[Tensor] = None
-    with torch.no_grad(), progress_bar("rendering depth") as progress:
+    with torch.no_grad(), progress_bar("rendering depth", unit="cameras") as progress:
         task = progress.add_task("depth", total=c)
         for lo in range(0, c, chunk):
             hi = min(c, lo + chunk)
@@ -437,7 +437,7 @@ def visibility_scores(
 
     if progress:
 
-        with progress_bar("visibility scores") as bar:
+        with progress_bar("visibility scores", unit="chunks", disable=len(chunks) < 2) as bar:
             task = bar.add_task("visibility", total=len(chunks))
             run(lambda: bar.advance(task))
     else:

@@ -124,7 +124,7 @@ def remap_dslr_depths(
     ]
     if todo:
         maps_of: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
-        with progress_bar("remapping DSLR depth to the undistorted cameras") as progress:
+        with progress_bar("remapping DSLR depth to the undistorted cameras", unit="maps") as progress:
             task = progress.add_task("depth", total=len(todo))
             for i in todo:
                 src, cam = sources[i], cameras[i]
