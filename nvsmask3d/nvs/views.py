@@ -165,6 +165,7 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
     scores = visibility_scores(
         scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
         depth_K=scene.depth_K,
+        progress=True,
     )
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
@@ -472,7 +473,7 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
     stages = _Stages(scene, masks, views, render, config, refiner, image, scene.depth)
     interp = views.interpolated
     batches: List[PromptBatch] = []
-    with progress_bar("views and prompts", disable=not progress) as bar:
+    with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
             out = _ViewSet.empty()
@@ -523,7 +524,7 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
         groups[-1].append(m)
         n_group += n
     batches: List[PromptBatch] = []
-    with progress_bar("views and prompts", disable=not progress) as bar:
+    with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
             # Object renders first (their windows bound the scene renders), then the group's scene renders in
