@@ -7,7 +7,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal, Optional, Tuple
 
 from rich.markup import escape
 
@@ -15,7 +15,6 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.eval.report import HEADLINE
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
 
@@ -89,12 +88,12 @@ class Demo:
         CONSOLE.print(f"scene: {t_scene:.1f} s, training: {t_train:.1f} s ({steps} steps)")
         CONSOLE.print(f"PSNR on {n_eval} held-out frames: [bold]{metrics['psnr']:.2f} dB[/bold], SSIM {metrics['ssim']:.3f}")
         config_path = config.get_base_dir() / "config.yml"
-        exports = None
+        exports = results = None
         if self.evaluate:
             del trainer, pipeline
-            clip = self._evaluate(config_path)
+            clip, results = self._evaluate(config_path)
             exports = self._export(config_path, clip)
-        self._print_outputs(exports)
+        self._print_outputs(results, exports)
         CONSOLE.print("Next:")
         config, data = escape(str(config_path)), escape(str(scene_dir))
         CONSOLE.print(f"  ns-viewer --load-config {config}")
@@ -113,20 +112,24 @@ class Demo:
         return out / self.scene
 
     @staticmethod
-    def _print_outputs(exports: Optional[Path]) -> None:
+    def _print_outputs(results: Optional[Path], exports: Optional[Path]) -> None:
         """The demo's last word: where its results are (one place, so every output is listed together)."""
+        if results is not None:
+            CONSOLE.print(f"Report (AP, AP per class, labels per instance, settings, timings): {escape(str(results))}",
+                          soft_wrap=True, highlight=False)
         if exports is not None:
             CONSOLE.print(f"Coloured PLYs (instances, classes), legend and splat: {escape(str(exports))} "
                           "(docs/export.md says how to open them)", soft_wrap=True, highlight=False)
 
-    def _evaluate(self, config_path: Path) -> ClipConfig:
+    def _evaluate(self, config_path: Path) -> Tuple[ClipConfig, Path]:
         """Label and score the demo run; returns the CLIP it used (the offline fallback's when the weights are
-        missing), whose cached labels the export then reads."""
+        missing), whose cached labels the export then reads, and where results.json went."""
         import torch
 
-        from nvsmask3d.eval.ap import jsonable, print_ap_table
+        from nvsmask3d.eval.ap import print_ap_table
         from nvsmask3d.eval.label_cache import store_labels
         from nvsmask3d.eval.labelling import evaluate_scene, score_results
+        from nvsmask3d.eval.report import results_report
         from nvsmask3d.features.clip import build_encoder
         from nvsmask3d.scene import load_trained_scene
 
@@ -153,9 +156,10 @@ class Demo:
         title = "Demo scene AP (%)" + (" - random-weight CLIP: plumbing only" if encoder.random_weights else "")
         print_ap_table(scores, CONSOLE, title=title, show_scenes=False)
         out = config_path.parent / "results.json"
-        report = {"headline": HEADLINE, "results": jsonable(scores), "config": dataclasses.asdict(config),
-                  "random_clip_weights": encoder.random_weights, "timings_s": result.timings}
+        # the layout nvsmask3d eval writes (eval/report.py), so one reader serves both
+        report = results_report([result], scores, config, clip, [str(config_path)], encoder.random_weights,
+                                class_list=classes)
         with full_disk_reported(option="--output-dir"):
             atomic_write_bytes(out, json.dumps(report, indent=2, default=str).encode())
-        CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled; results in {escape(str(out))}")
-        return clip
+        CONSOLE.print(f"{result.label_ids.numel()} of {result.num_proposals} proposals labelled")
+        return clip, out

@@ -3,6 +3,7 @@ say so in one line each and go straight to their fallback, with no download or c
 
 from __future__ import annotations
 
+import json
 import re
 import socket
 import time
@@ -11,6 +12,8 @@ from typing import List
 
 import pytest
 import torch
+
+from nvsmask3d.eval.report import RANDOM_WEIGHTS_WARNING
 
 LPIPS_OFFLINE = ("LPIPS is unavailable: the AlexNet weights are not in the torch hub cache ({weights}) and "
                  "download.pytorch.org cannot be reached (offline); reporting NaN. Put the weights there to enable it.")
@@ -123,5 +126,5 @@ def test_demo_offline_makes_no_network_attempt(cli, monkeypatch, no_network, emp
     assert [line for line in r.lines if "LPIPS" in line] == [LPIPS_OFFLINE.format(weights=weights)]
     assert not [line for line in r.lines if re.search(r"(?i)\bretr(y|ies|ying)\b|downloading", line)]
     (results,) = out.glob("demo/nvsmask3d/*/results.json")
-    assert '"random_clip_weights": true' in results.read_text()
+    assert json.loads(results.read_text())["warning"] == RANDOM_WEIGHTS_WARNING
     assert not weights.exists()
