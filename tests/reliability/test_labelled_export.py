@@ -320,8 +320,9 @@ def test_demo_ends_by_exporting_the_run_and_saying_where(cli, tiny_clip_args, tm
     exports = run / "exports" / "demo"
     assert any(line.startswith("demo: ") and line.endswith(f"(labels from the label cache) in {exports}")
                for line in r.lines), r.text[-3000:]
-    # the last two lines: where the report and the coloured PLYs are
-    assert r.lines[-8:-6] == [
+    # the last word before the next commands: where the report and the coloured PLYs are
+    at = r.lines.index("Next:")
+    assert r.lines[at - 2:at] == [
         f"Report (AP, AP per class, labels per instance, settings, timings): {run / 'results.json'}",
         f"Coloured PLYs (instances, classes), legend and splat: {exports} (docs/export.md says how to open them)"]
     report = json.loads((run / "results.json").read_text())  # eval's layout
