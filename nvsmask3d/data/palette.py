@@ -29,7 +29,7 @@ GOLDEN_RATIO_CONJUGATE = 0.618033988749895
 _LEVELS = ((0.85, 0.95), (0.65, 0.75), (1.0, 0.6))
 """(saturation, value) pairs cycled along the sequence: never grey, never dark enough to read as black."""
 
-SCANNET_PALETTES: Dict[str, str] = {"scannet": "scannet20", "scannet200": "scannet200"}
+SCANNET_PALETTES: Dict[str, str] = {"scannet": "scannet20", "scannet20": "scannet20", "scannet200": "scannet200"}
 """Class lists whose label ids ScanNet's colour maps cover → the map (a key of ``scannet_colours.json``)."""
 
 

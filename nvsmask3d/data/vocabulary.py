@@ -35,6 +35,11 @@ def _read_file(path: Path) -> str:
                              ) from None
 
 
+def _looks_like_a_path(value: str) -> bool:
+    text = value.strip()
+    return os.sep in text or "/" in text or text.lower().endswith((".txt", ".csv", ".json", ".yaml", ".yml"))
+
+
 def vocabulary_names(value: str) -> List[str]:
     """The class names of a ``--vocabulary`` value: a file's lines, or the text itself, split at commas.
 
@@ -43,9 +48,14 @@ def vocabulary_names(value: str) -> List[str]:
         name once spaces and case are folded) or a file that is not small UTF-8 text.
     """
     source = value
-    if "\n" not in value and "," not in value and os.path.isfile(value):
+    one_item = "\n" not in value and "," not in value
+    if one_item and os.path.isfile(value):
         source = _read_file(Path(value))
         where = f"--vocabulary {value}"
+    elif one_item and _looks_like_a_path(value):  # a mistyped file name is not one class named after it
+        what = "a folder, not a file" if os.path.isdir(value) else "no such file"
+        raise UserInputError(f"--vocabulary {value}: {what}; pass a text file with one class name per line, or the "
+                             'names themselves ("chair, lamp")')
     else:
         where = "--vocabulary"
     lines = [line for line in source.splitlines() if line.strip()]

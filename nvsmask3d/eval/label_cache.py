@@ -1,9 +1,9 @@
-"""The labels ``nvsmask3d eval`` gave a scene, kept beside its feature cache for ``nvsmask3d export`` and the viewer
+"""The labels ``nvsmask3d eval`` gave a scene, kept beside its feature cache for ``nvsmask3d export``
 (docs/export.md#labels).
 
 One JSON file per scene and configuration, ``<run>/nvsmask3d_cache/labels_<key>.json``. The key covers what makes
 the labels: the scene's input files (checkpoints, images, points, proposals, sensor depth; the fingerprints of the
-feature cache), every evaluation option except the pure scheduling ones (:data:`NOT_LABEL_FIELDS`) and the CLIP
+feature cache), every evaluation option except the pure scheduling ones (:data:`NOT_LABEL_FIELDS`; ``--vocabulary`` by its names) and the CLIP
 identity (:func:`clip_identity`: which weights, not where they run). An entry holds the rows of the scene's
 proposals that got a label, their label ids, the class names, their scores, and the class list they were chosen
 from, so a class list other than the dataset's (a vocabulary) reaches the export unchanged.
@@ -26,6 +26,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, exception_line, print_warning
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
+from nvsmask3d.data.vocabulary import vocabulary_names
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
@@ -80,10 +81,13 @@ def labels_key(trained: Any, settings: EvalConfig, clip: ClipConfig) -> str:
     source = meta.proposals_path if settings.proposals == "file" else meta.gt_path
     inputs = feature_cache.scene_inputs_key(ckpts, trained.image_filenames, meta.points_path, source,
                                             trained.depth_source, meta.depth_filenames)
+    options = feature_cache.config_key(settings, NOT_LABEL_FIELDS)
+    if settings.vocabulary is not None:  # the names, not the argument: an edited vocabulary file is another key
+        options["vocabulary"] = vocabulary_names(settings.vocabulary)
     return feature_cache.digest({
         "labels": LABEL_CACHE_VERSION,
         "inputs": inputs,
-        "eval": feature_cache.config_key(settings, NOT_LABEL_FIELDS),
+        "eval": options,
         "clip": clip_identity(clip),
     })
 

@@ -136,8 +136,11 @@ def splat_properties(model, rgb: Optional[np.ndarray] = None, coloured: Optional
     view-independent one (SH DC = (rgb - 0.5) / C0, higher orders zero); the others keep their own."""
     with torch.no_grad():
         means = model.means.detach().float().cpu().numpy()
-        dc = model.shs_0.detach().float().cpu().numpy().copy()  # [N, 3]
+        dc = model.shs_0.detach().float()  # [N, 3]
         degree = int(model.config.sh_degree)
+        if degree == 0:  # the model keeps logit(RGB) without SH (model.py); splat files hold SH DC
+            dc = (torch.sigmoid(dc) - 0.5) / SH_C0
+        dc = dc.cpu().numpy().copy()
         rest = (model.shs_rest.detach().float().transpose(1, 2).contiguous().cpu().numpy().reshape(len(means), -1)
                 if degree > 0 else np.zeros((len(means), 0), np.float32))
         opacity = model.opacities.detach().float().cpu().numpy().reshape(-1)

@@ -65,7 +65,9 @@ class Query:
             check_output_file(self.output, "--output")
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
         words = list(parse_vocabulary(self.settings.vocabulary).names) if self.settings.vocabulary else []
-        check_clip_texts(self.clip, [self.text, *self.negatives, *words])  # too long for CLIP: one line, before the scene
+        check_clip_texts(self.clip, [self.text, *self.negatives])  # too long for CLIP: one line, before the scene
+        if words:  # the labels are the names in the template
+            check_clip_texts(self.clip, words, self.settings.template)
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
         if self.top > num_proposals:

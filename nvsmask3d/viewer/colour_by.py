@@ -47,7 +47,7 @@ def class_labels(session: ViewerSession) -> SceneLabels:
     """The proposals the session labelled (``session.labels``, made on first use), with their classes and
     confidences; proposals without a usable view are left out."""
     labels = session.labels if session.labels is not None else session.label_instances()
-    classes = get_class_list(session.metadata.defaults.class_list)
+    classes = session.labelling_classes()  # the Vocabulary field's names when given, else the dataset's list
     rows = [m for m, lab in enumerate(labels) if lab.name is not None]
     p = session.proposals
     return SceneLabels(p.masks[torch.as_tensor(rows, dtype=torch.long)].cpu().numpy(),

@@ -118,6 +118,8 @@ class NVSMask3DPanel:
             self.session.set_vocabulary(field.value)
             if relabel:
                 self.label_instances()
+            if self.colour_by.mode == "classes":  # the colours and the legend of the new names
+                self.colour_by.set_mode("classes")
 
         field.on_update(self._guarded_event(changed))
         return field

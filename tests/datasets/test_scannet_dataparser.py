@@ -102,6 +102,9 @@ def test_the_sens_layout_two_cameras_and_the_inf_pose(scannet_root, tmp_path, ca
             assert set(gt[verts].tolist()) == {expected * 1000 + obj["objectId"] + 1}, obj["label"]
         elif obj["label"] == "tv screen":
             assert set(gt[verts].tolist()) == {obj["objectId"] + 1}  # not in the tsv: label 0, void
+    # the same ids under the benchmark's name, for `nvsmask3d ap --gt-path`
+    named = meta.gt_path.parent / "ground_truth_scannet200" / f"{SCENE}.txt"
+    assert named.read_bytes() == meta.gt_path.read_bytes()
 
 
 def test_scannet20_labels_with_nyu40_ids(scannet_root, tmp_path):

@@ -132,6 +132,36 @@ def test_a_vocabulary_file_is_read_by_lines_and_commas(tmp_path: Path) -> None:
     assert str(err.value) == f"--vocabulary {path}: not UTF-8 text; pass a text file with one class name per line"
 
 
+def test_a_vocabulary_path_that_is_no_file_is_one_line_not_a_class(tmp_path: Path) -> None:
+    from nvsmask3d.data.vocabulary import parse_vocabulary
+
+    tail = '; pass a text file with one class name per line, or the names themselves ("chair, lamp")'
+    for value, what in ((str(tmp_path / "my_classes.txt"), "no such file"), ("classes.txt", "no such file"),
+                        (str(tmp_path), "a folder, not a file")):
+        with pytest.raises(UserInputError) as err:
+            parse_vocabulary(value)
+        assert str(err.value) == f"--vocabulary {value}: {what}{tail}"
+    assert parse_vocabulary("potted plant").names == ("potted plant",)  # one name is still one class
+
+
+def test_the_label_cache_key_follows_the_names_of_a_vocabulary_file(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from nvsmask3d.eval.label_cache import labels_key
+    from nvsmask3d.eval.settings import EvalConfig
+    from nvsmask3d.features.clip_config import ClipConfig
+
+    scene = SimpleNamespace(checkpoint_dir=None, image_filenames=[], depth_source="sensor", metadata=SimpleNamespace(
+        proposals_path=None, gt_path=None, points_path=None, depth_filenames=None))
+    words = tmp_path / "words.txt"
+    words.write_text("chair\nlamp\n")
+    key = labels_key(scene, EvalConfig(vocabulary=str(words)), ClipConfig())
+    assert key == labels_key(scene, EvalConfig(vocabulary="chair, lamp"), ClipConfig())  # the same names
+    words.write_text("chair\nlamp\nsofa\n")
+    assert labels_key(scene, EvalConfig(vocabulary=str(words)), ClipConfig()) != key  # edited: other labels
+    assert labels_key(scene, EvalConfig(), ClipConfig()) != key
+
+
 def test_a_vocabulary_is_scored_only_when_the_ground_truth_names_every_word() -> None:
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.vocabulary import labelling_classes

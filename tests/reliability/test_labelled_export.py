@@ -238,6 +238,24 @@ def test_export_labels_with_the_vocabulary_and_then_finds_the_labels_eval_made_o
     assert r.code == 0 and labelling_calls == ["demo"] * 3, r.text  # the dataset's list: other labels
 
 
+def test_splat_dc_of_a_model_without_sh_is_its_colour_as_sh() -> None:
+    """With sh_degree 0 the model keeps logit(RGB); the splat file holds SH DC, (RGB - 0.5) / C0."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from nvsmask3d.eval.labelled_export import SH_C0, splat_properties
+
+    rgb = torch.tensor([[0.2, 0.5, 0.9], [1.0, 0.0, 0.25]])
+    model = SimpleNamespace(means=torch.zeros(2, 3), shs_0=torch.logit(rgb, eps=1e-10), shs_rest=torch.zeros(2, 0, 3),
+                            opacities=torch.zeros(2, 1), scales=torch.zeros(2, 3), quats=torch.tensor([[1.0, 0, 0, 0]] * 2),
+                            config=SimpleNamespace(sh_degree=0))
+    props = splat_properties(model)
+    dc = np.stack([props[f"f_dc_{c}"] for c in range(3)], axis=1)
+    np.testing.assert_allclose(dc, ((rgb - 0.5) / SH_C0).numpy(), atol=1e-5)
+    assert not [k for k in props if k.startswith("f_rest")]
+
+
 def test_an_entry_that_does_not_fit_the_scene_is_refused_field_by_field() -> None:
     from nvsmask3d.eval.label_cache import LABEL_CACHE_VERSION, parse_entry
 
@@ -274,6 +292,10 @@ def test_palette_is_scannet_s_for_its_classes_and_distinct_otherwise() -> None:
 
     # ScanNet's own colours (BenchmarkScripts/ScanNet200/scannet200_constants.py): chair 5, table 7, toilet 33.
     assert class_colours("scannet", [5, 7, 33]).tolist() == [[188, 189, 34], [255, 152, 150], [44, 160, 44]]
+    from nvsmask3d.data.classes import get_class_list
+
+    # the class list the ScanNet20 profile labels with gets ScanNet's colours too
+    assert class_colours(get_class_list("scannet20").name, [5]).tolist() == [[188, 189, 34]]
     assert len(scannet_colour_map("scannet20")) == 39 and len(scannet_colour_map("scannet200")) == 201
     first = distinct_colours(200)
     assert len({tuple(c) for c in first}) == 200 and NONE_COLOUR not in {tuple(c) for c in first}

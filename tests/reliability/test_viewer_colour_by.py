@@ -3,6 +3,7 @@ viewer renders take the instance colours, then the class colours, and showing on
 
 from __future__ import annotations
 
+import os
 import socket
 from pathlib import Path
 
@@ -126,8 +127,10 @@ def test_colour_by_instances_and_classes_in_the_rendered_viewer(viewer_panel, ch
     assert len([n for n in present if counts[n] >= seen]) >= 2
     text = page_text(url, budget_ms=6000).splitlines()
     assert "Colour by" in text and "Show class" in text and all(n in text for n in present)  # the legend
-    Image.fromarray(classes_image).quantize(64).save(DOCS_PICTURE, optimize=True)
-    assert DOCS_PICTURE.stat().st_size < 300_000
+    # docs/viewer_classes.png is this picture: rewritten only on request, so a test run leaves the checkout clean
+    picture = DOCS_PICTURE if os.environ.get("NVSMASK3D_UPDATE_DOCS") == "1" else tmp_path / DOCS_PICTURE.name
+    Image.fromarray(classes_image).quantize(64).save(picture, optimize=True)
+    assert picture.stat().st_size < 300_000
 
     # One class of the legend: only its colour is left, and no grey (the other Gaussians are not drawn; the
     # upscaled render's edges, blended with the background, pass through a few grey pixels).

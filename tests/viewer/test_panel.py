@@ -223,6 +223,14 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
         panel.label_instances()
         named = [lab.name for lab in session.labels if lab.name is not None]
         assert named and set(named) <= {"chair", "table"}
+        # a name no dataset class has: the classes colours and legend are the vocabulary's
+        session.set_vocabulary("chair, table, flying saucer")
+        panel.label_instances()  # proposals of other classes are closest to the saucer's (uniform) text feature
+        panel.colour_by.set_mode("classes")
+        assert panel.colour_by.mode == "classes"
+        assert "| flying saucer |" in panel.colour_by.legend.content and "| chair |" in panel.colour_by.legend.content
+        session.set_vocabulary("chair, table")
+        panel.label_instances()
         chairs = [m for m in range(oracle.num_proposals) if classes.id_to_name[int(oracle.gt_labels[m])] == "chair"]
         assert chairs and all(session.labels[m].name in ("chair", None) for m in chairs)
         session.set_vocabulary(" ")  # empty: the dataset's list again

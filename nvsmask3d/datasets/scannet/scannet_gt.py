@@ -30,6 +30,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
+from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.scannetpp.scannetpp_depth import stat_key
 
 LabelSpace = Literal["scannet20", "scannet200"]
@@ -118,9 +119,19 @@ def gt_from_annotation(scene_dir: Path, scene: str, labels: LabelSpace, labels_t
     out = Path(cache_dir) / f"{scene}_{labels}_gt_{digest}.txt"
     if out.is_file():
         CONSOLE.log(f"Reusing ground truth converted from the ScanNet annotation: {escape(str(out))}")
-        return out
-    ids = convert_scannet_annotation(files[0], files[1], read_label_map(tsv, LABEL_COLUMN[labels]), num_points)
-    write_ids(out, ids)  # atomic
-    CONSOLE.log(f"Converted {escape(str(files[1]))} into {labels} ground truth "
-                f"({len(np.unique(ids[ids >= 1000]))} labelled instances): {escape(str(out))}")
+    else:
+        ids = convert_scannet_annotation(files[0], files[1], read_label_map(tsv, LABEL_COLUMN[labels]), num_points)
+        write_ids(out, ids)  # atomic
+        CONSOLE.log(f"Converted {escape(str(files[1]))} into {labels} ground truth "
+                    f"({len(np.unique(ids[ids >= 1000]))} labelled instances): {escape(str(out))}")
+    named = ground_truth_folder(cache_dir, labels) / f"{scene}.txt"
+    named.parent.mkdir(parents=True, exist_ok=True)
+    if not named.is_file() or named.read_bytes() != out.read_bytes():
+        atomic_write_bytes(named, out.read_bytes())  # the benchmark's name, for `nvsmask3d ap --gt-path`
     return out
+
+
+def ground_truth_folder(cache_dir: Path, labels: LabelSpace) -> Path:
+    """The folder of the converted ground truth under its benchmark name ``<scene>.txt``: what ``nvsmask3d ap
+    --gt-path`` reads (the scenes of one dataset root share it when they share the cache folder)."""
+    return Path(cache_dir) / f"ground_truth_{labels}"
