@@ -174,7 +174,9 @@ def test_truncated_cache_entry_is_one_line_and_the_rerun_recomputes_it(cli, tiny
     assert not _cached(tmp_path / "second.json")
     assert _scene_report(tmp_path / "second.json") == _scene_report(tmp_path / "first.json")
     # Rewritten whole: it loads, and the next run is served from it.
-    assert sorted(p.name for p in entry.parent.iterdir()) == [entry.name]
+    # (beside it, the labels eval caches for the export: one entry of these settings)
+    assert sorted(p.name for p in entry.parent.iterdir() if not p.name.startswith("labels_")) == [entry.name]
+    assert len(list(entry.parent.glob("labels_*.json"))) == 1
     assert feature_cache.load_entry(entry) is not None
     r = cli(*common, "--output", tmp_path / "third.json")
     assert r.code == 0 and _cached(tmp_path / "third.json")
