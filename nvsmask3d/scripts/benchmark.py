@@ -148,7 +148,8 @@ class Benchmark:
             raise UserInputError(f"--data {root}: no {self.dataset} scene found")
         absent = [s for s in scenes if s not in found]
         if absent:
-            raise UserInputError(f"--data {root}: no scene {', '.join(absent)} (found: {', '.join(found) or 'none'})")
+            # a split file names hundreds of scenes: the line lists the first few of each
+            raise UserInputError(f"--data {root}: no scene {_first(absent)} (found: {_first(found) or 'none'})")
         return scenes
 
     # --------------------------------------------------------------------------------------------------------------
@@ -243,3 +244,9 @@ class Benchmark:
                           str(job.launcher.log_path(job.job, "stderr")))
         CONSOLE.print(status_table(spec.output, spec.scenes))
         self._report(spec)  # from the benchmark folder alone: the dataset need not be here
+
+
+def _first(names: List[str], limit: int = 10) -> str:
+    """Comma-separated names, the first ``limit`` and a count of the rest (a split file lists hundreds)."""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more

@@ -100,6 +100,8 @@ def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monk
     [
         ([], "--data ROOT is needed"),
         (["--data", "{root}", "--scenes", "nope"], "no scene nope (found: s0)"),
+        (["--data", "{root}", "--scenes", *[f"n{i}" for i in range(12)]],
+         "no scene n0, n1, n2, n3, n4, n5, n6, n7, n8, n9 and 2 more (found: s0)"),  # a split's hundreds, shortened
         (["--data", "{root}", "--configs", "table1"], "run SAM: pass --sam-checkpoint"),
         (["--data", "{root}", "--configs", "n_interp=-1"], "configuration n-1: --n-interp must be >= 0"),
         (["--data", "{root}", "--train-arg", "=1"], "expected KEY=VALUE"),
