@@ -22,7 +22,7 @@ import time
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import Literal, Optional, Tuple
 
 import numpy as np
 import tyro
@@ -60,6 +60,8 @@ class ViewerScreenshot:
     """Chromium executable."""
     hide_train_cameras: bool = True
     """Hide nerfstudio's own training-camera frustums so the proposal's stand out."""
+    colour_by: Literal["render", "instances"] = "render"
+    """The panel's "Colour by" for the picture: the render, or every proposal in its own colour."""
 
     def main(self) -> None:
         # eval_setup first: importing nerfstudio's writer first is a circular import.
@@ -99,6 +101,8 @@ class ViewerScreenshot:
         if clicked is not None:
             panel.show_prompt(clicked)
         CONSOLE.print(f"proposal {m}: {len(panel.specs)} frustums; {panel.status.content}")
+        if self.colour_by != "render":
+            panel.colour_by.set_mode(self.colour_by)
 
         position, look_at, up = _overview_camera(panel)
         server = viewer.viser_server

@@ -351,6 +351,12 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+def stat_key(path: Path) -> List[int]:
+    """(size, modification time) of a file: what a cache entry made from it is keyed by."""
+    st = Path(path).stat()
+    return [int(st.st_size), int(st.st_mtime_ns)]
+
+
 def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = False) -> Optional[List]:
     """[resolved path, size, mtime_ns] of a file (or [path, size, sha256] with ``hash_contents``); None for no
     path; [path, None, None] for a file that does not exist."""

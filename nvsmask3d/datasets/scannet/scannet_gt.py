@@ -30,8 +30,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
-from nvsmask3d.data.io import atomic_write_bytes
-from nvsmask3d.datasets.scannetpp.scannetpp_depth import stat_key
+from nvsmask3d.data.io import atomic_write_bytes, stat_key
 
 LabelSpace = Literal["scannet20", "scannet200"]
 LABEL_COLUMN: Dict[str, str] = {"scannet20": "nyu40id", "scannet200": "id"}

@@ -82,12 +82,6 @@ def _write_png_atomic(path: Path, image: np.ndarray) -> None:
     dio.atomic_write_bytes(path, buf.tobytes())
 
 
-def stat_key(path: Path) -> List[int]:
-    """(size, modification time) of a file: what a cache entry made from it is keyed by."""
-    st = path.stat()
-    return [int(st.st_size), int(st.st_mtime_ns)]
-
-
 def remap_dslr_depths(
     sources: Sequence[Path],
     cameras: Sequence[ColmapCamera],
@@ -120,7 +114,7 @@ def remap_dslr_depths(
     outputs = [out_dir / f"{src.stem}.png" for src in sources]
     todo = [
         i for i, (src, out) in enumerate(zip(sources, outputs))
-        if not (out.is_file() and manifest.get(src.name) == stat_key(src))
+        if not (out.is_file() and manifest.get(src.name) == dio.stat_key(src))
     ]
     if todo:
         maps_of: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -137,7 +131,7 @@ def remap_dslr_depths(
                 if cam.camera_id not in maps_of:
                     maps_of[cam.camera_id] = undistort_maps(cam, K_new, size_new)
                 _write_png_atomic(outputs[i], remap_depth(depth, maps_of[cam.camera_id]))
-                manifest[src.name] = stat_key(src)
+                manifest[src.name] = dio.stat_key(src)
                 progress.advance(task)
         dio.atomic_write_bytes(manifest_path, json.dumps(manifest, sort_keys=True).encode("utf-8"))
         CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {escape(str(out_dir))}")

@@ -17,7 +17,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import convert_scannetpp_annotation
-from nvsmask3d.datasets.scannetpp.scannetpp_depth import stat_key
+from nvsmask3d.data.io import stat_key
 
 GT_CACHE_VERSION = 1
 """Bumped whenever the conversion changes (part of the cached file's key)."""
