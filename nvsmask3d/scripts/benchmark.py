@@ -115,6 +115,9 @@ class Benchmark:
             if path is not None and not Path(path).expanduser().is_file():
                 raise UserInputError(f"--clip.{name.replace('_', '-')} {path}: not found")
         check_eval_settings(self.settings)  # the ranges nvsmask3d eval checks, in the one place they are checked
+        if self.settings.vocabulary is not None:  # accepted with the shared options, but never silently ignored
+            raise UserInputError("--vocabulary: the benchmark scores each dataset's own class list (its tables are "
+                                 "the paper's); label scenes with your own words with nvsmask3d eval --vocabulary")
         configs = parse_configs(self.configs)
         validate_configs(configs, self.settings)
         train_args_to_cli(self.train_arg)

@@ -103,6 +103,8 @@ def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monk
         (["--data", "{root}", "--scenes", *[f"n{i}" for i in range(12)]],
          "no scene n0, n1, n2, n3, n4, n5, n6, n7, n8, n9 and 2 more (found: s0)"),  # a split's hundreds, shortened
         (["--data", "{root}", "--configs", "table1"], "run SAM: pass --sam-checkpoint"),
+        (["--data", "{root}", "--vocabulary", "chair, lamp"], "--vocabulary: the benchmark scores each dataset's own "
+         "class list (its tables are the paper's); label scenes with your own words with nvsmask3d eval --vocabulary"),
         (["--data", "{root}", "--configs", "n_interp=-1"], "configuration n-1: --n-interp must be >= 0"),
         (["--data", "{root}", "--train-arg", "=1"], "expected KEY=VALUE"),
         (["--collect", "{root}"], "no benchmark.json here"),
