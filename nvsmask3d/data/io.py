@@ -16,7 +16,7 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any, BinaryIO, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -349,6 +349,20 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 # ----------------------------------------------------------------------------------------------------------------
 # Images and depth maps
 # ----------------------------------------------------------------------------------------------------------------
+
+
+def key_digest(key: Dict[str, Any]) -> str:
+    """16 hex digits of a JSON-able cache key (sorted keys): the name of the file a dataparser derives from it."""
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode("utf-8")).hexdigest()[:16]
+
+
+def cache_file(folder: Path, name: str, kind: str, digest: str, suffix: str) -> Path:
+    """``<folder>/<name>_<kind>_<digest><suffix>``, the name shortened where it would not fit a file name (the
+    digest keys the file; the scene name is only for people)."""
+    file_name = f"{name}_{kind}_{digest}{suffix}"
+    if not fits_file_name(file_name):
+        file_name = f"{short_prefix(name)}_{kind}_{digest}{suffix}"
+    return Path(folder) / file_name
 
 
 def stat_key(path: Path) -> List[int]:

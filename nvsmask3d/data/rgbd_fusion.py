@@ -8,15 +8,17 @@ it came from. World = the dataset's (mesh) frame in metres.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
+from rich.markup import escape
 
-from nvsmask3d.console import progress_bar
+from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.io import read_depth_png, read_rgb
+from nvsmask3d.data.io import read_depth_png, read_ply_points, read_rgb, write_ply_points
 
 _KEY_BITS = 21  # bits per voxel coordinate in the packed int64 key
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)  # voxel coordinates must lie in [-2^20, 2^20)
@@ -233,3 +235,34 @@ def fuse_rgbd(
                 colours = rgb[vc, uc]
             acc.add(xyz, colours)
     return acc.result()
+
+
+def fused_points_once(path: Path, frames: Sequence[RGBDFrame], depth_scale: float, voxel_size: float,
+                      pixel_stride: int, max_depth: Optional[float], where: Path,
+                      scale_hint: str) -> Tuple[np.ndarray, np.ndarray]:
+    """The frames fused (:func:`fuse_rgbd`) into the PLY ``path`` once, a later call reusing it (``path`` names its
+    inputs by digest), and always read back from the file, so every run has bit-identical points.
+
+    ``where`` (the scene folder) and ``scale_hint`` (the depth-scale option and its value) go into the one line of
+    an empty result.
+
+    Returns:
+        xyz [N, 3] float32, rgb [N, 3] uint8.
+    """
+    if path.is_file():
+        CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
+    else:
+        start = time.perf_counter()
+        xyz, rgb = fuse_rgbd(frames, depth_scale=depth_scale, voxel_size=voxel_size, pixel_stride=pixel_stride,
+                             max_depth=max_depth)
+        if len(xyz) == 0:
+            raise UserInputError(f"{where}: fusing {len(frames)} RGB-D frames gave an empty point cloud (no valid "
+                                 f"depth; check the depth maps and {scale_hint})")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_ply_points(path, xyz, rgb)
+        CONSOLE.log(f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {voxel_size} m) in "
+                    f"{time.perf_counter() - start:.1f} s: {escape(str(path))}")
+    xyz, rgb = read_ply_points(path)
+    if len(xyz) == 0:
+        raise UserInputError(f"{path}: cached point cloud is empty (delete it to fuse again)")
+    return xyz, rgb

@@ -4,11 +4,11 @@ viewer renders take the instance colours, then the class colours, and showing on
 from __future__ import annotations
 
 import os
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.viewer import start_viewer
 from PIL import Image
 
 from nvsmask3d.data.palette import NONE_COLOUR
@@ -18,12 +18,6 @@ VIEWPORT = (slice(60, 600), slice(0, 470))
 TOLERANCE = 12
 """Largest per-channel difference at which a pixel counts as a colour (the render is upscaled and JPEG-coded)."""
 DOCS_PICTURE = Path(__file__).resolve().parents[2] / "docs" / "viewer_classes.png"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pixels_of(image: np.ndarray, colour) -> int:
@@ -36,8 +30,6 @@ def _pixels_of(image: np.ndarray, colour) -> int:
 def viewer_panel(tiny_trained_demo, tiny_demo_root):
     """nerfstudio's Viewer on the trained demo run, with a panel of oracle proposals and the ground-truth class
     double (labels exact)."""
-    from nerfstudio.utils.eval_utils import eval_setup
-    from nerfstudio.viewer.viewer import Viewer
 
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
@@ -48,11 +40,7 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession
 
     _, config_path = tiny_trained_demo
-    config, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
-    config.viewer.websocket_host = "127.0.0.1"
-    config.viewer.websocket_port = _free_port()
-    viewer = Viewer(config.viewer, log_filename=config_path.parent / config.viewer.relative_log_filename,
-                    datapath=config_path.parent, pipeline=pipeline)
+    viewer, pipeline, port = start_viewer(config_path)
     viewer.init_scene(train_dataset=pipeline.datamanager.train_dataset, train_state="completed")
     pipeline.viewer_control.panel.close()  # the run's own panel: replaced by one of oracle proposals
     classes = get_class_list("replica")
@@ -70,7 +58,7 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
     viewer.viser_server.on_client_connect(look_through_the_camera)
     for handle in viewer.camera_handles.values():  # the training cameras' pictures would cover the render
         handle.visible = False
-    yield panel, f"http://127.0.0.1:{config.viewer.websocket_port}"
+    yield panel, f"http://127.0.0.1:{port}"
     panel.close()
     viewer.viser_server.stop()
 

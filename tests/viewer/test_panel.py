@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers.viewer import free_port, start_viewer
 
 from nvsmask3d.testing.doubles import ClassTextDouble
 
@@ -16,24 +16,10 @@ from nvsmask3d.testing.doubles import ClassTextDouble
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="module")
 def demo_viewer(tiny_trained_demo):
     """nerfstudio's Viewer (what ns-viewer starts) on the trained demo pipeline, on a free localhost port."""
-    from nerfstudio.utils.eval_utils import eval_setup
-    from nerfstudio.viewer.viewer import Viewer
-
-    _, config_path = tiny_trained_demo
-    config, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
-    config.viewer.websocket_host = "127.0.0.1"
-    config.viewer.websocket_port = _free_port()
-    viewer = Viewer(config.viewer, log_filename=config_path.parent / config.viewer.relative_log_filename,
-                    datapath=config_path.parent, pipeline=pipeline)
+    viewer, _, _ = start_viewer(tiny_trained_demo[1])
     yield viewer
     viewer.viser_server.stop()
 
@@ -159,7 +145,7 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
     double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
     # Oracle proposals and reference views only keep the feature computation fast on CPU.
     features = EvalConfig(proposals="gt", top_k=3, n_interp=0, use_cache=False)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     panel = None
     try:
         session = ViewerSession(pipeline, PanelConfig(features=features), encoder_factory=lambda: double)
@@ -210,7 +196,7 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
     oracle = proposals_from_ground_truth(np.loadtxt(tiny_demo_root / "ground_truth" / "demo.txt", dtype=np.int64))
     double = ClassTextDouble(classes.eval_names, oracle.gt_labels, classes)
     features = EvalConfig(proposals="gt", top_k=3, n_interp=0, use_cache=False)
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     panel = None
     try:
         session = ViewerSession(demo_viewer.pipeline, PanelConfig(features=features), encoder_factory=lambda: double)
@@ -292,7 +278,7 @@ def test_panel_without_proposals_says_so(demo_viewer, monkeypatch) -> None:
     pipeline = demo_viewer.pipeline
     metadata = pipeline.datamanager.train_dataparser_outputs.metadata
     monkeypatch.setitem(metadata, "scene", dataclasses.replace(SceneMetadata.of(metadata), proposals_path=None))
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         panel = NVSMask3DPanel(server, ViewerSession(pipeline))
         assert panel.session.num_proposals == 0

@@ -18,11 +18,10 @@ any proposals file. Ground truth: ``gt_path`` (one label_id*1000+instance per po
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type
+from typing import ClassVar, List, Optional, Tuple, Type
 
 import numpy as np
 from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
@@ -34,7 +33,7 @@ from nvsmask3d.data import io as dio
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.geometric_proposals import GeometricProposalConfig, geometric_proposals, write_proposals_npz
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
+from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.base import (
     ParsedScene,
@@ -142,20 +141,8 @@ def given_file(path: Optional[Path], option: str) -> Optional[Path]:
     return Path(path)
 
 
-def _digest(key: Dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode("utf-8")).hexdigest()[:16]
-
-
 def cache_folder(config: CaptureDataParserConfig, name: str) -> Path:
     return Path(config.cache_dir) if config.cache_dir is not None else Path("outputs") / name
-
-
-def cache_file(folder: Path, name: str, kind: str, digest: str, suffix: str) -> Path:
-    """``<folder>/<name>_<kind>_<digest><suffix>``, the name shortened where it would not fit a file name."""
-    file_name = f"{name}_{kind}_{digest}{suffix}"
-    if not dio.fits_file_name(file_name):  # the digest keys the file, the name is only for people
-        file_name = f"{dio.short_prefix(name)}_{kind}_{digest}{suffix}"
-    return folder / file_name
 
 
 @dataclass
@@ -224,22 +211,11 @@ def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames,
            "images": [str(frames.image_paths[i]) for i in train], "scale": config.depth_unit_scale_factor,
            "voxel": config.voxel_size, "stride": config.fusion_pixel_stride, "max": config.fusion_max_depth,
            "K": frames.K[train].tolist(), "poses": hashlib.sha256(frames.c2w_cv[train].tobytes()).hexdigest()}
-    path = cache_file(cache_folder(config, name), name, "fused", _digest(key), ".ply")
-    if path.is_file():
-        CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
-    else:
-        start = time.perf_counter()
-        rgbd = [RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
-        xyz, rgb = fuse_rgbd(rgbd, depth_scale=1.0 / config.depth_unit_scale_factor, voxel_size=config.voxel_size,
-                             pixel_stride=config.fusion_pixel_stride, max_depth=config.fusion_max_depth)
-        if len(xyz) == 0:
-            raise UserInputError(f"{folder}: fusing {len(rgbd)} depth maps gave no points (check the depth maps and "
-                                 f"depth_unit_scale_factor={config.depth_unit_scale_factor})")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        dio.write_ply_points(path, xyz, rgb)
-        CONSOLE.log(f"Fused {len(rgbd)} depth maps into {len(xyz)} points in {time.perf_counter() - start:.1f} s: "
-                    f"{escape(str(path))}")
-    xyz, rgb = dio.read_ply_points(path)  # read back, so every run has bit-identical points
+    path = dio.cache_file(cache_folder(config, name), name, "fused", dio.key_digest(key), ".ply")
+    rgbd = [RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
+    xyz, rgb = fused_points_once(path, rgbd, 1.0 / config.depth_unit_scale_factor, config.voxel_size,
+                                 config.fusion_pixel_stride, config.fusion_max_depth, folder,
+                                 f"depth_unit_scale_factor={config.depth_unit_scale_factor}")
     return xyz, rgb, path, "fused"
 
 
@@ -248,7 +224,7 @@ def generated_proposals(xyz: np.ndarray, points_path: Path, config: CaptureDataP
     and the settings) in the ``.npz`` form every proposals reader takes."""
     key = {"version": _CACHE_VERSION, "points": hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest(),
            "generator": asdict(config.generator)}
-    path = cache_file(cache_folder(config, name), name, "proposals", _digest(key), ".npz")
+    path = dio.cache_file(cache_folder(config, name), name, "proposals", dio.key_digest(key), ".npz")
     if path.is_file():
         return path
     start = time.perf_counter()

@@ -23,8 +23,6 @@ that is cached as PLY under ``points_dir`` (file name keyed by a hash of everyth
 from __future__ import annotations
 
 import hashlib
-import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type
@@ -38,7 +36,7 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import RGBDFrame, fuse_rgbd
+from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import resolve_listed
 from nvsmask3d.datasets.base import (
@@ -311,12 +309,8 @@ def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: Replica
         "K": scene.K.tolist(),
         "poses": hashlib.sha256(np.ascontiguousarray(scene.c2w_cv[train_pos]).tobytes()).hexdigest(),
     }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
     points_dir = config.points_dir if config.points_dir is not None else Path("outputs") / scene.scene_name
-    name = f"{scene.scene_name}_fused_{digest}.ply"
-    if not dio.fits_file_name(name):  # the digest keys the scene, its name is only for people
-        name = f"{dio.short_prefix(scene.scene_name)}_fused_{digest}.ply"
-    return Path(points_dir) / name
+    return dio.cache_file(points_dir, scene.scene_name, "fused", dio.key_digest(key), ".ply")
 
 
 def load_or_fuse_points(
@@ -338,35 +332,9 @@ def load_or_fuse_points(
     if config.fusion_pixel_stride < 1:
         raise UserInputError(f"{scene.scene_dir}: fusion_pixel_stride must be >= 1, got {config.fusion_pixel_stride}")
     path = fused_points_path(scene, train_pos, config)
-    if path.is_file():
-        CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
-    else:
-        start = time.perf_counter()
-        frames = [
-            RGBDFrame(scene.image_paths[i], scene.depth_paths[i], scene.K, scene.c2w_cv[i]) for i in train_pos
-        ]
-        xyz, rgb = fuse_rgbd(
-            frames,
-            depth_scale=scene.depth_scale,
-            voxel_size=config.voxel_size,
-            pixel_stride=config.fusion_pixel_stride,
-            max_depth=config.fusion_max_depth,
-        )
-        if len(xyz) == 0:
-            raise UserInputError(
-                f"{scene.scene_dir}: fusing {len(frames)} RGB-D frames gave an empty point cloud "
-                f"(no valid depth; check the depth maps and depth_scale={scene.depth_scale})"
-            )
-        path.parent.mkdir(parents=True, exist_ok=True)
-        dio.write_ply_points(path, xyz, rgb)
-        CONSOLE.log(
-            f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {config.voxel_size} m) "
-            f"in {time.perf_counter() - start:.1f} s: {escape(str(path))}"
-        )
-    # Always read back from the file, so the points are bit-identical on every run.
-    xyz, rgb = dio.read_ply_points(path)
-    if len(xyz) == 0:
-        raise UserInputError(f"{path}: cached point cloud is empty (delete it to fuse again)")
+    frames = [RGBDFrame(scene.image_paths[i], scene.depth_paths[i], scene.K, scene.c2w_cv[i]) for i in train_pos]
+    xyz, rgb = fused_points_once(path, frames, scene.depth_scale, config.voxel_size, config.fusion_pixel_stride,
+                                 config.fusion_max_depth, scene.scene_dir, f"depth_scale={scene.depth_scale}")
     return xyz, rgb, path, "fused"
 
 

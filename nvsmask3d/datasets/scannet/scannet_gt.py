@@ -19,8 +19,6 @@ The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 from pathlib import Path
 from typing import Dict, List, Literal, Optional
 
@@ -30,7 +28,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
-from nvsmask3d.data.io import atomic_write_bytes, stat_key
+from nvsmask3d.data.io import atomic_write_bytes, key_digest, stat_key
 
 LabelSpace = Literal["scannet20", "scannet200"]
 LABEL_COLUMN: Dict[str, str] = {"scannet20": "nyu40id", "scannet200": "id"}
@@ -114,7 +112,7 @@ def gt_from_annotation(scene_dir: Path, scene: str, labels: LabelSpace, labels_t
     inputs = files + [tsv]
     key = {"version": GT_CACHE_VERSION, "labels": labels,
            "inputs": {str(p.resolve()): stat_key(p) for p in inputs}}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    digest = key_digest(key)
     out = Path(cache_dir) / f"{scene}_{labels}_gt_{digest}.txt"
     if out.is_file():
         CONSOLE.log(f"Reusing ground truth converted from the ScanNet annotation: {escape(str(out))}")

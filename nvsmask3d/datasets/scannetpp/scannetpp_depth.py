@@ -10,7 +10,6 @@ cached and reused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
@@ -102,7 +101,7 @@ def remap_dslr_depths(
         "K_new": np.round(np.asarray(K_new, dtype=np.float64), 12).tolist(),
         "size": list(size_new),
     }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    digest = dio.key_digest(key)
     out_dir = Path(cache_root) / f"dslr_depth_undistorted_{digest}"
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = out_dir / "sources.json"

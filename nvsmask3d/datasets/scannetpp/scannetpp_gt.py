@@ -6,8 +6,6 @@ See :mod:`nvsmask3d.data.ground_truth` for the conversion (the toolkit's, quirks
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -17,7 +15,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import convert_scannetpp_annotation
-from nvsmask3d.data.io import stat_key
+from nvsmask3d.data.io import key_digest, stat_key
 
 GT_CACHE_VERSION = 1
 """Bumped whenever the conversion changes (part of the cached file's key)."""
@@ -83,7 +81,7 @@ def gt_from_annotation(root: Path, scene_dir: Path, cache_dir: Path, num_points:
         "version": GT_CACHE_VERSION,
         "inputs": {str(p.resolve()): stat_key(p) for p in inputs + [c for c in (semantic, instance) if c is not None]},
     }
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+    digest = key_digest(key)
     out = Path(cache_dir) / f"{scene_id}_inst_gt_{digest}.txt"
     if out.is_file():
         CONSOLE.log(f"Reusing ground truth converted from the raw annotation: {escape(str(out))}")
