@@ -37,3 +37,20 @@ def tiny_clip_args():
 
     register_tiny_test_model()
     return ["--clip.model", TINY_TEST_MODEL, "--clip.pretrained", "None", "--clip.device", "cpu"]
+
+
+@pytest.fixture
+def labelling_calls(monkeypatch):
+    """Records the scenes ``nvsmask3d eval`` labels (views, prompts, CLIP), still labelling them (the command imports
+    ``evaluate_scene`` from the labelling module when it runs)."""
+    from nvsmask3d.eval import labelling
+
+    calls = []
+    real = labelling.evaluate_scene
+
+    def recording(trained, *args, **kwargs):
+        calls.append(trained.name)
+        return real(trained, *args, **kwargs)
+
+    monkeypatch.setattr(labelling, "evaluate_scene", recording)
+    return calls

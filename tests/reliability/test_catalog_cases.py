@@ -15,16 +15,9 @@ from typing import Tuple
 import numpy as np
 import pytest
 import torch
+from helpers.runs import run_copy
 
 CACHE = "nvsmask3d_cache"
-
-
-def _run_copy(config_path: Path, dest: Path) -> Path:
-    """A copy of a trained run's config.yml in ``dest/run``: the same scene and checkpoint, its own feature cache."""
-    copy = dest / "run" / "config.yml"
-    copy.parent.mkdir(parents=True)
-    copy.write_text(config_path.read_text())
-    return copy
 
 
 def _scene_copy(demo_root: Path, config_path: Path, dest: Path, name: str = "demo") -> Tuple[Path, Path]:
@@ -67,23 +60,6 @@ def _cached(path: Path, scene: str = "demo") -> bool:
 
 def _no_traceback(result) -> None:
     assert not any("Traceback" in line for line in result.lines), result.text
-
-
-@pytest.fixture
-def labelling_calls(monkeypatch):
-    """Records the scenes ``nvsmask3d eval`` labels (views, prompts, CLIP), still labelling them (the command imports
-    ``evaluate_scene`` from the labelling module when it runs)."""
-    from nvsmask3d.eval import labelling as eval_script
-
-    calls = []
-    real = eval_script.evaluate_scene
-
-    def recording(trained, *args, **kwargs):
-        calls.append(trained.name)
-        return real(trained, *args, **kwargs)
-
-    monkeypatch.setattr(eval_script, "evaluate_scene", recording)
-    return calls
 
 
 @pytest.fixture
@@ -138,7 +114,7 @@ def test_changed_depth_and_colours_are_not_served_from_the_cache(cli, tiny_demo_
 def test_rendered_depth_neither_reads_nor_overwrites_the_sensor_features(cli, tiny_trained_demo, tiny_clip_args,
                                                                          tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     common = ["eval", "--load-config", config, "--top-k", "4", *tiny_clip_args]
     r = cli(*common, "--output", tmp_path / "sensor.json")
     assert r.code == 0 and not _cached(tmp_path / "sensor.json")
@@ -158,7 +134,7 @@ def test_truncated_cache_entry_is_one_line_and_the_rerun_recomputes_it(cli, tiny
     from nvsmask3d.eval import feature_cache
 
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     common = ["eval", "--load-config", config, "--top-k", "4", *tiny_clip_args]
     assert cli(*common, "--output", tmp_path / "first.json").code == 0
     (entry,) = (config.parent / CACHE).glob("features_*.pt")
@@ -194,7 +170,7 @@ def test_query_with_random_weights_is_reproducible_and_keyed_by_its_seed(cli, ti
     from nvsmask3d.features.clip import TINY_TEST_MODEL
 
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     common = ["query", "--load-config", config, "--text", "a chair", "--highlight", "2", *tiny_clip_args]
     first = cli(*common, "--output", tmp_path / "a.ply")
     assert first.code == 0, first.text
@@ -238,7 +214,7 @@ def test_offline_default_clip_is_one_line_at_once(cli, tiny_trained_demo, tmp_pa
     monkeypatch.setattr(clip, "_OFFLINE", {})
     monkeypatch.setattr(open_clip, "create_model", no_download)
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     extra = ["--text", "a chair", "--output", tmp_path / "q.ply"] if command == "query" else [
         "--output", tmp_path / "r.json"]
     t0 = time.perf_counter()
@@ -255,7 +231,7 @@ def test_offline_default_clip_is_one_line_at_once(cli, tiny_trained_demo, tmp_pa
 def test_query_highlight_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_args, encoder_builds,
                                                   tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     out = tmp_path / "q.ply"
     r = cli("query", "--load-config", config, "--text", "a chair", "--highlight", "24", "--output", out,
             *tiny_clip_args)
@@ -270,7 +246,7 @@ def test_query_highlight_above_the_proposal_count(cli, tiny_trained_demo, tiny_c
 def test_query_top_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_args, encoder_builds,
                                             tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     out = tmp_path / "q.ply"
     r = cli("query", "--load-config", config, "--text", "a chair", "--top", "24", "--output", out, *tiny_clip_args)
     assert r.code == 2
@@ -286,7 +262,7 @@ def test_query_top_above_the_proposal_count(cli, tiny_trained_demo, tiny_clip_ar
 
 def test_refused_query_leaves_no_output_folder(cli, tiny_trained_demo, tiny_clip_args, tmp_path: Path) -> None:
     _, config_path = tiny_trained_demo
-    config = _run_copy(config_path, tmp_path)
+    config = run_copy(config_path, tmp_path)
     (tmp_path / "kept").mkdir()
     for out in (tmp_path / "new" / "deeper" / "q.ply", tmp_path / "kept" / "new" / "q.ply"):
         r = cli("query", "--load-config", config, "--text", "a chair", "--highlight", "24", "--output", out,
@@ -354,7 +330,7 @@ def test_second_scene_is_checked_before_the_first_is_labelled(cli, tiny_demo_roo
                                                               tiny_clip_args, labelling_calls, tmp_path: Path,
                                                               problem: str) -> None:
     _, config_path = tiny_trained_demo
-    good = _run_copy(config_path, tmp_path / "a")
+    good = run_copy(config_path, tmp_path / "a")
     if problem == "short ground truth":
         root, bad = _scene_copy(tiny_demo_root, config_path, tmp_path / "b", name="demo2")
         gt = root / "ground_truth" / "demo2.txt"

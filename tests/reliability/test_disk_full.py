@@ -12,6 +12,7 @@ from typing import Dict, List
 
 import pytest
 import torch
+from helpers.runs import run_copy
 
 from nvsmask3d.data import io as dio
 
@@ -81,14 +82,6 @@ def _tree(folder: Path) -> Dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _run_copy(config_path: Path, dest: Path) -> Path:
-    """A copy of a trained run's config.yml in ``dest/run``: the same scene and checkpoint, its own feature cache."""
-    copy = dest / "run" / "config.yml"
-    copy.parent.mkdir(parents=True)
-    copy.write_text(config_path.read_text())
-    return copy
-
-
 def _errors(result) -> List[str]:
     assert not any("Traceback" in line for line in result.lines), result.text
     return [line for line in result.lines if line.startswith("error:")]
@@ -97,7 +90,7 @@ def _errors(result) -> List[str]:
 @pytest.fixture
 def run_config(tiny_trained_demo, tmp_path: Path) -> Path:
     _, config_path = tiny_trained_demo
-    return _run_copy(config_path, tmp_path)
+    return run_copy(config_path, tmp_path)
 
 
 def test_full_feature_cache_is_one_warning_and_results_are_written(cli, run_config, tiny_clip_args,

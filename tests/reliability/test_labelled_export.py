@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.runs import run_copy
 
 from nvsmask3d.data.palette import NONE_COLOUR, class_colours
 from nvsmask3d.eval.labelled_export import SH_C0
@@ -17,14 +18,6 @@ from nvsmask3d.eval.labelled_export import SH_C0
 CACHE = "nvsmask3d_cache"
 #: Oracle proposals and reference views only: labelling the demo on CPU takes seconds.
 FAST = ["--proposals", "gt", "--top-k", "3", "--n-interp", "0"]
-
-
-def _run_copy(config_path: Path, dest: Path) -> Path:
-    """A copy of a trained run's config.yml in ``dest/run``: the same scene and checkpoint, its own caches."""
-    copy = dest / "run" / "config.yml"
-    copy.parent.mkdir(parents=True)
-    copy.write_text(config_path.read_text())
-    return copy
 
 
 @pytest.fixture
@@ -53,23 +46,8 @@ def double_builds(monkeypatch, ground_truth):
 
 
 @pytest.fixture
-def labelling_calls(monkeypatch):
-    from nvsmask3d.eval import labelling
-
-    calls = []
-    real = labelling.evaluate_scene
-
-    def recording(trained, *args, **kwargs):
-        calls.append(trained.name)
-        return real(trained, *args, **kwargs)
-
-    monkeypatch.setattr(labelling, "evaluate_scene", recording)
-    return calls
-
-
-@pytest.fixture
 def run_config(tiny_trained_demo, tmp_path: Path) -> Path:
-    return _run_copy(tiny_trained_demo[1], tmp_path)
+    return run_copy(tiny_trained_demo[1], tmp_path)
 
 
 def _vertices(path: Path) -> np.ndarray:
