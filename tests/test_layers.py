@@ -18,6 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nvsmask3d"
 #: Lowest first. A module may import from its own layer or any layer below it.
 LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d", "nvsmask3d.console"),
+    ("nvsmask3d.settings",),
     ("nvsmask3d.render",),
     ("nvsmask3d.data", "nvsmask3d.demo"),
     ("nvsmask3d.datasets",),
@@ -40,7 +41,7 @@ CORE = ("nvsmask3d.render", "nvsmask3d.nvs", "nvsmask3d.features", "nvsmask3d.ev
 
 #: What must import with nerfstudio blocked, as Python runs it (every module of these packages): the tensor core,
 #: the plain data formats, the labelling and scoring, and the trained-scene record they read.
-NERFSTUDIO_FREE = ("nvsmask3d.console", "nvsmask3d.offline", "nvsmask3d.render", "nvsmask3d.data", "nvsmask3d.nvs",
+NERFSTUDIO_FREE = ("nvsmask3d.console", "nvsmask3d.settings", "nvsmask3d.offline", "nvsmask3d.render", "nvsmask3d.data", "nvsmask3d.nvs",
                    "nvsmask3d.features", "nvsmask3d.eval", "nvsmask3d.scene", "nvsmask3d.datasets.profile",
                    "nvsmask3d.datasets.registry")
 

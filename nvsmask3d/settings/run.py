@@ -1,0 +1,139 @@
+"""One evaluation's settings, every value concrete: :class:`RunSettings` and :func:`resolve_run_settings`.
+
+The command's options (:class:`~nvsmask3d.eval.settings.EvalConfig`) leave some values to the scene's dataset
+(``None``: "the dataset's default", e.g. top-k 15 and δ 0.4 m on Replica, 5 and 0.05 m on ScanNet++). Everything
+that labels a scene reads a :class:`RunSettings` instead, so what ran is what is recorded: ``results.json``, the
+benchmark's summary and the caches take :meth:`RunSettings.record`, which says for each dataset-dependent value
+whether it came from the dataset profile or from an option.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, Literal, Mapping, Optional, Tuple
+
+Source = Literal["option", "dataset"]
+"""Where a resolved value came from: the command's option, or the scene's dataset profile."""
+
+DATASET_FIELDS: Mapping[str, str] = {"top_k": "top_k", "depth_threshold": "depth_tolerance"}
+"""Options that default to the scene's dataset (``None`` in the options) → the ``DatasetDefaults`` field that
+supplies them."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Every setting one scene's evaluation ran with, resolved (no ``None`` for "the dataset's default")."""
+
+    dataset: str
+    """The scene's dataset profile."""
+    prompt: str
+    """Prompt of the interpolated views."""
+    n_interp: int
+    """Novel views between consecutive top-k views."""
+    top_k: int
+    """Reference views per proposal."""
+    depth_threshold: float
+    """Visibility depth tolerance δ, in the scene's units (metres for every packaged dataset)."""
+    depth_source: Literal["sensor", "rendered"]
+    """Depth the visibility test reads: the dataset's maps, or rendered from the Gaussians."""
+    alpha: float
+    """WFB weight of the interpolated views."""
+    fusion: str
+    """'wfb' or 'average'."""
+    proposals: str
+    """'file' (the proposals file) or 'gt' (the ground-truth instances)."""
+    multi_level: bool
+    """3-level crops for the crop prompts (always with SAM)."""
+    sam: bool
+    """SAM refinement of the reference views."""
+    sam_checkpoint: Optional[str]
+    """SAM weights file (None without SAM)."""
+    sam_model_type: str
+    """SAM architecture."""
+    sam_rounds: int
+    """SAM rounds per reference view."""
+    sam_points_per_round: int
+    """SAM points per round."""
+    template: Optional[str]
+    """Text template of the class names (None: the bare names)."""
+    confidence: str
+    """How each prediction's confidence is computed."""
+    drop_occluded_views: bool
+    """Interpolated views cut by the occlusion test and dropped when too small."""
+    min_mask_pixels: int
+    """Fewest object pixels that keep a view."""
+    class_list: str
+    """The dataset's class list the labels are scored against (or 'vocabulary')."""
+    vocabulary: Optional[Tuple[str, ...]]
+    """The user's class names, when labelling with a vocabulary (None: the dataset's class list)."""
+    batched: bool
+    """The batched prompt path (same prompts as the one-by-one path)."""
+    use_cache: bool
+    """Cached prompt features reused."""
+    hash_inputs: bool
+    """Input files keyed by content instead of size and time."""
+    sources: Mapping[str, Source] = field(default_factory=dict)
+    """For each value that defaults to the dataset (:data:`DATASET_FIELDS`, ``depth_source``, ``class_list``):
+    'dataset' or 'option'."""
+
+    def record(self) -> Dict[str, Any]:
+        """The JSON record of what ran (``results.json``'s ``config.settings``)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "sources"}
+        out["vocabulary"] = list(self.vocabulary) if self.vocabulary is not None else None
+        out["sources"] = dict(self.sources)
+        return out
+
+
+def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_depth: bool,
+                         vocabulary: Optional[Tuple[str, ...]] = None) -> RunSettings:
+    """The :class:`RunSettings` of one scene: ``options`` (an ``EvalConfig``, already validated) with every
+    dataset-dependent ``None`` replaced by the scene's ``defaults`` (its ``DatasetDefaults``).
+
+    Args:
+        options: the command's evaluation options.
+        defaults: the scene's dataset defaults (top-k, depth tolerance, class list).
+        dataset: the scene's dataset profile name.
+        has_sensor_depth: whether the scene lists depth maps (else depth is rendered).
+        vocabulary: the parsed vocabulary names, when ``options.vocabulary`` is given.
+    """
+    sources: Dict[str, Source] = {}
+    resolved: Dict[str, Any] = {}
+    for name, default_field in DATASET_FIELDS.items():
+        value = getattr(options, name)
+        sources[name] = "dataset" if value is None else "option"
+        resolved[name] = getattr(defaults, default_field) if value is None else value
+    depth_source = options.depth_source
+    sources["depth_source"] = "dataset" if depth_source is None else "option"
+    if depth_source is None:
+        depth_source = "sensor" if has_sensor_depth else "rendered"
+    sources["class_list"] = "dataset" if options.vocabulary is None else "option"
+    sam_checkpoint = options.sam_checkpoint if options.sam else None
+    return RunSettings(
+        dataset=dataset,
+        prompt=options.prompt,
+        n_interp=int(options.n_interp),
+        top_k=int(resolved["top_k"]),
+        depth_threshold=float(resolved["depth_threshold"]),
+        depth_source=depth_source,
+        alpha=float(options.alpha),
+        fusion=options.fusion,
+        proposals=options.proposals,
+        multi_level=bool(options.multi_level or options.sam),
+        sam=bool(options.sam),
+        sam_checkpoint=str(Path(sam_checkpoint)) if sam_checkpoint else None,
+        sam_model_type=options.sam_model_type,
+        sam_rounds=int(options.sam_rounds),
+        sam_points_per_round=int(options.sam_points_per_round),
+        template=options.template,
+        confidence=options.confidence,
+        drop_occluded_views=bool(options.drop_occluded_views),
+        min_mask_pixels=int(options.min_mask_pixels),
+        class_list="vocabulary" if options.vocabulary is not None else defaults.class_list,
+        vocabulary=tuple(vocabulary) if vocabulary is not None else None,
+        batched=bool(options.batched),
+        use_cache=bool(options.use_cache),
+        hash_inputs=bool(options.hash_inputs),
+        sources=sources,
+    )

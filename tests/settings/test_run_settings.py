@@ -1,0 +1,79 @@
+"""RunSettings: every value concrete, each dataset-dependent one recorded with where it came from."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from nvsmask3d.data.scene_metadata import DatasetDefaults
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.settings.run import RunSettings, resolve_run_settings
+
+REPLICA = DatasetDefaults(depth_tolerance=0.4, top_k=15, class_list="replica")
+SCANNETPP = DatasetDefaults(depth_tolerance=0.05, top_k=5, class_list="scannetpp", export_format="scannetpp")
+
+
+@pytest.mark.parametrize("defaults,k,delta", [(REPLICA, 15, 0.4), (SCANNETPP, 5, 0.05)])
+def test_the_dataset_fills_what_the_options_leave_open(defaults, k, delta):
+    s = resolve_run_settings(EvalConfig(), defaults, "ds", has_sensor_depth=True)
+    assert (s.top_k, s.depth_threshold, s.depth_source, s.class_list) == (k, delta, "sensor", defaults.class_list)
+    assert dict(s.sources) == {"top_k": "dataset", "depth_threshold": "dataset", "depth_source": "dataset",
+                               "class_list": "dataset"}
+    assert None not in (s.top_k, s.depth_threshold, s.depth_source)
+
+
+def test_an_option_wins_and_is_recorded_as_such():
+    s = resolve_run_settings(EvalConfig(top_k=7, depth_threshold=0.1, depth_source="rendered"), REPLICA, "replica",
+                             has_sensor_depth=True)
+    assert (s.top_k, s.depth_threshold, s.depth_source) == (7, 0.1, "rendered")
+    assert s.sources["top_k"] == s.sources["depth_threshold"] == s.sources["depth_source"] == "option"
+
+
+def test_without_sensor_depth_depth_is_rendered():
+    assert resolve_run_settings(EvalConfig(), REPLICA, "capture", has_sensor_depth=False).depth_source == "rendered"
+
+
+def test_a_vocabulary_replaces_the_class_list():
+    s = resolve_run_settings(EvalConfig(vocabulary="chair, lamp"), REPLICA, "replica", True, ("chair", "lamp"))
+    assert s.class_list == "vocabulary" and s.vocabulary == ("chair", "lamp") and s.sources["class_list"] == "option"
+    assert s.record()["vocabulary"] == ["chair", "lamp"]
+
+
+def test_sam_implies_multi_level_crops_and_its_checkpoint_only_with_sam(tmp_path):
+    assert resolve_run_settings(EvalConfig(sam_checkpoint=tmp_path / "s.pth"), REPLICA, "r", True).sam_checkpoint is None
+    s = resolve_run_settings(EvalConfig(sam=True, sam_checkpoint=tmp_path / "s.pth"), REPLICA, "r", True)
+    assert s.multi_level and s.sam_checkpoint == str(tmp_path / "s.pth")
+
+
+def test_the_record_holds_every_field_and_is_frozen():
+    s = resolve_run_settings(EvalConfig(), REPLICA, "replica", True)
+    record = s.record()
+    assert set(record) == {f.name for f in dataclasses.fields(RunSettings)}
+    assert record["top_k"] == 15 and record["depth_threshold"] == 0.4
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.top_k = 3  # type: ignore[misc]
+
+
+def test_every_option_reaches_the_settings():
+    """No EvalConfig field is lost on the way (the cache and label options are settings too)."""
+    names = {f.name for f in dataclasses.fields(RunSettings)}
+    assert {f.name for f in dataclasses.fields(EvalConfig)} <= names
+
+
+def test_the_floor_imports_without_torch_nerfstudio_or_open_clip():
+    code = textwrap.dedent("""
+        import sys
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in ("torch", "nerfstudio", "open_clip"):
+                    raise ImportError("blocked: " + name)
+        sys.meta_path.insert(0, Block())
+        import nvsmask3d.settings.run, nvsmask3d.settings.identity
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
