@@ -4,8 +4,4 @@ on 3D Gaussian Splatting, as a nerfstudio plugin.
 Kept import-light on purpose: every ``ns-*`` command imports all plugins' entry points.
 """
 
-from nvsmask3d import moved_modules
-
 __version__ = "0.1.0"
-
-moved_modules.install()  # earlier runs' config.yml name classes at their old module paths

@@ -4,21 +4,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, Optional, Type
+from typing import Dict, Optional, Type
 
 import torch
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.classes import get_class_list
-from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
-from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.eval.labelling import evaluate_scene, score_results
+from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.features.clip import build_encoder
+from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.scene import trained_scene_from_pipeline
 from nvsmask3d.viewer.control import NVSMask3DViewerControl
-
-#: The flat CLIP fields of config.yml files written before ``clip`` was one :class:`ClipConfig`.
-_FLAT_CLIP_FIELDS = {"clip_model": "model", "clip_pretrained": "pretrained", "clip_checkpoint": "checkpoint"}
 
 
 @dataclass
@@ -32,13 +31,6 @@ class NVSMask3DPipelineConfig(VanillaPipelineConfig):
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP of the AP report and of the viewer panel's labels and queries (``--pipeline.clip.checkpoint`` for local
     weights on offline machines)."""
-
-    def __setstate__(self, state: Dict[str, Any]) -> None:
-        # config.yml files of older runs hold clip_model / clip_pretrained / clip_checkpoint instead of ``clip``.
-        flat = {_FLAT_CLIP_FIELDS[k]: state.pop(k) for k in list(state) if k in _FLAT_CLIP_FIELDS}
-        self.__dict__.update(state)
-        if "clip" not in state:
-            self.clip = ClipConfig(**flat)
 
 
 class NVSMask3DPipeline(VanillaPipeline):

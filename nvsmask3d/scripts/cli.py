@@ -5,19 +5,16 @@ Every subcommand module imports only its options at module top (torch, nerfstudi
 
 from __future__ import annotations
 
-import dataclasses
 import sys
-from typing import List, Sequence, Union
+from typing import Union
 
 import tyro
 from rich.markup import escape
 from typing_extensions import Annotated
 
-from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
@@ -70,30 +67,9 @@ def run(command) -> None:
         forget_created_folders()
 
 
-#: The nested configs whose fields earlier versions took as flat flags: ``--clip-<field>`` → ``--clip.<field>``
-#: (the ClipConfig of eval, query and benchmark), ``--slurm-<field>`` → ``--slurm.<field>`` (benchmark's SlurmOptions).
-_FLAT_FLAGS = {f"--{prefix}-{name}": f"--{prefix}.{name}"
-               for prefix, config in (("clip", ClipConfig), ("slurm", SlurmOptions))
-               for name in (f.name.replace("_", "-") for f in dataclasses.fields(config))}
-
-
-def nested_flags(args: Sequence[str]) -> List[str]:
-    """The command line with the flat flags of the nested configs (``--clip-model M``, ``--slurm-partition=P``)
-    spelled as the nested ones tyro parses (``--clip.model M``, ``--slurm.partition=P``); everything else
-    unchanged."""
-    out = []
-    for arg in args:
-        flag, sep, value = arg.partition("=")
-        out.append(_FLAT_FLAGS[flag] + sep + value if flag in _FLAT_FLAGS else arg)
-    return out
-
-
-nested_clip_flags = nested_flags  # its name from when only the CLIP flags had a flat spelling
-
-
 def entrypoint() -> None:
     tyro.extras.set_accent_color("bright_yellow")
-    run(tyro.cli(Commands, args=nested_flags(sys.argv[1:])))
+    run(tyro.cli(Commands, args=sys.argv[1:]))
 
 
 if __name__ == "__main__":
