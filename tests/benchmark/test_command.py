@@ -27,51 +27,39 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
         assert opt in proc.stdout, opt
 
 
-def test_clip_options_are_the_nested_clip_config_and_the_flat_spellings_still_work(tmp_path: Path) -> None:
+def test_clip_options_are_the_nested_clip_config(tmp_path: Path) -> None:
     import tyro
 
     from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.benchmark import Benchmark
-    from nvsmask3d.scripts.cli import Commands, nested_clip_flags
+    from nvsmask3d.scripts.cli import Commands
 
     weights, arch = tmp_path / "w.pt", tmp_path / "tiny.json"
     nested = ["benchmark", "--data", str(tmp_path), "--clip.model", "tiny", "--clip.pretrained", "None",
               "--clip.checkpoint", str(weights), "--clip.model-config", str(arch), "--clip.precision", "fp32"]
-    flat = ["benchmark", "--data", str(tmp_path), "--clip-model", "tiny", "--clip-pretrained", "None",
-            f"--clip-checkpoint={weights}", "--clip-model-config", str(arch), "--clip-precision", "fp32"]
-    parsed = [tyro.cli(Commands, args=nested_clip_flags(args)) for args in (nested, flat)]
-    assert all(isinstance(p, Benchmark) for p in parsed) and parsed[0] == parsed[1]
+    parsed = [tyro.cli(Commands, args=nested)]
+    assert isinstance(parsed[0], Benchmark)
     assert parsed[0].clip == ClipConfig(model="tiny", pretrained=None, checkpoint=weights, model_config=arch,
                                         precision="fp32")
     assert Benchmark().clip == ClipConfig()  # the defaults of nvsmask3d eval
 
 
-def test_slurm_options_are_the_nested_slurm_options_and_the_flat_spellings_still_work(tmp_path: Path) -> None:
+def test_slurm_options_are_the_nested_slurm_options(tmp_path: Path) -> None:
     import tyro
 
     from nvsmask3d.benchmark.slurm_options import SlurmOptions
     from nvsmask3d.scripts.benchmark import Benchmark
-    from nvsmask3d.scripts.cli import Commands, nested_flags
+    from nvsmask3d.scripts.cli import Commands
 
     nested = ["benchmark", "--data", str(tmp_path), "--launcher", "slurm", "--slurm.partition", "gpu",
               "--slurm.gpus-per-job", "2", "--slurm.cpus-per-job", "4", "--slurm.mem-gb", "None",
               "--slurm.time-min", "60", "--slurm.array-parallelism", "3", "--slurm.extra", "account=mylab",
               "--slurm.extra", "exclusive"]
-    flat = ["benchmark", "--data", str(tmp_path), "--launcher", "slurm", "--slurm-partition=gpu",
-            "--slurm-gpus-per-job", "2", "--slurm-cpus-per-job", "4", "--slurm-mem-gb", "None",
-            "--slurm-time-min=60", "--slurm-array-parallelism", "3", "--slurm-extra", "account=mylab",
-            "--slurm-extra", "exclusive"]
-    assert nested_flags(nested) == nested
-    assert nested_flags(flat) == [*nested[:5], "--slurm.partition=gpu", *nested[7:13], "--slurm.time-min=60",
-                                  *nested[15:]]
-    parsed = [tyro.cli(Commands, args=nested_flags(args)) for args in (nested, flat)]
-    assert all(isinstance(p, Benchmark) for p in parsed) and parsed[0] == parsed[1]
+    parsed = [tyro.cli(Commands, args=nested)]
+    assert isinstance(parsed[0], Benchmark)
     assert parsed[0].slurm == SlurmOptions(partition="gpu", gpus_per_job=2, cpus_per_job=4, mem_gb=None,
                                            time_min=60, array_parallelism=3, extra=["account=mylab", "exclusive"])
     assert Benchmark().slurm == SlurmOptions() == SlurmOptions(None, 1, 8, 64, 240, 64, [])
-    # A flag that only begins like one of them is left alone.
-    assert nested_flags(["--slurm-partitions", "x", "--slurm.extra=a=b"]) == ["--slurm-partitions", "x",
-                                                                               "--slurm.extra=a=b"]
 
 
 def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monkeypatch) -> None:

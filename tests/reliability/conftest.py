@@ -14,13 +14,13 @@ def cli(capsys) -> Callable[..., SimpleNamespace]:
     code and its output lines (stdout and stderr together, blank lines dropped)."""
     import tyro
 
-    from nvsmask3d.scripts.cli import Commands, nested_clip_flags, run
+    from nvsmask3d.scripts.cli import Commands, run
 
     def call(*args: str) -> SimpleNamespace:
         capsys.readouterr()
         code = 0
         try:
-            run(tyro.cli(Commands, args=nested_clip_flags([str(a) for a in args])))
+            run(tyro.cli(Commands, args=[str(a) for a in args]))
         except SystemExit as exc:
             code = exc.code
         out = capsys.readouterr()

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from nvsmask3d.data.benchmark_io import write_ids, write_predictions
 from nvsmask3d.eval.ap import ScenePredictions
@@ -81,29 +82,26 @@ def test_prompts_command_writes_contact_sheets(tiny_trained_demo, tmp_path: Path
             assert im.format == "PNG" and im.width > 100 and im.height > 100
 
 
-def test_clip_settings_are_one_nested_config_and_the_flat_flags_still_parse(tmp_path: Path) -> None:
-    """`--clip.model` etc. (the nested ClipConfig) and the earlier `--clip-model` spellings parse to the same."""
+def test_clip_settings_are_one_nested_config_and_the_flat_flags_are_refused(tmp_path: Path) -> None:
+    """`--clip.model` etc. (the nested ClipConfig); the flat `--clip-model` spelling of earlier drafts is refused."""
     import tyro
 
     from nvsmask3d.features.clip import ClipConfig
-    from nvsmask3d.scripts.cli import Commands, nested_clip_flags
+    from nvsmask3d.scripts.cli import Commands
     from nvsmask3d.scripts.eval import Eval
     from nvsmask3d.scripts.query import Query
 
     ckpt = tmp_path / "w.pt"
     nested = ["eval", "--load-config", "a.yml", "--clip.model", "ViT-B-32", "--clip.checkpoint", str(ckpt),
               "--clip.precision", "fp32", "--top-k", "3"]
-    flat = ["eval", "--load-config", "a.yml", "--clip-model", "ViT-B-32", f"--clip-checkpoint={ckpt}",
-            "--clip-precision", "fp32", "--top-k", "3"]
-    assert nested_clip_flags(nested) == nested
-    parsed = [tyro.cli(Commands, args=nested_clip_flags(args)) for args in (nested, flat)]
-    for command in parsed:
-        assert isinstance(command, Eval)
-        assert command.clip == ClipConfig(model="ViT-B-32", checkpoint=ckpt, precision="fp32")
-        assert command.settings.top_k == 3
-    assert parsed[0] == parsed[1]
-    query = tyro.cli(Commands, args=nested_clip_flags(["query", "--load-config", "a.yml", "--text", "a chair",
-                                                       "--clip-pretrained", "None"]))
+    flat = ["eval", "--load-config", "a.yml", "--clip-model", "ViT-B-32", "--top-k", "3"]
+    command = tyro.cli(Commands, args=nested)
+    assert isinstance(command, Eval)
+    assert command.clip == ClipConfig(model="ViT-B-32", checkpoint=ckpt, precision="fp32")
+    assert command.settings.top_k == 3
+    with pytest.raises(SystemExit):
+        tyro.cli(Commands, args=flat)
+    query = tyro.cli(Commands, args=["query", "--load-config", "a.yml", "--text", "a chair",
+                                     "--clip.pretrained", "None"])
     assert isinstance(query, Query) and query.clip.pretrained is None and query.clip.model == "ViT-L-14-336"
-    assert nested_clip_flags(["demo", "--offline-clip-model", "ViT-B-16"]) == ["demo", "--offline-clip-model",
-                                                                               "ViT-B-16"]
+    assert tyro.cli(Commands, args=["demo", "--offline-clip-model", "ViT-B-16"]).offline_clip_model == "ViT-B-16"

@@ -23,12 +23,12 @@ SUBCOMMANDS = ("demo-scene", "demo", "eval", "export", "query", "prompts", "benc
 #: line (``--help`` ends in SystemExit 0, which is caught).
 PROBE = """
 import json, sys
-from nvsmask3d.scripts.cli import Commands, nested_clip_flags, run
+from nvsmask3d.scripts.cli import Commands, run
 import tyro
 args = json.loads(sys.argv[1])
 if args is not None:
     try:
-        run(tyro.cli(Commands, args=nested_clip_flags(args)))
+        run(tyro.cli(Commands, args=list(args)))
     except SystemExit as exc:
         assert exc.code in (0, None), exc.code
 print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in {heavy})))
