@@ -35,6 +35,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_error
 from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.base import SceneDataParser
+from nvsmask3d.option_ranges import check_options
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
 allow_numpy_in_checkpoints()
@@ -117,6 +118,7 @@ class NVSMask3DTrainerConfig(TrainerConfig):
                 f"eval, query and the viewer could not read the run; use one of {ours} (your own capture: "
                 "ns-train nvsmask3d nvsmask3d-capture --data <ns-process-data folder>)"
             )
+        check_options(parser)  # its numeric options in their ranges, before config.yml is written
         cache_field = getattr(parser, "cache_dir_field", None)
         if cache_field is not None and getattr(parser, cache_field) is None:
             self.set_experiment_name()

@@ -17,6 +17,35 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.io import NAME_MAX, fits_file_name
+
+PATH_MAX = 4096
+"""The longest path, in bytes, Linux opens (``PATH_MAX``)."""
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def printable_path(path: os.PathLike | str) -> str:
+    """``path`` for a one-line message: NUL bytes, newlines and other control characters written as escapes
+    (``\\x00``), so a path from a listing cannot break the line or hide part of itself."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", os.fspath(path))
+
+
+def unusable_path(path: os.PathLike | str) -> Optional[str]:
+    """Why no file can have this path, in words (a NUL byte, a name over :data:`~nvsmask3d.data.io.NAME_MAX`
+    bytes, a path over :data:`PATH_MAX` bytes), or None. The operating system refuses such a path with an error
+    that names nothing (``ValueError: embedded null byte``, ``OSError: File name too long``)."""
+    text = os.fspath(path)
+    if "\0" in text:
+        return "it holds a NUL byte"
+    size = len(text.encode("utf-8", "surrogateescape"))
+    if size >= PATH_MAX:
+        return f"it is {size} bytes long, more than the {PATH_MAX - 1} a path can have"
+    long = next((part for part in text.split(os.sep) if not fits_file_name(part)), None)
+    if long is not None:
+        return (f"a name in it is {len(long.encode('utf-8', 'surrogateescape'))} bytes long, more than the "
+                f"{NAME_MAX} a file name can have")
+    return None
 
 
 def _resolved_inside(path, root) -> Tuple[Path, bool]:
@@ -28,11 +57,15 @@ def _resolved_inside(path, root) -> Tuple[Path, bool]:
 def resolve_inside(path: Path, root: Path, what: str) -> Path:
     """``path`` with every symbolic link resolved, refused when it ends outside ``root`` (itself resolved, so a
     linked root the user named is followed): a link inside a folder must not make a reader open, and quote in its
-    messages, a file elsewhere. ``what`` names the root in the message ("predictions folder").
+    messages, a file elsewhere. ``what`` names the root in the message ("predictions folder"). A path no file can
+    have (:func:`unusable_path`) is refused by name.
 
     Returns:
         The resolved path (read that one, not ``path``, so the link is followed once).
     """
+    why = unusable_path(path)
+    if why is not None:
+        raise UserInputError(f"{printable_path(path)}: cannot name a file in the {what} {root} ({why})")
     resolved, inside = _resolved_inside(path, root)
     if not inside:
         raise UserInputError(
@@ -42,15 +75,18 @@ def resolve_inside(path: Path, root: Path, what: str) -> Path:
     return resolved
 
 
-
-
 def resolve_listed(path: os.PathLike | str, root: os.PathLike | str, what: str) -> Path:
     """``path`` with its links resolved, when it stays inside ``root`` (itself resolved); else one UserInputError
     line naming ``what`` the path is, the path and the root.
 
     For paths that a file of the dataset names (a transforms listing, a folder's entries): an absolute path, a
-    ``..`` or a symlink must not make the package read a file outside the data the user pointed it at.
+    ``..`` or a symlink must not make the package read a file outside the data the user pointed it at, and a path
+    no file can have (:func:`unusable_path`: a NUL byte, a name too long) is refused by name, not with the
+    operating system's nameless error.
     """
+    why = unusable_path(path)
+    if why is not None:
+        raise UserInputError(f"{printable_path(path)}: {what} cannot name a file ({why}); correct it where it is listed")
     resolved, inside = _resolved_inside(path, root)
     if not inside:
         via = "" if Path(path) == resolved else f" (it resolves to {resolved})"

@@ -30,11 +30,15 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.profile import DatasetProfile
+from nvsmask3d.option_ranges import check_options
 
 RIGID_TOLERANCE = 1e-2
 """A pose's rotation R counts as rigid when its singular values are within this of 1 and det R > 0 (real trackers
 write rotations orthonormal only to a few 1e-4, text files with 3 decimals to ~1e-3), and its last row is within
 this of (0, 0, 0, 1). Such poses are re-orthonormalised (:func:`nearest_rotations`); others are refused."""
+
+F32_MAX = float(np.finfo(np.float32).max)
+"""The largest float32; the cameras (nerfstudio's, and every render) hold poses in float32."""
 
 ORTHONORMAL_NOISE = 1e-6
 """Rotations with max|RᵀR − I| above this are replaced by their nearest rotation (and counted in the note)."""
@@ -158,23 +162,32 @@ def pose_problem(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> Optional[str]
 
 
 def rigid_poses(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> np.ndarray:
-    """[F] bool: the pose is finite and rigid within ``tol`` (:func:`pose_problem` finds nothing).
+    """[F] bool: the pose is finite in float32 and rigid within ``tol`` (:func:`pose_problem` finds nothing).
 
     Args:
         c2w: [F, 4, 4] camera-to-world.
     """
     c2w = np.asarray(c2w, dtype=np.float64)
     assert c2w.ndim == 3 and c2w.shape[1:] == (4, 4), c2w.shape
-    return np.array([bool(np.isfinite(m).all()) and pose_problem(m, tol) is None for m in c2w], dtype=bool)
+    usable = finite_in_float32(c2w)
+    return np.array([bool(ok) and pose_problem(m, tol) is None for ok, m in zip(usable, c2w)], dtype=bool)
+
+
+def finite_in_float32(c2w: np.ndarray) -> np.ndarray:
+    """[F] bool: every entry of each [4, 4] pose is finite once cast to float32, as the cameras hold it (a
+    translation of 1e308 is finite in float64, inf in float32)."""
+    with np.errstate(over="ignore"):
+        return np.isfinite(np.asarray(c2w, dtype=np.float64).astype(np.float32)).all(axis=(-2, -1))
 
 
 def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> Tuple[np.ndarray, np.ndarray]:
     """The frames to keep and their poses made exactly rigid.
 
     Non-finite poses (NaN/inf, some Replica releases have such rows) are dropped with one warning naming them; no
-    finite pose at all is a one-line error. A finite pose that is not rigid within :data:`RIGID_TOLERANCE` (a
-    scaled, sheared or mirrored matrix: nothing downstream could render it, and it means the poses are not what
-    they claim) is a one-line error naming the frame and what is wrong. The rotations of the others are replaced by
+    finite pose at all is a one-line error. A finite pose beyond float32's range (a translation of 1e308: finite
+    here, inf in the float32 cameras) is a one-line error naming the frame. A finite pose that is not rigid within
+    :data:`RIGID_TOLERANCE` (a scaled, sheared or mirrored matrix: nothing downstream could render it, and it means
+    the poses are not what they claim) is a one-line error naming the frame and what is wrong. The rotations of the others are replaced by
     their nearest rotation where they deviate from one (tracker noise, rounding), with one note saying how many.
 
     Args:
@@ -188,6 +201,15 @@ def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> Tuple[np.
     """
     c2w = np.array(c2w, dtype=np.float64, copy=True)
     finite = np.isfinite(c2w).all(axis=(1, 2))
+    huge = finite & ~finite_in_float32(c2w)
+    if huge.any():  # finite numbers the float32 cameras cannot hold: not a tracker's missing pose, a broken one
+        k = int(np.flatnonzero(huge)[0])
+        more = f" (and {int(huge.sum()) - 1} more frame(s))" if huge.sum() > 1 else ""
+        largest = float(np.abs(c2w[k]).max())
+        raise UserInputError(
+            f"{where}: {names[k]}: {largest:.3g} does not fit in float32 (at most {F32_MAX:.3g}), in which the cameras "
+            f"hold poses (not a usable pose){more}; fix the pose or remove the frame"
+        )
     if not finite.any():
         raise UserInputError(f"{where}: every selected frame has a non-finite pose ({len(finite)} frames)")
     if not finite.all():
@@ -295,6 +317,7 @@ class SceneDataParser(DataParser):
     profile: ClassVar[DatasetProfile]
 
     def __init__(self, config):
+        check_options(config)  # every numeric option in its range before any file is read (ns-train, config.yml)
         super().__init__(config=config)
         self._parsed_key: Optional[str] = None
         self._parsed: Optional[ParsedScene] = None

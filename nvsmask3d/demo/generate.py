@@ -33,6 +33,7 @@ from nvsmask3d.demo.layout import build_layout
 from nvsmask3d.demo.mesh import tessellate, to_uint8
 from nvsmask3d.demo.raycast import intrinsics, render, trajectory
 from nvsmask3d.demo.synthetic_proposals import make_proposals
+from nvsmask3d.option_ranges import check_options
 
 GENERATOR_VERSION = 1
 """Bumped whenever the same seed would give different files."""
@@ -80,22 +81,7 @@ def _validate(c: DemoSceneConfig) -> None:
             f"--scene: a name of {len(c.scene.encode('utf-8', 'surrogateescape'))} bytes is too long for the scene's "
             f"files (<scene>_mesh.ply must fit in {NAME_MAX} bytes); use at most {NAME_MAX - len('_mesh.ply')} bytes"
         )
-    if c.width < 16 or c.height < 16:
-        raise UserInputError(f"frame size {c.width}x{c.height} is too small (at least 16x16)")
-    if c.num_frames < 2:
-        raise UserInputError(f"num_frames must be at least 2, got {c.num_frames}")
-    if not 10.0 <= c.hfov_deg <= 150.0:
-        raise UserInputError(f"hfov_deg must be within [10, 150], got {c.hfov_deg}")
-    for name, high in (("room_spacing", 0.5), ("object_spacing", 0.5), ("texture_spacing", 0.06)):
-        v = getattr(c, name)  # texture_spacing: the smallest photo (0.48 m high) keeps a few texels inside its border
-        if not 0.002 <= v <= high:
-            raise UserInputError(f"{name} must be within [0.002, {high}] metres, got {v}")
-    if not 1 <= c.jpeg_quality <= 100:
-        raise UserInputError(f"jpeg_quality must be within [1, 100], got {c.jpeg_quality}")
-    if c.eval_every < 1:
-        raise UserInputError(f"eval_every must be at least 1, got {c.eval_every}")
-    if c.min_object_vertices < 0:
-        raise UserInputError(f"min_object_vertices must be >= 0, got {c.min_object_vertices}")
+    check_options(c)  # every numeric option within its range (nvsmask3d.option_ranges)
 
 
 def replica_class_ids() -> Dict[str, int]:

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-from nvsmask3d.console import UserInputError
 from nvsmask3d.features.confidence import Confidence, check_confidence
 from nvsmask3d.nvs.prompt_kind_names import PromptKind
+from nvsmask3d.option_ranges import check_options
 
 
 @dataclass
@@ -79,16 +79,7 @@ class EvalConfig:
     slower)."""
 
     def validate(self) -> None:
-        if not (0 < self.alpha <= 1):
-            raise UserInputError(f"--alpha must be in (0, 1], got {self.alpha}")
-        if self.n_interp < 0:
-            raise UserInputError(f"--n-interp must be >= 0, got {self.n_interp}")
-        if self.top_k is not None and self.top_k < 1:
-            raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
+        """One line for an option out of its range (the table of :mod:`nvsmask3d.option_ranges`) or an unknown
+        confidence."""
+        check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         check_confidence(self.confidence)
-        if self.min_mask_pixels < 1:
-            raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
-        if self.sam_rounds < 1 or self.sam_points_per_round < 1:
-            raise UserInputError(
-                f"--sam-rounds and --sam-points-per-round must be >= 1, got {self.sam_rounds}, {self.sam_points_per_round}"
-            )

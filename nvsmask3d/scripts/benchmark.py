@@ -21,6 +21,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.option_ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings
 
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
@@ -104,12 +105,7 @@ class Benchmark:
         if not Path(self.data).is_dir():
             raise UserInputError(f"--data {self.data}: not a folder")
         dataset = get_profile(self.dataset).name
-        if self.steps < 1:
-            raise UserInputError(f"--steps must be >= 1, got {self.steps}")
-        if self.report_prompts < 0:
-            raise UserInputError(f"--report-prompts must be >= 0, got {self.report_prompts}")
-        if self.save_every < 1:
-            raise UserInputError(f"--save-every must be >= 1, got {self.save_every}")
+        check_options(self)  # --steps, --save-every, --workers, --slurm.*, the settings' and CLIP's numbers
         for name in ("checkpoint", "model_config"):
             path = getattr(self.clip, name)
             if path is not None and not Path(path).expanduser().is_file():

@@ -169,23 +169,10 @@ def check_template(template: Optional[str]) -> None:
     format_text("x", template)
 
 
-def check_range(option: str, value: Optional[float], low: Optional[float] = None, high: Optional[float] = None,
-                low_open: bool = False) -> None:
-    """``value`` (when given) within [low, high] (``low_open``: (low, high])."""
-    if value is None:
-        return
-    if value != value:  # NaN
-        raise UserInputError(f"{option} must be a number, got {value}")
-    if low is not None and (value <= low if low_open else value < low):
-        raise UserInputError(f"{option} must be {'>' if low_open else '>='} {low}, got {value}")
-    if high is not None and value > high:
-        raise UserInputError(f"{option} must be <= {high}, got {value}")
-
-
 def check_eval_settings(settings: Any) -> None:
-    """The option ranges of an :class:`~nvsmask3d.eval.labelling.EvalConfig` beyond its own ``validate``."""
+    """An :class:`~nvsmask3d.eval.labelling.EvalConfig`: its option ranges (its own ``validate``), its template,
+    vocabulary and SAM weights."""
     settings.validate()
-    check_range("--depth-threshold", settings.depth_threshold, 0.0, low_open=True)
     check_template(settings.template)
     if settings.vocabulary is not None:
         vocabulary_names(settings.vocabulary)  # an empty or repeated name: one line before any scene is read

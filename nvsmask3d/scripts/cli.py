@@ -18,6 +18,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interr
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.option_ranges import check_options
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
@@ -54,6 +55,7 @@ def run(command) -> None:
     (:func:`~nvsmask3d.scripts.checks.remove_created_folders`), so a refused run leaves none behind."""
     forget_created_folders()
     try:
+        check_options(command)  # every numeric option within its range, before any work (nvsmask3d.option_ranges)
         if isinstance(command, DemoSceneConfig):
             _demo_scene(command)
         else:

@@ -13,6 +13,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.option_ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir
 
 # torch, the scene and the views are imported in main(): `nvsmask3d --help` must not import torch.
@@ -43,9 +44,8 @@ class Prompts:
         from nvsmask3d.nvs.views import build_view_prompts, select_views
         from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
 
-        check_eval_settings(self.settings)  # the ranges nvsmask3d eval checks, in the one place they are checked
-        if self.max_proposals is not None and self.max_proposals < 1:
-            raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
+        check_options(self)  # --max-proposals and the settings' numbers: within their ranges
+        check_eval_settings(self.settings)
         if self.proposals_path is not None and not self.proposals_path.is_file():
             raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
         read_run_config(self.load_config)

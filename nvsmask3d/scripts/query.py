@@ -16,6 +16,7 @@ from nvsmask3d.data.io import full_disk_reported, write_ply_points
 from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.option_ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
@@ -50,16 +51,13 @@ class Query:
         from nvsmask3d.features.labels import query
         from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
 
+        check_options(self)  # --top, --highlight, the settings' and CLIP's numbers: within their ranges
         check_eval_settings(self.settings)
         if not self.text.strip():
             raise UserInputError("--text is empty; pass a description, e.g. --text 'a red chair'")
         empty = [n for n in self.negatives if not n.strip()]
         if empty:
             raise UserInputError(f"--negatives: {empty[0]!r} is empty; pass phrases, or none at all")
-        if self.top < 1:
-            raise UserInputError(f"--top must be >= 1, got {self.top}")
-        if self.highlight < 1:
-            raise UserInputError(f"--highlight must be >= 1, got {self.highlight}")
         read_run_config(self.load_config)
         if self.output is not None:
             check_output_file(self.output, "--output")
