@@ -9,6 +9,7 @@ the dataset (and with it the paper's defaults) comes from that record, never fro
 from __future__ import annotations
 
 import contextlib
+import re
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,12 +25,13 @@ from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
 from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
-from nvsmask3d.data.run_config_yaml import load_run_config_text
+from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.registry import plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps
+from nvsmask3d.option_ranges import check_options
 
 if TYPE_CHECKING:  # the model imports nerfstudio; the scene record and the labelling stages do not need it
     from nvsmask3d.model import NVSMask3DModel
@@ -110,7 +112,9 @@ def render_locked(
 
 def read_run_config(path: Path):
     """The nerfstudio ``TrainerConfig`` of a trained nvsmask3d run's ``config.yml``; a missing, empty, truncated,
-    binary or foreign file is one line."""
+    binary, foreign or hostile file (code in its tags, an alias bomb, more than
+    :data:`~nvsmask3d.data.run_config_yaml.MAX_BYTES`) is one line, as is a dataparser option out of its range.
+    Hand the returned config to :func:`load_trained_scene`: nerfstudio's own loader would read the file again."""
     import yaml
     from nerfstudio.engine.trainer import TrainerConfig
 
@@ -119,9 +123,12 @@ def read_run_config(path: Path):
     if not path.is_file():
         raise UserInputError(f"{path}: not found ({fix})")
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)  # at most: a file of gigabytes is not read whole
     except OSError as err:
         raise UserInputError(f"{path}: unreadable ({err.strerror}; {fix})") from None
+    if len(data) > MAX_BYTES:
+        raise UserInputError(f"{path}: larger than {MAX_BYTES} bytes, not a run config ({fix})")
     if not data.strip():
         raise UserInputError(f"{path}: empty ({fix})")
     if b"\0" in data:
@@ -141,6 +148,10 @@ def read_run_config(path: Path):
         raise UserInputError(f"{path}: truncated or incomplete config.yml (no {missing}; {fix})")
     if config.method_name != "nvsmask3d":
         raise UserInputError(f"{path}: a {config.method_name!r} run, not an nvsmask3d one ({fix})")
+    try:  # the dataparser's options as ns-train checks them (an edited config.yml may hold others)
+        check_options(config.pipeline.datamanager.dataparser)
+    except UserInputError as err:
+        raise UserInputError(f"{path}: the run's dataparser option {err} ({fix})") from None
     return config
 
 
@@ -168,21 +179,21 @@ def _missing_fields(obj, prefix: str = "", depth: int = 0) -> Optional[str]:
 
 
 def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = None) -> TrainedScene:
-    """Load a trained nvsmask3d run (``config.yml``) with nerfstudio's ``eval_setup`` and gather its cameras.
+    """Load a trained nvsmask3d run (``config.yml``) as nerfstudio's ``eval_setup`` does, from the config
+    :func:`read_run_config` checked (nerfstudio's ``eval_setup`` would read the file again with PyYAML's unsafe
+    loader, so a file swapped after the check would run), and gather its cameras.
 
     Args:
         config_path: the run's config.yml.
         depth_source: 'sensor' or 'rendered'; None: sensor depth when the dataset has it, rendered otherwise.
     """
-    from nerfstudio.utils.eval_utils import eval_setup  # heavy: loads the checkpoint and the datamanager
-
     from nvsmask3d.model import NVSMask3DModel
 
     config_path = Path(config_path)
-    config = read_run_config(config_path)  # a broken config.yml is one line, before nerfstudio reads it
+    config = read_run_config(config_path)  # read once: a broken config.yml is one line, before any set-up
     allow_numpy_in_checkpoints()  # nerfstudio's schedulers leave numpy floats in the checkpoint
     try:
-        _, pipeline, checkpoint, _ = eval_setup(config_path, test_mode="inference")
+        pipeline, checkpoint = _setup_pipeline(config)
     except Exception as err:  # noqa: BLE001 - only a refused checkpoint load is reworded; the rest propagates
         refused = refused_torch_load(err)  # nerfstudio loads the checkpoint as data only (torch's default)
         if refused is None:
@@ -196,6 +207,32 @@ def load_trained_scene(config_path: Path, depth_source: Optional[DepthSource] = 
         raise UserInputError(f"{config_path}: not an nvsmask3d run (model {type(pipeline.model).__name__})")
     return trained_scene_from_pipeline(pipeline, config_path.parent / "nvsmask3d_cache", Path(checkpoint).parent,
                                        depth_source)
+
+
+_CHECKPOINT_NAME = re.compile(r"step-(\d{9})\.ckpt")  # as nerfstudio names them
+
+
+def _setup_pipeline(config):
+    """nerfstudio's ``eval_setup(test_mode="inference")`` on a config already read: the method's datamanager,
+    the pipeline on CUDA when there is one, in eval mode, with the run's latest checkpoint (``load_step`` when the
+    config names one). Returns (pipeline, checkpoint path)."""
+    from nerfstudio.configs.method_configs import all_methods
+    from nerfstudio.utils.eval_utils import eval_load_checkpoint  # heavy: nerfstudio's pipeline and datamanager
+
+    config.pipeline.datamanager._target = all_methods[config.method_name].pipeline.datamanager._target
+    config.load_dir = config.get_checkpoint_dir()
+    if config.load_step is None:  # nerfstudio would take every file name there for a step number
+        steps = sorted(int(m.group(1)) for p in (config.load_dir.iterdir() if config.load_dir.is_dir() else ())
+                       if (m := _CHECKPOINT_NAME.fullmatch(p.name)))
+        if not steps:
+            raise UserInputError(f"{config.load_dir}: no checkpoint (step-*.ckpt) of the run; train it first, or "
+                                 "pass the config.yml of a finished run")
+        config.load_step = steps[-1]
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    pipeline = config.pipeline.setup(device=device, test_mode="inference")
+    pipeline.eval()
+    checkpoint, _ = eval_load_checkpoint(config, pipeline)
+    return pipeline, checkpoint
 
 
 def trained_scene_from_pipeline(

@@ -21,7 +21,7 @@ from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
-from nvsmask3d.console import progress_bar
+from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.registry import get_profile
@@ -49,12 +49,17 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
         for c in recorded_configs(spec, scene):
             done[c.id].append(scene)
     configs: Dict[str, Any] = {}
+    unreadable: Dict[str, str] = {}  # scene -> the line of its first predictions file that could not be read
     for c in spec.configs:
         results = []
         with progress_bar(f"reading {c.id}", unit="scenes", disable=len(done[c.id]) < 2) as bar:
             task = bar.add_task("scenes", total=len(done[c.id]))
-            for s in done[c.id]:
-                results.append(load_predictions(scene_dir(spec, s) / c.id / "predictions.pt"))
+            for s in list(done[c.id]):
+                try:  # read inside the benchmark folder alone; a missing or damaged file fails its scene
+                    results.append(load_predictions(scene_dir(spec, s) / c.id / "predictions.pt", spec.output))
+                except UserInputError as err:
+                    unreadable.setdefault(s, str(err))
+                    done[c.id].remove(s)
                 bar.advance(task)
         scores = score_results(results, class_list) if results else None
         entry: Dict[str, Any] = {"overrides": c.overrides, "settings": _settings(spec, c), "scenes": done[c.id],
@@ -73,6 +78,8 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
     for scene in spec.scenes:
         if any(scene in e["missing"] for e in configs.values()):
             st = current_status(spec.output, scene)  # a scene whose worker is gone is "stale", with the reason
+            if scene in unreadable:
+                st = {**st, "stage": "failed", "error": unreadable[scene], "log": None}
             log = str(worker_log(spec.output, scene)) if st.get("log") else None  # in this folder, wherever it is
             missing[scene] = {"stage": st.get("stage", "queued"), "error": st.get("error"), "log": log,
                               "configs": [cid for cid, e in configs.items() if scene in e["missing"]]}
