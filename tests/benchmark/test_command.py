@@ -105,7 +105,7 @@ def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monk
         (["--data", "{root}", "--configs", "table1"], "run SAM: pass --sam-checkpoint"),
         (["--data", "{root}", "--vocabulary", "chair, lamp"], "--vocabulary: the benchmark scores each dataset's own "
          "class list (its tables are the paper's); label scenes with your own words with nvsmask3d eval --vocabulary"),
-        (["--data", "{root}", "--configs", "n_interp=-1"], "configuration n-1: --n-interp must be >= 0"),
+        (["--data", "{root}", "--configs", "n_interp=-1"], "configuration n-1: --n-interp must be in [0, 32], got -1"),
         (["--data", "{root}", "--train-arg", "=1"], "expected KEY=VALUE"),
         (["--collect", "{root}"], "no benchmark.json here"),
     ],

@@ -270,8 +270,10 @@ def test_refuses_to_overwrite_and_cleans_up_after_failure(scene, tmp_path, monke
 
 @pytest.mark.parametrize(
     "kw, match",
-    [({"width": 8}, "too small"), ({"scene": "a/b"}, "scene name"), ({"num_frames": 1}, "num_frames"),
-     ({"jpeg_quality": 0}, "jpeg_quality"), ({"room_spacing": 0.0}, "room_spacing")],
+    [({"width": 8}, r"--width must be in \[16, 4096\], got 8"), ({"scene": "a/b"}, "scene name"),
+     ({"num_frames": 1}, r"--num-frames must be in \[2, 10000\], got 1"),
+     ({"jpeg_quality": 0}, r"--jpeg-quality must be in \[1, 100\], got 0"),
+     ({"room_spacing": 0.0}, r"--room-spacing must be in \[0.002, 0.5\], got 0.0")],
 )
 def test_rejects_bad_options(tmp_path, kw, match):
     with pytest.raises(UserInputError, match=match):

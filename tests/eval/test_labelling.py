@@ -224,7 +224,7 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
     assert (sam.rounds, sam.points_per_round) == (3, 7)
 
     for bad, message in ((EvalConfig(confidence="max"), "confidence must be one of one, softmax, cosine"),
-                         (EvalConfig(min_mask_pixels=0), "--min-mask-pixels must be >= 1"),
+                         (EvalConfig(min_mask_pixels=0), r"--min-mask-pixels must be in \[1, 10000000\], got 0"),
                          (EvalConfig(sam_rounds=0), "--sam-rounds")):
         with pytest.raises(UserInputError, match=message):
             bad.validate()

@@ -485,7 +485,7 @@ def test_prompts_max_proposals_leaves_no_folder(cli, tiny_trained_demo, tmp_path
     _, config_path = tiny_trained_demo
     sheets = tmp_path / "sheets"
     r = cli("prompts", "--load-config", config_path, "--max-proposals", "-2", "--save-prompts", sheets)
-    assert r.code == 2 and r.lines == ["error: --max-proposals must be >= 1, got -2"]
+    assert r.code == 2 and r.lines == ["error: --max-proposals must be in [1, 1000000], got -2"]
     assert list(tmp_path.iterdir()) == []
 
 
@@ -493,7 +493,7 @@ def test_prompts_min_mask_pixels_leaves_no_folder(cli, tiny_trained_demo, tmp_pa
     _, config_path = tiny_trained_demo
     sheets = tmp_path / "sheets"
     r = cli("prompts", "--load-config", config_path, "--min-mask-pixels", "0", "--save-prompts", sheets)
-    assert r.code == 2 and r.lines == ["error: --min-mask-pixels must be >= 1, got 0"]
+    assert r.code == 2 and r.lines == ["error: --min-mask-pixels must be in [1, 10000000], got 0"]
     assert list(tmp_path.iterdir()) == []
 
 

@@ -25,11 +25,11 @@ def two_step_run(tiny_demo_root: Path, tmp_path_factory) -> Path:
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--n-interp", "-1"], "error: --n-interp must be >= 0, got -1"),
-        (["--top-k", "0"], "error: --top-k must be >= 1, got 0"),
+        (["--n-interp", "-1"], "error: --n-interp must be in [0, 32], got -1"),
+        (["--top-k", "0"], "error: --top-k must be in [1, 100], got 0"),
         (["--alpha", "1.5"], "error: --alpha must be in (0, 1], got 1.5"),
-        (["--min-mask-pixels", "0"], "error: --min-mask-pixels must be >= 1, got 0"),
-        (["--depth-threshold", "0"], "error: --depth-threshold must be > 0.0, got 0.0"),
+        (["--min-mask-pixels", "0"], "error: --min-mask-pixels must be in [1, 10000000], got 0"),
+        (["--depth-threshold", "0"], "error: --depth-threshold must be in (0, 10], got 0.0"),
     ],
 )
 def test_eval_options_out_of_range(cli, tmp_path: Path, flags, message) -> None:
@@ -42,8 +42,8 @@ def test_eval_options_out_of_range(cli, tmp_path: Path, flags, message) -> None:
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--top", "0"], "error: --top must be >= 1, got 0"),
-        (["--highlight", "0"], "error: --highlight must be >= 1, got 0"),
+        (["--top", "0"], "error: --top must be in [1, 100000], got 0"),
+        (["--highlight", "0"], "error: --highlight must be in [1, 100000], got 0"),
         (["--negatives", "object", " "], "error: --negatives: ' ' is empty; pass phrases, or none at all"),
         ([], "error: --text is empty; pass a description, e.g. --text 'a red chair'"),
     ],

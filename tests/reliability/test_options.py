@@ -20,7 +20,7 @@ def _one_error(result, *fragments: str) -> str:
 def test_eval_negative_depth_threshold(cli, tmp_path: Path) -> None:
     out = tmp_path / "results.json"
     r = cli("eval", "--load-config", tmp_path / "config.yml", "--depth-threshold", "-1", "--output", out)
-    assert _one_error(r) == "error: --depth-threshold must be > 0.0, got -1.0"
+    assert _one_error(r) == "error: --depth-threshold must be in (0, 10], got -1.0"
     assert not out.exists()
 
 
@@ -35,13 +35,13 @@ def test_query_negative_highlight(cli, tmp_path: Path) -> None:
     out = tmp_path / "q.ply"
     r = cli("query", "--load-config", tmp_path / "config.yml", "--text", "a chair", "--highlight", "-1",
             "--output", out)
-    assert _one_error(r) == "error: --highlight must be >= 1, got -1"
+    assert _one_error(r) == "error: --highlight must be in [1, 100000], got -1"
     assert not out.exists()
 
 
 def test_query_zero_top(cli, tmp_path: Path) -> None:
     r = cli("query", "--load-config", tmp_path / "config.yml", "--text", "a chair", "--top", "0")
-    assert _one_error(r) == "error: --top must be >= 1, got 0"
+    assert _one_error(r) == "error: --top must be in [1, 100000], got 0"
 
 
 def test_query_empty_text(cli, tmp_path: Path) -> None:
@@ -52,13 +52,13 @@ def test_query_empty_text(cli, tmp_path: Path) -> None:
 def test_prompts_zero_top_k(cli, tmp_path: Path) -> None:
     sheets = tmp_path / "sheets"
     r = cli("prompts", "--load-config", tmp_path / "config.yml", "--top-k", "0", "--save-prompts", sheets)
-    assert _one_error(r) == "error: --top-k must be >= 1, got 0"
+    assert _one_error(r) == "error: --top-k must be in [1, 100], got 0"
     assert not sheets.exists()
 
 
 def test_prompts_negative_max_proposals(cli, tmp_path: Path) -> None:
     r = cli("prompts", "--load-config", tmp_path / "config.yml", "--max-proposals", "-2")
-    assert _one_error(r) == "error: --max-proposals must be >= 1, got -2"
+    assert _one_error(r) == "error: --max-proposals must be in [1, 1000000], got -2"
 
 
 def test_prompts_save_prompts_is_a_file(cli, tiny_trained_demo, tmp_path: Path) -> None:
