@@ -105,6 +105,15 @@ RANGES: Dict[str, Range] = {
     "--fusion-pixel-stride": Range(1, 64),
     "--fusion-max-depth": Range(0, 1_000, low_open=True),  # metres
     "--scene-box-margin": Range(0, 100),  # metres
+    # --- nvsmask3d-capture's built-in proposal generator (data/geometric_proposals.py GeometricProposalConfig)
+    "--generator.max-planes": Range(0, 64),
+    "--generator.min-plane-fraction": Range(0, 1, low_open=True),
+    "--generator.plane-distance": Range(0, 10, low_open=True),  # scene units (metres)
+    "--generator.ransac-iterations": Range(1, 10_000),  # 300 by default; each scores a sample of the points
+    "--generator.cluster-radius": Range(0, 10, low_open=True),
+    "--generator.min-cluster-points": Range(1, 10_000_000),
+    "--generator.max-cluster-fraction": Range(0, 1, low_open=True),
+    "--generator.seed": _SEED,
 }
 """Every numeric option's allowed range, by its flag."""
 
