@@ -139,7 +139,7 @@ def load_predictions(path: Path, root: Optional[Path] = None) -> SceneResult:
     one UserInputError line naming it and saying to evaluate that configuration anew.
     """
     path = Path(path)
-    root = Path(root) if root is not None else path.parents[3]
+    root = Path(root) if root is not None else path.absolute().parents[min(3, len(path.absolute().parents) - 1)]
     fix = f"remove {path.parent} and run the benchmark again, which evaluates that configuration anew"
     if not os.path.lexists(path):
         raise UserInputError(f"{path}: missing, though its results.json is there; {fix}")
