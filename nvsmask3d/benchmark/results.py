@@ -147,7 +147,7 @@ def load_predictions(path: Path, root: Optional[Path] = None) -> SceneResult:
     try:  # as data only: a predictions.pt from elsewhere that holds pickled objects is refused, never unpickled
         p = _checked_payload(load_torch_file(source, "predictions file", fix), path, fix)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as err:  # torn, truncated, not torch's
-        raise UserInputError(f"{path}: unreadable ({exception_line(err, 120)}); {fix}") from None
+        raise UserInputError(f"{path}: unreadable, truncated or damaged ({exception_line(err, 120)}); {fix}") from None
     n, offsets = p["num_points"], p["offsets"].long()
     # The scene's copies (scenes/<scene>/truth/) when there are, else the files earlier versions recorded.
     truth = path.parent.parent / TRUTH_DIR

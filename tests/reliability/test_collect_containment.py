@@ -94,8 +94,8 @@ def test_a_truncated_predictions_file_fails_its_scene_in_one_line(cli, bench: Pa
     pred = bench / "scenes" / SCENE / CONFIG / "predictions.pt"
     truncate(pred)
     _, line = collect(cli, bench, finished["data"])
-    assert line == (f"{SCENE} failed: {pred}: unreadable (RuntimeError: PytorchStreamReader failed reading zip "
-                    f"archive: failed finding central directory); {_fix(bench)}")
+    assert line == (f"{SCENE} failed: {pred}: unreadable, truncated or damaged (OSError: [Errno 22] Invalid "
+                    f"argument); {_fix(bench)}")
 
 
 def test_a_predictions_file_linked_from_outside_is_not_read(cli, bench: Path, finished, tmp_path: Path) -> None:
