@@ -17,7 +17,8 @@ from jaxtyping import Float
 from torch import Tensor
 
 from nvsmask3d.console import UserInputError, progress_bar
-from nvsmask3d.data.io import image_size as read_image_size
+from nvsmask3d.data.images import image_size as read_image_size
+from nvsmask3d.data.images import open_image
 from nvsmask3d.data.io import read_depth_png
 from nvsmask3d.data.scene_metadata import SceneMetadata
 
@@ -108,10 +109,8 @@ def check_depth_maps(paths: Sequence[Path], units_per_metre: float) -> None:
         paths: the scene's depth maps in frame order.
         units_per_metre: the dataset's depth scale (stored value per metre, e.g. 6553.5 for Replica).
     """
-    from PIL import Image
-
     for path in paths:
-        with Image.open(path) as img:
+        with open_image(path, "depth map") as img:
             mode = img.mode
         if mode not in _DEPTH_MODES:
             raise UserInputError(

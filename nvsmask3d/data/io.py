@@ -1,7 +1,8 @@
 """Small readers and writers for scene data: PLY points, depth PNGs, poses and intrinsics.
 
-Plain numpy (plus plyfile, Pillow and OpenCV, imported where used); no nerfstudio import. Every reader raises
-:class:`nvsmask3d.console.UserInputError` with one line naming the file and what was expected.
+Plain numpy (plus plyfile and OpenCV, imported where used); no nerfstudio import. Every reader raises
+:class:`nvsmask3d.console.UserInputError` with one line naming the file and what was expected. Colour images and
+image headers are read in :mod:`nvsmask3d.data.images`.
 """
 
 from __future__ import annotations
@@ -387,60 +388,6 @@ def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = Fa
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return [str(p.resolve()), st.st_size, digest.hexdigest()]
-
-
-def image_size(path: Path, what: str = "image") -> Tuple[int, int]:
-    """(width, height) of an image, read from its header only (no decoding).
-
-    Args:
-        path: image file (JPEG, PNG, ...).
-        what: word used in the error message ("image", "depth map").
-    """
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as img:
-            return int(img.size[0]), int(img.size[1])
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as err:
-        raise UserInputError(f"{path}: unreadable {what} ({type(err).__name__})") from None
-
-
-_TAIL_BYTES = 64
-"""How far from a file's end its end marker is looked for (encoders may pad a few bytes after it)."""
-
-
-def check_complete(path: Path, what: str = "image") -> None:
-    """A JPEG or PNG that ends as one must (JPEG's end-of-image marker FF D9, PNG's IEND chunk near the end);
-    a truncated file is one UserInputError line naming it. Reads only the file's last bytes. Other formats pass."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(8)
-            size = handle.seek(0, os.SEEK_END)
-            handle.seek(max(0, size - _TAIL_BYTES))
-            tail = handle.read()
-    except OSError as err:
-        raise UserInputError(f"{path}: unreadable {what} ({err.strerror})") from None
-    if head[:2] == b"\xff\xd8":
-        ok, kind = b"\xff\xd9" in tail, "JPEG"
-    elif head == b"\x89PNG\r\n\x1a\n":
-        ok, kind = b"IEND" in tail, "PNG"
-    else:
-        return
-    if not ok:
-        raise UserInputError(
-            f"{path}: truncated {kind} {what} ({size} bytes, no end marker); restore the file from the dataset"
-        )
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """Decode an 8-bit colour image as [H, W, 3] uint8 RGB."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserInputError(f"{path}: unreadable image (expected an 8-bit colour JPEG or PNG)")
-    return np.ascontiguousarray(img[..., ::-1])
 
 
 def read_depth_png(path: Path) -> np.ndarray:

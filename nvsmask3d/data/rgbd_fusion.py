@@ -17,8 +17,9 @@ import numpy as np
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
+from nvsmask3d.data.images import read_rgb
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.io import read_depth_png, read_ply_points, read_rgb, write_ply_points
+from nvsmask3d.data.io import read_depth_png, read_ply_points, write_ply_points
 
 _KEY_BITS = 21  # bits per voxel coordinate in the packed int64 key
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)  # voxel coordinates must lie in [-2^20, 2^20)

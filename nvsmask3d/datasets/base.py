@@ -28,6 +28,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
+from nvsmask3d.data.images import check_complete, image_size
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.profile import DatasetProfile
 
@@ -223,12 +224,12 @@ def valid_poses(c2w: np.ndarray, names: Sequence[str], where: Path) -> Tuple[np.
 
 def check_sizes(paths: Sequence[Path], what: str) -> Tuple[int, int]:
     """The (width, height) shared by every file (read from the headers); one-line error naming an odd one or a
-    truncated one (:func:`~nvsmask3d.data.io.check_complete`: the file's last bytes)."""
-    size = dio.image_size(paths[0], what)
-    dio.check_complete(paths[0], what)
+    truncated one (:func:`~nvsmask3d.data.images.check_complete`: the file's last bytes)."""
+    size = image_size(paths[0], what)
+    check_complete(paths[0], what)
     for path in paths[1:]:
-        other = dio.image_size(path, what)
-        dio.check_complete(path, what)
+        other = image_size(path, what)
+        check_complete(path, what)
         if other != size:
             raise UserInputError(
                 f"{path}: {what} size {other[0]}x{other[1]} differs from {paths[0].name}'s {size[0]}x{size[1]}"

@@ -113,7 +113,8 @@ def test_depth_png_roundtrip_and_errors(tmp_path):
     import cv2
 
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.data.io import image_size, read_depth_png
+    from nvsmask3d.data.images import image_size
+    from nvsmask3d.data.io import read_depth_png
 
     depth = (np.arange(12 * 7).reshape(7, 12) * 700).astype(np.uint16)
     path = tmp_path / "d.png"

@@ -12,14 +12,15 @@ Points: the vertices of ``ply_file_path`` in file order (COLMAP's ``sparse_pc.pl
 a PLY, the depth maps of the training frames fused into a voxel-averaged cloud cached under ``cache_dir``. A capture
 with neither is refused in one line. Proposals: ``proposals_path``, else the built-in geometric generator
 (:mod:`nvsmask3d.data.geometric_proposals`), written once as ``.npz`` under ``cache_dir`` and read from there like
-any proposals file. Ground truth: ``gt_path`` (one label_id*1000+instance per point), when you have one.
+any proposals file. Ground truth: ``gt_path`` (one label_id*1000+instance per point), when you have one, in the
+label ids of ``classes`` (a packaged class list), which also names the classes the proposals are labelled with.
 """
 
 from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import ClassVar, List, Optional, Tuple, Type
 
@@ -30,8 +31,11 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
+from nvsmask3d.data.benchmark_io import read_ground_truth
+from nvsmask3d.data.classes import CLASS_LIST_NAMES, ClassListName, get_class_list
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.geometric_proposals import GeometricProposalConfig, geometric_proposals, write_proposals_npz
+from nvsmask3d.data.images import check_listed_size, image_size
 from nvsmask3d.data.intrinsics import scale_intrinsics
 from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -90,7 +94,11 @@ class CaptureDataParserConfig(DataParserConfig):
     generator: GeometricProposalConfig = field(default_factory=GeometricProposalConfig)
     """Settings of the built-in proposal generator (used without proposals_path)."""
     gt_path: Optional[Path] = None
-    """Instance ground truth (one label_id*1000+instance per point), when there is one."""
+    """Instance ground truth (one label_id*1000+instance per point), when there is one; its label ids must be
+    classes of --classes."""
+    classes: ClassListName = "scannetpp"
+    """The packaged class list the capture is labelled with (without --vocabulary) and its ground truth is scored
+    against: scannetpp (ScanNet++'s indoor classes, the default), replica, scannet20 or scannet200."""
     scene_box_margin: float = 0.1
     """Margin (scene units) added on every side of the points' bounding box to form the scene box."""
 
@@ -176,6 +184,8 @@ def usable_frames(folder: Path, listing: CaptureListing, stride: int) -> Capture
     positions = [p for p, ok in zip(stride_positions(len(listing.frames), stride), finite) if ok]
     images = [f.image_path for f in kept]
     size = check_sizes(images, "image")
+    for f in kept:  # intrinsics of another aspect (a turned frame) would be stretched to fit the image
+        check_listed_size(f.size, size, f"{listing.path} frame {f.name}", f.image_path)
     K = np.stack([scale_intrinsics(f.K, f.size, size) if f.size != size else f.K for f in kept])
     distorted = [f for f in kept if f.distortion]
     if distorted:
@@ -219,6 +229,29 @@ def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames,
     return xyz, rgb, path, "fused"
 
 
+def checked_ground_truth(path: Optional[Path], classes: str) -> Tuple[Optional[Path], int]:
+    """``--gt-path`` when given, and its number of ids (one per point, checked by the caller once the points are
+    known). Every labelled id's class (``id // 1000`` of the ids from 1000 up) must be one of the ``classes``
+    list, else one line names the first foreign class id and the packaged lists that hold them all (ground truth
+    of another label space would be scored as void, or as other classes)."""
+    path = given_file(path, "--gt-path")
+    if path is None:
+        return None, 0
+    class_list = get_class_list(classes)
+    ids = read_ground_truth(path)
+    labels = set(np.unique(ids[ids >= 1000] // 1000).tolist())
+    foreign = sorted(labels - set(class_list.ids))
+    if foreign:
+        fits = [name for name in CLASS_LIST_NAMES if labels <= set(get_class_list(name).ids)]
+        more = f" (and {len(foreign) - 1} more)" if len(foreign) > 1 else ""
+        hint = (f"pass the --classes it was labelled with ({', '.join(fits)} hold all its ids)" if fits
+                else "no packaged class list holds all its ids")
+        raise UserInputError(
+            f"--gt-path {path}: label id {foreign[0]}{more} is not a class of --classes {classes}; {hint}"
+        )
+    return path, len(ids)
+
+
 def generated_proposals(xyz: np.ndarray, points_path: Path, config: CaptureDataParserConfig, name: str) -> Path:
     """The built-in generator's proposals of the points, written once under ``cache_dir`` (keyed by the points
     and the settings) in the ``.npz`` form every proposals reader takes."""
@@ -257,6 +290,7 @@ class CaptureDataParser(SceneDataParser):
         if cfg.downscale_factor < 1 or not cfg.depth_unit_scale_factor > 0:
             raise UserInputError(f"{cfg.data}: downscale_factor must be >= 1 and depth_unit_scale_factor > 0, got "
                                  f"{cfg.downscale_factor}, {cfg.depth_unit_scale_factor}")
+        get_class_list(cfg.classes)  # an unknown name is one line, before any work
         folder = resolve_scene_dir(cfg.data, cfg.sequence)
         name = folder.resolve().name
         listing = read_transforms(folder, cfg.downscale_factor)
@@ -266,17 +300,20 @@ class CaptureDataParser(SceneDataParser):
         if frames.depth_paths is not None:
             check_sizes(frames.depth_paths, "depth map")
             check_depth_maps(frames.depth_paths, 1.0 / cfg.depth_unit_scale_factor)
+        gt, gt_count = checked_ground_truth(cfg.gt_path, cfg.classes)  # before fusing or generating anything
         xyz, rgb, points_path, source = capture_points(folder, listing, frames, train, cfg, name)
+        if gt is not None and gt_count != len(xyz):
+            raise UserInputError(f"--gt-path {gt}: {gt_count} lines, expected {len(xyz)} (one per point of "
+                                 f"{points_path})")
         proposals = given_file(cfg.proposals_path, "--proposals-path")
         if proposals is None:
             proposals = generated_proposals(xyz, points_path, cfg, name)
-        gt = given_file(cfg.gt_path, "--gt-path")
         CONSOLE.log(f"Capture {escape(name)}: {n} frames ({len(train)} train, {len(evals)} eval), "
                     f"{frames.size[0]}x{frames.size[1]}, {len(xyz)} points from {source}")
-        depth_size = dio.image_size(frames.depth_paths[0], "depth map") if frames.depth_paths else None
+        depth_size = image_size(frames.depth_paths[0], "depth map") if frames.depth_paths else None
         meta = SceneMetadata(
             dataset=self.profile.name,
-            defaults=self.profile.defaults,
+            defaults=replace(self.profile.defaults, class_list=cfg.classes),
             scene_name=name,
             layout=LAYOUT,
             points_path=points_path,

@@ -35,6 +35,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.depth import check_depth_maps
+from nvsmask3d.data.images import check_listed_size
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -264,6 +265,7 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     size = check_sizes(image_paths, "image")
     depth_size = check_sizes(depth_paths, "depth map")
     if K_size is not None and K_size != size:
+        check_listed_size(K_size, size, str(cam_path), image_paths[0])  # another aspect would stretch one axis
         CONSOLE.log(
             f"{escape(str(scene_dir))}: intrinsics are for {K_size[0]}x{K_size[1]}, "
             f"images are {size[0]}x{size[1]}: rescaled"

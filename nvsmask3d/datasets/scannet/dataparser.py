@@ -41,6 +41,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.depth import check_depth_maps
+from nvsmask3d.data.images import check_listed_size
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import resolve_listed
@@ -63,6 +64,10 @@ DEPTH_UNITS_PER_METRE = 1000.0
 """ScanNet depth PNGs hold millimetres."""
 DEFAULT_STRIDE = 10
 """Every 10th frame of the ~30 fps stream, as OpenMask3D and Open-YOLO 3D sample ScanNet ("frequency: 10")."""
+CENTRE_TOLERANCE = 0.1
+"""How far (a fraction of the image's width and height) the principal point may lie from the image centre.
+ScanNet's colour and depth cameras have theirs within 1 % of it; intrinsics of another resolution put it at
+centre x (their size / the images' size), e.g. 25 % off for 640x480 intrinsics of 1296x968 images."""
 
 
 @dataclass
@@ -179,18 +184,28 @@ def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Path:
     return scene
 
 
-def _checked_K(path: Path, size: Tuple[int, int], given_for: Optional[Tuple[int, int]], what: str) -> np.ndarray:
-    """A camera matrix in the continuous convention at ``size``, scaled from ``given_for`` when that is given;
-    a principal point outside the image (intrinsics of another resolution) is one line saying what to pass."""
-    K = integer_centre_to_continuous(dio.read_intrinsics_txt(path))
-    if given_for is not None and tuple(given_for) != tuple(size):
-        K = scale_intrinsics(K, tuple(given_for), size)
-    if not (0 < K[0, 2] < size[0] and 0 < K[1, 2] < size[1]):
+def _checked_K(path: Path, size: Tuple[int, int], given_for: Optional[Tuple[int, int]], what: str,
+               first: Path) -> np.ndarray:
+    """A camera matrix in the continuous convention at ``size`` (that of ``first`` and the other images), scaled
+    from ``given_for`` (``--intrinsics-size``) when that is given, which must be a rescaled size of the images. A
+    principal point off the image centre by more than :data:`CENTRE_TOLERANCE` (intrinsics of another resolution)
+    is one line naming the size they look made for and what to pass."""
+    K_file = integer_centre_to_continuous(dio.read_intrinsics_txt(path))
+    claimed = tuple(size) if given_for is None else tuple(int(v) for v in given_for)
+    if claimed != tuple(size):
+        check_listed_size(claimed, size, f"--intrinsics-size {claimed[0]} {claimed[1]}", first)
+    off = max(abs(K_file[0, 2] / claimed[0] - 0.5), abs(K_file[1, 2] / claimed[1] - 0.5))
+    if off > CENTRE_TOLERANCE:
+        made_for = (round(2 * K_file[0, 2]), round(2 * K_file[1, 2]))  # the principal point sits at the centre
+        hint = (f"pass --intrinsics-size {made_for[0]} {made_for[1]} if the images were resized from that size"
+                if what == "colour images" else f"give the {what} the intrinsics of their own camera")
+        of = "--intrinsics-size" if given_for is not None else what
         raise UserInputError(
-            f"{path}: principal point ({K[0, 2]:.1f}, {K[1, 2]:.1f}) lies outside the {size[0]}x{size[1]} {what}; "
-            "the intrinsics are for another resolution (pass --intrinsics-size W H for the colour camera)"
+            f"{path}: principal point ({K_file[0, 2]:.1f}, {K_file[1, 2]:.1f}) is {100 * off:.0f} % off the centre "
+            f"of the {claimed[0]}x{claimed[1]} {of} (at most {100 * CENTRE_TOLERANCE:.0f} %): the intrinsics are "
+            f"for about {made_for[0]}x{made_for[1]}; {hint}"
         )
-    return K
+    return K_file if claimed == tuple(size) else scale_intrinsics(K_file, claimed, size)
 
 
 @dataclass
@@ -246,10 +261,10 @@ def scan_scene(scene_dir: Path, config: ScanNetDataParserConfig) -> ScanNetScene
     size = check_sizes(image_paths, "image")
     depth_size = check_sizes(depth_paths, "depth map")
     require(files.intrinsics, "the colour camera's intrinsics")
-    K = _checked_K(files.intrinsics, size, config.intrinsics_size, "colour images")
+    K = _checked_K(files.intrinsics, size, config.intrinsics_size, "colour images", image_paths[0])
     depth_K = None
     if files.depth_intrinsics is not None and files.depth_intrinsics.is_file():
-        depth_K = _checked_K(files.depth_intrinsics, depth_size, None, "depth maps")
+        depth_K = _checked_K(files.depth_intrinsics, depth_size, None, "depth maps", depth_paths[0])
     if not (config.depth_scale > 0 and np.isfinite(config.depth_scale)):
         raise UserInputError(f"{scene_dir}: depth_scale must be a positive number, got {config.depth_scale}")
     check_depth_maps(depth_paths, config.depth_scale)
@@ -271,6 +286,8 @@ def _ground_truth(cfg: ScanNetDataParserConfig, scene_dir: Path, root: Path, num
         path = optional_file(cfg.gt_path, cfg.gt_path, "ground-truth file")
     else:
         path = default if cfg.classes == "scannet200" and is_file(default) else None
+        if path is not None:
+            resolve_listed(path, default.parent, "ground-truth file of the dataset")
     if path is None and cfg.gt_from_annotation:
         cache = Path(cfg.cache_dir) if cfg.cache_dir is not None else Path("outputs") / scene
         path = gt_from_annotation(scene_dir, scene, cfg.classes, cfg.labels_tsv, cache, num_points)
@@ -300,6 +317,7 @@ class ScanNetDataParser(SceneDataParser):
         scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
         name, root = scene_dir.name, _scene_root(scene_dir)
         mesh = require(scene_dir / f"{name}_vh_clean_2.ply", "the scene mesh whose vertices are the points")
+        resolve_listed(mesh, scene_dir, "mesh of the scene")
         scene = scan_scene(scene_dir, cfg)
         n = len(scene.frame_indices)
         train, evals = checked_split(scene_dir, n, cfg.eval_interval)

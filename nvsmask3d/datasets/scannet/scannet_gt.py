@@ -14,6 +14,10 @@ what ``evaluate_semantic_instance.py`` reads). Objects are written in the file's
 objects gets the later one (as ScanNet's export). A raw label missing from the tsv (or with an empty id) gives label
 id 0, i.e. void, as do the classes the benchmark does not evaluate (their ids are not in the class list).
 The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.ground_truth`).
+
+Refused in one line: an annotation without its label table (it would read as "no ground truth"), an aggregation
+whose ``sceneId`` names another scene, and a file reached through a link that leaves its folder (the scene folder
+for the annotation, the folder the table was found in).
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
 from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
-from nvsmask3d.data.io import atomic_write_bytes, key_digest, stat_key
+from nvsmask3d.data.io import atomic_write_bytes, key_digest, read_json, stat_key
+from nvsmask3d.data.untrusted import resolve_listed
 
 LabelSpace = Literal["scannet20", "scannet200"]
 LABEL_COLUMN: Dict[str, str] = {"scannet20": "nyu40id", "scannet200": "id"}
@@ -81,22 +86,44 @@ def convert_scannet_annotation(segs_json: Path, aggregation_json: Path, label_ma
 
 
 def annotation_files(scene_dir: Path, scene: str) -> Optional[List[Path]]:
-    """(segs.json, aggregation.json) of a scene folder, or None when either is missing."""
+    """(segs.json, aggregation.json) of a scene folder, or None when either is missing; a link that leaves the
+    scene folder is one line."""
     segs = scene_dir / f"{scene}_vh_clean_2.0.010000.segs.json"
     aggs = [scene_dir / f"{scene}.aggregation.json", scene_dir / f"{scene}_vh_clean.aggregation.json"]
     agg = next((p for p in aggs if p.is_file()), None)
-    return [segs, agg] if segs.is_file() and agg is not None else None
+    if not segs.is_file() or agg is None:
+        return None
+    for path in (segs, agg):
+        resolve_listed(path, scene_dir, "annotation file of the scene")
+    return [segs, agg]
+
+
+def check_scene_id(aggregation_json: Path, scene: str) -> None:
+    """The aggregation's ``sceneId`` (``scannet.<scene>``, as ScanNet writes it) names ``scene``, else one line: the
+    annotation of another scene would give this scene's vertices its objects. A file without one passes."""
+    data = read_json(aggregation_json, "segment annotation file")
+    found = data.get("sceneId") if isinstance(data, dict) else None
+    if not isinstance(found, str):
+        return
+    named = found[len("scannet."):] if found.startswith("scannet.") else found
+    if named != scene:
+        raise UserInputError(
+            f"{aggregation_json}: sceneId {found!r} names another scene than {scene}; restore {scene}'s own "
+            f"{aggregation_json.name} from the ScanNet download"
+        )
 
 
 def find_labels_tsv(given: Optional[Path], scene_dir: Path) -> Optional[Path]:
     """The label table: ``given`` (must exist), else the first ``scannetv2-labels.combined.tsv`` in the scene
-    folder, the dataset root or the root's parent (where ScanNet's download script puts it)."""
+    folder, the dataset root or the root's parent (where ScanNet's download script puts it); a table found there
+    through a link that leaves its folder is one line."""
     if given is not None:
         if not Path(given).is_file():
             raise UserInputError(f"{given}: label table not found (ScanNet's {LABELS_TSV})")
         return Path(given)
     for folder in (scene_dir, scene_dir.parent, scene_dir.parent.parent, scene_dir.parent.parent.parent):
         if (folder / LABELS_TSV).is_file():
+            resolve_listed(folder / LABELS_TSV, folder, "label table")
             return folder / LABELS_TSV
     return None
 
@@ -104,11 +131,19 @@ def find_labels_tsv(given: Optional[Path], scene_dir: Path) -> Optional[Path]:
 def gt_from_annotation(scene_dir: Path, scene: str, labels: LabelSpace, labels_tsv: Optional[Path],
                        cache_dir: Path, num_points: int) -> Optional[Path]:
     """The scene's ground truth converted once (:func:`convert_scannet_annotation`) into ``cache_dir``, keyed by its
-    inputs and the label space; None when the annotation or the label table is missing."""
+    inputs and the label space; None when the scene has no annotation. An annotation without its label table, or
+    of another scene, is one line."""
     files = annotation_files(scene_dir, scene)
-    tsv = find_labels_tsv(labels_tsv, scene_dir)
-    if files is None or tsv is None:
+    if files is None:
         return None
+    tsv = find_labels_tsv(labels_tsv, scene_dir)
+    if tsv is None:
+        raise UserInputError(
+            f"{scene_dir}: has ScanNet's annotation ({files[0].name}, {files[1].name}) but not its label table "
+            f"{LABELS_TSV} (not in the scene folder nor the 3 folders above it), so no ground truth; pass "
+            "--labels-tsv FILE, or --gt-from-annotation False to train without ground truth"
+        )
+    check_scene_id(files[1], scene)
     inputs = files + [tsv]
     key = {"version": GT_CACHE_VERSION, "labels": labels,
            "inputs": {str(p.resolve()): stat_key(p) for p in inputs}}
