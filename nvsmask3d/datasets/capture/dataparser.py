@@ -244,7 +244,7 @@ def checked_ground_truth(path: Optional[Path], classes: str) -> Tuple[Optional[P
     if foreign:
         fits = [name for name in CLASS_LIST_NAMES if labels <= set(get_class_list(name).ids)]
         more = f" (and {len(foreign) - 1} more)" if len(foreign) > 1 else ""
-        hint = (f"pass the --classes it was labelled with ({', '.join(fits)} hold all its ids)" if fits
+        hint = (f"pass the --classes it was labelled with (lists that hold all its ids: {', '.join(fits)})" if fits
                 else "no packaged class list holds all its ids")
         raise UserInputError(
             f"--gt-path {path}: label id {foreign[0]}{more} is not a class of --classes {classes}; {hint}"
