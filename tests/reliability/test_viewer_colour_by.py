@@ -52,7 +52,7 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
     panel = NVSMask3DPanel(viewer.viser_server, session, rerender=viewer._trigger_rerender)
     wxyz, position = c2w_to_viser(session.trained().scene.c2w[_camera_seeing_most_instances(session.trained(), gt)])
 
-    def look_through_the_camera(client) -> None:  # each screenshot is a new client
+    def look_through_the_camera(client) -> None:  # the browser's page, when it connects
         client.camera.wxyz, client.camera.position = wxyz, position
 
     viewer.viser_server.on_client_connect(look_through_the_camera)
@@ -81,54 +81,95 @@ def _camera_seeing_most_instances(trained, gt: np.ndarray) -> int:
     return best
 
 
+def _scene_drawn(image: np.ndarray) -> None:
+    """A rendered frame fills the viewport: its most common colour covers less than half of it (the viewport is
+    one flat colour until the viewer's first frame arrives, white and then dark)."""
+    view = image[VIEWPORT].reshape(-1, 3)
+    _, counts = np.unique(view, axis=0, return_counts=True)
+    assert counts.max() < view.shape[0] / 2, f"the viewport is {counts.max() / view.shape[0]:.0%} one colour"
+
+
 @pytest.mark.slow
 def test_colour_by_instances_and_classes_in_the_rendered_viewer(viewer_panel, chromium, tmp_path: Path) -> None:
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.palette import class_colours, instance_colours
-    from nvsmask3d.testing.browser import page_text, screenshot
+    from nvsmask3d.testing.browser import Browser, save_picture
 
     panel, url = viewer_panel
     colour_by = panel.colour_by
-
-    def shot(name: str) -> np.ndarray:
-        path = screenshot(url, tmp_path / f"{name}.png", size=(800, 600), budget_ms=8000)
-        return np.asarray(Image.open(path).convert("RGB"))
-
-    render = shot("render")
-    colour_by.set_mode("instances")
-    instances = shot("instances")
-    palette = [tuple(c) for c in instance_colours(colour_by.session.num_proposals)]
     seen = 50  # pixels that make a colour present
-    # The normal render shows none of the instance colours; the instances mode shows several, each instance in its
-    # own colour, and the grey of the points of no instance (floor, walls).
-    assert [c for c in palette if _pixels_of(render, c) >= seen] == []
-    assert len([c for c in palette if _pixels_of(instances, c) >= seen]) >= 3
-    assert _pixels_of(instances, NONE_COLOUR) >= seen
-
-    colour_by.set_mode("classes")
-    classes_image = shot("classes")
+    palette = [tuple(c) for c in instance_colours(colour_by.session.num_proposals)]
     replica = get_class_list("replica")
     colours = dict(zip(replica.names, map(tuple, class_colours("replica", replica.ids))))
-    present = colour_by.present_classes()
-    assert len(present) == 12  # every class of the demo scene (labels exact)
-    counts = {n: _pixels_of(classes_image, colours[n]) for n in present}
-    assert len([n for n in present if counts[n] >= seen]) >= 2
-    text = page_text(url, budget_ms=6000).splitlines()
-    assert "Colour by" in text and "Show class" in text and all(n in text for n in present)  # the legend
-    # docs/viewer_classes.png is this picture: rewritten only on request, so a test run leaves the checkout clean
-    picture = DOCS_PICTURE if os.environ.get("NVSMASK3D_UPDATE_DOCS") == "1" else tmp_path / DOCS_PICTURE.name
-    Image.fromarray(classes_image).quantize(64).save(picture, optimize=True)
-    assert picture.stat().st_size < 300_000
 
-    # One class of the legend: only its colour is left, and no grey (the other Gaussians are not drawn; the
-    # upscaled render's edges, blended with the background, pass through a few grey pixels).
-    name = max(counts, key=counts.get)
-    colour_by.show_class(name)
-    assert panel.colour_by.class_dropdown.value == name
-    only = shot("only")
-    assert _pixels_of(only, colours[name]) >= seen
-    assert {n: _pixels_of(only, colours[n]) for n in present if n != name} == {n: 0 for n in present if n != name}
-    assert _pixels_of(only, NONE_COLOUR) < _pixels_of(classes_image, NONE_COLOUR) / 100  # edges blend to it
+    def present(image: np.ndarray, candidates) -> list:
+        return [c for c in candidates if _pixels_of(image, c) >= seen]
+
+    # Each picture is polled until it shows what is asserted of it, or the wait fails with what the last one showed
+    # (the viewer renders a mode change, at low resolution then at full, only when it gets to it).
+    def shows_render() -> np.ndarray:
+        image = browser.picture()
+        _scene_drawn(image)
+        # The normal render shows none of the instance colours.
+        assert present(image, palette) == [], "instance colours in the render"
+        return image
+
+    def shows_instances() -> np.ndarray:
+        image = browser.picture()
+        # Several instances, each in its own colour, and the grey of the points of no instance (floor, walls).
+        assert len(present(image, palette)) >= 3, {c: _pixels_of(image, c) for c in palette}
+        assert _pixels_of(image, NONE_COLOUR) >= seen
+        return image
+
+    def shows_classes(image: np.ndarray = None) -> np.ndarray:
+        image = browser.picture() if image is None else image
+        counts = {n: _pixels_of(image, colours[n]) for n in classes}
+        assert len([n for n in classes if counts[n] >= seen]) >= 2, counts
+        # No instance colour that no present class has: the classes frame, not the instances frame before it.
+        others = [c for c in palette if min(np.abs(np.subtract(c, colours[n])).max() for n in classes) > TOLERANCE]
+        assert present(image, others) == [], {c: _pixels_of(image, c) for c in present(image, others)}
+        return image
+
+    def shows_legend() -> list:
+        text = browser.text().splitlines()
+        assert "Colour by" in text and "Show class" in text, text
+        assert [n for n in classes if n not in text] == [], text
+        return text
+
+    def shows_only(name: str) -> np.ndarray:
+        image = browser.picture()
+        assert _pixels_of(image, colours[name]) >= seen
+        assert {n: _pixels_of(image, colours[n]) for n in classes if n != name} == {n: 0 for n in classes if n != name}
+        # No grey (the other Gaussians are not drawn; the upscaled render's edges, blended with the background, pass
+        # through a few grey pixels).
+        assert _pixels_of(image, NONE_COLOUR) < _pixels_of(classes_image, NONE_COLOUR) / 100
+        return image
+
+    with Browser((800, 600)) as browser:
+        browser.open(url)
+        save_picture(browser.wait_until(shows_render, what="the viewer's render"), tmp_path / "render.png")
+        colour_by.set_mode("instances")
+        instances = browser.wait_until(shows_instances, what="the viewer coloured by instances")
+        save_picture(instances, tmp_path / "instances.png")
+
+        colour_by.set_mode("classes")
+        classes = colour_by.present_classes()
+        assert len(classes) == 12  # every class of the demo scene (labels exact)
+        with pytest.raises(AssertionError):
+            shows_classes(instances)  # the wait for the classes frame cannot stop at the instances frame
+        classes_image = browser.wait_until(shows_classes, what="the viewer coloured by classes")
+        browser.wait_until(shows_legend, what="the panel's legend")
+        # docs/viewer_classes.png is this picture: rewritten only on request, so a test run leaves the checkout clean
+        picture = DOCS_PICTURE if os.environ.get("NVSMASK3D_UPDATE_DOCS") == "1" else tmp_path / DOCS_PICTURE.name
+        Image.fromarray(classes_image).quantize(64).save(picture, optimize=True)
+        assert picture.stat().st_size < 300_000
+
+        # One class of the legend: only its colour is left.
+        name = max(classes, key=lambda n: _pixels_of(classes_image, colours[n]))
+        colour_by.show_class(name)
+        assert panel.colour_by.class_dropdown.value == name
+        save_picture(browser.wait_until(lambda: shows_only(name), what=f"the viewer showing only {name}"),
+                     tmp_path / "only.png")
 
     colour_by.set_mode("render")
     assert colour_by.session.model.colour_override is None and colour_by.session.model.highlight_mask is None

@@ -18,7 +18,7 @@ PAGE = """<!doctype html><html><body style="margin:0;background:#ffffff">
 def test_screenshot_has_the_page_size_and_its_pixels(chromium, tmp_path):
     page = tmp_path / "page.html"
     page.write_text(PAGE)
-    out = screenshot(page.as_uri(), tmp_path / "shot.png", size=(320, 240), budget_ms=1000)
+    out = screenshot(page.as_uri(), tmp_path / "shot.png", size=(320, 240))
     image = np.asarray(Image.open(out).convert("RGB"))
     assert image.shape == (240, 320, 3)
     assert tuple(image[25, 50]) == (255, 0, 0)  # inside the red box
@@ -28,5 +28,5 @@ def test_screenshot_has_the_page_size_and_its_pixels(chromium, tmp_path):
 def test_page_text_reads_what_scripts_wrote_and_skips_code(chromium, tmp_path):
     page = tmp_path / "page.html"
     page.write_text(PAGE)
-    text = page_text(page.as_uri(), budget_ms=1000).splitlines()
+    text = page_text(page.as_uri()).splitlines()
     assert text == ["static text", "written by a script"]
