@@ -6,28 +6,27 @@
 Without ``--load-config`` it generates the embedded demo scene and trains it briefly (CPU is enough). The viewer is
 started as ``ns-viewer`` starts it (nerfstudio's ``Viewer``, ``init_scene``, ``update_scene``); the panel selects a
 proposal, a browser camera is aimed at it, and Chromium (Debian: ``apt-get install -y chromium``) is driven over
-the DevTools protocol until the page has rendered. WebGL runs on SwiftShader, so no GPU is needed.
+the DevTools protocol until the viewer shows its full-resolution render and the picture stops changing. WebGL runs
+on SwiftShader, so no GPU is needed.
 """
 
 from __future__ import annotations
 
-import base64
-import json
-import shutil
-import socket
-import subprocess
-import tempfile
+import re
 import threading
-import time
-import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional, Tuple
+from typing import List, Literal, Optional, Tuple
 
 import numpy as np
 import tyro
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.testing.browser import WAIT_S, Browser, find_chromium, save_picture
+from nvsmask3d.testing.viewer import free_port, stop_viewer
+
+RESOLUTION = re.compile(r"Resolution: (\d+)\s*[x×]\s*(\d+)\s*px")
+"""nerfstudio's stats line of the last render it sent (its markdown may print the x as a multiplication sign)."""
 
 
 @dataclass
@@ -54,10 +53,8 @@ class ViewerScreenshot:
     """Also run this text query (highlights the best match) with a random-weight tiny CLIP: plumbing only."""
     window: Tuple[int, int] = (1600, 1400)
     """Browser window (width, height)."""
-    settle: float = 25.0
-    """Seconds to wait after the page connected, for the viewer's renders to arrive."""
-    chromium: str = "chromium"
-    """Chromium executable."""
+    timeout: float = WAIT_S
+    """Seconds to wait at most for the page, the viewer's full-resolution render and a settled picture (each)."""
     hide_train_cameras: bool = True
     """Hide nerfstudio's own training-camera frustums so the proposal's stand out."""
     colour_by: Literal["render", "instances"] = "render"
@@ -69,12 +66,12 @@ class ViewerScreenshot:
         from nerfstudio.utils import writer
         from nerfstudio.viewer.viewer import Viewer
 
-        if shutil.which(self.chromium) is None:
-            raise SystemExit(f"{self.chromium} not found (Debian: apt-get install -y chromium)")
+        if find_chromium() is None:
+            raise SystemExit("no Chromium found (Debian: apt-get install -y chromium, or set NVSMASK3D_CHROMIUM)")
         config_path = self.load_config or self._train_demo()
         config, pipeline, _, step = eval_setup(config_path, test_mode="test")
         config.viewer.websocket_host = "127.0.0.1"
-        config.viewer.websocket_port = _free_port()
+        config.viewer.websocket_port = free_port()
         viewer = Viewer(config.viewer, log_filename=config.get_base_dir() / config.viewer.relative_log_filename,
                         datapath=pipeline.datamanager.get_datapath(), pipeline=pipeline, train_lock=threading.Lock())
         config.logging.local_writer.enable = False
@@ -116,12 +113,11 @@ class ViewerScreenshot:
         server.on_client_connect(aim)
         url = f"http://127.0.0.1:{config.viewer.websocket_port}"
         try:
-            png = _chromium_screenshot(self.chromium, url, self.window, server, self.settle)
+            image = _viewer_screenshot(url, self.window, viewer, self.timeout)
         finally:
-            server.stop()
-        self.output.parent.mkdir(parents=True, exist_ok=True)
-        self.output.write_bytes(png)
-        CONSOLE.print(f"Wrote {self.output} ({len(png) // 1024} KiB)")
+            stop_viewer(viewer)  # its render threads end first: one left inside torch aborts the exit
+        save_picture(image, self.output)
+        CONSOLE.print(f"Wrote {self.output} ({self.output.stat().st_size // 1024} KiB)")
 
     def _train_demo(self) -> Path:
         from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
@@ -139,12 +135,6 @@ class ViewerScreenshot:
         return path
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _overview_camera(panel) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position, look-at, up) of a browser camera above the proposal's cameras and object."""
     specs = panel.specs
@@ -160,55 +150,33 @@ def _overview_camera(panel) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     return position, look_at, up
 
 
-def _chromium_screenshot(chromium: str, url: str, window: Tuple[int, int], server, settle: float) -> bytes:
-    """Open ``url`` in headless Chromium, wait for a viser client and ``settle`` seconds, return a PNG."""
-    from websockets.sync.client import connect
+def _viewer_screenshot(url: str, window: Tuple[int, int], viewer, timeout_s: float) -> np.ndarray:
+    """The page at ``url`` once the viewer shows its full-resolution render and the picture has stopped changing
+    (the panel's prompt image and frustums drawn too): [height, width, 3] RGB."""
+    with Browser(window, timeout_s) as browser:
+        browser.open(url)
 
-    port = _free_port()
-    profile = tempfile.mkdtemp(prefix="nvsmask3d-chromium-")
-    args = [
-        chromium, "--headless=new", "--no-sandbox", "--disable-gpu-sandbox", "--hide-scrollbars",
-        "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
-        f"--window-size={window[0]},{window[1]}", f"--remote-debugging-port={port}", f"--user-data-dir={profile}",
-        "about:blank",
-    ]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        targets = None
-        for _ in range(100):
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=1) as r:
-                    targets = [t for t in json.load(r) if t.get("type") == "page"]
-                if targets:
-                    break
-            except OSError:
-                pass
-            time.sleep(0.2)
-        if not targets:
-            raise RuntimeError("Chromium's DevTools endpoint did not come up")
-        with connect(targets[0]["webSocketDebuggerUrl"], max_size=None) as ws:
-            calls = iter(range(1, 1 << 30))
+        def connected() -> None:
+            assert viewer.viser_server.get_clients(), "no browser connected to the viewer"
 
-            def call(method: str, **params) -> dict:
-                i = next(calls)
-                ws.send(json.dumps({"id": i, "method": method, "params": params}))
-                while True:
-                    reply = json.loads(ws.recv())
-                    if reply.get("id") == i:
-                        return reply.get("result", {})
+        def full_resolution() -> None:
+            # nerfstudio renders a change at low resolution first; its last render is max_res on its longer side.
+            max_res = viewer.control_panel.max_res
+            sizes = [tuple(map(int, m.groups())) for m in RESOLUTION.finditer(browser.text())]
+            assert sizes and max(sizes[-1]) >= max_res, f"render at {sizes[-1] if sizes else 'none yet'}"
 
-            call("Page.navigate", url=url)
-            deadline = time.time() + 60
-            while not server.get_clients() and time.time() < deadline:
-                time.sleep(0.2)
-            if not server.get_clients():
-                raise RuntimeError("the page never connected to the viser server")
-            time.sleep(settle)
-            return base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-        shutil.rmtree(profile, ignore_errors=True)
+        last: List[np.ndarray] = []
+
+        def settled() -> np.ndarray:
+            image = browser.picture()
+            same = bool(last) and np.array_equal(image, last[-1])
+            last[:] = [image]
+            assert same, "the picture is still changing"
+            return image
+
+        browser.wait_until(connected, what="the viewer")
+        browser.wait_until(full_resolution, what="the viewer's full-resolution render")
+        return browser.wait_until(settled, interval_s=1.0, what="a settled picture")
 
 
 if __name__ == "__main__":

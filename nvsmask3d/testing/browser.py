@@ -191,9 +191,10 @@ class Browser:
         """The visible text of the page now (scripts and styles left out), one line per text node."""
         return html_text(self.evaluate("document.documentElement.outerHTML"))
 
-    def wait_until(self, attempt: Callable[[], T], timeout_s: Optional[float] = None, what: str = "the page") -> T:
+    def wait_until(self, attempt: Callable[[], T], timeout_s: Optional[float] = None, interval_s: float = 0.25,
+                   what: str = "the page") -> T:
         """:func:`wait_until` with this browser's bound."""
-        return wait_until(attempt, self.timeout_s if timeout_s is None else timeout_s, what=what)
+        return wait_until(attempt, self.timeout_s if timeout_s is None else timeout_s, interval_s, what)
 
 
 def _stop(proc: subprocess.Popen) -> None:

@@ -1,21 +1,18 @@
-"""nerfstudio's viewer on a trained run, for the viewer tests: what ``ns-viewer`` starts, on a free localhost port."""
+"""nerfstudio's viewer on a trained run, for the viewer tests: what ``ns-viewer`` starts, on a free localhost port;
+stopped with ``nvsmask3d.testing.viewer.stop_viewer``."""
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
+from nvsmask3d.testing.viewer import free_port, stop_viewer
 
-def free_port() -> int:
-    """A TCP port of localhost that nothing listens on now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["free_port", "start_viewer", "stop_viewer"]
 
 
 def start_viewer(config_path: Path):
     """(nerfstudio's ``Viewer``, the run's pipeline, the viewer's port) for ``config.yml`` at ``config_path``;
-    the caller stops ``viewer.viser_server``."""
+    the caller stops it with :func:`stop_viewer`."""
     from nerfstudio.utils.eval_utils import eval_setup
     from nerfstudio.viewer.viewer import Viewer
 

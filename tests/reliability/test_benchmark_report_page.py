@@ -94,7 +94,7 @@ def test_screenshot_shows_the_class_bars_and_the_failed_row(bench: Path, chromiu
     summary = json.loads((bench / "summary.json").read_text())
     first = summary["configs"][IDS[0]]["per_class"]
     assert any((v["AP25"] or 0) > 0 for v in first.values()), first  # there are bars to draw
-    shot = screenshot((bench / "report.html").as_uri(), tmp_path / "report.png", SIZE, budget_ms=2000)
+    shot = screenshot((bench / "report.html").as_uri(), tmp_path / "report.png", SIZE)
     import cv2
 
     assert cv2.imread(str(shot)).shape == (SIZE[1], SIZE[0], 3)
@@ -105,7 +105,7 @@ def test_screenshot_shows_the_class_bars_and_the_failed_row(bench: Path, chromiu
         e["per_class"] = {}
     bare = tmp_path / "bare.html"
     bare.write_text(render_html(BenchmarkSpec.load(bench), summary, (bench / "ablation.png").read_bytes()))
-    without = _colour_pixels(screenshot(bare.as_uri(), tmp_path / "bare.png", SIZE, budget_ms=2000),
+    without = _colour_pixels(screenshot(bare.as_uri(), tmp_path / "bare.png", SIZE),
                              BAR_COLOURS["AP25"])
     assert with_bars > 300 and without < 20, (with_bars, without)
     assert failed_row > 20000, failed_row  # the failed scene's row is tinted

@@ -1,5 +1,6 @@
 """The viewer's "Colour by" in nerfstudio's real viewer, photographed by headless Chromium: the Gaussians the
-viewer renders take the instance colours, then the class colours, and showing one class leaves only its colour."""
+viewer renders take the instance colours, then the class colours, and showing one class leaves only its colour.
+Each picture is taken again until it shows what is asserted (the viewer renders a change when it gets to it)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.viewer import start_viewer
+from helpers.viewer import start_viewer, stop_viewer
 from PIL import Image
 
 from nvsmask3d.data.palette import NONE_COLOUR
@@ -60,7 +61,7 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
         handle.visible = False
     yield panel, f"http://127.0.0.1:{port}"
     panel.close()
-    viewer.viser_server.stop()
+    stop_viewer(viewer)
 
 
 def _camera_seeing_most_instances(trained, gt: np.ndarray) -> int:
