@@ -11,17 +11,30 @@ PYTEST_WORKERS ?= 2
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
+# One OpenCV, the headless build nerfstudio pins: nuscenes-devkit (a nerfstudio dependency) pulls opencv-python, and
+# whichever of the two pip installed last owns the cv2 files. Run after every pip install of the package.
+ONE_OPENCV = $(PY) -m pip uninstall --disable-pip-version-check -y -q opencv-python 2>/dev/null; \
+	$(PIP) --force-reinstall --no-deps opencv-python-headless
+
+# The Debian packages that tools/check_install.py finds missing (ARGS: --browser adds Chromium), installed as root or
+# through sudo: libusb-1.0-0 for open3d (nerfstudio's ns-export and ns-process-data load it), chromium for the
+# screenshot tests.
+SYSTEM_PACKAGES = missing="$$($(PY) tools/check_install.py --missing-packages $(1))"; [ -z "$$missing" ] || \
+	{ echo "installing Debian's $$missing"; $(SUDO) apt-get update -qq && \
+	  $(SUDO) apt-get install -y -qq --no-install-recommends $$missing; } || \
+	echo "could not install Debian's $$missing: tools/check_install.py says what fails without it"
+
 # Stamps make a second run install nothing; they are redone when the dependency files change.
 $(VENV)/.installed: pyproject.toml constraints.txt | $(PY)
 	$(PIP) -e .
+	@$(ONE_OPENCV)
+	@$(call SYSTEM_PACKAGES)
 	@touch $@
 
-# The screenshot tests drive Debian's headless chromium; it is installed here when absent (as root, or through sudo).
 $(VENV)/.installed-test: pyproject.toml constraints.txt $(VENV)/.installed
 	$(PIP) -e ".[test]"
-	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
-	  ($(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq --no-install-recommends chromium fonts-dejavu-core) || \
-	  echo "chromium could not be installed: the screenshot tests skip (and fail under CI=true)"
+	@$(ONE_OPENCV)
+	@$(call SYSTEM_PACKAGES,--browser)
 	@touch $@
 
 install: $(VENV)/.installed
@@ -31,7 +44,9 @@ install-test: $(VENV)/.installed-test
 lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check nvsmask3d tests benchmarks tools
 
+# The install check first: a missing system library or a second OpenCV is one line, not failing tests.
 test: $(VENV)/.installed-test
+	$(PY) tools/check_install.py --browser
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --durations=15 tests
 
 # The tests marked slurm, on a single-node SLURM that they start and stop (tools/slurm_local.sh); installs Debian's
