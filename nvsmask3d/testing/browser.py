@@ -69,7 +69,7 @@ def wait_until(attempt: Callable[[], T], timeout_s: float = WAIT_S, interval_s: 
             return attempt()
         except AssertionError as exc:
             if time.monotonic() >= deadline:
-                raise AssertionError(f"{what} did not show it within {timeout_s:.0f} s: {exc}") from exc
+                raise AssertionError(f"waited {timeout_s:.0f} s for {what}: {exc}") from exc
         time.sleep(interval_s)
 
 
@@ -132,7 +132,8 @@ class Browser:
             raise RuntimeError(f"Chromium exited with status {self._proc.returncode}: {_tail(log)}")
         port_file = Path(self._profile) / "DevToolsActivePort"
         lines = port_file.read_text().splitlines() if port_file.is_file() else []
-        assert lines and lines[0].isdigit(), "no port written yet"
+        # The port, then the browser's path: both lines written means the port is complete.
+        assert len(lines) >= 2 and lines[0].isdigit(), "no port written yet"
         return int(lines[0])
 
     @staticmethod
