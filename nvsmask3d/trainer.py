@@ -4,8 +4,13 @@ appear whole or not at all, and Ctrl-C is one line.
 * A fresh run (no ``--load-dir`` / ``--load-checkpoint``) whose checkpoint folder already holds ``step-*.ckpt``
   files (the same ``--output-dir``, experiment and ``--timestamp`` as an earlier run) is refused before its
   ``config.yml`` is written and before any training: one ``error:`` line naming the folder and the fix, exit 2.
+* One writer per run folder: the run's lock file (``.nvsmask3d-writer.json``: pid, host, start time;
+  :func:`nvsmask3d.data.ownership.take_run_lock`) is taken before ``config.yml`` is written; while another live
+  process holds it, the run is refused in one ``error:`` line (exit 2) and writes nothing. A lock whose process is
+  gone is taken over; the lock is released when training ends (or the process exits).
 * Checkpoints are written in a staging folder beside the checkpoint folder and renamed into place, so an
-  interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` keeps its meaning.
+  interrupted save never leaves a truncated ``step-*.ckpt``; ``save_only_latest_checkpoint`` removes only the
+  checkpoints this run wrote (and the one it resumed from), never another run's.
 * A dataparser that writes no nvsmask3d scene metadata (nerfstudio's colmap, nerfstudio-data, ...) is refused
   before anything is written or parsed, in one line naming the nvsmask3d dataparsers; the files an nvsmask3d
   dataparser derives (fused clouds, depth caches, generated proposals) go under ``<output-dir>/<experiment>/``
@@ -25,7 +30,7 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Literal, NoReturn, Optional, Type
+from typing import List, Literal, NoReturn, Optional, Set, Type
 
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.utils.decorators import check_main_thread
@@ -33,6 +38,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
 from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
+from nvsmask3d.data.ownership import holds_run_lock, release_run_lock, take_run_lock
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.base import SceneDataParser
 
@@ -41,6 +47,8 @@ allow_numpy_in_checkpoints()
 
 STAGING_PREFIX = ".saving-"
 """Name prefix of the folder a checkpoint is written in before it is renamed into the checkpoint folder."""
+COMMAND = "ns-train nvsmask3d"
+"""The writer a run lock names."""
 
 
 def checkpoints_in(folder: Optional[Path]) -> List[Path]:
@@ -130,6 +138,10 @@ class NVSMask3DTrainerConfig(TrainerConfig):
         validate = getattr(self.pipeline.model, "validate", None)  # the nvsmask3d model's option ranges
         if validate is not None:
             validate()
+        self.check_no_checkpoints()
+
+    def check_no_checkpoints(self) -> None:
+        """Raise :class:`UserInputError` when a fresh run's checkpoint folder holds checkpoints already."""
         if self.resumes():
             return
         ckpt_dir = self.get_checkpoint_dir()
@@ -140,13 +152,33 @@ class NVSMask3DTrainerConfig(TrainerConfig):
                 f"resume it with --load-dir {ckpt_dir}, or pick another --timestamp, or remove {self.get_base_dir()}"
             )
 
+    def take_lock(self, accept_parent: bool = False) -> None:
+        """Become the run folder's one writer (:func:`~nvsmask3d.data.ownership.take_run_lock`), then check again,
+        under the lock, that no other run's checkpoints are there; either refusal is one line and exit 2, and a
+        run folder created for the lock alone is removed again."""
+        base = self.get_base_dir()
+        created = [p for p in (base, *base.parents) if not p.exists()]
+        try:
+            take_run_lock(base, COMMAND, accept_parent=accept_parent)
+            self.check_no_checkpoints()  # a run that ended between the first check and the lock
+        except UserInputError as err:
+            release_run_lock(base)
+            for folder in created:  # deepest first; only while empty
+                try:
+                    folder.rmdir()
+                except OSError:
+                    break
+            _refuse(err)
+
     def save_config(self) -> None:
         """Write ``config.yml`` (nerfstudio's), after refusing a run that would replace another run's checkpoints
-        (so the earlier run's ``config.yml`` is left as it was)."""
+        (so the earlier run's ``config.yml`` is left as it was) or that another live process writes (the run lock,
+        taken here before anything is written)."""
         try:
             self.check_fresh_run()
         except UserInputError as err:
             _refuse(err)
+        self.take_lock()
         super().save_config()
 
 
@@ -171,13 +203,23 @@ class NVSMask3DTrainer(Trainer):
     config: NVSMask3DTrainerConfig
 
     def __init__(self, config: TrainerConfig, local_rank: int = 0, world_size: int = 1) -> None:
-        # Callers that skip save_config (in-process training) are checked here, before any set-up.
+        # Callers that skip save_config (in-process training) are checked here, before any set-up; with save_config
+        # the lock is this process's (or, for DDP ranks, the launcher's) already.
         if isinstance(config, NVSMask3DTrainerConfig):
             try:
                 config.check_fresh_run()
             except UserInputError as err:
                 _refuse(err)
+            if local_rank == 0:
+                config.take_lock(accept_parent=world_size > 1)
+        self._written: Set[Path] = set()  # the checkpoints this run wrote (and resumed from): save-only-latest's
         super().__init__(config, local_rank=local_rank, world_size=world_size)
+
+    def _release(self) -> None:
+        """Give the run lock up (when this process holds it): training has ended, one way or another."""
+        base = self.base_dir if hasattr(self, "base_dir") else self.config.get_base_dir()
+        if holds_run_lock(base):
+            release_run_lock(base)
 
     def setup(self, test_mode: Literal["test", "val", "inference"] = "val") -> None:
         if self.local_rank == 0:
@@ -186,7 +228,11 @@ class NVSMask3DTrainer(Trainer):
         try:
             super().setup(test_mode=test_mode)
         except KeyboardInterrupt:
+            self._release()
             self._interrupted()
+        except BaseException:
+            self._release()
+            raise
 
     def _load_checkpoint(self) -> None:
         """nerfstudio's resume; its ``torch.load`` reads the checkpoint as data only (torch's default), and a file
@@ -201,6 +247,10 @@ class NVSMask3DTrainer(Trainer):
                 f"{self._resumed_checkpoint()}: this checkpoint holds {refused}, not loaded for safety; "
                 f"resume from a checkpoint that ns-train nvsmask3d wrote"
             ))
+        resumes = self.config.load_dir is not None or self.config.load_checkpoint is not None
+        resumed = self._resumed_checkpoint() if resumes else None
+        if resumed is not None and Path(resumed).parent.resolve() == Path(self.checkpoint_dir).resolve():
+            self._written.add(Path(self.checkpoint_dir) / Path(resumed).name)  # this run's own, continued
 
     def _resumed_checkpoint(self) -> Optional[Path]:
         """The checkpoint nerfstudio resumes from: --load-checkpoint, or --load-step / the latest in --load-dir."""
@@ -216,6 +266,8 @@ class NVSMask3DTrainer(Trainer):
             super().train()
         except KeyboardInterrupt:
             self._interrupted()
+        finally:
+            self._release()
 
     def _train_complete_viewer(self) -> None:
         # After training, the viewer waits for Ctrl-C: that ends the run normally, with every checkpoint written.
@@ -262,7 +314,8 @@ class NVSMask3DTrainer(Trainer):
                 os.fsync(handle.fileno())
             target = final_dir / written.name
             os.replace(written, target)
-        if self.config.save_only_latest_checkpoint:
-            for old in final_dir.glob("*.ckpt"):
-                if old != target:
-                    old.unlink()
+        self._written.add(target)
+        if self.config.save_only_latest_checkpoint:  # only this run's: never another run's checkpoints
+            for old in sorted(self._written - {target}):
+                old.unlink(missing_ok=True)
+            self._written = {target}

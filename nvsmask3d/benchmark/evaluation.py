@@ -20,10 +20,11 @@ from rich.markup import escape
 from nvsmask3d.benchmark.files import write_json, write_status
 from nvsmask3d.benchmark.grid import GridConfig
 from nvsmask3d.benchmark.results import keep_truth, save_predictions
-from nvsmask3d.benchmark.spec import BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
+from nvsmask3d.benchmark.spec import COMMAND, BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
 from nvsmask3d.benchmark.thumbnails import PROMPTS_DIR, keeper_for
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.data.ownership import PREDICTIONS, mark_folder
 from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
 from nvsmask3d.eval.report import results_report
@@ -50,6 +51,7 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     save_predictions(out / "predictions.pt", result, str(gt_path) if gt_path else None,
                      int(trained.scene.points.shape[0]))
     if spec.export_predictions:
+        mark_folder(out / "predictions", PREDICTIONS, COMMAND)  # inside the benchmark's folder: ours, also if unmarked
         export_predictions(trained.metadata.defaults.export_format, out / "predictions", result.name, result.masks,
                            result.label_ids, result.scores)
     report = results_report([result], scores, settings, spec.clip, [run["config"]], encoder.random_weights)

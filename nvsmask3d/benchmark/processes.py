@@ -32,9 +32,8 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Optional
 
-import psutil
-
 from nvsmask3d.benchmark.files import read_json, read_status, write_json
+from nvsmask3d.data.ownership import process_alive, start_time  # noqa: F401  (the benchmark's names for them)
 
 HEARTBEAT_S = 10.0
 """Seconds between two heartbeats of a running worker."""
@@ -48,26 +47,6 @@ _PR_SET_PDEATHSIG = 1
 def heartbeat_path(output: Path, scene: str) -> Path:
     """``DIR/scenes/<scene>/heartbeat.json``."""
     return Path(output) / "scenes" / scene / "heartbeat.json"
-
-
-def start_time(pid: int) -> Optional[float]:
-    """The process's start time (psutil's create_time), None when there is no such process."""
-    try:
-        return psutil.Process(pid).create_time()
-    except psutil.Error:
-        return None
-
-
-def process_alive(pid: int, started: Optional[float] = None) -> bool:
-    """Whether process ``pid`` runs (a zombie does not); with ``started``, only if it is the process that started
-    then (not a later one that got the same pid)."""
-    try:
-        proc = psutil.Process(pid)
-        if proc.status() == psutil.STATUS_ZOMBIE:
-            return False
-        return started is None or abs(proc.create_time() - started) < 1.0
-    except psutil.Error:
-        return False
 
 
 def worker_identity(job_id: Optional[str]) -> Dict[str, Any]:

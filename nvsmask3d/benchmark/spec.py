@@ -31,12 +31,15 @@ from typing import Any, Dict, List, Literal, Optional, Sequence, Type, TypeVar
 from nvsmask3d.benchmark.files import in_folder, read_json, write_json
 from nvsmask3d.benchmark.grid import GridConfig, TableRow, settings_hash
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.ownership import BENCHMARK, check_output_place, check_owned_folder, mark_folder, owner_kind
 from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.features.clip import ClipConfig
 
 SPEC_FILE = "benchmark.json"
 FORMAT_VERSION = 1
+COMMAND = "nvsmask3d benchmark"
+"""What writes a benchmark folder (its marker, ``.nvsmask3d-owner.json``, names it)."""
 
 
 @dataclass
@@ -107,7 +110,7 @@ class BenchmarkSpec:
                    recorded_output=recorded if recorded.is_absolute() and recorded != output else None)
 
     def save(self) -> None:
-        self.output.mkdir(parents=True, exist_ok=True)
+        mark_folder(self.output, BENCHMARK, COMMAND)  # ours: see check_benchmark_folder
         write_json(self.output / SPEC_FILE, self.to_json())
 
     @classmethod
@@ -122,6 +125,22 @@ class BenchmarkSpec:
         except (ValueError, KeyError, TypeError) as exc:
             raise UserInputError(f"{path}: not a readable benchmark specification ({type(exc).__name__}: {exc})"
                                  ) from None
+
+
+def _earlier_benchmark_folder(folder: Path) -> bool:
+    """A benchmark folder of a version that wrote no marker: it holds a benchmark.json of ours."""
+    spec = read_json(Path(folder) / SPEC_FILE)
+    return spec is not None and {"scenes", "configs", "dataset"} <= set(spec)
+
+
+def check_benchmark_folder(output: Path, data: Path) -> None:
+    """Refuse (one line) a benchmark ``--output`` that is not a benchmark folder of ours (marked, or one an
+    earlier version wrote) and holds anything, or that lies inside the dataset ``data`` or among a run's files
+    (:func:`~nvsmask3d.data.ownership.check_output_place`)."""
+    ours = owner_kind(output) == BENCHMARK or _earlier_benchmark_folder(output)
+    check_output_place(output, "--output", [data], among_runs=not ours)  # a benchmark folder holds its own runs
+    if not ours:
+        check_owned_folder(output, BENCHMARK, COMMAND, "--output")
 
 
 T = TypeVar("T")

@@ -19,7 +19,9 @@ Gaussian order, label ids, scores) and replaces an earlier export of the same sc
   masks), its masks aside, the new masks in, the new ``<scene>.txt`` last. Renames need no room; should one fail,
   the earlier export is put back. The earlier export's masks are deleted once the new one is complete, so no stale
   mask file is left beside the new list;
-* a staging folder of the same scene that a killed run left behind is removed by the next export of the scene.
+* the export folder carries the marker of a predictions folder (:mod:`nvsmask3d.data.ownership`): a folder without
+  it that holds anything is the user's and is refused in one line; staging folders of a killed export (whose
+  process is gone) are removed by the next export into the folder, ones another export still builds in are left.
 
 Order and confidences (docs/method.md#evaluation-protocol): the lines keep the order of the predictions handed
 over, and confidences are written exactly (``repr``). Both matter to the official scripts: each ground-truth
@@ -32,7 +34,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 from pathlib import Path
 from typing import List, Optional, Tuple, Union
 
@@ -41,7 +42,8 @@ import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.data.io import fsync_directory, full_disk_reported, staging_directory
+from nvsmask3d.data.io import fsync_directory, full_disk_reported
+from nvsmask3d.data.ownership import PREDICTIONS, check_owned_folder, mark_folder, owned_staging, remove_stale_staging
 from nvsmask3d.data.scene_metadata import ExportFormat
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
@@ -79,10 +81,13 @@ STAGING_PREFIX = ".exporting-"
 in (followed by the scene name, a dot and the 8 random characters of ``tempfile.mkdtemp``)."""
 
 
-def _stale_staging(out_dir: Path, scene: str) -> List[Path]:
-    """Staging folders of ``scene`` (and of no other scene) left in ``out_dir`` by a run that was killed."""
-    pattern = re.compile(re.escape(f"{STAGING_PREFIX}{scene}.") + r"[A-Za-z0-9_]{8}")
-    return [p for p in out_dir.iterdir() if p.is_dir() and pattern.fullmatch(p.name)]
+COMMAND = "nvsmask3d eval --export-predictions"
+"""What writes a predictions folder (its marker names it)."""
+
+
+def check_predictions_folder(out_dir: Path, option: str = "--export-predictions") -> None:
+    """Refuse (one line) a predictions folder that holds files but no predictions marker: the user's own folder."""
+    check_owned_folder(Path(out_dir), PREDICTIONS, COMMAND, option)
 
 
 def _previous_masks(out_dir: Path, scene: str, mask_dir: str, ext: str) -> List[Path]:
@@ -147,11 +152,11 @@ def _export(out_dir, scene, masks, label_ids, scores, fmt, num_points) -> Path:
     def needed() -> int:  # only on a full disk: the bytes of the whole scene's export
         return sum(len(data) for _, data in prediction_files(scene, preds, fmt))
 
+    check_predictions_folder(out_dir)
     with full_disk_reported(out_dir, needed):
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for stale in _stale_staging(out_dir, scene):
-            shutil.rmtree(stale, ignore_errors=True)
-        with staging_directory(out_dir, f"{STAGING_PREFIX}{scene}.") as staging:
+        mark_folder(out_dir, PREDICTIONS, COMMAND)
+        remove_stale_staging(out_dir, STAGING_PREFIX)
+        with owned_staging(out_dir, f"{STAGING_PREFIX}{scene}.", COMMAND) as staging:
             write_predictions(staging, scene, preds, fmt=fmt)  # each file flushed to disk (atomic_open)
             fsync_directory(staging / mask_dir)
             removed = _swap_in(staging, out_dir, scene, mask_dir, ext)

@@ -10,6 +10,9 @@
 A point in several proposals belongs to the highest-scoring one (ties: the first,
 :func:`~nvsmask3d.data.labelled_ply.point_instances`). The scene's files are built in a staging folder inside
 ``DIR`` and moved into place together: an earlier export of the scene stays whole until the new one is complete.
+``DIR/<scene>/`` carries the marker of an export (:mod:`nvsmask3d.data.ownership`); a folder of that name without
+it, or holding other files, is the user's and is never replaced. Staging folders a killed export left are removed
+by the next export into ``DIR``.
 """
 
 from __future__ import annotations
@@ -26,8 +29,9 @@ import torch
 from torch import Tensor
 
 from nvsmask3d.data.classes import ClassList
-from nvsmask3d.data.io import fsync_directory, full_disk_reported, staging_directory
+from nvsmask3d.data.io import fsync_directory, full_disk_reported
 from nvsmask3d.data.labelled_ply import point_instances, write_labelled_ply, write_legend_png, write_splat_ply
+from nvsmask3d.data.ownership import EXPORT, check_owned_folder, owned_staging, remove_stale_staging, write_marker
 from nvsmask3d.data.palette import NONE_COLOUR, class_colours, instance_colours
 from nvsmask3d.eval.label_cache import CachedLabels
 
@@ -39,6 +43,9 @@ STAGING_PREFIX = ".exporting-"
 
 FILE_SUFFIXES = ("_instances.ply", "_classes.ply", "_legend.png", "_splat.ply")
 """The files of one scene, ``<scene><suffix>``."""
+
+COMMAND = "nvsmask3d export"
+"""What writes the scene folders (their marker names it)."""
 
 
 @dataclass(frozen=True)
@@ -172,6 +179,13 @@ def scene_files(out_dir: Path, scene: str) -> List[Path]:
     return [Path(out_dir) / scene / f"{scene}{suffix}" for suffix in FILE_SUFFIXES]
 
 
+def check_replaceable(out_dir: Path, scene: str, option: str = "--output") -> None:
+    """Refuse (one line) an ``out_dir/scene`` that an export may not replace: one without the export's marker, or
+    holding files the export did not write (:func:`~nvsmask3d.data.ownership.check_owned_folder`)."""
+    check_owned_folder(Path(out_dir) / scene, EXPORT, COMMAND, option, given=Path(out_dir),
+                       allowed=[p.name for p in scene_files(out_dir, scene)])
+
+
 def _write_files(folder: Path, scene: str, model, labels: SceneLabels, points: PointLabels) -> None:
     xyz = model.means.detach().float().cpu().numpy()
     class_rgb = class_point_colours(points, labels.class_list)
@@ -184,18 +198,22 @@ def _write_files(folder: Path, scene: str, model, labels: SceneLabels, points: P
 
 def export_scene(out_dir: Path, scene: str, model, labels: SceneLabels) -> Path:
     """Write a scene's files (see the module docstring) into ``out_dir/scene/``, replacing an earlier export of
-    the scene whole; returns that folder. ``model``: the scene's trained Gaussians (one per point)."""
+    the scene whole (only an export: see :func:`check_replaceable`); returns that folder. ``model``: the scene's
+    trained Gaussians (one per point)."""
     out_dir = Path(out_dir)
     if labels.num_points != int(model.means.shape[0]):
         raise ValueError(f"{labels.num_points} labelled points, the model has {int(model.means.shape[0])} Gaussians")
+    check_replaceable(out_dir, scene)
     points = point_labels(labels)
     target = out_dir / scene
     with full_disk_reported(out_dir, option="--output"):
         out_dir.mkdir(parents=True, exist_ok=True)
-        with staging_directory(out_dir, f"{STAGING_PREFIX}{scene}.") as staging:
+        remove_stale_staging(out_dir, STAGING_PREFIX)
+        with owned_staging(out_dir, f"{STAGING_PREFIX}{scene}.", COMMAND) as staging:
             built = staging / scene
             built.mkdir()
             _write_files(built, scene, model, labels, points)
+            write_marker(built, EXPORT, COMMAND)
             fsync_directory(built)
             aside = staging / "replaced"
             if target.exists():

@@ -20,6 +20,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, print_warning
 from nvsmask3d.data.benchmark_io import read_ground_truth, read_ignore
 from nvsmask3d.data.classes import ClassList
+from nvsmask3d.data.ownership import PROMPTS, mark_folder
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.eval import feature_cache
@@ -199,6 +200,7 @@ def prompt_sheet_writer(directory: Path, scene: str) -> Callable[[Proposals, Pro
     (docs/method.md#prompts): exactly the prompt images that are then encoded, and the views that were dropped."""
 
     def write(proposals: Proposals, batch: PromptBatch) -> None:
+        mark_folder(directory, PROMPTS, "nvsmask3d eval --save-prompts")  # ours from now on (data/ownership.py)
         titles = {m: f"{scene} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
         paths = save_contact_sheets(Path(directory) / scene, batch.to("cpu"), titles=titles)
         CONSOLE.print(f"{escape(scene)}: {len(batch)} prompts ({batch.num_dropped} views dropped), "

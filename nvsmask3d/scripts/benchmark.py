@@ -96,13 +96,14 @@ class Benchmark:
     def spec(self) -> BenchmarkSpec:
         """The BenchmarkSpec of these options (validated: a one-line error for every user mistake)."""
         from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
-        from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions
+        from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, check_benchmark_folder
         from nvsmask3d.benchmark.training import train_args_to_cli
 
         if self.data is None:
             raise UserInputError("--data ROOT is needed (or --collect DIR to only gather a benchmark's results)")
         if not Path(self.data).is_dir():
             raise UserInputError(f"--data {self.data}: not a folder")
+        check_benchmark_folder(self.output, self.data)  # only a folder of ours is written into
         dataset = get_profile(self.dataset).name
         if self.steps < 1:
             raise UserInputError(f"--steps must be >= 1, got {self.steps}")

@@ -14,6 +14,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
+from nvsmask3d.data.ownership import PROMPTS, check_output_place, check_owned_folder, run_data_path
 from nvsmask3d.data.scene_metadata import ExportFormat
 from nvsmask3d.data.vocabulary import labelling_classes
 from nvsmask3d.eval.settings import EvalConfig
@@ -59,6 +60,7 @@ class Eval:
         from nvsmask3d.scene import load_trained_scene
 
         configs = check_eval_inputs(self)  # every option range (check_eval_settings), configs, outputs
+        self._check_output_places(configs)
         t_start = time.perf_counter()
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before any scene work
         export = self.export_predictions is not None
@@ -96,6 +98,20 @@ class Eval:
         if self.export_predictions is not None:
             writes.insert(0, ("--export-predictions", lambda: self._export(results, defaults.export_format)))
         write_each(writes)
+
+    def _check_output_places(self, configs: List) -> None:
+        """No output among the runs' data or runs, and no folder written into that nvsmask3d did not write
+        (data/ownership.py)."""
+        from nvsmask3d.eval.export import check_predictions_folder
+
+        data = [run_data_path(c) for c in configs]
+        check_output_place(self.output, "--output", data, is_file=True)
+        if self.export_predictions is not None:
+            check_output_place(self.export_predictions, "--export-predictions", data)
+            check_predictions_folder(self.export_predictions)
+        if self.save_prompts is not None:
+            check_output_place(self.save_prompts, "--save-prompts", data)
+            check_owned_folder(self.save_prompts, PROMPTS, "nvsmask3d eval --save-prompts", "--save-prompts")
 
     def _export(self, results: List[SceneResult], export_format: ExportFormat) -> None:
         from nvsmask3d.eval.export import export_predictions

@@ -12,6 +12,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import fits_file_name
+from nvsmask3d.data.ownership import check_output_place, run_data_path
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import (
@@ -42,7 +43,8 @@ class Export:
     load_config: List[Path]
     """config.yml of each trained scene."""
     output: Path = Path("exports")
-    """The export folder (created); each scene's files go into OUTPUT/<scene>/, replacing an earlier export."""
+    """The export folder (created); each scene's files go into OUTPUT/<scene>/, replacing an earlier export (only
+    an export: a folder nvsmask3d export did not write is refused, as is a folder in the dataset or among runs)."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
     """Evaluation settings of the labels (as nvsmask3d eval): the labels the last eval with these settings cached
     are used, else the scene is labelled now."""
@@ -57,14 +59,18 @@ class Export:
         if not self.load_config:
             raise UserInputError("--load-config: no run given; pass the config.yml of at least one trained scene")
         configs = check_run_configs(self.load_config)
+        # never among the runs' data or runs, never over a folder an export did not write (data/ownership.py)
+        check_output_place(self.output, "--output", [run_data_path(c) for c in configs])
         check_output_dir(self.output, "--output")
         seen: Dict[str, str] = {}
         for config, path in zip(configs, self.load_config):  # every scene name, before any scene loads
             from nvsmask3d.data.scene_metadata import SceneMetadata
+            from nvsmask3d.eval.labelled_export import check_replaceable
 
             name = SceneMetadata.of(training_dataparser_outputs(config).metadata).scene_name
             check_scene_folder_name(name, str(path))
             check_unique_scene(name, seen, str(path))
+            check_replaceable(self.output, name)
         folders = []
         for path in self.load_config:
             CONSOLE.rule(escape(str(path)))

@@ -12,6 +12,7 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
+from nvsmask3d.data.ownership import PROMPTS, check_output_place, check_owned_folder, mark_folder, run_data_path
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir
 
@@ -48,7 +49,9 @@ class Prompts:
             raise UserInputError(f"--max-proposals must be >= 1, got {self.max_proposals}")
         if self.proposals_path is not None and not self.proposals_path.is_file():
             raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
-        read_run_config(self.load_config)
+        run = read_run_config(self.load_config)
+        check_output_place(self.save_prompts, "--save-prompts", [run_data_path(run)])
+        check_owned_folder(self.save_prompts, PROMPTS, "nvsmask3d prompts", "--save-prompts")
         check_output_dir(self.save_prompts, "--save-prompts")
         trained = load_trained_scene(self.load_config)
         proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path)
@@ -65,6 +68,7 @@ class Prompts:
         elapsed = time.perf_counter() - t0
         titles = {m: f"{trained.name} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
         with full_disk_reported(option="--save-prompts"):
+            mark_folder(self.save_prompts, PROMPTS, "nvsmask3d prompts")
             paths = save_contact_sheets(self.save_prompts, batch.to("cpu"), titles=titles)
         CONSOLE.print(
             f"{len(batch)} prompts from {int(views.top_k.valid.sum())} reference and "

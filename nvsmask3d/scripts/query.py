@@ -13,6 +13,7 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported, write_ply_points
+from nvsmask3d.data.ownership import check_output_place, run_data_path
 from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
@@ -60,8 +61,9 @@ class Query:
             raise UserInputError(f"--top must be >= 1, got {self.top}")
         if self.highlight < 1:
             raise UserInputError(f"--highlight must be >= 1, got {self.highlight}")
-        read_run_config(self.load_config)
+        run = read_run_config(self.load_config)
         if self.output is not None:
+            check_output_place(self.output, "--output", [run_data_path(run)], is_file=True)  # data/ownership.py
             check_output_file(self.output, "--output")
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
         words = list(parse_vocabulary(self.settings.vocabulary).names) if self.settings.vocabulary else []

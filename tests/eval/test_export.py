@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from nvsmask3d.data.ownership import MARKER
+
 
 def _oracle(gt, classes):
     from nvsmask3d.data.classes import get_class_list
@@ -172,7 +174,7 @@ def test_full_disk_while_staging_leaves_the_earlier_export_whole(tmp_path, monke
     needed = 2 * (2 * 300) + len("pred_mask/s0_0.txt 8 0.2\npred_mask/s0_1.txt 9 0.3\n")
     assert str(caught.value) == (f"{tmp_path}: no space left on the device (needs about {format_bytes(needed)}, "
                                  f"{format_bytes(free_bytes(tmp_path))} free); free some space")
-    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["pred_mask", "s0.txt", "s1.txt"]
+    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == [MARKER, "pred_mask", "s0.txt", "s1.txt"]
 
 
 @pytest.mark.parametrize("failing_move", [0, 3, 7, 8])
@@ -200,7 +202,7 @@ def test_a_failed_swap_puts_the_earlier_export_back(tmp_path, monkeypatch, faili
     with pytest.raises(OSError, match="Input/output error"):
         export_scannet_predictions(tmp_path, "s0", *new)
     monkeypatch.setattr(export.os, "replace", real_replace)
-    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == ["pred_mask", "s0.txt", "s1.txt"]
+    assert _tree(tmp_path) == before and sorted(os.listdir(tmp_path)) == [MARKER, "pred_mask", "s0.txt", "s1.txt"]
     # The first move takes the old list away, before any mask: no reader pairs it with a new mask.
     assert len(moves) == 2 * failing_move  # each move done was moved back
     assert failing_move == 0 or str(moves[0][0]) == str(tmp_path / "s0.txt")
@@ -209,20 +211,24 @@ def test_a_failed_swap_puts_the_earlier_export_back(tmp_path, monkeypatch, faili
 def test_re_export_swaps_in_whole_and_cleans_a_killed_runs_staging(tmp_path):
     import os
 
+    from helpers.ownership import kill, staging_of_child
+
     from nvsmask3d.data.benchmark_io import read_predictions
-    from nvsmask3d.eval.export import export_scannet_predictions
+    from nvsmask3d.eval.export import COMMAND, export_scannet_predictions
 
     new = _two_exports(tmp_path)
     s1_before = {k: v for k, v in _tree(tmp_path).items() if "s1" in k}
-    stale = tmp_path / ".exporting-s0.k1ll3d_x"  # what a killed export of s0 left
-    (stale / "pred_mask").mkdir(parents=True)
-    (stale / "pred_mask" / "s0_0.txt").write_text("0\n1\n")
-    others = [tmp_path / ".exporting-s1.abcdefgh", tmp_path / ".exporting-s0.x.abcdefgh"]  # other scenes'
-    for folder in others:
-        folder.mkdir()
-    export_scannet_predictions(tmp_path, "s0", *new)
-    assert sorted(os.listdir(tmp_path)) == [".exporting-s0.x.abcdefgh", ".exporting-s1.abcdefgh", "pred_mask",
-                                            "s0.txt", "s1.txt"]
+    kill(staging_of_child(tmp_path, ".exporting-s0.", "pred_mask/s0_0.txt", COMMAND))  # what a killed export left
+    live = staging_of_child(tmp_path, ".exporting-s1.", "pred_mask/s1_0.txt", COMMAND)  # one still exporting
+    try:
+        building = [p.name for p in tmp_path.iterdir() if p.name.startswith(".exporting-s1.")]
+        unmarked = tmp_path / ".exporting-s0.x.abcdefgh"  # named like ours, but nothing says nvsmask3d made it
+        unmarked.mkdir()
+        export_scannet_predictions(tmp_path, "s0", *new)
+        assert sorted(os.listdir(tmp_path)) == sorted([*building, MARKER, unmarked.name, "pred_mask", "s0.txt",
+                                                       "s1.txt"])
+    finally:
+        kill(live)
     assert sorted(os.listdir(tmp_path / "pred_mask")) == ["s0_0.txt", "s0_1.txt", "s1_0.txt"]
     back = read_predictions(tmp_path / "s0.txt", num_points=300)
     assert np.array_equal(back.masks.toarray(), new[0]) and back.labels.tolist() == [8, 9]

@@ -131,7 +131,7 @@ def test_full_disk_at_output_is_one_line_and_the_export_is_still_written(cli, ru
     assert list(out.parent.iterdir()) == []  # neither results.json nor a temporary file
     lines = (export / "demo.txt").read_text().splitlines()
     assert len(lines) == len(list((export / "pred_mask").iterdir())) > 0
-    assert [p.name for p in export.iterdir() if p.name.startswith(".")] == []
+    assert [p.name for p in export.iterdir() if p.name.startswith(".")] == [".nvsmask3d-owner.json"]  # no staging
 
 
 def test_full_disk_in_the_middle_of_a_re_export_keeps_the_earlier_export(cli, run_config, tiny_clip_args,

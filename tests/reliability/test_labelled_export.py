@@ -67,8 +67,8 @@ def test_export_files_open_in_plyfile_and_open3d_with_the_scene_s_instances_and_
     labels = np.unique(instances // 1000)
     assert f"demo: {len(instances)} instances of {len(labels)} classes (labels from a labelling now) in {out / 'demo'}" in r.lines
     assert r.lines[-1] == f"Coloured PLYs, legends and splats written to {out}"
-    assert sorted(p.name for p in out.rglob("*")) == ["demo", "demo_classes.ply", "demo_instances.ply",
-                                                      "demo_legend.png", "demo_splat.ply"]
+    assert sorted(p.name for p in out.rglob("*")) == [".nvsmask3d-owner.json", "demo", "demo_classes.ply",
+                                                      "demo_instances.ply", "demo_legend.png", "demo_splat.ply"]
     model = tiny_trained_demo[0]
     xyz = model.means.detach().float().numpy()
     want_instance = np.where(ground_truth >= 1000, ground_truth, -1)
@@ -327,5 +327,5 @@ def test_demo_ends_by_exporting_the_run_and_saying_where(cli, tiny_clip_args, tm
         f"Coloured PLYs (instances, classes), legend and splat: {exports} (docs/export.md says how to open them)"]
     report = json.loads((run / "results.json").read_text())  # eval's layout
     assert set(report) >= {"headline", "results", "scenes", "config"} and len(report["scenes"]["demo"]["instances"]) > 0
-    assert sorted(p.name for p in exports.iterdir()) == ["demo_classes.ply", "demo_instances.ply", "demo_legend.png",
-                                                          "demo_splat.ply"]
+    assert sorted(p.name for p in exports.iterdir()) == [".nvsmask3d-owner.json", "demo_classes.ply",
+                                                          "demo_instances.ply", "demo_legend.png", "demo_splat.ply"]
