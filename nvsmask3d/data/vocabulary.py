@@ -2,14 +2,23 @@
 
 ``--vocabulary "chair, lamp, potted plant"`` (comma-separated, newlines too) or ``--vocabulary FILE`` (one name per
 line or comma-separated; blank lines are skipped). The file is read as untrusted text: UTF-8, at most
-:data:`MAX_FILE_BYTES`. An empty name or a name given twice is one line naming it. No torch: the command's options
+:data:`MAX_FILE_BYTES`. An existing folder (``--vocabulary vdir``, with or without a slash) is one line, never a
+class named after it. An empty name or a name given twice is one line naming it. No torch: the command's options
 are built from this module.
+
+Names are NFC-normalised (Unicode's composed form): "café" typed with a composed é and "café" typed as e plus a
+combining accent are one string, the one CLIP reads and the one matched, case-sensitively, against the dataset's
+class names. Two names equal after that normalisation (or after folding spaces and case) are refused as a repeated
+name rather than merged: merging would silently drop one of the names the user listed and shift the ids 0..K-1 of
+the names after it, and the user typed them as two classes, so a line that says which name repeats which is the
+answer that changes nothing they did not ask for.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import unicodedata
 from pathlib import Path
 from typing import List, Optional, Tuple
 
@@ -41,36 +50,41 @@ def _looks_like_a_path(value: str) -> bool:
 
 
 def vocabulary_names(value: str) -> List[str]:
-    """The class names of a ``--vocabulary`` value: a file's lines, or the text itself, split at commas.
+    """The class names of a ``--vocabulary`` value: a file's lines, or the text itself, split at commas, each
+    NFC-normalised.
 
     Raises:
         UserInputError: no name at all, an empty name (",," or a trailing comma), a name given twice (the same
-        name once spaces and case are folded) or a file that is not small UTF-8 text.
+        name once NFC-normalised and spaces and case are folded), a folder, or a file that is not small UTF-8 text.
     """
     source = value
     one_item = "\n" not in value and "," not in value
     if one_item and os.path.isfile(value):
         source = _read_file(Path(value))
         where = f"--vocabulary {value}"
-    elif one_item and _looks_like_a_path(value):  # a mistyped file name is not one class named after it
-        what = "a folder, not a file" if os.path.isdir(value) else "no such file"
+    elif one_item and (os.path.isdir(value) or _looks_like_a_path(value)):
+        # a folder, or a mistyped file name, is not one class named after it
+        what = "a folder, not a file nor a list of names" if os.path.isdir(value) else "no such file"
         raise UserInputError(f"--vocabulary {value}: {what}; pass a text file with one class name per line, or the "
                              'names themselves ("chair, lamp")')
     else:
         where = "--vocabulary"
     lines = [line for line in source.splitlines() if line.strip()]
-    names = [item.strip() for line in lines for item in line.split(",")]
+    raw_names = [item.strip() for line in lines for item in line.split(",")]
+    names = [unicodedata.normalize("NFC", name) for name in raw_names]
     if not names:
         raise UserInputError(f'{where}: no class names; pass names separated by commas ("chair, lamp") or a file '
                              "with one name per line")
     if "" in names:
         raise UserInputError(f"{where}: name {names.index('') + 1} of {len(names)} is empty; remove the extra comma")
     seen = {}
-    for name in names:
-        key = re.sub(r"\s+", " ", name).casefold()
+    for raw, name in zip(raw_names, names):
+        key = unicodedata.normalize("NFC", re.sub(r"\s+", " ", name).casefold())
         if key in seen:
-            raise UserInputError(f"{where}: {name!r} is given twice (as {seen[key]!r} before); list each class once")
-        seen[key] = name
+            first_raw, first = seen[key]
+            how = " in another Unicode form" if first_raw != raw and first == name else ""
+            raise UserInputError(f"{where}: {name!r} is given twice (as {first!r} before{how}); list each class once")
+        seen[key] = (raw, name)
     return names
 
 

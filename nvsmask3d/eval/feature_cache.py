@@ -14,7 +14,11 @@ A cached entry is reused only when its key is unchanged. The key covers:
   by its seed) and the SAM refiner's.
 
 Entries are written atomically (temporary file, then rename), so concurrent writers never leave a torn file; an
-entry that cannot be read (truncated, foreign) is reported in one line, deleted and recomputed. The cache is best
+entry that cannot be read (truncated, foreign) is reported in one line, deleted and recomputed. So is an entry that
+reads but does not hold what the scene and settings make (:class:`ExpectedEntry`): features of another width than
+the encoder's, a NaN or infinite feature, a proposal id outside the scene's proposals, a camera id outside the
+scene's cameras (reference views) or the interpolated poses the settings can make: a key only says which inputs an
+entry was made from, so an entry copied or edited under a key is checked against what that key promises. The cache is best
 effort: an entry that cannot be written (full disk, read-only folder) is one warning line, and the run goes on.
 """
 
@@ -24,7 +28,7 @@ import hashlib
 import io
 import json
 import os
-from dataclasses import asdict, fields, is_dataclass
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Sequence
 
@@ -122,9 +126,57 @@ def scene_inputs_key(
     }
 
 
-def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
-    """A cached entry, or None when there is none. An unreadable or malformed entry is reported in one line,
-    deleted, and None returned (the caller recomputes it)."""
+@dataclass(frozen=True)
+class ExpectedEntry:
+    """What an entry of one scene and one set of settings can hold; anything else is not that scene's features."""
+
+    dim: int
+    """Feature width D of the encoder (the CLIP identity in the key): every row has D values."""
+    num_proposals: int
+    """Proposals M of the scene: every proposal id lies in [0, M)."""
+    num_cameras: int
+    """Dataset cameras C of the scene: the camera id of a reference view lies in [0, C)."""
+    num_interpolated: int
+    """Most interpolated poses the settings make (M · N_interp · (k − 1)): the camera id of an interpolated view
+    lies in [0, this)."""
+
+
+def entry_problem(entry: Dict[str, Tensor], expected: ExpectedEntry) -> Optional[str]:
+    """Why ``entry`` (tensors of :data:`ENTRY_KEYS`, consistent shapes) is not features of ``expected``'s scene and
+    settings, in words; None when it can be."""
+    features, interpolated = entry["features"], entry["is_interpolated"]
+    instance, camera = entry["instance"], entry["camera"]
+    if not features.is_floating_point():
+        return f"features of type {features.dtype}, not floating point"
+    if features.shape[1] != expected.dim:
+        return f"features are {features.shape[1]}-d, this CLIP's are {expected.dim}-d"
+    bad = int((~torch.isfinite(features).all(dim=1)).sum())
+    if bad:
+        return f"{bad} of {features.shape[0]} features hold NaN or infinity"
+    if interpolated.dtype != torch.bool or instance.is_floating_point() or instance.dtype == torch.bool or (
+            camera.is_floating_point() or camera.dtype == torch.bool):
+        return "ids of the wrong type (is_interpolated must be bool, instance and camera integers)"
+    if features.shape[0] == 0:
+        return None
+    if int(instance.min()) < 0 or int(instance.max()) >= expected.num_proposals:
+        return (f"proposal ids {int(instance.min())}..{int(instance.max())}, the scene has {expected.num_proposals} "
+                "proposals")
+    for kind, rows, count in (("reference", ~interpolated, expected.num_cameras),
+                              ("interpolated", interpolated, expected.num_interpolated)):
+        ids = camera[rows]
+        if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= count):
+            return f"{kind} camera ids {int(ids.min())}..{int(ids.max())}, these settings have {count}"
+    return None
+
+
+class _Misfit(ValueError):
+    """An entry that reads but does not hold what its key promises."""
+
+
+def load_entry(path: Path, expected: Optional[ExpectedEntry] = None) -> Optional[Dict[str, Tensor]]:
+    """A cached entry, or None when there is none. An unreadable or malformed entry, or one that does not fit
+    ``expected`` (:func:`entry_problem`), is reported in one line, deleted, and None returned (the caller recomputes
+    and rewrites it)."""
     path = Path(path)
     if not path.is_file():
         return None
@@ -135,9 +187,15 @@ def load_entry(path: Path) -> Optional[Dict[str, Tensor]]:
         n = entry["features"].shape[0]
         if entry["features"].ndim != 2 or any(entry[k].shape != (n,) for k in ENTRY_KEYS[1:]):
             raise ValueError("inconsistent tensor shapes")
+        problem = None if expected is None else entry_problem(entry, expected)
+        if problem is not None:
+            raise _Misfit(problem)
     except Exception as err:  # truncated zip, pickled objects, wrong content: all mean "recompute"
         if isinstance(err, UserInputError):  # pickled objects: refused, never unpickled
             print_warning(err)
+        elif isinstance(err, _Misfit):
+            print_warning(f"{path}: feature cache entry does not fit this scene and these settings ({err}); "
+                          "discarded, recomputing")
         else:
             print_warning(f"{path}: unreadable feature cache entry ({exception_line(err, 140)}); discarded, recomputing")
         try:

@@ -132,6 +132,16 @@ def sam_config(config: EvalConfig) -> SamConfig:
     )
 
 
+def expected_entry(trained: TrainedScene, encoder: EncoderProtocol, proposals: Proposals,
+                   views_config: ViewsConfig) -> feature_cache.ExpectedEntry:
+    """What a feature-cache entry of this scene, encoder and views can hold (checked whenever one is read)."""
+    k, n_interp = views_config.visibility.top_k, views_config.n_interp
+    return feature_cache.ExpectedEntry(
+        dim=int(encoder.embedding_dim), num_proposals=proposals.num_proposals,
+        num_cameras=int(trained.scene.c2w.shape[0]),
+        num_interpolated=proposals.num_proposals * n_interp * max(k - 1, 0))
+
+
 def scene_features(
     trained: TrainedScene,
     encoder: EncoderProtocol,
@@ -160,7 +170,7 @@ def scene_features(
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
     if config.use_cache and on_prompts is None and cache_file is not None:
-        cached = feature_cache.load_entry(cache_file)
+        cached = feature_cache.load_entry(cache_file, expected_entry(trained, encoder, proposals, views_config))
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
         CONSOLE.print(f"{escape(trained.name)}: prompt features from the cache ({escape(cache_file.name)})", highlight=False)

@@ -9,6 +9,7 @@ from typing import Literal, Optional
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.features.confidence import Confidence, check_confidence
+from nvsmask3d.features.text_template import check_template
 from nvsmask3d.nvs.prompt_kind_names import PromptKind
 
 
@@ -86,6 +87,7 @@ class EvalConfig:
         if self.top_k is not None and self.top_k < 1:
             raise UserInputError(f"--top-k must be >= 1, got {self.top_k}")
         check_confidence(self.confidence)
+        check_template(self.template)  # here, so every command and the viewer refuse it before any work
         if self.min_mask_pixels < 1:
             raise UserInputError(f"--min-mask-pixels must be >= 1, got {self.min_mask_pixels}")
         if self.sam_rounds < 1 or self.sam_points_per_round < 1:

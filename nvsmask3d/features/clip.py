@@ -51,6 +51,7 @@ from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.data.untrusted import refused_torch_load
 from nvsmask3d.features.clip_config import ClipConfig, Precision  # noqa: F401  (re-exported: the options moved)
 from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.features.text_template import fill_template
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable
 
@@ -502,12 +503,9 @@ def fuse_layer_norms(module: torch.nn.Module) -> int:
 
 
 def format_text(text: str, template: Optional[str] = None) -> str:
-    """``template.format(text)``, or ``text`` when no template; a template must contain one ``{}``."""
-    if template is None:
-        return text
-    if template.count("{}") != 1:
-        raise UserInputError(f"text template must contain exactly one {{}} (e.g. 'a photo of a {{}}.'), got {template!r}")
-    return template.format(text)
+    """``template.format(text)``, or ``text`` when no template; a template ``str.format`` cannot fill with one
+    name is one line (:mod:`nvsmask3d.features.text_template`)."""
+    return fill_template(template, text)
 
 
 def check_clip_text(text: str, tokenizer: Any) -> None:

@@ -95,6 +95,7 @@ class ViewerSession:
         self.pipeline = pipeline
         self.model = pipeline.model
         self.config = config or PanelConfig(clip=pipeline.config.clip)
+        self.config.features.validate()  # a bad template or option: one line before any work (as the commands)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.checkpoint_dir = None if checkpoint_dir is None else Path(checkpoint_dir)
         self.model_lock = model_lock

@@ -170,7 +170,7 @@ def test_export_reads_the_labels_eval_cached_and_labels_again_when_they_do_not_f
     assert r.code == 0 and labelling_calls == ["demo", "demo"], r.text
     assert len(list(cache.glob("labels_*.json"))) == 2
 
-    # A vocabulary eval used flows through: the class list comes from the entry.
+    # An entry edited to another class list is not the labels asked for: one warning, labelled again.
     data = json.loads(entry.read_text())
     data["class_list"] = {"name": "vocabulary", "names": [f"thing {n}" for n in data["class_list"]["names"]],
                           "ids": [500 + i for i in data["class_list"]["ids"]],
@@ -179,9 +179,11 @@ def test_export_reads_the_labels_eval_cached_and_labels_again_when_they_do_not_f
     data["label_names"] = [f"thing {n}" for n in data["label_names"]]
     entry.write_text(json.dumps(data))
     r = cli("export", "--load-config", run_config, *FAST, "--output", out, *tiny_clip_args)
-    assert r.code == 0 and labelling_calls == ["demo", "demo"], r.text
-    v = _vertices(out / "demo" / "demo_classes.ply")
-    np.testing.assert_array_equal(v["label"], np.where(first["label"] >= 0, first["label"] + 500, -1))
+    assert r.code == 0 and labelling_calls == ["demo"] * 3, r.text
+    assert [line for line in r.lines if "label cache" in line] == [
+        f"{entry}: unusable label cache entry (ValueError: labels the vocabulary 'thing basket, thing bed, thing "
+        "bench, thing bin, thing bl...', not the replica class list asked now); discarded, labelling again"]
+    np.testing.assert_array_equal(_vertices(out / "demo" / "demo_classes.ply"), first)
 
     # A torn entry: one warning, deleted, labelled again and cached anew.
     entry.write_text(entry.read_text()[:50])
@@ -190,7 +192,7 @@ def test_export_reads_the_labels_eval_cached_and_labels_again_when_they_do_not_f
     warnings = [line for line in r.lines if "label cache" in line and "discarded" in line]
     assert len(warnings) == 1 and warnings[0].startswith(f"{entry}: unusable label cache entry (JSONDecodeError: ")
     assert warnings[0].endswith("); discarded, labelling again")
-    assert labelling_calls == ["demo"] * 3 and entry.is_file()
+    assert labelling_calls == ["demo"] * 4 and entry.is_file()
     np.testing.assert_array_equal(_vertices(out / "demo" / "demo_classes.ply"), first)
     assert not list(out.glob(".*"))  # no staging folder left
 
