@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from nvsmask3d.features.confidence import Confidence, check_confidence
+from nvsmask3d.features.text_template import check_template
 from nvsmask3d.nvs.prompt_kind_names import PromptKind
 from nvsmask3d.option_ranges import check_options
 
@@ -83,3 +84,4 @@ class EvalConfig:
         confidence."""
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         check_confidence(self.confidence)
+        check_template(self.template)  # here, so every command and the viewer refuse it before any work
