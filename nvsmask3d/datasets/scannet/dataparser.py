@@ -197,13 +197,17 @@ def _checked_K(path: Path, size: Tuple[int, int], given_for: Optional[Tuple[int,
     off = max(abs(K_file[0, 2] / claimed[0] - 0.5), abs(K_file[1, 2] / claimed[1] - 0.5))
     if off > CENTRE_TOLERANCE:
         made_for = (round(2 * K_file[0, 2]), round(2 * K_file[1, 2]))  # the principal point sits at the centre
-        hint = (f"pass --intrinsics-size {made_for[0]} {made_for[1]} if the images were resized from that size"
-                if what == "colour images" else f"give the {what} the intrinsics of their own camera")
+        if min(made_for) < 1:
+            about, hint = "another resolution", "check the file"
+        else:
+            about = f"about {made_for[0]}x{made_for[1]}"
+            hint = (f"pass --intrinsics-size {made_for[0]} {made_for[1]} if the images were resized from that size"
+                    if what == "colour images" else f"give the {what} the intrinsics of their own camera")
         of = "--intrinsics-size" if given_for is not None else what
         raise UserInputError(
             f"{path}: principal point ({K_file[0, 2]:.1f}, {K_file[1, 2]:.1f}) is {100 * off:.0f} % off the centre "
             f"of the {claimed[0]}x{claimed[1]} {of} (at most {100 * CENTRE_TOLERANCE:.0f} %): the intrinsics are "
-            f"for about {made_for[0]}x{made_for[1]}; {hint}"
+            f"for {about}; {hint}"
         )
     return K_file if claimed == tuple(size) else scale_intrinsics(K_file, claimed, size)
 
