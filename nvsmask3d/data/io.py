@@ -21,6 +21,7 @@ from typing import Any, BinaryIO, Callable, Dict, Iterator, List, Optional, Sequ
 import numpy as np
 
 from nvsmask3d.console import UserInputError, print_error
+from nvsmask3d.data.ply_header import check_ply_counts
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL/nerfstudio axes (x right, y up, z backward):
 # flip the camera's y and z axes, i.e. right-multiply camera-to-world by diag(1, -1, -1, 1).
@@ -100,46 +101,6 @@ def read_ply_points(path: Path) -> Tuple[np.ndarray, np.ndarray]:
             cols = np.round(np.nan_to_num(cols.astype(np.float64)) * scale)
         rgb = np.clip(cols, 0, 255).astype(np.uint8)
     return np.ascontiguousarray(xyz), np.ascontiguousarray(rgb)
-
-
-PLY_HEADER_MAX = 1 << 20
-"""Bytes searched for a PLY header (real headers: a few hundred bytes; comments rarely more than a few KB)."""
-
-
-def check_ply_counts(path: Path) -> None:
-    """Refuse a PLY whose header declares more elements than the file's data can hold: plyfile allocates every
-    element's rows as its header counts them before reading any (an ASCII header of 10¹² vertices asks for
-    terabytes). Each row takes at least its scalar properties' bytes and its lists' length fields (binary), or a
-    character and a separator per property (ASCII). The header is parsed by plyfile's own parser (the reader's),
-    within its first :data:`PLY_HEADER_MAX` bytes.
-
-    Raises:
-        UserInputError: one line naming the file, the element and its count; plyfile's ``PlyParseError`` (or a
-        ``ValueError``) for a header it cannot parse, as :meth:`plyfile.PlyData.read` raises it.
-    """
-    from plyfile import PlyData, PlyListProperty
-
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        stream = io.BytesIO(f.read(PLY_HEADER_MAX))
-    ply = PlyData._parse_header(stream)  # the header alone; the rows are read by PlyData.read once checked
-    data = size - stream.tell() + (1 if ply.text else 0)  # ASCII: the last row may lack its newline
-    needed = 0
-    for element in ply.elements:
-        if element.count < 0:
-            raise UserInputError(f"{path}: PLY header declares {element.count} '{element.name}' elements; re-export "
-                                 "the file")
-        if ply.text:
-            row = max(2 * len(element.properties), 1)
-        else:
-            row = sum(np.dtype(p.list_dtype(ply.byte_order)[0] if isinstance(p, PlyListProperty)
-                               else p.dtype(ply.byte_order)).itemsize for p in element.properties)
-        needed += element.count * row
-        if needed > data:
-            raise UserInputError(
-                f"{path}: PLY header declares {element.count} '{element.name}' elements, more than the file's "
-                f"{max(size - stream.tell(), 0)} bytes of data can hold (truncated or damaged); re-export the file"
-            )
 
 
 def write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
