@@ -20,6 +20,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, print_warning
 from nvsmask3d.data.benchmark_io import read_ground_truth, read_ignore
 from nvsmask3d.data.classes import ClassList
+from nvsmask3d.data.ownership import PROMPTS, mark_folder
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.eval import feature_cache
@@ -132,6 +133,16 @@ def sam_config(config: EvalConfig) -> SamConfig:
     )
 
 
+def expected_entry(trained: TrainedScene, encoder: EncoderProtocol, proposals: Proposals,
+                   views_config: ViewsConfig) -> feature_cache.ExpectedEntry:
+    """What a feature-cache entry of this scene, encoder and views can hold (checked whenever one is read)."""
+    k, n_interp = views_config.visibility.top_k, views_config.n_interp
+    return feature_cache.ExpectedEntry(
+        dim=int(encoder.embedding_dim), num_proposals=proposals.num_proposals,
+        num_cameras=int(trained.scene.c2w.shape[0]),
+        num_interpolated=proposals.num_proposals * n_interp * max(k - 1, 0))
+
+
 def scene_features(
     trained: TrainedScene,
     encoder: EncoderProtocol,
@@ -160,7 +171,7 @@ def scene_features(
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
     cached = None
     if config.use_cache and on_prompts is None and cache_file is not None:
-        cached = feature_cache.load_entry(cache_file)
+        cached = feature_cache.load_entry(cache_file, expected_entry(trained, encoder, proposals, views_config))
     timings["load"] = time.perf_counter() - t0
     if cached is not None:
         CONSOLE.print(f"{escape(trained.name)}: prompt features from the cache ({escape(cache_file.name)})", highlight=False)
@@ -199,6 +210,7 @@ def prompt_sheet_writer(directory: Path, scene: str) -> Callable[[Proposals, Pro
     (docs/method.md#prompts): exactly the prompt images that are then encoded, and the views that were dropped."""
 
     def write(proposals: Proposals, batch: PromptBatch) -> None:
+        mark_folder(directory, PROMPTS, "nvsmask3d eval --save-prompts")  # ours from now on (data/ownership.py)
         titles = {m: f"{scene} proposal {int(proposals.source_index[m])}" for m in range(proposals.num_proposals)}
         paths = save_contact_sheets(Path(directory) / scene, batch.to("cpu"), titles=titles)
         CONSOLE.print(f"{escape(scene)}: {len(batch)} prompts ({batch.num_dropped} views dropped), "

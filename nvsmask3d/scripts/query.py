@@ -13,9 +13,11 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported, write_ply_points
+from nvsmask3d.data.ownership import check_output_place, run_data_path
 from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.option_ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
@@ -50,18 +52,16 @@ class Query:
         from nvsmask3d.features.labels import query
         from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
 
+        check_options(self)  # --top, --highlight, the settings' and CLIP's numbers: within their ranges
         check_eval_settings(self.settings)
         if not self.text.strip():
             raise UserInputError("--text is empty; pass a description, e.g. --text 'a red chair'")
         empty = [n for n in self.negatives if not n.strip()]
         if empty:
             raise UserInputError(f"--negatives: {empty[0]!r} is empty; pass phrases, or none at all")
-        if self.top < 1:
-            raise UserInputError(f"--top must be >= 1, got {self.top}")
-        if self.highlight < 1:
-            raise UserInputError(f"--highlight must be >= 1, got {self.highlight}")
-        read_run_config(self.load_config)
+        run = read_run_config(self.load_config)
         if self.output is not None:
+            check_output_place(self.output, "--output", [run_data_path(run)], is_file=True)  # data/ownership.py
             check_output_file(self.output, "--output")
         check_clip_config(self.clip)  # missing weights or offline: one line at once, before the scene loads
         words = list(parse_vocabulary(self.settings.vocabulary).names) if self.settings.vocabulary else []
