@@ -22,7 +22,6 @@ from nvsmask3d.data.benchmark_io import read_ground_truth, read_ignore
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.ownership import PROMPTS, mark_folder
 from nvsmask3d.data.proposals import Proposals
-from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.eval.settings import EvalConfig  # noqa: F401  (re-exported; kept apart for torch-free options)
@@ -35,6 +34,7 @@ from nvsmask3d.nvs.sam import SamConfig, SamRefiner
 from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
 from nvsmask3d.scene import TrainedScene, load_scene_proposals
+from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 
 
 @dataclass
@@ -65,6 +65,8 @@ class SceneResult:
     """[M] the labelled proposals' columns in the proposals file (their ids across runs)."""
     proposal_rows: Optional[Tensor] = None
     """[M] the rows of the scene's proposals (``load_scene_proposals``) that ``masks`` are (the label cache)."""
+    settings: Optional[RunSettings] = None
+    """What the scene was labelled with, every value resolved."""
 
 
 def features_cache_key(trained: TrainedScene, config: EvalConfig, views_config: ViewsConfig,
@@ -100,26 +102,30 @@ class SceneFeatures:
     """Whether the prompt features came from the cache."""
 
 
-def make_views_config(defaults: DatasetDefaults, config: EvalConfig, clip_size: int = 336) -> ViewsConfig:
-    """The views/prompt settings of an evaluation: the scene's dataset defaults (the paper's) with the config's
-    overrides."""
-    overrides = {}
-    if config.top_k is not None:
-        overrides["top_k"] = config.top_k
-    if config.depth_threshold is not None:
-        overrides["delta"] = config.depth_threshold
+def run_settings(trained: TrainedScene, config: EvalConfig, class_list: Optional[ClassList] = None) -> RunSettings:
+    """The scene's :class:`~nvsmask3d.settings.run.RunSettings`: the options with the scene's dataset defaults
+    filled in (the one place they are resolved; results.json records it). ``class_list``: the vocabulary's classes,
+    recorded when ``config.vocabulary`` is given."""
+    meta = trained.metadata
+    vocabulary = tuple(class_list.eval_names) if config.vocabulary is not None and class_list is not None else None
+    return resolve_run_settings(config, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary)
+
+
+def make_views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
+    """The views/prompt settings of an evaluation, from its resolved settings."""
     return ViewsConfig(
-        visibility=VisibilityConfig.for_scene(defaults, **overrides),
-        n_interp=config.n_interp,
+        visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k,
+                                    depth_source=settings.depth_source),
+        n_interp=settings.n_interp,
         prompts=PromptConfig(
-            kind=config.prompt,
-            multi_level=config.multi_level or config.sam,
+            kind=settings.prompt,
+            multi_level=settings.multi_level,
             clip_size=clip_size,
-            drop_occluded_views=config.drop_occluded_views,
-            min_mask_pixels=config.min_mask_pixels,
+            drop_occluded_views=settings.drop_occluded_views,
+            min_mask_pixels=settings.min_mask_pixels,
         ),
-        batched=config.batched,
-        window_renders=config.batched,
+        batched=settings.batched,
+        window_renders=settings.batched,
     )
 
 
@@ -159,7 +165,7 @@ def scene_features(
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
     proposals = load_scene_proposals(trained, config.proposals)
-    views_config = make_views_config(trained.metadata.defaults, config, int(encoder.image_size[0]))
+    views_config = make_views_config(run_settings(trained, config), int(encoder.image_size[0]))
     refiner = None
     if config.sam:
         refiner = refiner_override or SamRefiner(sam_config(config))
@@ -263,6 +269,7 @@ def evaluate_scene(
         cached_features=sf.cached,
         proposal_ids=proposals.source_index[keep].cpu(),
         proposal_rows=torch.nonzero(keep.cpu()).flatten(),
+        settings=run_settings(trained, config, class_list),
     )
 
 

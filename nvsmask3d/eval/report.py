@@ -62,10 +62,11 @@ def results_report(
                 "dropped_no_view": r.dropped_no_view,
                 "cached_features": r.cached_features,
                 "timings_s": r.timings,
+                "settings": r.settings.record() if r.settings is not None else None,
             }
             for r in results
         },
-        "config": {**asdict(settings), "clip_model": clip.model, "clip_pretrained": clip.pretrained,
+        "config": {**asdict(settings), **resolved_settings(results), "clip_model": clip.model, "clip_pretrained": clip.pretrained,
                    "clip_seed": clip.seed, "clip_checkpoint": str(clip.checkpoint) if clip.checkpoint else None,
                    "scenes": [str(s) for s in scenes], "save_prompts": save_prompts},
     }
@@ -76,6 +77,37 @@ def results_report(
     if random_weights:
         report["warning"] = RANDOM_WEIGHTS_WARNING
     return report
+
+
+def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:
+    """The resolved value of every setting the options leave to the dataset (top-k, δ, depth source, class list):
+    the one value when every scene ran with it, else a mapping scene → value; and ``sources``, where each came
+    from (``dataset`` or ``option``)."""
+    records = {r.name: r.settings.record() for r in results if r.settings is not None}
+    if not records:
+        return {}
+    out: Dict[str, Any] = {}
+    for name in ("top_k", "depth_threshold", "depth_source", "class_list"):
+        values = {scene: rec[name] for scene, rec in records.items()}
+        distinct = set(values.values())
+        out[name] = distinct.pop() if len(distinct) == 1 else values
+    out["sources"] = next(iter(records.values()))["sources"]
+    return out
+
+
+def settings_line(results: Sequence[SceneResult]) -> Optional[str]:
+    """One line of the resolved top-k and δ (printed once by ``nvsmask3d eval``), e.g. "top-k 15, δ 0.4 (the
+    replica defaults)"."""
+    resolved = resolved_settings(results)
+    if not resolved:
+        return None
+    def text(v):
+        return ", ".join(f"{k} {x}" for k, x in v.items()) if isinstance(v, dict) else str(v)
+    datasets = sorted({r.dataset for r in results})
+    origin = [k for k in ("top_k", "depth_threshold") if resolved["sources"].get(k) == "dataset"]
+    whence = f" ({' and '.join(o.replace('_', '-').replace('depth-threshold', 'δ') for o in origin)} from the " \
+             f"{', '.join(datasets)} defaults)" if origin else ""
+    return f"settings: top-k {text(resolved['top_k'])}, δ {text(resolved['depth_threshold'])}{whence}"
 
 
 def scene_instances(result: SceneResult, class_list: ClassList) -> List[Dict[str, Any]]:

@@ -73,7 +73,7 @@ class ViewsConfig:
     """How the views of every proposal are chosen, synthesised and turned into prompts (paper defaults)."""
 
     visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
-    """Visibility score, depth tolerance and top-k (the paper's Replica settings; a scene's own: VisibilityConfig.for_scene)."""
+    """Visibility score, depth tolerance and top-k (the paper's Replica settings; a scene's own: eval.labelling.make_views_config)."""
     n_interp: int = 1
     """Novel views interpolated between each pair of consecutive top-k views (the paper's best: 1)."""
     prompts: PromptConfig = field(default_factory=lambda: PromptConfig(kind="segmented-gaussian"))

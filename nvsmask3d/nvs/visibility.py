@@ -35,7 +35,7 @@ twice as fast as 2**22 there, the temporaries stay in the allocator's cache) and
 Typical use::
 
     meta = SceneMetadata.of(outputs.metadata)
-    cfg = VisibilityConfig.for_scene(meta.defaults)
+    cfg = VisibilityConfig(delta=meta.defaults.depth_tolerance, top_k=meta.defaults.top_k)
     depth = sensor_depth(meta, len(c2w))                                              # nvsmask3d.data.depth
     scores = visibility_scores(points, masks, c2w, K, (W, H), depth, cfg.delta)      # [M, C]
     views, valid = top_k_views(scores, cfg.top_k, frame_indices)                       # [M, k] each
@@ -55,7 +55,6 @@ from torch import Tensor
 from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.depth import load_depth_maps
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.nvs.cameras import project_points
 
 DepthSource = Literal["sensor", "rendered"]
@@ -75,8 +74,8 @@ DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
 
 @dataclass
 class VisibilityConfig:
-    """How reference views are chosen for every proposal (defaults: the paper's Replica settings; a scene's own:
-    :meth:`for_scene`)."""
+    """How reference views are chosen for every proposal (defaults: the paper's Replica settings; a scene's own come
+    from its resolved settings, :func:`nvsmask3d.eval.labelling.make_views_config`)."""
 
     delta: float = 0.4
     """Depth tolerance in metres: a point is visible iff |z - depth(u, v)| <= delta (paper: 0.4 Replica,
@@ -105,12 +104,6 @@ class VisibilityConfig:
                 f"VisibilityConfig.max_elements must be >= 0 and render_chunk >= 1, got {self.max_elements}, "
                 f"{self.render_chunk}"
             )
-
-    @classmethod
-    def for_scene(cls, defaults: DatasetDefaults, **overrides) -> "VisibilityConfig":
-        """The settings a scene's dataset calls for (its ``SceneMetadata.defaults``: the paper's delta and top-k),
-        with any field overridden by keyword."""
-        return cls(**{"delta": defaults.depth_tolerance, "top_k": defaults.top_k, **overrides})
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -55,7 +55,7 @@ class Eval:
         from nvsmask3d.eval.ap import print_ap_table
         from nvsmask3d.eval.label_cache import store_labels
         from nvsmask3d.eval.labelling import evaluate_scene, score_results
-        from nvsmask3d.eval.report import results_report
+        from nvsmask3d.eval.report import results_report, settings_line
         from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
         from nvsmask3d.scene import load_trained_scene
 
@@ -88,6 +88,9 @@ class Eval:
                                 str(self.save_prompts) if self.save_prompts else None, class_list)
         if "warning" in report:
             CONSOLE.print(f"[bold yellow]{report['warning']}")
+        line = settings_line(results)
+        if line:
+            CONSOLE.print(escape(line), highlight=False)
         if scores is not None:
             print_ap_table(scores, CONSOLE)
         else:

@@ -24,12 +24,14 @@ from nvsmask3d.data.classes import ClassList, get_class_list
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.vocabulary import parse_vocabulary
-from nvsmask3d.eval.labelling import EvalConfig, SceneFeatures, make_views_config, scene_features
+from nvsmask3d.eval.labelling import SceneFeatures, make_views_config, scene_features
+from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip import ClipConfig, build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
 from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.scene import TrainedScene, scene_proposals, trained_scene_from_pipeline
+from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 
 #: Proposals whose prompt images are kept (each holds k + λ images of 336² pixels).
@@ -143,16 +145,23 @@ class ViewerSession:
             )
         return self._trained
 
+    def run_settings(self, features: Optional[EvalConfig] = None) -> RunSettings:
+        """The resolved settings of the panel's features options (or of ``features``), as ``nvsmask3d eval``
+        resolves them."""
+        meta = self.metadata
+        return resolve_run_settings(features or self.config.features, meta.defaults, meta.dataset,
+                                    meta.has_sensor_depth)
+
     def default_top_k(self) -> int:
         """The panel's initial top-k: the features setting, else the dataset's paper default."""
-        return int(self.config.features.top_k or self.metadata.defaults.top_k)
+        return self.run_settings().top_k
 
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:
         """``make_views_config`` of the features settings with the panel's top-k and N interp."""
         settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
         settings.validate()
-        return make_views_config(self.metadata.defaults, settings)
+        return make_views_config(self.run_settings(settings))
 
     def views(self, instance: int, top_k: int, n_interp: int) -> ObjectViews:
         """``ObjectViews`` of one proposal (row 0), exactly as ``select_views`` computes them for all proposals."""

@@ -206,18 +206,19 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
     from nvsmask3d.console import UserInputError
     from nvsmask3d.data.scene_metadata import DatasetDefaults
     from nvsmask3d.eval.labelling import EvalConfig, make_views_config, sam_config
+    from nvsmask3d.settings.run import resolve_run_settings
 
     paper = EvalConfig()
     assert paper.confidence == "one" and paper.drop_occluded_views is False and paper.min_mask_pixels == 10
     assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)
-    prompts = make_views_config(DatasetDefaults(), paper).prompts
+    prompts = make_views_config(resolve_run_settings(paper, DatasetDefaults(), "replica", True)).prompts
     assert prompts.drop_occluded_views is False and prompts.min_mask_pixels == 10
     assert prompts.min_view_pixels(interpolated=True) == 1 and prompts.min_view_pixels(interpolated=False) == 10
     sam = sam_config(paper)
     assert (sam.rounds, sam.points_per_round) == (10, 5)
 
     departed = EvalConfig(drop_occluded_views=True, min_mask_pixels=25, sam_rounds=3, sam_points_per_round=7)
-    prompts = make_views_config(DatasetDefaults(), departed).prompts
+    prompts = make_views_config(resolve_run_settings(departed, DatasetDefaults(), "replica", True)).prompts
     assert prompts.drop_occluded_views is True and prompts.min_mask_pixels == 25
     assert prompts.min_view_pixels(interpolated=True) == 25
     sam = sam_config(departed)

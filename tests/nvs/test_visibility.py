@@ -367,12 +367,19 @@ def test_top_k_is_deterministic_on_large_ties():
 
 def test_config_for_dataset():
     from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.eval.labelling import make_views_config
+    from nvsmask3d.eval.settings import EvalConfig
+    from nvsmask3d.settings.run import resolve_run_settings
 
-    r = VisibilityConfig.for_scene(get_profile("replica").defaults)
-    s = VisibilityConfig.for_scene(get_profile("ScanNet++").defaults)
+    def visibility(name, has_depth=True, **options):
+        settings = resolve_run_settings(EvalConfig(**options), get_profile(name).defaults, name, has_depth)
+        return make_views_config(settings).visibility
+
+    r, s = visibility("replica"), visibility("ScanNet++")
     assert (r.delta, r.top_k, r.depth_source) == (0.4, 15, "sensor")
     assert (s.delta, s.top_k) == (0.05, 5)
-    assert VisibilityConfig.for_scene(get_profile("scannetpp").defaults, depth_source="rendered").depth_source == "rendered"
+    assert visibility("scannetpp", depth_source="rendered").depth_source == "rendered"
+    assert visibility("scannetpp", has_depth=False).depth_source == "rendered"
     with pytest.raises(ValueError, match="unknown dataset"):
         get_profile("kitti")
     with pytest.raises(ValueError, match="depth_source"):

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from nvsmask3d.eval import feature_cache
-from nvsmask3d.eval.labelling import EvalConfig, features_cache_key, make_views_config
+from nvsmask3d.eval.labelling import EvalConfig, features_cache_key, make_views_config, run_settings
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def trained(tiny_trained_demo):
 
 def _key(trained, config: Optional[EvalConfig] = None, clip=None) -> str:
     config = config or EvalConfig()
-    return features_cache_key(trained, config, make_views_config(trained.metadata.defaults, config), clip or {"type": "t"})
+    return features_cache_key(trained, config, make_views_config(run_settings(trained, config)), clip or {"type": "t"})
 
 
 def _touched(path: Path, key_fn) -> str:

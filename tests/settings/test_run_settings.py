@@ -77,3 +77,13 @@ def test_the_floor_imports_without_torch_nerfstudio_or_open_clip():
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_every_dataset_profile_resolves_to_its_own_values():
+    from nvsmask3d.datasets.registry import get_profile, profile_names
+
+    for name in profile_names():
+        defaults = get_profile(name).defaults
+        s = resolve_run_settings(EvalConfig(), defaults, name, has_sensor_depth=True)
+        assert (s.top_k, s.depth_threshold, s.class_list) == (defaults.top_k, defaults.depth_tolerance,
+                                                              defaults.class_list), name
