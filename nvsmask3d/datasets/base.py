@@ -317,7 +317,10 @@ class SceneDataParser(DataParser):
     profile: ClassVar[DatasetProfile]
 
     def __init__(self, config):
-        check_options(config)  # every numeric option in its range before any file is read (ns-train, config.yml)
+        try:  # every numeric option in its range before any file is read (however the config was made)
+            check_options(config)
+        except UserInputError as err:
+            raise UserInputError(f"{getattr(config, 'data', 'the dataparser')}: {err}") from None
         super().__init__(config=config)
         self._parsed_key: Optional[str] = None
         self._parsed: Optional[ParsedScene] = None

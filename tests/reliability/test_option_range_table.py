@@ -140,7 +140,7 @@ def test_a_dataparser_built_from_a_config_checks_its_options_before_reading(tiny
     config = ScanNetDataParserConfig(data=tiny_demo_root, sequence="demo", intrinsics_size=(1296, 0))
     with pytest.raises(UserInputError) as err:
         config.setup()
-    assert str(err.value) == "--intrinsics-size must be in [1, 65536], got 1296 0"
+    assert str(err.value) == f"{tiny_demo_root}: --intrinsics-size must be in [1, 65536], got 1296 0"
 
 
 def test_the_message_names_the_option_its_value_and_the_range() -> None:
