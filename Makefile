@@ -16,9 +16,9 @@ $(PY):
 ONE_OPENCV = $(PY) -m pip uninstall --disable-pip-version-check -y -q opencv-python 2>/dev/null; \
 	$(PIP) --force-reinstall --no-deps opencv-python-headless
 
-# The Debian packages that tools/check_install.py finds missing (ARGS: --browser adds Chromium), installed as root or
-# through sudo: libusb-1.0-0 for open3d (nerfstudio's ns-export and ns-process-data load it), chromium for the
-# screenshot tests.
+# The Debian packages that tools/check_install.py finds missing (its argument --browser adds Chromium), installed as
+# root or through sudo: libusb-1.0-0 for open3d (nerfstudio's ns-export and ns-process-data load it), chromium for
+# the screenshot tests.
 SYSTEM_PACKAGES = missing="$$($(PY) tools/check_install.py --missing-packages $(1))"; [ -z "$$missing" ] || \
 	{ echo "installing Debian's $$missing"; $(SUDO) apt-get update -qq && \
 	  $(SUDO) apt-get install -y -qq --no-install-recommends $$missing; } || \
