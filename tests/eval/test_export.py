@@ -232,4 +232,4 @@ def test_re_export_swaps_in_whole_and_cleans_a_killed_runs_staging(tmp_path):
     assert sorted(os.listdir(tmp_path / "pred_mask")) == ["s0_0.txt", "s0_1.txt", "s1_0.txt"]
     back = read_predictions(tmp_path / "s0.txt", num_points=300)
     assert np.array_equal(back.masks.toarray(), new[0]) and back.labels.tolist() == [8, 9]
-    assert {k: v for k, v in _tree(tmp_path).items() if "s1" in k} == s1_before
+    assert {k: v for k, v in _tree(tmp_path).items() if "s1" in k and not k.startswith(building[0])} == s1_before

@@ -71,7 +71,8 @@ def staging_of_child(out_dir: Path, prefix: str, partial: str, command: str = "n
     return holding(f"""
         from pathlib import Path
         from nvsmask3d.data.ownership import owned_staging
-        staging = owned_staging(Path({str(out_dir)!r}), {prefix!r}, {command!r}).__enter__()
+        building = owned_staging(Path({str(out_dir)!r}), {prefix!r}, {command!r})  # kept: its exit removes it
+        staging = building.__enter__()
         (staging / {partial!r}).parent.mkdir(parents=True, exist_ok=True)
         (staging / {partial!r}).write_bytes(b"ply\\nformat binary_little_endian 1.0\\n")
     """)

@@ -109,3 +109,44 @@ def test_save_only_latest_removes_only_the_checkpoints_this_run_wrote(tiny_demo_
     assert torch.load(ckpt_dir / "step-000000005.ckpt", map_location="cpu", weights_only=False)["step"] == 5
     trainer.save_checkpoint(6)
     assert sorted(p.name for p in ckpt_dir.iterdir()) == ["step-000000000.ckpt", "step-000000006.ckpt"]
+
+
+def test_a_lock_of_another_host_is_taken_over_once_it_stops_being_refreshed_or_its_job_was_requeued(
+        tmp_path: Path, monkeypatch) -> None:
+    """Where the pid cannot be asked (another host: a SLURM node), the lock's refreshes tell: one refreshed within
+    LOCK_STALE_AFTER_S is live; an older one, or one of this very SLURM job (requeued since), is stale."""
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.data.ownership import LOCK_STALE_AFTER_S, release_run_lock, take_run_lock
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    lock = run_dir / RUN_LOCK
+    started = 1.7e9
+    record = {"written_by": "nvsmask3d", "command": "ns-train nvsmask3d", "host": "gpu-node-7", "pid": 4242,
+              "pid_started": started, "job_id": "9001_3", "started": started, "token": "theirs"}
+    lock.write_text(json.dumps(record))
+    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started))
+    with pytest.raises(UserInputError) as err:  # refreshed just now (its mtime): a live writer elsewhere
+        take_run_lock(run_dir, "ns-train nvsmask3d")
+    assert str(err.value) == (f"{run_dir}: another writer has this run, ns-train nvsmask3d (pid 4242 on gpu-node-7, "
+                              f"SLURM job 9001_3, since {since}); wait for it to end, or pick another --timestamp / "
+                              "--output-dir")
+    assert json.loads(lock.read_text())["token"] == "theirs"
+
+    monkeypatch.setenv("SLURM_JOB_ID", "9001")  # this process is that job, requeued: its earlier lock is stale
+    monkeypatch.setenv("SLURM_ARRAY_JOB_ID", "9001")
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "3")
+    take_run_lock(run_dir, "ns-train nvsmask3d")
+    mine = json.loads(lock.read_text())
+    assert (mine["host"], mine["pid"], mine["job_id"]) == (os.uname().nodename, os.getpid(), "9001_3")
+    release_run_lock(run_dir)
+    assert not lock.exists()
+
+    monkeypatch.delenv("SLURM_JOB_ID")
+    lock.write_text(json.dumps(record))
+    old = time.time() - LOCK_STALE_AFTER_S - 60
+    os.utime(lock, (old, old))  # not refreshed for longer than a live writer ever leaves it
+    take_run_lock(run_dir, "ns-train nvsmask3d")
+    assert json.loads(lock.read_text())["pid"] == os.getpid()
+    release_run_lock(run_dir)
+    assert sorted(p.name for p in run_dir.iterdir()) == []
