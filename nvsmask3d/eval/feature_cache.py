@@ -18,8 +18,9 @@ entry that cannot be read (truncated, foreign) is reported in one line, deleted 
 reads but does not hold what the scene and settings make (:class:`ExpectedEntry`): features of another width than
 the encoder's, a NaN or infinite feature, a proposal id outside the scene's proposals, a camera id outside the
 scene's cameras (reference views) or the interpolated poses the settings can make: a key only says which inputs an
-entry was made from, so an entry copied or edited under a key is checked against what that key promises. The cache is best
-effort: an entry that cannot be written (full disk, read-only folder) is one warning line, and the run goes on.
+entry was made from, so an entry copied or edited under a key is checked against what that key promises. The cache
+is best effort: an entry that cannot be written (full disk, read-only folder) is one warning line, and the run goes
+on.
 """
 
 from __future__ import annotations

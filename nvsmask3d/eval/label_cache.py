@@ -8,12 +8,12 @@ identity (:func:`clip_identity`: which weights, not where they run). An entry ho
 proposals that got a label, their label ids, the class names, their scores, and the class list they were chosen
 from, so a class list other than the dataset's (a vocabulary) reaches the export unchanged.
 
-The entry is data only (JSON, read with checks on every field, never unpickled); one that cannot be read or does
-not fit the scene is one warning line, deleted, and the labels are recomputed. An entry also records the key it was
+The entry is data only (JSON, read with checks on every field, never unpickled); one that cannot be read or does not
+fit the scene is one warning line, deleted, and the labels are recomputed. An entry also records the key it was
 written under and a SHA-256 of its content, and is checked against what is asked now: its class list (names, ids,
 evaluated names) must be the one the settings imply (:func:`asked_classes`: ``--vocabulary``, else the dataset's
-list), so an entry copied from another vocabulary, or edited by hand, is a miss and never another list's labels. Writing is best effort, like the
-feature cache: a full disk is one warning line and the command goes on.
+list), so an entry copied from another vocabulary, or edited by hand, is a miss and never another list's labels.
+Writing is best effort, like the feature cache: a full disk is one warning line and the command goes on.
 """
 
 from __future__ import annotations
