@@ -151,7 +151,10 @@ def entry_problem(entry: Dict[str, Tensor], expected: ExpectedEntry) -> Optional
         return f"features of type {features.dtype}, not floating point"
     if features.shape[1] != expected.dim:
         return f"features are {features.shape[1]}-d, this CLIP's are {expected.dim}-d"
-    bad = int((~torch.isfinite(features).all(dim=1)).sum())
+    # NaN and infinity survive a row sum: only rows whose sum is not finite are looked at element by element (a full
+    # isfinite pass costs more than the rest of the check on a large entry).
+    suspect = ~torch.isfinite(features.sum(dim=1))
+    bad = int((~torch.isfinite(features[suspect]).all(dim=1)).sum()) if bool(suspect.any()) else 0
     if bad:
         return f"{bad} of {features.shape[0]} features hold NaN or infinity"
     if interpolated.dtype != torch.bool or instance.is_floating_point() or instance.dtype == torch.bool or (
