@@ -64,7 +64,7 @@ def vocabulary_names(value: str) -> List[str]:
         where = f"--vocabulary {value}"
     elif one_item and (os.path.isdir(value) or _looks_like_a_path(value)):
         # a folder, or a mistyped file name, is not one class named after it
-        what = "a folder, not a file nor a list of names" if os.path.isdir(value) else "no such file"
+        what = "a folder, not a file" if os.path.isdir(value) else "no such file"
         raise UserInputError(f"--vocabulary {value}: {what}; pass a text file with one class name per line, or the "
                              'names themselves ("chair, lamp")')
     else:

@@ -60,8 +60,8 @@ def _refused(result, line: str) -> None:
 
 # ------------------------------------------------------------------------------------------------- --vocabulary
 
-FOLDER_LINE = ('--vocabulary vdir: a folder, not a file nor a list of names; pass a text file with one class name '
-               'per line, or the names themselves ("chair, lamp")')
+FOLDER_LINE = ('--vocabulary vdir: a folder, not a file; pass a text file with one class name per line, or the '
+               'names themselves ("chair, lamp")')
 
 
 @pytest.mark.parametrize("command", ["eval", "export", "query"])
