@@ -164,6 +164,7 @@ def test_full_disk_in_the_middle_of_a_re_export_keeps_the_earlier_export(cli, ru
     r = cli("eval", "--load-config", run_config, "--output", out, "--export-predictions", export, *tiny_clip_args)
     assert r.code == 0, r.text
     after = _tree(export)
+    assert after.pop(".nvsmask3d-owner.json") == before[".nvsmask3d-owner.json"]  # the folder's marker, kept
     assert after != before and not any(name.startswith(".") for name in after)
     masks = [ln.split()[0] for ln in after["demo.txt"].decode().splitlines()]
     assert sorted(masks) == sorted(name for name in after if name != "demo.txt")
