@@ -51,8 +51,8 @@ class Prompts:
             raise UserInputError(f"--proposals-path {self.proposals_path}: not found; pass a proposals file")
         run = read_run_config(self.load_config)
         check_output_place(self.save_prompts, "--save-prompts", [run_data_path(run)])
-        check_owned_folder(self.save_prompts, PROMPTS, "nvsmask3d prompts", "--save-prompts")
         check_output_dir(self.save_prompts, "--save-prompts")
+        check_owned_folder(self.save_prompts, PROMPTS, "nvsmask3d prompts", "--save-prompts")
         trained = load_trained_scene(self.load_config)
         proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path)
         if self.max_proposals is not None:
