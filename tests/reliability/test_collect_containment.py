@@ -9,7 +9,6 @@ the dataset byte-identical.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -18,19 +17,9 @@ from typing import Dict, List
 import pytest
 import torch
 from helpers.benchmark_inputs import clip_args, make_scenes, run_cli, truncate, write_tiny_clip
+from helpers.refused_inputs import tree_digest as checksums
 
 SCENE, CONFIG = "good", "crop_n0"
-
-
-def checksums(folder: Path) -> Dict[str, str]:
-    """SHA-256 of every file under ``folder`` (links as their target text), by relative path."""
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        if p.is_symlink():
-            out[str(p.relative_to(folder))] = "-> " + str(p.readlink())
-        elif p.is_file():
-            out[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -9,30 +9,18 @@ the check is the one nerfstudio sets up: a file swapped after the check is never
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Dict
 
 import numpy as np
 import pytest
+from helpers.refused_inputs import tree_digest as checksums
 
 from nvsmask3d.console import UserInputError
 
 FIX = "pass the config.yml that ns-train nvsmask3d wrote in the run's folder"
-
-
-def checksums(folder: Path) -> Dict[str, str]:
-    """SHA-256 of every file under ``folder`` (links as their target text), by relative path."""
-    out = {}
-    for p in sorted(folder.rglob("*")):
-        if p.is_symlink():
-            out[str(p.relative_to(folder))] = "-> " + str(p.readlink())
-        elif p.is_file():
-            out[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture(scope="module")
