@@ -15,6 +15,8 @@ import pytest
 import torch
 from helpers.file_checksums import checksums
 
+from nvsmask3d.data.ownership import MARKER
+
 CACHE = "nvsmask3d_cache"
 #: Two reference views and one interpolated view per proposal: the cases reach both kinds of camera id.
 OPTIONS = ["--top-k", "2"]
@@ -147,6 +149,11 @@ def test_a_feature_entry_that_does_not_fit_is_one_line_recomputed_and_rewritten(
 # ------------------------------------------------------------------------------------------- the label cache
 
 
+def _export_files(folder: Path) -> Dict[str, str]:
+    """The checksums of an export folder's files by name, without its owner marker."""
+    return {Path(k).name: v for k, v in checksums(folder).items() if Path(k).name != MARKER}
+
+
 def _export(cli, config: Path, out: Path, tiny_clip_args) -> SimpleNamespace:
     r = cli("export", "--load-config", config, *OPTIONS, "--output", out, *tiny_clip_args)
     assert r.code == 0, r.text
@@ -165,8 +172,9 @@ def _label_case(cli, evaluated, config: Path, tiny_demo_root, tiny_trained_demo,
         f"{entry}: unusable label cache entry (ValueError: {reason}); discarded, labelling again",
         "demo: prompt features from the cache (" + evaluated.features + ")"]
     assert any(line.endswith(f"(labels from a labelling now) in {out / 'demo'}") for line in r.lines), r.text
-    assert checksums(out / "demo") == {k.replace(str(evaluated.exports), str(out / "demo")): v
-                                       for k, v in checksums(evaluated.exports).items()}
+    # the same export, byte for byte; only the owner marker (which names this process and time) differs
+    assert (out / "demo" / MARKER).is_file()
+    assert _export_files(out / "demo") == _export_files(evaluated.exports)
     assert entry.read_bytes() == (evaluated.config.parent / CACHE / evaluated.labels["dataset"]).read_bytes()
     assert _user_files(tiny_demo_root, tiny_trained_demo, config) == before
     r = _export(cli, config, tmp_path / "again", tiny_clip_args)  # the rewritten entry serves the next export
