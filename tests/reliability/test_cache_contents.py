@@ -27,9 +27,9 @@ def _run(*args: str) -> None:
     """The command as the console script runs it (module fixtures have no ``cli``); a failure fails the test."""
     import tyro
 
-    from nvsmask3d.scripts.cli import Commands, nested_clip_flags, run
+    from nvsmask3d.scripts.cli import Commands, run
 
-    run(tyro.cli(Commands, args=nested_clip_flags([str(a) for a in args])))
+    run(tyro.cli(Commands, args=[str(a) for a in args]))
 
 
 @pytest.fixture(scope="module")
