@@ -31,7 +31,7 @@ from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_l
 from nvsmask3d.datasets.registry import plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 
 if TYPE_CHECKING:  # the model imports nerfstudio; the scene record and the labelling stages do not need it
     from nvsmask3d.model import NVSMask3DModel

@@ -41,7 +41,7 @@ from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, stagin
 from nvsmask3d.data.ownership import holds_run_lock, release_run_lock, take_run_lock
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
 from nvsmask3d.datasets.base import SceneDataParser
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 
 # Every nerfstudio command imports this module (through the plugin's method config) before it loads a checkpoint.
 allow_numpy_in_checkpoints()

@@ -31,7 +31,7 @@ from nvsmask3d.data import io as dio
 from nvsmask3d.data.images import check_complete, image_size
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.profile import DatasetProfile
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 
 RIGID_TOLERANCE = 1e-2
 """A pose's rotation R counts as rigid when its singular values are within this of 1 and det R > 0 (real trackers

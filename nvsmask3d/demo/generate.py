@@ -33,7 +33,7 @@ from nvsmask3d.demo.layout import build_layout
 from nvsmask3d.demo.mesh import tessellate, to_uint8
 from nvsmask3d.demo.raycast import intrinsics, render, trajectory
 from nvsmask3d.demo.synthetic_proposals import make_proposals
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 
 GENERATOR_VERSION = 1
 """Bumped whenever the same seed would give different files."""
@@ -81,7 +81,7 @@ def _validate(c: DemoSceneConfig) -> None:
             f"--scene: a name of {len(c.scene.encode('utf-8', 'surrogateescape'))} bytes is too long for the scene's "
             f"files (<scene>_mesh.ply must fit in {NAME_MAX} bytes); use at most {NAME_MAX - len('_mesh.ply')} bytes"
         )
-    check_options(c)  # every numeric option within its range (nvsmask3d.option_ranges)
+    check_options(c)  # every numeric option within its range (nvsmask3d.settings.ranges)
 
 
 def replica_class_ids() -> Dict[str, int]:

@@ -10,7 +10,7 @@ from typing import Literal, Optional
 from nvsmask3d.features.confidence import Confidence, check_confidence
 from nvsmask3d.features.text_template import check_template
 from nvsmask3d.nvs.prompt_kind_names import PromptKind
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 
 
 @dataclass
@@ -80,7 +80,7 @@ class EvalConfig:
     slower)."""
 
     def validate(self) -> None:
-        """One line for an option out of its range (the table of :mod:`nvsmask3d.option_ranges`) or an unknown
+        """One line for an option out of its range (the table of :mod:`nvsmask3d.settings.ranges`) or an unknown
         confidence."""
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         check_confidence(self.confidence)

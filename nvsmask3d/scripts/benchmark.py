@@ -21,7 +21,7 @@ from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings
 
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`

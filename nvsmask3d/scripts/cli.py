@@ -15,7 +15,7 @@ from typing_extensions import Annotated
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.option_ranges import check_options
+from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
@@ -52,7 +52,7 @@ def run(command) -> None:
     (:func:`~nvsmask3d.scripts.checks.remove_created_folders`), so a refused run leaves none behind."""
     forget_created_folders()
     try:
-        check_options(command)  # every numeric option within its range, before any work (nvsmask3d.option_ranges)
+        check_options(command)  # every numeric option within its range, before any work (nvsmask3d.settings.ranges)
         if isinstance(command, DemoSceneConfig):
             _demo_scene(command)
         else:

@@ -1,4 +1,4 @@
-"""Every numeric option has a range in one table (nvsmask3d/option_ranges.py), checked before any work.
+"""Every numeric option has a range in one table (nvsmask3d/settings/ranges.py), checked before any work.
 
 A value out of range is one line naming the option, its value and the range, with exit status 2 and nothing
 written: ``--n-interp 100000`` (which ran for minutes), ``--intrinsics-size 0 0`` (a ZeroDivisionError in the
@@ -17,7 +17,7 @@ from typing import Dict, Iterator, Tuple
 
 import pytest
 
-from nvsmask3d.option_ranges import RANGES, check_options, flag_name
+from nvsmask3d.settings.ranges import RANGES, check_options, flag_name
 
 
 def checksums(folder: Path) -> Dict[str, str]:
@@ -145,7 +145,7 @@ def test_a_dataparser_built_from_a_config_checks_its_options_before_reading(tiny
 
 def test_the_message_names_the_option_its_value_and_the_range() -> None:
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.option_ranges import Range, check_option
+    from nvsmask3d.settings.ranges import Range, check_option
 
     assert str(Range(0, 1, low_open=True)) == "(0, 1]" and str(Range(0.002, 0.5)) == "[0.002, 0.5]"
     check_option("--n-interp", 32)
