@@ -111,26 +111,3 @@ def test_ns_train_bad_path_is_one_line(tmp_path: Path) -> None:
     combined = out.stdout + out.stderr
     assert str(missing) in combined
     assert "Traceback" not in combined
-
-
-def test_config_yml_of_older_runs_loads_its_flat_clip_fields(tmp_path: Path) -> None:
-    """config.yml files written before the nested ``pipeline.clip`` held clip_model / clip_pretrained /
-    clip_checkpoint: they load into one ClipConfig; new files round-trip."""
-    import yaml
-
-    from nvsmask3d.features.clip import ClipConfig
-    from nvsmask3d.pipeline import NVSMask3DPipelineConfig
-
-    config = NVSMask3DPipelineConfig(clip=ClipConfig(model="ViT-B-32", precision="fp32"))
-    again = yaml.load(yaml.dump(config), Loader=yaml.Loader)
-    assert isinstance(again, NVSMask3DPipelineConfig) and again.clip == config.clip
-
-    state = dict(NVSMask3DPipelineConfig().__dict__)
-    del state["clip"]
-    state.update(clip_model="ViT-B-32", clip_pretrained=None, clip_checkpoint=tmp_path / "w.pt", report_ap=False)
-    old = yaml.load("!!python/object:nvsmask3d.pipeline.NVSMask3DPipelineConfig\n" + yaml.dump(state),
-                    Loader=yaml.Loader)
-    assert isinstance(old, NVSMask3DPipelineConfig)
-    assert old.clip == ClipConfig(model="ViT-B-32", pretrained=None, checkpoint=tmp_path / "w.pt")
-    assert old.report_ap is False
-    assert not any(key.startswith("clip_") for key in vars(old))

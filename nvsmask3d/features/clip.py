@@ -180,7 +180,7 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
     device = resolve_device(config.device)
     precision = resolve_precision(config.precision, device)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip-device cpu")
+        raise UserInputError(f"CLIP device {config.device!r} asked for, but CUDA is not available: pass --clip.device cpu")
 
     model_name = config.model
     registered = ""
@@ -188,10 +188,10 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
         arch = config.model_config.expanduser()
         if not arch.is_file():
             raise UserInputError(
-                f"CLIP model config {arch} does not exist: pass --clip-model-config an open_clip architecture JSON"
+                f"CLIP model config {arch} does not exist: pass --clip.model-config an open_clip architecture JSON"
             )
         open_clip.add_model_config(arch)
-        registered = f" (--clip-model-config {arch} registers {arch.stem!r})"
+        registered = f" (--clip.model-config {arch} registers {arch.stem!r})"
     if not model_name.startswith("hf-hub:") and open_clip.get_model_config(model_name.replace("/", "-")) is None:
         raise UserInputError(
             f"unknown open_clip model {model_name!r}{registered}: pick one of open_clip.list_models() "
@@ -207,7 +207,7 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
         ckpt = config.checkpoint.expanduser()
         if not ckpt.is_file():
             raise UserInputError(
-                f"CLIP checkpoint {ckpt} does not exist: pass --clip-checkpoint an existing weights file of "
+                f"CLIP checkpoint {ckpt} does not exist: pass --clip.checkpoint an existing weights file of "
                 f"{model_name} (.pt/.bin/.safetensors)"
             )
         weights = str(ckpt)
@@ -218,13 +218,13 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
             known = ", ".join(tags[:6]) + (f", … ({len(tags)} in all)" if len(tags) > 6 else "") if tags else "none"
             raise UserInputError(
                 f"open_clip has no pretrained tag {config.pretrained!r} for {model_name} (known: {known}): "
-                f"pass a known tag or --clip-checkpoint FILE"
+                f"pass a known tag or --clip.checkpoint FILE"
             )
         if tag_cfg and not pretrained_weights_cached(tag_cfg, config.cache_dir) and hub_offline():
             raise UserInputError(
                 f"CLIP weights {model_name}/{config.pretrained} are not in the local cache and the hub cannot be "
                 f"reached (offline): download them on a connected machine (open_clip caches them under "
-                f"~/.cache/huggingface) or pass --clip-checkpoint FILE"
+                f"~/.cache/huggingface) or pass --clip.checkpoint FILE"
             )
         weights = config.pretrained
         weights_source = f"{model_name}/{config.pretrained}"
@@ -275,25 +275,25 @@ class ClipEncoder:
             if refused is not None:
                 source = config.checkpoint if config.checkpoint is not None else f"{model_name}/{weights}"
                 raise UserInputError(
-                    f"{source}: this CLIP checkpoint holds {refused}, not loaded for safety; pass --clip-checkpoint "
+                    f"{source}: this CLIP checkpoint holds {refused}, not loaded for safety; pass --clip.checkpoint "
                     f"a state dict of tensors (.pt/.bin/.safetensors)"
                 ) from None
             if config.checkpoint is not None:
                 raise UserInputError(
                     f"could not load CLIP checkpoint {config.checkpoint} as {model_name} ({exception_line(exc)}): pass "
-                    f"--clip-checkpoint a weights file of that architecture, or the matching --clip-model"
+                    f"--clip.checkpoint a weights file of that architecture, or the matching --clip.model"
                 ) from None
             if weights is not None:
                 raise UserInputError(
                     f"open_clip could not load {model_name}/{weights} (no network? {exception_line(exc, 120)}): download "
                     f"it on a connected machine (open_clip caches it under ~/.cache/huggingface) or pass "
-                    f"--clip-checkpoint FILE"
+                    f"--clip.checkpoint FILE"
                 ) from None
             raise UserInputError(f"open_clip could not build {model_name} ({exception_line(exc)})") from None
         model.eval()
         model.requires_grad_(False)
         self.model = model
-        # The architecture as open_clip resolved it: a --clip-model-config JSON edited in place changes the key.
+        # The architecture as open_clip resolved it: a --clip.model-config JSON edited in place changes the key.
         self._architecture = open_clip.get_model_config(model_name.replace("/", "-"))
         if self.random_weights:
             CONSOLE.print(

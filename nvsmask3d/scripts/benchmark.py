@@ -52,8 +52,7 @@ class Benchmark:
     """Evaluation options every configuration starts from (as nvsmask3d eval takes them)."""
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP model and weights of every configuration, as nvsmask3d eval takes them (--clip.checkpoint FILE for
-    local weights on offline machines and clusters; --clip.model-config JSON for a custom architecture; the
-    earlier spellings --clip-model, --clip-pretrained, --clip-checkpoint, --clip-model-config still work).
+    local weights on offline machines and clusters; --clip.model-config JSON for a custom architecture).
     --clip.device unset: each worker's device."""
     export_predictions: bool = False
     """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
@@ -75,9 +74,7 @@ class Benchmark:
     workers: Optional[int] = None
     """Local workers (default: one per visible GPU, or one CPU worker)."""
     slurm: tyro.conf.UseAppendAction[SlurmOptions] = field(default_factory=SlurmOptions)
-    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab (the
-    earlier spellings --slurm-partition, --slurm-gpus-per-job, --slurm-cpus-per-job, --slurm-mem-gb,
-    --slurm-time-min, --slurm-array-parallelism, --slurm-extra still work)."""
+    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab."""
     wait: bool = True
     """Wait for the jobs with the live table, then write the tables (--no-wait: return after submitting; later run
     nvsmask3d benchmark --collect DIR)."""

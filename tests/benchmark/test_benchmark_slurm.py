@@ -60,8 +60,8 @@ def test_slurm_array_cancel_collect_and_resume(tmp_path: Path, tiny_clip, cluste
     out = tmp_path / "bench"
     args = ["benchmark", "--data", str(data), "--output", str(out), "--configs", "prompt=crop", "n_interp=0",
             "--steps", "150", "--save-every", "25", "--device", "cpu", "--top-k", "2", "--no-live",
-            "--launcher", "slurm", "--slurm-gpus-per-job", "0", "--slurm-cpus-per-job", "1", "--slurm-mem-gb", "None",
-            "--slurm-time-min", "60", "--slurm-array-parallelism", "2", "--slurm-extra", "comment=nvsmask3d-test",
+            "--launcher", "slurm", "--slurm.gpus-per-job", "0", "--slurm.cpus-per-job", "1", "--slurm.mem-gb", "None",
+            "--slurm.time-min", "60", "--slurm.array-parallelism", "2", "--slurm.extra", "comment=nvsmask3d-test",
             *clip_args(tiny_clip)]
 
     # 1. Submitted as one array, one job per scene; --no-wait returns at once.

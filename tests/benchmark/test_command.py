@@ -20,9 +20,9 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
     proc = run_cli(["benchmark", "--help"], cwd=tmp_path)
     assert proc.returncode == 0
     for opt in ("--dataset", "--data", "--scenes", "--configs", "--steps", "--train-arg", "--launcher", "--workers",
-                "--slurm-partition", "--slurm-gpus-per-job", "--slurm-cpus-per-job", "--slurm-mem-gb",
-                "--slurm-time-min", "--slurm-array-parallelism", "--slurm-extra", "--no-wait", "--collect",
-                "--clip-model", "--clip-pretrained", "--clip-checkpoint", "--prompt", "--n-interp", "--top-k",
+                "--slurm.partition", "--slurm.gpus-per-job", "--slurm.cpus-per-job", "--slurm.mem-gb",
+                "--slurm.time-min", "--slurm.array-parallelism", "--slurm.extra", "--no-wait", "--collect",
+                "--prompt", "--n-interp", "--top-k",
                 "--clip.model", "--clip.pretrained", "--clip.checkpoint", "--clip.model-config", "--clip.precision"):
         assert opt in proc.stdout, opt
 

@@ -134,7 +134,7 @@ def test_missing_checkpoint_is_one_line_naming_the_file(tiny, tmp_path):
     with pytest.raises(UserInputError) as exc:
         ClipEncoder(ClipConfig(model=tiny[0], checkpoint=missing, device="cpu"))
     msg = _one_line(exc)
-    assert str(missing) in msg and "--clip-checkpoint" in msg
+    assert str(missing) in msg and "--clip.checkpoint" in msg
 
 
 def test_wrong_checkpoint_is_one_line(tiny, tmp_path):
@@ -164,7 +164,7 @@ def test_offline_pretrained_tag_is_one_line(monkeypatch, tmp_path):
     with pytest.raises(UserInputError) as exc:
         ClipEncoder(ClipConfig(model="ViT-B-32", pretrained="openai", device="cpu", cache_dir=tmp_path / "cache"))
     msg = _one_line(exc)
-    assert "ViT-B-32/openai" in msg and "--clip-checkpoint" in msg and "connected machine" in msg
+    assert "ViT-B-32/openai" in msg and "--clip.checkpoint" in msg and "connected machine" in msg
 
 
 def test_config_validation():
@@ -190,7 +190,7 @@ def test_model_config_registers_a_custom_architecture(tmp_path):
     with pytest.raises(UserInputError) as exc:
         ClipEncoder(ClipConfig(model=name, pretrained=None, model_config=missing, device="cpu"))
     msg = _one_line(exc)
-    assert str(missing) in msg and "--clip-model-config" in msg
+    assert str(missing) in msg and "--clip.model-config" in msg
     other = tmp_path / "other-stem.json"
     other.write_text(json.dumps(TINY_TEST_MODEL_CONFIG))
     with pytest.raises(UserInputError) as exc:

@@ -196,7 +196,7 @@ def test_query_with_random_weights_is_reproducible_and_keyed_by_its_seed(cli, ti
 OFFLINE_LINE = (
     "error: CLIP weights ViT-L-14-336/openai are not in the local cache and the hub cannot be reached (offline): "
     "download them on a connected machine (open_clip caches them under ~/.cache/huggingface) or pass "
-    "--clip-checkpoint FILE"
+    "--clip.checkpoint FILE"
 )
 
 

@@ -75,7 +75,7 @@ def test_clip_pre_flight_checks_build_no_model(tmp_path: Path, monkeypatch) -> N
     missing = tmp_path / "clip.pt"
     with pytest.raises(UserInputError) as exc:
         check_clip_config(ClipConfig(model=TINY_TEST_MODEL, checkpoint=missing, device="cpu"))
-    assert str(exc.value) == (f"CLIP checkpoint {missing} does not exist: pass --clip-checkpoint an existing weights "
+    assert str(exc.value) == (f"CLIP checkpoint {missing} does not exist: pass --clip.checkpoint an existing weights "
                               f"file of {TINY_TEST_MODEL} (.pt/.bin/.safetensors)")
     with pytest.raises(UserInputError) as exc:
         check_clip_config(ClipConfig(model="ViT-Nope-0", pretrained=None, device="cpu"))

@@ -181,7 +181,7 @@ def test_offline_hub_is_detected_at_once(monkeypatch, tmp_path: Path) -> None:
     assert time.perf_counter() - t0 < 5.0
     assert str(exc.value) == (
         "CLIP weights ViT-B-32/openai are not in the local cache and the hub cannot be reached (offline): download "
-        "them on a connected machine (open_clip caches them under ~/.cache/huggingface) or pass --clip-checkpoint FILE"
+        "them on a connected machine (open_clip caches them under ~/.cache/huggingface) or pass --clip.checkpoint FILE"
     )
 
 

@@ -289,7 +289,7 @@ def test_clip_checkpoint_with_a_pickled_object_is_refused(tmp_path: Path, marker
     with pytest.raises(UserInputError) as err:
         ClipEncoder(ClipConfig(model=TINY_TEST_MODEL, checkpoint=path, device="cpu"))
     assert str(err.value) == (
-        f"{path}: this CLIP checkpoint holds {OBJECTS}; pass --clip-checkpoint a state dict of tensors "
+        f"{path}: this CLIP checkpoint holds {OBJECTS}; pass --clip.checkpoint a state dict of tensors "
         f"(.pt/.bin/.safetensors)"
     )
     assert not marker.exists()
