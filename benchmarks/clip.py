@@ -28,7 +28,8 @@ import torch
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.clip import build_encoder
+from nvsmask3d.settings.clip_options import ClipConfig
 
 
 def _ensure_ftfy() -> None:

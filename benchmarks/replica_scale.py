@@ -49,9 +49,11 @@ from nvsmask3d.console import CONSOLE  # noqa: E402
 from nvsmask3d.data.classes import get_class_list  # noqa: E402
 from nvsmask3d.demo import writer  # noqa: E402
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa: E402
-from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results  # noqa: E402
-from nvsmask3d.features.clip import ClipConfig, build_encoder  # noqa: E402
+from nvsmask3d.eval.labelling import evaluate_scene, score_results
+from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.scene import trained_scene_from_pipeline  # noqa: E402
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.train_run import build_trainer_config  # noqa: E402
 
 SCENE = "synthetic"

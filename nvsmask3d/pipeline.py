@@ -12,11 +12,11 @@ from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineC
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
-from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip import build_encoder
-from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.scene import trained_scene_from_pipeline
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.viewer.control import NVSMask3DViewerControl
 
 

@@ -87,7 +87,8 @@ class ViewerScreenshot:
         masks = panel.session.proposals.masks
         m = self.instance if self.instance is not None else int(masks.sum(dim=1).argmax())
         if self.query:
-            from nvsmask3d.features.clip import ClipConfig, build_encoder, register_tiny_test_model
+            from nvsmask3d.features.clip import build_encoder, register_tiny_test_model
+            from nvsmask3d.settings.clip_options import ClipConfig
 
             panel.session.encoder_factory = lambda: build_encoder(ClipConfig(model=register_tiny_test_model(),
                                                                              pretrained=None))

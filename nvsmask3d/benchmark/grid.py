@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.eval.labelling import EvalConfig
 from nvsmask3d.nvs.prompts import PROMPT_KINDS
+from nvsmask3d.settings.eval_options import EvalConfig
 
 
 @dataclass(frozen=True)

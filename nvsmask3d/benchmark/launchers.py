@@ -30,10 +30,10 @@ import torch
 
 from nvsmask3d.benchmark.files import in_folder, log_dir, read_json, relative_to_folder, write_json
 from nvsmask3d.benchmark.jobs import SceneWorker
-from nvsmask3d.benchmark.processes import start_time
-from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.benchmark.spec import BenchmarkSpec
 from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.data.ownership import start_time
+from nvsmask3d.settings.slurm import SlurmOptions
 
 JOBS_FILE = "jobs.json"
 

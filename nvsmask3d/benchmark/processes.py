@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional
 
 from nvsmask3d.benchmark.files import read_json, read_status, write_json
-from nvsmask3d.data.ownership import process_alive, start_time  # noqa: F401  (the benchmark's names for them)
+from nvsmask3d.data.ownership import process_alive, start_time
 
 HEARTBEAT_S = 10.0
 """Seconds between two heartbeats of a running worker."""

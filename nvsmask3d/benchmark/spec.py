@@ -33,8 +33,8 @@ from nvsmask3d.benchmark.grid import GridConfig, TableRow, settings_hash
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.ownership import BENCHMARK, check_output_place, check_owned_folder, mark_folder, owner_kind
 from nvsmask3d.datasets.registry import get_profile
-from nvsmask3d.eval.labelling import EvalConfig
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 SPEC_FILE = "benchmark.json"
 FORMAT_VERSION = 1

@@ -32,8 +32,8 @@ from nvsmask3d.data.classes import ClassList, get_class_list
 from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
 from nvsmask3d.data.vocabulary import VOCABULARY, labelling_classes, vocabulary_names
 from nvsmask3d.eval import feature_cache
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 LABEL_CACHE_VERSION = 2
 """Bumped when the entries' content changes (v2: the key and a digest of the content are recorded)."""

@@ -24,7 +24,6 @@ from nvsmask3d.data.ownership import PROMPTS, mark_folder
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
-from nvsmask3d.eval.settings import EvalConfig  # noqa: F401  (re-exported; kept apart for torch-free options)
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.fusion import FusedFeatures, fuse
 from nvsmask3d.features.labels import classify, text_features_for_classes
@@ -34,6 +33,7 @@ from nvsmask3d.nvs.sam import SamConfig, SamRefiner
 from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
 from nvsmask3d.scene import TrainedScene, load_scene_proposals
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 
 

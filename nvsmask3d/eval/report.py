@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence
 
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.eval.ap import jsonable
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 if TYPE_CHECKING:  # the labelling imports torch; the report (and `nvsmask3d --help`, through the demo) does not
     from nvsmask3d.eval.labelling import SceneResult

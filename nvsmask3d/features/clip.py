@@ -49,11 +49,11 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning, progress_bar
 from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.data.untrusted import refused_torch_load
-from nvsmask3d.features.clip_config import ClipConfig, Precision  # noqa: F401  (re-exported: the options moved)
 from nvsmask3d.features.encoder import EncoderProtocol
-from nvsmask3d.features.text_template import fill_template
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable
+from nvsmask3d.settings.clip_options import ClipConfig, Precision
+from nvsmask3d.settings.template import fill_template
 
 #: open_clip architecture registered by :func:`register_tiny_test_model`: a 2-layer ViT (width 64, 32 px input,
 #: patch 8) and a 2-layer text transformer (width 64) with the real tokenizer's vocabulary, 32-d embeddings.
@@ -504,7 +504,7 @@ def fuse_layer_norms(module: torch.nn.Module) -> int:
 
 def format_text(text: str, template: Optional[str] = None) -> str:
     """``template.format(text)``, or ``text`` when no template; a template ``str.format`` cannot fill with one
-    name is one line (:mod:`nvsmask3d.features.text_template`)."""
+    name is one line (:mod:`nvsmask3d.settings.template`)."""
     return fill_template(template, text)
 
 

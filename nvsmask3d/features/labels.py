@@ -32,12 +32,7 @@ from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.features.confidence import (  # noqa: F401  (re-exported; kept apart for torch-free options)
-    CONFIDENCE_MODES,
-    DEFAULT_CONFIDENCE,
-    Confidence,
-    check_confidence,
-)
+from nvsmask3d.settings.confidence import DEFAULT_CONFIDENCE, Confidence, check_confidence
 
 #: CLIP's logit scale (exp of OpenAI's clamped ``logit_scale``), the default classification temperature.
 CLIP_LOGIT_SCALE = 100.0

@@ -16,13 +16,13 @@ from typing import TYPE_CHECKING, List, Literal, Optional
 import tyro
 from rich.markup import escape
 
-from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.ranges import check_options
+from nvsmask3d.settings.slurm import SlurmOptions
 
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
 # must not import torch.

@@ -15,8 +15,8 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 # torch, training, CLIP and the labelling are imported where used: `nvsmask3d --help` must not import torch.
 

@@ -17,9 +17,9 @@ from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.data.ownership import PROMPTS, check_output_place, check_owned_folder, run_data_path
 from nvsmask3d.data.scene_metadata import ExportFormat
 from nvsmask3d.data.vocabulary import labelling_classes
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 if TYPE_CHECKING:

@@ -13,8 +13,6 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import fits_file_name
 from nvsmask3d.data.ownership import check_output_place, run_data_path
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import (
     check_eval_settings,
     check_output_dir,
@@ -22,6 +20,8 @@ from nvsmask3d.scripts.checks import (
     check_unique_scene,
     training_dataparser_outputs,
 )
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 

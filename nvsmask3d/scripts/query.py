@@ -15,10 +15,10 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported, write_ply_points
 from nvsmask3d.data.ownership import check_output_place, run_data_path
 from nvsmask3d.data.vocabulary import parse_vocabulary
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.ranges import check_options
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 

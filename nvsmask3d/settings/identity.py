@@ -65,7 +65,7 @@ def clip_identity(clip: Any) -> Dict[str, Any]:
     checkpoint by stamp, or the seed of random weights), the precision and QuickGELU as resolved, and the input
     QuickGELU option. Not the batch size, device, cache folder or tower (:data:`CLIP_RUNTIME_FIELDS`).
 
-    ``clip``: a :class:`~nvsmask3d.features.clip_config.ClipConfig` (its ``precision`` "auto" is resolved by
+    ``clip``: a :class:`~nvsmask3d.settings.clip_options.ClipConfig` (its ``precision`` "auto" is resolved by
     :func:`resolved_precision`, since it means fp16 on CUDA and fp32 on the CPU)."""
     random_weights = clip.pretrained is None and clip.checkpoint is None
     key: Dict[str, Any] = {

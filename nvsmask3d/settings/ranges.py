@@ -57,7 +57,7 @@ _INTERVAL = Range(0, 10_000)
 """Every n-th frame held out (0: none)."""
 
 RANGES: Dict[str, Range] = {
-    # --- evaluation (eval, query, prompts, export, benchmark): eval/settings.py EvalConfig
+    # --- evaluation (eval, query, prompts, export, benchmark): settings/eval_options.py EvalConfig
     "--n-interp": Range(0, 32),  # the paper ablates 0-3; each step adds top-k - 1 renders per proposal
     "--top-k": Range(1, 100),  # the paper: 15 (Replica), 5 (ScanNet++)
     "--alpha": Range(0, 1, low_open=True),
@@ -65,7 +65,7 @@ RANGES: Dict[str, Range] = {
     "--sam-rounds": Range(1, 100),  # the paper and OpenMask3D: 10
     "--sam-points-per-round": Range(1, 100),  # the paper: 5
     "--min-mask-pixels": Range(1, 10_000_000),  # beyond a 4K frame's pixels every view is dropped
-    # --- CLIP (features/clip_config.py ClipConfig)
+    # --- CLIP (settings/clip_options.py ClipConfig)
     "--clip.batch-size": Range(1, 4096),
     "--clip.seed": _SEED,
     # --- query, prompts

@@ -1,6 +1,6 @@
 """One evaluation's settings, every value concrete: :class:`RunSettings` and :func:`resolve_run_settings`.
 
-The command's options (:class:`~nvsmask3d.eval.settings.EvalConfig`) leave some values to the scene's dataset
+The command's options (:class:`~nvsmask3d.settings.eval_options.EvalConfig`) leave some values to the scene's dataset
 (``None``: "the dataset's default", e.g. top-k 15 and δ 0.4 m on Replica, 5 and 0.05 m on ScanNet++). Everything
 that labels a scene reads a :class:`RunSettings` instead, so what ran is what is recorded: ``results.json``, the
 benchmark's summary and the caches take :meth:`RunSettings.record`, which says for each dataset-dependent value

@@ -25,12 +25,13 @@ from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.labelling import SceneFeatures, make_views_config, scene_features
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip import ClipConfig, build_encoder
+from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
 from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.scene import TrainedScene, scene_proposals, trained_scene_from_pipeline
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 from nvsmask3d.viewer.frustums import FrustumSpec, FrustumStyle, median_position, proposal_frustums
 

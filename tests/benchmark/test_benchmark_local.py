@@ -19,8 +19,8 @@ def _bench(data: Path, out: Path, tiny_clip) -> list:
 
 def _eval_alone(config_yml: Path, tiny_clip, settings, out: Path) -> dict:
     """What `nvsmask3d eval` gives on that scene alone (features recomputed, not read from the cache)."""
-    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.eval import Eval
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     clip = ClipConfig(model=tiny_clip["name"], pretrained=None, checkpoint=tiny_clip["weights"], device="cpu")
     Eval(load_config=[config_yml], settings=settings, clip=clip, output=out).main()
@@ -31,7 +31,7 @@ def _eval_alone(config_yml: Path, tiny_clip, settings, out: Path) -> dict:
 def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_path: Path, tiny_clip) -> None:
     from dataclasses import replace
 
-    from nvsmask3d.eval.labelling import EvalConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     data = make_scenes(tmp_path / "data", {"good": 0, "broken": 1})
     depth = data / "broken" / "depth" / "3.png"

@@ -30,9 +30,9 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
 def test_clip_options_are_the_nested_clip_config(tmp_path: Path) -> None:
     import tyro
 
-    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.benchmark import Benchmark
     from nvsmask3d.scripts.cli import Commands
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     weights, arch = tmp_path / "w.pt", tmp_path / "tiny.json"
     nested = ["benchmark", "--data", str(tmp_path), "--clip.model", "tiny", "--clip.pretrained", "None",
@@ -47,9 +47,9 @@ def test_clip_options_are_the_nested_clip_config(tmp_path: Path) -> None:
 def test_slurm_options_are_the_nested_slurm_options(tmp_path: Path) -> None:
     import tyro
 
-    from nvsmask3d.benchmark.slurm_options import SlurmOptions
     from nvsmask3d.scripts.benchmark import Benchmark
     from nvsmask3d.scripts.cli import Commands
+    from nvsmask3d.settings.slurm import SlurmOptions
 
     nested = ["benchmark", "--data", str(tmp_path), "--launcher", "slurm", "--slurm.partition", "gpu",
               "--slurm.gpus-per-job", "2", "--slurm.cpus-per-job", "4", "--slurm.mem-gb", "None",
@@ -64,8 +64,8 @@ def test_slurm_options_are_the_nested_slurm_options(tmp_path: Path) -> None:
 
 def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monkeypatch) -> None:
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.benchmark import Benchmark
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     for sub in ("color", "depth", "poses"):
         (tmp_path / "data" / "s0" / sub).mkdir(parents=True)

@@ -6,7 +6,7 @@ import pytest
 
 from nvsmask3d.benchmark.grid import config_id, parse_configs, settings_hash, table_names, validate_configs
 from nvsmask3d.console import UserInputError
-from nvsmask3d.eval.labelling import EvalConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 
 def test_grid_is_the_product_of_the_keys_in_order() -> None:

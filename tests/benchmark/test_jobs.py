@@ -9,8 +9,8 @@ from pathlib import Path
 from nvsmask3d.benchmark.grid import parse_configs
 from nvsmask3d.benchmark.jobs import claim, run_scene
 from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions
-from nvsmask3d.eval.labelling import EvalConfig
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 
 def test_a_failing_scene_is_reported_in_its_status_and_log(tmp_path: Path, capsys) -> None:

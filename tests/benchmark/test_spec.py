@@ -23,8 +23,8 @@ from nvsmask3d.benchmark.spec import (
     run_dir,
     train_hash,
 )
-from nvsmask3d.eval.labelling import EvalConfig
-from nvsmask3d.features.clip import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 
 def _spec(tmp_path: Path, data: Path, **train) -> BenchmarkSpec:

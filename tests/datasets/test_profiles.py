@@ -122,10 +122,11 @@ def test_the_dataparsers_write_their_profile_into_the_scene(tiny_demo_scene):
 @pytest.mark.slow
 def test_a_dataset_from_outside_the_package_runs_eval_and_benchmark(tmp_path: Path, toy_plugin, tiny_clip):
     from nvsmask3d.datasets.registry import get_profile
-    from nvsmask3d.eval.labelling import EvalConfig, make_views_config, run_settings
-    from nvsmask3d.features.clip import ClipConfig
+    from nvsmask3d.eval.labelling import make_views_config, run_settings
     from nvsmask3d.scene import load_trained_scene
     from nvsmask3d.scripts.eval import Eval
+    from nvsmask3d.settings.clip_options import ClipConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.train_run import build_trainer_config, train
 
     profile = get_profile("toy")

@@ -66,7 +66,8 @@ def _majority_labels(trained, gt, classes):
 
 @pytest.mark.parametrize("prompt", ["segmented-gaussian", "crop", "blur"])
 def test_paths_give_equal_prompts_and_labels_on_gpu(gpu_demo, prompt) -> None:
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.eval.labelling import evaluate_scene, score_results
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.testing.doubles import ClassTextDouble
 
     trained, gt, _ = gpu_demo
@@ -103,7 +104,8 @@ def test_clip_features_do_not_depend_on_prompt_order_beyond_rounding() -> None:
     """Why real-CLIP labels can differ between runs that build equal prompts in another order or chunking: the
     half-precision image tower's result for one image moves by rounding with the other images of its batch (the
     matrix kernels cuBLAS picks depend on the batch shape). The move is tiny next to the feature itself."""
-    from nvsmask3d.features.clip import ClipConfig, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.features.clip import ClipEncoder, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     torch.manual_seed(0)
     enc = ClipEncoder(ClipConfig(model=register_tiny_test_model(), pretrained=None, device="cuda", batch_size=64))

@@ -33,7 +33,8 @@ def demo_eval(tiny_trained_demo, tiny_demo_root: Path):
 
 @pytest.mark.slow
 def test_oracle_chain_gives_ap_one(demo_eval) -> None:
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.eval.labelling import evaluate_scene, score_results
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
     result = evaluate_scene(trained, double, EvalConfig(proposals="gt", top_k=5, use_cache=False), classes)
@@ -51,9 +52,10 @@ def test_oracle_chain_gives_ap_one(demo_eval) -> None:
 def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_path: Path) -> None:
     import open_clip
 
-    from nvsmask3d.eval.labelling import EvalConfig
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, register_tiny_test_model
     from nvsmask3d.scripts.eval import Eval
+    from nvsmask3d.settings.clip_options import ClipConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     register_tiny_test_model()
     weights = tmp_path / "tiny.pt"
@@ -90,8 +92,9 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
 
 @pytest.mark.slow
 def test_query_highlights_the_matching_instance(demo_eval, tmp_path: Path) -> None:
-    from nvsmask3d.eval.labelling import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import scene_features
     from nvsmask3d.features.labels import query
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained, classes, oracle, double = demo_eval.trained, demo_eval.classes, demo_eval.oracle, demo_eval.double
     sf = scene_features(trained, double, EvalConfig(proposals="gt", top_k=3, use_cache=False))
@@ -116,7 +119,8 @@ class SpyRefiner:
 
 @pytest.mark.slow
 def test_sam_refines_reference_views_then_three_level_crops(demo_eval) -> None:
-    from nvsmask3d.eval.labelling import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import scene_features
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained, double = demo_eval.trained, demo_eval.double
     spy = SpyRefiner()
@@ -137,7 +141,8 @@ def test_ns_eval_reports_instance_ap(tiny_trained_demo, tmp_path: Path) -> None:
     import open_clip
     from nerfstudio.utils.eval_utils import eval_setup
 
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, build_encoder, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, build_encoder, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     _, config_path = tiny_trained_demo
     _, pipeline, _, _ = eval_setup(config_path, test_mode="inference")
@@ -178,8 +183,9 @@ def test_encoder_doubles_implement_the_whole_protocol() -> None:
 @pytest.mark.slow
 def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
     """The optimised (batched) prompt path and the straightforward one give the same labels, scores and AP."""
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
+    from nvsmask3d.eval.labelling import evaluate_scene, score_results
     from nvsmask3d.scene import load_scene_proposals
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained, classes = demo_eval.trained, demo_eval.classes
     gt = torch.from_numpy(demo_eval.gt)
@@ -205,7 +211,8 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
     """EvalConfig's defaults are the paper's protocol; each departure reaches PromptConfig / SamConfig."""
     from nvsmask3d.console import UserInputError
     from nvsmask3d.data.scene_metadata import DatasetDefaults
-    from nvsmask3d.eval.labelling import EvalConfig, make_views_config, sam_config
+    from nvsmask3d.eval.labelling import make_views_config, sam_config
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.settings.run import resolve_run_settings
 
     paper = EvalConfig()
@@ -235,8 +242,9 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
 def test_confidence_option_reaches_the_predictions(demo_eval) -> None:
     """--confidence one writes 1.0 for every prediction; softmax the chosen class's probability; cosine
     (1 + cos) / 2 of it. Labels and masks do not change."""
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, scene_features
+    from nvsmask3d.eval.labelling import evaluate_scene, scene_features
     from nvsmask3d.features.labels import classify, cosine, text_features_for_classes
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained, classes, oracle = demo_eval.trained, demo_eval.classes, demo_eval.oracle
     double = PixelOracle(classes.eval_names, oracle.gt_labels, classes, pixels=3 * 32 * 32)
@@ -264,7 +272,8 @@ def test_eval_save_prompts_writes_the_sheets_of_the_encoded_prompts_and_records_
     cached; results.json records every protocol option and labels its headline."""
     import dataclasses
 
-    from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, scene_features
+    from nvsmask3d.eval.labelling import evaluate_scene, scene_features
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     trained = dataclasses.replace(demo_eval.trained, cache_dir=tmp_path / "cache")
     classes = demo_eval.classes

@@ -11,12 +11,12 @@ import torch.nn.functional as F
 from nvsmask3d.console import UserInputError
 from nvsmask3d.features.clip import (
     TINY_TEST_MODEL_CONFIG,
-    ClipConfig,
     ClipEncoder,
     EncoderProtocol,
     build_encoder,
     register_tiny_test_model,
 )
+from nvsmask3d.settings.clip_options import ClipConfig
 
 open_clip = pytest.importorskip("open_clip")
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from nvsmask3d.features.clip import ClipConfig, ClipEncoder, fuse_layer_norms, register_tiny_test_model
+from nvsmask3d.features.clip import ClipEncoder, fuse_layer_norms, register_tiny_test_model
+from nvsmask3d.settings.clip_options import ClipConfig
 
 open_clip = pytest.importorskip("open_clip")
 

@@ -13,15 +13,13 @@ from nvsmask3d.console import UserInputError
 from nvsmask3d.features.clip import EncoderProtocol
 from nvsmask3d.features.labels import (
     CLIP_LOGIT_SCALE,
-    CONFIDENCE_MODES,
-    DEFAULT_CONFIDENCE,
     DEFAULT_NEGATIVES,
-    check_confidence,
     classify,
     query,
     query_scores,
     text_features_for_classes,
 )
+from nvsmask3d.settings.confidence import CONFIDENCE_MODES, DEFAULT_CONFIDENCE, check_confidence
 
 
 class TableEncoder:

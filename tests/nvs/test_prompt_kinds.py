@@ -18,7 +18,6 @@ from nvsmask3d.nvs.prompts import (
     PROMPT_KINDS,
     SEGMENTED_BACKGROUND,
     PromptConfig,
-    PromptKind,
     ReferenceKind,
     kind_code,
     object_pixel_masks,
@@ -26,6 +25,7 @@ from nvsmask3d.nvs.prompts import (
 )
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.visibility import VisibilityConfig
+from nvsmask3d.settings.prompt_kinds import PromptKind
 
 RED = torch.tensor([1.0, 0.0, 0.0])
 SCENE_GREY = 0.5

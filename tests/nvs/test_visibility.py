@@ -368,7 +368,7 @@ def test_top_k_is_deterministic_on_large_ties():
 def test_config_for_dataset():
     from nvsmask3d.datasets.registry import get_profile
     from nvsmask3d.eval.labelling import make_views_config
-    from nvsmask3d.eval.settings import EvalConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.settings.run import resolve_run_settings
 
     def visibility(name, has_depth=True, **options):

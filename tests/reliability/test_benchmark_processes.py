@@ -215,8 +215,8 @@ def test_an_older_absolute_folder_still_loads_where_it_is_now(tmp_path: Path) ->
     from nvsmask3d.benchmark.files import in_folder
     from nvsmask3d.benchmark.grid import parse_configs
     from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions
-    from nvsmask3d.eval.labelling import EvalConfig
-    from nvsmask3d.features.clip import ClipConfig
+    from nvsmask3d.settings.clip_options import ClipConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     spec = BenchmarkSpec(tmp_path / "new", "replica", tmp_path / "data", ["s"], parse_configs([]), EvalConfig(),
                          ClipConfig(model="m", pretrained=None), TrainOptions(steps=3))

@@ -148,8 +148,8 @@ def test_the_label_cache_key_follows_the_names_of_a_vocabulary_file(tmp_path: Pa
     from types import SimpleNamespace
 
     from nvsmask3d.eval.label_cache import labels_key
-    from nvsmask3d.eval.settings import EvalConfig
-    from nvsmask3d.features.clip_config import ClipConfig
+    from nvsmask3d.settings.clip_options import ClipConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     scene = SimpleNamespace(checkpoint_dir=None, image_filenames=[], depth_source="sensor", metadata=SimpleNamespace(
         proposals_path=None, gt_path=None, points_path=None, depth_filenames=None))

@@ -62,7 +62,8 @@ def test_empty_cache_entry_names_only_the_type(tmp_path: Path, capsys) -> None:
 def test_clip_pre_flight_checks_build_no_model(tmp_path: Path, monkeypatch) -> None:
     import open_clip
 
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, check_clip_config, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, check_clip_config, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     def no_model(*_a, **_k):
         raise AssertionError("the pre-flight checks must not create a model")

@@ -20,7 +20,8 @@ def _without_timings(path: Path) -> dict:
 
 
 def test_random_weights_are_seeded() -> None:
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     register_tiny_test_model()
     state = torch.random.get_rng_state()

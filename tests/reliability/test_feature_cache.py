@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from nvsmask3d.eval import feature_cache
-from nvsmask3d.eval.labelling import EvalConfig, features_cache_key, make_views_config, run_settings
+from nvsmask3d.eval.labelling import features_cache_key, make_views_config, run_settings
+from nvsmask3d.settings.eval_options import EvalConfig
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +81,8 @@ def test_key_follows_every_feature_option_and_not_the_others(trained) -> None:
 
 
 def test_key_follows_the_encoder_seed(trained, tiny_clip_args) -> None:
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, build_encoder
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, build_encoder
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     keys = [build_encoder(ClipConfig(model=TINY_TEST_MODEL, pretrained=None, device="cpu", seed=s)).cache_key()
             for s in (0, 0, 1)]
@@ -129,7 +131,8 @@ def test_key_follows_the_architecture_file_and_the_checkpoint_file(tmp_path: Pat
     """A --clip.model-config JSON or a --clip.checkpoint file changed in place under the same path changes the key."""
     import json
 
-    from nvsmask3d.features.clip import TINY_TEST_MODEL_CONFIG, ClipConfig, build_encoder
+    from nvsmask3d.features.clip import TINY_TEST_MODEL_CONFIG, build_encoder
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     arch = tmp_path / "tiny-edited.json"
     arch.write_text(json.dumps(TINY_TEST_MODEL_CONFIG))

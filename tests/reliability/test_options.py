@@ -186,8 +186,8 @@ def test_prompts_takes_the_eval_options(cli) -> None:
     """nvsmask3d prompts declares none of the view options itself: they are EvalConfig's, checked in one place."""
     import dataclasses
 
-    from nvsmask3d.eval.labelling import EvalConfig
     from nvsmask3d.scripts.prompts import Prompts
+    from nvsmask3d.settings.eval_options import EvalConfig
 
     own = {f.name for f in dataclasses.fields(Prompts)}
     assert own == {"load_config", "save_prompts", "settings", "proposals_path", "max_proposals"}

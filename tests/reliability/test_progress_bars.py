@@ -62,7 +62,8 @@ def encoder(tmp_path_factory):
     """The tiny CLIP on the CPU, 4 prompts per chunk."""
     import open_clip
 
-    from nvsmask3d.features.clip import ClipConfig, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.features.clip import ClipEncoder, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     name = register_tiny_test_model(tmp_path_factory.mktemp("clip_cfg"))
     torch.manual_seed(0)

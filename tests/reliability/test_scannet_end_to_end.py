@@ -22,9 +22,9 @@ def test_scannet200_trains_evaluates_scores_and_benchmarks(tmp_path: Path):
     from nvsmask3d.data.benchmark_io import read_ground_truth, read_predictions
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig
-    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scene import load_trained_scene
     from nvsmask3d.scripts.eval import Eval
+    from nvsmask3d.settings.clip_options import ClipConfig
     from nvsmask3d.train_run import build_trainer_config, train
 
     root = tmp_path / "scannet"

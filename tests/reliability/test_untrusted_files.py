@@ -282,7 +282,8 @@ def test_sam_checkpoint_with_a_pickled_object_is_refused(tmp_path: Path, marker:
 
 
 def test_clip_checkpoint_with_a_pickled_object_is_refused(tmp_path: Path, marker: Path) -> None:
-    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipConfig, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.features.clip import TINY_TEST_MODEL, ClipEncoder, register_tiny_test_model
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     register_tiny_test_model()
     path = poison(tmp_path / "clip.pt", marker, lambda m: {"state_dict": {"visual.proj": m}})

@@ -34,7 +34,7 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
 
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.settings import EvalConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.testing.doubles import ClassTextDouble
     from nvsmask3d.viewer.frustums import c2w_to_viser
     from nvsmask3d.viewer.panel import NVSMask3DPanel

@@ -184,7 +184,7 @@ def test_a_template_format_cannot_fill_is_one_line_in_every_command(cli, run_con
 
 @pytest.mark.parametrize("template", list(BAD_TEMPLATES))
 def test_a_template_format_cannot_fill_is_one_line_in_the_viewer(pipeline, template: str) -> None:
-    from nvsmask3d.eval.settings import EvalConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession
 
     with pytest.raises(UserInputError) as err:

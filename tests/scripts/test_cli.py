@@ -86,10 +86,10 @@ def test_clip_settings_are_one_nested_config_and_the_flat_flags_are_refused(tmp_
     """`--clip.model` etc. (the nested ClipConfig); the flat `--clip-model` spelling of earlier drafts is refused."""
     import tyro
 
-    from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scripts.cli import Commands
     from nvsmask3d.scripts.eval import Eval
     from nvsmask3d.scripts.query import Query
+    from nvsmask3d.settings.clip_options import ClipConfig
 
     ckpt = tmp_path / "w.pt"
     nested = ["eval", "--load-config", "a.yml", "--clip.model", "ViT-B-32", "--clip.checkpoint", str(ckpt),

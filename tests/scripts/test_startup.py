@@ -59,15 +59,3 @@ def test_ap_imports_no_torch(tmp_path: Path) -> None:
     args = ["ap", "--pred-path", "pred", "--gt-path", "gt", "--output", "results.json"]
     assert _heavy_modules_of(args, tmp_path) == []
     assert json.loads((tmp_path / "results.json").read_text())["AP"] == 1.0
-
-
-def test_the_moved_options_are_the_ones_the_implementations_use() -> None:
-    from nvsmask3d.eval import labelling, settings
-    from nvsmask3d.features import clip, clip_config, confidence, labels
-    from nvsmask3d.nvs import prompt_kind_names
-    from nvsmask3d.nvs.prompts import kinds
-
-    assert labelling.EvalConfig is settings.EvalConfig
-    assert clip.ClipConfig is clip_config.ClipConfig
-    assert labels.Confidence is confidence.Confidence and labels.check_confidence is confidence.check_confidence
-    assert kinds.PromptKind is prompt_kind_names.PromptKind

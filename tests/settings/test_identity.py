@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from nvsmask3d.features.clip_config import ClipConfig
+from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.identity import clip_identity, digest, file_stamp, jsonable
 
 

@@ -10,7 +10,7 @@ import textwrap
 import pytest
 
 from nvsmask3d.data.scene_metadata import DatasetDefaults
-from nvsmask3d.eval.settings import EvalConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 
 REPLICA = DatasetDefaults(depth_tolerance=0.4, top_k=15, class_list="replica")
@@ -72,7 +72,10 @@ def test_the_floor_imports_without_torch_nerfstudio_or_open_clip():
                 if name.split(".")[0] in ("torch", "nerfstudio", "open_clip"):
                     raise ImportError("blocked: " + name)
         sys.meta_path.insert(0, Block())
-        import nvsmask3d.settings.run, nvsmask3d.settings.identity
+        import importlib, pkgutil
+        import nvsmask3d.settings as floor
+        for module in pkgutil.iter_modules(floor.__path__):
+            importlib.import_module("nvsmask3d.settings." + module.name)
         print("ok")
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)

@@ -53,9 +53,10 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
     import viser.transforms as vtf
     from viser import _messages as msgs
 
-    from nvsmask3d.eval.labelling import EvalConfig, make_views_config, run_settings
+    from nvsmask3d.eval.labelling import make_views_config, run_settings
     from nvsmask3d.nvs.views import select_views
     from nvsmask3d.scene import load_scene_proposals
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.panel import CAMERAS, MEDIAN_NODE, NODE_ROOT, NVSMask3DPanel
 
     panel = demo_viewer.pipeline.viewer_control.panel
@@ -133,8 +134,9 @@ def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root
 
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.labelling import EvalConfig, scene_features
+    from nvsmask3d.eval.labelling import scene_features
     from nvsmask3d.features.labels import query
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession
 
@@ -188,7 +190,7 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
     from nvsmask3d.console import UserInputError
     from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
-    from nvsmask3d.eval.labelling import EvalConfig
+    from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession
 

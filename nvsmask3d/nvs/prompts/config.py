@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from typing import Literal, Tuple
 
 from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES
-from nvsmask3d.nvs.prompts.kinds import PROMPT_KINDS, PromptKind, PromptKindSpec, ReferenceKind
+from nvsmask3d.nvs.prompts.kinds import PROMPT_KINDS, PromptKindSpec, ReferenceKind
+from nvsmask3d.settings.prompt_kinds import PromptKind
 
 OcclusionRule = Literal["object-render", "points"]
 

@@ -23,7 +23,6 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from nvsmask3d.nvs.prompt_kind_names import PromptKind  # noqa: F401  (re-exported; kept apart for torch-free options)
 from nvsmask3d.nvs.prompts.blur import blur_prompts
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, multi_level_boxes
 from nvsmask3d.nvs.prompts.masks import mask_boxes

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-from nvsmask3d.features.confidence import Confidence, check_confidence
-from nvsmask3d.features.text_template import check_template
-from nvsmask3d.nvs.prompt_kind_names import PromptKind
+from nvsmask3d.settings.confidence import Confidence, check_confidence
+from nvsmask3d.settings.prompt_kinds import PromptKind
 from nvsmask3d.settings.ranges import check_options
+from nvsmask3d.settings.template import check_template
 
 
 @dataclass
