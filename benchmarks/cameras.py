@@ -15,6 +15,7 @@ import torch
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.nvs.cameras import aim_cameras, geometric_median, interpolate_poses_batched
 
 
@@ -68,7 +69,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--instances", type=int, default=100)
-    parser.add_argument("--top-k", type=int, default=15)
+    replica = get_profile("replica").defaults  # the paper's Replica settings, from the dataset's profile
+    parser.add_argument("--top-k", type=int, default=replica.top_k)
     parser.add_argument("--n-interp", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")

@@ -47,6 +47,7 @@ from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points, _
 import nvsmask3d.nvs.views as views_mod  # noqa: E402
 from nvsmask3d.console import CONSOLE  # noqa: E402
 from nvsmask3d.data.classes import get_class_list  # noqa: E402
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.demo import writer  # noqa: E402
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa: E402
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
@@ -359,7 +360,8 @@ def main() -> None:
     ap.add_argument("--train-only", action="store_true", help="stop after training (no evaluation)")
     ap.add_argument("--scene-only", action="store_true",
                     help="write the synthetic scene and stop (no gsplat needed: e.g. while gsplat compiles)")
-    ap.add_argument("--top-k", type=int, default=15, help="reference views per proposal")
+    replica = get_profile("replica").defaults  # the paper's Replica settings, from the dataset's profile
+    ap.add_argument("--top-k", type=int, default=replica.top_k, help="reference views per proposal")
     ap.add_argument("--n-interp", type=int, default=1, help="interpolated views per pair")
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"],
                     help="prompt of the interpolated views")

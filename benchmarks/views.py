@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points  # noqa: E402
 
 from nvsmask3d.console import CONSOLE  # noqa: E402
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.nvs.cameras import geometric_median, interpolate_poses_batched  # noqa: E402
 from nvsmask3d.nvs.prompts import SEGMENTED_BACKGROUND, PromptConfig  # noqa: E402
 from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts  # noqa: E402
@@ -83,7 +84,9 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=1200)
     ap.add_argument("--height", type=int, default=680)
     ap.add_argument("--proposals", type=int, default=100)
-    ap.add_argument("--top-k", type=int, default=15)
+    replica = get_profile("replica").defaults  # the paper's Replica settings, from the dataset's profile
+    ap.add_argument("--top-k", type=int, default=replica.top_k)
+    ap.add_argument("--delta", type=float, default=replica.depth_tolerance)
     ap.add_argument("--n-interp", type=int, default=1)
     ap.add_argument("--prompt-proposals", type=int, default=None, help="default: all on CUDA, 3 on CPU")
     ap.add_argument("--devices", nargs="+", default=None)
@@ -109,11 +112,11 @@ def main() -> None:
         dev = torch.device(name)
         pts, m = points.to(dev), masks.to(dev)
         scene = SceneCameras(pts, c2w.to(dev), K.to(dev), (args.width, args.height), depth.to(dev))
-        config = ViewsConfig(visibility=VisibilityConfig(top_k=args.top_k), n_interp=args.n_interp,
+        config = ViewsConfig(visibility=VisibilityConfig(delta=args.delta, top_k=args.top_k), n_interp=args.n_interp,
                              prompts=PromptConfig(kind="segmented-gaussian",
                                                   drop_occluded_views=args.drop_occluded_views))
         scores, t_vis = _time(
-            lambda: visibility_scores(pts, m, scene.c2w, scene.K, scene.image_size, scene.depth, 0.4), dev
+            lambda: visibility_scores(pts, m, scene.c2w, scene.K, scene.image_size, scene.depth, args.delta), dev
         )
         top, t_top = _time(lambda: top_k_views(scores, args.top_k), dev)
         med, t_med = _time(lambda: geometric_median(pts, m), dev)

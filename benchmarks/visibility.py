@@ -25,6 +25,7 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.depth import load_depth_maps
+from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.nvs.visibility import AUTO, default_max_elements, top_k_views, visibility_scores
 
 ROOM_HALF = torch.tensor([3.0, 1.5, 2.5])
@@ -135,8 +136,9 @@ def main() -> None:
     ap.add_argument("--proposals", type=int, default=100)
     ap.add_argument("--min-size", type=int, default=2_000)
     ap.add_argument("--max-size", type=int, default=50_000)
-    ap.add_argument("--delta", type=float, default=0.4)
-    ap.add_argument("--top-k", type=int, default=15)
+    replica = get_profile("replica").defaults  # the paper's Replica settings, from the dataset's profile
+    ap.add_argument("--delta", type=float, default=replica.depth_tolerance)
+    ap.add_argument("--top-k", type=int, default=replica.top_k)
     ap.add_argument("--max-elements", type=int, nargs="+", default=[AUTO], help="chunk budgets (0: the default)")
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per setting (the best is reported)")
     ap.add_argument("--devices", nargs="+", default=None, help="default: cpu, and cuda when available")

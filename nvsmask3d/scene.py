@@ -28,10 +28,13 @@ from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_g
 from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
+from nvsmask3d.data.vocabulary import vocabulary_names
 from nvsmask3d.datasets.registry import plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
-from nvsmask3d.nvs.visibility import VisibilityConfig, render_depth_maps
+from nvsmask3d.nvs.visibility import RENDER_DEPTH_CHUNK, render_depth_maps
+from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.ranges import check_options
+from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 
 if TYPE_CHECKING:  # the model imports nerfstudio; the scene record and the labelling stages do not need it
     from nvsmask3d.model import NVSMask3DModel
@@ -87,6 +90,14 @@ class TrainedScene:
     ) -> dict:
         """The model's ``render_poses`` (the views stage's RenderFn); see :func:`render_locked`."""
         return render_locked(self.model, self.model_lock, c2w, K, width, height, point_mask, depth_only=depth_only)
+
+
+def run_settings(trained: TrainedScene, options: EvalConfig) -> RunSettings:
+    """The scene's :class:`~nvsmask3d.settings.run.RunSettings`: the command's options with the scene's dataset
+    defaults filled in. The one place a scene's settings are resolved; results.json and the caches record it."""
+    meta = trained.metadata
+    vocabulary = tuple(vocabulary_names(options.vocabulary)) if options.vocabulary is not None else None
+    return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary)
 
 
 def render_locked(
@@ -272,7 +283,7 @@ def trained_scene_from_pipeline(
         def render_depth(c2w_chunk: Tensor, K_chunk: Tensor, w: int, h: int) -> Tensor:
             return render_locked(model, model_lock, c2w_chunk, K_chunk, w, h)["depth"][..., 0]
 
-        depth = render_depth_maps(render_depth, c2w, K, (W, H), chunk=VisibilityConfig().render_chunk)
+        depth = render_depth_maps(render_depth, c2w, K, (W, H), chunk=RENDER_DEPTH_CHUNK)
     scene = SceneCameras(
         points=model.means.detach().float(),
         c2w=c2w,

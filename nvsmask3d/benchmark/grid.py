@@ -16,9 +16,7 @@ grids share is evaluated once. The rows are those of the paper (``docs/method.md
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 import typing
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -27,6 +25,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 from nvsmask3d.console import UserInputError
 from nvsmask3d.nvs.prompts import PROMPT_KINDS
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.identity import digest
 
 
 @dataclass(frozen=True)
@@ -283,8 +282,7 @@ def table_names(configs: Sequence[GridConfig]) -> List[str]:
 
 def settings_hash(settings: EvalConfig, extra: Dict[str, Any]) -> str:
     """Digest of a configuration's full evaluation settings and whatever else decides its results (``extra``)."""
-    payload = {"settings": asdict(settings), **extra}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return digest({"settings": asdict(settings), **extra})
 
 
 def requires_sam(configs: Sequence[GridConfig], base: EvalConfig) -> List[str]:

@@ -35,6 +35,7 @@ from nvsmask3d.data.ownership import BENCHMARK, check_output_place, check_owned_
 from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.identity import clip_identity, digest
 
 SPEC_FILE = "benchmark.json"
 FORMAT_VERSION = 1
@@ -188,14 +189,6 @@ def scene_folder(spec: BenchmarkSpec, scene: str) -> Path:
 # ------------------------------------------------------------------------------------------------------------------
 
 
-def file_stamp(path: Optional[Path]) -> Optional[List[Any]]:
-    """[resolved path, mtime_ns, size] of a file (a replaced or rewritten file gets a new stamp); None for None."""
-    if path is None:
-        return None
-    p = Path(path)
-    return [str(p.resolve()), p.stat().st_mtime_ns, p.stat().st_size] if p.exists() else [str(p), None, None]
-
-
 def data_fingerprint(folder: Path) -> str:
     """Digest of the names, sizes and modification times of every file of a scene folder (repaired or replaced
     data makes a new run)."""
@@ -216,7 +209,7 @@ def train_hash(spec: BenchmarkSpec, scene: str) -> str:
     payload = {"dataset": spec.dataset, "data": str(Path(spec.data).resolve()), "scene": scene, "steps": t.steps,
                "device": t.device, "rasterizer": t.rasterizer, "train_args": list(t.train_args),
                "files": data_fingerprint(scene_folder(spec, scene))}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
+    return digest(payload, 12)
 
 
 def run_dir(spec: BenchmarkSpec, scene: str) -> Path:
@@ -243,21 +236,6 @@ def finished_run(spec: BenchmarkSpec, scene: str) -> Optional[Dict[str, Any]]:
     if not Path(done["config"]).is_file() or not Path(done["checkpoint"]).is_file():
         return None
     return done
-
-
-CLIP_RUNTIME_FIELDS = ("batch_size", "device", "cache_dir")
-"""ClipConfig fields that say where and in what chunks CLIP runs, not which features it gives."""
-
-
-def clip_identity(clip: ClipConfig) -> Dict[str, Any]:
-    """What decides the CLIP features: every ClipConfig field but :data:`CLIP_RUNTIME_FIELDS`, files (weights,
-    architecture JSON) by their :func:`file_stamp`."""
-    out: Dict[str, Any] = {}
-    for f in dataclasses.fields(clip):
-        if f.name not in CLIP_RUNTIME_FIELDS:
-            value = getattr(clip, f.name)
-            out[f.name] = file_stamp(value) if isinstance(value, Path) else value
-    return out
 
 
 def config_hash(spec: BenchmarkSpec, scene: str, config: GridConfig, checkpoint: Optional[Sequence]) -> str:

@@ -29,7 +29,7 @@ import hashlib
 import io
 import json
 import os
-from dataclasses import asdict, dataclass, fields, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Sequence
 
@@ -38,19 +38,22 @@ from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning
-from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
+from nvsmask3d.data.io import DiskFullError, atomic_write_bytes
 from nvsmask3d.data.untrusted import load_torch_file
+from nvsmask3d.settings import identity
+from nvsmask3d.settings.identity import file_stamp, jsonable
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 """Bumped whenever the prompts or features of a configuration change (v3: SAM rounds of points without the +0.5
-shift, the interpolated-view protocol's occlusion handling, content-based keys)."""
+shift, the interpolated-view protocol's occlusion handling, content-based keys; v4: keyed by the resolved settings
+and the one CLIP identity of :mod:`nvsmask3d.settings.identity`)."""
 
 NOT_FEATURE_FIELDS = frozenset(
-    {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "save_prompts",
-     "vocabulary"}
+    {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "vocabulary",
+     "class_list", "dataset", "sources"}
 )
-"""``EvalConfig`` fields that change neither a prompt nor a prompt feature (they act after the features, or only on
-scheduling); every other field is part of the key."""
+""":class:`~nvsmask3d.settings.run.RunSettings` fields that change neither a prompt nor a prompt feature (they act
+after the features, only on scheduling, or say where a value came from); every other field is part of the key."""
 
 SCHEDULING_KNOBS = frozenset(
     {"render_chunk", "batched", "group_views", "image_workers", "image_cache_bytes", "window_renders"}
@@ -66,7 +69,7 @@ def files_fingerprint(paths: Iterable[os.PathLike | str], hash_contents: bool = 
     digest = hashlib.sha256()
     count = 0
     for path in paths:
-        digest.update(json.dumps(file_fingerprint(path, hash_contents)).encode())
+        digest.update(json.dumps(file_stamp(path, hash_contents)).encode())
         count += 1
     return {"count": count, "digest": digest.hexdigest()}
 
@@ -75,19 +78,7 @@ def config_key(config: Any, exclude: Iterable[str] = ()) -> Dict[str, Any]:
     """The dataclass ``config`` as a dict, without the fields named in ``exclude`` (values made JSON-able)."""
     assert is_dataclass(config), type(config)
     skip = set(exclude)
-    return {f.name: _jsonable(getattr(config, f.name)) for f in fields(config) if f.name not in skip}
-
-
-def _jsonable(value: Any) -> Any:
-    if is_dataclass(value):
-        return {k: _jsonable(v) for k, v in asdict(value).items()}
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    return str(value)
+    return {f.name: jsonable(getattr(config, f.name)) for f in fields(config) if f.name not in skip}
 
 
 def views_key(views_config: Any) -> Dict[str, Any]:
@@ -98,13 +89,12 @@ def views_key(views_config: Any) -> Dict[str, Any]:
             return {k: strip(v) for k, v in d.items() if k not in SCHEDULING_KNOBS}
         return d
 
-    return strip(_jsonable(views_config))
+    return strip(jsonable(views_config))
 
 
 def digest(payload: Dict[str, Any]) -> str:
-    """A 16-hex-digit key of a JSON-able payload (with the cache version)."""
-    text = json.dumps({"version": CACHE_VERSION, **payload}, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    """The key of a JSON-able payload, with the cache version (:func:`nvsmask3d.settings.identity.digest`)."""
+    return identity.digest({"version": CACHE_VERSION, **payload})
 
 
 def scene_inputs_key(
@@ -118,10 +108,10 @@ def scene_inputs_key(
 ) -> Dict[str, Any]:
     """The file part of the key: checkpoints, images, points, proposals and (sensor depth only) the depth maps."""
     return {
-        "checkpoints": [file_fingerprint(c, hash_contents) for c in sorted(str(c) for c in checkpoints)],
+        "checkpoints": [file_stamp(c, hash_contents) for c in sorted(str(c) for c in checkpoints)],
         "images": files_fingerprint(image_files, hash_contents),
-        "points": file_fingerprint(points_file, hash_contents),
-        "proposals": file_fingerprint(proposals_file, hash_contents),
+        "points": file_stamp(points_file, hash_contents),
+        "proposals": file_stamp(proposals_file, hash_contents),
         "depth_source": depth_source,
         "depth": files_fingerprint(depth_files or [], hash_contents) if depth_source == "sensor" else None,
     }

@@ -4,7 +4,7 @@
 One JSON file per scene and configuration, ``<run>/nvsmask3d_cache/labels_<key>.json``. The key covers what makes
 the labels: the scene's input files (checkpoints, images, points, proposals, sensor depth; the fingerprints of the
 feature cache), every evaluation option except the pure scheduling ones (:data:`NOT_LABEL_FIELDS`; ``--vocabulary`` by its names) and the CLIP
-identity (:func:`clip_identity`: which weights, not where they run). An entry holds the rows of the scene's
+identity (:func:`nvsmask3d.settings.identity.clip_identity`: which weights, not where they run). An entry holds the rows of the scene's
 proposals that got a label, their label ids, the class names, their scores, and the class list they were chosen
 from, so a class list other than the dataset's (a vocabulary) reaches the export unchanged.
 
@@ -29,20 +29,20 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, exception_line, print_warning
 from nvsmask3d.data.classes import ClassList, get_class_list
-from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
-from nvsmask3d.data.vocabulary import VOCABULARY, labelling_classes, vocabulary_names
+from nvsmask3d.data.io import DiskFullError, atomic_write_bytes
+from nvsmask3d.data.vocabulary import VOCABULARY, labelling_classes
 from nvsmask3d.eval import feature_cache
+from nvsmask3d.scene import run_settings
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.identity import clip_identity
 
 LABEL_CACHE_VERSION = 2
 """Bumped when the entries' content changes (v2: the key and a digest of the content are recorded)."""
 
-NOT_LABEL_FIELDS = frozenset({"use_cache", "hash_inputs", "batched"})
-"""``EvalConfig`` fields that never change a label or a score (caching and scheduling only)."""
-
-CLIP_RUNTIME_FIELDS = frozenset({"batch_size", "device", "cache_dir", "image_tower"})
-"""``ClipConfig`` fields that say how CLIP runs, not which CLIP it is."""
+NOT_LABEL_FIELDS = frozenset({"use_cache", "hash_inputs", "batched", "sources"})
+""":class:`~nvsmask3d.settings.run.RunSettings` fields that never change a label or a score (caching and
+scheduling only, and where a value came from)."""
 
 
 @dataclass(frozen=True)
@@ -65,17 +65,6 @@ class CachedLabels:
     """Points of the scene when it was labelled."""
 
 
-def clip_identity(clip: ClipConfig) -> Dict[str, Any]:
-    """Which CLIP made the features: its options without :data:`CLIP_RUNTIME_FIELDS`, the weight and architecture
-    files by fingerprint (read without loading the model, so a cached entry is found without CLIP)."""
-    key = feature_cache.config_key(clip, CLIP_RUNTIME_FIELDS)
-    key["checkpoint"] = file_fingerprint(clip.checkpoint)
-    key["model_config"] = file_fingerprint(clip.model_config)
-    if clip.pretrained is not None or clip.checkpoint is not None:
-        key.pop("seed")  # only random weights depend on it
-    return key
-
-
 def labels_key(trained: Any, settings: EvalConfig, clip: ClipConfig) -> str:
     """The 16-hex-digit key of a scene's labels (see the module docstring); ``trained`` a
     :class:`~nvsmask3d.scene.TrainedScene`."""
@@ -85,9 +74,9 @@ def labels_key(trained: Any, settings: EvalConfig, clip: ClipConfig) -> str:
     source = meta.proposals_path if settings.proposals == "file" else meta.gt_path
     inputs = feature_cache.scene_inputs_key(ckpts, trained.image_filenames, meta.points_path, source,
                                             trained.depth_source, meta.depth_filenames)
-    options = feature_cache.config_key(settings, NOT_LABEL_FIELDS)
-    if settings.vocabulary is not None:  # the names, not the argument: an edited vocabulary file is another key
-        options["vocabulary"] = vocabulary_names(settings.vocabulary)
+    # resolved, so --top-k 15 and the Replica default are one key; the vocabulary by its names (an edited file is
+    # another key)
+    options = feature_cache.config_key(run_settings(trained, settings), NOT_LABEL_FIELDS)
     return feature_cache.digest({
         "labels": LABEL_CACHE_VERSION,
         "inputs": inputs,

@@ -28,13 +28,14 @@ from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.fusion import FusedFeatures, fuse
 from nvsmask3d.features.labels import classify, text_features_for_classes
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-from nvsmask3d.nvs.prompts import PromptBatch, PromptConfig
-from nvsmask3d.nvs.sam import SamConfig, SamRefiner
+from nvsmask3d.nvs.prompts import PromptBatch
+from nvsmask3d.nvs.sam import SamRefiner, sam_config
 from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
-from nvsmask3d.nvs.visibility import VisibilityConfig
-from nvsmask3d.scene import TrainedScene, load_scene_proposals
+from nvsmask3d.nvs.views import views_config as views_config_of
+from nvsmask3d.scene import TrainedScene, load_scene_proposals, run_settings
 from nvsmask3d.settings.eval_options import EvalConfig
-from nvsmask3d.settings.run import RunSettings, resolve_run_settings
+from nvsmask3d.settings.identity import file_stamp
+from nvsmask3d.settings.run import RunSettings
 
 
 @dataclass
@@ -69,20 +70,21 @@ class SceneResult:
     """What the scene was labelled with, every value resolved."""
 
 
-def features_cache_key(trained: TrainedScene, config: EvalConfig, views_config: ViewsConfig,
+def features_cache_key(trained: TrainedScene, settings: RunSettings, views_config: ViewsConfig,
                        clip_key: Dict[str, Any]) -> str:
-    """A digest of everything that determines a scene's prompt features (see :mod:`nvsmask3d.eval.feature_cache`)."""
+    """A digest of everything that determines a scene's prompt features (see :mod:`nvsmask3d.eval.feature_cache`):
+    its input files, its resolved settings (:class:`~nvsmask3d.settings.run.RunSettings`), views and encoder."""
     ckpt_dir = trained.checkpoint_dir
     ckpts = sorted(Path(ckpt_dir).glob("*.ckpt")) if ckpt_dir and Path(ckpt_dir).exists() else []
     meta = trained.metadata
-    source = meta.proposals_path if config.proposals == "file" else meta.gt_path
+    source = meta.proposals_path if settings.proposals == "file" else meta.gt_path
     inputs = feature_cache.scene_inputs_key(
         ckpts, trained.image_filenames, meta.points_path, source, trained.depth_source, meta.depth_filenames,
-        hash_contents=config.hash_inputs,
+        hash_contents=settings.hash_inputs,
     )
     return feature_cache.digest({
         "inputs": inputs,
-        "eval": feature_cache.config_key(config, feature_cache.NOT_FEATURE_FIELDS),
+        "eval": feature_cache.config_key(settings, feature_cache.NOT_FEATURE_FIELDS),
         "views": feature_cache.views_key(views_config),
         "clip": clip_key,
     })
@@ -102,43 +104,6 @@ class SceneFeatures:
     """Whether the prompt features came from the cache."""
 
 
-def run_settings(trained: TrainedScene, config: EvalConfig, class_list: Optional[ClassList] = None) -> RunSettings:
-    """The scene's :class:`~nvsmask3d.settings.run.RunSettings`: the options with the scene's dataset defaults
-    filled in (the one place they are resolved; results.json records it). ``class_list``: the vocabulary's classes,
-    recorded when ``config.vocabulary`` is given."""
-    meta = trained.metadata
-    vocabulary = tuple(class_list.eval_names) if config.vocabulary is not None and class_list is not None else None
-    return resolve_run_settings(config, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary)
-
-
-def make_views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
-    """The views/prompt settings of an evaluation, from its resolved settings."""
-    return ViewsConfig(
-        visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k,
-                                    depth_source=settings.depth_source),
-        n_interp=settings.n_interp,
-        prompts=PromptConfig(
-            kind=settings.prompt,
-            multi_level=settings.multi_level,
-            clip_size=clip_size,
-            drop_occluded_views=settings.drop_occluded_views,
-            min_mask_pixels=settings.min_mask_pixels,
-        ),
-        batched=settings.batched,
-        window_renders=settings.batched,
-    )
-
-
-def sam_config(config: EvalConfig) -> SamConfig:
-    """The SAM settings of an evaluation (docs/method.md#sam): the paper's 10 rounds of 5 points unless changed."""
-    return SamConfig(
-        checkpoint=config.sam_checkpoint,
-        model_type=config.sam_model_type,
-        rounds=config.sam_rounds,
-        points_per_round=config.sam_points_per_round,
-    )
-
-
 def expected_entry(trained: TrainedScene, encoder: EncoderProtocol, proposals: Proposals,
                    views_config: ViewsConfig) -> feature_cache.ExpectedEntry:
     """What a feature-cache entry of this scene, encoder and views can hold (checked whenever one is read)."""
@@ -152,26 +117,27 @@ def expected_entry(trained: TrainedScene, encoder: EncoderProtocol, proposals: P
 def scene_features(
     trained: TrainedScene,
     encoder: EncoderProtocol,
-    config: EvalConfig,
+    config: EvalConfig | RunSettings,
     refiner_override: Optional[SamRefiner] = None,
     on_prompts: Optional[Callable[[Proposals, PromptBatch], None]] = None,
 ) -> SceneFeatures:
     """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
 
+    ``config``: the command's options (resolved here for the scene) or the scene's resolved settings.
     ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
     ``on_prompts``: called with the proposals and the prompt batch that is encoded. The cache holds features, not
     images, so with ``on_prompts`` the cache is not read: the prompts are recomputed (and the cache rewritten).
     """
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
+    config = config if isinstance(config, RunSettings) else run_settings(trained, config)
     proposals = load_scene_proposals(trained, config.proposals)
-    views_config = make_views_config(run_settings(trained, config), int(encoder.image_size[0]))
+    views_config = views_config_of(config, int(encoder.image_size[0]))
     refiner = None
     if config.sam:
         refiner = refiner_override or SamRefiner(sam_config(config))
     masks = proposals.masks.to(trained.scene.points.device)
-    sam_key = {"sam": config.sam,
-               "checkpoint": feature_cache.file_fingerprint(config.sam_checkpoint if config.sam else None),
+    sam_key = {"sam": config.sam, "checkpoint": file_stamp(config.sam_checkpoint),
                "override": type(refiner_override).__name__}
     key = features_cache_key(trained, config, views_config, {**encoder.cache_key(), **sam_key})
     cache_file = None if trained.cache_dir is None else Path(trained.cache_dir) / f"features_{key}.pt"
@@ -240,7 +206,8 @@ def evaluate_scene(
     ``on_prompts``: instead, a hook given the proposals and the prompt batch (as :func:`scene_features` takes it)."""
     if save_prompts is not None:
         on_prompts = prompt_sheet_writer(save_prompts, trained.name)
-    sf = scene_features(trained, encoder, config, on_prompts=on_prompts)
+    settings = run_settings(trained, config)
+    sf = scene_features(trained, encoder, settings, on_prompts=on_prompts)
     proposals, fused, timings = sf.proposals, sf.fused, sf.timings
     t = time.perf_counter()
     text = text_features_for_classes(encoder, list(class_list.eval_names), template=config.template).cpu()
@@ -269,7 +236,7 @@ def evaluate_scene(
         cached_features=sf.cached,
         proposal_ids=proposals.source_index[keep].cpu(),
         proposal_rows=torch.nonzero(keep.cpu()).flatten(),
-        settings=run_settings(trained, config, class_list),
+        settings=settings,
     )
 
 

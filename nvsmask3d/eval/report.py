@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence
 
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.eval.ap import jsonable
+from nvsmask3d.settings import identity
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 
@@ -66,7 +67,8 @@ def results_report(
             }
             for r in results
         },
-        "config": {**asdict(settings), **resolved_settings(results), "clip_model": clip.model, "clip_pretrained": clip.pretrained,
+        "config": {**asdict(settings), **resolved_settings(results), "clip": resolved_clip(clip),
+                   "clip_model": clip.model, "clip_pretrained": clip.pretrained,
                    "clip_seed": clip.seed, "clip_checkpoint": str(clip.checkpoint) if clip.checkpoint else None,
                    "scenes": [str(s) for s in scenes], "save_prompts": save_prompts},
     }
@@ -77,6 +79,11 @@ def results_report(
     if random_weights:
         report["warning"] = RANDOM_WEIGHTS_WARNING
     return report
+
+
+def resolved_clip(clip: ClipConfig) -> Dict[str, Any]:
+    """Every CLIP option, with the precision as it ran ('auto' resolved: fp16 on CUDA, fp32 on the CPU)."""
+    return {**identity.jsonable(clip), "precision": identity.resolved_precision(clip)}
 
 
 def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:

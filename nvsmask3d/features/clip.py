@@ -32,7 +32,6 @@ Decisions:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -47,12 +46,12 @@ from rich.markup import escape
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning, progress_bar
-from nvsmask3d.data.io import file_fingerprint
 from nvsmask3d.data.untrusted import refused_torch_load
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable
 from nvsmask3d.settings.clip_options import ClipConfig, Precision
+from nvsmask3d.settings.identity import clip_identity
 from nvsmask3d.settings.template import fill_template
 
 #: open_clip architecture registered by :func:`register_tiny_test_model`: a 2-layer ViT (width 64, 32 px input,
@@ -317,21 +316,10 @@ class ClipEncoder:
 
     # ------------------------------------------------------------------------------------------------------
     def cache_key(self) -> Dict[str, Any]:
-        """What identifies these features: the architecture (its resolved open_clip config, not only its name), the
-        weights' source (a checkpoint file by path, size and modification time) and the precision."""
-        arch = json.dumps(self._architecture, sort_keys=True, default=str)
-        key = {
-            "type": type(self).__name__,
-            "model": self.config.model,
-            "architecture": hashlib.sha256(arch.encode()).hexdigest()[:16],
-            "weights": self.weights_source,
-            "checkpoint": file_fingerprint(self.config.checkpoint),
-            "precision": str(self.precision),
-            "quick_gelu": self.config.quick_gelu,
-        }
-        if self.random_weights:
-            key["seed"] = int(self.config.seed)
-        return key
+        """What identifies these features: the one CLIP identity of the options
+        (:func:`nvsmask3d.settings.identity.clip_identity`: architecture, weights, precision, QuickGELU; not where or
+        in what chunks CLIP runs), the precision as it was resolved here."""
+        return {"type": type(self).__name__, **clip_identity(self.config), "precision": str(self.precision)}
 
     @property
     def embedding_dim(self) -> int:

@@ -48,6 +48,7 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.untrusted import load_torch_file
+from nvsmask3d.settings.run import RunSettings
 
 if TYPE_CHECKING:  # pragma: no cover
     from segment_anything.modeling import Sam
@@ -103,6 +104,16 @@ class SamConfig:
             raise UserInputError(f"SAM encoder_batch must be >= 1, got {self.encoder_batch}")
         if self.checkpoint is not None:
             self.checkpoint = Path(self.checkpoint)
+
+
+def sam_config(settings: RunSettings) -> SamConfig:
+    """The SAM settings of one scene's evaluation, from its resolved settings (docs/method.md#sam)."""
+    return SamConfig(
+        checkpoint=Path(settings.sam_checkpoint) if settings.sam_checkpoint else None,
+        model_type=settings.sam_model_type,
+        rounds=settings.sam_rounds,
+        points_per_round=settings.sam_points_per_round,
+    )
 
 
 def import_segment_anything():

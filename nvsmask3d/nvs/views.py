@@ -33,6 +33,7 @@ from nvsmask3d.nvs.prompts import (
     view_maps,
 )
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
+from nvsmask3d.settings.run import RunSettings
 
 
 class RenderFn(Protocol):
@@ -72,8 +73,8 @@ ImageLoader = Callable[[int], Tensor]
 class ViewsConfig:
     """How the views of every proposal are chosen, synthesised and turned into prompts (paper defaults)."""
 
-    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
-    """Visibility score, depth tolerance and top-k (the paper's Replica settings; a scene's own: eval.labelling.make_views_config)."""
+    visibility: VisibilityConfig
+    """Visibility score, depth tolerance and top-k (a scene's own: :func:`views_config`)."""
     n_interp: int = 1
     """Novel views interpolated between each pair of consecutive top-k views (the paper's best: 1)."""
     prompts: PromptConfig = field(default_factory=lambda: PromptConfig(kind="segmented-gaussian"))
@@ -108,6 +109,24 @@ class ViewsConfig:
             raise ValueError(
                 f"ViewsConfig.group_views and image_workers must be >= 1, got {self.group_views}, {self.image_workers}"
             )
+
+
+def views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
+    """The views and prompts of one scene's evaluation, from its resolved settings (``clip_size``: the side of the
+    encoder's square input)."""
+    return ViewsConfig(
+        visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k),
+        n_interp=settings.n_interp,
+        prompts=PromptConfig(
+            kind=settings.prompt,
+            multi_level=settings.multi_level,
+            clip_size=clip_size,
+            drop_occluded_views=settings.drop_occluded_views,
+            min_mask_pixels=settings.min_mask_pixels,
+        ),
+        batched=settings.batched,
+        window_renders=settings.batched,
+    )
 
 
 @dataclass

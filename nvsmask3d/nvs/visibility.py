@@ -35,7 +35,7 @@ twice as fast as 2**22 there, the temporaries stay in the allocator's cache) and
 Typical use::
 
     meta = SceneMetadata.of(outputs.metadata)
-    cfg = VisibilityConfig(delta=meta.defaults.depth_tolerance, top_k=meta.defaults.top_k)
+    cfg = views_config(settings).visibility                          # δ and k resolved: nvsmask3d.nvs.views
     depth = sensor_depth(meta, len(c2w))                                              # nvsmask3d.data.depth
     scores = visibility_scores(points, masks, c2w, K, (W, H), depth, cfg.delta)      # [M, C]
     views, valid = top_k_views(scores, cfg.top_k, frame_indices)                       # [M, k] each
@@ -43,21 +43,16 @@ Typical use::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable, List, Literal, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from nvsmask3d.console import UserInputError, progress_bar
-from nvsmask3d.data.depth import load_depth_maps
+from nvsmask3d.console import progress_bar
 from nvsmask3d.data.intrinsics import scale_intrinsics
 from nvsmask3d.nvs.cameras import project_points
-
-DepthSource = Literal["sensor", "rendered"]
 
 # A float32 sum of 0/1 values is exact while the count stays below 2**24.
 _EXACT_FLOAT32_COUNT = 1 << 24
@@ -72,38 +67,23 @@ DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
 # ----------------------------------------------------------------------------------------------------------
 
 
+RENDER_DEPTH_CHUNK = 8
+"""Cameras rendered per call when the depth is rendered from the Gaussians (bounds the renderer's memory)."""
+
+
 @dataclass
 class VisibilityConfig:
-    """How reference views are chosen for every proposal (defaults: the paper's Replica settings; a scene's own come
-    from its resolved settings, :func:`nvsmask3d.eval.labelling.make_views_config`)."""
+    """How reference views are chosen for every proposal. No defaults for δ and k: they are the dataset's (its
+    profile in :mod:`nvsmask3d.datasets`), resolved with the command's options into a
+    :class:`~nvsmask3d.settings.run.RunSettings` (:func:`nvsmask3d.nvs.views.views_config`)."""
 
-    delta: float = 0.4
-    """Depth tolerance in metres: a point is visible iff |z - depth(u, v)| <= delta (paper: 0.4 Replica,
-    0.05 ScanNet++; OpenMask3D uses 0.2)."""
-    top_k: int = 15
-    """Number of reference views per proposal (paper: 15 Replica, 5 ScanNet++). Views with score 0 are never
-    chosen, so a proposal may get fewer."""
-    depth_source: DepthSource = "sensor"
-    """'sensor': the dataset's depth maps (read once per scene); 'rendered': depth rendered from the trained
-    Gaussians at every training camera (for captures without sensor depth, e.g. ScanNet++ DSLR)."""
+    delta: float
+    """Depth tolerance in the scene's units: a point is visible iff |z - depth(u, v)| <= delta."""
+    top_k: int
+    """Number of reference views per proposal. Views with score 0 are never chosen, so a proposal may get fewer."""
     max_elements: int = AUTO
     """Memory budget: (camera, point) pairs processed at once (about 150 bytes each at peak); 0: by device
     (2**20 on CPU, 2**24 on GPU)."""
-    render_chunk: int = 8
-    """Cameras rendered per call when depth_source is 'rendered'."""
-
-    def __post_init__(self) -> None:
-        if not (self.delta >= 0 and math.isfinite(self.delta)):
-            raise ValueError(f"VisibilityConfig.delta must be a finite number >= 0, got {self.delta}")
-        if self.top_k < 1:
-            raise ValueError(f"VisibilityConfig.top_k must be >= 1, got {self.top_k}")
-        if self.depth_source not in ("sensor", "rendered"):
-            raise ValueError(f"VisibilityConfig.depth_source must be 'sensor' or 'rendered', got {self.depth_source!r}")
-        if self.max_elements < 0 or self.render_chunk < 1:
-            raise ValueError(
-                f"VisibilityConfig.max_elements must be >= 0 and render_chunk >= 1, got {self.max_elements}, "
-                f"{self.render_chunk}"
-            )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -163,43 +143,6 @@ def render_depth_maps(
             progress.advance(task, hi - lo)
     assert out is not None
     return out
-
-
-def scene_depth_maps(
-    config: VisibilityConfig,
-    c2w: Float[Tensor, "c 3 4"],
-    K: Float[Tensor, "c 3 3"],
-    image_size: Tuple[int, int],
-    *,
-    depth_paths: Optional[Sequence[Optional[Union[str, Path]]]] = None,
-    unit_scale: Optional[float] = None,
-    depth_size: Optional[Tuple[int, int]] = None,
-    render_depth: Optional[RenderDepthFn] = None,
-    device: Optional[Union[str, torch.device]] = None,
-) -> Float[Tensor, "c hd wd"]:
-    """The depth maps that ``config.depth_source`` asks for: sensor maps read once, or rendered ones.
-
-    Raises:
-        UserInputError: sensor depth requested but there are no (or too few) depth maps.
-        ValueError: rendered depth requested without a renderer.
-    """
-    c = _check_cameras(c2w, K)
-    if config.depth_source == "sensor":
-        if depth_paths is None or len(depth_paths) == 0:
-            raise UserInputError(
-                "sensor depth requested (depth_source='sensor') but the dataset has no depth maps; "
-                "use depth_source='rendered'"
-            )
-        if len(depth_paths) != c:
-            raise UserInputError(f"{depth_paths[0]}: {len(depth_paths)} depth maps for {c} cameras")
-        if unit_scale is None:
-            raise UserInputError(f"{depth_paths[0]}: the depth unit (metres per stored value) is unknown")
-        return load_depth_maps(depth_paths, unit_scale, device=device, size=depth_size)
-    if render_depth is None:
-        raise ValueError("depth_source='rendered' needs a render_depth callable (the trained model's)")
-    return render_depth_maps(
-        render_depth, c2w, K, image_size, chunk=config.render_chunk, size=depth_size, device=device
-    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -526,12 +469,10 @@ def top_k_views(
 
 
 __all__: List[str] = [
-    "DepthSource",
     "TopKViews",
     "VisibilityConfig",
     "default_max_elements",
     "render_depth_maps",
-    "scene_depth_maps",
     "top_k_views",
     "visibility_scores",
     "visible_points",

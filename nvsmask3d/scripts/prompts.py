@@ -40,10 +40,9 @@ class Prompts:
     def main(self) -> None:
         import torch
 
-        from nvsmask3d.eval.labelling import make_views_config, run_settings
         from nvsmask3d.nvs.contact_sheet import save_contact_sheets
-        from nvsmask3d.nvs.views import build_view_prompts, select_views
-        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
+        from nvsmask3d.nvs.views import build_view_prompts, select_views, views_config
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config, run_settings
 
         check_options(self)  # --max-proposals and the settings' numbers: within their ranges
         check_eval_settings(self.settings)
@@ -57,7 +56,7 @@ class Prompts:
         proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path)
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
-        config = make_views_config(run_settings(trained, self.settings))
+        config = views_config(run_settings(trained, self.settings))
         t0 = time.perf_counter()
         masks = proposals.masks.to(trained.scene.points.device)
         views = select_views(trained.scene, masks, config)

@@ -22,13 +22,14 @@ class EvalConfig:
     n_interp: int = 1
     """Novel views between consecutive top-k views (0: reference views only, the OpenMask3D-like baseline)."""
     top_k: Optional[int] = None
-    """Reference views per proposal (default: 15 Replica, 5 ScanNet++)."""
+    """Reference views per proposal (default: the dataset's, from its profile; docs/datasets.md lists them)."""
     alpha: float = 0.5
     """WFB weight of the interpolated views, α in (0, 1]."""
     fusion: Literal["wfb", "average"] = "wfb"
     """Weighted Feature Balancing (the paper) or plain averaging of all view features (ablation)."""
     depth_threshold: Optional[float] = None
-    """Visibility depth tolerance in metres (default: 0.4 Replica, 0.05 ScanNet++)."""
+    """Visibility depth tolerance in the scene's units, metres for the packaged datasets (default: the dataset's,
+    from its profile; docs/datasets.md lists them)."""
     depth_source: Optional[Literal["sensor", "rendered"]] = None
     """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
     proposals: Literal["file", "gt"] = "file"

@@ -71,7 +71,7 @@ def clip_identity(clip: Any) -> Dict[str, Any]:
     key: Dict[str, Any] = {
         "model": clip.model,
         "model_config": file_stamp(clip.model_config),
-        "pretrained": None if clip.checkpoint is not None else clip.pretrained,
+        "pretrained": clip.pretrained,  # with a checkpoint too: with quick_gelu None the tag decides QuickGELU
         "checkpoint": file_stamp(clip.checkpoint),
         "precision": resolved_precision(clip),
         "quick_gelu": clip.quick_gelu,  # None: as the pretrained tag records it, which (model, pretrained) fix

@@ -3,7 +3,7 @@ proposal, their prompt images, CLIP labels and free-text queries.
 
 Everything heavy is built on first use and kept: the trained scene (sensor or rendered depth), the CLIP encoder and
 the fused proposal features (through ``nvsmask3d.eval.labelling.scene_features``, so the evaluation's feature cache is
-shared). Views come from ``select_views`` with ``make_views_config``, the code path of ``nvsmask3d eval``.
+shared). Views come from ``select_views`` with ``views_config``, the code path of ``nvsmask3d eval``.
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from nvsmask3d.data.classes import ClassList, get_class_list
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.vocabulary import parse_vocabulary
-from nvsmask3d.eval.labelling import SceneFeatures, make_views_config, scene_features
+from nvsmask3d.eval.labelling import SceneFeatures, scene_features
 from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.features.labels import DEFAULT_NEGATIVES, classify, query, text_features_for_classes
-from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views
+from nvsmask3d.nvs.views import ObjectViews, ViewsConfig, build_view_prompts, select_views, views_config
 from nvsmask3d.scene import TrainedScene, scene_proposals, trained_scene_from_pipeline
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
@@ -159,10 +159,10 @@ class ViewerSession:
 
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:
-        """``make_views_config`` of the features settings with the panel's top-k and N interp."""
+        """:func:`~nvsmask3d.nvs.views.views_config` of the features settings with the panel's top-k and N interp."""
         settings = dataclasses.replace(self.config.features, top_k=int(top_k), n_interp=int(n_interp))
         settings.validate()
-        return make_views_config(self.run_settings(settings))
+        return views_config(self.run_settings(settings))
 
     def views(self, instance: int, top_k: int, n_interp: int) -> ObjectViews:
         """``ObjectViews`` of one proposal (row 0), exactly as ``select_views`` computes them for all proposals."""

@@ -11,13 +11,10 @@ from pathlib import Path
 from nvsmask3d.benchmark.files import write_json
 from nvsmask3d.benchmark.grid import parse_configs
 from nvsmask3d.benchmark.spec import (
-    CLIP_RUNTIME_FIELDS,
     BenchmarkSpec,
     TrainOptions,
-    clip_identity,
     config_hash,
     data_fingerprint,
-    file_stamp,
     pending_configs,
     results_path,
     run_dir,
@@ -25,6 +22,7 @@ from nvsmask3d.benchmark.spec import (
 )
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.identity import CLIP_RUNTIME_FIELDS, clip_identity, file_stamp
 
 
 def _spec(tmp_path: Path, data: Path, **train) -> BenchmarkSpec:
@@ -60,7 +58,7 @@ def test_config_hash_follows_the_clip_identity_not_where_clip_runs(tmp_path: Pat
     weights.write_bytes(b"weights")
     arch.write_text("{}")
     spec = _spec(tmp_path, tmp_path / "data")
-    spec.clip = ClipConfig(model="m", pretrained=None, checkpoint=weights, model_config=arch)
+    spec.clip = ClipConfig(model="m", pretrained=None, checkpoint=weights, model_config=arch, precision="fp32")
     config = spec.configs[0]
 
     def chash(**clip) -> str:
@@ -82,10 +80,11 @@ def test_config_hash_follows_the_clip_identity_not_where_clip_runs(tmp_path: Pat
     h = chash()
     # Where and in what chunks CLIP runs does not change the result.
     assert chash(batch_size=7) == chash(device="cuda:1") == chash(cache_dir=tmp_path / "hub") == h
-    assert set(CLIP_RUNTIME_FIELDS) == {"batch_size", "device", "cache_dir"}
+    assert chash(image_tower="eager") == h
+    assert set(CLIP_RUNTIME_FIELDS) == {"batch_size", "device", "cache_dir", "image_tower"}
     identity = clip_identity(spec.clip)
     assert identity["checkpoint"] == file_stamp(weights) and identity["model_config"] == file_stamp(arch)
-    assert set(identity) == {f.name for f in dataclasses.fields(ClipConfig)} - set(CLIP_RUNTIME_FIELDS)
+    assert set(identity) == {f.name for f in dataclasses.fields(ClipConfig)} - set(CLIP_RUNTIME_FIELDS) - {"seed"}
 
 
 def test_pending_configs_needs_a_finished_run_and_matching_hashes(tmp_path: Path) -> None:

@@ -122,8 +122,8 @@ def test_the_dataparsers_write_their_profile_into_the_scene(tiny_demo_scene):
 @pytest.mark.slow
 def test_a_dataset_from_outside_the_package_runs_eval_and_benchmark(tmp_path: Path, toy_plugin, tiny_clip):
     from nvsmask3d.datasets.registry import get_profile
-    from nvsmask3d.eval.labelling import make_views_config, run_settings
-    from nvsmask3d.scene import load_trained_scene
+    from nvsmask3d.nvs.views import views_config
+    from nvsmask3d.scene import load_trained_scene, run_settings
     from nvsmask3d.scripts.eval import Eval
     from nvsmask3d.settings.clip_options import ClipConfig
     from nvsmask3d.settings.eval_options import EvalConfig
@@ -140,7 +140,7 @@ def test_a_dataset_from_outside_the_package_runs_eval_and_benchmark(tmp_path: Pa
     config_yml = config.get_base_dir() / "config.yml"
     trained = load_trained_scene(config_yml)
     assert (trained.dataset, trained.metadata.defaults) == ("toy", profile.defaults)
-    visibility = make_views_config(run_settings(trained, EvalConfig())).visibility
+    visibility = views_config(run_settings(trained, EvalConfig())).visibility
     assert (visibility.top_k, visibility.delta) == (2, 0.3)
     out = tmp_path / "eval" / "results.json"
     clip = ClipConfig(model=tiny_clip["name"], pretrained=None, checkpoint=tiny_clip["weights"], device="cpu")

@@ -13,10 +13,8 @@ from nvsmask3d.data.depth import load_depth_maps, sensor_depth
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.visibility import (
-    VisibilityConfig,
     default_max_elements,
     render_depth_maps,
-    scene_depth_maps,
     top_k_views,
     visibility_scores,
     visible_points,
@@ -216,10 +214,6 @@ def test_depth_shape_mismatch():
 
 
 def test_sensor_depth_missing_is_user_error():
-    _, c2w, K, _ = hand_scene()
-    cfg = VisibilityConfig()
-    with pytest.raises(UserInputError, match="rendered"):
-        scene_depth_maps(cfg, c2w, K, (W, H), depth_paths=None, unit_scale=1.0)
     with pytest.raises(UserInputError, match="rendered"):
         load_depth_maps([None, None], 1.0)
     with pytest.raises(UserInputError, match="rendered"):
@@ -266,12 +260,7 @@ def test_load_depth_maps_metres_and_sizes(tmp_path):
     bad.write_bytes(b"not a png")
     with pytest.raises(UserInputError, match=r"bad\.png"):
         load_depth_maps([paths[0], bad], 0.001)
-    # through the config dispatcher and the dataparser metadata
-    _, c2w, K, _ = hand_scene()
-    c2w5 = c2w[:1].expand(5, 3, 4)
-    K5 = K[:1].expand(5, 3, 3)
-    got = scene_depth_maps(VisibilityConfig(), c2w5, K5, (8, 6), depth_paths=paths, unit_scale=1 / 6553.5)
-    assert torch.equal(got, want)
+    # through the dataparser metadata
     meta = _meta(depth_filenames=paths, depth_unit_scale_factor=1 / 6553.5, depth_size=(8, 6))
     assert torch.equal(sensor_depth(meta, 5), want)
     with pytest.raises(UserInputError, match="5 depth maps for 4 cameras"):
@@ -289,14 +278,11 @@ def test_rendered_depth_option_matches_sensor():
         out[out == 0] = float("nan")  # "nothing rendered" comes back as NaN: must become 0 (invalid)
         return out
 
-    cfg = VisibilityConfig(depth_source="rendered", render_chunk=1)
-    rendered = scene_depth_maps(cfg, c2w, K, (W, H), render_depth=render_depth)
+    rendered = render_depth_maps(render_depth, c2w, K, (W, H), chunk=1)
     assert calls == [(1, W, H), (1, W, H)]
     assert torch.equal(rendered, depth)
     masks = masks_of(GROUPS)
     assert torch.equal(visibility_scores(pts, masks, c2w, K, (W, H), rendered, DELTA), expected_scores(GROUPS))
-    with pytest.raises(ValueError, match="render_depth"):
-        scene_depth_maps(cfg, c2w, K, (W, H))
 
     def wrong_shape(c2w_chunk, K_chunk, w, h):
         return torch.zeros(c2w_chunk.shape[0], h + 1, w)
@@ -367,23 +353,19 @@ def test_top_k_is_deterministic_on_large_ties():
 
 def test_config_for_dataset():
     from nvsmask3d.datasets.registry import get_profile
-    from nvsmask3d.eval.labelling import make_views_config
+    from nvsmask3d.nvs.views import views_config
     from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.settings.run import resolve_run_settings
 
     def visibility(name, has_depth=True, **options):
         settings = resolve_run_settings(EvalConfig(**options), get_profile(name).defaults, name, has_depth)
-        return make_views_config(settings).visibility
+        return views_config(settings)
 
     r, s = visibility("replica"), visibility("ScanNet++")
-    assert (r.delta, r.top_k, r.depth_source) == (0.4, 15, "sensor")
-    assert (s.delta, s.top_k) == (0.05, 5)
-    assert visibility("scannetpp", depth_source="rendered").depth_source == "rendered"
-    assert visibility("scannetpp", has_depth=False).depth_source == "rendered"
+    assert (r.visibility.delta, r.visibility.top_k) == (0.4, 15)
+    assert (s.visibility.delta, s.visibility.top_k) == (0.05, 5)
     with pytest.raises(ValueError, match="unknown dataset"):
         get_profile("kitti")
-    with pytest.raises(ValueError, match="depth_source"):
-        VisibilityConfig(depth_source="lidar")
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -11,8 +11,12 @@ import pytest
 import torch
 
 from nvsmask3d.eval import feature_cache
-from nvsmask3d.eval.labelling import features_cache_key, make_views_config, run_settings
+from nvsmask3d.eval.labelling import features_cache_key
+from nvsmask3d.nvs.views import views_config
+from nvsmask3d.scene import run_settings
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.identity import file_stamp
+from nvsmask3d.settings.run import RunSettings
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +28,8 @@ def trained(tiny_trained_demo):
 
 
 def _key(trained, config: Optional[EvalConfig] = None, clip=None) -> str:
-    config = config or EvalConfig()
-    return features_cache_key(trained, config, make_views_config(run_settings(trained, config)), clip or {"type": "t"})
+    settings = run_settings(trained, config or EvalConfig())
+    return features_cache_key(trained, settings, views_config(settings), clip or {"type": "t"})
 
 
 def _touched(path: Path, key_fn) -> str:
@@ -73,10 +77,10 @@ def test_key_follows_every_feature_option_and_not_the_others(trained) -> None:
     same = {"use_cache": False, "batched": False, "alpha": 0.3, "fusion": "average", "template": "a {}."}
     for name, value in same.items():
         assert _key(trained, dataclasses.replace(EvalConfig(), **{name: value})) == base, name
-    # Options added later are in the key unless listed as feature-neutral.
-    fields = {f.name for f in dataclasses.fields(EvalConfig)}
+    # Settings added later are in the key unless listed as feature-neutral.
+    fields = {f.name for f in dataclasses.fields(RunSettings)}
     assert {"use_cache", "hash_inputs", "batched", "template", "fusion", "alpha"} <= feature_cache.NOT_FEATURE_FIELDS
-    assert set(feature_cache.config_key(EvalConfig(), feature_cache.NOT_FEATURE_FIELDS)) == (
+    assert set(feature_cache.config_key(run_settings(trained, EvalConfig()), feature_cache.NOT_FEATURE_FIELDS)) == (
         fields - feature_cache.NOT_FEATURE_FIELDS)
 
 
@@ -94,11 +98,11 @@ def test_hash_inputs_sees_content_with_an_unchanged_mtime(tmp_path: Path) -> Non
     f = tmp_path / "0.png"
     f.write_bytes(b"\x89PNG one")
     st = f.stat()
-    before = [feature_cache.file_fingerprint(f), feature_cache.file_fingerprint(f, hash_contents=True)]
+    before = [file_stamp(f), file_stamp(f, hash_contents=True)]
     f.write_bytes(b"\x89PNG two")  # same size
     os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
-    assert feature_cache.file_fingerprint(f) == before[0]
-    assert feature_cache.file_fingerprint(f, hash_contents=True) != before[1]
+    assert file_stamp(f) == before[0]
+    assert file_stamp(f, hash_contents=True) != before[1]
 
 
 @pytest.mark.parametrize("content", [b"", b"PK\x03\x04truncated", b"\0" * 100])

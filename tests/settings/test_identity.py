@@ -54,7 +54,7 @@ def test_clip_identity_changes_with_what_changes_features(tmp_path):
     weights = tmp_path / "w.pt"
     weights.write_bytes(b"1")
     with_file = clip_identity(ClipConfig(device="cpu", checkpoint=weights))
-    assert with_file["checkpoint"] == file_stamp(weights) and with_file["pretrained"] is None
+    assert with_file["checkpoint"] == file_stamp(weights) and with_file["pretrained"] == "openai"
     weights.write_bytes(b"22")
     assert clip_identity(ClipConfig(device="cpu", checkpoint=weights)) != with_file
 

@@ -53,9 +53,8 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
     import viser.transforms as vtf
     from viser import _messages as msgs
 
-    from nvsmask3d.eval.labelling import make_views_config, run_settings
-    from nvsmask3d.nvs.views import select_views
-    from nvsmask3d.scene import load_scene_proposals
+    from nvsmask3d.nvs.views import select_views, views_config
+    from nvsmask3d.scene import load_scene_proposals, run_settings
     from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.panel import CAMERAS, MEDIAN_NODE, NODE_ROOT, NVSMask3DPanel
 
@@ -76,7 +75,7 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
 
     for top_k, n_interp in ((None, None), (4, 2)):
         settings = EvalConfig() if top_k is None else EvalConfig(top_k=top_k, n_interp=n_interp)
-        views = select_views(trained.scene, proposals.masks, make_views_config(run_settings(trained, settings)))
+        views = select_views(trained.scene, proposals.masks, views_config(run_settings(trained, settings)))
         k_req = settings.top_k or 15
         m = int(torch.nonzero(views.top_k.num_views == k_req)[0 if top_k is None else 1])
         panel.select_instance(m, top_k, n_interp)
@@ -116,7 +115,7 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
     panel.select_instance(m, 2, 1)
     assert [s.kind for s in panel.specs] == ["reference", "reference", "interpolated"]
     one = proposals.masks[m : m + 1]
-    config = make_views_config(run_settings(trained, EvalConfig(top_k=2, n_interp=1)))
+    config = views_config(run_settings(trained, EvalConfig(top_k=2, n_interp=1)))
     views = select_views(trained.scene, one, config)
     batch = build_view_prompts(trained.scene, one, views, trained.render, trained.load_image, config, progress=False)
     assert len(batch) == 3

@@ -1,0 +1,46 @@
+"""results.json records the resolved settings of every dataset: the profile's top-k and δ, never null."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from nvsmask3d.datasets.registry import get_profile, profile_names
+from nvsmask3d.eval.labelling import SceneResult
+from nvsmask3d.eval.report import results_report, settings_line
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.run import resolve_run_settings
+
+
+def _result(dataset: str, options: EvalConfig) -> SceneResult:
+    profile = get_profile(dataset)
+    return SceneResult(name="s0", dataset=profile.name, masks=torch.zeros(1, 4, dtype=torch.bool),
+                       label_ids=torch.zeros(1, dtype=torch.long), scores=torch.ones(1), num_proposals=1,
+                       dropped_no_view=0, gt_ids=None, ignore_path=None,
+                       settings=resolve_run_settings(options, profile.defaults, profile.name, True))
+
+
+@pytest.mark.parametrize("dataset", profile_names())
+def test_results_json_carries_the_datasets_top_k_and_depth_threshold(dataset: str) -> None:
+    defaults = get_profile(dataset).defaults
+    options = EvalConfig()
+    report = json.loads(json.dumps(results_report([_result(dataset, options)], None, options,
+                                                  ClipConfig(device="cpu"), ["s0"], False)))
+    config, settings = report["config"], report["scenes"]["s0"]["settings"]
+    assert (config["top_k"], config["depth_threshold"]) == (defaults.top_k, defaults.depth_tolerance)
+    assert (settings["top_k"], settings["depth_threshold"]) == (defaults.top_k, defaults.depth_tolerance)
+    assert config["sources"]["top_k"] == config["sources"]["depth_threshold"] == "dataset"
+    assert config["clip"]["precision"] == "fp32"  # "auto" as it ran on the CPU
+    assert None not in [settings[k] for k in settings if k not in ("template", "vocabulary", "sam_checkpoint")]
+
+
+def test_an_option_is_recorded_as_an_option() -> None:
+    options = EvalConfig(top_k=7)
+    result = _result("replica", options)
+    report = results_report([result], None, options, ClipConfig(device="cpu"), ["s0"], False)
+    assert report["config"]["top_k"] == 7 and report["config"]["sources"]["top_k"] == "option"
+    delta = get_profile("replica").defaults.depth_tolerance
+    assert settings_line([result]) == f"settings: top-k 7, δ {delta} (δ from the replica defaults)"
