@@ -36,6 +36,7 @@ from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.identity import clip_identity, digest
+from nvsmask3d.settings.run import resolve_run_settings
 
 SPEC_FILE = "benchmark.json"
 FORMAT_VERSION = 1
@@ -298,4 +299,26 @@ def pending_configs(spec: BenchmarkSpec, scene: str) -> List[GridConfig]:
         r = read_json(results_path(spec, scene, c.id))
         if r is None or r.get("config_hash") != config_hash(spec, scene, c, done["checkpoint_stamp"]):
             out.append(c)
+    return out
+
+
+def recorded_settings(spec: BenchmarkSpec, config: GridConfig, scenes: Sequence[str]) -> Dict[str, Any]:
+    """What a configuration ran with, every value resolved (summary.json's ``settings``): the
+    :class:`~nvsmask3d.settings.run.RunSettings` record its finished scenes' results.json carry, a value that
+    differs between scenes as a mapping scene → value. With no finished scene yet, the options resolved with the
+    dataset profile's defaults (depth from the sensor, as every packaged dataset has it)."""
+    records = {}
+    for scene in scenes:
+        report = read_json(results_path(spec, scene, config.id)) or {}
+        record = ((report.get("scenes") or {}).get(scene) or {}).get("settings")
+        if isinstance(record, dict):
+            records[scene] = record
+    if not records:
+        return resolve_run_settings(config.settings(spec.settings), get_profile(spec.dataset).defaults,
+                                    spec.dataset, True).record()
+    out: Dict[str, Any] = {}
+    for key in dict.fromkeys(k for r in records.values() for k in r):
+        values = {scene: r.get(key) for scene, r in records.items()}
+        distinct = {json.dumps(v, sort_keys=True) for v in values.values()}
+        out[key] = next(iter(values.values())) if len(distinct) == 1 else values
     return out

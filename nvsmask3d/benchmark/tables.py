@@ -12,15 +12,14 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
 from nvsmask3d.benchmark.files import worker_log
-from nvsmask3d.benchmark.grid import GridConfig, table_names, table_spec
+from nvsmask3d.benchmark.grid import table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
-from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
+from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, recorded_settings, scene_dir
 from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
@@ -62,7 +61,8 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
                     done[c.id].remove(s)
                 bar.advance(task)
         scores = score_results(results, class_list) if results else None
-        entry: Dict[str, Any] = {"overrides": c.overrides, "settings": _settings(spec, c), "scenes": done[c.id],
+        entry: Dict[str, Any] = {"overrides": c.overrides, "settings": recorded_settings(spec, c, done[c.id]),
+                                 "scenes": done[c.id],
                                  "missing": [s for s in spec.scenes if s not in done[c.id]],
                                  "scene_mean": None, "pooled": None, "per_scene": {}, "per_class": {}}
         if scores is not None:
@@ -87,10 +87,6 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
             "clip": {"model": spec.clip.model, "pretrained": spec.clip.pretrained,
                      "checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None},
             "steps": spec.train.steps, "configs": configs}
-
-
-def _settings(spec: BenchmarkSpec, c: GridConfig) -> Dict[str, Any]:
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(c.settings(spec.settings)).items()}
 
 
 # ------------------------------------------------------------------------------------------------------------------

@@ -18,10 +18,11 @@ import tyro
 from rich.markup import escape
 
 from nvsmask3d.benchmark.files import write_json
-from nvsmask3d.benchmark.spec import BenchmarkSpec, file_stamp, finished_run, run_dir, scene_dir, train_hash
+from nvsmask3d.benchmark.spec import BenchmarkSpec, finished_run, run_dir, scene_dir, train_hash
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.untrusted import load_torch_file
 from nvsmask3d.datasets.registry import get_profile
+from nvsmask3d.settings.identity import file_stamp
 from nvsmask3d.train_run import build_trainer_config, train
 
 

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 from helpers.benchmark_inputs import clip_args, make_scenes, run_cli, truncate
 
+from nvsmask3d.datasets.registry import get_profile
+
 CONFIGS = ["prompt=crop,segmented-gaussian", "n_interp=0", "+", "prompt=segmented-gaussian", "n_interp=1"]
 IDS = ["crop_n0", "segmented-gaussian_n0", "segmented-gaussian_n1"]
 
@@ -68,6 +70,12 @@ def test_local_benchmark_survives_a_broken_scene_and_resumes_after_repair(tmp_pa
         mine = json.loads((out / "scenes" / "good" / cid / "results.json").read_text())["results"]
         assert mine["per_class"] == alone["per_class"]
         entry = summary["configs"][cid]
+        # what ran, resolved: the --top-k option, the dataset's δ, the configuration's prompt
+        replica = get_profile("replica").defaults
+        assert (entry["settings"]["top_k"], entry["settings"]["depth_threshold"]) == (2, replica.depth_tolerance)
+        assert entry["settings"]["sources"]["depth_threshold"] == "dataset"
+        assert (entry["settings"]["prompt"], entry["settings"]["n_interp"]) == (overrides["prompt"],
+                                                                                 overrides["n_interp"])
         for k in ("AP", "AP50", "AP25"):
             assert entry["per_scene"]["good"][k] == alone[k] == mine[k]
             assert entry["scene_mean"][k] == alone["scene_mean"][k]
