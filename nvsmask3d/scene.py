@@ -24,7 +24,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
-from nvsmask3d.data.proposals import Proposals, load_proposals, proposals_from_ground_truth
+from nvsmask3d.data.proposals import Proposals, filter_proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
@@ -33,6 +33,7 @@ from nvsmask3d.datasets.registry import plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import RENDER_DEPTH_CHUNK, render_depth_maps
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.run import RunSettings, resolve_run_settings
 
@@ -299,10 +300,14 @@ def trained_scene_from_pipeline(
 
 
 def scene_proposals(
-    metadata: SceneMetadata, num_points: int, source: Literal["file", "gt"] = "file", path: Optional[Path] = None
+    metadata: SceneMetadata, num_points: int, source: Literal["file", "gt"] = "file", path: Optional[Path] = None,
+    filters: Optional[ProposalFilterConfig] = None,
 ) -> Proposals:
     """A scene's proposals over its ``num_points`` points: 'file' (the dataset's proposals file, or ``path``) or
-    'gt' (the ground-truth instances, the oracle). Reads no depth and needs no cameras."""
+    'gt' (the ground-truth instances, the oracle), through ``filters`` when any is on (file proposals only).
+    Reads no depth and needs no cameras."""
+    if source == "file" and filters is not None and filters.active:
+        return filter_proposals(scene_proposals(metadata, num_points, source, path), filters)
     if source == "gt":
         if metadata.gt_path is None:
             raise UserInputError(
@@ -316,7 +321,8 @@ def scene_proposals(
 
 
 def load_scene_proposals(
-    trained: TrainedScene, source: Literal["file", "gt"] = "file", path: Optional[Path] = None
+    trained: TrainedScene, source: Literal["file", "gt"] = "file", path: Optional[Path] = None,
+    filters: Optional[ProposalFilterConfig] = None,
 ) -> Proposals:
     """The trained scene's proposals (see :func:`scene_proposals`)."""
-    return scene_proposals(trained.metadata, trained.scene.points.shape[0], source, path)
+    return scene_proposals(trained.metadata, trained.scene.points.shape[0], source, path, filters)

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.data.untrusted import load_torch_file
+from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 
 PLAIN_FORMATS = "pass the masks as a .npy or .npz array, or torch.save only tensors or numpy arrays (masks, scores)"
 """What a proposals file must be, for messages."""
@@ -66,19 +67,6 @@ class Proposals:
             source=self.source,
             gt_labels=None if self.gt_labels is None else self.gt_labels[keep],
         )
-
-
-@dataclass
-class ProposalFilterConfig:
-    """Optional proposal filters (all off by default, as in the paper)."""
-
-    score_threshold: Optional[float] = None
-    """Drop proposals whose score is below this value."""
-    min_points: int = 0
-    """Drop proposals with fewer points than this."""
-    nms_iou: Optional[float] = None
-    """Greedy mask non-maximum suppression: drop a proposal whose point IoU with a higher-scoring kept one exceeds
-    this value."""
 
 
 def _to_numpy(obj, path: Path) -> np.ndarray:

@@ -131,7 +131,7 @@ def scene_features(
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
     config = config if isinstance(config, RunSettings) else run_settings(trained, config)
-    proposals = load_scene_proposals(trained, config.proposals)
+    proposals = load_scene_proposals(trained, config.proposals, filters=config.proposal_filter)
     views_config = views_config_of(config, int(encoder.image_size[0]))
     refiner = None
     if config.sam:

@@ -53,7 +53,7 @@ class Export:
 
     def main(self) -> List[Path]:
         """Export every scene; returns their folders."""
-        from nvsmask3d.scene import load_scene_proposals, load_trained_scene
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, run_settings
 
         check_eval_settings(self.settings)  # --vocabulary included: a bad list is one line before any scene
         if not self.load_config:
@@ -75,7 +75,8 @@ class Export:
         for path in self.load_config:
             CONSOLE.rule(escape(str(path)))
             trained = load_trained_scene(path, self.settings.depth_source)
-            proposals = load_scene_proposals(trained, self.settings.proposals)
+            proposals = load_scene_proposals(trained, self.settings.proposals,
+                                             filters=run_settings(trained, self.settings).proposal_filter)
             labels, source = self._labels(trained, proposals)
             folders.append(self._export(trained, proposals, labels, source))
             del trained

@@ -53,7 +53,8 @@ class Prompts:
         check_output_dir(self.save_prompts, "--save-prompts")
         check_owned_folder(self.save_prompts, PROMPTS, "nvsmask3d prompts", "--save-prompts")
         trained = load_trained_scene(self.load_config)
-        proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path)
+        proposals = load_scene_proposals(trained, self.settings.proposals, self.proposals_path,
+                                         filters=run_settings(trained, self.settings).proposal_filter)
         if self.max_proposals is not None:
             proposals = proposals.subset(torch.arange(min(self.max_proposals, proposals.num_proposals)))
         config = views_config(run_settings(trained, self.settings))

@@ -50,7 +50,7 @@ class Query:
         from nvsmask3d.eval.labelling import scene_features
         from nvsmask3d.features.clip import build_encoder, check_clip_config, check_clip_texts
         from nvsmask3d.features.labels import query
-        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config
+        from nvsmask3d.scene import load_scene_proposals, load_trained_scene, read_run_config, run_settings
 
         check_options(self)  # --top, --highlight, the settings' and CLIP's numbers: within their ranges
         check_eval_settings(self.settings)
@@ -69,7 +69,8 @@ class Query:
         if words:  # the labels are the names in the template
             check_clip_texts(self.clip, words, self.settings.template)
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
-        num_proposals = load_scene_proposals(trained, self.settings.proposals).num_proposals
+        num_proposals = load_scene_proposals(trained, self.settings.proposals,
+                                             filters=run_settings(trained, self.settings).proposal_filter).num_proposals
         if self.top > num_proposals:
             raise UserInputError(f"--top {self.top}: the scene has only {num_proposals} proposals")
         if self.highlight > num_proposals:

@@ -34,6 +34,14 @@ class EvalConfig:
     """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
     proposals: Literal["file", "gt"] = "file"
     """Proposals from the dataset's proposals file, or the ground-truth instances (oracle upper bound)."""
+    proposal_score_min: Optional[float] = None
+    """Drop proposals whose score in the proposals file is below this (off: the paper scores every mask; Open-YOLO 3D
+    keeps scores >= 0.04)."""
+    proposal_min_points: int = 0
+    """Drop proposals with fewer points than this (0: keep all)."""
+    proposal_nms_iou: Optional[float] = None
+    """Greedy mask non-maximum suppression before labelling: drop a proposal whose point IoU with a higher-scoring
+    kept one exceeds this (off: the paper; Open-YOLO 3D: 0.6)."""
     multi_level: bool = False
     """OpenMask3D's 3-level crops for the crop prompts."""
     sam: bool = False

@@ -65,6 +65,9 @@ RANGES: Dict[str, Range] = {
     "--sam-rounds": Range(1, 100),  # the paper and OpenMask3D: 10
     "--sam-points-per-round": Range(1, 100),  # the paper: 5
     "--min-mask-pixels": Range(1, 10_000_000),  # beyond a 4K frame's pixels every view is dropped
+    "--proposal-score-min": Range(0, 1),  # Mask3D's scores are in [0, 1]; Open-YOLO 3D: 0.04
+    "--proposal-min-points": Range(0, 100_000_000),
+    "--proposal-nms-iou": Range(0, 1),  # Open-YOLO 3D: 0.6
     # --- CLIP (settings/clip_options.py ClipConfig)
     "--clip.batch-size": Range(1, 4096),
     "--clip.seed": _SEED,

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Literal, Mapping, Optional, Tuple
 
+from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
+
 Source = Literal["option", "dataset"]
 """Where a resolved value came from: the command's option, or the scene's dataset profile."""
 
@@ -44,6 +46,12 @@ class RunSettings:
     """'wfb' or 'average'."""
     proposals: str
     """'file' (the proposals file) or 'gt' (the ground-truth instances)."""
+    proposal_score_min: Optional[float]
+    """Proposals scored below this are dropped (None: off)."""
+    proposal_min_points: int
+    """Proposals with fewer points are dropped (0: off)."""
+    proposal_nms_iou: Optional[float]
+    """Mask NMS of the proposals at this IoU (None: off)."""
     multi_level: bool
     """3-level crops for the crop prompts (always with SAM)."""
     sam: bool
@@ -77,6 +85,11 @@ class RunSettings:
     sources: Mapping[str, Source] = field(default_factory=dict)
     """For each value that defaults to the dataset (:data:`DATASET_FIELDS`, ``depth_source``, ``class_list``):
     'dataset' or 'option'."""
+
+    @property
+    def proposal_filter(self) -> ProposalFilterConfig:
+        """The proposal filters these settings ask for."""
+        return ProposalFilterConfig(self.proposal_score_min, self.proposal_min_points, self.proposal_nms_iou)
 
     def record(self) -> Dict[str, Any]:
         """The JSON record of what ran (``results.json``'s ``config.settings``)."""
@@ -120,6 +133,9 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         alpha=float(options.alpha),
         fusion=options.fusion,
         proposals=options.proposals,
+        proposal_score_min=None if options.proposal_score_min is None else float(options.proposal_score_min),
+        proposal_min_points=int(options.proposal_min_points),
+        proposal_nms_iou=None if options.proposal_nms_iou is None else float(options.proposal_nms_iou),
         multi_level=bool(options.multi_level or options.sam),
         sam=bool(options.sam),
         sam_checkpoint=str(Path(sam_checkpoint)) if sam_checkpoint else None,

@@ -118,7 +118,8 @@ class ViewerSession:
     def _load_proposals(self) -> Tuple[Optional[Proposals], Optional[str]]:
         # Only the metadata and the point count: the panel starts without reading any depth map.
         try:
-            return scene_proposals(self.metadata, self.model.num_points, self.config.features.proposals), None
+            return scene_proposals(self.metadata, self.model.num_points, self.config.features.proposals,
+                                   filters=self.run_settings().proposal_filter), None
         except (UserInputError, FileNotFoundError) as err:
             return None, str(err)
 

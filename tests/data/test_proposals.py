@@ -10,12 +10,12 @@ import torch
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.proposals import (
-    ProposalFilterConfig,
     filter_proposals,
     load_proposals,
     mask_iou,
     proposals_from_ground_truth,
 )
+from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 
 
 def _masks(n: int = 50, m: int = 4, seed: int = 0) -> np.ndarray:

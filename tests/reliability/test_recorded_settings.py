@@ -28,3 +28,25 @@ def test_results_json_records_the_resolved_top_k_and_depth_threshold(cli, tiny_t
         assert None not in (scene["settings"]["top_k"], scene["settings"]["depth_threshold"])
         whence = "δ from the replica defaults" if extra else "top-k and δ from the replica defaults"
         assert f"settings: top-k {k}, δ {replica.depth_tolerance} ({whence})" in result.lines
+
+
+def test_the_proposal_filters_reach_the_labelling_and_are_recorded(cli, tiny_trained_demo, tiny_clip_args,
+                                                                  tmp_path: Path) -> None:
+    from nvsmask3d.scene import load_scene_proposals, load_trained_scene
+
+    _, config_path = tiny_trained_demo
+    config = run_copy(config_path, tmp_path)
+    sizes = load_scene_proposals(load_trained_scene(config)).masks.sum(dim=1)  # [M] points per proposal
+    threshold = int(sizes.sort().values[len(sizes) // 2])  # about half of the proposals have fewer points
+    total, kept = len(sizes), int((sizes >= threshold).sum())
+    assert 0 < kept < total
+    out = tmp_path / "filtered.json"
+    result = cli("eval", "--load-config", config, "--output", out, "--top-k", "2",
+                 "--proposal-min-points", str(threshold), *tiny_clip_args)
+    assert result.code == 0, result.text
+    assert f"Proposal filters dropped {total - kept} (fewer than {threshold} points); {kept} of {total} remain" in (
+        result.lines)
+    report = json.loads(out.read_text())
+    (scene,) = report["scenes"].values()
+    assert scene["proposals"] == kept
+    assert scene["settings"]["proposal_min_points"] == threshold and report["config"]["proposal_min_points"] == threshold
