@@ -6,7 +6,7 @@ PIP    := $(PY) -m pip install --disable-pip-version-check -q -c constraints.txt
 # pytest workers: 2 matches the 2-core CI machine; override with `make test PYTEST_WORKERS=0`.
 PYTEST_WORKERS ?= 2
 
-.PHONY: install install-test lint test test-slurm demo benchmark clean
+.PHONY: install install-test lint test test-fast test-slurm demo benchmark clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -48,6 +48,11 @@ lint: $(VENV)/.installed-test
 test: $(VENV)/.installed-test
 	$(PY) tools/check_install.py --browser
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --durations=15 tests
+
+# The unit tests alone (no trained run, no browser, no reliability suite: the e2e marker of tests/conftest.py), a few
+# minutes on a 2-core machine; `make test` runs everything.
+test-fast: $(VENV)/.installed-test
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slurm and not e2e" --durations=10 tests
 
 # The tests marked slurm, on a single-node SLURM that they start and stop (tools/slurm_local.sh); installs Debian's
 # slurm-wlm and munge first when absent (as root, or through sudo).

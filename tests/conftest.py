@@ -15,6 +15,22 @@ import pytest
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
+#: What makes a test end to end (``make test`` runs them, ``make test-fast`` leaves them out): a trained demo run, the
+#: browser, or the reliability suite (every command run as users run it, one module per case it guards).
+END_TO_END_FIXTURES = frozenset({"tiny_trained_demo", "chromium"})
+END_TO_END_FOLDERS = ("reliability",)
+
+
+@pytest.hookimpl(tryfirst=True)  # before the -m selection reads the markers
+def pytest_collection_modifyitems(config, items) -> None:
+    # `-m "not e2e"` is the fast unit suite; the marker follows from what a test uses, so no test is forgotten.
+    for item in items:
+        folder = Path(str(item.fspath)).relative_to(Path(__file__).parent).parts[0]
+        if (folder in END_TO_END_FOLDERS or END_TO_END_FIXTURES & set(getattr(item, "fixturenames", ()))
+                or item.get_closest_marker("slow")):
+            item.add_marker(pytest.mark.e2e)
+
+
 def pytest_configure(config) -> None:
     # Under pytest-xdist, share the cores between workers instead of oversubscribing them.
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
