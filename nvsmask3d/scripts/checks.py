@@ -162,18 +162,10 @@ def check_export_scene_name(name: str, where: str) -> None:
         )
 
 
-def check_template(template: Optional[str]) -> None:
-    """A text template with exactly one ``{}`` (see :func:`nvsmask3d.features.clip.format_text`)."""
-    from nvsmask3d.features.clip import format_text
-
-    format_text("x", template)
-
-
 def check_eval_settings(settings: Any) -> None:
-    """An :class:`~nvsmask3d.eval.labelling.EvalConfig`: its option ranges (its own ``validate``), its template,
-    vocabulary and SAM weights."""
+    """An :class:`~nvsmask3d.settings.eval_options.EvalConfig`: its own checks (``validate``: option ranges,
+    confidence, template), its vocabulary and SAM weights."""
     settings.validate()
-    check_template(settings.template)
     if settings.vocabulary is not None:
         vocabulary_names(settings.vocabulary)  # an empty or repeated name: one line before any scene is read
     if settings.sam and settings.sam_checkpoint is not None and not Path(settings.sam_checkpoint).is_file():
