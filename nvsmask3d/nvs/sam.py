@@ -96,10 +96,6 @@ class SamConfig:
     def __post_init__(self) -> None:
         if self.model_type not in CHECKPOINT_NAMES:
             raise UserInputError(f"SAM model_type must be one of {sorted(CHECKPOINT_NAMES)}, got {self.model_type!r}")
-        if self.points_per_round < 1:
-            raise UserInputError(f"SAM points_per_round must be >= 1, got {self.points_per_round}")
-        if self.rounds < 1:
-            raise UserInputError(f"SAM rounds must be >= 1, got {self.rounds}")
         if self.encoder_batch < 1:
             raise UserInputError(f"SAM encoder_batch must be >= 1, got {self.encoder_batch}")
         if self.checkpoint is not None:

@@ -101,8 +101,6 @@ class ViewsConfig:
     Under the paper's protocol (drop_occluded_views off) segmented-Gaussian prompts make no full-scene render."""
 
     def __post_init__(self) -> None:
-        if self.n_interp < 0:
-            raise ValueError(f"ViewsConfig.n_interp must be >= 0, got {self.n_interp}")
         if self.render_chunk < 1:
             raise ValueError(f"ViewsConfig.render_chunk must be >= 1, got {self.render_chunk}")
         if self.group_views < 1 or self.image_workers < 1:
