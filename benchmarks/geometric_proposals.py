@@ -22,10 +22,11 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.benchmark_io import read_ground_truth
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.geometric_proposals import geometric_proposals
 from nvsmask3d.data.io import read_ply_points
 from nvsmask3d.data.proposals import load_proposals
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 

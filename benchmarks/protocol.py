@@ -38,8 +38,8 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.benchmark_io import read_ids
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results
 from nvsmask3d.scene import load_scene_proposals, load_trained_scene
 from nvsmask3d.testing.doubles import ClassTextDouble, PixelOracle, majority_labels

@@ -46,7 +46,7 @@ from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points, _
 
 import nvsmask3d.nvs.views as views_mod  # noqa: E402
 from nvsmask3d.console import CONSOLE  # noqa: E402
-from nvsmask3d.data.classes import get_class_list  # noqa: E402
+from nvsmask3d.datasets.registry import get_class_list  # noqa: E402
 from nvsmask3d.demo import writer  # noqa: E402
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa: E402
 from nvsmask3d.eval.labelling import EvalConfig, evaluate_scene, score_results  # noqa: E402

@@ -10,7 +10,7 @@ import torch
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip import build_encoder

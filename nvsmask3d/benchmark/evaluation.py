@@ -23,8 +23,8 @@ from nvsmask3d.benchmark.results import keep_truth, save_predictions
 from nvsmask3d.benchmark.spec import COMMAND, BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
 from nvsmask3d.benchmark.thumbnails import PROMPTS_DIR, keeper_for
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.ownership import PREDICTIONS, mark_folder
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.export import export_predictions
 from nvsmask3d.eval.labelling import evaluate_scene, score_results
 from nvsmask3d.eval.report import results_report

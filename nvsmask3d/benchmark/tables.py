@@ -22,9 +22,8 @@ from nvsmask3d.benchmark.processes import current_status
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, scene_dir
 from nvsmask3d.console import UserInputError, progress_bar
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes
-from nvsmask3d.datasets.registry import get_profile
+from nvsmask3d.datasets.registry import get_class_list, get_profile
 from nvsmask3d.eval.labelling import score_results
 
 KEYS = ("AP", "AP50", "AP25")

@@ -1,30 +1,22 @@
 """Class lists of the instance benchmarks: names, ground-truth label ids and the subset that is evaluated.
 
-The lists are data files packaged in ``nvsmask3d/data/classes/`` (loaded with :mod:`importlib.resources`):
+This is the dataset-free core: :class:`ClassList` and :class:`ClassListFiles`, the packaged files one list is read
+from. Each dataset's profile (:mod:`nvsmask3d.datasets`) names its lists and their files, which lie beside the
+dataset's code; :func:`nvsmask3d.datasets.registry.get_class_list` finds a list by name among the registered
+profiles. Two file forms:
 
-- ``replica``: the 48 Replica instance classes (OpenYOLO3D / OpenMask3D list) with their ground-truth label ids;
-  all 48 are evaluated (floor, ceiling, wall and undefined are not in the list, hence void).
-- ``scannetpp``: the ScanNet++ top-100 semantic classes, label id = 0-based line index in ``scannetpp_top100.txt``;
-  the instance benchmark evaluates the 84 names of ``scannetpp_top100_instance.txt`` (in that file's order).
-- ``scannet`` (also ``scannet20``): the 18 ScanNet v2 instance classes with their NYU40 ids, all evaluated (the
-  benchmark's 20 NYU40 classes less wall and floor, ScanNet's own convention).
-- ``scannet200``: ScanNet200's 200 classes (``scannet200_constants.py``: label ids of the ``id`` column of
-  ``scannetv2-labels.combined.tsv``), 198 evaluated (all but wall and floor), with the head / common / tail split
-  of ``scannet200_splits.py`` as :attr:`ClassList.groups` (docs/scannet.md).
+- JSON: ``classes`` ([{id, name}]), optionally ``not_evaluated`` (names of the label space the benchmark does not
+  score) and ``groups`` ({group: [names]}, e.g. ScanNet200's head / common / tail);
+- text: one class name per line, label id = 0-based line index, with a second text file naming the evaluated
+  classes in reporting order (ScanNet++'s ``top100.txt`` and ``top100_instance.txt``).
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from functools import lru_cache
 from importlib import resources
-from typing import Dict, Literal, Tuple
-
-from nvsmask3d.console import UserInputError
-
-ClassListName = Literal["replica", "scannetpp", "scannet", "scannet20", "scannet200"]
-CLASS_LIST_NAMES: Tuple[str, ...] = ("replica", "scannetpp", "scannet", "scannet20", "scannet200")
+from typing import Dict, Optional, Tuple
 
 
 @dataclass(frozen=True)
@@ -37,7 +29,7 @@ class ClassList:
     """
 
     name: str
-    """Which benchmark (``replica``, ``scannetpp`` or ``scannet``)."""
+    """The list's name (the ``class_list`` of a dataset's defaults)."""
     names: Tuple[str, ...]
     """All class names of the label space, in id-list order."""
     ids: Tuple[int, ...]
@@ -81,38 +73,37 @@ class ClassList:
         return len(self.eval_names)
 
 
-def _read_text(filename: str) -> str:
-    return resources.files("nvsmask3d.data").joinpath("classes", filename).read_text(encoding="utf-8")
+@dataclass(frozen=True)
+class ClassListFiles:
+    """Where one packaged class list is read from: files of a package (a dataset's folder)."""
+
+    package: str
+    """The package holding the files (read with :mod:`importlib.resources`), e.g. ``nvsmask3d.datasets.replica``."""
+    labels: str
+    """The label space: a ``.json`` file (see the module docstring) or a ``.txt`` file (one name per line, id = line
+    index)."""
+    evaluated: Optional[str] = None
+    """A ``.txt`` file naming the evaluated classes in reporting order; None: every class of ``labels`` less its
+    ``not_evaluated``."""
+
+    def read(self, filename: str) -> str:
+        """The text of one of the files."""
+        return resources.files(self.package).joinpath(filename).read_text(encoding="utf-8")
+
+    def load(self, name: str) -> ClassList:
+        """The list, named ``name``."""
+        if self.labels.endswith(".json"):
+            doc = json.loads(self.read(self.labels))
+            names = tuple(str(e["name"]) for e in doc["classes"])
+            ids = tuple(int(e["id"]) for e in doc["classes"])
+            void = set(doc.get("not_evaluated", ()))
+            groups = {str(g): tuple(str(n) for n in members) for g, members in doc.get("groups", {}).items()}
+        else:
+            names = _lines(self.read(self.labels))
+            ids, void, groups = tuple(range(len(names))), set(), {}
+        evaluated = _lines(self.read(self.evaluated)) if self.evaluated else tuple(n for n in names if n not in void)
+        return ClassList(name=name, names=names, ids=ids, eval_names=evaluated, groups=groups)
 
 
-def _read_lines(filename: str) -> Tuple[str, ...]:
-    return tuple(line.strip() for line in _read_text(filename).splitlines() if line.strip())
-
-
-def _from_json(name: str, filename: str) -> ClassList:
-    """A list from its JSON: ``classes`` ([{id, name}]), optionally ``not_evaluated`` (names in the label space the
-    benchmark does not score) and ``groups`` ({group: [names]})."""
-    doc = json.loads(_read_text(filename))
-    names = tuple(str(e["name"]) for e in doc["classes"])
-    ids = tuple(int(e["id"]) for e in doc["classes"])
-    void = set(doc.get("not_evaluated", ()))
-    groups = {str(g): tuple(str(n) for n in members) for g, members in doc.get("groups", {}).items()}
-    return ClassList(name=name, names=names, ids=ids, eval_names=tuple(n for n in names if n not in void),
-                     groups=groups)
-
-
-@lru_cache(maxsize=None)
-def get_class_list(name: ClassListName) -> ClassList:
-    """The class list of a benchmark: ``"replica"`` (48), ``"scannetpp"`` (100, 84 evaluated), ``"scannet"`` or
-    ``"scannet20"`` (18) or ``"scannet200"`` (200, 198 evaluated, head / common / tail groups)."""
-    if name == "replica":
-        return _from_json("replica", "replica.json")
-    if name in ("scannet", "scannet20"):
-        return _from_json(name, "scannet.json")
-    if name == "scannet200":
-        return _from_json("scannet200", "scannet200.json")
-    if name == "scannetpp":
-        semantic = _read_lines("scannetpp_top100.txt")
-        instance = _read_lines("scannetpp_top100_instance.txt")
-        return ClassList(name="scannetpp", names=semantic, ids=tuple(range(len(semantic))), eval_names=instance)
-    raise UserInputError(f"unknown class list {name!r}: choose one of {', '.join(CLASS_LIST_NAMES)}")
+def _lines(text: str) -> Tuple[str, ...]:
+    return tuple(line.strip() for line in text.splitlines() if line.strip())

@@ -1,5 +1,8 @@
 """RGB-D back-projection and voxel downsampling: builds a scene point cloud when no mesh is available.
 
+:func:`ply_or_fused_points` is what the dataparsers call: the points of a PLY the dataset ships, else the frames
+fused once into a PLY cached under the scene's cache folder, named by the digest of everything that decides it.
+
 Plain numpy; no nerfstudio import. Conventions (``docs/method.md#conventions``): OpenCV camera axes (x right,
 y down, z forward); pixel (i, j) covers [j, j + 1) x [i, i + 1) and is back-projected through its centre
 (u, v) = (j + 0.5, i + 0.5), so a camera point (x, y, z) lands on u = fx·x/z + cx, v = fy·y/z + cy inside the pixel
@@ -19,7 +22,11 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
 from nvsmask3d.data.images import read_rgb
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.io import read_depth_png, read_ply_points, write_ply_points
+from nvsmask3d.data.io import cache_file, read_depth_png, read_ply_points, write_ply_points
+from nvsmask3d.settings.identity import digest, file_stamp
+
+FUSION_CACHE_VERSION = 3
+"""Bumped whenever fusion changes what it gives (part of the cached cloud's key). 3: one key for every dataset."""
 
 _KEY_BITS = 21  # bits per voxel coordinate in the packed int64 key
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)  # voxel coordinates must lie in [-2^20, 2^20)
@@ -238,32 +245,71 @@ def fuse_rgbd(
     return acc.result()
 
 
-def fused_points_once(path: Path, frames: Sequence[RGBDFrame], depth_scale: float, voxel_size: float,
-                      pixel_stride: int, max_depth: Optional[float], where: Path,
-                      scale_hint: str) -> Tuple[np.ndarray, np.ndarray]:
-    """The frames fused (:func:`fuse_rgbd`) into the PLY ``path`` once, a later call reusing it (``path`` names its
-    inputs by digest), and always read back from the file, so every run has bit-identical points.
+@dataclass(frozen=True)
+class FusionSettings:
+    """How RGB-D frames are fused (:func:`fuse_rgbd`)."""
 
-    ``where`` (the scene folder) and ``scale_hint`` (the depth-scale option and its value) go into the one line of
-    an empty result.
+    depth_scale: float
+    """Depth PNG value per metre (scene unit)."""
+    voxel_size: float
+    """Voxel side in metres (scene units)."""
+    pixel_stride: int
+    """Back-project every N-th depth pixel in both directions."""
+    max_depth: Optional[float]
+    """Ignore depths beyond this; None keeps all."""
+
+
+def fused_points_path(frames: Sequence[RGBDFrame], settings: FusionSettings, cache_folder: Path, scene: str) -> Path:
+    """The cached fusion of ``frames``: ``<cache_folder>/<scene>_fused_<digest>.ply``, the digest of the fusion
+    settings and of every frame's files (:func:`~nvsmask3d.settings.identity.file_stamp`: path, size, mtime),
+    camera matrix and pose, so a changed input fuses again."""
+    key = {
+        "version": FUSION_CACHE_VERSION,
+        "settings": settings,
+        "frames": [{"rgb": file_stamp(f.rgb_path), "depth": file_stamp(f.depth_path),
+                    "K": np.asarray(f.K, dtype=np.float64).tolist(), "c2w": np.asarray(f.c2w, dtype=np.float64).tolist()}
+                   for f in frames],
+    }
+    return cache_file(cache_folder, scene, "fused", digest(key), ".ply")
+
+
+def ply_or_fused_points(ply: Optional[Path], ply_source: str, frames: Sequence[RGBDFrame], settings: FusionSettings,
+                        cache_folder: Path, scene: str, where: Path,
+                        scale_hint: str) -> Tuple[np.ndarray, np.ndarray, Path, str]:
+    """A scene's points: the vertices of ``ply`` (in file order) when given, else ``frames`` fused once into a PLY
+    under ``cache_folder`` (:func:`fused_points_path`) and always read back from it, so every run has bit-identical
+    points.
+
+    Args:
+        ply: the dataset's point file (a mesh, ``ply_file_path``), or None to fuse.
+        ply_source: what ``ply`` is, returned as the source ("mesh", "ply").
+        frames: the training frames to fuse.
+        where: the scene folder, and ``scale_hint`` the depth-scale option and its value: the one line of an
+            empty result names them.
 
     Returns:
-        xyz [N, 3] float32, rgb [N, 3] uint8.
+        xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they were read from, and ``ply_source`` or "fused".
     """
+    if ply is not None:
+        xyz, rgb = read_ply_points(ply)
+        if len(xyz) == 0:
+            raise UserInputError(f"{ply}: the {ply_source} has no vertices (expected the scene points)")
+        return xyz, rgb, Path(ply), ply_source
+    path = fused_points_path(frames, settings, cache_folder, scene)
     if path.is_file():
         CONSOLE.log(f"Reusing fused point cloud {escape(str(path))}")
     else:
         start = time.perf_counter()
-        xyz, rgb = fuse_rgbd(frames, depth_scale=depth_scale, voxel_size=voxel_size, pixel_stride=pixel_stride,
-                             max_depth=max_depth)
+        xyz, rgb = fuse_rgbd(frames, depth_scale=settings.depth_scale, voxel_size=settings.voxel_size,
+                             pixel_stride=settings.pixel_stride, max_depth=settings.max_depth)
         if len(xyz) == 0:
             raise UserInputError(f"{where}: fusing {len(frames)} RGB-D frames gave an empty point cloud (no valid "
                                  f"depth; check the depth maps and {scale_hint})")
         path.parent.mkdir(parents=True, exist_ok=True)
         write_ply_points(path, xyz, rgb)
-        CONSOLE.log(f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {voxel_size} m) in "
+        CONSOLE.log(f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {settings.voxel_size}) in "
                     f"{time.perf_counter() - start:.1f} s: {escape(str(path))}")
     xyz, rgb = read_ply_points(path)
     if len(xyz) == 0:
         raise UserInputError(f"{path}: cached point cloud is empty (delete it to fuse again)")
-    return xyz, rgb
+    return xyz, rgb, path, "fused"

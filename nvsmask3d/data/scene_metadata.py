@@ -21,22 +21,20 @@ ExportFormat = Literal["scannet", "scannetpp"]
 @dataclass(frozen=True)
 class DatasetDefaults:
     """What differs between datasets on the evaluation side: the paper's settings for the dataset, its class list and
-    its benchmark format. The dataset's profile (:mod:`nvsmask3d.datasets`) holds one; its dataparser copies it into
-    every scene's :class:`SceneMetadata`. The defaults are the paper's Replica settings."""
+    its benchmark format. The dataset's profile (:mod:`nvsmask3d.datasets`) holds one, the only place the values
+    are given (so no field has a default here); its dataparser copies it into every scene's :class:`SceneMetadata`.
+    The profile checks the values against the options' ranges (:mod:`nvsmask3d.settings.ranges`)."""
 
-    depth_tolerance: float = 0.4
-    """Visibility depth tolerance delta in metres (docs/method.md#visibility; paper: 0.4 Replica, 0.05 ScanNet++)."""
-    top_k: int = 15
-    """Reference views per proposal (paper: 15 Replica, 5 ScanNet++)."""
-    class_list: str = "replica"
-    """The packaged class list the scene is labelled with and scored against (:mod:`nvsmask3d.data.classes`)."""
+    depth_tolerance: float
+    """Visibility depth tolerance delta in metres (docs/method.md#visibility), what ``--depth-threshold`` left
+    unset means."""
+    top_k: int
+    """Reference views per proposal, what ``--top-k`` left unset means."""
+    class_list: str
+    """The registered class list the scene is labelled with and scored against (a dataset profile's
+    ``class_lists``)."""
     export_format: ExportFormat = "scannet"
     """The format ``--export-predictions`` writes."""
-
-    def __post_init__(self) -> None:
-        if not (self.depth_tolerance >= 0) or self.top_k < 1:
-            raise ValueError(f"DatasetDefaults: depth_tolerance must be >= 0 and top_k >= 1, got "
-                             f"{self.depth_tolerance}, {self.top_k}")
 
 
 @dataclass(frozen=True)
@@ -77,8 +75,8 @@ class SceneMetadata:
     """Dataset frame name of every training camera, when the dataset names frames."""
     device: Optional[str] = None
     """ScanNet++ capture device ('dslr' or 'iphone'); None elsewhere."""
-    defaults: DatasetDefaults = field(default_factory=DatasetDefaults)
-    """The dataset's evaluation settings (top-k, depth tolerance, class list, export format)."""
+    defaults: DatasetDefaults = field(kw_only=True)
+    """The dataset's evaluation settings (top-k, depth tolerance, class list, export format): its profile's."""
 
     def __post_init__(self) -> None:
         if not self.dataset or not isinstance(self.defaults, DatasetDefaults):

@@ -15,14 +15,14 @@ them once to nerfstudio's OpenGL axes; K follows the continuous pixel convention
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import ClassVar, List, Optional, Sequence, Tuple
+from typing import ClassVar, List, Optional, Sequence, Tuple, Type
 
 import numpy as np
 import torch
 from nerfstudio.cameras.cameras import Cameras, CameraType
-from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataparserOutputs
+from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserConfig, DataparserOutputs
 from nerfstudio.data.scene_box import SceneBox
 from rich.markup import escape
 
@@ -43,6 +43,45 @@ F32_MAX = float(np.finfo(np.float32).max)
 
 ORTHONORMAL_NOISE = 1e-6
 """Rotations with max|RᵀR − I| above this are replaced by their nearest rotation (and counted in the note)."""
+
+
+@dataclass
+class SceneDataParserConfig(DataParserConfig):
+    """The options every nvsmask3d dataparser takes; a dataset's config adds its own (and says in its docstring
+    where it looks for proposals and ground truth when they are not given)."""
+
+    _target: Type = field(default_factory=lambda: SceneDataParser)
+    """Target class to instantiate."""
+    frame_stride: Optional[int] = None
+    """Use every N-th frame of the sequence (positions 0, N, 2N, ..., before the train/eval split). None: the
+    dataset's own sampling (its profile's frame_stride: the paper's protocol)."""
+    eval_interval: int = 0
+    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
+    N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
+    cache_dir: Optional[Path] = None
+    """Folder for the files the dataparser derives (fused point clouds, remapped depth maps, converted ground truth,
+    generated proposals). None: outputs/<scene>/ under the working directory; ns-train nvsmask3d sets it under its
+    --output-dir."""
+    proposals_path: Optional[Path] = None
+    """Class-agnostic 3D mask proposals, in the point order of the scene cloud. None: the dataset's own file when
+    it exists (see the dataparser's description)."""
+    gt_path: Optional[Path] = None
+    """Instance ground truth, one label_id*1000+instance per point. None: the dataset's own file when it exists
+    (see the dataparser's description)."""
+    scene_box_margin: float = 0.1
+    """Margin (scene units: metres for the scanned datasets) added on every side of the points' bounding box to
+    form the scene box."""
+
+    cache_dir_field: ClassVar[str] = "cache_dir"
+    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
+
+    def cache_folder(self, scene: str) -> Path:
+        """Where the derived files of ``scene`` go (see :attr:`cache_dir`)."""
+        return Path(self.cache_dir) if self.cache_dir is not None else Path("outputs") / scene
+
+    def stride(self, profile: DatasetProfile) -> int:
+        """The frame stride used: ``frame_stride``, or the dataset profile's when it is None."""
+        return profile.frame_stride if self.frame_stride is None else int(self.frame_stride)
 
 
 @dataclass

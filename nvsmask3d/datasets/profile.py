@@ -13,9 +13,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, List, Optional, Tuple
+from typing import Any, Callable, List, Mapping, Optional, Tuple
 
+from nvsmask3d.data.classes import ClassListFiles
 from nvsmask3d.data.scene_metadata import DatasetDefaults
+from nvsmask3d.settings.ranges import check_option
 
 ParserConfigFn = Callable[[Path, str, Path], Any]
 """(dataset root, scene name, cache folder) -> the scene's nerfstudio ``DataParserConfig``; the cache folder takes
@@ -42,11 +44,18 @@ class DatasetProfile:
     """(dataset root, scenes found) -> the scenes a benchmark runs when ``--scenes`` is not given (the paper's
     scenes or the dataset's validation split), or None for every scene found."""
     frame_stride: int = 1
-    """The dataparser's default frame stride (the paper's sampling of the sequence), for documentation and
-    ``--help``; the dataparser config holds the value used."""
+    """The frame stride the dataparser uses when its ``--frame-stride`` is left at None (the paper's sampling of
+    the sequence)."""
+    class_lists: Mapping[str, ClassListFiles] = field(default_factory=dict)
+    """The class lists the dataset packages, by name (``get_class_list`` of the registry finds them); its
+    ``defaults.class_list`` names one of these or another registered dataset's."""
     aliases: Tuple[str, ...] = ()
     """Other spellings ``--dataset`` accepts (e.g. 'scannet++')."""
 
     def __post_init__(self) -> None:
         if not self.name or self.name != self.name.strip().lower() or " " in self.name:
             raise ValueError(f"DatasetProfile.name must be lower case without spaces, got {self.name!r}")
+        # The defaults are the options' values when left unset: the options' ranges hold for them.
+        check_option("--top-k", self.defaults.top_k)
+        check_option("--depth-threshold", self.defaults.depth_tolerance)
+        check_option("--frame-stride", self.frame_stride)

@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import importlib
 import os
+from functools import lru_cache
 from importlib.metadata import entry_points
 from typing import Dict, List
 
 from nvsmask3d.console import UserInputError, exception_line
+from nvsmask3d.data.classes import ClassList, ClassListFiles
 from nvsmask3d.datasets import capture, replica, scannet, scannetpp
 from nvsmask3d.datasets.profile import DatasetProfile
 
@@ -30,7 +32,8 @@ PROFILES: Dict[str, DatasetProfile] = {
 
 
 DEFAULT_DATASET = "replica"
-"""The dataset commands assume when none is named (the method config's default dataparser is Replica's)."""
+"""The dataset commands assume when none is named (the method config's default dataparser is Replica's), and whose
+defaults a scene of no registered profile gets."""
 
 
 ENTRY_POINT_GROUP = "nvsmask3d.datasets"
@@ -96,3 +99,24 @@ def get_profile(name: str) -> DatasetProfile:
         if key in profile.aliases:
             return profile
     raise UserInputError(f"--dataset {name}: unknown dataset (registered: {', '.join(PROFILES)})")
+
+
+def class_list_names() -> List[str]:
+    """The names of the registered class lists (every profile's ``class_lists``), in registration order."""
+    load_plugins()
+    return list(dict.fromkeys(name for profile in PROFILES.values() for name in profile.class_lists))
+
+
+def get_class_list(name: str) -> ClassList:
+    """The class list ``name`` of the registered profiles (the first that names it); an unknown name is one line
+    listing the registered ones."""
+    load_plugins()
+    for profile in PROFILES.values():
+        if name in profile.class_lists:
+            return _load_class_list(str(name), profile.class_lists[name])
+    raise UserInputError(f"unknown class list {name!r}: choose one of {', '.join(class_list_names())}")
+
+
+@lru_cache(maxsize=None)
+def _load_class_list(name: str, files: ClassListFiles) -> ClassList:
+    return files.load(name)

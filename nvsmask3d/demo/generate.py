@@ -85,8 +85,9 @@ def _validate(c: DemoSceneConfig) -> None:
 
 
 def replica_class_ids() -> Dict[str, int]:
-    """Replica class name -> label id, from the packaged ``nvsmask3d/data/classes/replica.json``."""
-    data = json.loads(files("nvsmask3d.data").joinpath("classes", "replica.json").read_text())
+    """Replica class name -> label id, from the Replica class list beside its profile (read as a package file: the
+    demo layer sits below ``datasets/``)."""
+    data = json.loads(files("nvsmask3d.datasets.replica").joinpath("replica.json").read_text())
     return {c["name"]: int(c["id"]) for c in data["classes"]}
 
 

@@ -80,7 +80,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, progress_bar
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap_groups import group_scores
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)

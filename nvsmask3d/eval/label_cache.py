@@ -28,9 +28,10 @@ import numpy as np
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, exception_line, print_warning
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.io import DiskFullError, atomic_write_bytes, file_fingerprint
 from nvsmask3d.data.vocabulary import VOCABULARY, labelling_classes, vocabulary_names
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig

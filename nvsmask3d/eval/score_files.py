@@ -19,9 +19,10 @@ from nvsmask3d.data.benchmark_io import (
     read_ignore,
     read_predictions,
 )
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.io import format_frames
 from nvsmask3d.data.untrusted import resolve_inside
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 
 OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"

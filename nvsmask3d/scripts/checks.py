@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import copy
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -207,8 +207,8 @@ class CheckedScene:
     """Points of the scene (one Gaussian each)."""
     has_ground_truth: bool = False
     """Whether the scene has ground truth (is scored)."""
-    defaults: DatasetDefaults = field(default_factory=DatasetDefaults)
-    """The dataset's evaluation settings (class list, export format)."""
+    defaults: Optional[DatasetDefaults] = None
+    """The dataset's evaluation settings (class list, export format), its profile's; None: not read."""
 
 
 def training_dataparser_outputs(config: Any) -> Any:

@@ -12,8 +12,8 @@ from typing import Literal, Optional, Tuple
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig

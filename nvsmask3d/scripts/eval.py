@@ -12,11 +12,11 @@ import tyro
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.io import atomic_write_bytes, full_disk_reported, write_each
 from nvsmask3d.data.ownership import PROMPTS, check_output_place, check_owned_folder, run_data_path
 from nvsmask3d.data.scene_metadata import ExportFormat
 from nvsmask3d.data.vocabulary import labelling_classes
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes

@@ -89,8 +89,8 @@ class Export:
         """(the scene's cached labels, where they came from): the eval's cache, else a labelling now (cached)."""
         import torch
 
-        from nvsmask3d.data.classes import get_class_list
         from nvsmask3d.data.vocabulary import labelling_classes
+        from nvsmask3d.datasets.registry import get_class_list
         from nvsmask3d.eval import labelling
         from nvsmask3d.eval.label_cache import load_labels, store_labels
 

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Dict, Optional, Tuple
 import numpy as np
 import torch
 
-from nvsmask3d.data.classes import get_class_list
 from nvsmask3d.data.palette import hex_colour
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.labelled_export import (
     PointLabels,
     SceneLabels,

@@ -20,10 +20,11 @@ import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.vocabulary import parse_vocabulary
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.labelling import SceneFeatures, make_views_config, scene_features
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip import ClipConfig, build_encoder

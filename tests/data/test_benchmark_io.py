@@ -19,7 +19,7 @@ from nvsmask3d.data.benchmark_io import (
     write_mask_txt,
     write_predictions,
 )
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.eval.score_files import evaluate_paths
 

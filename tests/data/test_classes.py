@@ -3,7 +3,8 @@ from __future__ import annotations
 import pytest
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
+from nvsmask3d.datasets.registry import get_class_list
 
 
 def test_replica_48_classes_with_gt_ids():

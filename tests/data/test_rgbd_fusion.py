@@ -188,7 +188,7 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
 
     scene = make_box_room(tmp_path / "data")
     points_dir = tmp_path / "points"
-    out1 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
+    out1 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, cache_dir=points_dir).setup().get_dataparser_outputs()
     path = out1.metadata["scene"].points_path
     assert out1.metadata["scene"].points_source == "fused"
     assert path.parent == points_dir and path.suffix == ".ply"
@@ -205,19 +205,19 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
         raise AssertionError("the cached cloud should have been reused")
 
     monkeypatch.setattr(fusion, "fuse_rgbd", no_fusion)
-    out2 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
+    out2 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, cache_dir=points_dir).setup().get_dataparser_outputs()
     assert out2.metadata["scene"].points_path == path and path.stat().st_mtime_ns == mtime
     assert out2.metadata["points3D_xyz"].numpy().tobytes() == xyz1.numpy().tobytes()
     assert out2.metadata["points3D_rgb"].numpy().tobytes() == out1.metadata["points3D_rgb"].numpy().tobytes()
     monkeypatch.undo()
 
     # another voxel size: another file, other points; the first file is untouched
-    out3 = ReplicaDataParserConfig(data=scene, voxel_size=0.2, points_dir=points_dir).setup().get_dataparser_outputs()
+    out3 = ReplicaDataParserConfig(data=scene, voxel_size=0.2, cache_dir=points_dir).setup().get_dataparser_outputs()
     assert out3.metadata["scene"].points_path != path
     assert len(out3.metadata["points3D_xyz"]) < len(xyz1)
     assert len(list(points_dir.iterdir())) == 2 and path.stat().st_mtime_ns == mtime
     # other training frames (stride) invalidate it too
-    out4 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, frame_stride=2, points_dir=points_dir).setup()
+    out4 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, frame_stride=2, cache_dir=points_dir).setup()
     assert out4.get_dataparser_outputs().metadata["scene"].points_path not in (path, out3.metadata["scene"].points_path)
 
 
@@ -241,6 +241,6 @@ def test_empty_fusion_raises_and_writes_nothing(tmp_path):
     scene = make_box_room(tmp_path / "data", n=2)
     points_dir = tmp_path / "points"
     with pytest.raises(UserInputError, match=str(scene) + ".*empty point cloud"):  # every depth beyond 1 mm
-        parser = ReplicaDataParserConfig(data=scene, points_dir=points_dir, fusion_max_depth=0.001).setup()
+        parser = ReplicaDataParserConfig(data=scene, cache_dir=points_dir, fusion_max_depth=0.001).setup()
         parser.get_dataparser_outputs()
     assert not points_dir.exists()

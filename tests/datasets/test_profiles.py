@@ -34,7 +34,7 @@ class ToyDataParserConfig(ReplicaDataParserConfig):
 
 
 def _config(data: Path, scene: str, cache: Path) -> ToyDataParserConfig:
-    return ToyDataParserConfig(data=Path(data), sequence=scene, points_dir=Path(cache))
+    return ToyDataParserConfig(data=Path(data), sequence=scene, cache_dir=Path(cache))
 
 
 PROFILE = DatasetProfile(

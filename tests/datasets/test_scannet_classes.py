@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
+
+# VALID_CLASS_IDS_200 / CLASS_LABELS_200, "id:name" in the constants' order.
+from nvsmask3d.datasets.registry import get_class_list
 
 # VALID_CLASS_IDS_200 / CLASS_LABELS_200, "id:name" in the constants' order.
 EXPECTED_200 = """

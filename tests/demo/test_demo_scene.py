@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from nvsmask3d.console import UserInputError
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
 
-REPLICA_JSON = Path(__file__).resolve().parents[2] / "nvsmask3d" / "data" / "classes" / "replica.json"
+REPLICA_JSON = Path(__file__).resolve().parents[2] / "nvsmask3d" / "datasets" / "replica" / "replica.json"
 W, H, F = 64, 48, 60  # the shared tiny_demo_root fixture (tests/conftest.py)
 
 

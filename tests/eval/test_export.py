@@ -12,8 +12,8 @@ from nvsmask3d.data.ownership import MARKER
 
 
 def _oracle(gt, classes):
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.datasets.registry import get_class_list
 
     props = proposals_from_ground_truth(gt, evaluated_label_ids=set(get_class_list(classes).eval_ids))
     return props.masks, props.gt_labels, props.scores
@@ -103,7 +103,7 @@ def test_export_keeps_the_order_that_breaks_confidence_ties(tmp_path, fmt):
     Q, P → Q is chair 1's TP, P a duplicate left free becomes chair 2's TP: (2/3, 1), (1, 0) → AP25 = 5/6.
     The exported files score exactly what the in-memory evaluation gives for the same order."""
     from nvsmask3d.data.benchmark_io import read_predictions
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.ap import evaluate_instances
     from nvsmask3d.eval.export import export_scannet_predictions, export_scannetpp_predictions
     from nvsmask3d.eval.score_files import evaluate_paths

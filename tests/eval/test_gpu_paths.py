@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 
 pytestmark = [
     pytest.mark.gpu,

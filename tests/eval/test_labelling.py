@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.testing.doubles import ClassTextDouble, PixelOracle, majority_labels
 
@@ -204,21 +204,22 @@ def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
 def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_settings() -> None:
     """EvalConfig's defaults are the paper's protocol; each departure reaches PromptConfig / SamConfig."""
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.data.scene_metadata import DatasetDefaults
+    from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
     from nvsmask3d.eval.labelling import EvalConfig, make_views_config, sam_config
     from nvsmask3d.settings.run import resolve_run_settings
 
+    defaults = get_profile(DEFAULT_DATASET).defaults
     paper = EvalConfig()
     assert paper.confidence == "one" and paper.drop_occluded_views is False and paper.min_mask_pixels == 10
     assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)
-    prompts = make_views_config(resolve_run_settings(paper, DatasetDefaults(), "replica", True)).prompts
+    prompts = make_views_config(resolve_run_settings(paper, defaults, "replica", True)).prompts
     assert prompts.drop_occluded_views is False and prompts.min_mask_pixels == 10
     assert prompts.min_view_pixels(interpolated=True) == 1 and prompts.min_view_pixels(interpolated=False) == 10
     sam = sam_config(paper)
     assert (sam.rounds, sam.points_per_round) == (10, 5)
 
     departed = EvalConfig(drop_occluded_views=True, min_mask_pixels=25, sam_rounds=3, sam_points_per_round=7)
-    prompts = make_views_config(resolve_run_settings(departed, DatasetDefaults(), "replica", True)).prompts
+    prompts = make_views_config(resolve_run_settings(departed, defaults, "replica", True)).prompts
     assert prompts.drop_occluded_views is True and prompts.min_mask_pixels == 25
     assert prompts.min_view_pixels(interpolated=True) == 25
     sam = sam_config(departed)

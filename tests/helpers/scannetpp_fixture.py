@@ -125,7 +125,7 @@ def write_scannetpp_fixture(
     """Write ``<out_root>/data/<scene_id>/...`` (see the module docstring) from the demo under ``demo_root``."""
     from nerfstudio.data.utils import colmap_parsing_utils as colmap
 
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
 
     demo_dir, c2w, K, depth_m = _read_demo(Path(demo_root))

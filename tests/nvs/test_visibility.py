@@ -233,8 +233,10 @@ def test_sensor_depth_missing_is_user_error():
 
 def _meta(**fields) -> SceneMetadata:
     """A scene record with only the depth fields of interest."""
+    from nvsmask3d.datasets.registry import get_profile
+
     base = dict(dataset="replica", scene_name="s", layout="nice-slam", points_path=None, points_source="fused",
-                proposals_path=None, gt_path=None, frame_indices=[])
+                proposals_path=None, gt_path=None, frame_indices=[], defaults=get_profile("replica").defaults)
     return SceneMetadata(**base, **fields)
 
 
@@ -395,7 +397,7 @@ def _room0_via_dataparser(points_dir: Path):
     """The scene as the Replica dataparser gives it (points fused from the 20 frames, 3 cm voxels)."""
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    out = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=points_dir, voxel_size=0.03).setup()
+    out = ReplicaDataParserConfig(data=REAL_ROOM0, cache_dir=points_dir, voxel_size=0.03).setup()
     out = out.get_dataparser_outputs(split="train")
     cams = out.cameras
     c = cams.camera_to_worlds.shape[0]

@@ -163,8 +163,8 @@ def test_the_label_cache_key_follows_the_names_of_a_vocabulary_file(tmp_path: Pa
 
 
 def test_a_vocabulary_is_scored_only_when_the_ground_truth_names_every_word() -> None:
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.vocabulary import labelling_classes
+    from nvsmask3d.datasets.registry import get_class_list
 
     replica = get_class_list("replica")
     scored, why = labelling_classes("chair, lamp", replica, True)

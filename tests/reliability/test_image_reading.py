@@ -31,7 +31,7 @@ def _refusal(root: Path, tmp_path: Path) -> str:
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
     with pytest.raises(UserInputError) as err:
-        ReplicaDataParserConfig(data=root, sequence="demo", points_dir=tmp_path / "points").setup().parsed()
+        ReplicaDataParserConfig(data=root, sequence="demo", cache_dir=tmp_path / "points").setup().parsed()
     return str(err.value)
 
 

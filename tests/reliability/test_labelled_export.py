@@ -28,8 +28,8 @@ def ground_truth(tiny_demo_root: Path) -> np.ndarray:
 @pytest.fixture
 def double_builds(monkeypatch, ground_truth):
     """``build_encoder`` returns the ground-truth class double (labels exact); records each build."""
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.features import clip
     from nvsmask3d.testing.doubles import ClassTextDouble
 
@@ -73,7 +73,7 @@ def test_export_files_open_in_plyfile_and_open3d_with_the_scene_s_instances_and_
     xyz = model.means.detach().float().numpy()
     want_instance = np.where(ground_truth >= 1000, ground_truth, -1)
     want_label = np.where(ground_truth >= 1000, ground_truth // 1000, -1)
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
 
     replica = get_class_list("replica")
     palette = {i: tuple(int(v) for v in c) for i, c in zip(replica.ids, class_colours("replica", replica.ids))}
@@ -115,7 +115,7 @@ def test_splat_ply_has_nerfstudio_s_layout_and_the_class_colours(cli, run_config
     import open3d as o3d
     from nerfstudio.scripts.exporter import ExportGaussianSplat
 
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.labelled_export import splat_properties
 
     out = tmp_path / "exports"
@@ -199,7 +199,7 @@ def test_export_reads_the_labels_eval_cached_and_labels_again_when_they_do_not_f
 
 def test_export_labels_with_the_vocabulary_and_then_finds_the_labels_eval_made_of_it(
         cli, run_config, tiny_clip_args, double_builds, labelling_calls, tmp_path: Path) -> None:
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
 
     words = ["--vocabulary", "chair, table"]
     out = tmp_path / "exports"
@@ -272,7 +272,7 @@ def test_palette_is_scannet_s_for_its_classes_and_distinct_otherwise() -> None:
 
     # ScanNet's own colours (BenchmarkScripts/ScanNet200/scannet200_constants.py): chair 5, table 7, toilet 33.
     assert class_colours("scannet", [5, 7, 33]).tolist() == [[188, 189, 34], [255, 152, 150], [44, 160, 44]]
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
 
     # the class list the ScanNet20 profile labels with gets ScanNet's colours too
     assert class_colours(get_class_list("scannet20").name, [5]).tolist() == [[188, 189, 34]]

@@ -94,7 +94,7 @@ def test_clip_text_of_many_classes_shows_its_progress(encoder, monkeypatch) -> N
 
 @pytest.mark.parametrize("terminal", [True, False])
 def test_ap_over_several_scenes_shows_its_progress_on_a_terminal_only(monkeypatch, terminal: bool) -> None:
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 
     a, b = get_class_list("replica").eval_ids[:2]

@@ -83,7 +83,7 @@ def test_poses_with_3_decimals_keep_every_frame_and_train(room0_3_decimals: Path
     assert 1e-4 < deviation.max() < 2e-3 and (deviation > 1e-4).all()  # what a 1e-4 rule refused, every frame
     capsys.readouterr()
     points = tmp_path / "points"
-    outputs = _parse(room0_3_decimals, points_dir=points, voxel_size=0.1, fusion_pixel_stride=8)
+    outputs = _parse(room0_3_decimals, cache_dir=points, voxel_size=0.1, fusion_pixel_stride=8)
     lines = [line for line in capsys.readouterr().out.splitlines() if "re-orthonormalised" in line]
     assert lines == [f"{room0_3_decimals}: re-orthonormalised the rotations of 20 of 20 frame(s) (largest "
                      f"max|RᵀR − I| {deviation.max():.2g})"]
@@ -98,7 +98,7 @@ def test_poses_with_3_decimals_keep_every_frame_and_train(room0_3_decimals: Path
     config = build_trainer_config(room0_3_decimals.parent, "room0", tmp_path / "out", steps=2, rasterizer="torch",
                                   device_type="cpu", timestamp="t")
     parser = config.pipeline.datamanager.dataparser
-    parser.points_dir, parser.voxel_size, parser.fusion_pixel_stride = points, 0.1, 8
+    parser.cache_dir, parser.voxel_size, parser.fusion_pixel_stride = points, 0.1, 8
     trainer = train(config)
     assert [p.name for p in trainer.checkpoint_dir.glob("*.ckpt")] == ["step-000000001.ckpt"]
 
@@ -271,15 +271,11 @@ def test_temporary_names_beside_a_255_byte_file_fit(tmp_path: Path) -> None:
 
 
 def test_fused_cloud_of_a_long_scene_name_gets_a_short_file_name(tmp_path: Path) -> None:
-    from types import SimpleNamespace
-
-    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig, fused_points_path
+    from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, fused_points_path
 
     name = "r" * 250
-    scene = SimpleNamespace(scene_dir=tmp_path / name, scene_name=name, layout="nice-slam", frame_indices=[0],
-                            image_paths=[Path("a.jpg")], depth_paths=[Path("a.png")], depth_scale=1000.0, K=np.eye(3),
-                            c2w_cv=np.eye(4)[None])
-    path = fused_points_path(scene, [0], ReplicaDataParserConfig(points_dir=tmp_path))
+    frames = [RGBDFrame(tmp_path / name / "a.jpg", tmp_path / name / "a.png", np.eye(3), np.eye(4))]
+    path = fused_points_path(frames, FusionSettings(1000.0, 0.01, 1, None), tmp_path, name)
     assert path.parent == tmp_path and len(path.name.encode()) <= 255
     assert path.name.startswith("r" * 40) and path.name.endswith(".ply")
     path.write_bytes(b"")  # a name the filesystem takes

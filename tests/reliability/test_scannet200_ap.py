@@ -10,7 +10,7 @@ import pytest
 from helpers.scannet_ap_reference import THRESHOLDS, reference_ap, reference_summary
 from rich.console import Console
 
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap import OVERLAPS, ScenePredictions, evaluate_instances, print_ap_table
 
 CLASSES = get_class_list("scannet200")

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 def test_scannet200_trains_evaluates_scores_and_benchmarks(tmp_path: Path):
     from nvsmask3d.data.benchmark_io import read_ground_truth, read_predictions
-    from nvsmask3d.data.classes import get_class_list
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig
     from nvsmask3d.features.clip import ClipConfig
     from nvsmask3d.scene import load_trained_scene

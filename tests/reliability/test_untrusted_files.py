@@ -353,7 +353,7 @@ def _parse_scannetpp(scene: Path):
     from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
     config = ScanNetppDataParserConfig(data=scene, device="dslr", dslr_depth="gaussians",
-                                       depth_cache_dir=scene.parent.parent / "cache")
+                                       cache_dir=scene.parent.parent / "cache")
     return config.setup().get_dataparser_outputs("train")
 
 
@@ -416,7 +416,7 @@ def test_replica_frame_symlink_leading_out_is_refused(tiny_demo_root: Path, tmp_
     shutil.move(frame, outside)
     os.symlink(outside, frame)
     with pytest.raises(UserInputError) as err:
-        ReplicaDataParserConfig(data=root, sequence="demo", points_dir=tmp_path / "points").setup() \
+        ReplicaDataParserConfig(data=root, sequence="demo", cache_dir=tmp_path / "points").setup() \
             .get_dataparser_outputs("train")
     assert str(err.value) == (
         f"{frame}: depth map of the scene leads outside {root / 'demo'} (it resolves to {outside.resolve()}); "

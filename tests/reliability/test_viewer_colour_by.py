@@ -32,8 +32,8 @@ def viewer_panel(tiny_trained_demo, tiny_demo_root):
     """nerfstudio's Viewer on the trained demo run, with a panel of oracle proposals and the ground-truth class
     double (labels exact)."""
 
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.settings import EvalConfig
     from nvsmask3d.testing.doubles import ClassTextDouble
     from nvsmask3d.viewer.frustums import c2w_to_viser
@@ -92,8 +92,8 @@ def _scene_drawn(image: np.ndarray) -> None:
 
 @pytest.mark.slow
 def test_colour_by_instances_and_classes_in_the_rendered_viewer(viewer_panel, chromium, tmp_path: Path) -> None:
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.palette import class_colours, instance_colours
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.testing.browser import Browser, save_picture
 
     panel, url = viewer_panel

@@ -131,8 +131,8 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
 def test_query_highlights_the_best_matching_instance(demo_viewer, tiny_demo_root: Path) -> None:
     import viser
 
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.labelling import EvalConfig, scene_features
     from nvsmask3d.features.labels import query
     from nvsmask3d.viewer.panel import NVSMask3DPanel
@@ -186,8 +186,8 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
     import viser
 
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.data.classes import get_class_list
     from nvsmask3d.data.proposals import proposals_from_ground_truth
+    from nvsmask3d.datasets.registry import get_class_list
     from nvsmask3d.eval.labelling import EvalConfig
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession

@@ -22,26 +22,25 @@ import hashlib
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import ClassVar, List, Optional, Tuple, Type
+from typing import List, Optional, Tuple, Type
 
 import numpy as np
-from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data import io as dio
 from nvsmask3d.data.benchmark_io import read_ground_truth
-from nvsmask3d.data.classes import CLASS_LIST_NAMES, ClassListName, get_class_list
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.geometric_proposals import GeometricProposalConfig, geometric_proposals, write_proposals_npz
 from nvsmask3d.data.images import check_listed_size, image_size
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
+from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, ply_or_fused_points
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
+    SceneDataParserConfig,
     check_sizes,
     check_split_options,
     checked_split,
@@ -55,14 +54,17 @@ from nvsmask3d.datasets.capture.transforms import (
     nerfstudio_c2w_to_opencv,
     read_transforms,
 )
+from nvsmask3d.datasets.registry import class_list_names, get_class_list
 
 LAYOUT = "nerfstudio"
 _CACHE_VERSION = 1
 
 
 @dataclass
-class CaptureDataParserConfig(DataParserConfig):
-    """Own captures processed by ns-process-data (transforms.json), world = the poses' frame, untouched."""
+class CaptureDataParserConfig(SceneDataParserConfig):
+    """Own captures processed by ns-process-data (transforms.json), world = the poses' frame, untouched. Without
+    --proposals-path the proposals are generated from the points by the built-in geometric generator (a fallback)
+    and cached under cache_dir; --gt-path's label ids must be classes of --classes."""
 
     _target: Type = field(default_factory=lambda: CaptureDataParser)
     """Target class to instantiate."""
@@ -74,36 +76,17 @@ class CaptureDataParserConfig(DataParserConfig):
     """Read the images from images_<factor>/ (ns-process-data writes images_2, _4, _8); 1: the listed ones."""
     depth_unit_scale_factor: float = 1e-3
     """Scene units per stored depth value (nerfstudio's convention: 1e-3, depth PNGs in millimetres)."""
-    frame_stride: int = 1
-    """Use every N-th frame (of the frames sorted by file path), before the train/eval split."""
-    eval_interval: int = 0
-    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
-    N-th frame is held out of training and forms the eval split."""
     voxel_size: float = 0.01
     """Voxel side (scene units) of the cloud fused from the depth maps (only without ply_file_path)."""
     fusion_pixel_stride: int = 2
     """Back-project every N-th depth pixel in both directions when fusing."""
     fusion_max_depth: Optional[float] = None
     """Ignore depths beyond this (scene units) when fusing; None keeps all."""
-    cache_dir: Optional[Path] = None
-    """Folder for the fused cloud and the generated proposals. None: outputs/<capture>/ of the working directory;
-    ns-train nvsmask3d sets it under its --output-dir."""
-    proposals_path: Optional[Path] = None
-    """3D mask proposals in the point order of the scene cloud (.pt, .npy or .npz). None: generated from the
-    points by the built-in geometric generator (a fallback) and cached under cache_dir."""
     generator: GeometricProposalConfig = field(default_factory=GeometricProposalConfig)
     """Settings of the built-in proposal generator (used without proposals_path)."""
-    gt_path: Optional[Path] = None
-    """Instance ground truth (one label_id*1000+instance per point), when there is one; its label ids must be
-    classes of --classes."""
-    classes: ClassListName = "scannetpp"
-    """The packaged class list the capture is labelled with (without --vocabulary) and its ground truth is scored
-    against: scannetpp (ScanNet++'s indoor classes, the default), replica, scannet20 or scannet200."""
-    scene_box_margin: float = 0.1
-    """Margin (scene units) added on every side of the points' bounding box to form the scene box."""
-
-    cache_dir_field: ClassVar[str] = "cache_dir"
-    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
+    classes: Optional[str] = None
+    """The registered class list the capture is labelled with (without --vocabulary) and its ground truth is scored
+    against (replica, scannetpp, scannet20, scannet200, or a plugin's). None: the capture profile's."""
 
 
 def is_capture(folder: Path) -> bool:
@@ -147,10 +130,6 @@ def given_file(path: Optional[Path], option: str) -> Optional[Path]:
     if not Path(path).is_file():
         raise UserInputError(f"{option} {path}: file not found")
     return Path(path)
-
-
-def cache_folder(config: CaptureDataParserConfig, name: str) -> Path:
-    return Path(config.cache_dir) if config.cache_dir is not None else Path("outputs") / name
 
 
 @dataclass
@@ -203,30 +182,17 @@ def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames,
     Returns:
         xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they come from, and "ply" or "fused".
     """
-    if listing.ply_path is not None:
-        xyz, rgb = dio.read_ply_points(listing.ply_path)
-        if len(xyz) == 0:
-            raise UserInputError(f"{listing.ply_path}: the PLY has no vertices (expected the scene points)")
-        return xyz, rgb, listing.ply_path, "ply"
-    if frames.depth_paths is None:
+    if listing.ply_path is None and frames.depth_paths is None:
         raise UserInputError(
             f"{listing.path}: no ply_file_path and no depth maps, so no scene points; process the capture with "
             "COLMAP (ns-process-data writes sparse_pc.ply) or from a device with depth"
         )
-    if not config.voxel_size > 0 or config.fusion_pixel_stride < 1:
-        raise UserInputError(f"{folder}: voxel_size must be > 0 and fusion_pixel_stride >= 1, got "
-                             f"{config.voxel_size}, {config.fusion_pixel_stride}")
-    key = {"version": _CACHE_VERSION, "capture": str(folder.resolve()), "train": train,
-           "depths": [dio.file_fingerprint(frames.depth_paths[i]) for i in train],
-           "images": [str(frames.image_paths[i]) for i in train], "scale": config.depth_unit_scale_factor,
-           "voxel": config.voxel_size, "stride": config.fusion_pixel_stride, "max": config.fusion_max_depth,
-           "K": frames.K[train].tolist(), "poses": hashlib.sha256(frames.c2w_cv[train].tobytes()).hexdigest()}
-    path = dio.cache_file(cache_folder(config, name), name, "fused", dio.key_digest(key), ".ply")
-    rgbd = [RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
-    xyz, rgb = fused_points_once(path, rgbd, 1.0 / config.depth_unit_scale_factor, config.voxel_size,
-                                 config.fusion_pixel_stride, config.fusion_max_depth, folder,
-                                 f"depth_unit_scale_factor={config.depth_unit_scale_factor}")
-    return xyz, rgb, path, "fused"
+    rgbd = [] if frames.depth_paths is None else [
+        RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
+    fusion = FusionSettings(1.0 / config.depth_unit_scale_factor, config.voxel_size, config.fusion_pixel_stride,
+                            config.fusion_max_depth)
+    return ply_or_fused_points(listing.ply_path, "ply", rgbd, fusion, config.cache_folder(name), name, folder,
+                               f"depth_unit_scale_factor={config.depth_unit_scale_factor}")
 
 
 def checked_ground_truth(path: Optional[Path], classes: str) -> Tuple[Optional[Path], int]:
@@ -242,7 +208,7 @@ def checked_ground_truth(path: Optional[Path], classes: str) -> Tuple[Optional[P
     labels = set(np.unique(ids[ids >= 1000] // 1000).tolist())
     foreign = sorted(labels - set(class_list.ids))
     if foreign:
-        fits = [name for name in CLASS_LIST_NAMES if labels <= set(get_class_list(name).ids)]
+        fits = [name for name in class_list_names() if labels <= set(get_class_list(name).ids)]
         more = f" (and {len(foreign) - 1} more)" if len(foreign) > 1 else ""
         hint = (f"pass the --classes it was labelled with (lists that hold all its ids: {', '.join(fits)})" if fits
                 else "no packaged class list holds all its ids")
@@ -257,7 +223,7 @@ def generated_proposals(xyz: np.ndarray, points_path: Path, config: CaptureDataP
     and the settings) in the ``.npz`` form every proposals reader takes."""
     key = {"version": _CACHE_VERSION, "points": hashlib.sha256(np.ascontiguousarray(xyz).tobytes()).hexdigest(),
            "generator": asdict(config.generator)}
-    path = dio.cache_file(cache_folder(config, name), name, "proposals", dio.key_digest(key), ".npz")
+    path = dio.cache_file(config.cache_folder(name), name, "proposals", dio.key_digest(key), ".npz")
     if path.is_file():
         return path
     start = time.perf_counter()
@@ -290,17 +256,18 @@ class CaptureDataParser(SceneDataParser):
         if cfg.downscale_factor < 1 or not cfg.depth_unit_scale_factor > 0:
             raise UserInputError(f"{cfg.data}: downscale_factor must be >= 1 and depth_unit_scale_factor > 0, got "
                                  f"{cfg.downscale_factor}, {cfg.depth_unit_scale_factor}")
-        get_class_list(cfg.classes)  # an unknown name is one line, before any work
+        classes = cfg.classes if cfg.classes is not None else self.profile.defaults.class_list
+        get_class_list(classes)  # an unknown name is one line, before any work
         folder = resolve_scene_dir(cfg.data, cfg.sequence)
         name = folder.resolve().name
         listing = read_transforms(folder, cfg.downscale_factor)
-        frames = usable_frames(folder, listing, cfg.frame_stride)
+        frames = usable_frames(folder, listing, cfg.stride(self.profile))
         n = len(frames.image_paths)
         train, evals = checked_split(folder, n, cfg.eval_interval)
         if frames.depth_paths is not None:
             check_sizes(frames.depth_paths, "depth map")
             check_depth_maps(frames.depth_paths, 1.0 / cfg.depth_unit_scale_factor)
-        gt, gt_count = checked_ground_truth(cfg.gt_path, cfg.classes)  # before fusing or generating anything
+        gt, gt_count = checked_ground_truth(cfg.gt_path, classes)  # before fusing or generating anything
         xyz, rgb, points_path, source = capture_points(folder, listing, frames, train, cfg, name)
         if gt is not None and gt_count != len(xyz):
             raise UserInputError(f"--gt-path {gt}: {gt_count} lines, expected {len(xyz)} (one per point of "
@@ -313,7 +280,7 @@ class CaptureDataParser(SceneDataParser):
         depth_size = image_size(frames.depth_paths[0], "depth map") if frames.depth_paths else None
         meta = SceneMetadata(
             dataset=self.profile.name,
-            defaults=replace(self.profile.defaults, class_list=cfg.classes),
+            defaults=replace(self.profile.defaults, class_list=classes),
             scene_name=name,
             layout=LAYOUT,
             points_path=points_path,

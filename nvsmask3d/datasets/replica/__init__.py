@@ -6,11 +6,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional
 
+from nvsmask3d.data.classes import ClassListFiles
 from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.datasets.profile import DatasetProfile
 
 DEFAULTS = DatasetDefaults(depth_tolerance=0.4, top_k=15, class_list="replica", export_format="scannet")
-"""The paper's Replica settings (docs/method.md#visibility): delta 0.4 m, 15 reference views."""
+"""The paper's Replica settings (docs/method.md#visibility): delta 0.4 m, 15 reference views; the 48 Replica instance
+classes of OpenYOLO3D / OpenMask3D (``replica.json``, all evaluated: floor, ceiling, wall and undefined are not in
+the list, hence void)."""
 
 PAPER_SCENES = ("office0", "office1", "office2", "office3", "office4", "room0", "room1", "room2")
 """The 8 Replica scenes of the paper."""
@@ -21,7 +24,7 @@ PAPER_SCENES = ("office0", "office1", "office2", "office3", "office4", "room0", 
 def _dataparser_config(data: Path, scene: str, cache_dir: Path):
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    return ReplicaDataParserConfig(data=Path(data), sequence=scene, points_dir=Path(cache_dir))
+    return ReplicaDataParserConfig(data=Path(data), sequence=scene, cache_dir=Path(cache_dir))
 
 
 def _list_scenes(root: Path) -> List[str]:
@@ -51,4 +54,5 @@ PROFILE = DatasetProfile(
     resolve_scene_dir=_resolve_scene_dir,
     default_scenes=_default_scenes,
     frame_stride=1,
+    class_lists={"replica": ClassListFiles(__name__, "replica.json")},
 )

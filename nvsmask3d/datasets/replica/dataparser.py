@@ -17,18 +17,16 @@ Layouts (``<scene>`` is the scene folder, ``<root>`` its parent):
   line k = k-th frame), ``cam_params.json`` in the scene folder or its parent, ``<scene>_mesh.ply`` in either.
 
 Points: the mesh vertices in file order; without a mesh, the training frames fused into a voxel-averaged cloud
-that is cached as PLY under ``points_dir`` (file name keyed by a hash of everything that determines it).
+that is cached as PLY under ``cache_dir`` (:func:`nvsmask3d.data.rgbd_fusion.ply_or_fused_points`).
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type
+from typing import List, Optional, Tuple, Type
 
 import numpy as np
-from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from rich.markup import escape
 
@@ -37,12 +35,13 @@ from nvsmask3d.data import io as dio
 from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.images import check_listed_size
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import RGBDFrame, fused_points_once
+from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, ply_or_fused_points
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import resolve_listed
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
+    SceneDataParserConfig,
     check_sizes,
     check_split_options,
     checked_split,
@@ -57,12 +56,13 @@ from nvsmask3d.datasets.replica import PROFILE
 LAYOUT_OPENYOLO3D = "openyolo3d"
 LAYOUT_NICESLAM = "nice-slam"
 DEFAULT_DEPTH_SCALE = 6553.5
-_FUSION_CACHE_VERSION = 2  # 2: K in the continuous convention, back-projection at pixel centres
 
 
 @dataclass
-class ReplicaDataParserConfig(DataParserConfig):
-    """Replica scenes (OpenYOLO3D or NICE-SLAM release, detected automatically), world = mesh frame in metres."""
+class ReplicaDataParserConfig(SceneDataParserConfig):
+    """Replica scenes (OpenYOLO3D or NICE-SLAM release, detected automatically), world = mesh frame in metres.
+    Proposals: <root>/replica_masks/<scene>.pt when --proposals-path is not given; ground truth:
+    <root>/ground_truth/<scene>.txt."""
 
     _target: Type = field(default_factory=lambda: ReplicaDataParser)
     """Target class to instantiate."""
@@ -72,11 +72,6 @@ class ReplicaDataParserConfig(DataParserConfig):
     """Scene name under the dataset root (office0..4, room0..2); may be omitted when --data is a scene folder."""
     depth_scale: Optional[float] = None
     """Depth PNG value per metre. None: the dataset's own (cam_params.json 'scale' for NICE-SLAM, else 6553.5)."""
-    frame_stride: int = 1
-    """Use every N-th frame of the sequence (applied first, before the train/eval split)."""
-    eval_interval: int = 0
-    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
-    N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
     voxel_size: float = 0.01
     """Voxel side in metres for fusing RGB-D frames into a point cloud (only used when the scene has no mesh);
     1 cm is about the vertex density of the Replica meshes."""
@@ -84,20 +79,6 @@ class ReplicaDataParserConfig(DataParserConfig):
     """Back-project every N-th depth pixel in both directions when fusing (1: every pixel)."""
     fusion_max_depth: Optional[float] = None
     """Ignore depths beyond this many metres when fusing; None keeps all."""
-    points_dir: Optional[Path] = None
-    """Folder for fused point clouds. None: outputs/<scene>/ relative to the working directory; ns-train nvsmask3d
-    sets it under its --output-dir."""
-    proposals_path: Optional[Path] = None
-    """3D mask proposals (torch .pt, in the point order of the scene cloud).
-    None: <root>/replica_masks/<scene>.pt if that exists."""
-    gt_path: Optional[Path] = None
-    """Instance ground truth (one label_id*1000+instance per point).
-    None: <root>/ground_truth/<scene>.txt if that exists."""
-    scene_box_margin: float = 0.1
-    """Margin in metres added on every side of the points' bounding box to form the scene box."""
-
-    cache_dir_field: ClassVar[str] = "points_dir"
-    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass
@@ -294,50 +275,17 @@ def scan_scene(scene_dir: Path, frame_stride: int = 1, depth_scale: Optional[flo
     )
 
 
-def fused_points_path(scene: ReplicaScene, train_pos: List[int], config: ReplicaDataParserConfig) -> Path:
-    """Cache file of the fused cloud: keyed by everything that determines its points."""
-    key: Dict[str, Any] = {
-        "version": _FUSION_CACHE_VERSION,
-        "scene": str(scene.scene_dir.resolve()),
-        "layout": scene.layout,
-        "frames": [scene.frame_indices[i] for i in train_pos],
-        "images": [scene.image_paths[i].name for i in train_pos],
-        "depths": [scene.depth_paths[i].name for i in train_pos],
-        "frame_stride": config.frame_stride,
-        "depth_scale": scene.depth_scale,
-        "voxel_size": config.voxel_size,
-        "pixel_stride": config.fusion_pixel_stride,
-        "max_depth": config.fusion_max_depth,
-        "K": scene.K.tolist(),
-        "poses": hashlib.sha256(np.ascontiguousarray(scene.c2w_cv[train_pos]).tobytes()).hexdigest(),
-    }
-    points_dir = config.points_dir if config.points_dir is not None else Path("outputs") / scene.scene_name
-    return dio.cache_file(points_dir, scene.scene_name, "fused", dio.key_digest(key), ".ply")
-
-
-def load_or_fuse_points(
-    scene: ReplicaScene, train_pos: List[int], config: ReplicaDataParserConfig
-) -> Tuple[np.ndarray, np.ndarray, Path, str]:
+def scene_points(scene: ReplicaScene, train_pos: List[int],
+                 config: ReplicaDataParserConfig) -> Tuple[np.ndarray, np.ndarray, Path, str]:
     """The scene's points: mesh vertices, or the (cached) fusion of the training frames.
 
     Returns:
         xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they come from, and "mesh" or "fused".
     """
-    if scene.mesh_path is not None:
-        xyz, rgb = dio.read_ply_points(scene.mesh_path)
-        if len(xyz) == 0:
-            raise UserInputError(f"{scene.mesh_path}: mesh has no vertices (expected the scene point cloud)")
-        return xyz, rgb, scene.mesh_path, "mesh"
-
-    if not config.voxel_size > 0:
-        raise UserInputError(f"{scene.scene_dir}: voxel_size must be positive, got {config.voxel_size}")
-    if config.fusion_pixel_stride < 1:
-        raise UserInputError(f"{scene.scene_dir}: fusion_pixel_stride must be >= 1, got {config.fusion_pixel_stride}")
-    path = fused_points_path(scene, train_pos, config)
     frames = [RGBDFrame(scene.image_paths[i], scene.depth_paths[i], scene.K, scene.c2w_cv[i]) for i in train_pos]
-    xyz, rgb = fused_points_once(path, frames, scene.depth_scale, config.voxel_size, config.fusion_pixel_stride,
-                                 config.fusion_max_depth, scene.scene_dir, f"depth_scale={scene.depth_scale}")
-    return xyz, rgb, path, "fused"
+    fusion = FusionSettings(scene.depth_scale, config.voxel_size, config.fusion_pixel_stride, config.fusion_max_depth)
+    return ply_or_fused_points(scene.mesh_path, "mesh", frames, fusion, config.cache_folder(scene.scene_name),
+                               scene.scene_name, scene.scene_dir, f"depth_scale={scene.depth_scale}")
 
 
 @dataclass
@@ -354,12 +302,12 @@ class ReplicaDataParser(SceneDataParser):
         cfg = self.config
         check_split_options(cfg.data, cfg.eval_interval, cfg.frame_stride)
         scene_dir = resolve_scene_dir(cfg.data, cfg.sequence)
-        scene = scan_scene(scene_dir, frame_stride=cfg.frame_stride, depth_scale=cfg.depth_scale)
+        scene = scan_scene(scene_dir, frame_stride=cfg.stride(self.profile), depth_scale=cfg.depth_scale)
         n = len(scene.frame_indices)
         train, evals = checked_split(scene_dir, n, cfg.eval_interval)
         proposals = optional_file(cfg.proposals_path, scene.root / "replica_masks" / f"{scene.scene_name}.pt")
         gt = optional_file(cfg.gt_path, scene.root / "ground_truth" / f"{scene.scene_name}.txt")
-        xyz, rgb, points_path, source = load_or_fuse_points(scene, train, cfg)
+        xyz, rgb, points_path, source = scene_points(scene, train, cfg)
         CONSOLE.log(
             f"Replica scene {escape(scene.scene_name)} ({scene.layout}): {n} frames "
             f"({len(train)} train, {len(evals)} eval), {scene.image_size[0]}x{scene.image_size[1]}, "

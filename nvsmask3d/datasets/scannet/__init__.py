@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional
 
+from nvsmask3d.data.classes import ClassListFiles
 from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.datasets.profile import DatasetProfile
 
@@ -58,6 +59,16 @@ def _default_scenes(root: Path, found: List[str]) -> Optional[List[str]]:
     return [ln.strip() for ln in split.read_text().splitlines() if ln.strip()]
 
 
+CLASS_LISTS = {
+    "scannet200": ClassListFiles(__name__, "scannet200.json"),
+    "scannet20": ClassListFiles(__name__, "scannet.json"),
+    "scannet": ClassListFiles(__name__, "scannet.json"),
+}
+"""ScanNet200's 200 classes (label ids of the ``id`` column of ``scannetv2-labels.combined.tsv``), 198 evaluated (all
+but wall and floor) with the head / common / tail split of ``scannet200_splits.py`` (docs/scannet.md); ScanNet20's
+18 evaluated NYU40 classes (the benchmark's 20 less wall and floor), also named ``scannet``."""
+
+
 def _profile(name: str, classes: str, description: str, aliases=()) -> DatasetProfile:
     return DatasetProfile(
         name=name,
@@ -70,6 +81,7 @@ def _profile(name: str, classes: str, description: str, aliases=()) -> DatasetPr
         default_scenes=_default_scenes,
         frame_stride=FRAME_STRIDE,
         aliases=tuple(aliases),
+        class_lists={n: f for n, f in CLASS_LISTS.items() if (n == "scannet200") == (classes == "scannet200")},
     )
 
 

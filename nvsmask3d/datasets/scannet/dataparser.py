@@ -31,10 +31,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, List, Literal, Optional, Tuple, Type
+from typing import List, Literal, Optional, Tuple, Type
 
 import numpy as np
-from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from rich.markup import escape
 
@@ -49,6 +48,7 @@ from nvsmask3d.datasets import scannet
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
+    SceneDataParserConfig,
     check_sizes,
     check_split_options,
     checked_split,
@@ -62,8 +62,6 @@ from nvsmask3d.datasets.scannet.scannet_gt import gt_from_annotation
 
 DEPTH_UNITS_PER_METRE = 1000.0
 """ScanNet depth PNGs hold millimetres."""
-DEFAULT_STRIDE = 10
-"""Every 10th frame of the ~30 fps stream, as OpenMask3D and Open-YOLO 3D sample ScanNet ("frequency: 10")."""
 CENTRE_TOLERANCE = 0.1
 """How far (a fraction of the image's width and height) the principal point may lie from the image centre.
 ScanNet's colour and depth cameras have theirs within 1 % of it; intrinsics of another resolution put it at
@@ -71,8 +69,12 @@ centre x (their size / the images' size), e.g. 25 % off for 640x480 intrinsics o
 
 
 @dataclass
-class ScanNetDataParserConfig(DataParserConfig):
-    """ScanNet v2 scenes (.sens export, OpenMask3D or Open-YOLO 3D copies), world = mesh frame in metres."""
+class ScanNetDataParserConfig(SceneDataParserConfig):
+    """ScanNet v2 scenes (.sens export, OpenMask3D or Open-YOLO 3D copies), world = mesh frame in metres. The frame
+    stride counts positions 0, N, 2N, ... of the numbered frames, before dropping invalid poses (the profile's: as
+    OpenMask3D and Open-YOLO 3D sample ScanNet's 30 fps stream). Proposals: <root>/scannet_masks/<scene>.pt or
+    <scene>/<scene>_masks.pt; ground truth (of --classes' label space): (ScanNet200) <root>/ground_truth/<scene>.txt,
+    else converted from the annotation (see gt_from_annotation) into cache_dir."""
 
     _target: Type = field(default_factory=lambda: ScanNetDataParser)
     """Target class to instantiate."""
@@ -83,35 +85,16 @@ class ScanNetDataParserConfig(DataParserConfig):
     classes: Literal["scannet20", "scannet200"] = "scannet200"
     """Label space of the ground truth and the labelling: ScanNet20 (the 18 evaluated NYU40 classes) or ScanNet200
     (198 evaluated, with head / common / tail AP); selects the dataset profile the scene carries."""
-    frame_stride: Optional[int] = None
-    """Use every N-th frame (positions 0, N, 2N, ... of the numbered frames, before dropping invalid poses).
-    None: 10, as OpenMask3D and Open-YOLO 3D sample ScanNet's 30 fps stream."""
-    eval_interval: int = 0
-    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
-    N-th frame (after the stride) is held out of training and forms the eval split."""
     intrinsics_size: Optional[Tuple[int, int]] = None
     """(width, height) the colour intrinsics are given for, when the colour images were saved at another size
     (e.g. 1296 968 for a 640x480 colour export); None: the colour images' size."""
     depth_scale: float = DEPTH_UNITS_PER_METRE
     """Depth PNG value per metre (ScanNet: millimetres)."""
-    cache_dir: Optional[Path] = None
-    """Folder for ground truth converted from the annotation. None: outputs/<scene>/ under the working directory;
-    ns-train nvsmask3d sets it under its --output-dir."""
-    proposals_path: Optional[Path] = None
-    """3D mask proposals over the mesh vertices. None: <root>/scannet_masks/<scene>.pt or <scene>/<scene>_masks.pt."""
-    gt_path: Optional[Path] = None
-    """Instance ground truth (label_id*1000+instance per vertex, of --classes' label space). None: (ScanNet200)
-    <root>/ground_truth/<scene>.txt, else converted from the annotation (see gt_from_annotation)."""
     gt_from_annotation: bool = True
     """Without a GT file, convert <scene>_vh_clean_2.0.010000.segs.json, <scene>.aggregation.json and
     scannetv2-labels.combined.tsv (cached under cache_dir)."""
     labels_tsv: Optional[Path] = None
     """scannetv2-labels.combined.tsv. None: looked up in the scene folder, the root and the root's parent."""
-    scene_box_margin: float = 0.1
-    """Margin in metres added on every side of the points' bounding box to form the scene box."""
-
-    cache_dir_field: ClassVar[str] = "cache_dir"
-    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass
@@ -246,7 +229,7 @@ def scan_scene(scene_dir: Path, config: ScanNetDataParserConfig) -> ScanNetScene
     poses = dict(_frames(files.poses, files.pose_pattern, "poses"))
     if not images:
         raise UserInputError(f"{files.color}: no images (expected <frame number>.jpg)")
-    stride = DEFAULT_STRIDE if config.frame_stride is None else config.frame_stride
+    stride = config.stride(scannet.profile_for(config.classes))
     images = [images[i] for i in stride_positions(len(images), stride)]
     for label, found, folder in (("depth map", depths, files.depth), ("pose", poses, files.poses)):
         missing = [str(n) for n, _ in images if n not in found]
@@ -293,8 +276,7 @@ def _ground_truth(cfg: ScanNetDataParserConfig, scene_dir: Path, root: Path, num
         if path is not None:
             resolve_listed(path, default.parent, "ground-truth file of the dataset")
     if path is None and cfg.gt_from_annotation:
-        cache = Path(cfg.cache_dir) if cfg.cache_dir is not None else Path("outputs") / scene
-        path = gt_from_annotation(scene_dir, scene, cfg.classes, cfg.labels_tsv, cache, num_points)
+        path = gt_from_annotation(scene_dir, scene, cfg.classes, cfg.labels_tsv, cfg.cache_folder(scene), num_points)
     if path is not None:
         data = path.read_bytes().rstrip()
         lines = data.count(b"\n") + 1 if data else 0

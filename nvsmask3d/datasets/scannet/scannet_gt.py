@@ -13,7 +13,7 @@ Output, per vertex: ``label_id * 1000 + objectId + 1`` for vertices of an object
 what ``evaluate_semantic_instance.py`` reads). Objects are written in the file's order, so a vertex claimed by two
 objects gets the later one (as ScanNet's export). A raw label missing from the tsv (or with an empty id) gives label
 id 0, i.e. void, as do the classes the benchmark does not evaluate (their ids are not in the class list).
-The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.ground_truth`).
+The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.segment_annotation`).
 
 Refused in one line: an annotation without its label table (it would read as "no ground truth"), an aggregation
 whose ``sceneId`` names another scene, and a file reached through a link that leaves its folder (the scene folder
@@ -31,8 +31,8 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
-from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
 from nvsmask3d.data.io import atomic_write_bytes, key_digest, read_json, stat_key
+from nvsmask3d.data.segment_annotation import read_segments_anno_json, read_segments_json
 from nvsmask3d.data.untrusted import resolve_listed
 
 LabelSpace = Literal["scannet20", "scannet200"]

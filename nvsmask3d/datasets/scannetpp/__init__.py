@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional
 
+from nvsmask3d.data.classes import ClassListFiles
 from nvsmask3d.data.scene_metadata import DatasetDefaults
 from nvsmask3d.datasets.profile import DatasetProfile
 
@@ -22,7 +23,7 @@ VAL_SPLIT = Path("splits") / "nvs_sem_val.txt"
 def _dataparser_config(data: Path, scene: str, cache_dir: Path):
     from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
-    return ScanNetppDataParserConfig(data=Path(data), sequence=scene, depth_cache_dir=Path(cache_dir))
+    return ScanNetppDataParserConfig(data=Path(data), sequence=scene, cache_dir=Path(cache_dir))
 
 
 def _list_scenes(root: Path) -> List[str]:
@@ -56,4 +57,6 @@ PROFILE = DatasetProfile(
     default_scenes=_default_scenes,
     frame_stride=5,
     aliases=("scannet++", "scannet_pp", "scannet-pp"),
+    # The top-100 semantic classes (label id = 0-based line), of which the instance benchmark scores 84.
+    class_lists={"scannetpp": ClassListFiles(__name__, "scannetpp_top100.txt", "scannetpp_top100_instance.txt")},
 )

@@ -25,7 +25,7 @@ DSLR (``--device dslr``, the paper's setting):
   blended across object edges (0 stays invalid; pixels outside the fisheye view get 0). The remap does not change
   depth values: both cameras share the same centre and axes, so a pixel's camera-z is the same in both (the
   COLMAP camera may even have another resolution than the undistorted images: the tables map between the two). The
-  remapped maps are written once to a cache folder (``depth_cache_dir``) and reused. Without ``render_depth/``
+  remapped maps are written once to a cache folder (``cache_dir``) and reused. Without ``render_depth/``
   (or with ``--dslr-depth gaussians``), the scene record has no ``depth_filenames`` (its ``depth_source`` is
   ``"rendered"``): the visibility stage then renders depth from the trained Gaussians. The remap itself is
   :mod:`nvsmask3d.datasets.scannetpp.scannetpp_depth`.
@@ -40,7 +40,7 @@ evaluation ignores) is validated against the vertex count and passed on as ``ign
 Ground truth: ``gt_path``, else ``<root>/ground_truth/<scene>.txt`` or ``<root>/gt/<scene>.txt`` when present, else
 (``gt_from_annotation``) converted once from ``scans/segments_anno.json`` + ``segments.json`` +
 ``metadata/semantic_benchmark/map_benchmark.csv`` exactly as the toolkit does (see
-:mod:`nvsmask3d.data.ground_truth` and :mod:`nvsmask3d.datasets.scannetpp.scannetpp_gt`). Proposals: ``proposals_path``, else
+:mod:`nvsmask3d.datasets.scannetpp.scannetpp_gt`). Proposals: ``proposals_path``, else
 ``<root>/mask3d_processed/<scene>.pt``.
 """
 
@@ -48,10 +48,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, Dict, List, Literal, Optional, Sequence, Tuple, Type
+from typing import Dict, List, Literal, Optional, Sequence, Tuple, Type
 
 import numpy as np
-from nerfstudio.data.dataparsers.base_dataparser import DataParserConfig
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 from rich.markup import escape
 
@@ -64,6 +63,7 @@ from nvsmask3d.data.untrusted import resolve_listed
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
+    SceneDataParserConfig,
     check_sizes,
     check_split_options,
     checked_split,
@@ -81,16 +81,17 @@ DEPTH_SCALE_MM = 1000.0
 """ScanNet++ depth PNGs (iPhone and rendered) hold millimetres."""
 MESH_NAME = "mesh_aligned_0.05.ply"
 IGNORE_NAME = "mesh_aligned_0.05_mask.txt"
-DEFAULT_IPHONE_STRIDE = 5
-"""iPhone: every 5th video frame (60 fps video; the LiDAR depth has the same frames)."""
-DEFAULT_DSLR_STRIDE = 5
-"""DSLR: every 5th usable frame, as the paper samples ("one frame out of every five")."""
 _SCENE_PARTS = ("dslr", "iphone", "scans")
 
 
 @dataclass
-class ScanNetppDataParserConfig(DataParserConfig):
-    """ScanNet++ scenes (DSLR or iPhone), world = mesh frame in metres, points = mesh vertices in file order."""
+class ScanNetppDataParserConfig(SceneDataParserConfig):
+    """ScanNet++ scenes (DSLR or iPhone), world = mesh frame in metres, points = mesh vertices in file order. The
+    frame stride picks frames 0, N, 2N, ... of the name-sorted usable DSLR frames (is_bad ones already dropped) or
+    of the decoded iPhone video frames; the profile's stride is the paper's protocol ("uniformly sample one frame
+    out of every five"), 1 uses every frame (about 5x the training and visibility time). Proposals:
+    <root>/mask3d_processed/<scene>.pt; ground truth: <root>/ground_truth/<scene>.txt or <root>/gt/<scene>.txt,
+    else converted from the raw annotation (see gt_from_annotation); cache_dir also takes the remapped DSLR depth."""
 
     _target: Type = field(default_factory=lambda: ScanNetppDataParser)
     """Target class to instantiate."""
@@ -109,32 +110,11 @@ class ScanNetppDataParserConfig(DataParserConfig):
     dslr/render_depth/ exists, else gaussians)."""
     include_test_frames: bool = True
     """DSLR: also use the JSON's test_frames (the NVS benchmark's held-out views) whose undistorted images exist."""
-    frame_stride: Optional[int] = None
-    """Use every N-th frame, before the train/eval split. DSLR: frames 0, N, 2N, ... of the name-sorted usable
-    frames (is_bad ones already dropped); iPhone: of the decoded video frames in frame order. None: 5 for both; for
-    the DSLR that is the paper's protocol ("uniformly sample one frame out of every five"); 1 uses every frame
-    (more reference views to choose from, about 5x the training and visibility time)."""
-    eval_interval: int = 0
-    """0: every frame trains and the eval split is the same frames (the method needs all views). N >= 2: every
-    N-th frame (positions 0, N, 2N, ... after the stride) is held out of training and forms the eval split."""
-    depth_cache_dir: Optional[Path] = None
-    """Folder for the remapped DSLR depth maps and converted ground truth. None: outputs/<scene>/ relative to the
-    working directory; ns-train nvsmask3d sets it under its --output-dir."""
-    proposals_path: Optional[Path] = None
-    """3D mask proposals (torch .pt, mesh vertex order). None: <root>/mask3d_processed/<scene>.pt if it exists."""
-    gt_path: Optional[Path] = None
-    """Instance ground truth (label_id*1000+instance per vertex). None: <root>/ground_truth/<scene>.txt or
-    <root>/gt/<scene>.txt if present, else converted from the raw annotation (see gt_from_annotation)."""
     gt_from_annotation: bool = True
     """Without a GT file, convert scans/segments_anno.json + segments.json with
-    metadata/semantic_benchmark/map_benchmark.csv as the toolkit does (cached under depth_cache_dir)."""
+    metadata/semantic_benchmark/map_benchmark.csv as the toolkit does (cached under cache_dir)."""
     ignore_mask_path: Optional[Path] = None
     """Vertices the evaluation ignores. None: scans/mesh_aligned_0.05_mask.txt if it exists."""
-    scene_box_margin: float = 0.1
-    """Margin in metres added on every side of the points' bounding box to form the scene box."""
-
-    cache_dir_field: ClassVar[str] = "depth_cache_dir"
-    """The field ns-train nvsmask3d points under the run's --output-dir when it is left at None."""
 
 
 @dataclass
@@ -218,10 +198,6 @@ def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Tuple[Path, Path]:
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _cache_root(config: ScanNetppDataParserConfig, scene_id: str) -> Path:
-    return Path(config.depth_cache_dir) if config.depth_cache_dir is not None else Path("outputs") / scene_id
-
-
 def _colmap_images_by_name(images_txt: Path) -> Dict[str, sio.ColmapImage]:
     """COLMAP images by name, also by base name (``DSC01752.JPG`` listed as ``.../DSC01752.JPG``)."""
     images = sio.read_colmap_images_txt(images_txt)
@@ -263,7 +239,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
         frames = [f for f in frames if not f.is_bad]
     if not frames:
         raise UserInputError(f"{tf_path}: no usable frames (all flagged is_bad or without images)")
-    stride = DEFAULT_DSLR_STRIDE if config.frame_stride is None else config.frame_stride
+    stride = config.stride(PROFILE)
     frames = [frames[i] for i in stride_positions(len(frames), stride)]  # frames 0, stride, 2·stride, ... of the list
 
     images_txt = dslr / "colmap" / "images.txt"
@@ -335,7 +311,7 @@ def scan_dslr(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) ->
                 "toolkit's common.render or pass --dslr-depth gaussians"
             )
         check_depth_maps(sources, DEPTH_SCALE_MM)
-        cache = _cache_root(config, scene_dir.name)
+        cache = config.cache_folder(scene_dir.name)
         depth_paths = remap_dslr_depths(sources, cam_of, tf.K, (tf.width, tf.height), cache)
         origin = "mesh-remapped"
     elif mode != "gaussians":
@@ -369,7 +345,7 @@ def scan_iphone(scene_dir: Path, root: Path, config: ScanNetppDataParserConfig) 
     images = dio.numbered_files(rgb_dir, r"frame_(\d+)\.(?:jpg|jpeg|png)")
     if not images:
         raise UserInputError(f"{rgb_dir}: no images (expected frame_%06d.jpg)")
-    stride = DEFAULT_IPHONE_STRIDE if config.frame_stride is None else config.frame_stride
+    stride = config.stride(PROFILE)
     images = [images[i] for i in stride_positions(len(images), stride)]
     poses = sio.read_pose_intrinsic_imu_json(json_path)
 
@@ -456,7 +432,7 @@ class ScanNetppDataParser(SceneDataParser):
             read_ignore(ignore, len(xyz))  # indices beyond the mesh: one line naming the file
         proposals = optional_file(cfg.proposals_path, root / "mask3d_processed" / f"{scene.scene_id}.pt",
                                   "proposals file")
-        gt = resolve_gt(cfg.gt_path, root, scene_dir, cfg.gt_from_annotation, _cache_root(cfg, scene.scene_id),
+        gt = resolve_gt(cfg.gt_path, root, scene_dir, cfg.gt_from_annotation, cfg.cache_folder(scene.scene_id),
                         len(xyz), MESH_NAME)
         depth = (
             f"depth {scene.depth_size[0]}x{scene.depth_size[1]} ({scene.depth_origin})"

@@ -36,7 +36,7 @@ def _parse(root, scene_id, cache, split="train", **kw):
 
     if kw.get("device", "dslr") == "dslr":
         kw.setdefault("frame_stride", 1)
-    cfg = ScanNetppDataParserConfig(data=Path(root), sequence=scene_id, depth_cache_dir=Path(cache), **kw)
+    cfg = ScanNetppDataParserConfig(data=Path(root), sequence=scene_id, cache_dir=Path(cache), **kw)
     return cfg.setup().get_dataparser_outputs(split)
 
 
@@ -161,7 +161,7 @@ def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
 def test_dslr_keeps_every_fifth_usable_frame_by_default(spp, tmp_path):
     from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
-    cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, depth_cache_dir=tmp_path)
+    cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, cache_dir=tmp_path)
     assert cfg.frame_stride is None
     md = cfg.setup().get_dataparser_outputs("train").metadata
     # The usable (non-is_bad) list, sorted by name = demo order, is demo frames 0-2, 4-16, 18-59 (3 and 17 are
@@ -498,7 +498,7 @@ def test_ns_train_trains_a_few_cpu_steps(spp, tmp_path):
            "--vis", "tensorboard", "--output-dir", str(tmp_path / "outputs"), "--experiment-name", "spp",
            "--timestamp", "t",
            "nvsmask3d-scannetpp", "--data", str(spp.root), "--sequence", spp.scene_id, "--frame-stride", "10",
-           "--depth-cache-dir", str(tmp_path / "cache")]
+           "--cache-dir", str(tmp_path / "cache")]
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
     assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
     ckpts = sorted((tmp_path / "outputs" / "spp" / "nvsmask3d" / "t" / "nerfstudio_models").glob("step-*.ckpt"))

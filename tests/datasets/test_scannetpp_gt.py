@@ -36,7 +36,7 @@ GROUPS = [
     ("table", [6]),  # 9: instance 9
     ("lamp", [0, 3]),  # 10: 4 vertices; loses to the smaller group 0 on 0, 1 and to the wall on 6, 7
 ]
-# worked out by hand from the toolkit's rules (see nvsmask3d/data/ground_truth.py)
+# worked out by hand from the toolkit's rules (see nvsmask3d/datasets/scannetpp/scannetpp_gt.py)
 EXPECTED = [0, 0, 2001, 2001, 5005, 5005, 0, 0, 4004, 4004, 5005, 2009]
 
 
@@ -51,7 +51,7 @@ def _write_annotation(scans, seg=SEG_INDICES, groups=GROUPS):
 
 
 def test_converter_reproduces_the_toolkit_on_a_hand_made_annotation(tmp_path):
-    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation
+    from nvsmask3d.datasets.scannetpp.scannetpp_gt import convert_scannetpp_annotation
 
     scans = tmp_path / "scans"
     _write_annotation(scans)
@@ -66,7 +66,7 @@ def test_converter_reproduces_the_toolkit_on_a_hand_made_annotation(tmp_path):
 
 
 def test_converter_rules_one_by_one():
-    from nvsmask3d.data.ground_truth import SegGroup, scannetpp_gt_from_annotation
+    from nvsmask3d.datasets.scannetpp.scannetpp_gt import SegGroup, scannetpp_gt_from_annotation
 
     def gt(groups, seg, mapping=None):
         return scannetpp_gt_from_annotation(np.asarray(seg), [SegGroup(lab, np.asarray(s)) for lab, s in groups],
@@ -84,7 +84,7 @@ def test_converter_rules_one_by_one():
 
 
 def test_mapping_csv_follows_filter_map_classes(tmp_path):
-    from nvsmask3d.data.ground_truth import read_benchmark_mapping_csv
+    from nvsmask3d.datasets.scannetpp.scannetpp_gt import read_benchmark_mapping_csv
 
     csv_path = tmp_path / "map_benchmark.csv"
     csv_path.write_text(
@@ -110,7 +110,7 @@ def test_fixture_annotation_converts_to_the_fixture_ground_truth(tiny_demo_root,
     from helpers.scannetpp_fixture import write_scannetpp_fixture
 
     from nvsmask3d.data.benchmark_io import read_ids, read_ignore
-    from nvsmask3d.data.ground_truth import convert_scannetpp_annotation
+    from nvsmask3d.datasets.scannetpp.scannetpp_gt import convert_scannetpp_annotation
 
     fx = write_scannetpp_fixture(tiny_demo_root, tmp_path / "spp", render_depth=False)
     bench = fx.root / "metadata" / "semantic_benchmark"
@@ -126,7 +126,7 @@ def test_fixture_annotation_converts_to_the_fixture_ground_truth(tiny_demo_root,
 def test_readers_reject_wrong_counts(tiny_demo_root, tmp_path):
     from nvsmask3d.console import UserInputError
     from nvsmask3d.data.benchmark_io import read_ids, read_ignore
-    from nvsmask3d.data.ground_truth import read_segments_json
+    from nvsmask3d.data.segment_annotation import read_segments_json
 
     path = tiny_demo_root / "ground_truth" / "demo.txt"
     ids = read_ids(path)

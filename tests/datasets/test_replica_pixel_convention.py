@@ -27,7 +27,7 @@ pytestmark = [
 def room0(tmp_path_factory):
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    cfg = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=tmp_path_factory.mktemp("room0"), voxel_size=VOXEL)
+    cfg = ReplicaDataParserConfig(data=REAL_ROOM0, cache_dir=tmp_path_factory.mktemp("room0"), voxel_size=VOXEL)
     return cfg.setup().get_dataparser_outputs("train")
 
 

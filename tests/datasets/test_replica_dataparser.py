@@ -103,7 +103,7 @@ def test_openyolo3d_layout(tmp_path):
 
     root = tmp_path / "replica"
     scene = make_openyolo3d(root)
-    out = parse(data=root, sequence="office0", points_dir=tmp_path / "points")
+    out = parse(data=root, sequence="office0", cache_dir=tmp_path / "points")
     md = out.metadata
     assert md["scene"].layout == "openyolo3d" and md["scene"].scene_name == "office0"
     assert md["scene"].frame_indices == list(range(12))
@@ -299,11 +299,11 @@ def test_stride_and_eval_interval(tmp_path, stride, interval, train, evals):
 
 def test_fused_points_use_training_frames_only(tmp_path):
     scene = make_niceslam(tmp_path, mesh=False, n=6)
-    a = parse(data=scene, eval_interval=2, voxel_size=0.5, points_dir=tmp_path / "pts")
-    b = parse("val", data=scene, eval_interval=2, voxel_size=0.5, points_dir=tmp_path / "pts")
+    a = parse(data=scene, eval_interval=2, voxel_size=0.5, cache_dir=tmp_path / "pts")
+    b = parse("val", data=scene, eval_interval=2, voxel_size=0.5, cache_dir=tmp_path / "pts")
     assert a.metadata["scene"].points_path == b.metadata["scene"].points_path  # both splits: one cloud from frames 1, 3, 5
     assert len(list((tmp_path / "pts").iterdir())) == 1
-    c = parse(data=scene, eval_interval=0, voxel_size=0.5, points_dir=tmp_path / "pts")
+    c = parse(data=scene, eval_interval=0, voxel_size=0.5, cache_dir=tmp_path / "pts")
     assert c.metadata["scene"].points_path != a.metadata["scene"].points_path
 
 
@@ -483,7 +483,7 @@ def test_bad_input_raises_one_clear_error(tmp_path, layout, case):
         scene = make_niceslam(root, mesh=False)
     expected_path, overrides = case(root, scene)
     before = _snapshot(tmp_path)
-    kwargs = dict(data=scene, points_dir=tmp_path / "points", voxel_size=0.5)
+    kwargs = dict(data=scene, cache_dir=tmp_path / "points", voxel_size=0.5)
     kwargs.update(overrides)
     with pytest.raises(UserInputError) as info:
         parse(**kwargs)
@@ -537,20 +537,21 @@ def test_every_config_field_has_a_docstring_and_cli_parses(tmp_path):
 
     import tyro
 
+    from nvsmask3d.datasets import base
     from nvsmask3d.datasets.replica import dataparser as replica
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    tree = ast.parse(inspect.getsource(replica))
-    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ReplicaDataParserConfig")
-    body = cls.body
     fields = []
-    for i, node in enumerate(body):
-        if isinstance(node, ast.AnnAssign):
-            fields.append(node.target.id)
-            nxt = body[i + 1] if i + 1 < len(body) else None
-            assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant), node.target.id
-    assert {"data", "sequence", "depth_scale", "frame_stride", "eval_interval", "voxel_size", "points_dir",
-            "proposals_path", "gt_path"} <= set(fields)
+    for module, name in ((replica, "ReplicaDataParserConfig"), (base, "SceneDataParserConfig")):
+        tree = ast.parse(inspect.getsource(module))
+        body = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == name).body
+        for i, node in enumerate(body):
+            if isinstance(node, ast.AnnAssign):
+                fields.append(node.target.id)
+                nxt = body[i + 1] if i + 1 < len(body) else None
+                assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant), node.target.id
+    assert {"data", "sequence", "depth_scale", "frame_stride", "eval_interval", "voxel_size", "cache_dir",
+            "proposals_path", "gt_path", "scene_box_margin"} <= set(fields)
     cfg = tyro.cli(
         ReplicaDataParserConfig,
         args=["--data", str(tmp_path), "--sequence", "office0", "--depth-scale", "1000", "--eval-interval", "8"],
@@ -570,7 +571,7 @@ def test_real_replica_room0_fused_cloud_agrees_with_depth(tmp_path):
     from nvsmask3d.data import io as dio
     from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
-    parser = ReplicaDataParserConfig(data=REAL_ROOM0, points_dir=tmp_path).setup()
+    parser = ReplicaDataParserConfig(data=REAL_ROOM0, cache_dir=tmp_path).setup()
     out = parser.get_dataparser_outputs("train")
     md = out.metadata
     assert len(out.image_filenames) == 20 and md["scene"].frame_indices == list(range(20))
