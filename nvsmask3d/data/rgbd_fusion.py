@@ -171,22 +171,6 @@ class VoxelAccumulator:
         return xyz, rgb
 
 
-def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_size: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Average points and colours per voxel (see :class:`VoxelAccumulator`).
-
-    Args:
-        xyz: [M, 3] points.
-        rgb: [M, 3] colours (0..255).
-        voxel_size: voxel side in metres.
-
-    Returns:
-        xyz: [V, 3] float32; rgb: [V, 3] uint8, in increasing voxel order.
-    """
-    acc = VoxelAccumulator(voxel_size)
-    acc.add(xyz, rgb)
-    return acc.result()
-
-
 @dataclass
 class RGBDFrame:
     """One RGB-D frame to fuse."""

@@ -47,8 +47,7 @@ ORTHONORMAL_NOISE = 1e-6
 
 @dataclass
 class SceneDataParserConfig(DataParserConfig):
-    """The options every nvsmask3d dataparser takes; a dataset's config adds its own (and says in its docstring
-    where it looks for proposals and ground truth when they are not given)."""
+    """The options every nvsmask3d dataparser takes; a dataset's config adds its own."""
 
     _target: Type = field(default_factory=lambda: SceneDataParser)
     """Target class to instantiate."""
@@ -63,11 +62,15 @@ class SceneDataParserConfig(DataParserConfig):
     generated proposals). None: outputs/<scene>/ under the working directory; ns-train nvsmask3d sets it under its
     --output-dir."""
     proposals_path: Optional[Path] = None
-    """Class-agnostic 3D mask proposals, in the point order of the scene cloud. None: the dataset's own file when
-    it exists (see the dataparser's description)."""
+    """Class-agnostic 3D mask proposals, in the point order of the scene cloud (.pt, .npy or .npz). None: the
+    dataset's own file when it exists (Replica <root>/replica_masks/<scene>.pt, ScanNet++
+    <root>/mask3d_processed/<scene>.pt, ScanNet <root>/scannet_masks/<scene>.pt or <scene>/<scene>_masks.pt), for
+    a capture the built-in geometric generator's, cached under cache_dir."""
     gt_path: Optional[Path] = None
-    """Instance ground truth, one label_id*1000+instance per point. None: the dataset's own file when it exists
-    (see the dataparser's description)."""
+    """Instance ground truth, one label_id*1000+instance per point, in the label ids of the scene's class list.
+    None: the dataset's own file when it exists (<root>/ground_truth/<scene>.txt; ScanNet++ also <root>/gt/; ScanNet
+    only for ScanNet200), else, where gt_from_annotation is on, converted once from the annotation into cache_dir;
+    a capture has none."""
     scene_box_margin: float = 0.1
     """Margin (scene units: metres for the scanned datasets) added on every side of the points' bounding box to
     form the scene box."""
@@ -184,7 +187,7 @@ def orthonormal_deviation(R: np.ndarray) -> np.ndarray:
 
 def pose_problem(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> Optional[str]:
     """Why a finite [4, 4] camera-to-world is not a rigid pose within ``tol`` (see :data:`RIGID_TOLERANCE`), in
-    words (reflection, scale, shear, last row), or None when it is one."""
+    words (reflection, scale, shear, last row), or None when it is one (:func:`valid_poses` refuses the former)."""
     c2w = np.asarray(c2w, dtype=np.float64)
     R = c2w[:3, :3]
     det = float(np.linalg.det(R))
@@ -199,18 +202,6 @@ def pose_problem(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> Optional[str]
     if np.abs(last - [0.0, 0.0, 0.0, 1.0]).max() > tol:
         return f"last row is ({', '.join(f'{v:.4g}' for v in last)}), not (0, 0, 0, 1)"
     return None
-
-
-def rigid_poses(c2w: np.ndarray, tol: float = RIGID_TOLERANCE) -> np.ndarray:
-    """[F] bool: the pose is finite in float32 and rigid within ``tol`` (:func:`pose_problem` finds nothing).
-
-    Args:
-        c2w: [F, 4, 4] camera-to-world.
-    """
-    c2w = np.asarray(c2w, dtype=np.float64)
-    assert c2w.ndim == 3 and c2w.shape[1:] == (4, 4), c2w.shape
-    usable = finite_in_float32(c2w)
-    return np.array([bool(ok) and pose_problem(m, tol) is None for ok, m in zip(usable, c2w)], dtype=bool)
 
 
 def finite_in_float32(c2w: np.ndarray) -> np.ndarray:

@@ -88,6 +88,11 @@ def register_profile(profile: DatasetProfile, replace: bool = False) -> DatasetP
     return profile
 
 
+def fallback_profile() -> DatasetProfile:
+    """The profile of a scene that names none (:data:`DEFAULT_DATASET`'s): its defaults are the ones used."""
+    return get_profile(DEFAULT_DATASET)
+
+
 def get_profile(name: str) -> DatasetProfile:
     """The profile of a dataset name (case-insensitive, aliases accepted); an unknown name is one line listing the
     registered ones."""
@@ -98,7 +103,7 @@ def get_profile(name: str) -> DatasetProfile:
     for profile in PROFILES.values():
         if key in profile.aliases:
             return profile
-    raise UserInputError(f"--dataset {name}: unknown dataset (registered: {', '.join(PROFILES)})")
+    raise UserInputError(f"--dataset {name}: unknown dataset (registered: {', '.join(profile_names())})")
 
 
 def class_list_names() -> List[str]:

@@ -89,8 +89,16 @@ def test_backproject_tilted_plane_and_invalid_pixels():
     assert (pix2 % 2 == 0).all()
 
 
-def test_voxel_downsample_hand_example():
-    from nvsmask3d.data.rgbd_fusion import voxel_downsample
+def voxel_downsample(xyz, rgb, voxel_size):
+    """Every point through one accumulator, as fuse_rgbd feeds it."""
+    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator
+
+    acc = VoxelAccumulator(voxel_size)
+    acc.add(xyz, rgb)
+    return acc.result()
+
+
+def test_voxel_accumulator_hand_example():
 
     xyz = np.array([[0.01, 0.01, 0.01], [0.03, 0.05, 0.07], [-0.01, 0.05, 0.05], [0.15, 0.0, 0.0]])
     rgb = np.array([[10, 20, 30], [20, 40, 50], [7, 8, 9], [255, 255, 255]])
@@ -101,8 +109,8 @@ def test_voxel_downsample_hand_example():
     np.testing.assert_array_equal(out_rgb, [[7, 8, 9], [15, 30, 40], [255, 255, 255]])
 
 
-def test_voxel_downsample_deterministic():
-    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator, voxel_downsample
+def test_voxel_accumulator_deterministic():
+    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator
 
     rng = np.random.default_rng(3)
     xyz = rng.uniform(-2, 2, size=(20000, 3))
@@ -244,3 +252,31 @@ def test_empty_fusion_raises_and_writes_nothing(tmp_path):
         parser = ReplicaDataParserConfig(data=scene, cache_dir=points_dir, fusion_max_depth=0.001).setup()
         parser.get_dataparser_outputs()
     assert not points_dir.exists()
+
+
+def test_the_fused_cloud_is_keyed_by_the_frames_files_and_the_settings(tmp_path):
+    """One key (rgbd_fusion.fused_points_path): the dataparser's cloud is the file named by its training frames and
+    fusion settings; a depth map rewritten with the same bytes fuses again into a new file, the old one untouched."""
+    import os
+
+    from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, fused_points_path
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig, scan_scene
+
+    scene = make_box_room(tmp_path / "data", n=2)
+    cache = tmp_path / "cache"
+
+    def parse():
+        return ReplicaDataParserConfig(data=scene, voxel_size=0.2, cache_dir=cache).setup().get_dataparser_outputs()
+
+    first = parse().metadata["scene"].points_path
+    scanned = scan_scene(scene)
+    frames = [RGBDFrame(scanned.image_paths[i], scanned.depth_paths[i], scanned.K, scanned.c2w_cv[i]) for i in (0, 1)]
+    assert first == fused_points_path(frames, FusionSettings(scanned.depth_scale, 0.2, 1, None), cache, "boxroom")
+    before = first.read_bytes()
+
+    depth = scanned.depth_paths[1]
+    os.utime(depth, ns=(depth.stat().st_atime_ns, depth.stat().st_mtime_ns + 1_000_000_000))
+    second = parse().metadata["scene"].points_path
+    assert second != first and second.parent == cache and first.read_bytes() == before
+    assert sorted(p.name for p in cache.iterdir()) == sorted([first.name, second.name])
+    assert second.read_bytes() == before  # the same inputs, fused again: the same cloud

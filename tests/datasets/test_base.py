@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nvsmask3d.console import UserInputError
-from nvsmask3d.datasets.base import RIGID_TOLERANCE, rigid_poses, split_positions, valid_poses
+from nvsmask3d.datasets.base import RIGID_TOLERANCE, pose_problem, split_positions, valid_poses
 
 
 def _turn(angle: float) -> np.ndarray:
@@ -17,17 +17,16 @@ def _turn(angle: float) -> np.ndarray:
     return c2w
 
 
-def test_rigid_poses_tolerance():
+def test_pose_problem_tolerance():
     assert RIGID_TOLERANCE == 1e-2
-    poses = np.stack([_turn(0.1 * k) for k in range(7)])
+    poses = np.stack([_turn(0.1 * k) for k in range(6)])
     # scale s: the singular values are all s, so s = 1 + 9e-3 is kept (tracker noise) and s = 1 + 1.1e-2 is not
     poses[1, :3, :3] *= 1 + 9e-3
     poses[2, :3, :3] *= 1 + 1.1e-2
     poses[3, :3, 0] *= -1  # mirrored: orthonormal, det -1
     poses[4, :3, :3] = poses[4, :3, :3] @ np.array([[1, 0.05, 0], [0, 1, 0], [0, 0, 1]])  # sheared
     poses[5, 3, :] = [0, 0, 0.5, 1]  # not an affine camera-to-world
-    poses[6, 0, 0] = np.nan
-    assert rigid_poses(poses).tolist() == [True, True, False, False, False, False, False]
+    assert [pose_problem(p) is None for p in poses] == [True, True, False, False, False, False]
 
 
 def test_valid_poses_drops_non_finite_and_corrects_noise_once(tmp_path, capsys):

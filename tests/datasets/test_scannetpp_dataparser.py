@@ -12,7 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.scannetpp_fixture import FISHEYE_DISTORTION, IPHONE_RGB_SCALE, write_scannetpp_fixture
+from helpers.scannetpp_fixture import (
+    FISHEYE_DISTORTION,
+    IPHONE_RGB_SCALE,
+    c2w_to_w2c_qt,
+    opencv_c2w_to_nerfstudio,
+    write_scannetpp_fixture,
+)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +83,7 @@ def test_quaternion_round_trip_and_colmap_convention():
     # world-to-camera -> camera-to-world: the camera centre maps to the camera origin
     c2w = np.eye(4)
     c2w[:3, :3], c2w[:3, 3] = Rs[0], [1.0, -2.0, 3.0]
-    qv, tv = sio.c2w_to_w2c_qt(c2w)
+    qv, tv = c2w_to_w2c_qt(c2w)
     assert np.abs(qvec2rotmat(qv) @ c2w[:3, 3] + tv).max() < 1e-12
     assert np.abs(sio.w2c_to_c2w(qv, tv) - c2w).max() < 1e-12
 
@@ -122,7 +128,7 @@ def test_nerfstudio_permutation_undone():
     c2w = np.eye(4)
     c2w[:3, :3] = Rotation.random(random_state=4).as_matrix()
     c2w[:3, 3] = rng.normal(size=3)
-    T = sio.opencv_c2w_to_nerfstudio(c2w)
+    T = opencv_c2w_to_nerfstudio(c2w)
     # ScanNet++'s JSON: x and y swapped, z negated, OpenGL camera axes
     P = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
     assert np.abs(T[:3, :3] - P @ c2w[:3, :3] @ np.diag([1.0, -1, -1])).max() < 1e-12
@@ -131,7 +137,7 @@ def test_nerfstudio_permutation_undone():
     # a JSON that records its own applied_transform (newer nerfstudio) is undone with it
     A = np.eye(4)[:3][[0, 2, 1]]
     A[2] *= -1
-    assert np.abs(sio.nerfstudio_to_opencv_c2w(sio.opencv_c2w_to_nerfstudio(c2w, A), A) - c2w).max() < 1e-12
+    assert np.abs(sio.nerfstudio_to_opencv_c2w(opencv_c2w_to_nerfstudio(c2w, A), A) - c2w).max() < 1e-12
 
 
 # ------------------------------------------------------------------------------------------------------------------

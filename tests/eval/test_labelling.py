@@ -204,11 +204,11 @@ def test_batched_and_one_by_one_evaluations_agree(demo_eval) -> None:
 def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_settings() -> None:
     """EvalConfig's defaults are the paper's protocol; each departure reaches PromptConfig / SamConfig."""
     from nvsmask3d.console import UserInputError
-    from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
+    from nvsmask3d.datasets.registry import fallback_profile
     from nvsmask3d.eval.labelling import EvalConfig, make_views_config, sam_config
     from nvsmask3d.settings.run import resolve_run_settings
 
-    defaults = get_profile(DEFAULT_DATASET).defaults
+    defaults = fallback_profile().defaults
     paper = EvalConfig()
     assert paper.confidence == "one" and paper.drop_occluded_views is False and paper.min_mask_pixels == 10
     assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)

@@ -30,6 +30,28 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
+
+def c2w_to_w2c_qt(c2w: np.ndarray):
+    """COLMAP ``(qvec, tvec)`` world-to-camera (unit quaternion, w >= 0) of a camera-to-world 4x4 (the inverse of
+    ``scannetpp_io.w2c_to_c2w``, for writing fixtures)."""
+    from nerfstudio.data.utils import colmap_parsing_utils as colmap
+
+    c2w = np.asarray(c2w, dtype=np.float64)
+    R = c2w[:3, :3].T
+    t = -R @ c2w[:3, 3]
+    return np.asarray(colmap.rotmat2qvec(R), dtype=np.float64), t
+
+
+def opencv_c2w_to_nerfstudio(c2w_cv: np.ndarray, applied_transform=None) -> np.ndarray:
+    """The inverse of ``scannetpp_io.nerfstudio_to_opencv_c2w`` (for writing fixtures)."""
+    from nvsmask3d.datasets.scannetpp.scannetpp_io import LEGACY_APPLIED_TRANSFORM
+
+    c2w = np.asarray(c2w_cv, dtype=np.float64)
+    A = LEGACY_APPLIED_TRANSFORM if applied_transform is None else np.asarray(applied_transform, dtype=np.float64)
+    A4 = np.eye(4)
+    A4[:3, :] = A[:3, :4]
+    return A4 @ c2w @ np.diag([1.0, -1.0, -1.0, 1.0])
+
 # Raw demo class -> ScanNet++ benchmark class, as written to map_benchmark.csv ("" keeps the name).
 RAW_TO_BENCHMARK: Dict[str, str] = {
     "chair": "",
@@ -126,7 +148,6 @@ def write_scannetpp_fixture(
     from nerfstudio.data.utils import colmap_parsing_utils as colmap
 
     from nvsmask3d.datasets.registry import get_class_list
-    from nvsmask3d.datasets.scannetpp import scannetpp_io as sio
 
     demo_dir, c2w, K, depth_m = _read_demo(Path(demo_root))
     num = len(c2w)
@@ -178,7 +199,7 @@ def write_scannetpp_fixture(
                               str(dslr / "colmap" / "cameras.txt"))
     images = {}
     for i in range(num):
-        q, t = sio.c2w_to_w2c_qt(c2w[i])
+        q, t = c2w_to_w2c_qt(c2w[i])
         # every other image has 2D points (two observations), the others an empty points line
         xys = np.zeros((0, 2)) if i % 2 else np.array([[12.5, 7.25], [3.0, 4.0]])
         ids = np.zeros(0, np.int64) if i % 2 else np.array([-1, 17])
@@ -187,7 +208,7 @@ def write_scannetpp_fixture(
     colmap.write_images_text(images, str(dslr / "colmap" / "images.txt"))
 
     def frame(i: int) -> dict:
-        entry = {"file_path": names[i], "transform_matrix": sio.opencv_c2w_to_nerfstudio(c2w[i]).tolist(),
+        entry = {"file_path": names[i], "transform_matrix": opencv_c2w_to_nerfstudio(c2w[i]).tolist(),
                  "mask_path": names[i].replace(".JPG", ".png")}
         if i in bad_frames:
             entry["is_bad"] = True

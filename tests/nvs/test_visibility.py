@@ -233,10 +233,10 @@ def test_sensor_depth_missing_is_user_error():
 
 def _meta(**fields) -> SceneMetadata:
     """A scene record with only the depth fields of interest."""
-    from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.datasets.registry import fallback_profile
 
     base = dict(dataset="replica", scene_name="s", layout="nice-slam", points_path=None, points_source="fused",
-                proposals_path=None, gt_path=None, frame_indices=[], defaults=get_profile("replica").defaults)
+                proposals_path=None, gt_path=None, frame_indices=[], defaults=fallback_profile().defaults)
     return SceneMetadata(**base, **fields)
 
 

@@ -4,15 +4,17 @@ Polycam, ... The profile is here; the dataparser, which imports nerfstudio, is
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import List
 
-from nvsmask3d.data.scene_metadata import DatasetDefaults
+from nvsmask3d.datasets import scannetpp
 from nvsmask3d.datasets.profile import DatasetProfile
 
-DEFAULTS = DatasetDefaults(depth_tolerance=0.05, top_k=5, class_list="scannetpp", export_format="scannet")
-"""A phone capture is closest to ScanNet++'s iPhone scenes: delta 0.05 (scene units), 5 reference views; without
-``--vocabulary`` the proposals are labelled with ScanNet++'s indoor classes; exports in ScanNet's text format."""
+DEFAULTS = replace(scannetpp.DEFAULTS, export_format="scannet")
+"""A phone capture is closest to ScanNet++'s iPhone scenes: ScanNet++'s delta (in scene units) and reference views;
+without ``--vocabulary`` the proposals are labelled with ScanNet++'s indoor classes; exports in ScanNet's text
+format."""
 
 # The dataparser module imports nerfstudio: it is imported when a profile function is called, not with the profile.
 

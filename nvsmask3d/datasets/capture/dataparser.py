@@ -62,9 +62,7 @@ _CACHE_VERSION = 1
 
 @dataclass
 class CaptureDataParserConfig(SceneDataParserConfig):
-    """Own captures processed by ns-process-data (transforms.json), world = the poses' frame, untouched. Without
-    --proposals-path the proposals are generated from the points by the built-in geometric generator (a fallback)
-    and cached under cache_dir; --gt-path's label ids must be classes of --classes."""
+    """Own captures processed by ns-process-data (transforms.json), world = the poses' frame, untouched."""
 
     _target: Type = field(default_factory=lambda: CaptureDataParser)
     """Target class to instantiate."""

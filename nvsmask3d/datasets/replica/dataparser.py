@@ -60,9 +60,7 @@ DEFAULT_DEPTH_SCALE = 6553.5
 
 @dataclass
 class ReplicaDataParserConfig(SceneDataParserConfig):
-    """Replica scenes (OpenYOLO3D or NICE-SLAM release, detected automatically), world = mesh frame in metres.
-    Proposals: <root>/replica_masks/<scene>.pt when --proposals-path is not given; ground truth:
-    <root>/ground_truth/<scene>.txt."""
+    """Replica scenes (OpenYOLO3D or NICE-SLAM release, detected automatically), world = mesh frame in metres."""
 
     _target: Type = field(default_factory=lambda: ReplicaDataParser)
     """Target class to instantiate."""

@@ -72,9 +72,7 @@ centre x (their size / the images' size), e.g. 25 % off for 640x480 intrinsics o
 class ScanNetDataParserConfig(SceneDataParserConfig):
     """ScanNet v2 scenes (.sens export, OpenMask3D or Open-YOLO 3D copies), world = mesh frame in metres. The frame
     stride counts positions 0, N, 2N, ... of the numbered frames, before dropping invalid poses (the profile's: as
-    OpenMask3D and Open-YOLO 3D sample ScanNet's 30 fps stream). Proposals: <root>/scannet_masks/<scene>.pt or
-    <scene>/<scene>_masks.pt; ground truth (of --classes' label space): (ScanNet200) <root>/ground_truth/<scene>.txt,
-    else converted from the annotation (see gt_from_annotation) into cache_dir."""
+    OpenMask3D and Open-YOLO 3D sample ScanNet's 30 fps stream)."""
 
     _target: Type = field(default_factory=lambda: ScanNetDataParser)
     """Target class to instantiate."""

@@ -89,9 +89,7 @@ class ScanNetppDataParserConfig(SceneDataParserConfig):
     """ScanNet++ scenes (DSLR or iPhone), world = mesh frame in metres, points = mesh vertices in file order. The
     frame stride picks frames 0, N, 2N, ... of the name-sorted usable DSLR frames (is_bad ones already dropped) or
     of the decoded iPhone video frames; the profile's stride is the paper's protocol ("uniformly sample one frame
-    out of every five"), 1 uses every frame (about 5x the training and visibility time). Proposals:
-    <root>/mask3d_processed/<scene>.pt; ground truth: <root>/ground_truth/<scene>.txt or <root>/gt/<scene>.txt,
-    else converted from the raw annotation (see gt_from_annotation); cache_dir also takes the remapped DSLR depth."""
+    out of every five"), 1 uses every frame (about 5x the training and visibility time)."""
 
     _target: Type = field(default_factory=lambda: ScanNetppDataParser)
     """Target class to instantiate."""

@@ -62,15 +62,6 @@ def w2c_to_c2w(qvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     return c2w
 
 
-def c2w_to_w2c_qt(c2w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """COLMAP ``(qvec, tvec)`` world-to-camera (unit quaternion, w >= 0) of a camera-to-world 4x4 (inverse of
-    :func:`w2c_to_c2w`)."""
-    c2w = np.asarray(c2w, dtype=np.float64)
-    R = c2w[:3, :3].T
-    t = -R @ c2w[:3, 3]
-    return np.asarray(colmap.rotmat2qvec(R), dtype=np.float64), t
-
-
 @dataclass
 class ColmapCamera:
     """One camera of COLMAP ``cameras.txt``."""
@@ -324,15 +315,6 @@ def nerfstudio_to_opencv_c2w(
     A4 = np.eye(4)
     A4[:3, :] = A[:3, :4]
     return np.linalg.inv(A4) @ T @ _CV_TO_GL
-
-
-def opencv_c2w_to_nerfstudio(c2w_cv: np.ndarray, applied_transform: Optional[np.ndarray] = None) -> np.ndarray:
-    """Inverse of :func:`nerfstudio_to_opencv_c2w` (used to write test fixtures)."""
-    c2w = np.asarray(c2w_cv, dtype=np.float64)
-    A = LEGACY_APPLIED_TRANSFORM if applied_transform is None else np.asarray(applied_transform, dtype=np.float64)
-    A4 = np.eye(4)
-    A4[:3, :] = A[:3, :4]
-    return A4 @ c2w @ _CV_TO_GL
 
 
 # ----------------------------------------------------------------------------------------------------------------
