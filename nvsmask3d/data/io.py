@@ -17,7 +17,7 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import BinaryIO, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -356,11 +356,6 @@ def staging_directory(parent: Path, prefix: str) -> Iterator[Path]:
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def key_digest(key: Dict[str, Any]) -> str:
-    """16 hex digits of a JSON-able cache key (sorted keys): the name of the file a dataparser derives from it."""
-    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode("utf-8")).hexdigest()[:16]
-
-
 def cache_file(folder: Path, name: str, kind: str, digest: str, suffix: str) -> Path:
     """``<folder>/<name>_<kind>_<digest><suffix>``, the name shortened where it would not fit a file name (the
     digest keys the file; the scene name is only for people)."""
@@ -368,30 +363,6 @@ def cache_file(folder: Path, name: str, kind: str, digest: str, suffix: str) -> 
     if not fits_file_name(file_name):
         file_name = f"{short_prefix(name)}_{kind}_{digest}{suffix}"
     return Path(folder) / file_name
-
-
-def stat_key(path: Path) -> List[int]:
-    """(size, modification time) of a file: what a cache entry made from it is keyed by."""
-    st = Path(path).stat()
-    return [int(st.st_size), int(st.st_mtime_ns)]
-
-
-def file_fingerprint(path: Optional[os.PathLike | str], hash_contents: bool = False) -> Optional[List]:
-    """[resolved path, size, mtime_ns] of a file (or [path, size, sha256] with ``hash_contents``); None for no
-    path; [path, None, None] for a file that does not exist."""
-    if not path:
-        return None
-    p = Path(path)
-    if not p.exists():
-        return [str(p), None, None]
-    st = p.stat()
-    if not hash_contents:
-        return [str(p.resolve()), st.st_size, st.st_mtime_ns]
-    digest = hashlib.sha256()
-    with open(p, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return [str(p.resolve()), st.st_size, digest.hexdigest()]
 
 
 def read_depth_png(path: Path) -> np.ndarray:

@@ -58,7 +58,7 @@ class NVSMask3DPanel:
         self._rerender = rerender or (lambda: None)
         self._lock = threading.RLock()
         self.selected: Optional[int] = None
-        self.params: Tuple[int, int] = (session.default_top_k(), int(session.config.features.n_interp))
+        self.params: Tuple[int, int] = (session.run_settings().top_k, int(session.config.features.n_interp))
         self.specs: List[FrustumSpec] = []
         self.frustum_handles: Dict[str, object] = {}
         self.median_handle = None

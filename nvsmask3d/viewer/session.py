@@ -20,10 +20,11 @@ import torch
 from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
-from nvsmask3d.data.classes import ClassList, get_class_list
+from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.vocabulary import parse_vocabulary
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.labelling import SceneFeatures, scene_features
 from nvsmask3d.features.clip import build_encoder
 from nvsmask3d.features.encoder import EncoderProtocol
@@ -153,10 +154,6 @@ class ViewerSession:
         meta = self.metadata
         return resolve_run_settings(features or self.config.features, meta.defaults, meta.dataset,
                                     meta.has_sensor_depth)
-
-    def default_top_k(self) -> int:
-        """The panel's initial top-k: the features setting, else the dataset's paper default."""
-        return self.run_settings().top_k
 
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:

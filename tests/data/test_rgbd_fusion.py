@@ -89,8 +89,16 @@ def test_backproject_tilted_plane_and_invalid_pixels():
     assert (pix2 % 2 == 0).all()
 
 
-def test_voxel_downsample_hand_example():
-    from nvsmask3d.data.rgbd_fusion import voxel_downsample
+def voxel_downsample(xyz, rgb, voxel_size):
+    """Every point through one accumulator, as fuse_rgbd feeds it."""
+    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator
+
+    acc = VoxelAccumulator(voxel_size)
+    acc.add(xyz, rgb)
+    return acc.result()
+
+
+def test_voxel_accumulator_hand_example():
 
     xyz = np.array([[0.01, 0.01, 0.01], [0.03, 0.05, 0.07], [-0.01, 0.05, 0.05], [0.15, 0.0, 0.0]])
     rgb = np.array([[10, 20, 30], [20, 40, 50], [7, 8, 9], [255, 255, 255]])
@@ -101,8 +109,8 @@ def test_voxel_downsample_hand_example():
     np.testing.assert_array_equal(out_rgb, [[7, 8, 9], [15, 30, 40], [255, 255, 255]])
 
 
-def test_voxel_downsample_deterministic():
-    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator, voxel_downsample
+def test_voxel_accumulator_deterministic():
+    from nvsmask3d.data.rgbd_fusion import VoxelAccumulator
 
     rng = np.random.default_rng(3)
     xyz = rng.uniform(-2, 2, size=(20000, 3))
@@ -188,7 +196,7 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
 
     scene = make_box_room(tmp_path / "data")
     points_dir = tmp_path / "points"
-    out1 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
+    out1 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, cache_dir=points_dir).setup().get_dataparser_outputs()
     path = out1.metadata["scene"].points_path
     assert out1.metadata["scene"].points_source == "fused"
     assert path.parent == points_dir and path.suffix == ".ply"
@@ -205,19 +213,19 @@ def test_fused_cloud_cached_bit_identical_and_keyed(tmp_path, monkeypatch):
         raise AssertionError("the cached cloud should have been reused")
 
     monkeypatch.setattr(fusion, "fuse_rgbd", no_fusion)
-    out2 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, points_dir=points_dir).setup().get_dataparser_outputs()
+    out2 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, cache_dir=points_dir).setup().get_dataparser_outputs()
     assert out2.metadata["scene"].points_path == path and path.stat().st_mtime_ns == mtime
     assert out2.metadata["points3D_xyz"].numpy().tobytes() == xyz1.numpy().tobytes()
     assert out2.metadata["points3D_rgb"].numpy().tobytes() == out1.metadata["points3D_rgb"].numpy().tobytes()
     monkeypatch.undo()
 
     # another voxel size: another file, other points; the first file is untouched
-    out3 = ReplicaDataParserConfig(data=scene, voxel_size=0.2, points_dir=points_dir).setup().get_dataparser_outputs()
+    out3 = ReplicaDataParserConfig(data=scene, voxel_size=0.2, cache_dir=points_dir).setup().get_dataparser_outputs()
     assert out3.metadata["scene"].points_path != path
     assert len(out3.metadata["points3D_xyz"]) < len(xyz1)
     assert len(list(points_dir.iterdir())) == 2 and path.stat().st_mtime_ns == mtime
     # other training frames (stride) invalidate it too
-    out4 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, frame_stride=2, points_dir=points_dir).setup()
+    out4 = ReplicaDataParserConfig(data=scene, voxel_size=0.1, frame_stride=2, cache_dir=points_dir).setup()
     assert out4.get_dataparser_outputs().metadata["scene"].points_path not in (path, out3.metadata["scene"].points_path)
 
 
@@ -241,6 +249,34 @@ def test_empty_fusion_raises_and_writes_nothing(tmp_path):
     scene = make_box_room(tmp_path / "data", n=2)
     points_dir = tmp_path / "points"
     with pytest.raises(UserInputError, match=str(scene) + ".*empty point cloud"):  # every depth beyond 1 mm
-        parser = ReplicaDataParserConfig(data=scene, points_dir=points_dir, fusion_max_depth=0.001).setup()
+        parser = ReplicaDataParserConfig(data=scene, cache_dir=points_dir, fusion_max_depth=0.001).setup()
         parser.get_dataparser_outputs()
     assert not points_dir.exists()
+
+
+def test_the_fused_cloud_is_keyed_by_the_frames_files_and_the_settings(tmp_path):
+    """One key (rgbd_fusion.fused_points_path): the dataparser's cloud is the file named by its training frames and
+    fusion settings; a depth map rewritten with the same bytes fuses again into a new file, the old one untouched."""
+    import os
+
+    from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, fused_points_path
+    from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig, scan_scene
+
+    scene = make_box_room(tmp_path / "data", n=2)
+    cache = tmp_path / "cache"
+
+    def parse():
+        return ReplicaDataParserConfig(data=scene, voxel_size=0.2, cache_dir=cache).setup().get_dataparser_outputs()
+
+    first = parse().metadata["scene"].points_path
+    scanned = scan_scene(scene)
+    frames = [RGBDFrame(scanned.image_paths[i], scanned.depth_paths[i], scanned.K, scanned.c2w_cv[i]) for i in (0, 1)]
+    assert first == fused_points_path(frames, FusionSettings(scanned.depth_scale, 0.2, 1, None), cache, "boxroom")
+    before = first.read_bytes()
+
+    depth = scanned.depth_paths[1]
+    os.utime(depth, ns=(depth.stat().st_atime_ns, depth.stat().st_mtime_ns + 1_000_000_000))
+    second = parse().metadata["scene"].points_path
+    assert second != first and second.parent == cache and first.read_bytes() == before
+    assert sorted(p.name for p in cache.iterdir()) == sorted([first.name, second.name])
+    assert second.read_bytes() == before  # the same inputs, fused again: the same cloud

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from nvsmask3d.data.classes import get_class_list
+from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.features.encoder import EncoderProtocol
 from nvsmask3d.testing.doubles import ClassTextDouble, PixelOracle, majority_labels
 

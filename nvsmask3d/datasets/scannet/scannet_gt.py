@@ -13,7 +13,7 @@ Output, per vertex: ``label_id * 1000 + objectId + 1`` for vertices of an object
 what ``evaluate_semantic_instance.py`` reads). Objects are written in the file's order, so a vertex claimed by two
 objects gets the later one (as ScanNet's export). A raw label missing from the tsv (or with an empty id) gives label
 id 0, i.e. void, as do the classes the benchmark does not evaluate (their ids are not in the class list).
-The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.ground_truth`).
+The JSON readers are ScanNet++'s, whose annotation files have ScanNet's format (:mod:`nvsmask3d.data.segment_annotation`).
 
 Refused in one line: an annotation without its label table (it would read as "no ground truth"), an aggregation
 whose ``sceneId`` names another scene, and a file reached through a link that leaves its folder (the scene folder
@@ -31,9 +31,10 @@ from rich.markup import escape
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.benchmark_io import write_ids
-from nvsmask3d.data.ground_truth import read_segments_anno_json, read_segments_json
-from nvsmask3d.data.io import atomic_write_bytes, key_digest, read_json, stat_key
+from nvsmask3d.data.io import atomic_write_bytes, read_json
+from nvsmask3d.data.segment_annotation import read_segments_anno_json, read_segments_json
 from nvsmask3d.data.untrusted import resolve_listed
+from nvsmask3d.settings.identity import digest, file_stamp
 
 LabelSpace = Literal["scannet20", "scannet200"]
 LABEL_COLUMN: Dict[str, str] = {"scannet20": "nyu40id", "scannet200": "id"}
@@ -146,9 +147,8 @@ def gt_from_annotation(scene_dir: Path, scene: str, labels: LabelSpace, labels_t
     check_scene_id(files[1], scene)
     inputs = files + [tsv]
     key = {"version": GT_CACHE_VERSION, "labels": labels,
-           "inputs": {str(p.resolve()): stat_key(p) for p in inputs}}
-    digest = key_digest(key)
-    out = Path(cache_dir) / f"{scene}_{labels}_gt_{digest}.txt"
+           "inputs": [file_stamp(p) for p in inputs]}
+    out = Path(cache_dir) / f"{scene}_{labels}_gt_{digest(key)}.txt"
     if out.is_file():
         CONSOLE.log(f"Reusing ground truth converted from the ScanNet annotation: {escape(str(out))}")
     else:

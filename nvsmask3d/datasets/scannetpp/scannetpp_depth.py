@@ -20,6 +20,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE, UserInputError, progress_bar
 from nvsmask3d.data import io as dio
 from nvsmask3d.datasets.scannetpp.scannetpp_io import ColmapCamera
+from nvsmask3d.settings.identity import digest, file_stamp
 
 DEPTH_CACHE_VERSION = 1
 """Bumped whenever the remap changes (part of the cache folder's key)."""
@@ -101,8 +102,7 @@ def remap_dslr_depths(
         "K_new": np.round(np.asarray(K_new, dtype=np.float64), 12).tolist(),
         "size": list(size_new),
     }
-    digest = dio.key_digest(key)
-    out_dir = Path(cache_root) / f"dslr_depth_undistorted_{digest}"
+    out_dir = Path(cache_root) / f"dslr_depth_undistorted_{digest(key)}"
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = out_dir / "sources.json"
     try:
@@ -113,7 +113,7 @@ def remap_dslr_depths(
     outputs = [out_dir / f"{src.stem}.png" for src in sources]
     todo = [
         i for i, (src, out) in enumerate(zip(sources, outputs))
-        if not (out.is_file() and manifest.get(src.name) == dio.stat_key(src))
+        if not (out.is_file() and manifest.get(src.name) == file_stamp(src))
     ]
     if todo:
         maps_of: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -130,7 +130,7 @@ def remap_dslr_depths(
                 if cam.camera_id not in maps_of:
                     maps_of[cam.camera_id] = undistort_maps(cam, K_new, size_new)
                 _write_png_atomic(outputs[i], remap_depth(depth, maps_of[cam.camera_id]))
-                manifest[src.name] = dio.stat_key(src)
+                manifest[src.name] = file_stamp(src)
                 progress.advance(task)
         dio.atomic_write_bytes(manifest_path, json.dumps(manifest, sort_keys=True).encode("utf-8"))
         CONSOLE.log(f"Remapped {len(todo)} fisheye depth renders into the undistorted geometry: {escape(str(out_dir))}")

@@ -12,7 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.scannetpp_fixture import FISHEYE_DISTORTION, IPHONE_RGB_SCALE, write_scannetpp_fixture
+from helpers.scannetpp_fixture import (
+    FISHEYE_DISTORTION,
+    IPHONE_RGB_SCALE,
+    c2w_to_w2c_qt,
+    opencv_c2w_to_nerfstudio,
+    write_scannetpp_fixture,
+)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +42,7 @@ def _parse(root, scene_id, cache, split="train", **kw):
 
     if kw.get("device", "dslr") == "dslr":
         kw.setdefault("frame_stride", 1)
-    cfg = ScanNetppDataParserConfig(data=Path(root), sequence=scene_id, depth_cache_dir=Path(cache), **kw)
+    cfg = ScanNetppDataParserConfig(data=Path(root), sequence=scene_id, cache_dir=Path(cache), **kw)
     return cfg.setup().get_dataparser_outputs(split)
 
 
@@ -77,7 +83,7 @@ def test_quaternion_round_trip_and_colmap_convention():
     # world-to-camera -> camera-to-world: the camera centre maps to the camera origin
     c2w = np.eye(4)
     c2w[:3, :3], c2w[:3, 3] = Rs[0], [1.0, -2.0, 3.0]
-    qv, tv = sio.c2w_to_w2c_qt(c2w)
+    qv, tv = c2w_to_w2c_qt(c2w)
     assert np.abs(qvec2rotmat(qv) @ c2w[:3, 3] + tv).max() < 1e-12
     assert np.abs(sio.w2c_to_c2w(qv, tv) - c2w).max() < 1e-12
 
@@ -122,7 +128,7 @@ def test_nerfstudio_permutation_undone():
     c2w = np.eye(4)
     c2w[:3, :3] = Rotation.random(random_state=4).as_matrix()
     c2w[:3, 3] = rng.normal(size=3)
-    T = sio.opencv_c2w_to_nerfstudio(c2w)
+    T = opencv_c2w_to_nerfstudio(c2w)
     # ScanNet++'s JSON: x and y swapped, z negated, OpenGL camera axes
     P = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
     assert np.abs(T[:3, :3] - P @ c2w[:3, :3] @ np.diag([1.0, -1, -1])).max() < 1e-12
@@ -131,7 +137,7 @@ def test_nerfstudio_permutation_undone():
     # a JSON that records its own applied_transform (newer nerfstudio) is undone with it
     A = np.eye(4)[:3][[0, 2, 1]]
     A[2] *= -1
-    assert np.abs(sio.nerfstudio_to_opencv_c2w(sio.opencv_c2w_to_nerfstudio(c2w, A), A) - c2w).max() < 1e-12
+    assert np.abs(sio.nerfstudio_to_opencv_c2w(opencv_c2w_to_nerfstudio(c2w, A), A) - c2w).max() < 1e-12
 
 
 # ------------------------------------------------------------------------------------------------------------------
@@ -161,7 +167,7 @@ def test_dslr_recovers_demo_cameras(spp, tmp_path, pose_source):
 def test_dslr_keeps_every_fifth_usable_frame_by_default(spp, tmp_path):
     from nvsmask3d.datasets.scannetpp.dataparser import ScanNetppDataParserConfig
 
-    cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, depth_cache_dir=tmp_path)
+    cfg = ScanNetppDataParserConfig(data=spp.root, sequence=spp.scene_id, cache_dir=tmp_path)
     assert cfg.frame_stride is None
     md = cfg.setup().get_dataparser_outputs("train").metadata
     # The usable (non-is_bad) list, sorted by name = demo order, is demo frames 0-2, 4-16, 18-59 (3 and 17 are
@@ -498,7 +504,7 @@ def test_ns_train_trains_a_few_cpu_steps(spp, tmp_path):
            "--vis", "tensorboard", "--output-dir", str(tmp_path / "outputs"), "--experiment-name", "spp",
            "--timestamp", "t",
            "nvsmask3d-scannetpp", "--data", str(spp.root), "--sequence", spp.scene_id, "--frame-stride", "10",
-           "--depth-cache-dir", str(tmp_path / "cache")]
+           "--cache-dir", str(tmp_path / "cache")]
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
     assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
     ckpts = sorted((tmp_path / "outputs" / "spp" / "nvsmask3d" / "t" / "nerfstudio_models").glob("step-*.ckpt"))
