@@ -8,8 +8,9 @@ grids share is evaluated once. The rows are those of the paper (``docs/method.md
 - Table 1, Replica / ScanNet++: OpenMask3D† (crops of the projected 3D masks, no interpolation), NVSMask3D (3D masks,
   segmented-Gaussian interpolated views, WFB α = 0.5), and with SAM (``--sam-checkpoint`` needed) OpenMask3D and
   NVSMask3D + SAM. ``table1-3d`` keeps the rows without SAM.
-- Table 2, secondary visual prompts (no SAM, WFB α = 0.5): crop without interpolation, crop, blur and
-  segmented Gaussian with one interpolated view.
+- Table 2, secondary visual prompts (no SAM, WFB α = 0.5): the rows of each prompt kind's record
+  (``PromptKindSpec.table2_interp``): crop without interpolation, crop, blur and segmented Gaussian with one
+  interpolated view.
 - Table 3, feature fusion with crop prompts (no SAM): average with N_interp 0..3, WFB α = 1 and α = 0.5 with
   N_interp 1..3.
 """
@@ -95,11 +96,12 @@ def _table1(with_sam: bool) -> List[Tuple[Dict[str, Any], TableRow]]:
 
 
 def _table2() -> List[Tuple[Dict[str, Any], TableRow]]:
-    out = []
-    for prompt, n in (("crop", 0), ("crop", 1), ("blur", 1), ("segmented-gaussian", 1)):
-        cells = (("Visual prompt", PROMPT_KINDS[prompt].title), ("Interp", _MARK[n > 0]))  # the paper's names
-        out.append(({"prompt": prompt, "n_interp": n, "fusion": "wfb", "alpha": 0.5, "sam": False},
-                    TableRow("table2", cells)))
+    out = []  # every prompt kind's rows (its table2_interp), under its paper name, in the table's order
+    for kind in PROMPT_KINDS.values():
+        for n in kind.table2_interp:
+            cells = (("Visual prompt", kind.title), ("Interp", _MARK[n > 0]))
+            out.append(({"prompt": kind.key, "n_interp": n, "fusion": "wfb", "alpha": 0.5, "sam": False},
+                        TableRow("table2", cells)))
     return out
 
 

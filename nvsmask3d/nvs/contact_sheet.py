@@ -1,7 +1,9 @@
 """Prompt contact sheets: one PNG per proposal showing exactly the images CLIP was shown (docs/method.md#prompts).
 
 Like the paper's qualitative figure: a title (proposal id, optional predicted label / score lines, prompt counts),
-then one section per kind of prompt that exists for the proposal, in this order:
+then one section per kind of prompt and sort of view (reference, interpolated) that exists for the proposal. The
+sections are the prompt-kind records' (:data:`~nvsmask3d.nvs.prompts.PROMPT_KINDS`: ``reference_section`` and
+``interpolated_section``, their titles and order), so a new kind has its sections without a change here; by default:
 
     reference crops | reference blur prompts | interpolated renders (crop) | interpolated renders (blur) |
     segmented-Gaussian renders
@@ -30,7 +32,7 @@ import torch
 
 from nvsmask3d.console import progress_bar
 from nvsmask3d.data.io import atomic_write_bytes
-from nvsmask3d.nvs.prompts import KIND_BLUR, KIND_CROP, KIND_SEGMENTED, PromptBatch
+from nvsmask3d.nvs.prompts import PROMPT_KINDS, PromptBatch
 
 TILE = 160
 CAPTION_H = 16
@@ -46,26 +48,31 @@ _FG = (20, 20, 20)
 _HEADER = (120, 60, 20)
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
-# (is_interpolated, kind) -> section name, in display order.
-SECTIONS: Tuple[Tuple[bool, int, str], ...] = (
-    (False, KIND_CROP, "reference crops"),
-    (False, KIND_BLUR, "reference blur prompts"),
-    (False, KIND_SEGMENTED, "reference segmented-Gaussian renders"),
-    (True, KIND_CROP, "interpolated renders (crop)"),
-    (True, KIND_BLUR, "interpolated renders (blur)"),
-    (True, KIND_SEGMENTED, "segmented-Gaussian renders"),
-)
+def all_sections() -> List[Tuple[bool, int, str]]:
+    """(is_interpolated, kind code, title) of every section a sheet may have, in display order: two per prompt
+    kind of :data:`~nvsmask3d.nvs.prompts.PROMPT_KINDS`, read when asked (so a kind registered later is there)."""
+    found = [(s.order, interp, spec.code, s.title) for spec in PROMPT_KINDS.values()
+             for interp, s in ((False, spec.reference_section), (True, spec.interpolated_section))]
+    return [(interp, code, title) for _, interp, code, title in sorted(found, key=lambda f: f[:3])]
 
 
-def _sections(batch: PromptBatch) -> List[Tuple[str, List[int]]]:
-    """(name, prompt indices) of the non-empty sections of a batch, in display order."""
+def sheet_sections(batch: PromptBatch) -> List[Tuple[str, List[int]]]:
+    """(title, prompt indices) of the non-empty sections of a batch, in display order. A prompt of a kind code that
+    no record has is a ValueError, never a tile left off the sheet."""
     interp = batch.is_interpolated.cpu()
     kind = batch.kind.cpu()
     out = []
-    for is_interp, k, name in SECTIONS:
-        idx = torch.nonzero((interp == is_interp) & (kind == k)).flatten().tolist()
+    placed = torch.zeros_like(kind, dtype=torch.bool)
+    for is_interp, k, name in all_sections():
+        hit = (interp == is_interp) & (kind == k)
+        placed |= hit
+        idx = torch.nonzero(hit).flatten().tolist()
         if idx:
             out.append((name, idx))
+    if not bool(placed.all()):
+        codes = sorted(set(kind[~placed].tolist()))
+        raise ValueError(f"prompt kind code(s) {codes} have no record in PROMPT_KINDS (known: "
+                         f"{[s.code for s in PROMPT_KINDS.values()]})")
     return out
 
 
@@ -116,7 +123,7 @@ def render_contact_sheet(
     assert tile >= 16 and max_cols >= 1, (tile, max_cols)
     b = batch.for_instance(int(instance))
     labels = [str(s) for s in (labels or [])]
-    sections = _sections(b)
+    sections = sheet_sections(b)
     H, W = contact_sheet_size([len(i) for _, i in sections], len(labels), tile=tile, max_cols=max_cols)
     canvas = np.empty((H, W, 3), dtype=np.uint8)
     canvas[:] = _BG

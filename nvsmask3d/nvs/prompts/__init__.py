@@ -51,6 +51,7 @@ from nvsmask3d.nvs.prompts.kinds import (
     PromptKind,
     PromptKindSpec,
     ReferenceKind,
+    SheetSection,
     kind_code,
     prompt_kind,
 )
@@ -78,6 +79,7 @@ __all__ = [
     "PromptKind",
     "PromptKindSpec",
     "ReferenceKind",
+    "SheetSection",
     "blur_crop_boxes",
     "blur_prompts",
     "blur_reverse_mask",

@@ -11,7 +11,7 @@ and blurs only the square plus a margin, with the full image's result.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 import torch.nn.functional as F
@@ -22,8 +22,23 @@ from nvsmask3d.nvs.prompts.batch import views_per_chunk
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, gather_patches
 from nvsmask3d.nvs.prompts.masks import box_wh, close_mask
 
-if TYPE_CHECKING:  # the settings import the kinds table, which holds this prompt's builder
-    from nvsmask3d.nvs.prompts.config import PromptConfig
+
+class BlurSettings(Protocol):
+    """What the blur prompts read of the prompt settings (:class:`~nvsmask3d.nvs.prompts.config.PromptConfig` is
+    one; declared here because the settings import the kinds table, which holds this prompt's builder)."""
+
+    clip_size: int
+    """Side of the square prompt image."""
+    blur_kernel: int
+    """Gaussian blur kernel size (odd)."""
+    blur_sigma: float
+    """Gaussian blur sigma (pixels)."""
+    blur_square_scale: float
+    """The square's side is int(max(w, h) / blur_square_scale)."""
+    closing_kernel: int
+    """Max-pool kernel (odd) of the mask's closing."""
+    max_chunk_bytes: int
+    """Working-memory budget of one chunk."""
 
 
 def blur_crop_boxes(boxes: Int[Tensor, "v 4"], W: int, H: int, scale: float = 0.7) -> Int[Tensor, "v 4"]:
@@ -94,7 +109,7 @@ def blur_prompts(
     masks: Bool[Tensor, "v h w"],
     idx: Int[Tensor, " n"],
     boxes: Int[Tensor, "n 4"],
-    config: PromptConfig,
+    config: BlurSettings,
 ) -> Float[Tensor, "n 3 s s"]:
     """Blur-reverse-mask prompts of views ``idx`` (their tight mask boxes ``boxes``), S = config.clip_size.
 

@@ -1,8 +1,9 @@
 """The hard visual prompt kinds, one record each (paper, "Hard visual prompts"; docs/method.md#prompts).
 
 Every question about a kind (which renders its interpolated views need, whether it applies to a dataset image, how
-its images are built, what the paper's tables call it) is answered by its :class:`PromptKindSpec` in
-:data:`PROMPT_KINDS`, so adding a kind is one record here. :data:`PromptKind` is the same keys as a ``Literal`` for
+its images are built, what the paper's tables call it, which rows of the benchmark's Table 2 it has, where its
+prompts go on the contact sheets) is answered by its :class:`PromptKindSpec` in :data:`PROMPT_KINDS`, so adding a
+kind is one record here. :data:`PromptKind` is the same keys as a ``Literal`` for
 the command-line choices (a test checks they agree).
 
 * **crop**: the tight box of the mask, optionally OpenMask3D's multi-level boxes, on the view's own image (the
@@ -17,19 +18,16 @@ the command-line choices (a test checks they agree).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Dict, Literal, Optional, Tuple
+from typing import Callable, Dict, Literal, Optional, Protocol, Tuple
 
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.nvs.prompt_kind_names import PromptKind  # noqa: F401  (re-exported; kept apart for torch-free options)
-from nvsmask3d.nvs.prompts.blur import blur_prompts
+from nvsmask3d.nvs.prompts.blur import BlurSettings, blur_prompts
 from nvsmask3d.nvs.prompts.crops import crop_and_resize, multi_level_boxes
 from nvsmask3d.nvs.prompts.masks import mask_boxes
-
-if TYPE_CHECKING:  # config.py validates its kinds against this table
-    from nvsmask3d.nvs.prompts.config import PromptConfig
 
 #: The kinds defined on a dataset image (``PromptConfig.reference_kind``); those with ``dataset_image``.
 ReferenceKind = Literal["crop", "blur"]
@@ -51,9 +49,33 @@ class KindInputs:
     """The object's silhouettes in ``object_images`` (object alpha above the threshold), when known."""
 
 
+class BuildSettings(BlurSettings, Protocol):
+    """What the builders read of the prompt settings (:class:`~nvsmask3d.nvs.prompts.config.PromptConfig` is one;
+    declared here because the settings import this table, which must not import them back)."""
+
+    level_expansion: float
+    """Growth of the multi-level crop boxes per level."""
+
+    @property
+    def num_levels(self) -> int:
+        """Crop levels to make (1: the tight box only)."""
+        ...
+
+
 #: ``build(views, idx, config) -> (view index [n], level [n], images [n, 3, S, S])``: the prompts of views ``idx``
 #: (all kept, all of this kind), several per view for multi-level crops, S = config.clip_size.
-Builder = Callable[[KindInputs, Int[Tensor, " k"], "PromptConfig"], Tuple[Tensor, Tensor, Tensor]]
+Builder = Callable[[KindInputs, Int[Tensor, " k"], BuildSettings], Tuple[Tensor, Tensor, Tensor]]
+
+
+@dataclass(frozen=True)
+class SheetSection:
+    """A section of the prompt contact sheets (:mod:`~nvsmask3d.nvs.contact_sheet`): the prompts of one kind on
+    one sort of view (reference or interpolated)."""
+
+    title: str
+    """Its header line on the sheet."""
+    order: int
+    """Its place on the sheet: sections are drawn by increasing order."""
 
 
 @dataclass(frozen=True)
@@ -75,9 +97,15 @@ class PromptKindSpec:
     """Defined on a dataset image, so a reference view may use it (``PromptConfig.reference_kind``)."""
     build: Builder
     """Makes the prompt images of the views of this kind."""
+    reference_section: SheetSection
+    """The contact sheets' section of its prompts on reference (dataset) views."""
+    interpolated_section: SheetSection
+    """The contact sheets' section of its prompts on interpolated (rendered) views."""
+    table2_interp: Tuple[int, ...] = ()
+    """N_interp of its rows in the benchmark's Table 2 (secondary visual prompts), in row order; empty: no row."""
 
 
-def _crop(views: KindInputs, idx: Tensor, config: PromptConfig) -> Tuple[Tensor, Tensor, Tensor]:
+def _crop(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
     """The view's own image cropped on the tight (or multi-level) box of its mask."""
     V, H, W, _ = views.images.shape
     L = config.num_levels
@@ -91,12 +119,12 @@ def _crop(views: KindInputs, idx: Tensor, config: PromptConfig) -> Tuple[Tensor,
     return idx.repeat_interleave(L), levels, imgs
 
 
-def _blur(views: KindInputs, idx: Tensor, config: PromptConfig) -> Tuple[Tensor, Tensor, Tensor]:
+def _blur(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
     """Closed mask, blurred outside, square crop around the box."""
     return idx, torch.zeros_like(idx), blur_prompts(views.images, views.masks, idx, views.boxes[idx], config)
 
 
-def _segmented(views: KindInputs, idx: Tensor, config: PromptConfig) -> Tuple[Tensor, Tensor, Tensor]:
+def _segmented(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
     """The object-only render cropped on the box of the view's mask united with the object's silhouette."""
     images, masks = views.images, views.masks
     if views.object_images is None:
@@ -116,11 +144,16 @@ def _segmented(views: KindInputs, idx: Tensor, config: PromptConfig) -> Tuple[Te
 PROMPT_KINDS: Dict[str, PromptKindSpec] = {
     spec.key: spec
     for spec in (
-        PromptKindSpec("crop", 0, "Cropping", scene_rgb=True, object_render=False, dataset_image=True, build=_crop),
+        PromptKindSpec("crop", 0, "Cropping", scene_rgb=True, object_render=False, dataset_image=True, build=_crop,
+                       reference_section=SheetSection("reference crops", 0),
+                       interpolated_section=SheetSection("interpolated renders (crop)", 3), table2_interp=(0, 1)),
         PromptKindSpec("blur", 1, "Blur Reverse Mask", scene_rgb=True, object_render=False, dataset_image=True,
-                       build=_blur),
+                       build=_blur, reference_section=SheetSection("reference blur prompts", 1),
+                       interpolated_section=SheetSection("interpolated renders (blur)", 4), table2_interp=(1,)),
         PromptKindSpec("segmented-gaussian", 2, "Segmented Gaussian", scene_rgb=False, object_render=True,
-                       dataset_image=False, build=_segmented),
+                       dataset_image=False, build=_segmented,
+                       reference_section=SheetSection("reference segmented-Gaussian renders", 2),
+                       interpolated_section=SheetSection("segmented-Gaussian renders", 5), table2_interp=(1,)),
     )
 }
 """Every prompt kind by its command-line name, in the order of their codes."""
