@@ -134,3 +134,49 @@ def test_contact_sheet_write_is_atomic(tmp_path, monkeypatch):
     assert os.listdir(tmp_path) == ["p7.png"]
     decoded = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
     assert decoded.shape == (16 + 2 * 22 + (4 + 20 + 176) * 2 + (4 + 20 + 352 + 4), 1652, 3)
+
+
+def _inverted(views, idx, config):
+    """An extra prompt kind's builder: the tight crop of the view's own image, colours inverted."""
+    from nvsmask3d.nvs.prompts import crop_and_resize
+
+    crops = crop_and_resize(views.images, views.boxes[idx], config.clip_size, image_index=idx)
+    return idx, torch.zeros_like(idx), 1.0 - crops
+
+
+def test_a_registered_prompt_kind_has_its_section_on_the_sheet(tmp_path, monkeypatch):
+    """One record in PROMPT_KINDS is all a new kind needs: built, its prompts get its own section, titled and
+    placed as the record says (order -1: before the reference crops)."""
+    from nvsmask3d.nvs.prompts import PROMPT_KINDS, PromptKindSpec, SheetSection
+
+    spec = PromptKindSpec("inverted", len(PROMPT_KINDS), "Inverted Crop", scene_rgb=True, object_render=False,
+                          dataset_image=False, build=_inverted,
+                          reference_section=SheetSection("reference inverted crops", 9),
+                          interpolated_section=SheetSection("interpolated renders (inverted)", -1))
+    monkeypatch.setitem(PROMPT_KINDS, "inverted", spec)
+    H, W = 48, 64
+    images = torch.rand(3, H, W, 3, generator=torch.Generator().manual_seed(0))
+    masks = torch.zeros(3, H, W, dtype=torch.bool)
+    masks[:, 8:40, 16:48] = True  # a 32 x 32 box: the crops are the patch itself, resized
+    is_interp = torch.tensor([False, False, True])
+    b = build_prompts(images, masks, is_interp, torch.zeros(3), torch.arange(3), PromptConfig(kind="inverted",
+                                                                                              clip_size=32))
+    assert b.kind.tolist() == [KIND_CROP, KIND_CROP, 3]
+    assert [s[0] for s in cs.all_sections()] == [True, False, False, False, True, True, True, False]
+    assert cs.sheet_sections(b) == [("interpolated renders (inverted)", [2]), ("reference crops", [0, 1])]
+    path = save_contact_sheets(tmp_path / "sheets", b)[0]
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img.shape == contact_sheet_size([1, 2], 0) + (3,) == (16 + 2 * 22 + 2 * (4 + 20 + 176), 480, 3)
+    # The first section's one tile is the inverted crop of view 2 (RGB -> BGR, 32 -> 160 pixels).
+    y0 = 8 + 2 * 22 + 4 + 20
+    expect = cs._tile(1.0 - images[2, 8:40, 16:48].permute(2, 0, 1), 160)
+    assert np.abs(img[y0 : y0 + 160, 8 : 8 + 160].astype(int) - expect.astype(int)).max() <= 1
+
+
+def test_a_prompt_of_no_kind_record_is_an_error_not_a_missing_tile(tmp_path):
+    b = _batch()
+    b.kind[0] = 3  # no record has code 3
+    with pytest.raises(ValueError, match=r"^prompt kind code\(s\) \[3\] have no record in PROMPT_KINDS "
+                                         r"\(known: \[0, 1, 2\]\)$"):
+        save_contact_sheet(tmp_path / "p7.png", b, 7)
+    assert not (tmp_path / "p7.png").exists()
