@@ -8,7 +8,8 @@
 The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files, relative to DIR), so ``--collect``
 and a later ``--no-wait`` run can tell a running job from one that died. Local workers end with the command
 (:mod:`~nvsmask3d.benchmark.processes`); :meth:`LocalLauncher.stop` is its Ctrl-C. The rest of the benchmark asks
-the :class:`Launcher` of a job (its ``launcher``) what it needs to know of it.
+the :class:`Launcher` of a job (its ``launcher``) what it needs to know of it. The launchers are registered by name,
+with their options, in :mod:`~nvsmask3d.benchmark.launcher_registry`.
 """
 
 from __future__ import annotations
@@ -23,13 +24,14 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, List, Literal, Optional, Protocol, Sequence, Type, runtime_checkable
+from typing import Any, ClassVar, Dict, List, Literal, Optional, Protocol, Sequence, runtime_checkable
 
 import psutil
 import torch
 
 from nvsmask3d.benchmark.files import in_folder, log_dir, read_json, relative_to_folder, write_json
 from nvsmask3d.benchmark.jobs import SceneWorker
+from nvsmask3d.benchmark.launcher_registry import LAUNCHERS, LocalOptions
 from nvsmask3d.benchmark.processes import start_time
 from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.benchmark.spec import BenchmarkSpec
@@ -52,7 +54,8 @@ def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
 @runtime_checkable
 class Launcher(Protocol):
     """A way of running the scene workers (:class:`LocalLauncher`, :class:`SlurmLauncher`): what the benchmark asks
-    of it and of the jobs it launched."""
+    of it and of the jobs it launched. Built from one instance of its options dataclass (its registry entry's
+    ``options``), every constructor argument defaulted (a later command rebuilds it to ask about a recorded job)."""
 
     name: ClassVar[str]
     """Its --launcher name, as DIR/jobs.json records it."""
@@ -60,9 +63,11 @@ class Launcher(Protocol):
     """Whether its jobs are a scheduler's: they run on when the command ends, and the scheduler can be asked their
     state (also from a later command); else they are processes of the command, which stops them."""
 
-    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob], *,
+               wait: bool = True) -> List[LaunchedJob]:
         """Start the workers of ``scenes``; each started job is appended to ``into`` at once (so a Ctrl-C between
-        two starts still knows the first), which is returned."""
+        two starts still knows the first), which is returned. ``wait``: the command waits for the jobs (jobs that
+        are the command's processes are then tied to it)."""
         ...
 
     def stop(self, launched: Sequence[LaunchedJob]) -> None:
@@ -136,24 +141,22 @@ def local_workers(requested: Optional[int], device: Optional[str]) -> List[Optio
 
 @dataclass
 class LocalLauncher(_SubmititJobs):
-    """Worker processes on this machine that claim scenes from a shared list; with ``wait`` they end when the
-    command ends (else they run on)."""
+    """Worker processes on this machine that claim scenes from a shared list; launched with ``wait`` they end when
+    the command ends (else they run on)."""
 
-    workers: Optional[int] = None
-    """Local workers (None: one per visible GPU, or one CPU worker)."""
-    wait: bool = True
-    """Whether the workers are tied to this command (it waits for them)."""
+    options: LocalOptions = field(default_factory=LocalOptions)
+    """How many workers."""
     name: ClassVar[str] = "local"
     scheduled: ClassVar[bool] = False
 
-    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob], *,
+               wait: bool = True) -> List[LaunchedJob]:
         import submitit
 
-        gpus = local_workers(self.workers, spec.train.device)[: max(1, len(scenes))]
+        gpus = local_workers(self.options.workers, spec.train.device)[: max(1, len(scenes))]
         claims = spec.output / "runs" / f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}" / "claims"
         me = os.getpid()
-        worker = SceneWorker(spec, parent_pid=me if self.wait else None,
-                             parent_started=start_time(me) if self.wait else None)
+        worker = SceneWorker(spec, parent_pid=me if wait else None, parent_started=start_time(me) if wait else None)
         for gpu in gpus:
             executor = submitit.LocalExecutor(folder=spec.output / "submitit" / "%j")
             # The worker sees its one GPU (or none) through CUDA_VISIBLE_DEVICES, exported before it starts. SIGINT
@@ -201,7 +204,8 @@ class SlurmLauncher(_SubmititJobs):
     name: ClassVar[str] = "slurm"
     scheduled: ClassVar[bool] = True
 
-    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob]) -> List[LaunchedJob]:
+    def launch(self, spec: BenchmarkSpec, scenes: Sequence[str], into: List[LaunchedJob], *,
+               wait: bool = True) -> List[LaunchedJob]:
         import submitit
 
         if shutil.which("sbatch") is None:
@@ -229,10 +233,6 @@ class SlurmLauncher(_SubmititJobs):
         import submitit
 
         return submitit.SlurmJob(folder=folder, job_id=job_id)
-
-
-LAUNCHERS: Dict[str, Type[Launcher]] = {"local": LocalLauncher, "slurm": SlurmLauncher}
-"""The launchers by --launcher name."""
 
 
 def _executor_parameters(options: SlurmOptions) -> Dict[str, Any]:
@@ -283,10 +283,10 @@ def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None) -> 
     ``output`` (see :func:`~nvsmask3d.benchmark.files.in_folder` for ``recorded_output``)."""
     record = read_json(Path(output) / JOBS_FILE) or {}
     entry = record.get("scenes", {}).get(scene)
-    launcher_type = LAUNCHERS.get(entry["launcher"]) if entry is not None else None
-    if launcher_type is None:
+    registered = LAUNCHERS.get(entry["launcher"]) if entry is not None else None
+    if registered is None:
         return None
-    launcher = launcher_type()
+    launcher = registered.build()
     job = launcher.reattach(in_folder(output, entry["stdout"], recorded_output).parent, entry["job_id"])
     return None if job is None else LaunchedJob(job, [scene], launcher)
 

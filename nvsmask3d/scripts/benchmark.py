@@ -11,24 +11,29 @@ from __future__ import annotations
 import signal
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, List, Literal, Optional
+from typing import TYPE_CHECKING, Annotated, List, Literal, Optional
 
 import tyro
 from rich.markup import escape
 
+from nvsmask3d.benchmark.launcher_registry import LocalOptions, launcher_choices, launcher_entry, launcher_help
 from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings
+from nvsmask3d.settings.ranges import check_options
 
 # The nvsmask3d.benchmark modules (they import torch) are imported in the methods that use them: `nvsmask3d --help`
 # must not import torch.
 if TYPE_CHECKING:
     from nvsmask3d.benchmark import launchers
     from nvsmask3d.benchmark.spec import BenchmarkSpec
+
+#: ``--launcher``: a name of the launcher registry, whose names and summaries are its choices and help (checked in
+#: :meth:`Benchmark.spec`, so a launcher registered after this module loaded is taken too).
+LauncherName = Annotated[str, tyro.conf.arg(metavar=launcher_choices(), help=launcher_help())]
 
 
 @dataclass
@@ -52,8 +57,7 @@ class Benchmark:
     """Evaluation options every configuration starts from (as nvsmask3d eval takes them)."""
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP model and weights of every configuration, as nvsmask3d eval takes them (--clip.checkpoint FILE for
-    local weights on offline machines and clusters; --clip.model-config JSON for a custom architecture; the
-    earlier spellings --clip-model, --clip-pretrained, --clip-checkpoint, --clip-model-config still work).
+    local weights on offline machines and clusters; --clip.model-config JSON for a custom architecture).
     --clip.device unset: each worker's device."""
     export_predictions: bool = False
     """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
@@ -70,14 +74,11 @@ class Benchmark:
     """Training checkpoint interval in steps (a preempted job resumes from the latest)."""
     train_arg: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
     """A nerfstudio trainer option, KEY=VALUE (repeatable), e.g. pipeline.datamanager.camera-res-scale-factor=0.5."""
-    launcher: Literal["local", "slurm"] = "local"
-    """local: worker processes on this machine; slurm: a job array with one job per scene."""
-    workers: Optional[int] = None
-    """Local workers (default: one per visible GPU, or one CPU worker)."""
+    launcher: LauncherName = "local"
+    local: tyro.conf.OmitArgPrefixes[LocalOptions] = field(default_factory=LocalOptions)
+    """Options of the local launcher (--launcher local)."""
     slurm: tyro.conf.UseAppendAction[SlurmOptions] = field(default_factory=SlurmOptions)
-    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab (the
-    earlier spellings --slurm-partition, --slurm-gpus-per-job, --slurm-cpus-per-job, --slurm-mem-gb,
-    --slurm-time-min, --slurm-array-parallelism, --slurm-extra still work)."""
+    """Resources of every SLURM job (--launcher slurm), e.g. --slurm.partition gpu --slurm.extra account=mylab."""
     wait: bool = True
     """Wait for the jobs with the live table, then write the tables (--no-wait: return after submitting; later run
     nvsmask3d benchmark --collect DIR)."""
@@ -106,6 +107,7 @@ class Benchmark:
             raise UserInputError(f"--data {self.data}: not a folder")
         check_benchmark_folder(self.output, self.data)  # only a folder of ours is written into
         dataset = get_profile(self.dataset).name
+        launcher_entry(self.launcher)  # a registered launcher
         check_options(self)  # --steps, --save-every, --workers, --slurm.*, the settings' and CLIP's numbers
         for name in ("checkpoint", "model_config"):
             path = getattr(self.clip, name)
@@ -192,7 +194,7 @@ class Benchmark:
         launched: List[launchers.LaunchedJob] = []
         launcher = self._launcher()
         try:
-            launcher.launch(spec, pending, into=launched)
+            launcher.launch(spec, pending, into=launched, wait=self.wait)
             if not self.wait:
                 CONSOLE.print(f"Submitted. Gather the tables later with: nvsmask3d benchmark --collect {escape(str(spec.output))}")
                 return
@@ -201,12 +203,11 @@ class Benchmark:
             self._interrupted(spec, launcher, launched)
 
     def _launcher(self) -> launchers.Launcher:
-        """The launcher of --launcher, with its options."""
-        from nvsmask3d.benchmark import launchers
-
-        if self.launcher == "slurm":
-            return launchers.SlurmLauncher(self.slurm)
-        return launchers.LocalLauncher(self.workers, wait=self.wait)
+        """The launcher of --launcher, from its registry entry, with the options of its group here (--slurm.*, the
+        local --workers; a launcher without a group here: its options' defaults)."""
+        entry = launcher_entry(self.launcher)
+        options = getattr(self, entry.name, None)
+        return entry.build(options if isinstance(options, entry.options) else None)
 
     def _interrupted(self, spec: BenchmarkSpec, launcher: launchers.Launcher, launched: List) -> None:
         """The one line of a Ctrl-C (further Ctrl-Cs while the local workers stop are ignored); exit status 130."""

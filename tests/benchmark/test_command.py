@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar, List
 
 import pytest
-from helpers.benchmark_inputs import run_cli
+from helpers.benchmark_inputs import make_scenes, run_cli
+from helpers.file_checksums import checksums
 
 
 def _one_line_error(proc) -> str:
@@ -20,11 +23,21 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
     proc = run_cli(["benchmark", "--help"], cwd=tmp_path)
     assert proc.returncode == 0
     for opt in ("--dataset", "--data", "--scenes", "--configs", "--steps", "--train-arg", "--launcher", "--workers",
-                "--slurm-partition", "--slurm-gpus-per-job", "--slurm-cpus-per-job", "--slurm-mem-gb",
-                "--slurm-time-min", "--slurm-array-parallelism", "--slurm-extra", "--no-wait", "--collect",
-                "--clip-model", "--clip-pretrained", "--clip-checkpoint", "--prompt", "--n-interp", "--top-k",
+                "--slurm.partition", "--slurm.gpus-per-job", "--slurm.cpus-per-job", "--slurm.mem-gb",
+                "--slurm.time-min", "--slurm.array-parallelism", "--slurm.extra", "--no-wait", "--collect",
+                "--prompt", "--n-interp", "--top-k",
                 "--clip.model", "--clip.pretrained", "--clip.checkpoint", "--clip.model-config", "--clip.precision"):
         assert opt in proc.stdout, opt
+    # --launcher's choices and help are the launcher registry's
+    import typing
+
+    from nvsmask3d.benchmark.launcher_registry import launcher_help
+    from nvsmask3d.scripts import benchmark
+
+    assert "--launcher {local,slurm}  local: worker processes on this machine; slurm: a SLURM job array" in proc.stdout
+    [arg] = typing.get_type_hints(benchmark.Benchmark, include_extras=True)["launcher"].__metadata__
+    assert (arg.metavar, arg.help) == ("{local,slurm}", launcher_help()) == (
+        "{local,slurm}", "local: worker processes on this machine; slurm: a SLURM job array with one job per scene.")
 
 
 def test_clip_options_are_the_nested_clip_config(tmp_path: Path) -> None:
@@ -95,6 +108,8 @@ def test_clip_files_must_exist_and_travel_as_absolute_paths(tmp_path: Path, monk
          "class list (its tables are the paper's); label scenes with your own words with nvsmask3d eval --vocabulary"),
         (["--data", "{root}", "--configs", "n_interp=-1"], "configuration n-1: --n-interp must be in [0, 32], got -1"),
         (["--data", "{root}", "--train-arg", "=1"], "expected KEY=VALUE"),
+        (["--data", "{root}", "--launcher", "nope"], "error: --launcher nope: no such launcher (registered: local, "
+         "slurm)"),
         (["--collect", "{root}"], "no benchmark.json here"),
     ],
 )
@@ -127,3 +142,78 @@ def test_default_scenes(tmp_path: Path) -> None:
     (spp / "splits").mkdir()
     (spp / "splits" / "nvs_sem_val.txt").write_text("cc33\naa11\n")
     assert Benchmark(data=spp, dataset="scannetpp").resolve_scenes() == ["cc33", "aa11"]  # the validation split
+
+
+@dataclass
+class _NoteOptions:
+    """The options of the test's launcher."""
+
+    note: str = "from the registry's defaults"
+    """Recorded with each launch."""
+
+
+@dataclass
+class _RecordingLauncher:
+    """A launcher that starts nothing and records what it was asked to launch (a scheduler's: the command leaves
+    its jobs running)."""
+
+    options: _NoteOptions = field(default_factory=_NoteOptions)
+    """Its options."""
+    name: ClassVar[str] = "recording"
+    scheduled: ClassVar[bool] = True
+    launches: ClassVar[List[Any]] = []
+
+    def launch(self, spec, scenes, into, *, wait=True):
+        self.launches.append((list(scenes), self.options.note, wait, spec.output))
+        return into
+
+    def stop(self, launched) -> None:
+        return None
+
+    def state(self, job) -> str:
+        return "UNKNOWN"
+
+    def job_id(self, job) -> str:
+        return "0"
+
+    def log_path(self, job, stream) -> Path:
+        return Path(stream)
+
+    def reattach(self, folder, job_id) -> None:
+        return None
+
+
+def test_a_registered_launcher_is_a_choice_and_is_the_one_that_runs(tmp_path: Path, monkeypatch, capsys) -> None:
+    import tyro
+
+    from nvsmask3d.benchmark import launcher_registry as registry
+    from nvsmask3d.benchmark.launchers import Launcher, LocalLauncher, SlurmLauncher
+    from nvsmask3d.benchmark.slurm_options import SlurmOptions
+    from nvsmask3d.scripts.cli import Commands
+
+    assert [(e.name, e.options, e.load()) for e in registry.LAUNCHERS.values()] == [
+        ("local", registry.LocalOptions, LocalLauncher), ("slurm", SlurmOptions, SlurmLauncher)]
+    assert all(e.load().name == e.name for e in registry.LAUNCHERS.values())
+    entry = registry.LauncherEntry("recording", "records what it launches", _NoteOptions, lambda: _RecordingLauncher)
+    monkeypatch.setitem(registry.LAUNCHERS, entry.name, entry)
+    with pytest.raises(ValueError, match="^a launcher named 'recording' is registered already$"):
+        registry.register_launcher(entry)
+    assert isinstance(_RecordingLauncher(), Launcher)
+    assert registry.launcher_help() == ("local: worker processes on this machine; slurm: a SLURM job array with one "
+                                        "job per scene; recording: records what it launches.")
+    data = make_scenes(tmp_path / "data", {"s0": 0})
+    before = checksums(data)
+    monkeypatch.setattr(_RecordingLauncher, "launches", [])
+    out = tmp_path / "out"
+    command = tyro.cli(Commands, args=["benchmark", "--data", str(data), "--output", str(out), "--launcher",
+                                        "recording", "--no-wait", "--workers", "3", "--slurm.partition", "gpu"])
+    assert command._launcher() == _RecordingLauncher(_NoteOptions())  # its options: no group of its own here
+    command.main()
+    assert _RecordingLauncher.launches == [(["s0"], "from the registry's defaults", False, out.resolve())]
+    assert "Submitted. Gather the tables later with: nvsmask3d benchmark --collect" in capsys.readouterr().out
+    assert checksums(data) == before
+    # The built-in launchers take the options of their groups.
+    command.launcher = "local"
+    assert command._launcher() == LocalLauncher(registry.LocalOptions(workers=3))
+    command.launcher = "slurm"
+    assert command._launcher() == SlurmLauncher(SlurmOptions(partition="gpu"))

@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from nvsmask3d.benchmark import launchers
+from nvsmask3d.benchmark.launcher_registry import launcher_entry
 from nvsmask3d.benchmark.launchers import (
-    LAUNCHERS,
     LaunchedJob,
     Launcher,
     LocalLauncher,
@@ -78,7 +78,7 @@ def test_both_launchers_are_launchers(launcher, name, scheduled) -> None:
         launch = stop = state = job_id = log_path = LocalLauncher.launch
 
     assert isinstance(launcher, Launcher) and not isinstance(NoReattach(), Launcher)
-    assert LAUNCHERS[name] is type(launcher) and launcher.name == name and launcher.scheduled is scheduled
+    assert launcher_entry(name).load() is type(launcher) and launcher.name == name and launcher.scheduled is scheduled
     job = _Job(12 if name == "local" else "12_3", "RUNNING 4")
     assert launcher.job_id(job) == str(job.job_id)
     assert launcher.log_path(job, "stdout") == Path(f"/jobs/{job.job_id}.out")
