@@ -17,6 +17,8 @@ from typing import Any, Dict, Optional
 from nvsmask3d.data.io import atomic_open
 
 STAGES = ("queued", "training", "evaluating", "done", "failed")
+JOBS_FILE = "jobs.json"
+"""DIR/jobs.json: scene -> the launcher (its name), job id and log files of its job (the launchers write it)."""
 """The stages a scene's status goes through."""
 
 

@@ -2,30 +2,26 @@
 
 One :class:`LauncherEntry` per launcher in :data:`LAUNCHERS` (name -> its one-line summary, its options dataclass and
 its :class:`~nvsmask3d.benchmark.launchers.Launcher` class), so a new launcher is one entry
-(:func:`register_launcher`): the command's ``--launcher`` choices and help are the registry's, and the command
-builds the chosen launcher from its entry. Light on purpose: the ``nvsmask3d`` command declares its options from
-here without importing the launchers (torch, submitit), which :meth:`LauncherEntry.load` imports when one runs.
+(:func:`register_launcher`): the command's ``--launcher`` choices and help are the registry's, the command builds
+the chosen launcher from its entry, and a later command rebuilds the launcher of a job DIR/jobs.json records
+(:func:`job_of`). Light on purpose: the ``nvsmask3d`` command declares its options from here without importing the
+launchers (torch, submitit), which are imported when one is used; they do not import this module.
 """
 
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Dict, Optional, Type
+from pathlib import Path
+from typing import Any, Callable, Dict, Optional, Type
 
+from nvsmask3d.benchmark.files import JOBS_FILE, in_folder, read_json
+from nvsmask3d.benchmark.local_options import LocalOptions
 from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import UserInputError
 
-if TYPE_CHECKING:  # the launchers import torch and submitit; this module is the command's (no torch)
-    from nvsmask3d.benchmark.launchers import Launcher
-
-
-@dataclass
-class LocalOptions:
-    """Options of the local launcher (given without a prefix: ``--workers``)."""
-
-    workers: Optional[int] = None
-    """Local workers (default: one per visible GPU, or one CPU worker)."""
+#: A :class:`~nvsmask3d.benchmark.launchers.Launcher` (not imported here: the launchers import torch).
+Launcher = Any
 
 
 @dataclass(frozen=True)
@@ -48,7 +44,7 @@ class LauncherEntry:
 
 
 def _launcher_class(name: str) -> Callable[[], Type[Launcher]]:
-    def load() -> Type[Launcher]:
+    def load() -> Type[Launcher]:  # on use: the launchers import torch (module docstring)
         return getattr(importlib.import_module("nvsmask3d.benchmark.launchers"), name)
 
     return load
@@ -88,3 +84,20 @@ def launcher_help() -> str:
 def launcher_choices() -> str:
     """``--launcher``'s metavar: the registered names."""
     return "{" + ",".join(LAUNCHERS) + "}"
+
+
+def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None) -> Optional[Any]:
+    """The :class:`~nvsmask3d.benchmark.launchers.LaunchedJob` recorded for a scene in DIR/jobs.json, its launcher
+    rebuilt from the registry by its recorded name, to ask its state (None when there is none to ask: no entry, a
+    launcher not registered here, or one that cannot reattach); its files are read in ``output`` (see
+    :func:`~nvsmask3d.benchmark.files.in_folder` for ``recorded_output``)."""
+    record = read_json(Path(output) / JOBS_FILE) or {}
+    entry = record.get("scenes", {}).get(scene)
+    registered = LAUNCHERS.get(entry["launcher"]) if entry is not None else None
+    if registered is None:
+        return None
+    from nvsmask3d.benchmark.launchers import LaunchedJob  # on use: the launchers import torch (module docstring)
+
+    launcher = registered.build()
+    job = launcher.reattach(in_folder(output, entry["stdout"], recorded_output).parent, entry["job_id"])
+    return None if job is None else LaunchedJob(job, [scene], launcher)

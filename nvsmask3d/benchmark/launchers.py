@@ -9,7 +9,7 @@ The launch is recorded in ``DIR/jobs.json`` (scene -> job id and log files, rela
 and a later ``--no-wait`` run can tell a running job from one that died. Local workers end with the command
 (:mod:`~nvsmask3d.benchmark.processes`); :meth:`LocalLauncher.stop` is its Ctrl-C. The rest of the benchmark asks
 the :class:`Launcher` of a job (its ``launcher``) what it needs to know of it. The launchers are registered by name,
-with their options, in :mod:`~nvsmask3d.benchmark.launcher_registry`.
+with their options, in :mod:`~nvsmask3d.benchmark.launcher_registry` (which imports this module when one is used).
 """
 
 from __future__ import annotations
@@ -29,15 +29,13 @@ from typing import Any, ClassVar, Dict, List, Literal, Optional, Protocol, Seque
 import psutil
 import torch
 
-from nvsmask3d.benchmark.files import in_folder, log_dir, read_json, relative_to_folder, write_json
+from nvsmask3d.benchmark.files import JOBS_FILE, in_folder, log_dir, read_json, relative_to_folder, write_json
 from nvsmask3d.benchmark.jobs import SceneWorker
-from nvsmask3d.benchmark.launcher_registry import LAUNCHERS, LocalOptions
+from nvsmask3d.benchmark.local_options import LocalOptions
 from nvsmask3d.benchmark.processes import start_time
 from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.benchmark.spec import BenchmarkSpec
 from nvsmask3d.console import CONSOLE, UserInputError
-
-JOBS_FILE = "jobs.json"
 
 
 def _extra_parameters(extra: Sequence[str]) -> Dict[str, Any]:
@@ -276,19 +274,6 @@ def _record(spec: BenchmarkSpec, launcher: Launcher, launched: Sequence[Launched
                     if not link.is_symlink():  # relative: the link still works in a copied or moved folder
                         os.symlink(os.path.relpath(in_folder(spec.output, entry[kind]), d), link)
     write_json(spec.output / JOBS_FILE, record)
-
-
-def job_of(output: Path, scene: str, recorded_output: Optional[Path] = None) -> Optional[LaunchedJob]:
-    """The job recorded for a scene, to ask its state (None when there is none to ask); its files are read in
-    ``output`` (see :func:`~nvsmask3d.benchmark.files.in_folder` for ``recorded_output``)."""
-    record = read_json(Path(output) / JOBS_FILE) or {}
-    entry = record.get("scenes", {}).get(scene)
-    registered = LAUNCHERS.get(entry["launcher"]) if entry is not None else None
-    if registered is None:
-        return None
-    launcher = registered.build()
-    job = launcher.reattach(in_folder(output, entry["stdout"], recorded_output).parent, entry["job_id"])
-    return None if job is None else LaunchedJob(job, [scene], launcher)
 
 
 ENDED_STATES = ("COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "BOOT_FAIL",

@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Annotated, List, Literal, Optional
 import tyro
 from rich.markup import escape
 
-from nvsmask3d.benchmark.launcher_registry import LocalOptions, launcher_choices, launcher_entry, launcher_help
+from nvsmask3d.benchmark.launcher_registry import launcher_choices, launcher_entry, launcher_help
+from nvsmask3d.benchmark.local_options import LocalOptions
 from nvsmask3d.benchmark.slurm_options import SlurmOptions
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
 from nvsmask3d.datasets.registry import DEFAULT_DATASET, get_profile
@@ -233,7 +234,8 @@ class Benchmark:
     def _collect(self, folder: Path) -> None:
         """Gather the folder's results (whether it was copied or moved: only this folder is read and written; the
         dataset stays where benchmark.json names it)."""
-        from nvsmask3d.benchmark.launchers import job_finished, job_of, scheduler_state
+        from nvsmask3d.benchmark.launcher_registry import job_of
+        from nvsmask3d.benchmark.launchers import job_finished, scheduler_state
         from nvsmask3d.benchmark.live import reconcile, status_table
         from nvsmask3d.benchmark.spec import BenchmarkSpec
 

@@ -9,7 +9,7 @@ training read (``colour_override`` for the colours, ``highlight_mask`` for the s
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Dict, Optional, Tuple
+from typing import TYPE_CHECKING, Callable, ContextManager, Dict, Optional, Tuple
 
 import numpy as np
 import torch
@@ -26,7 +26,6 @@ from nvsmask3d.eval.labelled_export import (
 )
 
 if TYPE_CHECKING:
-    from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import ViewerSession
 
 MODES: Tuple[str, ...] = ("render", "instances", "classes")
@@ -65,12 +64,24 @@ def legend_markdown(labels: SceneLabels, points: PointLabels) -> str:
 
 
 class ColourBy:
-    """The "Colour by" and "Show class" dropdowns and the legend of a :class:`NVSMask3DPanel` (built inside its
-    folder); :meth:`set_mode` and :meth:`show_class` do what the dropdowns do, synchronously."""
+    """The "Colour by" and "Show class" dropdowns and the legend of the nvsmask3d panel (built where ``gui`` adds
+    its elements: inside the panel's folder); :meth:`set_mode` and :meth:`show_class` do what the dropdowns do,
+    synchronously.
 
-    def __init__(self, panel: NVSMask3DPanel) -> None:
-        self.panel = panel
-        gui, has = panel.server.gui, panel.session.num_proposals > 0
+    Args:
+        gui: the viser server's GUI (``server.gui``).
+        session: the panel's session (proposals, labels, the model that renders).
+        lock: held while the colours change (the panel's lock: one change of the panel at a time).
+        guard: turns a function into a GUI callback whose errors show in the panel.
+        rerender: asks the viewer to render again.
+    """
+
+    def __init__(self, gui, session: ViewerSession, *, lock: ContextManager,
+                 guard: Callable[[Callable[[], object]], Callable], rerender: Callable[[], None]) -> None:
+        self.session = session
+        self.lock = lock
+        self.rerender = rerender
+        has = session.num_proposals > 0
         self.mode = "render"
         self.shown_class: Optional[str] = None
         self.labels: Optional[SceneLabels] = None
@@ -81,12 +92,8 @@ class ColourBy:
         self.class_dropdown = gui.add_dropdown("Show class", (ALL_CLASSES,), disabled=True,
                                                hint="only the instances of one class of the legend")
         self.legend = gui.add_markdown("")
-        self.mode_dropdown.on_update(panel._guarded_event(lambda: self.set_mode(self.mode_dropdown.value)))
-        self.class_dropdown.on_update(panel._guarded_event(self._on_class))
-
-    @property
-    def session(self) -> ViewerSession:
-        return self.panel.session
+        self.mode_dropdown.on_update(guard(lambda: self.set_mode(self.mode_dropdown.value)))
+        self.class_dropdown.on_update(guard(self._on_class))
 
     def _on_class(self) -> None:
         value = self.class_dropdown.value
@@ -96,7 +103,7 @@ class ColourBy:
         """Colour the Gaussians by ``mode`` (one of :data:`MODES`); every class is shown again."""
         if mode not in MODES:
             raise ValueError(f"colour by {mode!r}: choose one of {', '.join(MODES)}")
-        with self.panel._lock:
+        with self.lock:
             if mode == "render":
                 self.labels = self.points = None
                 self._apply(None, None)
@@ -108,22 +115,22 @@ class ColourBy:
                 self._apply(rgb, None)
             self.mode, self.shown_class = mode, None
             self._update_gui()
-        self.panel._rerender()
+        self.rerender()
 
     def show_class(self, name: Optional[str]) -> None:
         """In the classes mode, show only the instances of class ``name`` (None: every class)."""
-        with self.panel._lock:
+        with self.lock:
             if self.mode != "classes" or self.points is None:
                 raise ValueError("a class is shown only when colouring by classes")
             ids: Dict[str, int] = self.labels.class_list.name_to_id
             if name is not None and name not in self.present_classes():
                 raise ValueError(f"no instance of class {name!r} in the scene")
             mask = None if name is None else torch.from_numpy(self.points.label == ids[name])
-            with self.session._locked():
+            with self.session.locked():
                 self.session.model.highlight_mask = None if mask is None else mask.to(self.session.model.device)
             self.shown_class = name
             self._update_gui()
-        self.panel._rerender()
+        self.rerender()
 
     def present_classes(self) -> Tuple[str, ...]:
         """The classes of the legend, in class-list order (empty outside the classes mode)."""
@@ -133,7 +140,7 @@ class ColourBy:
 
     def _apply(self, rgb: Optional[np.ndarray], mask: Optional[torch.Tensor]) -> None:
         model = self.session.model
-        with self.session._locked():
+        with self.session.locked():
             model.colour_override = None if rgb is None else (torch.from_numpy(rgb).float() / 255.0).to(model.device)
             model.highlight_mask = mask
 

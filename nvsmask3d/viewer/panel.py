@@ -56,7 +56,8 @@ class NVSMask3DPanel:
         self.server = server
         self.session = session
         self._rerender = rerender or (lambda: None)
-        self._lock = threading.RLock()
+        self.lock = threading.RLock()
+        """Held by every public method (and the GUI callbacks through them): one change of the panel at a time."""
         self.selected: Optional[int] = None
         self.params: Tuple[int, int] = (session.default_top_k(), int(session.config.features.n_interp))
         self.specs: List[FrustumSpec] = []
@@ -87,7 +88,8 @@ class NVSMask3DPanel:
             self.show_reference = gui.add_checkbox("Reference cameras", True, hint="top-k dataset views (orange)")
             self.show_interpolated = gui.add_checkbox("Interpolated cameras", True, hint="novel views (blue)")
             self.show_median = gui.add_checkbox("Geometric median", True)
-            self.colour_by = ColourBy(self)  # "Colour by": render, instances, classes (with the legend)
+            # "Colour by": render, instances, classes (with the legend), under this panel's lock and error guard
+            self.colour_by = ColourBy(gui, s, lock=self.lock, guard=self.guarded_event, rerender=self.rerender)
             self.label_button = gui.add_button("Label instances", disabled=not has,
                                                hint="loads CLIP; labels every proposal as nvsmask3d eval does")
             self.vocabulary_text = self._add_vocabulary_field(gui, has)
@@ -98,14 +100,14 @@ class NVSMask3DPanel:
             self.clear_button = gui.add_button("Clear highlight", disabled=not has)
             self.results_markdown = gui.add_markdown("")
 
-        self.instance_dropdown.on_update(self._guarded_event(self._on_instance_or_params))
-        self.top_k_number.on_update(self._guarded_event(self._on_instance_or_params))
-        self.n_interp_number.on_update(self._guarded_event(self._on_instance_or_params))
+        self.instance_dropdown.on_update(self.guarded_event(self._on_instance_or_params))
+        self.top_k_number.on_update(self.guarded_event(self._on_instance_or_params))
+        self.n_interp_number.on_update(self.guarded_event(self._on_instance_or_params))
         for box in (self.show_reference, self.show_interpolated, self.show_median):
-            box.on_update(self._guarded_event(self.update_visibility))
-        self.label_button.on_click(self._guarded_event(self.label_instances))
-        self.query_button.on_click(self._guarded_event(lambda: self.run_query(self.query_text.value)))
-        self.clear_button.on_click(self._guarded_event(lambda: self.set_highlight(None)))
+            box.on_update(self.guarded_event(self.update_visibility))
+        self.label_button.on_click(self.guarded_event(self.label_instances))
+        self.query_button.on_click(self.guarded_event(lambda: self.run_query(self.query_text.value)))
+        self.clear_button.on_click(self.guarded_event(lambda: self.set_highlight(None)))
 
     def _add_vocabulary_field(self, gui, enabled: bool):
         """A text field of class names ("chair, lamp") that replaces the dataset's class list for the labels;
@@ -121,7 +123,7 @@ class NVSMask3DPanel:
             if self.colour_by.mode == "classes":  # the colours and the legend of the new names
                 self.colour_by.set_mode("classes")
 
-        field.on_update(self._guarded_event(changed))
+        field.on_update(self.guarded_event(changed))
         return field
 
     def _summary(self) -> str:
@@ -164,11 +166,16 @@ class NVSMask3DPanel:
 
         return run
 
-    def _guarded_event(self, fn: Callable[[], object]) -> Callable:
+    def guarded_event(self, fn: Callable[[], object]) -> Callable:
+        """A GUI callback (it takes viser's event) that runs ``fn`` with its errors shown in the panel."""
         return self._guarded(lambda _event: fn())
 
+    def rerender(self) -> None:
+        """Ask the viewer to render again (after a change of what it shows)."""
+        self._rerender()
+
     def _on_instance_or_params(self) -> None:
-        with self._lock:  # read the GUI state only once a programmatic update has finished setting it
+        with self.lock:  # read the GUI state only once a programmatic update has finished setting it
             m = self._option_to_instance.get(self.instance_dropdown.value)
             if m is not None:
                 self.select_instance(m, int(self.top_k_number.value), int(self.n_interp_number.value))
@@ -177,7 +184,7 @@ class NVSMask3DPanel:
     def select_instance(self, instance: int, top_k: Optional[int] = None, n_interp: Optional[int] = None) -> None:
         """Show proposal ``instance``'s reference and interpolated cameras and its geometric median (the
         evaluation's poses with this top-k and N interp; the panel's current values when None)."""
-        with self._lock:
+        with self.lock:
             params = (int(top_k if top_k is not None else self.params[0]),
                       int(n_interp if n_interp is not None else self.params[1]))
             if not 0 <= instance < self.session.num_proposals:
@@ -219,7 +226,7 @@ class NVSMask3DPanel:
 
     def update_visibility(self) -> None:
         """Apply the show/hide toggles to the current nodes."""
-        with self._lock:
+        with self.lock:
             for spec in self.specs:
                 self.frustum_handles[spec.name].visible = self._kind_visible(spec.kind)
             if self.median_handle is not None:
@@ -244,7 +251,7 @@ class NVSMask3DPanel:
 
     def show_prompt(self, spec: FrustumSpec) -> Optional[np.ndarray]:
         """Show the prompt image of one of the current frustums in the panel; returns it ([S, S, 3] uint8)."""
-        with self._lock:
+        with self.lock:
             if self.selected is None:
                 return None
             image = self.session.prompt_image(self.selected, *self.params, spec)
@@ -262,7 +269,7 @@ class NVSMask3DPanel:
     # ------------------------------------------------------------------ CLIP
     def label_instances(self) -> None:
         """Label every proposal with CLIP (loaded on first use) and show labels and scores in the selector."""
-        with self._lock:
+        with self.lock:
             self.session.label_instances()
             current = self.selected
             self.instance_dropdown.options = self._instance_options()
@@ -273,7 +280,7 @@ class NVSMask3DPanel:
     def run_query(self, text: str) -> List[Tuple[int, float]]:
         """Rank the proposals by a free-text query, list the best, highlight the best one's Gaussians and show its
         cameras. Returns the (proposal index, score) list shown."""
-        with self._lock:
+        with self.lock:
             ranked = self.session.query(text)
             self.last_query = ranked
             if not ranked:
@@ -291,14 +298,14 @@ class NVSMask3DPanel:
 
     def set_highlight(self, instance: Optional[int]) -> None:
         """Render only this proposal's Gaussians in the viewer (None: everything)."""
-        with self._lock:
+        with self.lock:
             self.session.set_highlight(instance)
             self.highlighted = instance
         self._rerender()
 
     def close(self) -> None:
         """Remove the panel's scene nodes and GUI."""
-        with self._lock:
+        with self.lock:
             self._clear_nodes()
             self.session.set_highlight(None)
             self.colour_by.close()

@@ -126,7 +126,8 @@ class ViewerSession:
         """Proposals of the scene (0 when it has none)."""
         return 0 if self.proposals is None else self.proposals.num_proposals
 
-    def _locked(self):
+    def locked(self):
+        """The model lock as a context (a no-op without one): hold it to change what the model renders."""
         return self.model_lock if self.model_lock is not None else contextlib.nullcontext()
 
     @property
@@ -273,5 +274,5 @@ class ViewerSession:
     def set_highlight(self, instance: Optional[int]) -> None:
         """Viewer renders show only this proposal's Gaussians (None: the whole scene again)."""
         mask = None if instance is None else self.proposals.masks[instance].to(self.model.device)
-        with self._locked():
+        with self.locked():
             self.model.highlight_mask = mask

@@ -188,11 +188,12 @@ def test_a_registered_launcher_is_a_choice_and_is_the_one_that_runs(tmp_path: Pa
 
     from nvsmask3d.benchmark import launcher_registry as registry
     from nvsmask3d.benchmark.launchers import Launcher, LocalLauncher, SlurmLauncher
+    from nvsmask3d.benchmark.local_options import LocalOptions
     from nvsmask3d.benchmark.slurm_options import SlurmOptions
     from nvsmask3d.scripts.cli import Commands
 
     assert [(e.name, e.options, e.load()) for e in registry.LAUNCHERS.values()] == [
-        ("local", registry.LocalOptions, LocalLauncher), ("slurm", SlurmOptions, SlurmLauncher)]
+        ("local", LocalOptions, LocalLauncher), ("slurm", SlurmOptions, SlurmLauncher)]
     assert all(e.load().name == e.name for e in registry.LAUNCHERS.values())
     entry = registry.LauncherEntry("recording", "records what it launches", _NoteOptions, lambda: _RecordingLauncher)
     monkeypatch.setitem(registry.LAUNCHERS, entry.name, entry)
@@ -214,6 +215,6 @@ def test_a_registered_launcher_is_a_choice_and_is_the_one_that_runs(tmp_path: Pa
     assert checksums(data) == before
     # The built-in launchers take the options of their groups.
     command.launcher = "local"
-    assert command._launcher() == LocalLauncher(registry.LocalOptions(workers=3))
+    assert command._launcher() == LocalLauncher(LocalOptions(workers=3))
     command.launcher = "slurm"
     assert command._launcher() == SlurmLauncher(SlurmOptions(partition="gpu"))

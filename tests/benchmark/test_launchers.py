@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from nvsmask3d.benchmark import launchers
-from nvsmask3d.benchmark.launcher_registry import launcher_entry
+from nvsmask3d.benchmark.launcher_registry import job_of, launcher_entry
 from nvsmask3d.benchmark.launchers import (
     LaunchedJob,
     Launcher,
@@ -22,7 +22,6 @@ from nvsmask3d.benchmark.launchers import (
     SlurmOptions,
     _extra_parameters,
     job_finished,
-    job_of,
     local_workers,
     scheduler_state,
 )
