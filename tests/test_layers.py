@@ -125,6 +125,84 @@ def test_core_does_not_import_nerfstudio():
     assert not bad, "the tensor core imports nerfstudio:\n" + "\n".join(bad)
 
 
+#: Circles inside one package that are known and not yet opened, as the sorted modules of each. A dataset's profile
+#: (its package) imports its dataparser when called (the dataparser imports nerfstudio), and the dataparser reads the
+#: profile back.
+KNOWN_CIRCLES = tuple(
+    (f"nvsmask3d.datasets.{name}", f"nvsmask3d.datasets.{name}.dataparser")
+    for name in ("capture", "replica", "scannet", "scannetpp")
+)
+
+
+def package_of(path: Path, module: str) -> str:
+    """The package a module belongs to (a package's ``__init__`` belongs to itself)."""
+    return module if path.name == "__init__.py" else module.rpartition(".")[0]
+
+
+def package_circles(root: Path) -> List[Tuple[str, ...]]:
+    """Every circle of imports among the modules of one package (at module top, inside a function or under
+    ``TYPE_CHECKING``): each strongly connected group of two or more modules, its names sorted."""
+    files = {module_name(p, root): p for p in sorted(root.rglob("*.py"))}
+    edges: Dict[str, List[str]] = {}
+    for name, path in files.items():
+        found = {(line, t) for line, t in imports_of(path, name) if t in files and t != name}
+        edges[name] = sorted({t for line, t in found
+                              if package_of(files[t], t) == package_of(path, name)
+                              # `from pkg import sub` imports the submodule (as upward_imports reads it)
+                              and not any(ln == line and u.startswith(t + ".") for ln, u in found)})
+    # Tarjan's strongly connected components.
+    index: Dict[str, int] = {}
+    low: Dict[str, int] = {}
+    stack: List[str] = []
+    circles: List[Tuple[str, ...]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                circles.append(tuple(sorted(group)))
+
+    for v in edges:
+        if v not in index:
+            visit(v)
+    return sorted(circles)
+
+
+def test_no_import_circle_inside_a_package():
+    circles = [c for c in package_circles(PACKAGE) if c not in KNOWN_CIRCLES]
+    assert not circles, "modules of one package that import each other:\n" + "\n".join(map(" <-> ".join, circles))
+
+
+def test_the_check_catches_a_circle_inside_a_package(tmp_path):
+    """The checker itself: two modules of one package importing each other (one inside a function, one only for
+    type checking) are a circle; a package's modules importing another package's are not."""
+    root = tmp_path / "nvsmask3d"
+    (root / "viewer").mkdir(parents=True)
+    (root / "data").mkdir()
+    for init in (root / "__init__.py", root / "viewer" / "__init__.py", root / "data" / "__init__.py"):
+        init.write_text("")
+    (root / "viewer" / "panel.py").write_text("from nvsmask3d.viewer.colour import ColourBy\nimport nvsmask3d.data.io\n")
+    (root / "viewer" / "colour.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                               "    from .panel import Panel\n")
+    (root / "data" / "io.py").write_text("def f():\n    from nvsmask3d.viewer import panel\n")
+    assert package_circles(root) == [("nvsmask3d.viewer.colour", "nvsmask3d.viewer.panel")]
+    (root / "viewer" / "colour.py").write_text("")
+    assert package_circles(root) == []
+
+
 def test_the_check_catches_an_upward_import(tmp_path):
     """The checker itself: a lower layer importing a higher one is reported, a downward import is not."""
     root = tmp_path / "nvsmask3d"
