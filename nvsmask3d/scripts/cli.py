@@ -15,7 +15,6 @@ from typing_extensions import Annotated
 from nvsmask3d.console import CONSOLE, UserInputError, print_error, print_interrupted
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.benchmark import Benchmark
 from nvsmask3d.scripts.checks import check_output_dir, forget_created_folders, remove_created_folders
 from nvsmask3d.scripts.demo import Demo
@@ -24,6 +23,7 @@ from nvsmask3d.scripts.export_labels import Export
 from nvsmask3d.scripts.prompts import Prompts
 from nvsmask3d.scripts.query import Query
 from nvsmask3d.scripts.score import AP
+from nvsmask3d.settings.ranges import check_options
 
 
 def _demo_scene(config: DemoSceneConfig) -> None:

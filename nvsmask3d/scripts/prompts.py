@@ -14,8 +14,8 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import full_disk_reported
 from nvsmask3d.data.ownership import PROMPTS, check_output_place, check_owned_folder, mark_folder, run_data_path
 from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_dir
+from nvsmask3d.settings.ranges import check_options
 
 # torch, the scene and the views are imported in main(): `nvsmask3d --help` must not import torch.
 

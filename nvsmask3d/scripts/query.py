@@ -17,8 +17,8 @@ from nvsmask3d.data.ownership import check_output_place, run_data_path
 from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.eval.settings import EvalConfig
 from nvsmask3d.features.clip_config import ClipConfig
-from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
+from nvsmask3d.settings.ranges import check_options
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 
