@@ -50,6 +50,7 @@ from nvsmask3d.nvs.prompts.kinds import (
     KindInputs,
     PromptKindSpec,
     ReferenceKind,
+    SheetSection,
     kind_code,
     prompt_kind,
 )
@@ -76,6 +77,7 @@ __all__ = [
     "PromptConfig",
     "PromptKindSpec",
     "ReferenceKind",
+    "SheetSection",
     "blur_crop_boxes",
     "blur_prompts",
     "blur_reverse_mask",
