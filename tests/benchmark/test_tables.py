@@ -11,9 +11,9 @@ from nvsmask3d.benchmark.grid import parse_configs
 from nvsmask3d.benchmark.report_html import render_html
 from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions
 from nvsmask3d.benchmark.tables import markdown, paper_tables
-from nvsmask3d.eval.settings import EvalConfig
-from nvsmask3d.features.clip_config import ClipConfig
 from nvsmask3d.nvs.prompts import PROMPT_KINDS, PromptKindSpec, SheetSection
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
 
 HEADER = ["Visual prompt", "Interp", "AP", "AP50", "AP25", "AP pooled", "AP50 pooled", "AP25 pooled", "scenes"]
 

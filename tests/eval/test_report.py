@@ -34,7 +34,10 @@ def test_results_json_carries_the_datasets_top_k_and_depth_threshold(dataset: st
     assert (settings["top_k"], settings["depth_threshold"]) == (defaults.top_k, defaults.depth_tolerance)
     assert config["sources"]["top_k"] == config["sources"]["depth_threshold"] == "dataset"
     assert config["clip"]["precision"] == "fp32"  # "auto" as it ran on the CPU
-    assert None not in [settings[k] for k in settings if k not in ("template", "vocabulary", "sam_checkpoint")]
+    # None is a value only where it means "none" (no template, vocabulary, SAM checkpoint or proposal filter),
+    # never "the dataset's default"
+    off = ("template", "vocabulary", "sam_checkpoint", "proposal_score_min", "proposal_min_points", "proposal_nms_iou")
+    assert None not in [settings[k] for k in settings if k not in off]
 
 
 def test_an_option_is_recorded_as_an_option() -> None:

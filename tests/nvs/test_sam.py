@@ -280,10 +280,14 @@ def test_checkpoint_loads_through_registry(monkeypatch, tmp_path):
 
 
 def test_config_validation():
-    with pytest.raises(UserInputError):
-        SamConfig(points_per_round=0)
-    with pytest.raises(UserInputError):
-        SamConfig(rounds=0)
+    """The user-facing SAM options are refused by the ranges table, once, where the command's settings are
+    validated; a model type SAM does not have is refused by the config."""
+    from nvsmask3d.settings.eval_options import EvalConfig
+
+    with pytest.raises(UserInputError, match="--sam-points-per-round"):
+        EvalConfig(sam_points_per_round=0).validate()
+    with pytest.raises(UserInputError, match="--sam-rounds"):
+        EvalConfig(sam_rounds=0).validate()
     with pytest.raises(UserInputError):
         SamConfig(model_type="vit_x")  # type: ignore[arg-type]
 
