@@ -27,6 +27,7 @@ from nvsmask3d.console import UserInputError
 from nvsmask3d.nvs.prompts import PROMPT_KINDS
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.identity import digest
+from nvsmask3d.settings.protocols import filled
 
 
 @dataclass(frozen=True)
@@ -289,7 +290,7 @@ def settings_hash(settings: EvalConfig, extra: Dict[str, Any]) -> str:
 
 def requires_sam(configs: Sequence[GridConfig], base: EvalConfig) -> List[str]:
     """Ids of the configurations that run SAM."""
-    return [c.id for c in configs if c.settings(base).sam]
+    return [c.id for c in configs if filled(c.settings(base)).sam]
 
 
 def validate_configs(configs: Sequence[GridConfig], base: EvalConfig) -> None:

@@ -24,6 +24,7 @@ from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.registry import get_class_list, get_profile
 from nvsmask3d.eval.labelling import score_results
+from nvsmask3d.settings.protocols import filled
 
 KEYS = ("AP", "AP50", "AP25")
 
@@ -210,10 +211,10 @@ def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> b
     import matplotlib.pyplot as plt
 
     series: Dict[str, List] = {}
-    varied = {k for k in ("fusion", "alpha", "sam") if len({str(c.settings(spec.settings).__dict__[k])
+    varied = {k for k in ("fusion", "alpha", "sam") if len({str(filled(c.settings(spec.settings)).__dict__[k])
                                                            for c in spec.configs}) > 1}
     for c in spec.configs:
-        s = c.settings(spec.settings)
+        s = filled(c.settings(spec.settings))
         mean = summary["configs"][c.id]["scene_mean"]
         if not mean or mean.get("AP") is None:
             continue

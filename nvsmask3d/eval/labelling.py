@@ -210,15 +210,24 @@ def evaluate_scene(
     sf = scene_features(trained, encoder, settings, on_prompts=on_prompts)
     proposals, fused, timings = sf.proposals, sf.fused, sf.timings
     t = time.perf_counter()
-    text = text_features_for_classes(encoder, list(class_list.eval_names), template=config.template).cpu()
-    class_ids = torch.as_tensor([class_list.name_to_id[n] for n in class_list.eval_names])
-    labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids, confidence=config.confidence)
+    # 'all' queries every name of the label space (OpenMask3D), then drops what AP does not score (wall, floor)
+    queried = class_list.names if settings.query_names == "all" else class_list.eval_names
+    text = text_features_for_classes(encoder, list(queried), template=settings.template).cpu()
+    class_ids = torch.as_tensor([class_list.name_to_id[n] for n in queried])
+    labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids, confidence=settings.confidence)
     timings["labels"] = time.perf_counter() - t
     M = proposals.num_proposals
     keep = fused.has_features
     dropped = int((~keep).sum())
     if dropped:
         print_warning(f"{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
+    if settings.query_names == "all":
+        scored = torch.isin(labels, torch.as_tensor(class_list.eval_ids, dtype=labels.dtype))
+        unscored = int((keep & ~scored).sum())
+        if unscored:
+            CONSOLE.print(f"{escape(trained.name)}: {unscored} proposals labelled with a class AP does not score "
+                          "(--query-names all); dropped", highlight=False)
+        keep = keep & scored
     gt_path = trained.metadata.gt_path
     gt = torch.from_numpy(read_ground_truth(gt_path, trained.scene.points.shape[0])) if gt_path else None
     ignore = trained.metadata.ignore_mask_path

@@ -23,6 +23,7 @@ from nvsmask3d.scripts.checks import check_eval_settings
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.local import LocalOptions
+from nvsmask3d.settings.protocols import PAPER_TRAIN_STEPS, get_protocol
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.slurm import SlurmOptions
 
@@ -65,8 +66,8 @@ class Benchmark:
     report_prompts: int = 4
     """Proposals per scene whose prompt images (what CLIP saw) DIR/report.html shows, as small contact sheets of
     the first configuration evaluated on the scene; 0: none. Cheap: that evaluation computes its prompts anyway."""
-    steps: int = 10000
-    """Training steps per scene (the paper: 10k)."""
+    steps: Optional[int] = None
+    """Training steps per scene (default: the protocol's; paper: 10k; authors: 20k, as their released config)."""
     device: Optional[Literal["cuda", "cpu"]] = None
     """Training and evaluation device; None: cuda when a worker sees a GPU, else cpu."""
     rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
@@ -128,9 +129,21 @@ class Benchmark:
             output=Path(self.output).resolve(), dataset=dataset, data=Path(self.data).resolve(), scenes=scenes,
             configs=configs, settings=self.settings,
             clip=self._clip_with_absolute_paths(),
-            train=TrainOptions(self.steps, self.device, self.rasterizer, self.save_every, list(self.train_arg)),
+            train=TrainOptions(self.train_steps(), self.device, self.rasterizer, self.save_every, list(self.train_arg)),
             export_predictions=self.export_predictions, report_prompts=self.report_prompts,
         )
+
+    def train_steps(self) -> int:
+        """``--steps``, else the protocol's training steps, else the paper's 10k; printed once with its source."""
+        protocol = get_protocol(self.settings.protocol)
+        if self.steps is not None:
+            steps, source = int(self.steps), "--steps"
+        elif protocol.train_steps is not None:
+            steps, source = protocol.train_steps, f"--protocol {protocol.name}"
+        else:
+            steps, source = PAPER_TRAIN_STEPS, "the paper's"
+        CONSOLE.print(f"training: {steps} steps per scene ({source})", highlight=False)
+        return steps
 
     def _clip_with_absolute_paths(self) -> ClipConfig:
         """The CLIP config with its files as absolute paths (the workers may start in another folder or node)."""

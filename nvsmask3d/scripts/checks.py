@@ -21,6 +21,7 @@ from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.data.io import NAME_MAX, fits_file_name
 from nvsmask3d.data.scene_metadata import DatasetDefaults, SceneMetadata
 from nvsmask3d.data.vocabulary import vocabulary_names
+from nvsmask3d.settings.protocols import filled
 
 _created: List[Path] = []
 """Folders the output checks created since :func:`forget_created_folders` (absolute paths, in creation order)."""
@@ -168,7 +169,13 @@ def check_eval_settings(settings: Any) -> None:
     settings.validate()
     if settings.vocabulary is not None:
         vocabulary_names(settings.vocabulary)  # an empty or repeated name: one line before any scene is read
-    if settings.sam and settings.sam_checkpoint is not None and not Path(settings.sam_checkpoint).is_file():
+    if not filled(settings).sam:
+        return
+    if settings.sam_checkpoint is None:
+        given = "--sam True" if settings.sam else f"--protocol {settings.protocol}"
+        raise UserInputError(f"{given} refines the reference views with SAM, which needs its weights: pass "
+                             "--sam-checkpoint FILE (e.g. sam_vit_h_4b8939.pth), or --sam False to run without")
+    if not Path(settings.sam_checkpoint).is_file():
         raise UserInputError(f"--sam-checkpoint {settings.sam_checkpoint}: not found; pass the SAM weights file")
 
 

@@ -20,6 +20,7 @@ from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.scripts.checks import check_eval_inputs, check_loaded_scene, check_scenes
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.protocols import filled
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 if TYPE_CHECKING:
@@ -72,7 +73,7 @@ class Eval:
         class_list, no_ap = labelling_classes(self.settings.vocabulary, get_class_list(defaults.class_list),
                                               all(c.has_ground_truth for c in checked))
         # the texts CLIP will read: a template too long with the longest class name is one line before any labelling
-        check_clip_texts(self.clip, class_list.eval_names, self.settings.template)
+        check_clip_texts(self.clip, class_list.eval_names, filled(self.settings).template)
         encoder = build_encoder(self.clip)
         results = []
         for config_path, scene in zip(self.load_config, checked):

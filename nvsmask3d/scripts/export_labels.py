@@ -22,6 +22,7 @@ from nvsmask3d.scripts.checks import (
 )
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.protocols import filled
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
 
@@ -116,7 +117,7 @@ class Export:
 
         if self._encoder is None:
             clip.check_clip_config(self.clip)  # missing weights or offline: one line, before any labelling
-            clip.check_clip_texts(self.clip, names, self.settings.template)
+            clip.check_clip_texts(self.clip, names, filled(self.settings).template)
             self._encoder = clip.build_encoder(self.clip)
         return self._encoder
 

@@ -18,6 +18,7 @@ from nvsmask3d.data.vocabulary import parse_vocabulary
 from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.protocols import filled
 from nvsmask3d.settings.ranges import check_options
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
@@ -67,7 +68,7 @@ class Query:
         words = list(parse_vocabulary(self.settings.vocabulary).names) if self.settings.vocabulary else []
         check_clip_texts(self.clip, [self.text, *self.negatives])  # too long for CLIP: one line, before the scene
         if words:  # the labels are the names in the template
-            check_clip_texts(self.clip, words, self.settings.template)
+            check_clip_texts(self.clip, words, filled(self.settings).template)
         trained = load_trained_scene(self.load_config, self.settings.depth_source)
         num_proposals = load_scene_proposals(trained, self.settings.proposals,
                                              filters=run_settings(trained, self.settings).proposal_filter).num_proposals
@@ -105,6 +106,6 @@ class Query:
         from nvsmask3d.features.labels import classify, text_features_for_classes
 
         words = parse_vocabulary(self.settings.vocabulary)
-        text = text_features_for_classes(encoder, list(words.names), template=self.settings.template).cpu()
+        text = text_features_for_classes(encoder, list(words.names), template=filled(self.settings).template).cpu()
         labels = classify(sf.fused.features, sf.fused.has_features, text, torch.as_tensor(words.ids)).label_ids
         return [words.names[int(i)] if int(i) >= 0 else "(no view)" for i in labels.tolist()]

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
+
+import tyro
 
 from nvsmask3d.settings.confidence import Confidence, check_confidence
 from nvsmask3d.settings.prompt_kinds import PromptKind
@@ -15,37 +17,50 @@ from nvsmask3d.settings.template import check_template
 
 @dataclass
 class EvalConfig:
-    """Every knob of the evaluation (the paper's ablations); None means the dataset's default."""
+    """Every knob of the evaluation (the paper's ablations). A field left None takes its value from the protocol
+    (``--protocol``, docs/protocols.md; the paper's by default) and, where the protocol leaves it to the dataset
+    (top-k, δ), from the scene's dataset profile; :func:`~nvsmask3d.settings.run.resolve_run_settings` resolves
+    them all."""
 
-    prompt: PromptKind = "segmented-gaussian"
-    """Prompt of the interpolated views (reference views always show the dataset image, cropped)."""
-    n_interp: int = 1
-    """Novel views between consecutive top-k views (0: reference views only, the OpenMask3D-like baseline)."""
+    protocol: str = "paper"
+    """Named evaluation protocol whose settings fill every option not given: paper (the NVSMask3D paper's text),
+    authors (the authors' released code), openmask3d (OpenMask3D's ScanNet200 evaluation), openyolo3d (Open-YOLO
+    3D's view selection and proposal filters); docs/protocols.md tabulates them."""
+    prompt: Optional[PromptKind] = None
+    """Prompt of the interpolated views (reference views always show the dataset image, cropped) (default: the
+    protocol's; paper: segmented-gaussian)."""
+    n_interp: Optional[int] = None
+    """Novel views between consecutive top-k views, 0 for reference views only (default: the protocol's; paper:
+    1)."""
     top_k: Optional[int] = None
-    """Reference views per proposal (default: the dataset's, from its profile; docs/datasets.md lists them)."""
+    """Reference views per proposal (default: the protocol's; paper: the dataset's, from its profile;
+    docs/datasets.md lists them)."""
     alpha: float = 0.5
     """WFB weight of the interpolated views, α in (0, 1]."""
-    fusion: Literal["wfb", "average"] = "wfb"
-    """Weighted Feature Balancing (the paper) or plain averaging of all view features (ablation)."""
+    fusion: Optional[Literal["wfb", "average"]] = None
+    """Weighted Feature Balancing or plain averaging of all view features (default: the protocol's; paper:
+    wfb)."""
     depth_threshold: Optional[float] = None
-    """Visibility depth tolerance in the scene's units, metres for the packaged datasets (default: the dataset's,
-    from its profile; docs/datasets.md lists them)."""
+    """Visibility depth tolerance in the scene's units, metres for the packaged datasets (default: the protocol's;
+    paper: the dataset's, from its profile; docs/datasets.md lists them)."""
     depth_source: Optional[Literal["sensor", "rendered"]] = None
     """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
     proposals: Literal["file", "gt"] = "file"
     """Proposals from the dataset's proposals file, or the ground-truth instances (oracle upper bound)."""
     proposal_score_min: Optional[float] = None
-    """Drop proposals whose score in the proposals file is below this (off: the paper scores every mask; Open-YOLO 3D
-    keeps scores >= 0.04)."""
-    proposal_min_points: int = 0
-    """Drop proposals with fewer points than this (0: keep all)."""
+    """Drop proposals whose score in the proposals file is below this (default: the protocol's; paper: off, every
+    mask is scored; openyolo3d: 0.04; 0 turns it off)."""
+    proposal_min_points: Optional[int] = None
+    """Drop proposals with fewer points than this (default: the protocol's; paper: 0, keep all)."""
     proposal_nms_iou: Optional[float] = None
     """Greedy mask non-maximum suppression before labelling: drop a proposal whose point IoU with a higher-scoring
-    kept one exceeds this (off: the paper; Open-YOLO 3D: 0.6)."""
-    multi_level: bool = False
-    """OpenMask3D's 3-level crops for the crop prompts."""
-    sam: bool = False
-    """Refine reference-view masks with SAM (pip install nvsmask3d[sam]), then 3-level crops (the paper's +SAM rows)."""
+    kept one exceeds this (default: the protocol's; paper: off; openyolo3d: 0.6; 1 turns it off)."""
+    multi_level: Annotated[Optional[bool], tyro.conf.arg(metavar="{True,False}")] = None
+    """OpenMask3D's 3-level crops for the crop prompts (default: the protocol's; paper: False; openmask3d:
+    True)."""
+    sam: Annotated[Optional[bool], tyro.conf.arg(metavar="{True,False}")] = None
+    """Refine reference-view masks with SAM (pip install nvsmask3d[sam]; needs --sam-checkpoint), then 3-level
+    crops (the paper's +SAM rows) (default: the protocol's; paper: False; openmask3d: True)."""
     sam_checkpoint: Optional[Path] = None
     """SAM weights file (e.g. sam_vit_h_4b8939.pth); needed with --sam."""
     sam_model_type: Literal["vit_h", "vit_l", "vit_b"] = "vit_h"
@@ -61,10 +76,16 @@ class EvalConfig:
     one name per line. AP is computed only when the scenes have ground truth and every name is one of its classes;
     otherwise the labels and scores are written without AP."""
     template: Optional[str] = None
-    """Text template for the class names, e.g. 'a photo of a {}.' (default: the bare names, as the paper)."""
-    confidence: Confidence = "one"
-    """Confidence written for each prediction. 'one' (the paper's protocol): 1.0 for every prediction, as the
-    authors and OpenMask3D write it, so AP ranks the predictions by file order and the ScanNet script's ties.
+    """Text template for the class names, e.g. 'a photo of a {}.' (default: the protocol's; paper: the bare names;
+    openmask3d: 'a {} in a scene'; '{}' gives the bare names under any protocol)."""
+    query_names: Optional[Literal["evaluated", "all"]] = None
+    """Which class names are queried: 'evaluated' (the classes AP scores) or 'all' (every name of the class list;
+    a proposal labelled with a class AP does not score, e.g. ScanNet200's wall and floor, is dropped, as
+    OpenMask3D does) (default: the protocol's; paper: evaluated)."""
+    confidence: Optional[Confidence] = None
+    """Confidence written for each prediction (default: the protocol's; paper: one). 'one' (the paper's
+    protocol): 1.0 for every prediction, as the authors and OpenMask3D write it, so AP ranks the predictions by
+    file order and the ScanNet script's ties.
     'softmax': softmax(100·cos) of the chosen class; 'cosine': (1 + cos) / 2 of it. Either ranks predictions
     inside each class, which changes every AP number (usually up) and makes them incomparable with the paper's
     Table 1 (docs/method.md#evaluation-protocol, #departures)."""
@@ -91,6 +112,10 @@ class EvalConfig:
     def validate(self) -> None:
         """One line for an option out of its range (the table of :mod:`nvsmask3d.settings.ranges`) or an unknown
         confidence."""
+        from nvsmask3d.settings.protocols import get_protocol  # noqa: PLC0415  (protocols names these options)
+
+        get_protocol(self.protocol)
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
-        check_confidence(self.confidence)
+        if self.confidence is not None:
+            check_confidence(self.confidence)
         check_template(self.template)  # here, so every command and the viewer refuse it before any work

@@ -1,10 +1,11 @@
 """One evaluation's settings, every value concrete: :class:`RunSettings` and :func:`resolve_run_settings`.
 
-The command's options (:class:`~nvsmask3d.settings.eval_options.EvalConfig`) leave some values to the scene's dataset
-(``None``: "the dataset's default", e.g. top-k 15 and δ 0.4 m on Replica, 5 and 0.05 m on ScanNet++). Everything
-that labels a scene reads a :class:`RunSettings` instead, so what ran is what is recorded: ``results.json``, the
-benchmark's summary and the caches take :meth:`RunSettings.record`, which says for each dataset-dependent value
-whether it came from the dataset profile or from an option.
+The command's options (:class:`~nvsmask3d.settings.eval_options.EvalConfig`) leave some values to the protocol
+(``None``: "the protocol's", :mod:`nvsmask3d.settings.protocols`) and the protocol leaves some to the scene's
+dataset (e.g. the paper's top-k 15 and δ 0.4 m on Replica, 5 and 0.05 m on ScanNet++). Everything that labels a
+scene reads a :class:`RunSettings` instead, so what ran is what is recorded: ``results.json``, the benchmark's
+summary and the caches take :meth:`RunSettings.record`, which says for each of those values whether it came from
+an option, the protocol or the dataset profile.
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ from pathlib import Path
 from typing import Any, Dict, Literal, Mapping, Optional, Tuple
 
 from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
+from nvsmask3d.settings.protocols import with_protocol
 
-Source = Literal["option", "dataset"]
-"""Where a resolved value came from: the command's option, or the scene's dataset profile."""
+Source = Literal["option", "protocol", "dataset"]
+"""Where a resolved value came from: the command's option, the protocol, or the scene's dataset profile."""
 
 DATASET_FIELDS: Mapping[str, str] = {"top_k": "top_k", "depth_threshold": "depth_tolerance"}
 """Options that default to the scene's dataset (``None`` in the options) → the ``DatasetDefaults`` field that
@@ -30,6 +32,8 @@ class RunSettings:
 
     dataset: str
     """The scene's dataset profile."""
+    protocol: str
+    """The named protocol whose values fill the options not given (docs/protocols.md)."""
     prompt: str
     """Prompt of the interpolated views."""
     n_interp: int
@@ -66,6 +70,8 @@ class RunSettings:
     """SAM points per round."""
     template: Optional[str]
     """Text template of the class names (None: the bare names)."""
+    query_names: str
+    """'evaluated' (the classes AP scores are queried) or 'all' (every name of the class list)."""
     confidence: str
     """How each prediction's confidence is computed."""
     drop_occluded_views: bool
@@ -83,8 +89,8 @@ class RunSettings:
     hash_inputs: bool
     """Input files keyed by content instead of size and time."""
     sources: Mapping[str, Source] = field(default_factory=dict)
-    """For each value that defaults to the dataset (:data:`DATASET_FIELDS`, ``depth_source``, ``class_list``):
-    'dataset' or 'option'."""
+    """For each value an option may leave unset (the protocol's fields, ``depth_source``, ``class_list``):
+    'option', 'protocol' or 'dataset'."""
 
     @property
     def proposal_filter(self) -> ProposalFilterConfig:
@@ -102,7 +108,8 @@ class RunSettings:
 def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_depth: bool,
                          vocabulary: Optional[Tuple[str, ...]] = None) -> RunSettings:
     """The :class:`RunSettings` of one scene: ``options`` (an ``EvalConfig``, already validated) with every
-    dataset-dependent ``None`` replaced by the scene's ``defaults`` (its ``DatasetDefaults``).
+    ``None`` replaced by its protocol's value, and those the protocol leaves to the dataset by the scene's
+    ``defaults`` (its ``DatasetDefaults``).
 
     Args:
         options: the command's evaluation options.
@@ -111,11 +118,11 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         has_sensor_depth: whether the scene lists depth maps (else depth is rendered).
         vocabulary: the parsed vocabulary names, when ``options.vocabulary`` is given.
     """
-    sources: Dict[str, Source] = {}
+    options, protocol_sources = with_protocol(options)
+    sources: Dict[str, Source] = dict(protocol_sources)  # type: ignore[arg-type]
     resolved: Dict[str, Any] = {}
     for name, default_field in DATASET_FIELDS.items():
         value = getattr(options, name)
-        sources[name] = "dataset" if value is None else "option"
         resolved[name] = getattr(defaults, default_field) if value is None else value
     depth_source = options.depth_source
     sources["depth_source"] = "dataset" if depth_source is None else "option"
@@ -125,6 +132,7 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
     sam_checkpoint = options.sam_checkpoint if options.sam else None
     return RunSettings(
         dataset=dataset,
+        protocol=options.protocol,
         prompt=options.prompt,
         n_interp=int(options.n_interp),
         top_k=int(resolved["top_k"]),
@@ -143,6 +151,7 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         sam_rounds=int(options.sam_rounds),
         sam_points_per_round=int(options.sam_points_per_round),
         template=options.template,
+        query_names=options.query_names,
         confidence=options.confidence,
         drop_occluded_views=bool(options.drop_occluded_views),
         min_mask_pixels=int(options.min_mask_pixels),

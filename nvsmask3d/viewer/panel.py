@@ -59,7 +59,7 @@ class NVSMask3DPanel:
         self.lock = threading.RLock()
         """Held by every public method (and the GUI callbacks through them): one change of the panel at a time."""
         self.selected: Optional[int] = None
-        self.params: Tuple[int, int] = (session.run_settings().top_k, int(session.config.features.n_interp))
+        self.params: Tuple[int, int] = (session.run_settings().top_k, session.run_settings().n_interp)
         self.specs: List[FrustumSpec] = []
         self.frustum_handles: Dict[str, object] = {}
         self.median_handle = None

@@ -236,7 +236,7 @@ class ViewerSession:
         classes = self.labelling_classes()
         names = list(classes.eval_names)
         with torch.no_grad():
-            text = text_features_for_classes(self.encoder(), names, template=self.config.features.template).cpu()
+            text = text_features_for_classes(self.encoder(), names, template=self.run_settings().template).cpu()
         ids = torch.as_tensor([classes.name_to_id[n] for n in names])
         result = classify(sf.fused.features, sf.fused.has_features, text, ids)
         self.labels = [
