@@ -21,8 +21,9 @@ SCANNETPP = DatasetDefaults(depth_tolerance=0.05, top_k=5, class_list="scannetpp
 def test_the_dataset_fills_what_the_options_leave_open(defaults, k, delta):
     s = resolve_run_settings(EvalConfig(), defaults, "ds", has_sensor_depth=True)
     assert (s.top_k, s.depth_threshold, s.depth_source, s.class_list) == (k, delta, "sensor", defaults.class_list)
-    assert dict(s.sources) == {"top_k": "dataset", "depth_threshold": "dataset", "depth_source": "dataset",
-                               "class_list": "dataset"}
+    dataset = {k for k, v in s.sources.items() if v == "dataset"}
+    assert dataset == {"top_k", "depth_threshold", "depth_source", "class_list"}
+    assert set(s.sources.values()) == {"dataset", "protocol"}  # the rest is the paper's protocol
     assert None not in (s.top_k, s.depth_threshold, s.depth_source)
 
 
