@@ -3,6 +3,7 @@ commands' command lines are built from them, so this module imports no torch (``
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal, Optional
@@ -11,8 +12,15 @@ import tyro
 
 from nvsmask3d.settings.confidence import Confidence, check_confidence
 from nvsmask3d.settings.prompt_kinds import PromptKind
+from nvsmask3d.settings.protocols import get_protocol, protocol_names
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.template import check_template
+
+
+def _choices(literal: object) -> str:
+    """``{a,b,c}``: the metavar of an option left None for its protocol (tyro would list None as a choice)."""
+    return "{" + ",".join(map(str, typing.get_args(literal))) + "}"
+
 
 
 @dataclass
@@ -22,11 +30,11 @@ class EvalConfig:
     (top-k, δ), from the scene's dataset profile; :func:`~nvsmask3d.settings.run.resolve_run_settings` resolves
     them all."""
 
-    protocol: str = "paper"
+    protocol: Annotated[str, tyro.conf.arg(metavar="{" + ",".join(protocol_names()) + "}")] = "paper"
     """Named evaluation protocol whose settings fill every option not given: paper (the NVSMask3D paper's text),
     authors (the authors' released code), openmask3d (OpenMask3D's ScanNet200 evaluation), openyolo3d (Open-YOLO
     3D's view selection and proposal filters); docs/protocols.md tabulates them."""
-    prompt: Optional[PromptKind] = None
+    prompt: Annotated[Optional[PromptKind], tyro.conf.arg(metavar=_choices(PromptKind))] = None
     """Prompt of the interpolated views (reference views always show the dataset image, cropped) (default: the
     protocol's; paper: segmented-gaussian)."""
     n_interp: Optional[int] = None
@@ -37,7 +45,7 @@ class EvalConfig:
     docs/datasets.md lists them)."""
     alpha: float = 0.5
     """WFB weight of the interpolated views, α in (0, 1]."""
-    fusion: Optional[Literal["wfb", "average"]] = None
+    fusion: Annotated[Optional[Literal["wfb", "average"]], tyro.conf.arg(metavar="{wfb,average}")] = None
     """Weighted Feature Balancing or plain averaging of all view features (default: the protocol's; paper:
     wfb)."""
     depth_threshold: Optional[float] = None
@@ -78,11 +86,11 @@ class EvalConfig:
     template: Optional[str] = None
     """Text template for the class names, e.g. 'a photo of a {}.' (default: the protocol's; paper: the bare names;
     openmask3d: 'a {} in a scene'; '{}' gives the bare names under any protocol)."""
-    query_names: Optional[Literal["evaluated", "all"]] = None
+    query_names: Annotated[Optional[Literal["evaluated", "all"]], tyro.conf.arg(metavar="{evaluated,all}")] = None
     """Which class names are queried: 'evaluated' (the classes AP scores) or 'all' (every name of the class list;
     a proposal labelled with a class AP does not score, e.g. ScanNet200's wall and floor, is dropped, as
     OpenMask3D does) (default: the protocol's; paper: evaluated)."""
-    confidence: Optional[Confidence] = None
+    confidence: Annotated[Optional[Confidence], tyro.conf.arg(metavar=_choices(Confidence))] = None
     """Confidence written for each prediction (default: the protocol's; paper: one). 'one' (the paper's
     protocol): 1.0 for every prediction, as the authors and OpenMask3D write it, so AP ranks the predictions by
     file order and the ScanNet script's ties.
@@ -112,8 +120,6 @@ class EvalConfig:
     def validate(self) -> None:
         """One line for an option out of its range (the table of :mod:`nvsmask3d.settings.ranges`) or an unknown
         confidence."""
-        from nvsmask3d.settings.protocols import get_protocol  # noqa: PLC0415  (protocols names these options)
-
         get_protocol(self.protocol)
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         if self.confidence is not None:

@@ -34,7 +34,8 @@ def test_help_lists_the_options(tmp_path: Path) -> None:
     from nvsmask3d.benchmark.launcher_registry import launcher_help
     from nvsmask3d.scripts import benchmark
 
-    assert "--launcher {local,slurm}  local: worker processes on this machine; slurm: a SLURM job array" in proc.stdout
+    text = " ".join(proc.stdout.replace("│", " ").split())  # tyro's layout depends on the longest metavar
+    assert "--launcher {local,slurm} local: worker processes on this machine; slurm: a SLURM job array" in text
     [arg] = typing.get_type_hints(benchmark.Benchmark, include_extras=True)["launcher"].__metadata__
     assert (arg.metavar, arg.help) == ("{local,slurm}", launcher_help()) == (
         "{local,slurm}", "local: worker processes on this machine; slurm: a SLURM job array with one job per scene.")

@@ -217,9 +217,10 @@ def test_protocol_options_default_to_the_paper_and_reach_the_prompt_and_sam_sett
     from nvsmask3d.settings.run import resolve_run_settings
 
     paper = EvalConfig()
-    assert paper.confidence == "one" and paper.drop_occluded_views is False and paper.min_mask_pixels == 10
-    assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)
     replica = get_profile("replica").defaults
+    assert resolve_run_settings(paper, replica, "replica", True).confidence == "one"  # the paper's protocol
+    assert paper.drop_occluded_views is False and paper.min_mask_pixels == 10
+    assert (paper.sam_rounds, paper.sam_points_per_round) == (10, 5)
     prompts = views_config(resolve_run_settings(paper, replica, "replica", True)).prompts
     assert prompts.drop_occluded_views is False and prompts.min_mask_pixels == 10
     assert prompts.min_view_pixels(interpolated=True) == 1 and prompts.min_view_pixels(interpolated=False) == 10

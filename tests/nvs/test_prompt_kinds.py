@@ -35,7 +35,7 @@ DATASET_GREY = 200 / 255
 def test_table_keys_are_the_cli_choices() -> None:
     assert typing.get_args(PromptKind) == ("crop", "blur", "segmented-gaussian")
     assert tuple(PROMPT_KINDS) == typing.get_args(PromptKind)
-    assert typing.get_type_hints(labelling.EvalConfig)["prompt"] == PromptKind
+    assert typing.get_type_hints(labelling.EvalConfig)["prompt"] == typing.Optional[PromptKind]  # None: the protocol's
     from nvsmask3d.scripts import prompts as prompts_script
 
     # nvsmask3d prompts takes its prompt option from EvalConfig (one definition of every setting)
