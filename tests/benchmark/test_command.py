@@ -20,7 +20,7 @@ def _one_line_error(proc) -> str:
 
 
 def test_help_lists_the_options(tmp_path: Path) -> None:
-    proc = run_cli(["benchmark", "--help"], cwd=tmp_path)
+    proc = run_cli(["benchmark", "--help"], cwd=tmp_path, env={"COLUMNS": "80"})  # one column of options
     assert proc.returncode == 0
     for opt in ("--dataset", "--data", "--scenes", "--configs", "--steps", "--train-arg", "--launcher", "--workers",
                 "--slurm.partition", "--slurm.gpus-per-job", "--slurm.cpus-per-job", "--slurm.mem-gb",
