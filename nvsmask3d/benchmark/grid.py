@@ -295,17 +295,17 @@ def requires_sam(configs: Sequence[GridConfig], base: EvalConfig) -> List[str]:
 
 def validate_configs(configs: Sequence[GridConfig], base: EvalConfig) -> None:
     """Every configuration's settings are valid; SAM rows have a checkpoint (a one-line error otherwise)."""
+    sam = requires_sam(configs, base)
+    if sam and base.sam_checkpoint is None:  # before each row's own check, which would name only the first
+        raise UserInputError(
+            f"configuration(s) {', '.join(sam)} run SAM: pass --sam-checkpoint FILE (or use --configs table1-3d for "
+            "Table 1 without its SAM rows)"
+        )
     for c in configs:
         try:
             c.settings(base).validate()
         except UserInputError as err:
             raise UserInputError(f"configuration {c.id}: {err}") from None
-    sam = requires_sam(configs, base)
-    if sam and base.sam_checkpoint is None:
-        raise UserInputError(
-            f"configuration(s) {', '.join(sam)} run SAM: pass --sam-checkpoint FILE (or use --configs table1-3d for "
-            "Table 1 without its SAM rows)"
-        )
 
 
 def describe(configs: Sequence[GridConfig]) -> str:

@@ -169,13 +169,7 @@ def check_eval_settings(settings: Any) -> None:
     settings.validate()
     if settings.vocabulary is not None:
         vocabulary_names(settings.vocabulary)  # an empty or repeated name: one line before any scene is read
-    if not filled(settings).sam:
-        return
-    if settings.sam_checkpoint is None:
-        given = "--sam True" if settings.sam else f"--protocol {settings.protocol}"
-        raise UserInputError(f"{given} refines the reference views with SAM, which needs its weights: pass "
-                             "--sam-checkpoint FILE (e.g. sam_vit_h_4b8939.pth), or --sam False to run without")
-    if not Path(settings.sam_checkpoint).is_file():
+    if filled(settings).sam and not Path(settings.sam_checkpoint).is_file():
         raise UserInputError(f"--sam-checkpoint {settings.sam_checkpoint}: not found; pass the SAM weights file")
 
 

@@ -10,9 +10,10 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
+from nvsmask3d.console import UserInputError
 from nvsmask3d.settings.confidence import Confidence, check_confidence
 from nvsmask3d.settings.prompt_kinds import PromptKind
-from nvsmask3d.settings.protocols import get_protocol, protocol_names
+from nvsmask3d.settings.protocols import filled, get_protocol, protocol_names
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.template import check_template
 
@@ -124,4 +125,8 @@ class EvalConfig:
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         if self.confidence is not None:
             check_confidence(self.confidence)
+        if self.sam_checkpoint is None and filled(self).sam:
+            given = "--sam True" if self.sam else f"--protocol {self.protocol}"
+            raise UserInputError(f"{given} refines the reference views with SAM, which needs its weights: pass "
+                                 "--sam-checkpoint FILE (e.g. sam_vit_h_4b8939.pth), or --sam False to run without")
         check_template(self.template)  # here, so every command and the viewer refuse it before any work

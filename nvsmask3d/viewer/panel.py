@@ -24,6 +24,7 @@ from rich.markup import escape
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.run_config_yaml import load_run_config_text
 from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.settings.protocols import protocol_names
 from nvsmask3d.viewer.colour_by import ColourBy
 from nvsmask3d.viewer.frustums import VISER_NERFSTUDIO_SCALE_RATIO as SCALE
 from nvsmask3d.viewer.frustums import FrustumSpec
@@ -93,6 +94,7 @@ class NVSMask3DPanel:
             self.label_button = gui.add_button("Label instances", disabled=not has,
                                                hint="loads CLIP; labels every proposal as nvsmask3d eval does")
             self.vocabulary_text = self._add_vocabulary_field(gui, has)
+            self.protocol_dropdown = self._add_protocol_dropdown(gui, has)
             self.prompt_markdown = gui.add_markdown("*Click a frustum to see its prompt.*",
                                                     image_root=Path(tempfile.gettempdir()))
             self.query_text = gui.add_text("Query", initial_value="", disabled=not has, hint="e.g. a red chair")
@@ -125,6 +127,40 @@ class NVSMask3DPanel:
 
         field.on_update(self.guarded_event(changed))
         return field
+
+    def _add_protocol_dropdown(self, gui, enabled: bool):
+        """The evaluation protocol (docs/protocols.md) behind the views, labels and queries; a change resets
+        top-k and N interp to the protocol's and redoes the labels already shown."""
+        dropdown = gui.add_dropdown("Protocol", options=protocol_names(),
+                                    initial_value=self.session.config.features.protocol, disabled=not enabled,
+                                    hint="paper, the authors' code, OpenMask3D, Open-YOLO 3D")
+
+        def changed() -> None:
+            previous = self.session.config.features.protocol
+            try:
+                self.set_protocol(dropdown.value)
+            except Exception:
+                dropdown.value = previous  # refused (e.g. SAM without weights): the panel keeps the one that runs
+                raise
+
+        dropdown.on_update(self.guarded_event(changed))
+        return dropdown
+
+    def set_protocol(self, name: str) -> None:
+        """Views, labels and queries under protocol ``name`` from now on (the panel's top-k and N interp become the
+        protocol's; labels already shown are redone)."""
+        with self.lock:
+            relabel = self.session.labels is not None
+            self.session.set_protocol(name)
+            settings = self.session.run_settings()
+            params = (settings.top_k, settings.n_interp)
+            if self.selected is not None:
+                self.specs = []  # the same proposal and numbers, other views: drawn again
+                self.select_instance(self.selected, *params)
+            self.params = params
+            self.top_k_number.value, self.n_interp_number.value = params
+        if relabel:
+            self.label_instances()
 
     def _summary(self) -> str:
         s = self.session

@@ -260,6 +260,15 @@ class ViewerSession:
         self.config.features.vocabulary = vocabulary
         self.labels = None
 
+    def set_protocol(self, name: str) -> None:
+        """Label and show views under this protocol from now on (docs/protocols.md); an unknown name, or one that
+        needs SAM weights the features settings lack, is one UserInputError line and changes nothing. Drops the
+        features, prompts and labels made under the previous one."""
+        features = dataclasses.replace(self.config.features, protocol=name)
+        features.validate()
+        self.config.features = features
+        self._features, self._prompts, self.labels = None, {}, None
+
     def query(self, text: str) -> List[Tuple[int, float]]:
         """The best ``query_top`` proposals for a free-text query, (proposal index, score), best first (the
         scoring of ``nvsmask3d query``)."""

@@ -228,6 +228,39 @@ def test_the_vocabulary_field_relabels_the_proposals_with_its_names(demo_viewer,
         server.stop()
 
 
+def test_the_protocol_dropdown_sets_the_views_and_keeps_a_refused_protocol_out(demo_viewer) -> None:
+    import viser
+
+    from nvsmask3d.console import UserInputError
+    from nvsmask3d.settings.eval_options import EvalConfig
+    from nvsmask3d.viewer.panel import NVSMask3DPanel
+    from nvsmask3d.viewer.session import PanelConfig, ViewerSession
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    panel = None
+    try:
+        session = ViewerSession(demo_viewer.pipeline, PanelConfig(features=EvalConfig(proposals="gt", use_cache=False)))
+        panel = NVSMask3DPanel(server, session)
+        replica = session.metadata.defaults
+        assert panel.protocol_dropdown.value == "paper" and panel.params == (replica.top_k, 1)
+        assert panel.protocol_dropdown._impl.options == ("paper", "authors", "openmask3d", "openyolo3d")
+        panel.select_instance(0)
+        panel.set_protocol("openyolo3d")  # Open-YOLO 3D: 40 views, no novel ones
+        assert session.config.features.protocol == "openyolo3d"
+        assert panel.params == (40, 0) and (panel.top_k_number.value, panel.n_interp_number.value) == (40, 0)
+        assert panel.selected == 0 and all(spec.kind != "interpolated" for spec in panel.specs)
+        assert session.run_settings().depth_threshold == 0.05
+        with pytest.raises(UserInputError, match="--protocol openmask3d refines the reference views with SAM"):
+            panel.set_protocol("openmask3d")  # no SAM weights given: refused, nothing changes
+        assert session.config.features.protocol == "openyolo3d" and panel.params == (40, 0)
+        panel.set_protocol("paper")
+        assert panel.params == (replica.top_k, 1)
+    finally:
+        if panel is not None:
+            panel.close()
+        server.stop()
+
+
 @pytest.mark.slow
 def test_highlight_mask_renders_only_those_gaussians_outside_training(demo_viewer) -> None:
     pipeline = demo_viewer.pipeline
