@@ -24,6 +24,7 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
 from nvsmask3d.data.depth import sensor_depth
+from nvsmask3d.data.io import read_ply_points
 from nvsmask3d.data.proposals import Proposals, filter_proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
@@ -304,10 +305,13 @@ def scene_proposals(
     filters: Optional[ProposalFilterConfig] = None,
 ) -> Proposals:
     """A scene's proposals over its ``num_points`` points: 'file' (the dataset's proposals file, or ``path``) or
-    'gt' (the ground-truth instances, the oracle), through ``filters`` when any is on (file proposals only).
-    Reads no depth and needs no cameras."""
+    'gt' (the ground-truth instances, the oracle), through ``filters`` when any is on (file proposals only; the
+    DBSCAN split reads the coordinates of the scene's points file, the points the masks were made on, not the
+    trained Gaussians). Reads no depth and needs no cameras."""
     if source == "file" and filters is not None and filters.active:
-        return filter_proposals(scene_proposals(metadata, num_points, source, path), filters)
+        proposals = scene_proposals(metadata, num_points, source, path)
+        points = scene_points_xyz(metadata, num_points) if filters.needs_points else None
+        return filter_proposals(proposals, filters, points)
     if source == "gt":
         if metadata.gt_path is None:
             raise UserInputError(
@@ -318,6 +322,18 @@ def scene_proposals(
     if not path:
         raise UserInputError(f"scene {metadata.scene_name}: no proposals file found; pass --proposals-path")
     return load_proposals(Path(path), num_points)
+
+
+def scene_points_xyz(metadata: SceneMetadata, num_points: int) -> np.ndarray:
+    """[N, 3] float32 coordinates of the scene's points file (one row per proposal row), for the DBSCAN split."""
+    if metadata.points_path is None:
+        raise UserInputError(f"scene {metadata.scene_name}: --proposal-dbscan-eps needs the scene's points file, "
+                             "and the scene names none")
+    xyz, _ = read_ply_points(Path(metadata.points_path))
+    if xyz.shape[0] != num_points:
+        raise UserInputError(f"{metadata.points_path}: {xyz.shape[0]} points, the scene has {num_points}; "
+                             "--proposal-dbscan-eps needs the points the proposals were made on")
+    return xyz
 
 
 def load_scene_proposals(

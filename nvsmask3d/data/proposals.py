@@ -44,11 +44,15 @@ class Proposals:
     """Where the proposals came from (a path, or "gt" for oracle proposals)."""
     gt_labels: Optional[Tensor] = None
     """[M] int64 ground-truth label ids, only for oracle proposals made from the ground truth."""
+    parent_index: Optional[Tensor] = None
+    """[M] int64: the file column each proposal was cut from by the DBSCAN split (None: no split, each proposal is
+    its column ``source_index``)."""
 
     def __post_init__(self) -> None:
         assert self.masks.ndim == 2 and self.masks.dtype == torch.bool, (self.masks.shape, self.masks.dtype)
         M = self.masks.shape[0]
         assert self.scores.shape == (M,) and self.source_index.shape == (M,), (self.scores.shape, self.source_index.shape)
+        assert self.parent_index is None or self.parent_index.shape == (M,), self.parent_index.shape
 
     @property
     def num_proposals(self) -> int:
@@ -66,6 +70,7 @@ class Proposals:
             source_index=self.source_index[keep],
             source=self.source,
             gt_labels=None if self.gt_labels is None else self.gt_labels[keep],
+            parent_index=None if self.parent_index is None else self.parent_index[keep],
         )
 
 
@@ -177,17 +182,84 @@ def mask_iou(masks: Tensor, chunk_points: int = 1 << 18) -> Tensor:
     return torch.where(union > 0, inter / union.clamp_min(1), torch.zeros_like(inter)).to(torch.float32)
 
 
-def filter_proposals(proposals: Proposals, config: ProposalFilterConfig) -> Proposals:
-    """Apply the optional filters; reports how many each dropped and never silently drops everything."""
+def split_by_dbscan(proposals: Proposals, points: Tensor | np.ndarray, eps: float) -> Proposals:
+    """OpenMask3D's split: each mask's points clustered by DBSCAN (radius ``eps``, ``min_samples``
+    :data:`~nvsmask3d.settings.proposal_filter.DBSCAN_MIN_SAMPLES`), each cluster one proposal with the mask's score.
+
+    A mask that is one cluster stays as it is, with its id. The pieces of a mask of k >= 2 clusters take new ids
+    after the largest id of ``proposals`` (in mask order, then cluster order: a cluster's place is that of its first
+    point), and ``parent_index`` names the mask each proposal was cut from.
+
+    Args:
+        proposals: M proposals over N points.
+        points: [N, 3] coordinates of the points the masks index (the scene's points file).
+        eps: DBSCAN's neighbourhood radius, in the points' units.
+
+    Returns:
+        M' >= M proposals, each mask's pieces in its place.
+    """
+    from sklearn.cluster import DBSCAN  # only when splitting: sklearn's import is slow
+
+    from nvsmask3d.settings.proposal_filter import DBSCAN_MIN_SAMPLES
+
+    xyz = points.detach().cpu().numpy() if isinstance(points, Tensor) else np.asarray(points)
+    assert xyz.shape == (proposals.num_points, 3), (xyz.shape, proposals.num_points)
+    xyz = xyz.astype(np.float64, copy=False)
+    masks_np = proposals.masks.cpu().numpy()
+    parents = proposals.source_index if proposals.parent_index is None else proposals.parent_index
+    next_id = int(proposals.source_index.max()) + 1
+    pieces, scores, ids, parent_ids = [], [], [], []
+    for m in range(proposals.num_proposals):  # a loop over proposals; DBSCAN does the points
+        members = np.flatnonzero(masks_np[m])
+        labels = DBSCAN(eps=eps, min_samples=DBSCAN_MIN_SAMPLES).fit(xyz[members]).labels_
+        k = int(labels.max()) + 1  # min_samples 1: every point is in a cluster, labels 0..k-1
+        if k == 1:
+            pieces.append(proposals.masks[m : m + 1].cpu())
+            ids.append(int(proposals.source_index[m]))
+        else:
+            block = np.zeros((k, proposals.num_points), dtype=bool)
+            block[labels, members] = True
+            pieces.append(torch.from_numpy(block))
+            ids.extend(range(next_id, next_id + k))
+            next_id += k
+        scores.extend([float(proposals.scores[m])] * k)
+        parent_ids.extend([int(parents[m])] * k)
+    return Proposals(
+        masks=torch.cat(pieces).to(proposals.masks.device),
+        scores=torch.tensor(scores, dtype=proposals.scores.dtype),
+        source_index=torch.tensor(ids, dtype=torch.int64),
+        source=proposals.source,
+        parent_index=torch.tensor(parent_ids, dtype=torch.int64),
+    )
+
+
+def filter_proposals(proposals: Proposals, config: ProposalFilterConfig,
+                     points: Optional[Tensor | np.ndarray] = None) -> Proposals:
+    """Apply the optional filters in the order of :data:`~nvsmask3d.settings.proposal_filter.FILTER_ORDER`: DBSCAN
+    split, minimum points, score threshold, NMS, at most N by score. Reports what each did and never silently drops
+    everything; the survivors keep their order.
+
+    Args:
+        proposals: M proposals over N points.
+        config: the filters.
+        points: [N, 3] coordinates of the points, needed only by the DBSCAN split.
+    """
+    if config.dbscan_eps is not None:
+        if points is None:
+            raise UserInputError(f"{proposals.source}: the DBSCAN split of the proposals needs the scene's points")
+        total = proposals.num_proposals
+        proposals = split_by_dbscan(proposals, points, config.dbscan_eps)
+        CONSOLE.print(f"Proposal filters: DBSCAN (eps {config.dbscan_eps:g}) split {total} masks into "
+                      f"{proposals.num_proposals} proposals")
     keep = torch.ones(proposals.num_proposals, dtype=torch.bool)
     reasons = []
-    if config.score_threshold is not None:
-        drop = proposals.scores < config.score_threshold
-        reasons.append((f"score < {config.score_threshold:g}", int((drop & keep).sum())))
-        keep &= ~drop
     if config.min_points > 0:
         drop = proposals.masks.sum(dim=1) < config.min_points
         reasons.append((f"fewer than {config.min_points} points", int((drop & keep).sum())))
+        keep &= ~drop
+    if config.score_threshold is not None:
+        drop = proposals.scores < config.score_threshold
+        reasons.append((f"score < {config.score_threshold:g}", int((drop & keep).sum())))
         keep &= ~drop
     if config.nms_iou is not None and bool(keep.any()):
         idx = torch.nonzero(keep).squeeze(1)
@@ -200,6 +272,11 @@ def filter_proposals(proposals: Proposals, config: ProposalFilterConfig) -> Prop
             suppressed[i + 1 :] |= iou[i, i + 1 :] > config.nms_iou
         reasons.append((f"mask IoU > {config.nms_iou:g} with a better proposal", int(suppressed.sum())))
         keep[order[suppressed]] = False
+    if config.max_count is not None and int(keep.sum()) > config.max_count:
+        idx = torch.nonzero(keep).squeeze(1)
+        order = idx[torch.argsort(proposals.scores[idx], descending=True, stable=True)]
+        reasons.append((f"beyond the {config.max_count} best scores", len(order) - config.max_count))
+        keep[order[config.max_count :]] = False
     dropped = [(why, n) for why, n in reasons if n > 0]
     if dropped:
         summary = ", ".join(f"{n} ({why})" for why, n in dropped)

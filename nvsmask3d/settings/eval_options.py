@@ -42,6 +42,13 @@ class EvalConfig:
     proposal_nms_iou: Optional[float] = None
     """Greedy mask non-maximum suppression before labelling: drop a proposal whose point IoU with a higher-scoring
     kept one exceeds this (off: the paper; Open-YOLO 3D: 0.6)."""
+    proposal_max_count: Optional[int] = None
+    """Keep at most this many proposals, the highest-scoring, after the other proposal filters (off: every one;
+    OpenMask3D's Mask3D makes 150 queries)."""
+    proposal_dbscan_eps: Optional[float] = None
+    """Split each proposal into its spatial clusters (DBSCAN of radius EPS in the scene's units, min_samples 1, on
+    the mask's points), each cluster a proposal with the mask's score; applied before the other proposal filters
+    (off: the paper; OpenMask3D: 0.95)."""
     multi_level: bool = False
     """OpenMask3D's 3-level crops for the crop prompts."""
     sam: bool = False

@@ -68,6 +68,8 @@ RANGES: Dict[str, Range] = {
     "--proposal-score-min": Range(0, 1),  # Mask3D's scores are in [0, 1]; Open-YOLO 3D: 0.04
     "--proposal-min-points": Range(0, 100_000_000),
     "--proposal-nms-iou": Range(0, 1),  # Open-YOLO 3D: 0.6
+    "--proposal-max-count": Range(1, 1_000_000),  # OpenMask3D's Mask3D: 150 queries
+    "--proposal-dbscan-eps": Range(0, 100, low_open=True),  # scene units (metres); OpenMask3D: 0.95
     # --- CLIP (settings/clip_options.py ClipConfig)
     "--clip.batch-size": Range(1, 4096),
     "--clip.seed": _SEED,

@@ -52,6 +52,10 @@ class RunSettings:
     """Proposals with fewer points are dropped (0: off)."""
     proposal_nms_iou: Optional[float]
     """Mask NMS of the proposals at this IoU (None: off)."""
+    proposal_max_count: Optional[int]
+    """At most this many proposals, by score, after the other filters (None: no limit)."""
+    proposal_dbscan_eps: Optional[float]
+    """DBSCAN split of each proposal at this radius, before the other filters (None: off)."""
     multi_level: bool
     """3-level crops for the crop prompts (always with SAM)."""
     sam: bool
@@ -89,7 +93,8 @@ class RunSettings:
     @property
     def proposal_filter(self) -> ProposalFilterConfig:
         """The proposal filters these settings ask for."""
-        return ProposalFilterConfig(self.proposal_score_min, self.proposal_min_points, self.proposal_nms_iou)
+        return ProposalFilterConfig(self.proposal_score_min, self.proposal_min_points, self.proposal_nms_iou,
+                                    self.proposal_max_count, self.proposal_dbscan_eps)
 
     def record(self) -> Dict[str, Any]:
         """The JSON record of what ran (``results.json``'s ``config.settings``)."""
@@ -136,6 +141,8 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         proposal_score_min=None if options.proposal_score_min is None else float(options.proposal_score_min),
         proposal_min_points=int(options.proposal_min_points),
         proposal_nms_iou=None if options.proposal_nms_iou is None else float(options.proposal_nms_iou),
+        proposal_max_count=None if options.proposal_max_count is None else int(options.proposal_max_count),
+        proposal_dbscan_eps=None if options.proposal_dbscan_eps is None else float(options.proposal_dbscan_eps),
         multi_level=bool(options.multi_level or options.sam),
         sam=bool(options.sam),
         sam_checkpoint=str(Path(sam_checkpoint)) if sam_checkpoint else None,

@@ -36,7 +36,8 @@ def test_results_json_carries_the_datasets_top_k_and_depth_threshold(dataset: st
     assert config["clip"]["precision"] == "fp32"  # "auto" as it ran on the CPU
     # None is a value only where it means "none" (no template, vocabulary, SAM checkpoint or proposal filter),
     # never "the dataset's default"
-    off = ("template", "vocabulary", "sam_checkpoint", "proposal_score_min", "proposal_min_points", "proposal_nms_iou")
+    off = ("template", "vocabulary", "sam_checkpoint", "proposal_score_min", "proposal_min_points", "proposal_nms_iou",
+           "proposal_max_count", "proposal_dbscan_eps")
     assert None not in [settings[k] for k in settings if k not in off]
 
 
