@@ -170,3 +170,20 @@ def test_the_command_line_filters_land_in_results_json() -> None:
     for record in (report["config"], report["scenes"]["s0"]["settings"]):
         assert {k: record[k] for k in expected} == expected
     assert settings.proposal_filter == ProposalFilterConfig(0.04, 100, 0.6, 150, 0.95)
+
+
+def test_the_filters_are_part_of_the_feature_and_label_cache_keys() -> None:
+    from dataclasses import replace
+
+    from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.eval import feature_cache, label_cache
+    from nvsmask3d.settings.eval_options import EvalConfig
+    from nvsmask3d.settings.run import resolve_run_settings
+
+    profile = get_profile("scannet200")
+    base = resolve_run_settings(EvalConfig(), profile.defaults, profile.name, True)
+    for field, value in [("proposal_max_count", 150), ("proposal_dbscan_eps", 0.95)]:
+        changed = replace(base, **{field: value})
+        for excluded in (feature_cache.NOT_FEATURE_FIELDS, label_cache.NOT_LABEL_FIELDS):
+            assert field not in excluded
+            assert feature_cache.config_key(changed, excluded) != feature_cache.config_key(base, excluded)
