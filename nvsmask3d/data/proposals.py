@@ -39,7 +39,8 @@ class Proposals:
     scores: Tensor
     """[M] float32 class-agnostic confidence (1.0 when the file has none)."""
     source_index: Tensor
-    """[M] int64: the proposal's column in the file (stable ids across filters)."""
+    """[M] int64: the proposal's column in the file (stable ids across filters); a piece of a mask the DBSCAN split
+    cut takes a new id after the file's largest (:func:`split_by_dbscan`)."""
     source: str = ""
     """Where the proposals came from (a path, or "gt" for oracle proposals)."""
     gt_labels: Optional[Tensor] = None
