@@ -212,8 +212,9 @@ def split_by_dbscan(proposals: Proposals, points: Tensor | np.ndarray, eps: floa
     pieces, scores, ids, parent_ids = [], [], [], []
     for m in range(proposals.num_proposals):  # a loop over proposals; DBSCAN does the points
         members = np.flatnonzero(masks_np[m])
-        labels = DBSCAN(eps=eps, min_samples=DBSCAN_MIN_SAMPLES).fit(xyz[members]).labels_
-        k = int(labels.max()) + 1  # min_samples 1: every point is in a cluster, labels 0..k-1
+        labels = (DBSCAN(eps=eps, min_samples=DBSCAN_MIN_SAMPLES).fit(xyz[members]).labels_ if members.size
+                  else np.zeros(0, dtype=np.int64))
+        k = max(int(labels.max()) + 1 if labels.size else 1, 1)  # min_samples 1: no noise, labels 0..k-1
         if k == 1:
             pieces.append(proposals.masks[m : m + 1].cpu())
             ids.append(int(proposals.source_index[m]))

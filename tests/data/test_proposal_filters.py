@@ -187,3 +187,9 @@ def test_the_filters_are_part_of_the_feature_and_label_cache_keys() -> None:
         for excluded in (feature_cache.NOT_FEATURE_FIELDS, label_cache.NOT_LABEL_FIELDS):
             assert field not in excluded
             assert feature_cache.config_key(changed, excluded) != feature_cache.config_key(base, excluded)
+
+
+def test_dbscan_keeps_an_empty_mask_as_it_is() -> None:
+    p = Proposals(torch.tensor([[True, False], [False, False]]), torch.tensor([0.5, 0.2]), torch.arange(2))
+    out = split_by_dbscan(p, np.zeros((2, 3), np.float32), eps=0.95)
+    assert _point_sets(out) == [[0], []] and out.source_index.tolist() == [0, 1]
