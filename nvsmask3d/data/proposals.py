@@ -251,7 +251,8 @@ def filter_proposals(proposals: Proposals, config: ProposalFilterConfig,
             raise UserInputError(f"{proposals.source}: the DBSCAN split of the proposals needs the scene's points")
         total = proposals.num_proposals
         proposals = split_by_dbscan(proposals, points, config.dbscan_eps)
-        CONSOLE.print(f"Proposal filters: DBSCAN (eps {config.dbscan_eps:g}) split {total} masks into "
+        split = int((torch.unique(proposals.parent_index, return_counts=True)[1] > 1).sum())
+        CONSOLE.print(f"Proposal filters: DBSCAN (eps {config.dbscan_eps:g}) split {split} of {total} masks; "
                       f"{proposals.num_proposals} proposals")
     keep = torch.ones(proposals.num_proposals, dtype=torch.bool)
     reasons = []

@@ -193,3 +193,18 @@ def test_dbscan_keeps_an_empty_mask_as_it_is() -> None:
     p = Proposals(torch.tensor([[True, False], [False, False]]), torch.tensor([0.5, 0.2]), torch.arange(2))
     out = split_by_dbscan(p, np.zeros((2, 3), np.float32), eps=0.95)
     assert _point_sets(out) == [[0], []] and out.source_index.tolist() == [0, 1]
+
+
+def test_the_demo_scene_splits_on_its_mesh_vertices(tiny_demo_scene, capsys) -> None:
+    # the Replica layout names its mesh as the points file; at OpenMask3D's 0.95 m every demo mask is one piece
+    from nvsmask3d.scene import scene_proposals
+
+    outputs, points, _ = tiny_demo_scene
+    meta = outputs.metadata["scene"]
+    base = scene_proposals(meta, points.shape[0])
+    capsys.readouterr()
+    split = scene_proposals(meta, points.shape[0], filters=ProposalFilterConfig(dbscan_eps=0.95, max_count=5))
+    assert f"DBSCAN (eps 0.95) split 0 of {base.num_proposals} masks; {base.num_proposals} proposals" in (
+        capsys.readouterr().out)
+    best = torch.argsort(base.scores, descending=True, stable=True)[:5].sort().values
+    assert torch.equal(split.masks, base.masks[best]) and torch.equal(split.source_index, base.source_index[best])
