@@ -64,6 +64,13 @@ class EvalConfig:
     proposal_nms_iou: Optional[float] = None
     """Greedy mask non-maximum suppression before labelling: drop a proposal whose point IoU with a higher-scoring
     kept one exceeds this (default: the protocol's; paper: off; openyolo3d: 0.6; 1 turns it off)."""
+    proposal_max_count: Optional[int] = None
+    """Keep at most this many proposals, the highest-scoring, after the other proposal filters (default: the
+    protocol's; paper: off, every one)."""
+    proposal_dbscan_eps: Optional[float] = None
+    """Split each proposal into its spatial clusters (DBSCAN of radius EPS in the scene's units, min_samples 1, on
+    the mask's points), each cluster a proposal with the mask's score; applied before the other proposal filters
+    (default: the protocol's; paper: off; openmask3d: 0.95; 0 turns it off)."""
     multi_level: Annotated[Optional[bool], tyro.conf.arg(metavar="{True,False}")] = None
     """OpenMask3D's 3-level crops for the crop prompts (default: the protocol's; paper: False; openmask3d:
     True)."""

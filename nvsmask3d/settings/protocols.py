@@ -59,6 +59,8 @@ PAPER_VALUES: Mapping[str, Any] = {
     "proposal_score_min": None,
     "proposal_min_points": 0,
     "proposal_nms_iou": None,
+    "proposal_max_count": None,
+    "proposal_dbscan_eps": None,
     "query_names": "evaluated",
 }
 """The NVSMask3D paper's value of every protocol field (docs/protocols.md gives the section of each)."""
@@ -80,7 +82,8 @@ PROTOCOLS: Dict[str, Protocol] = {
         "openmask3d",
         "OpenMask3D's ScanNet200 evaluation (no novel views, SAM with 3 crop levels, averaged CLIP features)",
         {**PAPER_VALUES, "n_interp": 0, "top_k": 5, "depth_threshold": 0.2, "fusion": "average",
-         "multi_level": True, "sam": True, "template": "a {} in a scene", "query_names": "all"},
+         "multi_level": True, "sam": True, "template": "a {} in a scene", "query_names": "all",
+         "proposal_dbscan_eps": 0.95},
     ),
     "openyolo3d": Protocol(
         "openyolo3d",
