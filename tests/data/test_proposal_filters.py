@@ -135,12 +135,26 @@ def test_scene_proposals_split_on_the_points_file(tmp_path: Path) -> None:
         scene_points_xyz(meta, 7)
 
 
-@pytest.mark.parametrize("flag, value", [("--proposal-max-count", 0), ("--proposal-dbscan-eps", 0)])
+@pytest.mark.parametrize("flag, value", [("--proposal-max-count", 0), ("--proposal-dbscan-eps", -0.5)])
 def test_out_of_range_filters_are_one_line(flag: str, value) -> None:
     from nvsmask3d.settings.ranges import check_option
 
     with pytest.raises(UserInputError, match=f"{flag} must be in"):
         check_option(flag, value)
+
+
+def test_a_zero_dbscan_radius_turns_the_protocols_split_off() -> None:
+    from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.settings.eval_options import EvalConfig
+    from nvsmask3d.settings.run import resolve_run_settings
+
+    replica = get_profile("replica").defaults
+    split = resolve_run_settings(EvalConfig(protocol="openmask3d", sam=False), replica, "replica", True)
+    assert (split.proposal_dbscan_eps, split.sources["proposal_dbscan_eps"]) == (0.95, "protocol")
+    off = resolve_run_settings(EvalConfig(protocol="openmask3d", sam=False, proposal_dbscan_eps=0.0), replica,
+                               "replica", True)
+    assert (off.proposal_dbscan_eps, off.sources["proposal_dbscan_eps"]) == (None, "option")
+    assert off.proposal_filter.dbscan_eps is None and not off.proposal_filter.active
 
 
 def test_the_command_line_filters_land_in_results_json() -> None:
