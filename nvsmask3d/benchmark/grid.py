@@ -282,9 +282,16 @@ def table_names(configs: Sequence[GridConfig]) -> List[str]:
     return names
 
 
+REPORT_ONLY_FIELDS = frozenset({"headline"})
+"""Evaluation options that change how results are reported, never a prediction: left out of :func:`settings_hash`,
+so changing them re-evaluates nothing (the tables resolve them anew)."""
+
+
 def settings_hash(settings: EvalConfig, extra: Dict[str, Any]) -> str:
-    """Digest of a configuration's full evaluation settings and whatever else decides its results (``extra``)."""
-    return digest({"settings": asdict(settings), **extra})
+    """Digest of a configuration's full evaluation settings (but :data:`REPORT_ONLY_FIELDS`) and whatever else
+    decides its results (``extra``)."""
+    fields = {k: v for k, v in asdict(settings).items() if k not in REPORT_ONLY_FIELDS}
+    return digest({"settings": fields, **extra})
 
 
 def requires_sam(configs: Sequence[GridConfig], base: EvalConfig) -> List[str]:

@@ -11,7 +11,7 @@ from rich.markup import escape
 from nvsmask3d.benchmark.files import write_json
 from nvsmask3d.benchmark.report_html import write_html
 from nvsmask3d.benchmark.spec import BenchmarkSpec
-from nvsmask3d.benchmark.tables import collect, csv_text, markdown, plot_ablation
+from nvsmask3d.benchmark.tables import collect, csv_text, headline_note, markdown, plot_ablation
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.io import atomic_write_bytes
 
@@ -30,4 +30,5 @@ def write_report(spec: BenchmarkSpec) -> Dict[str, Any]:
                   f"{escape(str(out / 'summary.json'))}"
                   + (f", plot {escape(str(out / 'ablation.png'))}" if plotted else "")
                   + f"; the page {escape(str(out / 'report.html'))}")
+    CONSOLE.print(escape(headline_note(spec, summary)), highlight=False)  # which numbers lead the tables
     return summary

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from nvsmask3d.benchmark.spec import BenchmarkSpec, scene_dir
-from nvsmask3d.benchmark.tables import KEYS, headline, paper_tables, pct, per_scene_table
+from nvsmask3d.benchmark.tables import KEYS, headline, headline_note, paper_tables, pct, per_scene_table
 from nvsmask3d.benchmark.thumbnails import sheets_of
 from nvsmask3d.data.io import atomic_write_bytes
 
@@ -188,8 +188,7 @@ def render_html(spec: BenchmarkSpec, summary: Dict[str, Any], ablation_png: Opti
     """The page (see the module docstring)."""
     title = f"nvsmask3d benchmark: {spec.dataset}"
     body: List[str] = [f"<h1>{_e(title)}</h1>", f"<p>{_e(headline(spec, summary))}</p>",
-                       '<p class="note">AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then '
-                       "pooled over scenes.</p>", _missing_section(summary)]
+                       f'<p class="note">{_e(headline_note(spec, summary))}</p>', _missing_section(summary)]
     for table_title, header, rows, right_from in paper_tables(spec, summary):
         body += [f"<h2>{_e(table_title)}</h2>", html_table(header, rows, right_from)]
     body.append(_groups_section(spec, summary))

@@ -2,7 +2,8 @@
 
 For every configuration the finished scenes' predictions are scored together with the evaluation's own
 ``score_results``: AP / AP50 / AP25 as the mean over scenes (how the paper reports them) and pooled over scenes
-(the ScanNet benchmark's way), plus every scene on its own (``docs/method.md#evaluation-protocol``) and, for a
+(the ScanNet benchmark's way), the dataset's headline (or ``--headline``) leading: first in every table, named in
+the line under the title and in summary.json's ``headline``; plus every scene on its own (``docs/method.md#evaluation-protocol``) and, for a
 class list with groups (ScanNet200), AP over each group's classes (``groups``: head / common / tail). A scene
 without an up-to-date result for a configuration is listed as missing, with its stage, error line and log.
 """
@@ -24,8 +25,29 @@ from nvsmask3d.console import UserInputError, progress_bar
 from nvsmask3d.data.io import atomic_write_bytes
 from nvsmask3d.datasets.registry import get_class_list, get_profile
 from nvsmask3d.eval.labelling import score_results
+from nvsmask3d.settings.headline import DESCRIPTIONS, LABELS, MIXED_NOTE, RESULT_KEYS, Headline, leading_headline
 
 KEYS = ("AP", "AP50", "AP25")
+
+
+def config_headline(spec: BenchmarkSpec, config: Any) -> Headline:
+    """The headline a configuration's numbers lead with: its ``--headline``, else the dataset profile's."""
+    return config.settings(spec.settings).headline or get_profile(spec.dataset).headline
+
+
+def summary_headline(spec: BenchmarkSpec, summary: Dict[str, Any]) -> Tuple[Headline, bool]:
+    """(the headline the tables lead with, whether the configurations disagreed: then the scene mean leads)."""
+    return leading_headline(summary["configs"].get(c.id, {}).get("headline") or config_headline(spec, c)
+                            for c in spec.configs)
+
+
+def headline_note(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """The line under the title of tables.md and report.html: which numbers lead and what each block is."""
+    lead, mixed = summary_headline(spec, summary)
+    other = next(h for h in RESULT_KEYS if h != lead)
+    text = (f"AP / AP50 / AP25 in %: first the headline, {LABELS[lead]} ({DESCRIPTIONS[lead]}), then "
+            f"{LABELS[other]} ({DESCRIPTIONS[other]}).")
+    return text + (f" Note: {MIXED_NOTE}." if mixed else "")
 
 
 def pct(value: Optional[float]) -> str:
@@ -59,14 +81,22 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
                     unreadable.setdefault(s, str(err))
                     done[c.id].remove(s)
                 bar.advance(task)
-        scores = score_results(results, class_list) if results else None
-        entry: Dict[str, Any] = {"overrides": c.overrides, "settings": recorded_settings(spec, c, done[c.id]),
-                                 "scenes": done[c.id],
+        lead = config_headline(spec, c)
+        scores = score_results(results, class_list, lead) if results else None
+        settings = recorded_settings(spec, c, done[c.id])
+        # a report-only option: as the benchmark resolves it now (results.json of a scene may predate a change)
+        settings["headline"] = lead
+        settings.setdefault("sources", {})
+        if isinstance(settings["sources"], dict):
+            settings["sources"]["headline"] = "option" if c.settings(spec.settings).headline else "dataset"
+        entry: Dict[str, Any] = {"overrides": c.overrides, "settings": settings, "headline": lead,
+                                 "AP": None, "AP50": None, "AP25": None, "scenes": done[c.id],
                                  "missing": [s for s in spec.scenes if s not in done[c.id]],
                                  "scene_mean": None, "pooled": None, "per_scene": {}, "per_class": {}}
         if scores is not None:
             entry["scene_mean"] = {k: _clean(scores["scene_mean"][k]) for k in KEYS}
             entry["pooled"] = {k: _clean(scores["pooled"][k]) for k in KEYS}
+            entry.update(entry[RESULT_KEYS[lead]])  # the top level: the headline's numbers
             entry["per_scene"] = {s: {k: _clean(v[k]) for k in KEYS} for s, v in scores["per_scene"].items()}
             # Pooled over the scenes (the benchmark's per-class numbers), and the class groups when the list has.
             entry["per_class"] = {n: {k: _clean(v[k]) for k in KEYS} for n, v in scores["per_class"].items()}
@@ -82,7 +112,9 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
             log = str(worker_log(spec.output, scene)) if st.get("log") else None  # in this folder, wherever it is
             missing[scene] = {"stage": st.get("stage", "queued"), "error": st.get("error"), "log": log,
                               "configs": [cid for cid, e in configs.items() if scene in e["missing"]]}
+    lead, mixed = leading_headline(e["headline"] for e in configs.values())
     return {"dataset": spec.dataset, "data": str(spec.data), "scenes": spec.scenes, "missing": missing,
+            "headline": lead, "headline_note": MIXED_NOTE if mixed else None,
             "clip": {"model": spec.clip.model, "pretrained": spec.clip.pretrained,
                      "checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None},
             "steps": spec.train.steps, "configs": configs}
@@ -106,7 +138,10 @@ def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[Tuple[str
     out = []
     for name in table_names(spec.configs):
         spec_t = table_spec(name, spec.configs)
-        header = list(spec_t.columns) + list(KEYS) + [f"{k} pooled" for k in KEYS] + ["scenes"]
+        lead, _ = summary_headline(spec, summary)
+        first, second = RESULT_KEYS[lead], next(v for k, v in RESULT_KEYS.items() if k != lead)
+        second_label = LABELS[next(k for k in RESULT_KEYS if k != lead)]
+        header = list(spec_t.columns) + list(KEYS) + [f"{k} {second_label}" for k in KEYS] + ["scenes"]
         rows = []
         for c in spec.configs:
             for row in c.rows:
@@ -114,9 +149,9 @@ def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[Tuple[str
                     continue
                 cells = dict(row.cells)
                 e = summary["configs"][c.id]
-                mean, pooled = e["scene_mean"] or {}, e["pooled"] or {}
-                rows.append([cells.get(col, "") for col in spec_t.columns] + [pct(mean.get(k)) for k in KEYS]
-                            + [pct(pooled.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
+                a, b = e[first] or {}, e[second] or {}
+                rows.append([cells.get(col, "") for col in spec_t.columns] + [pct(a.get(k)) for k in KEYS]
+                            + [pct(b.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
         out.append((spec_t.title, header, rows, len(spec_t.columns)))
     return out
 
@@ -135,8 +170,7 @@ def per_scene_table(spec: BenchmarkSpec, summary: Dict[str, Any]) -> Tuple[List[
 def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
     """tables.md: one table per paper table / grid (rows = configurations), then the per-scene table."""
     out = [f"# nvsmask3d benchmark: {spec.dataset}", ""]
-    out += [headline(spec, summary), "AP / AP50 / AP25 in %: the mean over scenes (as the paper reports), then "
-            "pooled over scenes."]
+    out += [headline(spec, summary), headline_note(spec, summary)]
     if summary["missing"]:
         out += ["", "**Missing scenes** (not in the numbers below):", ""]
         for scene, m in summary["missing"].items():
@@ -202,7 +236,7 @@ def csv_text(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
 
 
 def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> bool:
-    """ablation.png: AP (mean over scenes) against N_interp, one line per prompt kind (and fusion / α / SAM where
+    """ablation.png: AP (the headline's: mean over scenes or pooled) against N_interp, one line per prompt kind (and fusion / α / SAM where
     the configurations vary them). False (no file) when no configuration has a number."""
     import matplotlib
 
@@ -212,9 +246,10 @@ def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> b
     series: Dict[str, List] = {}
     varied = {k for k in ("fusion", "alpha", "sam") if len({str(c.settings(spec.settings).__dict__[k])
                                                            for c in spec.configs}) > 1}
+    lead, _ = summary_headline(spec, summary)
     for c in spec.configs:
         s = c.settings(spec.settings)
-        mean = summary["configs"][c.id]["scene_mean"]
+        mean = summary["configs"][c.id][RESULT_KEYS[lead]]
         if not mean or mean.get("AP") is None:
             continue
         label = s.prompt
@@ -232,7 +267,7 @@ def plot_ablation(spec: BenchmarkSpec, summary: Dict[str, Any], path: Path) -> b
     ns = sorted({n for pts in series.values() for n, _ in pts})
     ax.set_xticks(ns)
     ax.set_xlabel("N_interp (novel views between consecutive reference views)")
-    ax.set_ylabel("AP (%), mean over scenes")
+    ax.set_ylabel("AP (%), " + ("mean over scenes" if lead == "scene-mean" else "pooled over scenes"))
     n_ok = len([s for s in spec.scenes if s not in summary["missing"]])
     ax.set_title(f"{spec.dataset}: AP against N_interp ({n_ok}/{len(spec.scenes)} scenes)")
     ax.grid(True, alpha=0.3)

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import List, Literal, Mapping, Optional, Tuple
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.settings.headline import Headline
 
 ExportFormat = Literal["scannet", "scannetpp"]
 """The benchmark file formats (:mod:`nvsmask3d.data.benchmark_io`): ScanNet's text masks, ScanNet++'s RLE JSON."""
@@ -35,6 +36,10 @@ class DatasetDefaults:
     ``class_lists``)."""
     export_format: ExportFormat = "scannet"
     """The format ``--export-predictions`` writes."""
+    headline: Optional[Headline] = None
+    """Which AP the dataset's literature reports, what ``--headline`` left unset means
+    (:mod:`nvsmask3d.settings.headline`). Not given here: the dataset profile fills in its ``headline`` (so None only
+    in defaults no profile holds yet)."""
 
 
 @dataclass(frozen=True)

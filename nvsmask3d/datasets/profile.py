@@ -11,12 +11,13 @@ which keeps ``nvsmask3d --help`` and ``nvsmask3d ap`` fast.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, List, Mapping, Optional, Tuple
 
 from nvsmask3d.data.classes import ClassListFiles
 from nvsmask3d.data.scene_metadata import DatasetDefaults
+from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline, check_headline
 from nvsmask3d.settings.ranges import check_option
 
 ParserConfigFn = Callable[[Path, str, Path], Any]
@@ -51,6 +52,10 @@ class DatasetProfile:
     ``defaults.class_list`` names one of these or another registered dataset's."""
     aliases: Tuple[str, ...] = ()
     """Other spellings ``--dataset`` accepts (e.g. 'scannet++')."""
+    headline: Headline = DEFAULT_HEADLINE
+    """Which AP the dataset's literature reports and results lead with (:mod:`nvsmask3d.settings.headline`):
+    'scene-mean' (the NVSMask3D paper on Replica and ScanNet++; a profile that names none) or 'pooled' (ScanNet's
+    benchmark, OpenMask3D and Open-YOLO 3D on ScanNet and ScanNet200). Copied into ``defaults.headline``."""
 
     def __post_init__(self) -> None:
         if not self.name or self.name != self.name.strip().lower() or " " in self.name:
@@ -59,3 +64,9 @@ class DatasetProfile:
         check_option("--top-k", self.defaults.top_k)
         check_option("--depth-threshold", self.defaults.depth_tolerance)
         check_option("--frame-stride", self.frame_stride)
+        check_headline(self.headline, f"DatasetProfile {self.name!r} headline")
+        if self.defaults.headline is None:  # the profile gives it: every scene's defaults carry it
+            object.__setattr__(self, "defaults", replace(self.defaults, headline=self.headline))
+        elif self.defaults.headline != self.headline:
+            raise ValueError(f"DatasetProfile {self.name!r}: headline {self.headline!r} but its defaults say "
+                             f"{self.defaults.headline!r}")

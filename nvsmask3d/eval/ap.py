@@ -63,9 +63,10 @@ AP integration (per class and threshold, from the pooled list of (is_tp, confide
 Pooled numbers accumulate the TP/FP lists, hard FN counts and has-GT / has-prediction flags over all scenes before
 integrating (the benchmark's number); per-scene numbers run the same evaluation on each scene alone (a scene's AP
 is the mean over the classes with evaluated ground truth in it); ``scene_mean`` is the nanmean over scenes of the
-per-scene numbers (what the NVSMask3D paper reports: "averages across different scenes at the scene level"), and
-is the headline: the top-level ``AP`` / ``AP50`` / ``AP25`` of :func:`evaluate_instances`, with the pooled numbers
-beside it under ``pooled`` (docs/method.md#evaluation-protocol).
+per-scene numbers (what the NVSMask3D paper reports: "averages across different scenes at the scene level"). The
+top-level ``AP`` / ``AP50`` / ``AP25`` of :func:`evaluate_instances` are its ``headline``'s: the scene mean (the
+paper's, on Replica and ScanNet++) or the pooled numbers (ScanNet's benchmark, as OpenMask3D and Open-YOLO 3D report
+ScanNet200), both blocks always beside them (:mod:`nvsmask3d.settings.headline`, docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ from nvsmask3d.console import CONSOLE, progress_bar
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap_groups import group_scores
+from nvsmask3d.settings.headline import DEFAULT_HEADLINE, RESULT_KEYS, Headline, check_headline
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)
 """IoU thresholds of the benchmark: 0.50, 0.55, …, 0.90 and 0.25 (float64, as the official script builds them)."""
@@ -474,15 +476,17 @@ def evaluate_instances(
     classes: Union[ClassList, str],
     ignore: Optional[Mapping[str, Optional[np.ndarray]]] = None,
     min_region_size: int = MIN_REGION_SIZE,
+    headline: Headline = DEFAULT_HEADLINE,
 ) -> Dict:
-    """Instance AP of several scenes: the mean over scenes (the headline), pooled (the benchmark's), per class and
-    per scene.
+    """Instance AP of several scenes: the mean over scenes, pooled (the benchmark's), per class and per scene; the
+    ``headline`` one ('scene-mean' or 'pooled') also at the top level.
 
     ``gt_ids[scene]`` [N] ground-truth ids; ``predictions[scene]`` that scene's predictions, in file order (a scene
     with ground truth but no entry has no predictions; a prediction scene without ground truth is an error);
     ``ignore[scene]`` [N] bool points excluded from the evaluation. Returns fractions in [0, 1] (NaN where undefined)::
 
-        {"AP", "AP50", "AP25":  the headline, the scene mean (= scene_mean[...]),
+        {"headline": 'scene-mean' or 'pooled', which block the top level repeats,
+         "AP", "AP50", "AP25":  the headline's (= scene_mean[...] or pooled[...]),
          "scene_mean": {"AP", "AP50", "AP25", "num_scenes"},
          "pooled": {"AP", "AP50", "AP25"},
          "per_class": {name: {"AP", "AP50", "AP25"}}  (pooled over scenes: the benchmark's per-class numbers),
@@ -496,6 +500,7 @@ def evaluate_instances(
     scene without any evaluated ground-truth instance is left out). With one scene, scene mean and pooled agree.
     """
     classes = _resolve_classes(classes)
+    check_headline(headline, "headline")
     extra = sorted(set(predictions) - set(gt_ids))
     if extra:
         raise ValueError(f"predictions for scene(s) without ground truth: {', '.join(extra)}")
@@ -512,10 +517,12 @@ def evaluate_instances(
     per_scene = {s: summarise(ap_matrix([matches[s]], num_classes), classes.eval_names) for s in scenes}
     scene_mean: Dict = {key: _nanmean([per_scene[s][key] for s in scenes]) for key in ("AP", "AP50", "AP25")}
     scene_mean["num_scenes"] = int(sum(not np.isnan(per_scene[s]["AP"]) for s in scenes))
+    blocks = {"scene_mean": scene_mean, "pooled": {key: pooled[key] for key in ("AP", "AP50", "AP25")}}
+    lead = blocks[RESULT_KEYS[headline]]
     out = {
-        **{key: scene_mean[key] for key in ("AP", "AP50", "AP25")},
-        "scene_mean": scene_mean,
-        "pooled": {key: pooled[key] for key in ("AP", "AP50", "AP25")},
+        "headline": headline,
+        **{key: lead[key] for key in ("AP", "AP50", "AP25")},
+        **blocks,
         "per_class": pooled["per_class"],
         "per_scene": per_scene,
     }
@@ -551,7 +558,9 @@ def print_ap_table(
     show_scenes: bool = True,
 ) -> None:
     """Print per-class AP / AP50 / AP25 (pooled over scenes), with several scenes a per-scene table, and the two
-    labelled summaries: the scene mean (the headline, as the paper reports) and the pooled numbers (the benchmark's).
+    labelled summaries: the scene mean (as the paper reports) and the pooled numbers (the benchmark's), the one of
+    ``results["headline"]`` marked "(headline)" and in bold, and a line under the table naming it (with
+    ``results["headline_note"]`` when there is one).
     """
     console = console or CONSOLE
     keys = ("AP", "AP50", "AP25")
@@ -577,10 +586,18 @@ def print_ap_table(
         table.add_row(escape(name), *(_fmt(vals.get(k)) for k in keys))
     table.add_section()
     n = mean.get("num_scenes", len(per_scene))
-    label = f"scene mean, {n} scene{'' if n == 1 else 's'} (headline)"
-    table.add_row(f"[bold]{label}[/bold]", *(f"[bold]{_fmt(mean.get(k))}[/bold]" for k in keys))
-    pooled_label = "pooled over scenes (benchmark)" if several else "pooled (benchmark)"
-    table.add_row(pooled_label, *(_fmt(pooled.get(k)) for k in keys))
+    headline = results.get("headline", DEFAULT_HEADLINE)
+    rows = {"scene-mean": (f"scene mean, {n} scene{'' if n == 1 else 's'}", mean),
+            "pooled": ("pooled over scenes (benchmark)" if several else "pooled (benchmark)", pooled)}
+    for name, (label, vals) in rows.items():
+        if name == headline:
+            table.add_row(f"[bold]{label} (headline)[/bold]", *(f"[bold]{_fmt(vals.get(k))}[/bold]" for k in keys))
+        else:
+            table.add_row(label, *(_fmt(vals.get(k)) for k in keys))
     for group, vals in (results.get("groups") or {}).items():  # ScanNet200's head / common / tail
         table.add_row(f"{escape(group)} classes (pooled)", *(_fmt(vals.get(k)) for k in keys))
     console.print(table)
+    lead = "the scene mean" if headline == "scene-mean" else "pooled over scenes"
+    note = results.get("headline_note")
+    console.print(f"headline: {lead} (results.{RESULT_KEYS[headline]})" + (f"; {escape(note)}" if note else ""),
+                  highlight=False)

@@ -41,9 +41,9 @@ from nvsmask3d.settings.identity import clip_identity
 LABEL_CACHE_VERSION = 2
 """Bumped when the entries' content changes (v2: the key and a digest of the content are recorded)."""
 
-NOT_LABEL_FIELDS = frozenset({"use_cache", "hash_inputs", "batched", "sources"})
+NOT_LABEL_FIELDS = frozenset({"use_cache", "hash_inputs", "batched", "sources", "headline"})
 """:class:`~nvsmask3d.settings.run.RunSettings` fields that never change a label or a score (caching and
-scheduling only, and where a value came from)."""
+scheduling only, where a value came from, and which AP a report leads with)."""
 
 
 @dataclass(frozen=True)

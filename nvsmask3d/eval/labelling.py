@@ -34,6 +34,7 @@ from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
 from nvsmask3d.nvs.views import views_config as views_config_of
 from nvsmask3d.scene import TrainedScene, load_scene_proposals, run_settings
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.headline import MIXED_NOTE, leading_headline
 from nvsmask3d.settings.identity import file_stamp
 from nvsmask3d.settings.run import RunSettings
 
@@ -240,15 +241,26 @@ def evaluate_scene(
     )
 
 
-def score_results(results: List[SceneResult], class_list: ClassList) -> Optional[Dict]:
-    """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth)."""
+def score_results(results: List[SceneResult], class_list: ClassList,
+                  headline: Optional[str] = None) -> Optional[Dict]:
+    """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth).
+
+    The top level repeats ``headline``'s block; None: the scenes' own (``settings.headline``, their dataset's or
+    ``--headline``), the scene mean when they disagree, with a ``headline_note`` saying so
+    (:func:`nvsmask3d.settings.headline.leading_headline`)."""
     with_gt = [r for r in results if r.gt_ids is not None]
     if not with_gt:
         return None
+    mixed = False
+    if headline is None:
+        headline, mixed = leading_headline(r.settings.headline for r in with_gt if r.settings is not None)
     gt = {r.name: r.gt_ids.numpy() for r in with_gt}
     preds = {
         r.name: ScenePredictions(r.masks.numpy(), r.label_ids.numpy(), r.scores.numpy().astype("float64"))
         for r in with_gt
     }
     ignore = {r.name: read_ignore(r.ignore_path, r.masks.shape[1]) for r in with_gt if r.ignore_path}
-    return evaluate_instances(gt, preds, class_list, ignore=ignore or None)
+    scores = evaluate_instances(gt, preds, class_list, ignore=ignore or None, headline=headline)
+    if mixed:
+        scores["headline_note"] = MIXED_NOTE
+    return scores

@@ -1,9 +1,11 @@
 """``results.json``: the one report of an evaluation, as ``nvsmask3d eval``, the benchmark and the demo write it.
 
-Under ``results`` the scores (:func:`nvsmask3d.eval.labelling.score_results`): AP / AP50 / AP25 at the top level as
-the headline (the mean of the per-scene APs, as the paper reports), ``pooled`` (the benchmark server's), ``per_scene``
-and ``per_class``, and ``groups`` (AP over the head / common / tail classes) for a class list with groups
-(ScanNet200); a ``headline`` line says which is which. Then, per scene, what was labelled and the time of every
+Under ``results`` the scores (:func:`nvsmask3d.eval.labelling.score_results`): ``scene_mean`` (the mean of the
+per-scene APs, as the NVSMask3D paper reports Replica and ScanNet++) and ``pooled`` (all scenes in one
+precision-recall curve, ScanNet's benchmark, as OpenMask3D and Open-YOLO 3D report ScanNet200), ``headline`` naming
+the one the scenes' dataset leads with (or ``--headline``), whose AP / AP50 / AP25 the top level repeats;
+``per_scene`` and ``per_class``, and ``groups`` (AP over the head / common / tail classes) for a class list with
+groups (ScanNet200). The report's top-level ``headline`` line says which block leads and what each is. Then, per scene, what was labelled and the time of every
 stage, and the configuration (every evaluation option, the CLIP identity, the scenes). Callers add their own keys
 (the benchmark's config id and hashes).
 """
@@ -18,13 +20,11 @@ from nvsmask3d.eval.ap import jsonable
 from nvsmask3d.settings import identity
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.headline import headline_line
 
 if TYPE_CHECKING:  # the labelling imports torch; the report (and `nvsmask3d --help`, through the demo) does not
     from nvsmask3d.eval.labelling import SceneResult
 
-HEADLINE = ("results.AP / AP50 / AP25: the mean over scenes of the per-scene AP (the paper's headline); "
-            "results.pooled: all scenes in one precision-recall curve (the benchmark server's)")
-"""What results.json's top-level numbers are (written into it, docs/method.md#evaluation-protocol)."""
 
 RANDOM_WEIGHTS_WARNING = "CLIP has random weights: the numbers measure the plumbing, not CLIP"
 """Written into results.json (and printed) when CLIP ran with random weights."""
@@ -54,7 +54,7 @@ def results_report(
             (:func:`scene_instances`) and the class names.
     """
     report: Dict[str, Any] = {
-        "headline": HEADLINE if scores is not None else None,
+        "headline": headline_line(scores["headline"], "headline_note" in scores) if scores is not None else None,
         "results": jsonable(scores) if scores is not None else None,
         "scenes": {
             r.name: {
@@ -87,14 +87,15 @@ def resolved_clip(clip: ClipConfig) -> Dict[str, Any]:
 
 
 def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:
-    """The resolved value of every setting the options leave to the dataset (top-k, δ, depth source, class list):
+    """The resolved value of every setting the options leave to the dataset (top-k, δ, depth source, class list,
+    headline):
     the one value when every scene ran with it, else a mapping scene → value; and ``sources``, where each came
     from (``dataset`` or ``option``)."""
     records = {r.name: r.settings.record() for r in results if r.settings is not None}
     if not records:
         return {}
     out: Dict[str, Any] = {}
-    for name in ("top_k", "depth_threshold", "depth_source", "class_list"):
+    for name in ("top_k", "depth_threshold", "depth_source", "class_list", "headline"):
         values = {scene: rec[name] for scene, rec in records.items()}
         distinct = set(values.values())
         out[name] = distinct.pop() if len(distinct) == 1 else values

@@ -37,10 +37,11 @@ class Eval:
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
     output: Path = Path("results.json")
-    """Where results.json is written: under "results", AP / AP50 / AP25 at the top level are the headline, the mean
-    of the per-scene APs (as the paper reports), "pooled" holds the numbers pooled over scenes (the benchmark
-    server's), "per_scene" and "per_class" (pooled) beside them; then the configuration (every protocol option)
-    and the timings per stage (docs/method.md#evaluation-protocol)."""
+    """Where results.json is written: under "results", "scene_mean" (the mean of the per-scene APs, as the paper
+    reports Replica and ScanNet++) and "pooled" (all scenes in one precision-recall curve, ScanNet's benchmark, as
+    OpenMask3D reports ScanNet200), AP / AP50 / AP25 at the top level repeating the one "headline" names (the
+    dataset's, or --headline), "per_scene" and "per_class" (pooled) beside them; then the configuration (every
+    protocol option) and the timings per stage (docs/evaluation.md)."""
     export_predictions: Optional[Path] = None
     """Also write the labelled proposals in the ScanNet benchmark format (ScanNet++: its RLE submission format),
     with the confidence of --confidence (the paper: 1.0) and in proposal order, so the files score as here."""

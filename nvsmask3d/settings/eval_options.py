@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from nvsmask3d.settings.confidence import Confidence, check_confidence
+from nvsmask3d.settings.headline import Headline, check_headline
 from nvsmask3d.settings.prompt_kinds import PromptKind
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.template import check_template
@@ -78,6 +79,10 @@ class EvalConfig:
     """Fewest object pixels that keep a view: always for reference views, and for interpolated views with
     --drop-occluded-views (without it one rendered pixel keeps an interpolated view, the paper's protocol). The
     reference-view rule is ours: a crop of a few pixels gives CLIP nothing to recognise (docs/method.md#prompts)."""
+    headline: Optional[Headline] = None
+    """Which AP leads results.json's top level and the printed table: 'scene-mean' (the mean of the per-scene APs)
+    or 'pooled' (all scenes in one precision-recall curve, ScanNet's benchmark). Both are always reported; default:
+    the dataset's (pooled on ScanNet and ScanNet200, scene mean elsewhere; docs/evaluation.md)."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
     hash_inputs: bool = False
@@ -94,3 +99,4 @@ class EvalConfig:
         check_options(self)  # the flags omit the settings' prefix (--n-interp), as every command declares them
         check_confidence(self.confidence)
         check_template(self.template)  # here, so every command and the viewer refuse it before any work
+        check_headline(self.headline)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Literal, Mapping, Optional, Tuple
 
+from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline
 from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 
 Source = Literal["option", "dataset"]
@@ -76,6 +77,8 @@ class RunSettings:
     """The dataset's class list the labels are scored against (or 'vocabulary')."""
     vocabulary: Optional[Tuple[str, ...]]
     """The user's class names, when labelling with a vocabulary (None: the dataset's class list)."""
+    headline: Headline
+    """Which AP leads the scene's reports: 'scene-mean' or 'pooled' (:mod:`nvsmask3d.settings.headline`)."""
     batched: bool
     """The batched prompt path (same prompts as the one-by-one path)."""
     use_cache: bool
@@ -83,8 +86,8 @@ class RunSettings:
     hash_inputs: bool
     """Input files keyed by content instead of size and time."""
     sources: Mapping[str, Source] = field(default_factory=dict)
-    """For each value that defaults to the dataset (:data:`DATASET_FIELDS`, ``depth_source``, ``class_list``):
-    'dataset' or 'option'."""
+    """For each value that defaults to the dataset (:data:`DATASET_FIELDS`, ``depth_source``, ``class_list``,
+    ``headline``): 'dataset' or 'option'."""
 
     @property
     def proposal_filter(self) -> ProposalFilterConfig:
@@ -122,6 +125,10 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
     if depth_source is None:
         depth_source = "sensor" if has_sensor_depth else "rendered"
     sources["class_list"] = "dataset" if options.vocabulary is None else "option"
+    headline = getattr(options, "headline", None)
+    sources["headline"] = "dataset" if headline is None else "option"
+    if headline is None:  # defaults no profile filled in (a hand-made DatasetDefaults): the scene mean
+        headline = getattr(defaults, "headline", None) or DEFAULT_HEADLINE
     sam_checkpoint = options.sam_checkpoint if options.sam else None
     return RunSettings(
         dataset=dataset,
@@ -148,6 +155,7 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         min_mask_pixels=int(options.min_mask_pixels),
         class_list="vocabulary" if options.vocabulary is not None else defaults.class_list,
         vocabulary=tuple(vocabulary) if vocabulary is not None else None,
+        headline=headline,
         batched=bool(options.batched),
         use_cache=bool(options.use_cache),
         hash_inputs=bool(options.hash_inputs),

@@ -96,6 +96,9 @@ def test_a_plugin_profile_brings_its_own_class_list(fresh_registry, tmp_path: Pa
                                                                             ("mug",), (1,))
     assert fresh_registry.class_list_names()[-1] == "toy"
     assert fresh_registry.get_profile("toyclasses").defaults.class_list == "toy"
+    # a profile that names no headline (written before there was one) leads with the scene mean
+    toy_profile = fresh_registry.get_profile("toyclasses")
+    assert toy_profile.headline == toy_profile.defaults.headline == "scene-mean"
 
 
 def test_dataset_defaults_come_only_from_a_profile_and_are_range_checked():

@@ -431,6 +431,7 @@ def test_order_invariance():
 
     a, b = dict(flat(ref)), dict(flat(out))
     assert a.keys() == b.keys()
+    assert a.pop("headline") == b.pop("headline") == "scene-mean"
     for k in a:
         assert (math.isnan(a[k]) and math.isnan(b[k])) or abs(a[k] - b[k]) <= 1e-12, k
     assert 0 < ref["AP"] < 1

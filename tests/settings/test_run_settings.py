@@ -22,7 +22,7 @@ def test_the_dataset_fills_what_the_options_leave_open(defaults, k, delta):
     s = resolve_run_settings(EvalConfig(), defaults, "ds", has_sensor_depth=True)
     assert (s.top_k, s.depth_threshold, s.depth_source, s.class_list) == (k, delta, "sensor", defaults.class_list)
     assert dict(s.sources) == {"top_k": "dataset", "depth_threshold": "dataset", "depth_source": "dataset",
-                               "class_list": "dataset"}
+                               "class_list": "dataset", "headline": "dataset"}
     assert None not in (s.top_k, s.depth_threshold, s.depth_source)
 
 
@@ -31,6 +31,27 @@ def test_an_option_wins_and_is_recorded_as_such():
                              has_sensor_depth=True)
     assert (s.top_k, s.depth_threshold, s.depth_source) == (7, 0.1, "rendered")
     assert s.sources["top_k"] == s.sources["depth_threshold"] == s.sources["depth_source"] == "option"
+
+
+@pytest.mark.parametrize("name,headline", [("replica", "scene-mean"), ("scannetpp", "scene-mean"),
+                                           ("capture", "scene-mean"), ("scannet", "pooled"), ("scannet200", "pooled")])
+def test_the_headline_is_the_datasets_literatures(name, headline):
+    from nvsmask3d.datasets.registry import get_profile
+
+    profile = get_profile(name)
+    assert profile.headline == profile.defaults.headline == headline
+    s = resolve_run_settings(EvalConfig(), profile.defaults, name, True)
+    assert (s.headline, s.sources["headline"]) == (headline, "dataset")
+    other = "pooled" if headline == "scene-mean" else "scene-mean"
+    s = resolve_run_settings(EvalConfig(headline=other), profile.defaults, name, True)
+    assert (s.headline, s.sources["headline"], s.record()["headline"]) == (other, "option", other)
+
+
+def test_an_unknown_headline_is_one_line():
+    from nvsmask3d.console import UserInputError
+
+    with pytest.raises(UserInputError, match="--headline must be one of scene-mean, pooled, got 'median'"):
+        EvalConfig(headline="median").validate()  # type: ignore[arg-type]
 
 
 def test_without_sensor_depth_depth_is_rendered():

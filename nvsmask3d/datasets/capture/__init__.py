@@ -46,4 +46,5 @@ PROFILE = DatasetProfile(
     list_scenes=_list_scenes,
     resolve_scene_dir=_resolve_scene_dir,
     frame_stride=1,
+    headline="scene-mean",  # one scene at a time, as the paper reports its own scenes
 )

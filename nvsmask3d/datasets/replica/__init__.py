@@ -54,5 +54,6 @@ PROFILE = DatasetProfile(
     resolve_scene_dir=_resolve_scene_dir,
     default_scenes=_default_scenes,
     frame_stride=1,
+    headline="scene-mean",  # the NVSMask3D paper's Table 1 averages the per-scene APs
     class_lists={"replica": ClassListFiles(__name__, "replica.json")},
 )

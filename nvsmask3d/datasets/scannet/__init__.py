@@ -81,6 +81,7 @@ def _profile(name: str, classes: str, description: str, aliases=()) -> DatasetPr
         default_scenes=_default_scenes,
         frame_stride=FRAME_STRIDE,
         aliases=tuple(aliases),
+        headline="pooled",  # ScanNet's benchmark script, OpenMask3D and Open-YOLO 3D pool every scene
         class_lists={n: f for n, f in CLASS_LISTS.items() if (n == "scannet200") == (classes == "scannet200")},
     )
 

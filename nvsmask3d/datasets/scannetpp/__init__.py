@@ -57,6 +57,7 @@ PROFILE = DatasetProfile(
     default_scenes=_default_scenes,
     frame_stride=5,
     aliases=("scannet++", "scannet_pp", "scannet-pp"),
+    headline="scene-mean",  # the NVSMask3D paper averages the per-scene APs
     # The top-100 semantic classes (label id = 0-based line), of which the instance benchmark scores 84.
     class_lists={"scannetpp": ClassListFiles(__name__, "scannetpp_top100.txt", "scannetpp_top100_instance.txt")},
 )
