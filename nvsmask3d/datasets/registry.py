@@ -22,6 +22,7 @@ from nvsmask3d.console import UserInputError, exception_line
 from nvsmask3d.data.classes import ClassList, ClassListFiles
 from nvsmask3d.datasets import capture, replica, scannet, scannetpp
 from nvsmask3d.datasets.profile import DatasetProfile
+from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline
 
 PROFILES: Dict[str, DatasetProfile] = {
     "replica": replica.PROFILE,
@@ -104,6 +105,16 @@ def get_profile(name: str) -> DatasetProfile:
         if key in profile.aliases:
             return profile
     raise UserInputError(f"--dataset {name}: unknown dataset (registered: {', '.join(profile_names())})")
+
+
+def class_list_headline(name: str) -> Headline:
+    """The headline of the dataset whose class list ``name`` is (the first profile that packages it, as
+    :func:`get_class_list` finds it); the scene mean for a name no profile packages."""
+    load_plugins()
+    for profile in PROFILES.values():
+        if name in profile.class_lists:
+            return profile.headline
+    return DEFAULT_HEADLINE
 
 
 def class_list_names() -> List[str]:

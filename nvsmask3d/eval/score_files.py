@@ -24,6 +24,7 @@ from nvsmask3d.data.io import format_frames
 from nvsmask3d.data.untrusted import resolve_inside
 from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
+from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline
 
 OFFICIAL_OUTPUT = "semantic_instance_evaluation.txt"
 """What the official script writes into the prediction folder (not a scene)."""
@@ -148,15 +149,18 @@ def score_paths(
     classes: Union[ClassList, str],
     ignore_paths: Union[PathLike, Mapping[str, PathLike], None] = None,
     scenes: Optional[Sequence[str]] = None,
+    headline: Headline = DEFAULT_HEADLINE,
 ) -> Tuple[Dict, Dict[str, int]]:
     """The ``ap`` command: :func:`evaluate_paths` of exactly the scenes both folders hold (a ground-truth scene
     without predictions is an error, see :func:`read_scored_files`), or of ``scenes``; and the
-    :func:`class_coverage` of the same files (the command's warnings)."""
+    :func:`class_coverage` of the same files (the command's warnings). ``headline``: the block the top level
+    repeats."""
     classes = get_class_list(classes) if isinstance(classes, str) else classes
     gt_ids, predictions, ignore = read_scored_files(
         pred_path, gt_path, ignore_paths, scenes=scenes, require_predictions=True
     )
-    return evaluate_instances(gt_ids, predictions, classes, ignore=ignore), class_coverage(gt_ids, predictions, classes)
+    scores = evaluate_instances(gt_ids, predictions, classes, ignore=ignore, headline=headline)
+    return scores, class_coverage(gt_ids, predictions, classes)
 
 
 def read_scored_files(

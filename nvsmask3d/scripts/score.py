@@ -40,9 +40,13 @@ class AP:
     ignore_path: Optional[Path] = None
     """ScanNet++ only: vertices the evaluation ignores (a mask file, a folder of them, or the ScanNet++ root)."""
     output: Optional[Path] = None
-    """Write the results as JSON here, as fractions: AP / AP50 / AP25 at the top level are the headline, the mean of
-    the per-scene APs (as the paper reports); "pooled" holds the numbers pooled over scenes (the benchmark
-    server's); "per_scene" and "per_class" (pooled) beside them (docs/method.md#evaluation-protocol)."""
+    """Write the results as JSON here, as fractions: "scene_mean" (the mean of the per-scene APs, as the paper
+    reports) and "pooled" (the numbers pooled over scenes, the benchmark server's), AP / AP50 / AP25 at the top
+    level repeating the one "headline" names; "per_scene" and "per_class" (pooled) beside them
+    (docs/evaluation.md)."""
+    headline: Optional[Literal["scene-mean", "pooled"]] = None
+    """Which AP leads the table and the top level: 'scene-mean' or 'pooled' (default: that of the dataset whose
+    class list --classes names: pooled for ScanNet and ScanNet200, the scene mean for Replica and ScanNet++)."""
 
     def main(self) -> None:
         from nvsmask3d.eval.ap import jsonable, print_ap_table
@@ -50,8 +54,12 @@ class AP:
 
         if self.output is not None:
             check_output_file(self.output, "--output")
+        from nvsmask3d.datasets.registry import class_list_headline
+
+        headline = self.headline or class_list_headline(self.classes)
         results, coverage = score_paths(
-            self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path, scenes=self.scenes
+            self.pred_path, self.gt_path, self.classes, ignore_paths=self.ignore_path, scenes=self.scenes,
+            headline=headline,
         )
         print_ap_table(results, CONSOLE)
         for line in coverage_warnings(coverage, self.classes):

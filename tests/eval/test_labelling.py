@@ -80,8 +80,9 @@ def test_eval_command_with_random_clip_writes_results(tiny_trained_demo, tmp_pat
                                              "sam_points_per_round")} == {
         "confidence": "one", "drop_occluded_views": False, "min_mask_pixels": 10, "sam_rounds": 10,
         "sam_points_per_round": 5}
-    assert report["headline"].startswith("results.AP / AP50 / AP25: the mean over scenes")
-    assert res["AP"] == res["scene_mean"]["AP"] and set(res["pooled"]) == {"AP", "AP50", "AP25"}
+    assert report["headline"].startswith("scene-mean: results.AP / AP50 / AP25 are results.scene_mean, the mean "
+                                         "over scenes")
+    assert res["headline"] == "scene-mean" and res["AP"] == res["scene_mean"]["AP"] and set(res["pooled"]) == {"AP", "AP50", "AP25"}
     assert (tmp_path / "pred" / "demo.txt").exists()
     # A second run reuses the cached prompt features and gives the same AP.
     Eval(load_config=[config_path], settings=settings, clip=clip, output=out).main()

@@ -147,3 +147,34 @@ def reference_summary(aps: np.ndarray, names: Sequence[str], groups: Dict[str, S
         inside = [n for n in members if n in per_class]
         out["groups"][group] = {k: _nanmean([per_class[n][k] for n in inside]) for k in ("AP", "AP50", "AP25")}
     return out
+
+
+def random_scannet200_scene(classes, rng: np.random.Generator, n: int = 4000):
+    """One random scene of ScanNet200's class list ``classes``: ground truth of a dozen instances of classes drawn
+    from every group (with wall / floor / unknown labels as void and some instances under 100 points), and
+    predictions: jittered copies, duplicates, wrong labels, small ones, random blobs, with tied confidences.
+    Returns (gt [n] label_id·1000+instance, [(mask [n] bool, label id, confidence)])."""
+    picks = [g for g in classes.groups.values()]
+    labels = [classes.name_to_id[str(rng.choice(group))] for group in picks for _ in range(3)]
+    gt = np.zeros(n, np.int64)
+    order = rng.permutation(n)
+    start = 0
+    for k, label in enumerate(labels + [1, 3, 999]):  # wall, floor and an id outside the list: void
+        size = int(rng.choice([60, 150, 250, 400]))
+        gt[order[start:start + size]] = label * 1000 + k + 1
+        start += size
+    preds = []
+    for inst in np.unique(gt[gt > 0]):
+        mask = gt == inst
+        for _ in range(int(rng.integers(0, 3))):
+            jitter = mask.copy()
+            flip = rng.random(n) < rng.choice([0.02, 0.1, 0.3])
+            jitter[flip & mask] = False
+            jitter[flip & ~mask & (rng.random(n) < 0.05)] = True
+            label = int(inst // 1000) if rng.random() < 0.8 else int(rng.choice(classes.eval_ids))
+            preds.append((jitter, label, float(rng.choice([0.3, 0.5, 0.5, 0.9, rng.random()]))))
+    for _ in range(4):  # blobs anywhere, some too small to count
+        blob = rng.random(n) < rng.choice([0.01, 0.05])
+        preds.append((blob, int(rng.choice(labels)), float(rng.random())))
+    rng.shuffle(preds)
+    return gt, preds

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers.scannet_ap_reference import THRESHOLDS, reference_ap, reference_summary
+from helpers.scannet_ap_reference import THRESHOLDS, random_scannet200_scene, reference_ap, reference_summary
 from rich.console import Console
 
 from nvsmask3d.datasets.registry import get_class_list
@@ -16,40 +16,10 @@ from nvsmask3d.eval.ap import OVERLAPS, ScenePredictions, evaluate_instances, pr
 CLASSES = get_class_list("scannet200")
 
 
-def _random_scene(rng: np.random.Generator, n: int = 4000):
-    """Ground truth of a dozen instances of classes drawn from every group (with wall / floor / unknown labels as
-    void and some instances under 100 points), and predictions: jittered copies, duplicates, wrong labels, small
-    ones, random blobs, with tied confidences."""
-    picks = [g for g in CLASSES.groups.values()]
-    labels = [CLASSES.name_to_id[str(rng.choice(group))] for group in picks for _ in range(3)]
-    gt = np.zeros(n, np.int64)
-    order = rng.permutation(n)
-    start = 0
-    for k, label in enumerate(labels + [1, 3, 999]):  # wall, floor and an id outside the list: void
-        size = int(rng.choice([60, 150, 250, 400]))
-        gt[order[start:start + size]] = label * 1000 + k + 1
-        start += size
-    preds = []
-    for inst in np.unique(gt[gt > 0]):
-        mask = gt == inst
-        for _ in range(int(rng.integers(0, 3))):
-            jitter = mask.copy()
-            flip = rng.random(n) < rng.choice([0.02, 0.1, 0.3])
-            jitter[flip & mask] = False
-            jitter[flip & ~mask & (rng.random(n) < 0.05)] = True
-            label = int(inst // 1000) if rng.random() < 0.8 else int(rng.choice(CLASSES.eval_ids))
-            preds.append((jitter, label, float(rng.choice([0.3, 0.5, 0.5, 0.9, rng.random()]))))
-    for _ in range(4):  # blobs anywhere, some too small to count
-        blob = rng.random(n) < rng.choice([0.01, 0.05])
-        preds.append((blob, int(rng.choice(labels)), float(rng.random())))
-    rng.shuffle(preds)
-    return gt, preds
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_scannet200_ap_equals_the_official_arithmetic(seed):
     rng = np.random.default_rng(seed)
-    scenes = {f"scene{k:04d}_00": _random_scene(rng) for k in range(3)}
+    scenes = {f"scene{k:04d}_00": random_scannet200_scene(CLASSES, rng) for k in range(3)}
     expected = reference_summary(reference_ap(scenes, CLASSES.eval_ids), CLASSES.eval_names, CLASSES.groups)
     predictions = {s: ScenePredictions(np.stack([m for m, _, _ in p]), np.array([lab for _, lab, _ in p]),
                                        np.array([c for _, _, c in p], dtype=np.float64))
