@@ -7,6 +7,7 @@ import json
 import re
 import shutil
 from pathlib import Path
+from typing import Dict
 
 import numpy as np
 import pytest
@@ -164,3 +165,85 @@ def test_the_profiles_registry_and_entry_point():
     entry = project["project"]["entry-points"]["nerfstudio.dataparser_configs"]["nvsmask3d-scannet"]
     assert entry == "nvsmask3d.datasets.scannet.dataparser:scannet_dataparser"
     assert scannet_dataparser.config.classes == "scannet200"
+
+
+def _openmask3d_copy(root: Path, size, camera=(1296, 968), scene_txt: bool = False) -> Dict:
+    """The fixture's scene as OpenMask3D's copy of ScanNet has it: ``intrinsic_color.txt`` describes the colour
+    camera at ``camera`` (ScanNet's 1296x968), the colour frames are saved at ``size`` (640x480). With
+    ``scene_txt`` the scan's ``<scene>.txt`` names the camera's size. Returns the fixture's info and ``K_file``,
+    the continuous-convention K at ``camera``."""
+    from PIL import Image
+
+    from nvsmask3d.data.intrinsics import scale_intrinsics
+
+    info = write_scannet_scene(root)
+    scene_dir = info["scene_dir"]
+    K_file = scale_intrinsics(info["K"], info["size"], camera)
+    m = np.eye(4)
+    m[:3, :3] = K_file
+    m[:2, 2] -= 0.5  # ScanNet's integer pixel centres
+    (scene_dir / "intrinsic" / "intrinsic_color.txt").write_text(
+        "\n".join(" ".join(f"{v:.9f}" for v in row) for row in m) + "\n")
+    for path in (scene_dir / "color").glob("*.jpg"):
+        Image.open(path).resize(size).save(path)
+    if scene_txt:
+        (scene_dir / f"{SCENE}.txt").write_text(f"colorHeight = {camera[1]}\ncolorWidth = {camera[0]}\n"
+                                               "depthHeight = 30\ndepthWidth = 40\n")
+    return {**info, "K_file": K_file}
+
+
+def test_openmask3ds_640x480_copy_reads_with_the_colour_intrinsics_scaled(tmp_path, capsys):
+    from nvsmask3d.data.intrinsics import scale_intrinsics
+    from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig, scan_scene
+
+    root = tmp_path / "root"
+    info = _openmask3d_copy(root, (640, 480))
+    expected = scale_intrinsics(info["K_file"], (1296, 968), (640, 480))
+    # per axis: fx, cx by 640/1296, fy, cy by 480/968
+    assert expected[0, 0] == pytest.approx(info["K_file"][0, 0] * 640 / 1296, abs=1e-9)
+    assert expected[1, 1] == pytest.approx(info["K_file"][1, 1] * 480 / 968, abs=1e-9)
+    cfg = ScanNetDataParserConfig(data=root, sequence=SCENE, frame_stride=1, cache_dir=tmp_path / "cache")
+    scene = scan_scene(info["scene_dir"], cfg)
+    assert scene.image_size == (640, 480)
+    np.testing.assert_allclose(scene.K, expected, rtol=0, atol=1e-6)
+    capsys.readouterr()
+    outputs = _parse(root, tmp_path)  # the whole parse: one note, naming both sizes
+    out = " ".join(capsys.readouterr().out.split())
+    note = "describes the 1296x968 colour camera and the colour images are 640x480"
+    assert out.count(note) == 1, out
+    K = outputs.cameras.get_intrinsics_matrices()[0].double().numpy()
+    np.testing.assert_allclose(K, expected, rtol=1e-6, atol=1e-4)  # the cameras hold float32
+    assert (int(outputs.cameras.width[0]), int(outputs.cameras.height[0])) == (640, 480)
+
+
+def test_the_scans_own_colour_size_and_intrinsics_size_still_rule(tmp_path, capsys):
+    from nvsmask3d.data.intrinsics import scale_intrinsics
+    from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig, scan_scene
+
+    root = tmp_path / "root"
+    info = _openmask3d_copy(root, (640, 480), camera=(1280, 960), scene_txt=True)  # <scene>.txt: 1280x960
+    cfg = ScanNetDataParserConfig(data=root, sequence=SCENE, frame_stride=1, cache_dir=tmp_path / "cache")
+    scene = scan_scene(info["scene_dir"], cfg)
+    np.testing.assert_allclose(scene.K, scale_intrinsics(info["K_file"], (1280, 960), (640, 480)), atol=1e-6)
+    assert "describes the 1280x960 colour camera" in " ".join(capsys.readouterr().out.split())
+    # --intrinsics-size names the size itself: no note, the same matrix
+    cfg = ScanNetDataParserConfig(data=root, sequence=SCENE, frame_stride=1, cache_dir=tmp_path / "cache",
+                                  intrinsics_size=(1280, 960))
+    np.testing.assert_allclose(scan_scene(info["scene_dir"], cfg).K, scene.K, rtol=0, atol=1e-12)
+    assert "colour camera and the colour images" not in capsys.readouterr().out
+
+
+def test_colour_frames_of_another_aspect_than_the_camera_are_refused(tmp_path):
+    from nvsmask3d.datasets.scannet.dataparser import ScanNetDataParserConfig, scan_scene
+
+    root = tmp_path / "root"
+    info = _openmask3d_copy(root, (640, 360))  # 16:9 frames of the 4:3 camera: scaling would stretch an axis
+    cfg = ScanNetDataParserConfig(data=root, sequence=SCENE, frame_stride=1, cache_dir=tmp_path / "cache")
+    path = info["scene_dir"] / "intrinsic" / "intrinsic_color.txt"
+    first = info["scene_dir"] / "color" / "0.jpg"
+    with pytest.raises(UserInputError) as err:
+        scan_scene(info["scene_dir"], cfg)
+    assert str(err.value) == (
+        f"{path} (ScanNet's 1296x968 colour camera): intrinsics are for 1296x968 (aspect 1.339) but {first} is "
+        "640x360 (aspect 1.778): not a rescaled copy of the frame they describe, so scaling them would stretch one "
+        "axis; give the image's own w, h and intrinsics")

@@ -66,6 +66,10 @@ CENTRE_TOLERANCE = 0.1
 """How far (a fraction of the image's width and height) the principal point may lie from the image centre.
 ScanNet's colour and depth cameras have theirs within 1 % of it; intrinsics of another resolution put it at
 centre x (their size / the images' size), e.g. 25 % off for 640x480 intrinsics of 1296x968 images."""
+COLOUR_SIZE: Tuple[int, int] = (1296, 968)
+"""(width, height) of ScanNet's colour camera, which ``intrinsic_color.txt`` describes (the scene's ``<scene>.txt``
+says ``colorWidth`` / ``colorHeight`` where it is there). OpenMask3D's copy of ScanNet saves the colour frames at
+640x480 with that file unchanged, and its code scales the intrinsics to the size it finds; so does this parser."""
 
 
 @dataclass
@@ -84,8 +88,10 @@ class ScanNetDataParserConfig(SceneDataParserConfig):
     """Label space of the ground truth and the labelling: ScanNet20 (the 18 evaluated NYU40 classes) or ScanNet200
     (198 evaluated, with head / common / tail AP); selects the dataset profile the scene carries."""
     intrinsics_size: Optional[Tuple[int, int]] = None
-    """(width, height) the colour intrinsics are given for, when the colour images were saved at another size
-    (e.g. 1296 968 for a 640x480 colour export); None: the colour images' size."""
+    """(width, height) the colour intrinsics are given for, when the colour images were saved at another size;
+    None: the colour images' size, or, where the intrinsics are not for it, ScanNet's colour camera (1296x968, or
+    the colorWidth / colorHeight of <scene>.txt) scaled per axis to the images' size, with one note (OpenMask3D's
+    640x480 copy)."""
     depth_scale: float = DEPTH_UNITS_PER_METRE
     """Depth PNG value per metre (ScanNet: millimetres)."""
     gt_from_annotation: bool = True
@@ -165,17 +171,52 @@ def resolve_scene_dir(data: Path, sequence: Optional[str]) -> Path:
     return scene
 
 
+def _centre_off(K: np.ndarray, size: Tuple[int, int]) -> float:
+    """How far K's principal point lies from the centre of an image of ``size``, as a fraction of its sides."""
+    return max(abs(K[0, 2] / size[0] - 0.5), abs(K[1, 2] / size[1] - 0.5))
+
+
+def colour_camera_size(scene_dir: Path) -> Tuple[int, int]:
+    """ScanNet's colour camera size of a scene: ``colorWidth`` / ``colorHeight`` of ``<scene>.txt`` (the scan's
+    metadata) when it is there and names both, else :data:`COLOUR_SIZE`."""
+    meta = scene_dir / f"{scene_dir.name}.txt"
+    values = {}
+    if is_file(meta):
+        for line in meta.read_text(errors="replace").splitlines():
+            key, _, value = line.partition("=")
+            if key.strip() in ("colorWidth", "colorHeight"):
+                try:
+                    values[key.strip()] = int(float(value))
+                except ValueError:
+                    pass
+    if values.get("colorWidth", 0) > 0 and values.get("colorHeight", 0) > 0:
+        return values["colorWidth"], values["colorHeight"]
+    return COLOUR_SIZE
+
+
 def _checked_K(path: Path, size: Tuple[int, int], given_for: Optional[Tuple[int, int]], what: str,
-               first: Path) -> np.ndarray:
+               first: Path, camera_size: Optional[Tuple[int, int]] = None) -> np.ndarray:
     """A camera matrix in the continuous convention at ``size`` (that of ``first`` and the other images), scaled
-    from ``given_for`` (``--intrinsics-size``) when that is given, which must be a rescaled size of the images. A
-    principal point off the image centre by more than :data:`CENTRE_TOLERANCE` (intrinsics of another resolution)
-    is one line naming the size they look made for and what to pass."""
+    from ``given_for`` (``--intrinsics-size``) when that is given, which must be a rescaled size of the images.
+    Without it, intrinsics whose principal point is off the images' centre but at the centre of ``camera_size``
+    (ScanNet's colour camera, for the colour images) are that camera's: scaled per axis to ``size`` with one note
+    naming both sizes, as OpenMask3D reads its 640x480 copy; a size of another aspect is refused
+    (:func:`~nvsmask3d.data.images.check_listed_size`). Otherwise a principal point off the image centre by more
+    than :data:`CENTRE_TOLERANCE` (intrinsics of another resolution) is one line naming the size they look made
+    for and what to pass."""
     K_file = integer_centre_to_continuous(dio.read_intrinsics_txt(path))
     claimed = tuple(size) if given_for is None else tuple(int(v) for v in given_for)
+    if (given_for is None and camera_size is not None and tuple(camera_size) != tuple(size)
+            and _centre_off(K_file, size) > CENTRE_TOLERANCE >= _centre_off(K_file, camera_size)):
+        claimed = tuple(int(v) for v in camera_size)
+        check_listed_size(claimed, size, f"{path} (ScanNet's {claimed[0]}x{claimed[1]} colour camera)", first)
+        CONSOLE.log(f"note: {escape(str(path))} describes the {claimed[0]}x{claimed[1]} colour camera and the "
+                    f"colour images are {size[0]}x{size[1]}: the intrinsics are scaled to {size[0]}x{size[1]} "
+                    f"(per axis, as OpenMask3D reads its copy of ScanNet)", highlight=False)
+        return scale_intrinsics(K_file, claimed, size)
     if claimed != tuple(size):
         check_listed_size(claimed, size, f"--intrinsics-size {claimed[0]} {claimed[1]}", first)
-    off = max(abs(K_file[0, 2] / claimed[0] - 0.5), abs(K_file[1, 2] / claimed[1] - 0.5))
+    off = _centre_off(K_file, claimed)
     if off > CENTRE_TOLERANCE:
         made_for = (round(2 * K_file[0, 2]), round(2 * K_file[1, 2]))  # the principal point sits at the centre
         if min(made_for) < 1:
@@ -246,7 +287,8 @@ def scan_scene(scene_dir: Path, config: ScanNetDataParserConfig) -> ScanNetScene
     size = check_sizes(image_paths, "image")
     depth_size = check_sizes(depth_paths, "depth map")
     require(files.intrinsics, "the colour camera's intrinsics")
-    K = _checked_K(files.intrinsics, size, config.intrinsics_size, "colour images", image_paths[0])
+    K = _checked_K(files.intrinsics, size, config.intrinsics_size, "colour images", image_paths[0],
+                   colour_camera_size(scene_dir))
     depth_K = None
     if files.depth_intrinsics is not None and files.depth_intrinsics.is_file():
         depth_K = _checked_K(files.depth_intrinsics, depth_size, None, "depth maps", depth_paths[0])
