@@ -589,15 +589,12 @@ def print_ap_table(
     headline = results.get("headline", DEFAULT_HEADLINE)
     rows = {"scene-mean": (f"scene mean, {n} scene{'' if n == 1 else 's'}", mean),
             "pooled": ("pooled over scenes (benchmark)" if several else "pooled (benchmark)", pooled)}
-    for name, (label, vals) in rows.items():
-        if name == headline:
-            table.add_row(f"[bold]{label} (headline)[/bold]", *(f"[bold]{_fmt(vals.get(k))}[/bold]" for k in keys))
-        else:
-            table.add_row(label, *(_fmt(vals.get(k)) for k in keys))
+    for name, (label, vals) in rows.items():  # the headline's in bold
+        b, e = ("[bold]", "[/bold]") if name == headline else ("", "")
+        table.add_row(f"{b}{label}{' (headline)' * (name == headline)}{e}", *(f"{b}{_fmt(vals.get(k))}{e}" for k in keys))
     for group, vals in (results.get("groups") or {}).items():  # ScanNet200's head / common / tail
         table.add_row(f"{escape(group)} classes (pooled)", *(_fmt(vals.get(k)) for k in keys))
     console.print(table)
-    lead = "the scene mean" if headline == "scene-mean" else "pooled over scenes"
-    note = results.get("headline_note")
+    lead, note = "the scene mean" if headline == "scene-mean" else "pooled over scenes", results.get("headline_note")
     console.print(f"headline: {lead} (results.{RESULT_KEYS[headline]})" + (f"; {escape(note)}" if note else ""),
                   highlight=False)
