@@ -32,7 +32,7 @@ DESCRIPTIONS: Mapping[str, str] = {
 }
 """One phrase per headline for reports and tables."""
 
-MIXED_NOTE = "the scenes' datasets name different headlines, so the scene mean leads"
+MIXED_NOTE = "the scenes or configurations name different headlines, so the scene mean leads"
 """Said (results.json, the printed table) when scenes of different headlines are scored together."""
 
 LABELS: Mapping[str, str] = {"scene-mean": "scene mean", "pooled": "pooled"}
