@@ -3,8 +3,9 @@
 For every configuration the finished scenes' predictions are scored together with the evaluation's own
 ``score_results``: AP / AP50 / AP25 as the mean over scenes (how the paper reports them) and pooled over scenes
 (the ScanNet benchmark's way), the dataset's headline (or ``--headline``) leading: first in every table, named in
-the line under the title and in summary.json's ``headline``; plus every scene on its own (``docs/method.md#evaluation-protocol``) and, for a
-class list with groups (ScanNet200), AP over each group's classes (``groups``: head / common / tail). A scene
+the line under the title and in summary.json's ``headline``; plus every scene on its own
+(``docs/method.md#evaluation-protocol``) and, for a class list with groups (ScanNet200), AP over each group's
+classes (``groups``: head / common / tail). A scene
 without an up-to-date result for a configuration is listed as missing, with its stage, error line and log.
 """
 
