@@ -12,6 +12,7 @@ import tyro
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.settings.confidence import Confidence, check_confidence
+from nvsmask3d.settings.headline import Headline, check_headline
 from nvsmask3d.settings.prompt_kinds import PromptKind
 from nvsmask3d.settings.protocols import filled, get_protocol, protocol_names
 from nvsmask3d.settings.ranges import check_options
@@ -115,6 +116,10 @@ class EvalConfig:
     """Fewest object pixels that keep a view: always for reference views, and for interpolated views with
     --drop-occluded-views (without it one rendered pixel keeps an interpolated view, the paper's protocol). The
     reference-view rule is ours: a crop of a few pixels gives CLIP nothing to recognise (docs/method.md#prompts)."""
+    headline: Optional[Headline] = None
+    """Which AP leads results.json's top level and the printed table: 'scene-mean' (the mean of the per-scene APs)
+    or 'pooled' (all scenes in one precision-recall curve, ScanNet's benchmark). Both are always reported; default:
+    the dataset's (pooled on ScanNet and ScanNet200, scene mean elsewhere; docs/evaluation.md)."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
     hash_inputs: bool = False
@@ -137,3 +142,4 @@ class EvalConfig:
             raise UserInputError(f"{given} refines the reference views with SAM, which needs its weights: pass "
                                  "--sam-checkpoint FILE (e.g. sam_vit_h_4b8939.pth), or --sam False to run without")
         check_template(self.template)  # here, so every command and the viewer refuse it before any work
+        check_headline(self.headline)
