@@ -56,6 +56,12 @@ DEPARTURES: Tuple[Tuple[str, Dict, str], ...] = (
     ("fusion average", {"fusion": "average"}, "--fusion average"),
     ("depth rendered", {"depth_source": "rendered"}, "--depth-source rendered"),
     ("multi-level crops", {"multi_level": True}, "--multi-level"),
+    ("view score pixels", {"view_score": "pixels"}, "--view-score pixels"),
+    ("CLIP input centre crop", {"clip_input": "center-crop"}, "--clip-input center-crop"),
+    ("unseen proposals class 0", {"unseen": "class0"}, "--unseen class0"),
+    ("multi-level, fusion average", {"multi_level": True, "fusion": "average"}, "--multi-level --fusion average"),
+    ("multi-level, last-k reference crops", {"multi_level": True, "sam_reference_crops": "last-k"},
+     "--multi-level --sam-reference-crops last-k"),
 )
 
 

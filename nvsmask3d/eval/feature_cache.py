@@ -50,7 +50,7 @@ and the one CLIP identity of :mod:`nvsmask3d.settings.identity`)."""
 
 NOT_FEATURE_FIELDS = frozenset(
     {"use_cache", "hash_inputs", "batched", "confidence", "template", "fusion", "alpha", "vocabulary",
-     "class_list", "dataset", "sources"}
+     "class_list", "dataset", "sources", "unseen", "sam_reference_crops"}
 )
 """:class:`~nvsmask3d.settings.run.RunSettings` fields that change neither a prompt nor a prompt feature (they act
 after the features, only on scheduling, or say where a value came from); every other field is part of the key."""

@@ -25,8 +25,8 @@ from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
 from nvsmask3d.features.encoder import EncoderProtocol
-from nvsmask3d.features.fusion import FusedFeatures, fuse
-from nvsmask3d.features.labels import classify, text_features_for_classes
+from nvsmask3d.features.fusion import FusedFeatures, fuse, last_k_reference
+from nvsmask3d.features.labels import classify, text_features_for_classes, unseen_as_class0
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.nvs.sam import SamRefiner, sam_config
@@ -53,7 +53,7 @@ class SceneResult:
     num_proposals: int
     """Proposals before dropping those without views."""
     dropped_no_view: int
-    """Proposals no camera sees (dropped, never given a class)."""
+    """Proposals no camera sees (dropped, never given a class; 0 with ``unseen`` 'class0')."""
     gt_ids: Optional[Tensor]
     """[N] ground truth (label_id * 1000 + instance) when the dataset has it."""
     ignore_path: Optional[str]
@@ -68,6 +68,8 @@ class SceneResult:
     """[M] the rows of the scene's proposals (``load_scene_proposals``) that ``masks`` are (the label cache)."""
     settings: Optional[RunSettings] = None
     """What the scene was labelled with, every value resolved."""
+    unseen_class0: int = 0
+    """Proposals no camera sees that were given the list's first class (``unseen`` 'class0')."""
 
 
 def features_cache_key(trained: TrainedScene, settings: RunSettings, views_config: ViewsConfig,
@@ -168,10 +170,12 @@ def scene_features(
         if cache_file is not None:
             feature_cache.store_entry(cache_file, feats, is_interp, instance, camera)
     t = time.perf_counter()
-    # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view.
+    # Multi-level crops of one (proposal, reference-or-interpolated, camera) count as one view (WFB); the authors'
+    # SAM path weighs only the last k reference crops as reference views.
+    reference = last_k_reference(is_interp, instance, config.top_k) if config.sam_reference_crops == "last-k" else None
     fused = fuse(
         feats, is_interp, instance, proposals.num_proposals, method=config.fusion, alpha=config.alpha,
-        n_interp=config.n_interp, view=camera,
+        n_interp=config.n_interp, view=camera, reference=reference,
     )
     timings["fusion"] = time.perf_counter() - t
     return SceneFeatures(proposals, fused, timings, cached is not None)
@@ -215,10 +219,19 @@ def evaluate_scene(
     labels, scores, _ = classify(fused.features, fused.has_features, text, class_ids, confidence=config.confidence)
     timings["labels"] = time.perf_counter() - t
     M = proposals.num_proposals
-    keep = fused.has_features
+    unseen = ~fused.has_features | (labels < 0)
+    if settings.unseen == "class0":
+        labels, scores = unseen_as_class0(labels, scores, unseen, class_ids, config.confidence)
+        keep = torch.ones_like(unseen)
+    else:
+        keep = ~unseen
     dropped = int((~keep).sum())
+    given = int(unseen.sum()) - dropped
     if dropped:
         print_warning(f"{trained.name}: {dropped} of {M} proposals have no usable view; dropped (no label)")
+    if given:
+        print_warning(f"{trained.name}: {given} of {M} proposals have no usable view; given the first class "
+                      f"({class_list.eval_names[0]}, --unseen class0)")
     gt_path = trained.metadata.gt_path
     gt = torch.from_numpy(read_ground_truth(gt_path, trained.scene.points.shape[0])) if gt_path else None
     ignore = trained.metadata.ignore_mask_path
@@ -237,7 +250,9 @@ def evaluate_scene(
         proposal_ids=proposals.source_index[keep].cpu(),
         proposal_rows=torch.nonzero(keep.cpu()).flatten(),
         settings=settings,
+        unseen_class0=given,
     )
+
 
 
 def score_results(results: List[SceneResult], class_list: ClassList) -> Optional[Dict]:

@@ -16,7 +16,12 @@ Decisions:
       view's unit feature f_i, which then enters the equation once. So k and λ count poses as in the paper, and
       the reference / interpolated balance does not change with the number of crop levels (reference views may
       have 3 levels while segmented-Gaussian interpolated views have one). Without ``view`` every image is a view.
-      :func:`fuse_prompt_features` passes ``PromptBatch.camera`` as the view id.
+      :func:`fuse_prompt_features` passes ``PromptBatch.camera`` as the view id. This grouping is WFB's; the plain
+      average is OpenMask3D's mean over every image (each of the k × 3 crops once), so it does not group.
+    * The authors' SAM path (``reference`` from :func:`last_k_reference`): their code sums per-crop similarities
+      with the weight 1 on the last k rows and 1 / N_interp on all others, so of the 3k reference crops only the
+      last k weigh as reference views. Given ``reference``, every image is a term of its own with weight 1 where
+      ``reference`` holds and α / N_interp elsewhere.
     * ``n_interp = 0`` (or ``alpha = 0``): the interpolated term is absent (weight 0); interpolated views are still
       counted in ``num_interpolated``.
     * A proposal whose weighted sum is empty (no view with non-zero weight) or zero gets a row of NaN and
@@ -96,6 +101,15 @@ def _views(
     return view_features, (pair % 2).bool(), torch.div(pair, 2, rounding_mode="floor")
 
 
+def _counts(is_interpolated: Tensor, instance: Tensor, num_instances: int) -> Tuple[Tensor, Tensor]:
+    """(reference, interpolated) views per proposal, [M] each."""
+    device = instance.device
+    num_interp = torch.zeros(num_instances, dtype=torch.long, device=device).index_add_(0, instance, is_interpolated.long())
+    num_total = torch.zeros(num_instances, dtype=torch.long, device=device).index_add_(
+        0, instance, torch.ones_like(instance))
+    return num_total - num_interp, num_interp
+
+
 def _fuse(
     features: Tensor,
     is_interpolated: Tensor,
@@ -104,22 +118,34 @@ def _fuse(
     ref_weight: float,
     interp_weight: float,
     view: Optional[Tensor],
+    per_image: bool = False,
+    reference: Optional[Tensor] = None,
 ) -> FusedFeatures:
+    """The weighted sum of the (view or image) features per proposal, normalised.
+
+    ``per_image``: every image is a term of its own (the view ids only count views). ``reference``: [P] bool, the
+    images weighed ``ref_weight`` (the others ``interp_weight``), each a term of its own; None: the reference
+    views (not ``is_interpolated``)."""
     _check(features, is_interpolated, instance, num_instances, view)
+    if reference is not None and reference.shape != is_interpolated.shape:
+        raise ValueError(f"reference must be [{is_interpolated.shape[0]}], got {tuple(reference.shape)}")
     device = features.device
     dtype = features.dtype if features.dtype in (torch.float32, torch.float64) else torch.float32
     feats = features.to(dtype)
     interp = is_interpolated.to(device, torch.bool)
     inst = instance.to(device, torch.long)
-    feats, interp, inst = _views(feats, interp, inst, view)
-
-    ones = torch.ones_like(inst)
-    num_interp = torch.zeros(num_instances, dtype=torch.long, device=device).index_add_(0, inst, interp.long())
-    num_total = torch.zeros(num_instances, dtype=torch.long, device=device).index_add_(0, inst, ones)
-    num_ref = num_total - num_interp
-
+    _, view_interp, view_inst = _views(feats, interp, inst, view)
+    num_ref, num_interp = _counts(view_interp, view_inst, num_instances)
+    if reference is not None:
+        weighed_ref = reference.to(device, torch.bool)
+    elif per_image:
+        weighed_ref = ~interp
+    else:
+        feats, interp, inst = _views(feats, interp, inst, view)
+        weighed_ref = ~interp
     w = torch.where(
-        interp, torch.tensor(interp_weight, dtype=dtype, device=device), torch.tensor(ref_weight, dtype=dtype, device=device)
+        weighed_ref, torch.tensor(ref_weight, dtype=dtype, device=device),
+        torch.tensor(interp_weight, dtype=dtype, device=device),
     )
     sums = torch.zeros(num_instances, feats.shape[1], dtype=dtype, device=device)
     sums.index_add_(0, inst, feats * w[:, None])
@@ -131,6 +157,35 @@ def _fuse(
     return FusedFeatures(features=out, has_features=has, num_reference=num_ref, num_interpolated=num_interp)
 
 
+def last_k_reference(
+    is_interpolated: Bool[Tensor, " p"], instance: Int[Tensor, " p"], k: int
+) -> Bool[Tensor, " p"]:
+    """The reference images that the authors' code weighs as reference views: of each proposal's reference images
+    (in batch order: views in frame order, then crop level), only the last ``k``.
+
+    Returns:
+        [P] bool, True at those images (never at an interpolated one).
+    """
+    if k < 0:
+        raise ValueError(f"k must be >= 0, got {k}")
+    p = is_interpolated.shape[0]
+    ref = ~is_interpolated.to(torch.bool)
+    inst = instance.to(torch.long)
+    out = torch.zeros(p, dtype=torch.bool, device=inst.device)
+    if p == 0 or not bool(ref.any()):
+        return out
+    rows = torch.nonzero(ref).flatten()  # batch order
+    owner = inst[rows]
+    order = torch.argsort(owner, stable=True)  # grouped by proposal, batch order inside
+    sorted_owner = owner[order]
+    total = torch.bincount(sorted_owner)
+    first = torch.cumsum(total, 0) - total
+    rank = torch.arange(rows.numel(), device=inst.device) - first[sorted_owner]  # 0 = first reference image
+    from_end = total[sorted_owner] - rank  # 1 = last reference image
+    out[rows[order[from_end <= k]]] = True
+    return out
+
+
 def wfb(
     features: Float[Tensor, "p d"],
     is_interpolated: Bool[Tensor, " p"],
@@ -139,6 +194,7 @@ def wfb(
     alpha: float = 0.5,
     n_interp: int = 1,
     view: Optional[Int[Tensor, " p"]] = None,
+    reference: Optional[Bool[Tensor, " p"]] = None,
 ) -> FusedFeatures:
     """Weighted Feature Balancing: F = normalise(Σ_ref f + (α / N_interp)·Σ_interp f̂) per proposal.
 
@@ -151,6 +207,8 @@ def wfb(
         n_interp: N_interp, interpolated poses per pair of consecutive reference poses; 0: no interpolated term.
         view: optional [P] view id; images with equal (instance, is_interpolated, view) are the levels of one view,
             averaged into one unit feature first (see the module's decisions).
+        reference: optional [P] bool, the images weighed 1 (the rest α / N_interp), every image a term of its own
+            (the authors' SAM path: :func:`last_k_reference`); None: the reference views.
 
     Returns:
         :class:`FusedFeatures` with M rows.
@@ -160,7 +218,7 @@ def wfb(
     if n_interp < 0:
         raise ValueError(f"n_interp must be >= 0, got {n_interp}")
     interp_weight = 0.0 if n_interp == 0 else float(alpha) / float(n_interp)
-    return _fuse(features, is_interpolated, instance, num_instances, 1.0, interp_weight, view)
+    return _fuse(features, is_interpolated, instance, num_instances, 1.0, interp_weight, view, reference=reference)
 
 
 def average(
@@ -170,9 +228,11 @@ def average(
     num_instances: int,
     view: Optional[Int[Tensor, " p"]] = None,
 ) -> FusedFeatures:
-    """Plain multi-view average (the ablation): F = normalise(mean of all view features), every view weighted
-    equally whether reference or interpolated. ``view`` as in :func:`wfb`."""
-    return _fuse(features, is_interpolated, instance, num_instances, 1.0, 1.0, view)
+    """Plain average (the ablation, OpenMask3D's fusion): F = normalise(mean of all image features), every image
+    weighted equally, reference or interpolated, so the k × 3 multi-level crops of OpenMask3D each count once
+    (its ``mean`` over the crops of the top-k views). ``view`` only counts the views (``num_reference`` /
+    ``num_interpolated``); it does not group the levels."""
+    return _fuse(features, is_interpolated, instance, num_instances, 1.0, 1.0, view, per_image=True)
 
 
 def fuse(
@@ -184,10 +244,12 @@ def fuse(
     alpha: float = 0.5,
     n_interp: int = 1,
     view: Optional[Int[Tensor, " p"]] = None,
+    reference: Optional[Bool[Tensor, " p"]] = None,
 ) -> FusedFeatures:
-    """:func:`wfb` or :func:`average` by name."""
+    """:func:`wfb` or :func:`average` by name (``reference``: WFB's, ignored by the average)."""
     if method == "wfb":
-        return wfb(features, is_interpolated, instance, num_instances, alpha=alpha, n_interp=n_interp, view=view)
+        return wfb(features, is_interpolated, instance, num_instances, alpha=alpha, n_interp=n_interp, view=view,
+                   reference=reference)
     if method == "average":
         return average(features, is_interpolated, instance, num_instances, view=view)
     raise ValueError(f"fusion method must be 'wfb' or 'average', got {method!r}")

@@ -196,3 +196,25 @@ def query(
     if top_k is not None:
         order = order[: max(0, int(top_k))]
     return [(int(i), float(scores[i])) for i in order.tolist()]
+
+
+def unseen_as_class0(labels: Int[Tensor, " m"], scores: Float[Tensor, " m"], unseen: Bool[Tensor, " m"],
+                     class_ids: Int[Tensor, " t"], confidence: Confidence) -> Tuple[Tensor, Tensor]:
+    """The authors' rule for proposals without a usable view: the first class of the queried list, confidence 1.0
+    under 'one' (as they write every confidence) and 0.0 under a ranking confidence (no feature to score, so they
+    rank last).
+
+    Args:
+        labels: [M] label ids of :func:`classify` (−1 where dropped).
+        scores: [M] its confidences.
+        unseen: [M] bool, the proposals without a fused feature.
+        class_ids: [C] label ids of the queried classes, in list order.
+        confidence: the confidence scheme.
+
+    Returns:
+        (labels [M], scores [M]) with the unseen proposals' entries replaced.
+    """
+    unseen = unseen.to(labels.device)
+    first = torch.as_tensor(class_ids[0], dtype=labels.dtype, device=labels.device)
+    value = torch.tensor(1.0 if confidence == "one" else 0.0, dtype=scores.dtype, device=scores.device)
+    return torch.where(unseen, first, labels), torch.where(unseen.to(scores.device), value, scores)

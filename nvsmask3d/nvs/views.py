@@ -113,12 +113,13 @@ def views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
     """The views and prompts of one scene's evaluation, from its resolved settings (``clip_size``: the side of the
     encoder's square input)."""
     return ViewsConfig(
-        visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k),
+        visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k, score=settings.view_score),
         n_interp=settings.n_interp,
         prompts=PromptConfig(
             kind=settings.prompt,
             multi_level=settings.multi_level,
             clip_size=clip_size,
+            clip_input=settings.clip_input,
             drop_occluded_views=settings.drop_occluded_views,
             min_mask_pixels=settings.min_mask_pixels,
         ),
@@ -183,6 +184,7 @@ def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsC
         scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
         depth_K=scene.depth_K,
         progress=True,
+        score=vis.score,
     )
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)

@@ -44,7 +44,7 @@ Typical use::
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Callable, List, Literal, NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 from jaxtyping import Bool, Float, Int
@@ -59,6 +59,10 @@ _EXACT_FLOAT32_COUNT = 1 << 24
 AUTO = 0  # max_elements: the device's default budget
 DEFAULT_MAX_ELEMENTS = {"cpu": 1 << 20, "cuda": 1 << 24}
 DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
+
+ViewScore = Literal["points", "pixels"]
+"""What a view's visibility score counts: the visible points (the paper) or the distinct pixels they hit
+(OpenMask3D)."""
 
 
 
@@ -84,6 +88,9 @@ class VisibilityConfig:
     max_elements: int = AUTO
     """Memory budget: (camera, point) pairs processed at once (about 150 bytes each at peak); 0: by device
     (2**20 on CPU, 2**24 on GPU)."""
+    score: ViewScore = "points"
+    """What a camera's score counts: 'points', the proposal's visible points (the paper), or 'pixels', the distinct
+    pixels those points project to (OpenMask3D)."""
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -182,14 +189,20 @@ def _visible_chunk(
     depth: Tensor,  # [c, hd, wd] compute device
     delta: float,
     depth_K: Optional[Tensor] = None,  # [c, 3, 3] compute dtype: the depth camera; None: K scaled
+    pixels: Optional[List[Tensor]] = None,
 ) -> Tensor:
-    """visible [c, n] bool for one chunk (no checks)."""
+    """visible [c, n] bool for one chunk (no checks). With ``pixels`` (a list), the [c, n] long linear index
+    floor(v)·W + floor(u) of every point's image pixel (meaningful where visible) is appended to it."""
     c = c2w.shape[0]
     hd, wd = depth.shape[1], depth.shape[2]
     uv, z = project_points(points, c2w, K)  # [c, n, 2], [c, n]
     u, v = uv[..., 0], uv[..., 1]
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (z > 0)  # NaN compares False
     zero = torch.zeros((), dtype=u.dtype, device=u.device)
+    if pixels is not None:
+        pu = torch.where(inside, u, zero).floor().to(torch.long).clamp_(0, w - 1)
+        pv = torch.where(inside, v, zero).floor().to(torch.long).clamp_(0, h - 1)
+        pixels.append(pv.mul_(w).add_(pu))
     if depth_K is not None:  # the depth camera's pixel of the same ray: K_d K⁻¹ (u, v, 1)
         A = depth_K @ torch.linalg.inv(K)  # [c, 3, 3], affine (last row 0, 0, 1)
         u, v = (A[:, 0, 0:1] * u + A[:, 0, 1:2] * v + A[:, 0, 2:3],
@@ -309,12 +322,17 @@ def visibility_scores(
     compute_dtype: torch.dtype = torch.float64,
     progress: bool = False,
     depth_K: Optional[Float[Tensor, "c 3 3"]] = None,
+    score: ViewScore = "points",
 ) -> Int[Tensor, "m c"]:
-    """Camera pose visibility scores: S[m, c] = number of proposal m's points visible from camera c.
+    """Camera pose visibility scores: S[m, c] = number of proposal m's points visible from camera c (``score``
+    'points', the paper), or the number of distinct image pixels (floor(u), floor(v)) those visible points fall in
+    (``score`` 'pixels', OpenMask3D's count: points that share a pixel count once).
 
     Only the union of the masks' points is projected; for every chunk of it and of the cameras the visibility
     [c, p] is built once and counted for all proposals at once, ``S[:, c] += masks[:, p] @ visible.T`` (a float32
-    product of 0/1 matrices, exact since point chunks hold fewer than 2**24 points).
+    product of 0/1 matrices, exact since point chunks hold fewer than 2**24 points). For 'pixels' every visible
+    (proposal, camera, pixel) triple of a chunk becomes one linear key, the keys of a camera chunk are made unique
+    over all point chunks (cameras are then the outer loop) and counted per (proposal, camera).
 
     Args:
         points: [N, 3] world points (the scene cloud; row i = point i of every mask).
@@ -332,6 +350,7 @@ def visibility_scores(
         compute_dtype: dtype of the projection (float64: results independent of device and chunking).
         progress: show a progress bar over the chunks.
         depth_K: [C, 3, 3] the depth camera at the depth resolution (ScanNet's depth sensor); None: K scaled.
+        score: 'points' or 'pixels' (see above).
 
     Returns:
         [M, C] int64 scores on the points' device. A proposal without points gets a zero row.
@@ -351,6 +370,8 @@ def visibility_scores(
         raise ValueError(f"masks must be bool, got {masks.dtype}")
     if not (delta >= 0):
         raise ValueError(f"delta must be >= 0, got {delta}")
+    if score not in ("points", "pixels"):
+        raise ValueError(f"score must be 'points' or 'pixels', got {score!r}")
     c = _check_cameras(c2w, K)
     _check_depth(depth, c)
     m = masks.shape[0]
@@ -369,7 +390,7 @@ def visibility_scores(
     Kd = None if depth_K is None else depth_K.to(device=dev, dtype=compute_dtype)
     w, h = int(image_size[0]), int(image_size[1])
     pc, cc = _chunk_sizes(nu, c, m, _budget(max_elements, dev), point_chunk, camera_chunk)
-    if depth.device == dev:  # points outer: each point chunk's mask block is built once
+    if depth.device == dev and score == "points":  # points outer: each point chunk's mask block is built once
         chunks = [(p0, c0) for p0 in range(0, nu, pc) for c0 in range(0, c, cc)]
     else:  # cameras outer: each depth chunk crosses devices once
         chunks = [(p0, c0) for c0 in range(0, c, cc) for p0 in range(0, nu, pc)]
@@ -377,16 +398,26 @@ def visibility_scores(
     def run(advance: Callable[[], None]) -> None:
         block_at, depth_at = -1, -1
         block = d = torch.empty(0)
-        for p0, c0 in chunks:
+        keys: List[Tensor] = []  # 'pixels': the unique (proposal, camera, pixel) keys of the camera chunk so far
+        for i, (p0, c0) in enumerate(chunks):
             p1, c1 = min(nu, p0 + pc), min(c, c0 + cc)
             if block_at != p0:  # the point chunk's proposal columns as a 0/1 float matrix [M, p]
                 block, block_at = masks[:, union[p0:p1]].to(torch.float32), p0
             if depth_at != c0:
                 d, depth_at = depth[c0:c1].to(dev), c0
+            pixels: Optional[List[Tensor]] = [] if score == "pixels" else None
             vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
-                                 None if Kd is None else Kd[c0:c1])  # [c, p]
-            counts = block @ vis.to(torch.float32).T  # [M, c], exact integers
-            scores[:, c0:c1] += counts.to(torch.long)
+                                 None if Kd is None else Kd[c0:c1], pixels)  # [c, p]
+            if pixels is None:
+                counts = block @ vis.to(torch.float32).T  # [M, c], exact integers
+                scores[:, c0:c1] += counts.to(torch.long)
+            else:
+                keys.append(_pixel_keys(block > 0, vis, pixels[0], w * h))
+                if i + 1 == len(chunks) or chunks[i + 1][1] != c0:  # the camera chunk is complete
+                    cell = torch.div(torch.unique(torch.cat(keys)), w * h, rounding_mode="floor")  # m·cc' + c
+                    span = c1 - c0
+                    scores[:, c0:c1] += torch.bincount(cell, minlength=m * span).view(m, span)
+                    keys = []
             advance()
 
     if progress:
@@ -397,6 +428,29 @@ def visibility_scores(
     else:
         run(lambda: None)
     return scores
+
+
+def _pixel_keys(member: Tensor, vis: Tensor, pixel: Tensor, hw: int) -> Tensor:
+    """The unique keys (m·c' + c)·hw + pixel of every visible (proposal, camera, pixel) of one chunk.
+
+    Args:
+        member: [M, p] bool, the chunk's points of every proposal.
+        vis: [c', p] bool visibility of the chunk's points in its cameras.
+        pixel: [c', p] long image pixel of every point (floor(v)·W + floor(u)).
+        hw: W·H.
+    """
+    cams = vis.shape[0]
+    owner_p, owner_m = torch.nonzero(member.T, as_tuple=True)  # sorted by point: each point's proposals
+    per_point = torch.bincount(owner_p, minlength=member.shape[1])  # [p]
+    start = torch.cumsum(per_point, 0) - per_point
+    vc, vp = torch.nonzero(vis, as_tuple=True)  # the visible (camera, point) pairs
+    reps = per_point[vp]
+    pair = torch.repeat_interleave(torch.arange(vp.numel(), device=vp.device), reps)  # one row per (pair, proposal)
+    first = torch.cumsum(reps, 0) - reps
+    offset = torch.arange(pair.numel(), device=vp.device) - first[pair]
+    prop = owner_m[start[vp[pair]] + offset]
+    key = (prop * cams + vc[pair]) * hw + pixel[vc[pair], vp[pair]]
+    return torch.unique(key)
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -78,6 +78,23 @@ class EvalConfig:
     """Fewest object pixels that keep a view: always for reference views, and for interpolated views with
     --drop-occluded-views (without it one rendered pixel keeps an interpolated view, the paper's protocol). The
     reference-view rule is ours: a crop of a few pixels gives CLIP nothing to recognise (docs/method.md#prompts)."""
+    view_score: Literal["points", "pixels"] = "points"
+    """What ranks a proposal's candidate views: 'points', the number of its points a camera sees (the paper), or
+    'pixels', the number of distinct image pixels those points fall in (OpenMask3D; points sharing a pixel count
+    once)."""
+    clip_input: Literal["stretch", "center-crop"] = "stretch"
+    """How a prompt crop becomes CLIP's square input: 'stretch' the whole crop to the square (ours: nothing of an
+    elongated object is cut), or 'center-crop' its centred square of side min(w, h), as CLIP's own preprocess
+    (resize the shorter side, centre crop) that OpenMask3D uses (docs/method.md#prompts)."""
+    unseen: Literal["drop", "class0"] = "drop"
+    """A proposal with no usable view: 'drop' it (ours: counted as dropped, never given a class), or give it the
+    first class of the queried list with confidence 1 ('one') or 0 (ranking confidences), as the authors' code
+    does (it then counts in AP as a prediction)."""
+    sam_reference_crops: Literal["all", "last-k"] = "all"
+    """With --sam, which reference crops WFB weighs as reference views: 'all' (the paper: every level of the k
+    reference views, one view each), or 'last-k', as the authors' code: of the 3k level crops (in frame order,
+    then level) only the last k get the reference weight 1, the others the interpolated weight α/N_interp, each
+    crop a term of its own."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
     hash_inputs: bool = False

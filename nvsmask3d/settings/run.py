@@ -72,6 +72,14 @@ class RunSettings:
     """Interpolated views cut by the occlusion test and dropped when too small."""
     min_mask_pixels: int
     """Fewest object pixels that keep a view."""
+    view_score: str
+    """'points' (visible points per camera, the paper) or 'pixels' (distinct pixels they hit, OpenMask3D)."""
+    clip_input: str
+    """'stretch' (crop stretched to CLIP's square) or 'center-crop' (its centred square, CLIP's preprocess)."""
+    unseen: str
+    """'drop' (proposals with no usable view are dropped) or 'class0' (given the list's first class)."""
+    sam_reference_crops: str
+    """With SAM: 'all' reference crops weigh as reference views, or only the 'last-k' (the authors' code)."""
     class_list: str
     """The dataset's class list the labels are scored against (or 'vocabulary')."""
     vocabulary: Optional[Tuple[str, ...]]
@@ -146,6 +154,10 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         confidence=options.confidence,
         drop_occluded_views=bool(options.drop_occluded_views),
         min_mask_pixels=int(options.min_mask_pixels),
+        view_score=options.view_score,
+        clip_input=options.clip_input,
+        unseen=options.unseen,
+        sam_reference_crops=options.sam_reference_crops,
         class_list="vocabulary" if options.vocabulary is not None else defaults.class_list,
         vocabulary=tuple(vocabulary) if vocabulary is not None else None,
         batched=bool(options.batched),

@@ -19,7 +19,7 @@ from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.nvs.prompts.batch import views_per_chunk
-from nvsmask3d.nvs.prompts.crops import crop_and_resize, gather_patches
+from nvsmask3d.nvs.prompts.crops import ClipInput, crop_and_resize, gather_patches
 from nvsmask3d.nvs.prompts.masks import box_wh, close_mask
 
 
@@ -38,6 +38,8 @@ class BlurSettings(Protocol):
     closing_kernel: int
     """Max-pool kernel (odd) of the mask's closing."""
     max_chunk_bytes: int
+    clip_input: ClipInput
+    """'stretch' or 'center-crop' (:func:`~nvsmask3d.nvs.prompts.crops.crop_and_resize`)."""
     """Working-memory budget of one chunk."""
 
 
@@ -144,6 +146,7 @@ def blur_prompts(
         closed = close_mask(mask_patch[..., 0], config.closing_kernel, max_chunk_bytes=config.max_chunk_bytes)
         blurred = blur_reverse_mask(img_patch, closed, config.blur_kernel, config.blur_sigma)
         local = sq[sel] - torch.stack([ox, oy, ox, oy], dim=1)
-        out[sel] = crop_and_resize(blurred, local, S, max_chunk_bytes=config.max_chunk_bytes)
+        out[sel] = crop_and_resize(blurred, local, S, max_chunk_bytes=config.max_chunk_bytes,
+                                   clip_input=config.clip_input)
         c0 += step
     return out

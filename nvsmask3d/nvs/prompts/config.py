@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Literal, Tuple
 
 from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES
+from nvsmask3d.nvs.prompts.crops import ClipInput
 from nvsmask3d.nvs.prompts.kinds import PROMPT_KINDS, PromptKindSpec, ReferenceKind
 from nvsmask3d.settings.prompt_kinds import PromptKind
 
@@ -53,6 +54,9 @@ class PromptConfig:
     (a 3-pixel crop of a top-k view gives CLIP nothing to recognise)."""
     clip_size: int = 336
     """Side of the square CLIP input (ViT-L-14-336: 336)."""
+    clip_input: ClipInput = "stretch"
+    """How every crop becomes that square: 'stretch' (ours) or 'center-crop' (its centred square, CLIP's
+    preprocess as OpenMask3D runs it)."""
     blur_kernel: int = 41
     """Gaussian blur kernel size (odd) of the blur reverse mask."""
     blur_sigma: float = 5.0
@@ -86,6 +90,8 @@ class PromptConfig:
             raise ValueError(f"PromptConfig.reference_kind must be {names}, got {self.reference_kind!r}")
         if self.occlusion not in ("object-render", "points"):
             raise ValueError(f"PromptConfig.occlusion must be 'object-render' or 'points', got {self.occlusion!r}")
+        if self.clip_input not in ("stretch", "center-crop"):
+            raise ValueError(f"PromptConfig.clip_input must be 'stretch' or 'center-crop', got {self.clip_input!r}")
         if self.levels < 1:
             raise ValueError(f"PromptConfig.levels must be >= 1, got {self.levels}")
         if self.clip_size < 1:

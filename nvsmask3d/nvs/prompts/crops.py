@@ -1,9 +1,13 @@
 """Crops: boxes cut out of images and resized to the square CLIP input, batched; OpenMask3D's multi-level boxes.
 
 Decisions (docs/method.md#prompts):
-    * Crop aspect: a crop is resized to the S × S CLIP input directly (stretched), never centre-cropped: CLIP's
-      own resize-shorter-side + centre-crop would cut an elongated object (a sofa, a shelf) in half, while a
-      stretch keeps all of it; the box is tight around the object so the distortion is the object's own aspect.
+    * Crop aspect: by default (``clip_input`` 'stretch') a crop is resized to the S × S CLIP input directly
+      (stretched): CLIP's own resize-shorter-side + centre-crop would cut an elongated object (a sofa, a shelf) in
+      half, while a stretch keeps all of it; the box is tight around the object so the distortion is the object's
+      own aspect. 'center-crop' is CLIP's preprocess as OpenMask3D runs it: the box's centred square of side
+      min(w, h) (offset (w − side) // 2, (h − side) // 2, :func:`center_square_boxes`), resized to S × S, which is
+      resizing the shorter side to S and cutting the centre S × S out of it (up to the half-pixel rounding of the
+      cut).
       Resizing is bilinear from the box's own pixels only (no bleeding of neighbours) and anti-aliased like
       roi_align: each output pixel averages ``ss × ss`` bilinear samples, ss = ceil(box side / S) ≤ 8,
       computed as two batched matrix products per chunk of crops.
@@ -20,7 +24,7 @@ Images are channels-last ``[V, H, W, 3]`` floats in 0..1 (or uint8); crops come 
 
 from __future__ import annotations
 
-from typing import Optional, Tuple, Union
+from typing import Literal, Optional, Tuple, Union
 
 import torch
 from jaxtyping import Float, Int
@@ -59,6 +63,24 @@ def multi_level_boxes(
     return torch.stack([x0, y0, x1, y1], dim=-1)
 
 
+ClipInput = Literal["stretch", "center-crop"]
+"""How a crop becomes the square CLIP input: stretched whole, or its centred square (CLIP's preprocess)."""
+
+
+def center_square_boxes(boxes: Int[Tensor, "p 4"]) -> Int[Tensor, "p 4"]:
+    """The centred square of every box: side s = min(w, h), (x0 + (w − s) // 2, y0 + (h − s) // 2, ... + s).
+
+    Returns:
+        [P, 4] long, inside the boxes.
+    """
+    b = boxes.to(torch.long)
+    w, h = box_wh(b)
+    side = torch.minimum(w, h)
+    x0 = b[:, 0] + torch.div(w - side, 2, rounding_mode="floor")
+    y0 = b[:, 1] + torch.div(h - side, 2, rounding_mode="floor")
+    return torch.stack([x0, y0, x0 + side, y0 + side], dim=1)
+
+
 def crop_and_resize(
     images: Union[Float[Tensor, "v h w 3"], Int[Tensor, "v h w 3"]],
     boxes: Union[Int[Tensor, "v 4"], Int[Tensor, "v l 4"], Int[Tensor, "p 4"]],
@@ -67,6 +89,7 @@ def crop_and_resize(
     image_index: Optional[Int[Tensor, " p"]] = None,
     antialias: bool = True,
     max_chunk_bytes: Optional[int] = DEFAULT_MAX_CHUNK_BYTES,
+    clip_input: ClipInput = "stretch",
 ) -> Float[Tensor, "p 3 size size"]:
     """Crop boxes out of images and resize every crop to ``size × size`` (the CLIP input), batched.
 
@@ -86,6 +109,8 @@ def crop_and_resize(
         image_index: [P] long, the image of every box (then boxes is [P, 4]).
         antialias: supersample when a box is larger than the output.
         max_chunk_bytes: working-memory budget (crops are processed in chunks).
+        clip_input: 'stretch' the box to the square, or 'center-crop' its centred square
+            (:func:`center_square_boxes`, CLIP's preprocess).
 
     Returns:
         [P, 3, S, S] float (float32 for uint8 images, else the images' dtype) on the images' device.
@@ -108,6 +133,10 @@ def crop_and_resize(
         image_index = image_index.to(device=dev, dtype=torch.long)
         assert image_index.shape == (boxes.shape[0],), (tuple(image_index.shape), tuple(boxes.shape))
     boxes = boxes.to(device=dev, dtype=torch.long)
+    if clip_input not in ("stretch", "center-crop"):
+        raise ValueError(f"clip_input must be 'stretch' or 'center-crop', got {clip_input!r}")
+    if clip_input == "center-crop":
+        boxes = center_square_boxes(boxes)
     out_dtype = images.dtype if images.dtype.is_floating_point else torch.float32
     P = boxes.shape[0]
     out = torch.empty((P, 3, size, size), dtype=out_dtype, device=dev)

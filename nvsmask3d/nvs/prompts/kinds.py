@@ -112,7 +112,7 @@ def _crop(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor
     b = multi_level_boxes(boxes, W, H, L, config.level_expansion) if L > 1 else boxes[:, None]
     imgs = crop_and_resize(
         views.images, b.reshape(-1, 4), config.clip_size,
-        image_index=idx.repeat_interleave(L), max_chunk_bytes=config.max_chunk_bytes,
+        image_index=idx.repeat_interleave(L), max_chunk_bytes=config.max_chunk_bytes, clip_input=config.clip_input,
     )
     levels = torch.arange(L, device=idx.device).repeat(idx.numel())
     return idx.repeat_interleave(L), levels, imgs
@@ -136,7 +136,8 @@ def _segmented(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[T
         )
         b, _ = mask_boxes(views.object_masks.to(masks.device)[idx] | masks[idx])
     src = views.object_images.to(device=images.device, dtype=images.dtype)
-    imgs = crop_and_resize(src, b, config.clip_size, image_index=idx, max_chunk_bytes=config.max_chunk_bytes)
+    imgs = crop_and_resize(src, b, config.clip_size, image_index=idx, max_chunk_bytes=config.max_chunk_bytes,
+                           clip_input=config.clip_input)
     return idx, torch.zeros_like(idx), imgs
 
 
