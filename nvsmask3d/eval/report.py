@@ -61,6 +61,7 @@ def results_report(
                 "proposals": r.num_proposals,
                 "labelled": int(r.label_ids.numel()),
                 "dropped_no_view": r.dropped_no_view,
+                "unseen_class0": r.unseen_class0,
                 "cached_features": r.cached_features,
                 "timings_s": r.timings,
                 "settings": r.settings.record() if r.settings is not None else None,

@@ -298,3 +298,18 @@ def test_eval_save_prompts_writes_the_sheets_of_the_encoded_prompts_and_records_
     ids = torch.cat([encoded.instance, encoded.dropped_instance]).unique().tolist()
     assert [p.name for p in sheets] == [f"proposal_{i:04d}.png" for i in ids]
     assert torch.equal(encoded.images, double.batches[0].images)  # the same prompts as the cached features
+
+
+def test_the_anchors_departures_reach_the_view_and_prompt_settings() -> None:
+    """--view-score reaches VisibilityConfig, --clip-input PromptConfig; the paper's values by default."""
+    from nvsmask3d.datasets.registry import get_profile
+    from nvsmask3d.nvs.views import views_config
+    from nvsmask3d.settings.eval_options import EvalConfig
+    from nvsmask3d.settings.run import resolve_run_settings
+
+    replica = get_profile("replica").defaults
+    paper = views_config(resolve_run_settings(EvalConfig(), replica, "replica", True))
+    assert (paper.visibility.score, paper.prompts.clip_input) == ("points", "stretch")
+    departed = views_config(resolve_run_settings(EvalConfig(view_score="pixels", clip_input="center-crop"),
+                                                 replica, "replica", True))
+    assert (departed.visibility.score, departed.prompts.clip_input) == ("pixels", "center-crop")

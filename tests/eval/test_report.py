@@ -47,3 +47,18 @@ def test_an_option_is_recorded_as_an_option() -> None:
     assert report["config"]["top_k"] == 7 and report["config"]["sources"]["top_k"] == "option"
     delta = get_profile("replica").defaults.depth_tolerance
     assert settings_line([result]) == f"settings: top-k 7, δ {delta} (δ from the replica defaults)"
+
+
+def test_the_anchors_departures_reach_results_json() -> None:
+    """--view-score, --clip-input, --unseen and --sam-reference-crops are recorded in config and every scene's
+    settings, the paper's values by default."""
+    paper = EvalConfig()
+    assert (paper.view_score, paper.clip_input, paper.unseen, paper.sam_reference_crops) == (
+        "points", "stretch", "drop", "all")
+    options = EvalConfig(view_score="pixels", clip_input="center-crop", unseen="class0", sam_reference_crops="last-k")
+    report = json.loads(json.dumps(results_report([_result("replica", options)], None, options,
+                                                  ClipConfig(device="cpu"), ["s0"], False)))
+    expected = {"view_score": "pixels", "clip_input": "center-crop", "unseen": "class0", "sam_reference_crops": "last-k"}
+    for where in (report["config"], report["scenes"]["s0"]["settings"]):
+        assert {k: where[k] for k in expected} == expected
+    assert report["scenes"]["s0"]["unseen_class0"] == 0

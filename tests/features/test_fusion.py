@@ -176,3 +176,50 @@ def test_argument_checks():
         wfb(f, torch.tensor([False, True]), torch.tensor([0, 1]), 2, alpha=-1.0)
     with pytest.raises(ValueError):
         wfb(f, torch.tensor([False]), torch.tensor([0, 1]), 2)
+
+
+def test_average_is_the_mean_of_every_crop_as_openmask3d():
+    """OpenMask3D's fusion: the mean of the k × 3 level crops' unit features, each crop once, even where view ids
+    group the levels (WFB's grouping would average the levels of a view first)."""
+    gen = torch.Generator().manual_seed(11)
+    feats = F.normalize(torch.randn(7, 5, generator=gen), dim=-1)
+    interp = torch.tensor([False] * 6 + [True])
+    inst = torch.zeros(7, dtype=torch.long)
+    view = torch.tensor([2, 2, 2, 8, 8, 8, 0])  # two reference views of 3 levels, one interpolated view
+    fused = average(feats, interp, inst, 1, view=view)
+    assert torch.allclose(fused.features[0], F.normalize(feats.mean(0), dim=-1), atol=1e-6)
+    assert fused.num_reference.tolist() == [2] and fused.num_interpolated.tolist() == [1]
+    grouped = F.normalize(F.normalize(feats[:3].sum(0), dim=-1) + F.normalize(feats[3:6].sum(0), dim=-1)
+                          + feats[6], dim=-1)
+    assert not torch.allclose(fused.features[0], grouped, atol=1e-4)  # the grouped mean is another feature
+
+
+def test_last_k_reference_keeps_only_the_last_k_reference_crops():
+    """The authors' SAM path: of each proposal's reference crops (batch order), only the last k count as
+    reference views; interpolated images never do."""
+    from nvsmask3d.features.fusion import last_k_reference
+
+    interp = torch.tensor([False, False, True, False, False, False, False, False, False])
+    inst = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1, 0])
+    # proposal 0: reference crops at 0, 1, 3, 4, 5, 8 → the last 2 are 5 and 8; proposal 1: 6, 7 (both)
+    assert last_k_reference(interp, inst, 2).tolist() == [False, False, False, False, False, True, True, True, True]
+    assert not last_k_reference(interp, inst, 0).any()
+    assert last_k_reference(interp, inst, 9).tolist() == (~interp).tolist()
+
+
+def test_wfb_with_last_k_reference_weighs_the_other_crops_as_interpolated():
+    """k = 2 views of 3 levels (6 crops) and 2 interpolated views, α 0.5, N_interp 2: the last 2 crops weigh 1,
+    the first 4 crops and both interpolated views α / N_interp = 0.25, every image a term of its own."""
+    from nvsmask3d.features.fusion import last_k_reference
+
+    gen = torch.Generator().manual_seed(12)
+    feats = F.normalize(torch.randn(8, 4, generator=gen), dim=-1)
+    interp = torch.tensor([False] * 6 + [True, True])
+    inst = torch.zeros(8, dtype=torch.long)
+    view = torch.tensor([3, 3, 3, 5, 5, 5, 0, 1])
+    ref = last_k_reference(interp, inst, 2)
+    assert ref.tolist() == [False, False, False, False, True, True, False, False]
+    fused = fuse(feats, interp, inst, 1, alpha=0.5, n_interp=2, view=view, reference=ref)
+    expected = F.normalize(feats[4] + feats[5] + 0.25 * (feats[:4].sum(0) + feats[6:].sum(0)), dim=-1)
+    assert torch.allclose(fused.features[0], expected, atol=1e-6)
+    assert fused.num_reference.tolist() == [2] and fused.num_interpolated.tolist() == [2]

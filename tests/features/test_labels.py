@@ -164,3 +164,21 @@ def test_classify_checks_shapes():
         classify(torch.zeros(2, 3), torch.ones(2, dtype=torch.bool), torch.zeros(4, 5), torch.arange(4))
     with pytest.raises(ValueError):
         classify(torch.zeros(2, 3), torch.ones(2, dtype=torch.bool), torch.zeros(4, 3), torch.arange(3))
+
+
+@pytest.mark.parametrize("confidence,score", [("one", 1.0), ("softmax", 0.0), ("cosine", 0.0)])
+def test_unseen_class0_keeps_the_proposal_with_the_first_class(confidence, score):
+    """--unseen class0 (the authors' code): a proposal without a feature gets the list's first class, confidence
+    1 under 'one' and 0 under a ranking confidence; the others keep their labels and scores."""
+    from nvsmask3d.features.labels import classify, unseen_as_class0
+
+    text = F.normalize(torch.eye(3), dim=-1)
+    feats = torch.tensor([[0.0, 1.0, 0.0], [float("nan")] * 3, [0.0, 0.0, 1.0]])
+    has = torch.tensor([True, False, True])
+    ids = torch.tensor([5, 9, 12])
+    labels, scores, _ = classify(feats, has, text, ids, confidence=confidence)
+    assert labels.tolist() == [9, -1, 12]
+    new_labels, new_scores = unseen_as_class0(labels, scores, ~has, ids, confidence)
+    assert new_labels.tolist() == [9, 5, 12]
+    assert new_scores[1].item() == score
+    assert torch.equal(new_scores[[0, 2]], scores[[0, 2]])

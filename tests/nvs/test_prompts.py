@@ -539,3 +539,43 @@ def test_cpu_gpu_agree():
         for name in ("is_interpolated", "instance", "camera", "level", "kind", "dropped_camera"):
             assert torch.equal(getattr(a, name), getattr(g, name).cpu()), (kind, name)
         assert torch.allclose(a.images, g.images.cpu(), atol=1e-4), kind
+
+
+def test_center_crop_input_is_the_centred_square_of_the_crop():
+    """--clip-input center-crop: an 8x4 box becomes its centred 4x4 square (offset (8 - 4) // 2 = 2), resized
+    like any crop; a 5x2 box its 2x2 square at offset (5 - 2) // 2 = 1; a square box is left as it is."""
+    from nvsmask3d.nvs.prompts.crops import center_square_boxes
+
+    gen = torch.Generator().manual_seed(3)
+    images = torch.rand((2, 10, 12, 3), generator=gen)
+    boxes = torch.tensor([[1, 3, 9, 7], [4, 0, 9, 2]])
+    manual = torch.tensor([[3, 3, 7, 7], [5, 0, 7, 2]])
+    assert center_square_boxes(boxes).tolist() == manual.tolist()
+    assert center_square_boxes(torch.tensor([[2, 2, 5, 5]])).tolist() == [[2, 2, 5, 5]]
+    centred = crop_and_resize(images, boxes, 4, clip_input="center-crop")
+    assert torch.equal(centred, crop_and_resize(images, manual, 4))
+    # the 4x4 square at output size 4 is the pixels themselves
+    assert torch.equal(centred[0], images[0, 3:7, 3:7].permute(2, 0, 1))
+    with pytest.raises(ValueError, match="clip_input must be"):
+        crop_and_resize(images, boxes, 4, clip_input="pad")
+
+
+def test_center_crop_reaches_every_prompt_kind():
+    """PromptConfig.clip_input cuts crop, blur and segmented-Gaussian prompts alike."""
+    V, H, W = 3, 12, 16
+    gen = torch.Generator().manual_seed(5)
+    images = torch.rand((V, H, W, 3), generator=gen)
+    masks = torch.zeros((V, H, W), dtype=torch.bool)
+    masks[:, 4:8, 2:14] = True  # a wide object: 12 x 4
+    interp = torch.tensor([False, True, True])
+    args = (images, masks, interp, torch.zeros(V, dtype=torch.long), torch.arange(V))
+    for kind in ("crop", "blur", "segmented-gaussian"):
+        stretch = build_prompts(*args, PromptConfig(kind=kind, clip_size=8), object_images=images)
+        centre = build_prompts(*args, PromptConfig(kind=kind, clip_size=8, clip_input="center-crop"),
+                               object_images=images)
+        assert stretch.images.shape == centre.images.shape
+        assert not torch.equal(stretch.images[1], centre.images[1]), kind
+    crop = build_prompts(*args, PromptConfig(kind="crop", clip_size=4, clip_input="center-crop"))
+    assert torch.equal(crop.images[0], images[0, 4:8, 6:10].permute(2, 0, 1))  # box x 2..14 → square x 6..10
+    with pytest.raises(ValueError, match="clip_input"):
+        PromptConfig(clip_input="pad")

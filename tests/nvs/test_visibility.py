@@ -479,3 +479,63 @@ def test_room0_cpu_gpu_identical(room0):
     mixed = visibility_scores(*gpu_args[:5], r["depth"], 0.4, point_chunk=4093, camera_chunk=7)
     assert torch.equal(cpu, mixed.cpu())
     assert torch.equal(top_k_views(cpu, 15, r["frames"]).views, top_k_views(gpu, 15, r["frames"]).views.cpu())
+
+
+# ----------------------------------------------------------------------------------------------------------
+# View score by distinct pixels (OpenMask3D) against points (the paper)
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _tiny_camera():
+    """A 4x2 image, f = 1, principal point (2, 1); camera 0 the identity (looks down -z), camera 1 turned to look
+    down +z, so it sees none of the points (all at z < 0)."""
+    c2w = torch.stack([torch.eye(4)[:3], torch.diag(torch.tensor([-1.0, 1.0, -1.0, 1.0]))[:3]])
+    K = torch.tensor([[1.0, 0.0, 2.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]]).expand(2, 3, 3).contiguous()
+    # at depth 1: u = x + 2, v = -y + 1
+    points = torch.tensor([
+        [-1.9, 0.9, -1.0],  # u 0.1, v 0.1: pixel (0, 0)
+        [-1.4, 0.6, -1.0],  # u 0.6, v 0.4: pixel (0, 0) too (shares it with the first)
+        [0.5, -0.5, -1.0],  # u 2.5, v 1.5: pixel (2, 1)
+        [1.5, 0.5, -1.0],   # u 3.5, v 0.5: pixel (3, 0)
+        [1.5, 0.5, -3.0],   # behind the depth surface (z 3 against depth 1): not visible
+    ], dtype=torch.float64)
+    depth = torch.ones((2, 2, 4))
+    masks = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 0, 0, 0], [0, 1, 0, 1, 1]], dtype=torch.bool)
+    return points, masks, c2w, K, depth
+
+
+@pytest.mark.parametrize("chunks", [{}, {"point_chunk": 1, "camera_chunk": 1}, {"point_chunk": 2}])
+def test_view_score_pixels_counts_a_shared_pixel_once(chunks):
+    points, masks, c2w, K, depth = _tiny_camera()
+    by_points = visibility_scores(points, masks, c2w, K, (4, 2), depth, 0.1, **chunks)
+    by_pixels = visibility_scores(points, masks, c2w, K, (4, 2), depth, 0.1, score="pixels", **chunks)
+    assert by_points.tolist() == [[4, 0], [2, 0], [2, 0]]
+    assert by_pixels.tolist() == [[3, 0], [1, 0], [2, 0]]  # points 0 and 1 share pixel (0, 0)
+
+
+def test_view_score_pixels_on_depth_at_another_resolution_counts_rgb_pixels():
+    points, masks, c2w, K, depth = _tiny_camera()
+    half = depth[:, :1, :2]  # 2x1 depth map: the pixels counted are still the 4x2 image's
+    assert visibility_scores(points, masks, c2w, K, (4, 2), half, 0.1, score="pixels").tolist() == [
+        [3, 0], [1, 0], [2, 0]]
+
+
+def test_view_score_is_checked():
+    points, masks, c2w, K, depth = _tiny_camera()
+    with pytest.raises(ValueError, match="score must be 'points' or 'pixels'"):
+        visibility_scores(points, masks, c2w, K, (4, 2), depth, 0.1, score="area")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_view_score_pixels_on_gpu_equals_cpu():
+    gen = torch.Generator().manual_seed(0)
+    points = torch.rand((2000, 3), generator=gen, dtype=torch.float64) * 2 - torch.tensor([1.0, 1.0, 3.0],
+                                                                                       dtype=torch.float64)
+    masks = torch.rand((7, 2000), generator=gen) < 0.3
+    c2w = torch.eye(4)[:3].expand(3, 3, 4).contiguous()
+    K = torch.tensor([[8.0, 0.0, 8.0], [0.0, 8.0, 6.0], [0.0, 0.0, 1.0]]).expand(3, 3, 3).contiguous()
+    depth = torch.full((3, 12, 16), 2.0)
+    cpu = visibility_scores(points, masks, c2w, K, (16, 12), depth, 1.5, score="pixels", point_chunk=300)
+    gpu = visibility_scores(points.cuda(), masks.cuda(), c2w.cuda(), K.cuda(), (16, 12), depth.cuda(), 1.5,
+                            score="pixels")
+    assert cpu.sum() > 0 and torch.equal(cpu, gpu.cpu())

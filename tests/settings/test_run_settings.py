@@ -90,3 +90,17 @@ def test_every_dataset_profile_resolves_to_its_own_values():
         s = resolve_run_settings(EvalConfig(), defaults, name, has_sensor_depth=True)
         assert (s.top_k, s.depth_threshold, s.class_list) == (defaults.top_k, defaults.depth_tolerance,
                                                               defaults.class_list), name
+
+
+def test_the_anchors_departures_resolve_and_key_the_caches_as_they_act():
+    """The four departures land in RunSettings; those that change a prompt (view score, CLIP input) key the feature
+    cache, those that act after the features (unseen, reference-crop weighting) do not; all key the label cache."""
+    from nvsmask3d.eval.feature_cache import NOT_FEATURE_FIELDS
+    from nvsmask3d.eval.label_cache import NOT_LABEL_FIELDS
+
+    s = resolve_run_settings(EvalConfig(view_score="pixels", clip_input="center-crop", unseen="class0",
+                                        sam_reference_crops="last-k"), REPLICA, "replica", True)
+    assert (s.view_score, s.clip_input, s.unseen, s.sam_reference_crops) == ("pixels", "center-crop", "class0", "last-k")
+    assert {"view_score", "clip_input"}.isdisjoint(NOT_FEATURE_FIELDS)
+    assert {"unseen", "sam_reference_crops"} <= NOT_FEATURE_FIELDS
+    assert {"view_score", "clip_input", "unseen", "sam_reference_crops"}.isdisjoint(NOT_LABEL_FIELDS)
