@@ -254,7 +254,6 @@ def evaluate_scene(
     )
 
 
-
 def score_results(results: List[SceneResult], class_list: ClassList) -> Optional[Dict]:
     """AP / AP50 / AP25 pooled over the scenes and per scene (None when no scene has ground truth)."""
     with_gt = [r for r in results if r.gt_ids is not None]

@@ -134,14 +134,14 @@ def _fuse(
     feats = features.to(dtype)
     interp = is_interpolated.to(device, torch.bool)
     inst = instance.to(device, torch.long)
-    _, view_interp, view_inst = _views(feats, interp, inst, view)
-    num_ref, num_interp = _counts(view_interp, view_inst, num_instances)
+    grouped = _views(feats, interp, inst, view)
+    num_ref, num_interp = _counts(grouped[1], grouped[2], num_instances)
     if reference is not None:
         weighed_ref = reference.to(device, torch.bool)
     elif per_image:
         weighed_ref = ~interp
     else:
-        feats, interp, inst = _views(feats, interp, inst, view)
+        feats, interp, inst = grouped
         weighed_ref = ~interp
     w = torch.where(
         weighed_ref, torch.tensor(ref_weight, dtype=dtype, device=device),
