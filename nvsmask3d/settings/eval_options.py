@@ -120,6 +120,25 @@ class EvalConfig:
     """Which AP leads results.json's top level and the printed table: 'scene-mean' (the mean of the per-scene APs)
     or 'pooled' (all scenes in one precision-recall curve, ScanNet's benchmark). Both are always reported; default:
     the dataset's (pooled on ScanNet and ScanNet200, scene mean elsewhere; docs/evaluation.md)."""
+    view_score: Annotated[Optional[Literal["points", "pixels"]], tyro.conf.arg(metavar="{points,pixels}")] = None
+    """What ranks a proposal's candidate views: 'points', the number of its points a camera sees, or 'pixels', the
+    number of distinct image pixels those points fall in (points sharing a pixel count once) (default: the
+    protocol's; paper: points; openmask3d: pixels)."""
+    clip_input: Annotated[Optional[Literal["stretch", "center-crop"]],
+                          tyro.conf.arg(metavar="{stretch,center-crop}")] = None
+    """How a prompt crop becomes CLIP's square input: 'stretch' the whole crop to the square (nothing of an
+    elongated object is cut), or 'center-crop' its centred square of side min(w, h), as CLIP's own preprocess
+    (resize the shorter side, centre crop) (default: the protocol's; paper: stretch; openmask3d: center-crop;
+    docs/method.md#prompts)."""
+    unseen: Annotated[Optional[Literal["drop", "class0"]], tyro.conf.arg(metavar="{drop,class0}")] = None
+    """A proposal with no usable view: 'drop' it (counted as dropped, never given a class), or give it the first
+    class of the queried list with confidence 1 ('one') or 0 (ranking confidences), so it counts in AP as a
+    prediction (default: the protocol's; paper: drop; authors: class0)."""
+    sam_reference_crops: Annotated[Optional[Literal["all", "last-k"]], tyro.conf.arg(metavar="{all,last-k}")] = None
+    """With SAM, which reference crops WFB weighs as reference views: 'all' (every level of the k reference
+    views, one view each), or 'last-k': of the 3k level crops (in frame order, then level) only the last k get
+    the reference weight 1, the others the interpolated weight α/N_interp, each crop a term of its own (default:
+    the protocol's; paper: all; authors: last-k)."""
     use_cache: bool = True
     """Reuse cached prompt features when the configuration and the input files that made them are unchanged."""
     hash_inputs: bool = False

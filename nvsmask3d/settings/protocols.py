@@ -62,6 +62,10 @@ PAPER_VALUES: Mapping[str, Any] = {
     "proposal_max_count": None,
     "proposal_dbscan_eps": None,
     "query_names": "evaluated",
+    "view_score": "points",
+    "clip_input": "stretch",
+    "unseen": "drop",
+    "sam_reference_crops": "all",
 }
 """The NVSMask3D paper's value of every protocol field (docs/protocols.md gives the section of each)."""
 
@@ -73,7 +77,7 @@ PROTOCOLS: Dict[str, Protocol] = {
     "authors": Protocol(
         "authors",
         "what the NVSMask3D authors' released code does where it departs from the paper",
-        {**PAPER_VALUES, "prompt": "crop"},
+        {**PAPER_VALUES, "prompt": "crop", "unseen": "class0", "sam_reference_crops": "last-k"},
         train_steps=20000,
         not_offered=("ScanNet++ with every COLMAP image and the raw fisheye render_depth/ (a dataparser choice: "
                      "the ScanNet++ dataparser's options, not an evaluation setting)",),
@@ -83,7 +87,7 @@ PROTOCOLS: Dict[str, Protocol] = {
         "OpenMask3D's ScanNet200 evaluation (no novel views, SAM with 3 crop levels, averaged CLIP features)",
         {**PAPER_VALUES, "n_interp": 0, "top_k": 5, "depth_threshold": 0.2, "fusion": "average",
          "multi_level": True, "sam": True, "template": "a {} in a scene", "query_names": "all",
-         "proposal_dbscan_eps": 0.95},
+         "proposal_dbscan_eps": 0.95, "view_score": "pixels", "clip_input": "center-crop"},
     ),
     "openyolo3d": Protocol(
         "openyolo3d",
