@@ -53,7 +53,7 @@ def test_an_option_is_recorded_as_an_option() -> None:
 def test_the_anchors_departures_reach_results_json() -> None:
     """--view-score, --clip-input, --unseen and --sam-reference-crops are recorded in config and every scene's
     settings, the paper's values by default."""
-    paper = EvalConfig()
+    paper = resolve_run_settings(EvalConfig(), get_profile("replica").defaults, "replica", True)
     assert (paper.view_score, paper.clip_input, paper.unseen, paper.sam_reference_crops) == (
         "points", "stretch", "drop", "all")
     options = EvalConfig(view_score="pixels", clip_input="center-crop", unseen="class0", sam_reference_crops="last-k")
