@@ -70,6 +70,26 @@ def test_scannet200_trains_evaluates_scores_and_benchmarks(tmp_path: Path):
             assert (math.isnan(want) and have is None) or abs(want - have) <= 1e-6
     assert abs(got["pooled"]["AP"] - results["pooled"]["AP"]) <= 1e-9  # the export scores as the evaluation did
 
+    # ScanNet200's headline is the pooled AP; under --protocol openmask3d (SAM off: no weights here) and authors the
+    # leading numbers equal the official arithmetic on the exported files, to 1e-6
+    from nvsmask3d.settings.eval_options import EvalConfig
+
+    for protocol in ("openmask3d", "authors"):
+        out_p, pred_p = tmp_path / protocol / "results.json", tmp_path / protocol / "pred"
+        Eval(load_config=[config_yml], clip=clip, output=out_p, export_predictions=pred_p,
+             settings=EvalConfig(protocol=protocol, sam=False if protocol == "openmask3d" else None)).main()
+        report = json.loads(out_p.read_text())
+        assert report["scenes"][SCENE]["settings"]["protocol"] == protocol
+        assert report["results"]["headline"] == "pooled"
+        file = read_predictions(pred_p / f"{SCENE}.txt", len(gt))
+        dense = file.masks.toarray()
+        want = reference_summary(reference_ap({SCENE: (gt, [(dense[k], int(file.labels[k]), float(file.scores[k]))
+                                                            for k in range(len(file))])}, classes.eval_ids),
+                                 classes.eval_names, classes.groups)
+        for key in ("AP", "AP50", "AP25"):
+            assert abs(report["results"][key] - want[key]) <= 1e-6, (protocol, key)
+            assert report["results"][key] == report["results"]["pooled"][key]
+
     # the benchmark over the validation split (scannetv2_val.txt under the root: this one scene)
     bench = tmp_path / "bench"
     proc = run_cli(["benchmark", "--dataset", "scannet200", "--data", str(root), "--output", str(bench), "--steps",
