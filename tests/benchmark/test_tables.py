@@ -71,3 +71,22 @@ def test_a_registered_prompt_kind_has_its_table2_rows(tmp_path: Path, inverted_k
     assert "| Inverted Crop | ✓ | 60.0 | 65.0 | 70.0 | 59.0 | 64.0 | 69.0 | 2/2 |" in markdown(spec, summary).splitlines()
     cells = "".join(f'<td class="num">{v}</td>' for v in rows[-1][2:])
     assert f"<tr><td>Inverted Crop</td><td>✓</td>{cells}</tr>" in render_html(spec, summary, None)
+
+
+def test_a_pooled_dataset_leads_its_tables_with_the_pooled_numbers(tmp_path: Path) -> None:
+    """ScanNet200's headline is pooled: the first AP columns are the pooled numbers, the scene mean after them, and
+    the line under the title names both (tables.md and report.html)."""
+    from dataclasses import replace
+
+    from nvsmask3d.benchmark.tables import headline_note
+
+    spec, summary = _spec_and_summary(tmp_path)
+    spec = replace(spec, dataset="scannet200")
+    [(_, header, rows, _)] = paper_tables(spec, summary)
+    assert header[2:8] == ["AP", "AP50", "AP25", "AP scene mean", "AP50 scene mean", "AP25 scene mean"]
+    assert rows[0][2:8] == ["9.0", "14.0", "19.0", "10.0", "15.0", "20.0"]  # pooled first, then the scene mean
+    note = headline_note(spec, summary)
+    assert note.startswith("AP / AP50 / AP25 in %: first the headline, pooled")
+    assert note in markdown(spec, summary)
+    replica_spec, _ = _spec_and_summary(tmp_path)
+    assert headline_note(replica_spec, summary).startswith("AP / AP50 / AP25 in %: first the headline, scene mean")
