@@ -243,7 +243,7 @@ def test_the_protocol_dropdown_sets_the_views_and_keeps_a_refused_protocol_out(d
         panel = NVSMask3DPanel(server, session)
         replica = session.metadata.defaults
         assert panel.protocol_dropdown.value == "paper" and panel.params == (replica.top_k, 1)
-        assert panel.protocol_dropdown._impl.options == ("paper", "authors", "openmask3d", "openyolo3d")
+        assert tuple(panel.protocol_dropdown.options) == ("paper", "authors", "openmask3d", "openyolo3d")
         panel.select_instance(0)
         panel.set_protocol("openyolo3d")  # Open-YOLO 3D: 40 views, no novel ones
         assert session.config.features.protocol == "openyolo3d"
