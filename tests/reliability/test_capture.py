@@ -147,12 +147,15 @@ def test_a_vocabulary_path_that_is_no_file_is_one_line_not_a_class(tmp_path: Pat
 def test_the_label_cache_key_follows_the_names_of_a_vocabulary_file(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
+    from nvsmask3d.datasets.registry import get_profile
     from nvsmask3d.eval.label_cache import labels_key
     from nvsmask3d.settings.clip_options import ClipConfig
     from nvsmask3d.settings.eval_options import EvalConfig
 
-    scene = SimpleNamespace(checkpoint_dir=None, image_filenames=[], depth_source="sensor", metadata=SimpleNamespace(
-        proposals_path=None, gt_path=None, points_path=None, depth_filenames=None))
+    scene = SimpleNamespace(checkpoint_dir=None, image_filenames=[], depth_source="sensor", dataset="capture",
+                            metadata=SimpleNamespace(proposals_path=None, gt_path=None, points_path=None,
+                                                     depth_filenames=None, has_sensor_depth=True,
+                                                     defaults=get_profile("capture").defaults))
     words = tmp_path / "words.txt"
     words.write_text("chair\nlamp\n")
     key = labels_key(scene, EvalConfig(vocabulary=str(words)), ClipConfig())

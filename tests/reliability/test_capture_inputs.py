@@ -129,5 +129,5 @@ def test_foreign_ids_that_no_list_holds_and_a_wrong_line_count_are_one_line(capt
 
 def test_an_unknown_class_list_is_one_line_before_any_work(capture: Path, tmp_path: Path) -> None:
     assert _refusal(capture, tmp_path / "cache", classes="coco") == (
-        "unknown class list 'coco': choose one of replica, scannetpp, scannet, scannet20, scannet200")
+        "unknown class list 'coco': choose one of replica, scannetpp, scannet200, scannet20, scannet")
     assert not (tmp_path / "cache").exists()

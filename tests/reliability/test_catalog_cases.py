@@ -51,6 +51,7 @@ def _scene_report(path: Path) -> dict:
     for scene in report["scenes"].values():
         scene.pop("timings_s")
         scene.pop("cached_features")
+        scene["settings"].pop("use_cache")  # the scene's record of the same option
     return report
 
 

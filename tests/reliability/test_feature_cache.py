@@ -149,9 +149,9 @@ def test_key_follows_the_architecture_file_and_the_checkpoint_file(tmp_path: Pat
     assert key() == first
     arch.write_text(json.dumps({**TINY_TEST_MODEL_CONFIG, "embed_dim": 16}))
     edited = key()
-    assert edited["architecture"] != first["architecture"]
-    assert {k: v for k, v in edited.items() if k != "architecture"} == {
-        k: v for k, v in first.items() if k != "architecture"}
+    assert edited["model_config"] != first["model_config"]  # the architecture file's stamp
+    assert {k: v for k, v in edited.items() if k != "model_config"} == {
+        k: v for k, v in first.items() if k != "model_config"}
 
     ckpt = tmp_path / "weights.pt"
     encoder = build_encoder(ClipConfig(model="tiny-edited", model_config=arch, pretrained=None, device="cpu"))

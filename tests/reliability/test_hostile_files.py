@@ -106,8 +106,8 @@ def test_eval_refuses_a_config_yml_of_megabytes_without_reading_it_whole(cli, ru
 
 def test_eval_refuses_a_config_yml_whose_dataparser_option_is_out_of_range(cli, run_copy, tmp_path: Path) -> None:
     text = run_copy.config.read_text()
-    assert "      frame_stride: 1\n" in text
-    run_copy.config.write_text(text.replace("      frame_stride: 1\n", "      frame_stride: 0\n"))
+    assert "      frame_stride: null\n" in text  # the dataset's own stride
+    run_copy.config.write_text(text.replace("      frame_stride: null\n", "      frame_stride: 0\n"))
     before = checksums(run_copy.folder)
     result = cli("eval", "--load-config", run_copy.config, "--output", tmp_path / "out" / "results.json")
     assert (result.code, result.lines) == (2, [
