@@ -130,5 +130,6 @@ def test_the_benchmark_trains_the_protocols_steps_unless_steps_says_otherwise(tm
     monkeypatch.chdir(tmp_path)
     assert Benchmark(data=Path("data")).spec().train.steps == PAPER_TRAIN_STEPS == 10000
     authors = EvalConfig(protocol="authors")
-    assert Benchmark(data=Path("data"), settings=authors).spec().train.steps == 20000
+    spec = Benchmark(data=Path("data"), settings=authors).spec()
+    assert spec.train.steps == 20000 and spec.to_json()["train"]["steps"] == 20000  # benchmark.json records it
     assert Benchmark(data=Path("data"), settings=authors, steps=300).spec().train.steps == 300
