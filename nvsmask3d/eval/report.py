@@ -21,6 +21,7 @@ from nvsmask3d.settings import identity
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.headline import headline_line
+from nvsmask3d.settings.protocols import PROTOCOL_FIELDS
 
 if TYPE_CHECKING:  # the labelling imports torch; the report (and `nvsmask3d --help`, through the demo) does not
     from nvsmask3d.eval.labelling import SceneResult
@@ -88,15 +89,14 @@ def resolved_clip(clip: ClipConfig) -> Dict[str, Any]:
 
 
 def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:
-    """The resolved value of every setting the options leave to the dataset (top-k, δ, depth source, class list,
-    headline):
-    the one value when every scene ran with it, else a mapping scene → value; and ``sources``, where each came
-    from (``dataset`` or ``option``)."""
+    """The resolved value of every setting the options leave to the protocol or the dataset (the protocol's
+    fields, depth source, class list, headline): the one value when every scene ran with it, else a mapping
+    scene → value; and ``sources``, where each came from (``option``, ``protocol`` or ``dataset``)."""
     records = {r.name: r.settings.record() for r in results if r.settings is not None}
     if not records:
         return {}
     out: Dict[str, Any] = {}
-    for name in ("top_k", "depth_threshold", "depth_source", "class_list", "headline"):
+    for name in ("protocol", *PROTOCOL_FIELDS, "depth_source", "class_list", "headline"):
         values = {scene: rec[name] for scene, rec in records.items()}
         distinct = set(values.values())
         out[name] = distinct.pop() if len(distinct) == 1 else values

@@ -21,8 +21,10 @@ def test_results_json_records_the_resolved_top_k_and_depth_threshold(cli, tiny_t
         assert result.code == 0, result.text
         report = json.loads(out.read_text())
         assert report["config"]["top_k"] == k and report["config"]["depth_threshold"] == replica.depth_tolerance
-        assert report["config"]["sources"] == {"top_k": source, "depth_threshold": "dataset",
-                                               "depth_source": "dataset", "class_list": "dataset"}
+        sources = report["config"]["sources"]
+        assert {k: sources[k] for k in ("top_k", "depth_threshold", "depth_source", "class_list")} == {
+            "top_k": source, "depth_threshold": "dataset", "depth_source": "dataset", "class_list": "dataset"}
+        assert {v for k, v in sources.items() if k != "top_k"} <= {"dataset", "protocol"}  # the paper's protocol
         (scene,) = report["scenes"].values()
         assert scene["settings"]["top_k"] == k and scene["settings"]["depth_threshold"] == replica.depth_tolerance
         assert None not in (scene["settings"]["top_k"], scene["settings"]["depth_threshold"])

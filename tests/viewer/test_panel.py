@@ -75,13 +75,14 @@ def test_viewer_panel_draws_the_evaluation_cameras(demo_viewer) -> None:
 
     for top_k, n_interp in ((None, None), (4, 2)):
         settings = EvalConfig() if top_k is None else EvalConfig(top_k=top_k, n_interp=n_interp)
-        views = select_views(trained.scene, proposals.masks, views_config(run_settings(trained, settings)))
-        k_req = settings.top_k or 15
+        resolved = run_settings(trained, settings)
+        views = select_views(trained.scene, proposals.masks, views_config(resolved))
+        k_req = resolved.top_k
         m = int(torch.nonzero(views.top_k.num_views == k_req)[0 if top_k is None else 1])
         panel.select_instance(m, top_k, n_interp)
         refs = views.top_k.views[m][views.top_k.valid[m]].tolist()
         rows = torch.nonzero(views.interpolated.instance == m).flatten().tolist()
-        assert len(refs) == k_req and len(rows) == settings.n_interp * (k_req - 1)
+        assert len(refs) == k_req and len(rows) == resolved.n_interp * (k_req - 1)
         expected = {f"{CAMERAS}/reference_{i:03d}": trained.scene.c2w[c] for i, c in enumerate(refs)}
         expected.update({f"{CAMERAS}/interpolated_{j:03d}": views.interpolated.poses[r] for j, r in enumerate(rows)})
         nodes = _scene_nodes(server, NODE_ROOT)
