@@ -55,13 +55,13 @@ DEPARTURES: Tuple[Tuple[str, Dict, str], ...] = (
      "--drop-occluded-views --min-mask-pixels 50"),
     ("fusion average", {"fusion": "average"}, "--fusion average"),
     ("depth rendered", {"depth_source": "rendered"}, "--depth-source rendered"),
-    ("multi-level crops", {"multi_level": True}, "--multi-level"),
+    ("multi-level crops", {"multi_level": True}, "--multi-level True"),
     ("view score pixels", {"view_score": "pixels"}, "--view-score pixels"),
     ("CLIP input centre crop", {"clip_input": "center-crop"}, "--clip-input center-crop"),
     ("unseen proposals class 0", {"unseen": "class0"}, "--unseen class0"),
-    ("multi-level, fusion average", {"multi_level": True, "fusion": "average"}, "--multi-level --fusion average"),
+    ("multi-level, fusion average", {"multi_level": True, "fusion": "average"}, "--multi-level True --fusion average"),
     ("multi-level, last-k reference crops", {"multi_level": True, "sam_reference_crops": "last-k"},
-     "--multi-level --sam-reference-crops last-k"),
+     "--multi-level True --sam-reference-crops last-k"),
 )
 
 
