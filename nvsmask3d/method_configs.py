@@ -20,6 +20,7 @@ from nvsmask3d.console import install_user_error_hook
 from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 from nvsmask3d.model import NVSMask3DModelConfig
 from nvsmask3d.pipeline import NVSMask3DPipelineConfig
+from nvsmask3d.quiet import quiet_known_warnings
 from nvsmask3d.trainer import NVSMask3DTrainerConfig
 
 
@@ -77,7 +78,8 @@ def make_trainer_config(max_num_iterations: int = 10000) -> NVSMask3DTrainerConf
                 ),
             },
         },
-        viewer=ViewerConfig(num_rays_per_chunk=1 << 15),
+        # quit once trained (a headless ns-train returns); --viewer.quit-on-train-completion False waits as nerfstudio
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 15, quit_on_train_completion=True),
         vis="viewer",
     )
 
@@ -89,3 +91,6 @@ nvsmask3d_method = MethodSpecification(
 
 # `ns-train nvsmask3d ...` with a wrong path prints one line, not a traceback.
 install_user_error_hook()
+
+# ns-train loads this entry point before it builds nerfstudio's Trainer (which makes a torch.cuda.amp.GradScaler)
+quiet_known_warnings()
