@@ -103,6 +103,23 @@ def test_ns_train_scene_folder_default_dataparser(tiny_demo_root: Path, tmp_path
     assert torch.equal(state["_model.gauss_params.means"], torch.from_numpy(_points_of(tiny_demo_root / "demo")))
 
 
+def test_ns_train_with_the_viewer_returns_once_trained(tiny_demo_root: Path, tmp_path: Path) -> None:
+    """With the viewer on (nerfstudio's default --vis), `ns-train nvsmask3d` returns after training instead of
+    waiting at "Use ctrl+c to quit" (the method's viewer.quit_on_train_completion)."""
+    from nvsmask3d.testing.viewer import free_port
+
+    out = _ns(
+        [
+            "ns-train", "nvsmask3d", "--data", str(tiny_demo_root / "demo"), "--max-num-iterations", "2",
+            "--machine.device-type", "cpu", "--vis", "viewer", "--viewer.websocket-port", str(free_port()),
+            "--pipeline.model.rasterizer", "torch", "--output-dir", str(tmp_path / "out"), "--timestamp", "t",
+        ],
+        tmp_path,
+    )
+    assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
+    assert "Training Finished" in out.stdout and "ctrl+c to quit" not in out.stdout.lower()
+
+
 def test_ns_train_bad_path_is_one_line(tmp_path: Path) -> None:
     missing = tmp_path / "no_such_scene"
     out = _ns(["ns-train", "nvsmask3d", "--data", str(missing), "--machine.device-type", "cpu", "--vis", "tensorboard",
