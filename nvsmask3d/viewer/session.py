@@ -263,11 +263,12 @@ class ViewerSession:
     def set_protocol(self, name: str) -> None:
         """Label and show views under this protocol from now on (docs/protocols.md); an unknown name, or one that
         needs SAM weights the features settings lack, is one UserInputError line and changes nothing. Drops the
-        features, prompts and labels made under the previous one."""
+        views, features, prompts and labels made under the previous one (its δ and view score choose other
+        views for the same top-k and N interp)."""
         features = dataclasses.replace(self.config.features, protocol=name)
         features.validate()
         self.config.features = features
-        self._features, self._prompts, self.labels = None, {}, None
+        self._views, self._features, self._prompts, self.labels = {}, None, {}, None
 
     def query(self, text: str) -> List[Tuple[int, float]]:
         """The best ``query_top`` proposals for a free-text query, (proposal index, score), best first (the

@@ -233,6 +233,7 @@ def test_the_protocol_dropdown_sets_the_views_and_keeps_a_refused_protocol_out(d
     import viser
 
     from nvsmask3d.console import UserInputError
+    from nvsmask3d.nvs.views import select_views
     from nvsmask3d.settings.eval_options import EvalConfig
     from nvsmask3d.viewer.panel import NVSMask3DPanel
     from nvsmask3d.viewer.session import PanelConfig, ViewerSession
@@ -246,7 +247,10 @@ def test_the_protocol_dropdown_sets_the_views_and_keeps_a_refused_protocol_out(d
         assert panel.protocol_dropdown.value == "paper" and panel.params == (replica.top_k, 1)
         assert tuple(panel.protocol_dropdown.options) == ("paper", "authors", "openmask3d", "openyolo3d")
         panel.select_instance(0)
+        session.views(0, 40, 0)  # the paper's views at Open-YOLO 3D's numbers, then its own δ must choose anew
         panel.set_protocol("openyolo3d")  # Open-YOLO 3D: 40 views, no novel ones
+        fresh = select_views(session.trained().scene, session.proposals.masks[:1], session.views_config(40, 0))
+        assert torch.equal(session.views(0, 40, 0).top_k.views, fresh.top_k.views)
         assert session.config.features.protocol == "openyolo3d"
         assert panel.params == (40, 0) and (panel.top_k_number.value, panel.n_interp_number.value) == (40, 0)
         assert panel.selected == 0 and all(spec.kind != "interpolated" for spec in panel.specs)
