@@ -134,7 +134,7 @@ def with_protocol(options: Any) -> Tuple[Any, Dict[str, str]]:
     :data:`DATASET` stay ``None`` for the scene's dataset to fill (source 'dataset')."""
     protocol = get_protocol(options.protocol)
     values = {**PAPER_VALUES, **protocol.values}
-    filled: Dict[str, Any] = {}
+    from_protocol: Dict[str, Any] = {}
     sources: Dict[str, str] = {}
     for name in PROTOCOL_FIELDS:
         given = getattr(options, name)
@@ -143,6 +143,6 @@ def with_protocol(options: Any) -> Tuple[Any, Dict[str, str]]:
         elif values[name] == DATASET:
             sources[name] = "dataset"
         else:
-            filled[name] = values[name]
+            from_protocol[name] = values[name]
             sources[name] = "protocol"
-    return dataclasses.replace(options, **filled), sources
+    return dataclasses.replace(options, **from_protocol), sources
