@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import random
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, Optional
+from typing import TYPE_CHECKING, Callable, Literal, Optional
 
 import numpy as np
 import torch
@@ -68,8 +68,11 @@ def build_trainer_config(
     return config
 
 
-def train(config: TrainerConfig) -> Trainer:
-    """Run nerfstudio's Trainer for ``config`` in this process and return it (its pipeline holds the model)."""
+def train(config: TrainerConfig, on_step: Optional[Callable[[int], None]] = None) -> Trainer:
+    """Run nerfstudio's Trainer for ``config`` in this process and return it (its pipeline holds the model).
+
+    ``on_step``: called with the step after every training iteration (a progress display), through nerfstudio's
+    training callbacks."""
     seed = config.machine.seed
     random.seed(seed)
     np.random.seed(seed)
@@ -79,6 +82,10 @@ def train(config: TrainerConfig) -> Trainer:
     config.save_config()
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
+    if on_step is not None:
+        from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
+
+        trainer.callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], on_step))
     trainer.train()
     CONSOLE.log(f"Checkpoint written under {escape(str(trainer.checkpoint_dir))}")
     return trainer

@@ -33,6 +33,7 @@ LAYERS: Sequence[Tuple[str, ...]] = (
     ("nvsmask3d.train_run",),
     ("nvsmask3d.benchmark",),
     ("nvsmask3d.scripts",),
+    ("nvsmask3d.api",),
     ("nvsmask3d.testing",),
 )
 

@@ -23,7 +23,7 @@ from nvsmask3d.scripts.checks import check_eval_settings
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.local import LocalOptions
-from nvsmask3d.settings.protocols import PAPER_TRAIN_STEPS, get_protocol
+from nvsmask3d.settings.protocols import train_steps
 from nvsmask3d.settings.ranges import check_options
 from nvsmask3d.settings.slurm import SlurmOptions
 
@@ -135,13 +135,7 @@ class Benchmark:
 
     def train_steps(self) -> int:
         """``--steps``, else the protocol's training steps, else the paper's 10k; printed once with its source."""
-        protocol = get_protocol(self.settings.protocol)
-        if self.steps is not None:
-            steps, source = int(self.steps), "--steps"
-        elif protocol.train_steps is not None:
-            steps, source = protocol.train_steps, f"--protocol {protocol.name}"
-        else:
-            steps, source = PAPER_TRAIN_STEPS, "the paper's"
+        steps, source = train_steps(self.settings.protocol, self.steps)
         CONSOLE.print(f"training: {steps} steps per scene ({source})", highlight=False)
         return steps
 

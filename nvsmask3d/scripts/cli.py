@@ -22,6 +22,7 @@ from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.export_labels import Export
 from nvsmask3d.scripts.prompts import Prompts
 from nvsmask3d.scripts.query import Query
+from nvsmask3d.scripts.run import RunScene
 from nvsmask3d.scripts.score import AP
 from nvsmask3d.settings.ranges import check_options
 
@@ -37,6 +38,7 @@ def _demo_scene(config: DemoSceneConfig) -> None:
 Commands = Union[
     Annotated[DemoSceneConfig, tyro.conf.subcommand("demo-scene", description="Write the embedded synthetic demo scene (OpenYOLO3D Replica layout).")],
     Annotated[Demo, tyro.conf.subcommand("demo", description="Make the demo scene, train nvsmask3d on it and report held-out PSNR.")],
+    Annotated[RunScene, tyro.conf.subcommand("run", description="Train nvsmask3d on one scene, label its proposals with CLIP and export them, in one command.")],
     Annotated[Eval, tyro.conf.subcommand("eval", description="Label the proposals of trained scenes with CLIP and score them (AP, AP50, AP25).")],
     Annotated[Export, tyro.conf.subcommand("export", description="Write trained scenes as PLYs coloured by instance and by predicted class, a legend and a class-coloured splat PLY.")],
     Annotated[Query, tyro.conf.subcommand("query", description="Rank a trained scene's proposals by a free-text query and write them as a coloured PLY.")],

@@ -52,8 +52,9 @@ class Export:
     clip: ClipConfig = field(default_factory=ClipConfig)
     """CLIP of the labels (as nvsmask3d eval); loaded only when a scene has no cached labels."""
 
-    def main(self) -> List[Path]:
-        """Export every scene; returns their folders."""
+    def main(self, loaded: Optional[Dict[Path, Any]] = None) -> List[Path]:
+        """Export every scene; returns their folders. ``loaded``: scenes already loaded (the Python API's), by
+        their ``--load-config`` path, used instead of loading them again."""
         from nvsmask3d.scene import load_scene_proposals, load_trained_scene, run_settings
 
         check_eval_settings(self.settings)  # --vocabulary included: a bad list is one line before any scene
@@ -75,7 +76,7 @@ class Export:
         folders = []
         for path in self.load_config:
             CONSOLE.rule(escape(str(path)))
-            trained = load_trained_scene(path, self.settings.depth_source)
+            trained = (loaded or {}).get(path) or load_trained_scene(path, self.settings.depth_source)
             proposals = load_scene_proposals(trained, self.settings.proposals,
                                              filters=run_settings(trained, self.settings).proposal_filter)
             labels, source = self._labels(trained, proposals)
@@ -86,6 +87,10 @@ class Export:
         return folders
 
     _encoder = None  # built on the first scene without cached labels (not an option: no annotation)
+
+    def use_encoder(self, encoder: Any) -> None:
+        """Label with this CLIP encoder (built for ``--clip`` already) where a scene has no cached labels."""
+        self._encoder = encoder
 
     def _labels(self, trained, proposals):
         """(the scene's cached labels, where they came from): the eval's cache, else a labelling now (cached)."""

@@ -19,6 +19,7 @@ from nvsmask3d.scripts.checks import check_eval_settings, check_output_file
 from nvsmask3d.settings.clip_options import ClipConfig
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.protocols import filled
+from nvsmask3d.settings.query_options import QUERY_NEGATIVES
 from nvsmask3d.settings.ranges import check_options
 
 # torch, CLIP, the scene and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
@@ -38,7 +39,7 @@ class Query:
     """How many matches to print (at most the scene's proposal count)."""
     highlight: int = 1
     """How many of the best matches to colour in the PLY (at most the scene's proposal count)."""
-    negatives: Tuple[str, ...] = ("object", "things", "stuff", "texture")
+    negatives: Tuple[str, ...] = QUERY_NEGATIVES
     """Canonical phrases the query must beat (LERF-style relevancy)."""
     settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
     """View and prompt settings (as nvsmask3d eval)."""

@@ -146,3 +146,14 @@ def with_protocol(options: Any) -> Tuple[Any, Dict[str, str]]:
             from_protocol[name] = values[name]
             sources[name] = "protocol"
     return dataclasses.replace(options, **from_protocol), sources
+
+
+def train_steps(protocol: str, steps: Optional[int] = None) -> Tuple[int, str]:
+    """(training steps, where the number comes from): ``steps`` when given (``--steps``), else the protocol's, else
+    the paper's 10k."""
+    if steps is not None:
+        return int(steps), "--steps"
+    chosen = get_protocol(protocol)
+    if chosen.train_steps is not None:
+        return chosen.train_steps, f"--protocol {chosen.name}"
+    return PAPER_TRAIN_STEPS, "the paper's"

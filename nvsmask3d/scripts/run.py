@@ -1,0 +1,193 @@
+"""``nvsmask3d run``: one scene from its data folder to labelled instances in one command: train (``ns-train
+nvsmask3d``), label (``nvsmask3d eval``) and export (``nvsmask3d export``), each stage the command's own code, with
+one progress display across the stages and, at the end, the files written."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterator, List, Literal, Optional, Tuple
+
+import tyro
+from rich.markup import escape
+from rich.table import Table
+
+from nvsmask3d.console import CONSOLE, UserInputError
+from nvsmask3d.scripts.checks import check_eval_settings
+from nvsmask3d.settings.clip_options import ClipConfig
+from nvsmask3d.settings.eval_options import EvalConfig
+from nvsmask3d.settings.protocols import train_steps
+
+# torch, nerfstudio, CLIP and the labelling are imported in main(): `nvsmask3d --help` must not import torch.
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+    from nvsmask3d.datasets.profile import DatasetProfile
+
+CAPTURE = "capture"
+"""The dataset a folder holding ``transforms.json`` is taken for when ``--dataparser`` is not given."""
+
+
+@dataclass
+class RunScene:
+    """Train nvsmask3d on one scene, label its proposals with CLIP and export them (``ns-train nvsmask3d``,
+    ``nvsmask3d eval`` and ``nvsmask3d export`` in one command). Everything goes into the run folder
+    OUTPUT_DIR/<scene>/nvsmask3d/<timestamp>/."""
+
+    data: Path
+    """The scene's folder: a capture as ns-process-data writes it (transforms.json), or one scene of a dataset in
+    its layout (<dataset root>/<scene>, e.g. data/replica/room0)."""
+    dataparser: Optional[str] = None
+    """The scene's dataset (replica, scannet, scannet200, scannetpp, capture, or a dataset plugin's); default:
+    capture when DATA holds transforms.json."""
+    output_dir: Path = Path("outputs")
+    """Where the run folder is made, as ns-train's --output-dir."""
+    steps: Optional[int] = None
+    """Training steps (default: the protocol's; the paper's 10k)."""
+    rasterizer: Literal["auto", "gsplat", "torch"] = "auto"
+    """Render backend (auto: gsplat when CUDA is available)."""
+    train_arg: tyro.conf.UseAppendAction[List[str]] = field(default_factory=list)
+    """A further ns-train option as KEY=VALUE (repeatable), e.g.
+    pipeline.datamanager.dataparser.downscale-factor=2 or pipeline.datamanager.dataparser.proposals-path=mask3d.pt."""
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig] = field(default_factory=EvalConfig)
+    """Labelling settings (as nvsmask3d eval; --vocabulary for your own class names)."""
+    clip: ClipConfig = field(default_factory=ClipConfig)
+    """CLIP model and weights (``--clip.checkpoint FILE`` for local weights on offline machines)."""
+
+    def main(self) -> Path:
+        """Train, label and export; returns the run folder."""
+        import torch
+
+        from nvsmask3d.features.clip import check_clip_config
+        from nvsmask3d.scene import read_run_config
+        from nvsmask3d.train_run import train
+
+        check_eval_settings(self.settings)  # ranges, vocabulary, SAM weights: before anything is trained
+        check_clip_config(self.clip)  # missing weights or offline: one line now, not after training
+        steps, source = train_steps(self.settings.protocol, self.steps)
+        config = self._trainer_config(steps, "cuda" if torch.cuda.is_available() else "cpu")
+        scene = config.experiment_name
+        CONSOLE.print(f"{escape(scene)}: training {steps} steps ({source}), then labelling and export", highlight=False)
+        t0 = time.perf_counter()
+        with _stages(steps) as (progress, tasks):
+            def on_step(step: int) -> None:
+                progress.update(tasks[0], completed=step + 1)
+
+            train(config, on_step=on_step)
+            progress.update(tasks[0], completed=steps)
+            run = config.get_base_dir()
+            config_path = run / "config.yml"
+            read_run_config(config_path)  # what the later stages read, as they read it
+            progress.start_task(tasks[1])
+            results = self._label(config_path, run)
+            progress.update(tasks[1], completed=1)
+            progress.start_task(tasks[2])
+            exports = self._export(config_path, run)
+            progress.update(tasks[2], completed=1)
+        self._print_files(run, results, exports, time.perf_counter() - t0)
+        return run
+
+    # ---------------------------------------------------------------------------------------------------------
+    def _profile(self) -> Tuple[DatasetProfile, Path, str]:
+        """(the dataset profile, its root, the scene name) of ``--data`` (and ``--dataparser``)."""
+        from nvsmask3d.datasets.registry import get_profile
+
+        data = Path(self.data)
+        if not data.is_dir():
+            raise UserInputError(f"--data {data}: no such folder; pass the scene's folder")
+        name = self.dataparser
+        if name is None:
+            if not (data / "transforms.json").is_file():
+                raise UserInputError(f"--data {data}: holds no transforms.json (a capture); pass --dataparser with "
+                                     "the scene's dataset (e.g. --dataparser replica for data/replica/room0)")
+            name = CAPTURE
+        profile = get_profile(name)
+        root, scene = data.resolve().parent, data.resolve().name
+        profile.resolve_scene_dir(root, scene)  # a folder that is no scene of the dataset: one line
+        return profile, root, scene
+
+    def _trainer_config(self, steps: int, device_type: str) -> Any:
+        """``ns-train nvsmask3d``'s config for the scene: the method's defaults with ``--steps``, the dataset's
+        dataparser, no viewer, one checkpoint at the end, every frame trained on (the labels see all views)."""
+        from nvsmask3d.benchmark.training import apply_train_args
+        from nvsmask3d.method_configs import make_trainer_config
+
+        profile, root, scene = self._profile()
+        config = make_trainer_config(max_num_iterations=steps)
+        config.machine.device_type = device_type
+        config.vis = "tensorboard"
+        config.logging.local_writer.enable = False  # the progress display shows the steps
+        config.output_dir = Path(self.output_dir)
+        config.experiment_name = scene
+        config.steps_per_save = steps
+        config.save_only_latest_checkpoint = True
+        config.steps_per_eval_image = config.steps_per_eval_all_images = steps + 1
+        config.pipeline.datamanager.dataparser = profile.dataparser_config(root, scene, Path(self.output_dir) / scene)
+        config.pipeline.model.rasterizer = self.rasterizer
+        if self.train_arg:
+            config = apply_train_args(config, self.train_arg)
+        return config
+
+    def _label(self, config_path: Path, run: Path) -> Path:
+        """``nvsmask3d eval`` of the run: results.json in the run folder, the predictions beside it."""
+        from nvsmask3d.scripts.eval import Eval
+
+        CONSOLE.rule("Labelling")
+        output = run / "results.json"
+        Eval(load_config=[config_path], settings=self.settings, clip=self.clip, output=output,
+             export_predictions=run / "predictions").main()
+        return output
+
+    def _export(self, config_path: Path, run: Path) -> Path:
+        """``nvsmask3d export`` of the run into ``<run>/exports`` (the labels the labelling cached)."""
+        from nvsmask3d.scripts.export_labels import Export
+
+        CONSOLE.rule("Export")
+        return Export(load_config=[config_path], output=run / "exports", settings=self.settings, clip=self.clip).main()[0]
+
+    @staticmethod
+    def _print_files(run: Path, results: Path, exports: Path, seconds: float) -> None:
+        """The command's last word: every file it wrote, by stage."""
+        table = Table(title=f"Written in {seconds:.0f} s", show_header=True, title_justify="left")
+        table.add_column("stage")
+        table.add_column("file")
+        for stage, paths in (("training", [run / "config.yml", *sorted((run / "nerfstudio_models").glob("*.ckpt"))]),
+                             ("labels", _written(results.parent, results.name, "results_*", "predictions",
+                                                 "features")),
+                             ("export", sorted(p for p in exports.iterdir() if p.is_file()))):
+            for path in paths:
+                table.add_row(stage, escape(str(path)))
+                stage = ""
+        CONSOLE.print(table)
+        config = escape(str(run / "config.yml"))
+        CONSOLE.print("Next:")
+        CONSOLE.print(f"  ns-viewer --load-config {config}")
+        CONSOLE.print(f"  nvsmask3d query --load-config {config} --text 'something to sit on'")
+
+
+def _written(folder: Path, *names: str) -> List[Path]:
+    """The files and folders of ``folder`` matching ``names`` (globs), in that order, each once."""
+    out: List[Path] = []
+    for name in names:
+        for path in sorted(folder.glob(name)):
+            if path not in out:
+                out.append(path)
+    return out
+
+
+@contextmanager
+def _stages(steps: int) -> Iterator[Tuple[Progress, List[TaskID]]]:
+    """One progress display of the three stages (training in steps, then labelling and export), kept on screen
+    when done; on a console that is no terminal (a log), nothing is drawn."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), console=CONSOLE, disable=not CONSOLE.is_terminal)
+    with progress:
+        tasks = [progress.add_task("1/3 training", total=steps),
+                 progress.add_task("2/3 labelling", total=1, start=False),
+                 progress.add_task("3/3 export", total=1, start=False)]
+        yield progress, tasks
+
