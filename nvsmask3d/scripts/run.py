@@ -8,11 +8,10 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator, List, Literal, Optional, Tuple
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Literal, Optional, Tuple
 
 import tyro
 from rich.markup import escape
-from rich.table import Table
 
 from nvsmask3d.console import CONSOLE, UserInputError
 from nvsmask3d.scripts.checks import check_eval_settings
@@ -149,32 +148,29 @@ class RunScene:
 
     @staticmethod
     def _print_files(run: Path, results: Path, exports: Path, seconds: float) -> None:
-        """The command's last word: every file it wrote, by stage."""
-        table = Table(title=f"Written in {seconds:.0f} s", show_header=True, title_justify="left")
-        table.add_column("stage")
-        table.add_column("file")
-        for stage, paths in (("training", [run / "config.yml", *sorted((run / "nerfstudio_models").glob("*.ckpt"))]),
-                             ("labels", _written(results.parent, results.name, "results_*", "predictions",
-                                                 "features")),
-                             ("export", sorted(p for p in exports.iterdir() if p.is_file()))):
+        """The command's last word: every file it wrote, by stage, one path a line (whole, never folded)."""
+        CONSOLE.rule(f"Done in {seconds:.0f} s: files written")
+        for stage, paths in written_files(run, results, exports).items():
+            CONSOLE.print(f"[bold]{stage}[/bold]", highlight=False)
             for path in paths:
-                table.add_row(stage, escape(str(path)))
-                stage = ""
-        CONSOLE.print(table)
+                CONSOLE.print(f"  {escape(str(path))}", soft_wrap=True, highlight=False)
         config = escape(str(run / "config.yml"))
-        CONSOLE.print("Next:")
-        CONSOLE.print(f"  ns-viewer --load-config {config}")
-        CONSOLE.print(f"  nvsmask3d query --load-config {config} --text 'something to sit on'")
+        CONSOLE.print("Next:", highlight=False)
+        CONSOLE.print(f"  ns-viewer --load-config {config}", soft_wrap=True, highlight=False)
+        CONSOLE.print(f"  nvsmask3d query --load-config {config} --text 'something to sit on'", soft_wrap=True,
+                      highlight=False)
 
 
-def _written(folder: Path, *names: str) -> List[Path]:
-    """The files and folders of ``folder`` matching ``names`` (globs), in that order, each once."""
-    out: List[Path] = []
-    for name in names:
-        for path in sorted(folder.glob(name)):
-            if path not in out:
-                out.append(path)
-    return out
+def written_files(run: Path, results: Path, exports: Path) -> Dict[str, List[Path]]:
+    """The files ``nvsmask3d run`` wrote into ``run``, by stage (training, labels, export); folders of many files
+    (the predictions) by their folder, marker files left out."""
+    labels = [p for name in (results.name, f"{results.stem}_*", "predictions", "features")
+              for p in sorted(results.parent.glob(name))]
+    return {
+        "training": [run / "config.yml", *sorted((run / "nerfstudio_models").glob("*.ckpt"))],
+        "labels": list(dict.fromkeys(labels)),
+        "export": sorted(p for p in Path(exports).iterdir() if p.is_file() and not p.name.startswith(".")),
+    }
 
 
 @contextmanager
