@@ -19,6 +19,7 @@ from rich.markup import escape
 
 from nvsmask3d.benchmark.files import write_json, write_status
 from nvsmask3d.benchmark.grid import GridConfig
+from nvsmask3d.benchmark.provenance import machine_name
 from nvsmask3d.benchmark.results import keep_truth, save_predictions
 from nvsmask3d.benchmark.spec import COMMAND, BenchmarkSpec, config_hash, pending_configs, scene_dir, settings_digest
 from nvsmask3d.benchmark.thumbnails import PROMPTS_DIR, keeper_for
@@ -41,11 +42,12 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
     class_list = get_class_list(trained.metadata.defaults.class_list)
     out = scene_dir(spec, scene) / config.id
     # The report's "what CLIP saw": kept by the scene's first evaluation only (see benchmark.thumbnails).
-    keeper = keeper_for(spec.report_prompts, scene, scene_dir(spec, scene), [c.id for c in spec.configs])
+    keeper = keeper_for(spec.report_prompts, scene, scene_dir(spec, scene), config, spec.configs, spec.settings)
     with torch.no_grad():
         result = evaluate_scene(trained, encoder, settings, class_list, on_prompts=keeper)
     if keeper is not None:
-        keeper.write(out / PROMPTS_DIR, result.label_ids, result.scores, class_list)
+        keeper.write(out / PROMPTS_DIR, result.label_ids, result.scores, class_list, result.masks.cpu().numpy(),
+                     result.gt_ids.cpu().numpy() if result.gt_ids is not None else None)
     scores = score_results([result], class_list)
     gt_path = trained.metadata.gt_path
     save_predictions(out / "predictions.pt", result, str(gt_path) if gt_path else None,
@@ -62,6 +64,7 @@ def evaluate_config(spec: BenchmarkSpec, scene: str, trained: TrainedScene, enco
         "settings_digest": settings_digest(spec, scene, config),
         "train_hash": run["train_hash"],
         "checkpoint": run["checkpoint"],
+        "machine": machine_name(trained.scene.points.device.type),  # the device it was evaluated on
     })
     write_json(out / "results.json", report)  # last: its config_hash marks the result done
     return report

@@ -5,10 +5,12 @@ class bar chart per configuration, the contact sheets of what CLIP saw), no scri
 numbers are those of tables.md and summary.json (the same helpers make their rows). Every string that comes from
 the user or the files (scene and class names, configuration ids, error lines, paths) goes through ``html.escape``.
 
-Sections, in order: the headline, the failed or missing scenes with their last error line, the paper's tables,
-the class groups (when the class list has groups, e.g. ScanNet200's head / common / tail), the ablation plot, AP
-per class, the per-scene table, and per scene the contact sheets of a few proposals
-(:mod:`~nvsmask3d.benchmark.thumbnails`).
+Sections, in order: the headline, the failed or missing scenes with their last error line, the paper's tables
+(each with the dataset's published rows, marked, and every AP column's best value in bold), the class groups (when
+the class list has groups, e.g. ScanNet200's head / common / tail), the ablation plot, AP per class, the per-scene
+table, per scene the contact sheets of a few proposals (:mod:`~nvsmask3d.benchmark.thumbnails`), then the
+provenance (version, commit, command, CLIP weights, machines) and the seconds of every stage
+(:mod:`~nvsmask3d.benchmark.provenance`).
 """
 
 from __future__ import annotations
@@ -17,15 +19,17 @@ import base64
 import html
 import io
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import AbstractSet, Any, Dict, List, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
 
+from nvsmask3d.benchmark.provenance import STAGES
 from nvsmask3d.benchmark.spec import BenchmarkSpec, scene_dir
-from nvsmask3d.benchmark.tables import KEYS, headline, headline_note, paper_tables, pct, per_scene_table
-from nvsmask3d.benchmark.thumbnails import sheets_of
+from nvsmask3d.benchmark.tables import KEYS, PaperTable, headline, headline_note, paper_tables, pct, per_scene_table
+from nvsmask3d.benchmark.thumbnails import sheet_order, sheets_of
 from nvsmask3d.data.io import atomic_write_bytes
+from nvsmask3d.settings.protocols import filled
 
 BAR_COLOURS = {"AP": "#1b4965", "AP50": "#2a9d8f", "AP25": "#e9c46a"}
 """The bar colour of each AP threshold in the per-class charts."""
@@ -42,7 +46,8 @@ th { background: #f3f4f6; text-align: left; } td.num, th.num { text-align: right
 .note { color: #555; } .failed td { background: #fff1f0; } .error { color: #a8071a; font-family: monospace; }
 img { max-width: 100%; height: auto; } .sheets { display: flex; flex-wrap: wrap; gap: 8px; }
 .sheets img { border: 1px solid #ddd; } details { margin: 6px 0; } summary { cursor: pointer; font-weight: 600; }
-code { font-size: 13px; }
+code { font-size: 13px; } tr.published td { background: #f6f8fa; color: #444; font-style: italic; }
+td.best { font-weight: 700; } dl.provenance dt { font-weight: 600; } dl.provenance dd { margin: 0 0 6px 16px; }
 """
 
 
@@ -61,15 +66,33 @@ def _img(png: bytes, alt: str, width: int = 0) -> str:
     return f'<img alt="{_e(alt)}"{style} src="{data_uri(png)}">'
 
 
-def html_table(header: Sequence[str], rows: Sequence[Sequence[str]], right_from: int, row_class: str = "") -> str:
-    """A table of escaped cells; columns from ``right_from`` on are numbers (right-aligned)."""
-    def cells(tag: str, values: Sequence[str]) -> str:
-        return "".join(f'<{tag} class="num">{_e(v)}</{tag}>' if i >= right_from else f"<{tag}>{_e(v)}</{tag}>"
-                       for i, v in enumerate(values))
+def html_table(header: Sequence[str], rows: Sequence[Sequence[str]], right_from: int, row_class: str = "",
+               best: AbstractSet[Tuple[int, int]] = frozenset(), row_classes: Optional[Dict[int, str]] = None) -> str:
+    """A table of escaped cells; columns from ``right_from`` on are numbers (right-aligned); the (row, column)
+    cells of ``best`` in bold (``<strong>`` in a ``best`` cell); ``row_classes``: a class for some rows (by
+    index), else ``row_class``."""
+    def cells(tag: str, values: Sequence[str], i: int = -1) -> str:
+        out = []
+        for j, v in enumerate(values):
+            classes = (["num"] if j >= right_from else []) + (["best"] if (i, j) in best else [])
+            attr = f' class="{" ".join(classes)}"' if classes else ""
+            text = f"<strong>{_e(v)}</strong>" if (i, j) in best else _e(v)
+            out.append(f"<{tag}{attr}>{text}</{tag}>")
+        return "".join(out)
 
-    tr = f'<tr class="{row_class}">' if row_class else "<tr>"
-    body = "".join(f"{tr}{cells('td', r)}</tr>" for r in rows)
+    def tr(i: int) -> str:
+        cls = (row_classes or {}).get(i, row_class)
+        return f'<tr class="{cls}">' if cls else "<tr>"
+
+    body = "".join(f"{tr(i)}{cells('td', r, i)}</tr>" for i, r in enumerate(rows))
     return f"<table><thead><tr>{cells('th', header)}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def paper_table_html(table: PaperTable) -> str:
+    """A paper table: its published rows with the class ``published``, its best cells in bold, its note below."""
+    out = html_table(table.header, table.rows, table.right_from, best=table.best,
+                     row_classes={i: "published" for i in table.published})
+    return out + (f'<p class="note">{_e(table.note)}</p>' if table.note else "")
 
 
 # ------------------------------------------------------------------------------------------------------------------
@@ -166,22 +189,72 @@ def _class_section(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
 
 
 def _sheets_section(spec: BenchmarkSpec) -> str:
-    """Per scene, the contact sheets of the first configuration (in the spec's order) that kept some."""
+    """Per scene, the contact sheets of the configuration that keeps them (the first with interpolated views,
+    :func:`~nvsmask3d.benchmark.thumbnails.sheet_config`), else of the first that kept some."""
     parts = []
     for scene in spec.scenes:
-        for c in spec.configs:
+        for c in sheet_order(spec.configs, spec.settings):
             sheets = sheets_of(scene_dir(spec, scene) / c.id)
             if not sheets:
                 continue
-            imgs = [png for png in (thumbnail_png(p) for p in sheets) if png is not None]
-            tiles = "".join(_img(png, f"{scene}: {p.stem}") for png, p in zip(imgs, sheets))
-            parts.append(f'<h3>{_e(scene)} <span class="note">({_e(c.id)}, {len(imgs)} proposals)</span></h3>'
-                         f'<div class="sheets">{tiles}</div>')
+            shown = [(png, p) for png, p in ((thumbnail_png(p), p) for p in sheets) if png is not None]
+            tiles = "".join(_img(png, f"{scene}: {p.stem}") for png, p in shown)
+            n_interp = filled(c.settings(spec.settings)).n_interp
+            parts.append(f'<h3>{_e(scene)} <span class="note">({_e(c.id)}, N_interp {n_interp}, {len(shown)} '
+                         f'proposals)</span></h3><div class="sheets">{tiles}</div>')
             break
     if not parts:
         return ""
-    return ('<h2 id="prompts">What CLIP saw</h2><p class="note">The prompt images of a few proposals per scene, '
-            'with the class they were given.</p>' + "".join(parts))
+    return ('<h2 id="prompts">What CLIP saw</h2><p class="note">The prompt images of a few proposals per scene '
+            '(reference views and the interpolated novel views), with the class they were given and, where the '
+            'scene has ground truth, the class of the ground-truth instance each overlaps most.</p>'
+            + "".join(parts))
+
+
+def _seconds(value: Optional[float]) -> str:
+    return "–" if value is None else f"{value:.1f}"
+
+
+def _provenance_section(summary: Dict[str, Any]) -> str:
+    """What produced the numbers (summary.json's ``provenance``), as a definition list."""
+    prov = summary.get("provenance") or {}
+    launch, report, clip = prov.get("launch") or {}, prov.get("report") or {}, prov.get("clip") or {}
+    weights = clip.get("checkpoint") or clip.get("pretrained") or "random weights"
+    if clip.get("checkpoint") and clip.get("checkpoint_bytes") is not None:
+        weights += f" ({clip['checkpoint_bytes']} bytes)"
+    if clip.get("checkpoint") and clip.get("pretrained"):
+        weights += f", pretrained tag {clip['pretrained']}"
+    items = [
+        ("nvsmask3d", f"{launch.get('version') or 'not recorded'} (commit {launch.get('commit') or 'none'}); this "
+                      f"page: {report.get('version')} (commit {report.get('commit') or 'none'})"),
+        ("command", launch.get("command") or "not recorded"),
+        ("CLIP", f"{clip.get('model')}: {weights}"),
+        ("machine", ", ".join(prov.get("machines") or []) or "not recorded"),
+    ]
+    body = "".join(f"<dt>{_e(k)}</dt><dd>{'<code>' + _e(v) + '</code>' if k == 'command' else _e(v)}</dd>"
+                   for k, v in items)
+    return f'<h2 id="provenance">Provenance</h2><dl class="provenance">{body}</dl>'
+
+
+def _timings_section(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
+    """Seconds per stage: each configuration's mean over its scenes, and each scene's training."""
+    rows = []
+    for c in spec.configs:
+        mean = (summary["configs"][c.id].get("timings_s") or {}).get("mean") or {}
+        if mean:
+            rows.append([c.id] + [_seconds(mean.get(k)) for k in (*STAGES, "total")])
+    train = summary.get("training_s") or {}
+    if not rows and not train:
+        return ""
+    out = ['<h2 id="timings">Timings</h2>']
+    if rows:
+        out += ['<p class="note">Seconds per evaluation stage, the mean over the configuration\'s finished scenes '
+                '(results.json\'s <code>timings_s</code>).</p>',
+                html_table(["configuration", *STAGES, "total"], rows, 1)]
+    if train:
+        out += ['<p class="note">Training, seconds per scene.</p>',
+                html_table(["scene", "training"], [[s, _seconds(v)] for s, v in train.items()], 1)]
+    return "".join(out)
 
 
 def render_html(spec: BenchmarkSpec, summary: Dict[str, Any], ablation_png: Optional[bytes]) -> str:
@@ -189,14 +262,15 @@ def render_html(spec: BenchmarkSpec, summary: Dict[str, Any], ablation_png: Opti
     title = f"nvsmask3d benchmark: {spec.dataset}"
     body: List[str] = [f"<h1>{_e(title)}</h1>", f"<p>{_e(headline(spec, summary))}</p>",
                        f'<p class="note">{_e(headline_note(spec, summary))}</p>', _missing_section(summary)]
-    for table_title, header, rows, right_from in paper_tables(spec, summary):
-        body += [f"<h2>{_e(table_title)}</h2>", html_table(header, rows, right_from)]
+    for table in paper_tables(spec, summary):
+        body += [f"<h2>{_e(table.title)}</h2>", paper_table_html(table)]
     body.append(_groups_section(spec, summary))
     if ablation_png is not None:
         body += ['<h2 id="ablation">AP against N_interp</h2>', _img(ablation_png, "ablation plot", 640)]
     body.append(_class_section(spec, summary))
     header, rows = per_scene_table(spec, summary)
-    body += ['<h2 id="scenes">Per scene</h2>', html_table(header, rows, 1), _sheets_section(spec)]
+    body += ['<h2 id="scenes">Per scene</h2>', html_table(header, rows, 1), _sheets_section(spec),
+             _provenance_section(summary), _timings_section(spec, summary)]
     return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
             '<meta name="viewport" content="width=device-width, initial-scale=1">'
             f"<title>{_e(title)}</title><style>{CSS}</style></head>\n<body>\n"

@@ -85,6 +85,9 @@ class BenchmarkSpec:
     """Also write each configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
     report_prompts: int = 4
     """Proposals per scene whose prompt images (what CLIP saw) the report shows as small contact sheets; 0: none."""
+    provenance: Dict[str, Any] = field(default_factory=dict, compare=False)
+    """What launched the benchmark (``nvsmask3d.benchmark.provenance.launch_record``: command line, nvsmask3d
+    version, git commit); empty in folders of versions that recorded none."""
     recorded_output: Optional[Path] = field(default=None, compare=False, repr=False)
     """Where an earlier version recorded the folder (an absolute ``output`` in benchmark.json): absolute paths
     under it are read under :attr:`output` (the folder may have been copied or moved). Not saved."""
@@ -109,6 +112,7 @@ class BenchmarkSpec:
                    dataclass_from_json(EvalConfig, d["settings"]), dataclass_from_json(ClipConfig, d["clip"]),
                    dataclass_from_json(TrainOptions, d["train"]), bool(d.get("export_predictions", False)),
                    report_prompts=int(d.get("report_prompts", 4)),
+                   provenance=dict(d["provenance"]) if isinstance(d.get("provenance"), dict) else {},
                    recorded_output=recorded if recorded.is_absolute() and recorded != output else None)
 
     def save(self) -> None:

@@ -5,8 +5,11 @@ For every configuration the finished scenes' predictions are scored together wit
 (the ScanNet benchmark's way), the dataset's headline (or ``--headline``) leading: first in every table, named in
 the line under the title and in summary.json's ``headline``; plus every scene on its own
 (``docs/method.md#evaluation-protocol``) and, for a class list with groups (ScanNet200), AP over each group's
-classes (``groups``: head / common / tail). A scene
-without an up-to-date result for a configuration is listed as missing, with its stage, error line and log.
+classes (``groups``: head / common / tail), the spread over scenes (``spread``: std, min, max) and the seconds of
+every stage (``timings_s``). A scene without an up-to-date result for a configuration is listed as missing, with
+its stage, error line and log. Every table ends with the dataset's published rows
+(:mod:`~nvsmask3d.benchmark.published`) and marks each AP column's best value; summary.json's ``provenance`` says
+what produced the numbers (:mod:`~nvsmask3d.benchmark.provenance`).
 """
 
 from __future__ import annotations
@@ -14,12 +17,17 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, FrozenSet, List, Optional, Sequence, Tuple
+
+import numpy as np
 
 from nvsmask3d.benchmark.files import worker_log
 from nvsmask3d.benchmark.grid import table_names, table_spec
 from nvsmask3d.benchmark.processes import current_status
+from nvsmask3d.benchmark.provenance import config_timings, provenance, training_times
+from nvsmask3d.benchmark.published import PAPER, PAPER_SCENES, TABLE_NUMBERS, PublishedRow, published_rows
 from nvsmask3d.benchmark.results import load_predictions
 from nvsmask3d.benchmark.spec import BenchmarkSpec, recorded_configs, recorded_settings, scene_dir
 from nvsmask3d.console import UserInputError, progress_bar
@@ -94,12 +102,14 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
         entry: Dict[str, Any] = {"overrides": c.overrides, "settings": settings, "headline": lead,
                                  "AP": None, "AP50": None, "AP25": None, "scenes": done[c.id],
                                  "missing": [s for s in spec.scenes if s not in done[c.id]],
-                                 "scene_mean": None, "pooled": None, "per_scene": {}, "per_class": {}}
+                                 "scene_mean": None, "pooled": None, "per_scene": {}, "per_class": {},
+                                 "spread": scene_spread({}), "timings_s": config_timings(spec, c.id, done[c.id])}
         if scores is not None:
             entry["scene_mean"] = {k: _clean(scores["scene_mean"][k]) for k in KEYS}
             entry["pooled"] = {k: _clean(scores["pooled"][k]) for k in KEYS}
             entry.update(entry[RESULT_KEYS[lead]])  # the top level: the headline's numbers
             entry["per_scene"] = {s: {k: _clean(v[k]) for k in KEYS} for s, v in scores["per_scene"].items()}
+            entry["spread"] = scene_spread(entry["per_scene"])
             # Pooled over the scenes (the benchmark's per-class numbers), and the class groups when the list has.
             entry["per_class"] = {n: {k: _clean(v[k]) for k in KEYS} for n, v in scores["per_class"].items()}
             if scores.get("groups"):
@@ -119,7 +129,8 @@ def collect(spec: BenchmarkSpec) -> Dict[str, Any]:
             "headline": lead, "headline_note": MIXED_NOTE if mixed else None,
             "clip": {"model": spec.clip.model, "pretrained": spec.clip.pretrained,
                      "checkpoint": str(spec.clip.checkpoint) if spec.clip.checkpoint else None},
-            "steps": spec.train.steps, "configs": configs}
+            "steps": spec.train.steps, "provenance": provenance(spec, done), "training_s": training_times(spec),
+            "configs": configs}
 
 
 # ------------------------------------------------------------------------------------------------------------------
@@ -134,16 +145,103 @@ def _md_table(header: List[str], rows: List[List[str]], right_from: int) -> str:
     return "\n".join(lines)
 
 
-def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[Tuple[str, List[str], List[List[str]], int]]:
-    """Every paper table / grid as (title, header, rows of cells, index of the first number column): the rows of
-    tables.md and report.html."""
+@dataclass(frozen=True)
+class PaperTable:
+    """One table of tables.md and report.html: its rows as text, which cells hold a column's best value and which
+    rows are published numbers."""
+
+    title: str
+    """The caption above the table."""
+    header: List[str]
+    """Column names."""
+    rows: List[List[str]]
+    """Cells as text: the configurations' rows, then the published rows."""
+    right_from: int
+    """Index of the first number column."""
+    best: FrozenSet[Tuple[int, int]] = frozenset()
+    """(row, column) of every cell that holds its AP column's best value among all the rows (ties all)."""
+    published: FrozenSet[int] = frozenset()
+    """Indices of the rows that are published numbers (:mod:`~nvsmask3d.benchmark.published`)."""
+    note: Optional[str] = None
+    """The line under the table (what the published rows are, what bold means); None without published rows."""
+
+
+SPREAD_LABEL = "spread"
+"""Suffix of the spread columns beside the scene mean (``AP spread``: ±std (min–max) over the scenes)."""
+
+
+def scene_spread(per_scene: Dict[str, Dict[str, Optional[float]]]) -> Dict[str, Dict[str, Any]]:
+    """The spread over scenes of each of AP / AP50 / AP25: ``{"std", "min", "max", "scenes"}`` over the scenes with
+    a number (a scene without an evaluated ground-truth instance has none, as the scene mean leaves it out); ``std``
+    is the sample standard deviation (n − 1), None below two scenes; ``min`` / ``max`` None without any."""
+    out: Dict[str, Dict[str, Any]] = {}
+    for key in KEYS:
+        values = np.array([v[key] for v in per_scene.values() if v.get(key) is not None], dtype=np.float64)
+        out[key] = {"std": float(np.std(values, ddof=1)) if len(values) >= 2 else None,
+                    "min": float(values.min()) if len(values) else None,
+                    "max": float(values.max()) if len(values) else None, "scenes": int(len(values))}
+    return out
+
+
+def spread_text(spread: Optional[Dict[str, Any]]) -> str:
+    """A spread cell in %: ``±std (min–max)``; "–" below two scenes."""
+    if not spread or spread.get("std") is None:
+        return "–"
+    return f"±{pct(spread['std'])} ({pct(spread['min'])}–{pct(spread['max'])})"
+
+
+def best_cells(rows: Sequence[Sequence[str]], columns: Sequence[int]) -> FrozenSet[Tuple[int, int]]:
+    """(row, column) of the cells of each of ``columns`` whose number (as printed) is the column's highest; cells
+    that are not numbers ("–") are never best."""
+    best = set()
+    for j in columns:
+        values = {}
+        for i, row in enumerate(rows):
+            try:
+                values[i] = float(row[j])
+            except ValueError:
+                continue
+        if values:
+            top = max(values.values())
+            best |= {(i, j) for i, v in values.items() if v == top}
+    return frozenset(best)
+
+
+def _published_cells(row: PublishedRow, table: str, columns: Sequence[str]) -> List[str]:
+    """A published row's descriptive cells in a table with ``columns``: its own cells in its own table; elsewhere
+    its name and table in the first column."""
+    if row.table == table:
+        cells = dict(row.cells)
+        return [cells.get(col, "") for col in columns]
+    return [f"{row.name} (Table {TABLE_NUMBERS[row.table]})"] + [""] * (len(columns) - 1)
+
+
+def published_note(rows: Sequence[PublishedRow], dataset: str) -> str:
+    """The line under a table with published rows."""
+    tables = ", ".join(dict.fromkeys(f"Table {TABLE_NUMBERS[r.table]}" for r in rows))
+    scenes = PAPER_SCENES.get(dataset)
+    over = f", the mean over its {scenes} {dataset} scenes" if scenes else ""
+    return (f"Rows marked published: the {PAPER}'s {tables}{over}, not measured here (sources: docs/benchmark.md, "
+            f"Published numbers). Bold: the best value of each AP column, measured or published.")
+
+
+def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[PaperTable]:
+    """Every paper table / grid of tables.md and report.html: per configuration its row (the headline's AP / AP50 /
+    AP25, then the other block's, the spread over scenes beside the scene mean, the scenes done), then the published
+    rows of the dataset (:func:`~nvsmask3d.benchmark.published.published_rows`, scene means: the spread and the
+    pooled numbers "–"), each AP column's best value marked."""
     out = []
+    lead, _ = summary_headline(spec, summary)
+    other = next(k for k in RESULT_KEYS if k != lead)
+    blocks = [(RESULT_KEYS[lead], list(KEYS)), (RESULT_KEYS[other], [f"{k} {LABELS[other]}" for k in KEYS])]
     for name in table_names(spec.configs):
         spec_t = table_spec(name, spec.configs)
-        lead, _ = summary_headline(spec, summary)
-        first, second = RESULT_KEYS[lead], next(v for k, v in RESULT_KEYS.items() if k != lead)
-        second_label = LABELS[next(k for k in RESULT_KEYS if k != lead)]
-        header = list(spec_t.columns) + list(KEYS) + [f"{k} {second_label}" for k in KEYS] + ["scenes"]
+        header = list(spec_t.columns)
+        metric_columns = []
+        for block, labels in blocks:
+            metric_columns += range(len(header), len(header) + len(labels))
+            header += labels + ([f"{label} {SPREAD_LABEL}" for label in labels] if block == "scene_mean" else [])
+        header.append("scenes")
         rows = []
         for c in spec.configs:
             for row in c.rows:
@@ -151,10 +249,26 @@ def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[Tuple[str
                     continue
                 cells = dict(row.cells)
                 e = summary["configs"][c.id]
-                a, b = e[first] or {}, e[second] or {}
-                rows.append([cells.get(col, "") for col in spec_t.columns] + [pct(a.get(k)) for k in KEYS]
-                            + [pct(b.get(k)) for k in KEYS] + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
-        out.append((spec_t.title, header, rows, len(spec_t.columns)))
+                numbers: List[str] = []
+                for block, _ in blocks:
+                    vals = e.get(block) or {}
+                    numbers += [pct(vals.get(k)) for k in KEYS]
+                    if block == "scene_mean":
+                        spread = e.get("spread") or {}
+                        numbers += [spread_text(spread.get(k)) for k in KEYS]
+                rows.append([cells.get(col, "") for col in spec_t.columns] + numbers
+                            + [f"{len(e['scenes'])}/{len(spec.scenes)}"])
+        published = published_rows(spec.dataset, name)
+        first_published = len(rows)
+        for p in published:
+            numbers = []
+            for block, _ in blocks:
+                numbers += [pct(p.values()[k]) if block == "scene_mean" else "–" for k in KEYS]
+                numbers += ["–"] * len(KEYS) if block == "scene_mean" else []
+            rows.append(_published_cells(p, name, spec_t.columns) + numbers + ["published"])
+        out.append(PaperTable(spec_t.title, header, rows, len(spec_t.columns), best_cells(rows, metric_columns),
+                              frozenset(range(first_published, len(rows))),
+                              published_note(published, spec.dataset) if published else None))
     return out
 
 
@@ -177,8 +291,10 @@ def markdown(spec: BenchmarkSpec, summary: Dict[str, Any]) -> str:
         out += ["", "**Missing scenes** (not in the numbers below):", ""]
         for scene, m in summary["missing"].items():
             out.append(f"- {scene}: {missing_line(m)}" + (f" (log: `{m['log']}`)" if m.get("log") else ""))
-    for title, header, rows, right_from in paper_tables(spec, summary):
-        out += ["", f"## {title}", "", _md_table(header, rows, right_from)]
+    for table in paper_tables(spec, summary):
+        rows = [[f"**{v}**" if (i, j) in table.best else v for j, v in enumerate(r)] for i, r in enumerate(table.rows)]
+        out += ["", f"## {table.title}", "", _md_table(table.header, rows, table.right_from)]
+        out += ["", table.note] if table.note else []
     out += _group_table(summary)
     header, rows = per_scene_table(spec, summary)
     rows = [[f"`{r[0]}`"] + r[1:] for r in rows]

@@ -65,7 +65,8 @@ class Benchmark:
     """Also write every configuration's labels in the ScanNet benchmark format (ScanNet++: its RLE format)."""
     report_prompts: int = 4
     """Proposals per scene whose prompt images (what CLIP saw) DIR/report.html shows, as small contact sheets of
-    the first configuration evaluated on the scene; 0: none. Cheap: that evaluation computes its prompts anyway."""
+    the first configuration with interpolated views (N_interp > 0; else the first), with the predicted and the
+    ground-truth class; 0: none. That configuration computes its prompts rather than reading the feature cache."""
     steps: Optional[int] = None
     """Training steps per scene (default: the protocol's; paper: 10k; authors: 20k, as their released config)."""
     device: Optional[Literal["cuda", "cpu"]] = None
@@ -100,6 +101,7 @@ class Benchmark:
     def spec(self) -> BenchmarkSpec:
         """The BenchmarkSpec of these options (validated: a one-line error for every user mistake)."""
         from nvsmask3d.benchmark.grid import describe, parse_configs, validate_configs
+        from nvsmask3d.benchmark.provenance import launch_record
         from nvsmask3d.benchmark.spec import BenchmarkSpec, TrainOptions, check_benchmark_folder
         from nvsmask3d.benchmark.training import train_args_to_cli
 
@@ -131,6 +133,7 @@ class Benchmark:
             clip=self._clip_with_absolute_paths(),
             train=TrainOptions(self.train_steps(), self.device, self.rasterizer, self.save_every, list(self.train_arg)),
             export_predictions=self.export_predictions, report_prompts=self.report_prompts,
+            provenance=launch_record(),
         )
 
     def train_steps(self) -> int:
