@@ -217,7 +217,9 @@ def _seconds(value: Optional[float]) -> str:
 
 def _provenance_section(summary: Dict[str, Any]) -> str:
     """What produced the numbers (summary.json's ``provenance``), as a definition list."""
-    prov = summary.get("provenance") or {}
+    prov = summary.get("provenance")
+    if not prov:  # a summary of an earlier version
+        return ""
     launch, report, clip = prov.get("launch") or {}, prov.get("report") or {}, prov.get("clip") or {}
     weights = clip.get("checkpoint") or clip.get("pretrained") or "random weights"
     if clip.get("checkpoint") and clip.get("checkpoint_bytes") is not None:
