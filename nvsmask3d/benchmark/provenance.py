@@ -52,11 +52,18 @@ def git_commit(package_dir: Optional[Path] = None) -> Optional[str]:
 
 
 def command_line(argv: Optional[Sequence[str]] = None) -> str:
-    """The command line (``sys.argv``) as a shell would take it, the program by its name (``nvsmask3d …``)."""
+    """The command line (``sys.argv``) as a shell would take it, the program by its name: ``nvsmask3d …`` also
+    when it ran as a module of the package (``python -m nvsmask3d.scripts.cli …``)."""
     argv = list(sys.argv if argv is None else argv)
     if not argv:
         return ""
-    return shlex.join([Path(argv[0]).name, *argv[1:]])
+    program = Path(argv[0])
+    package = Path(nvsmask3d.__file__).resolve().parent
+    try:
+        inside = program.suffix == ".py" and program.resolve().is_relative_to(package)
+    except (OSError, ValueError):
+        inside = False
+    return shlex.join(["nvsmask3d" if inside else program.name, *argv[1:]])
 
 
 def launch_record(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:

@@ -160,6 +160,9 @@ def test_command_line_and_machine() -> None:
     assert prov.command_line(["/opt/venv/bin/nvsmask3d", "benchmark", "--data", "my data", "--configs", "table1"]) \
         == "nvsmask3d benchmark --data 'my data' --configs table1"
     assert prov.command_line([]) == ""
+    cli = Path(prov.__file__).resolve().parents[1] / "scripts" / "cli.py"  # python -m nvsmask3d.scripts.cli
+    assert prov.command_line([str(cli), "benchmark", "--collect", "b"]) == "nvsmask3d benchmark --collect b"
+    assert prov.command_line(["/home/me/run.py", "x"]) == "run.py x"
     assert prov.machine_name("cpu").startswith("CPU: ") and len(prov.machine_name("cpu")) > len("CPU: ")
     record = prov.launch_record(["nvsmask3d", "benchmark"])
     assert set(record) == {"command", "version", "commit"} and record["command"] == "nvsmask3d benchmark"

@@ -55,7 +55,8 @@ def test_page_text_has_the_summary_numbers_the_failed_scene_and_the_sheets(bench
     # Every configuration's row of the grid table: its cells, then the numbers of summary.json in %.
     for cid, (n, fusion) in zip(IDS, [("0", "wfb"), ("0", "average"), ("1", "wfb"), ("1", "average")]):
         e = summary["configs"][cid]
-        row = [n, fusion] + [_pct(e["scene_mean"][k]) for k in ("AP", "AP50", "AP25")] \
+        # one finished scene: no spread over scenes ("–"); bold cells are their own text nodes, as plain ones
+        row = [n, fusion] + [_pct(e["scene_mean"][k]) for k in ("AP", "AP50", "AP25")] + ["–"] * 3 \
             + [_pct(e["pooled"][k]) for k in ("AP", "AP50", "AP25")] + ["1/2"]
         assert _contains_run(lines, row), (cid, row)
         per = e["per_scene"]["good"]
@@ -68,14 +69,23 @@ def test_page_text_has_the_summary_numbers_the_failed_scene_and_the_sheets(bench
     # The class list has no groups: no group table. AP per class: one chart per configuration.
     assert "By class group" not in lines
     assert [ln for ln in lines if ln in IDS][:4] == IDS  # the tables' and the charts' configuration names
-    # What CLIP saw: the sheets of the scene's first evaluation, 4 proposals (--report-prompts' default).
-    assert _contains_run(lines, ["What CLIP saw"]) and "(n0_wfb, 4 proposals)" in lines
+    # The published rows of Replica's Table 1 close the grid table (the paper's numbers, no spread, no pooled).
+    assert _contains_run(lines, ["NVSMask3D + SAM (Table 1)", "18.9", "23.9", "27.0"] + ["–"] * 6 + ["published"])
+    # What CLIP saw: the sheets of the first configuration with interpolated views, 4 proposals (the default).
+    assert _contains_run(lines, ["What CLIP saw"]) and "(n1_wfb, N_interp 1, 4 proposals)" in lines
     kept = {cid: sorted(p.name for p in (bench / "scenes" / "good" / cid / "prompts").glob("*.png")) for cid in IDS}
-    assert kept == {"n0_wfb": [f"proposal_{i:04d}.png" for i in range(4)], "n0_average": [], "n1_wfb": [],
+    assert kept == {"n1_wfb": [f"proposal_{i:04d}.png" for i in range(4)], "n0_wfb": [], "n0_average": [],
                     "n1_average": []}
     # Keeping them did not stop the next configuration from reading the prompt features from the cache.
-    results = json.loads((bench / "scenes" / "good" / "n0_average" / "results.json").read_text())
+    results = json.loads((bench / "scenes" / "good" / "n1_average" / "results.json").read_text())
     assert results["scenes"]["good"]["cached_features"] is True
+    # Provenance and timings: the command that launched it, the CPU it ran on, every stage's seconds.
+    prov = summary["provenance"]
+    assert prov["launch"]["command"].startswith("nvsmask3d benchmark --data ")
+    assert prov["machines"] and prov["machines"][0].startswith("CPU: ")
+    assert set(summary["configs"]["n1_wfb"]["timings_s"]["mean"]) == {"load", "views", "prompts", "clip", "fusion",
+                                                                       "labels", "total"}
+    assert "Provenance" in lines and "Timings" in lines and prov["launch"]["command"] in lines
 
 
 def _colour_pixels(png: Path, hex_colour: str, tol: int = 6) -> int:
