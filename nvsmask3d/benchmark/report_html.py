@@ -47,7 +47,7 @@ th { background: #f3f4f6; text-align: left; } td.num, th.num { text-align: right
 img { max-width: 100%; height: auto; } .sheets { display: flex; flex-wrap: wrap; gap: 8px; }
 .sheets img { border: 1px solid #ddd; } details { margin: 6px 0; } summary { cursor: pointer; font-weight: 600; }
 code { font-size: 13px; } tr.published td { background: #f6f8fa; color: #444; font-style: italic; }
-td.best { font-weight: 700; } dl.provenance dt { font-weight: 600; } dl.provenance dd { margin: 0 0 6px 16px; }
+td.best { font-weight: 700; } td.num { white-space: nowrap; } dl.provenance dt { font-weight: 600; } dl.provenance dd { margin: 0 0 6px 16px; }
 """
 
 
