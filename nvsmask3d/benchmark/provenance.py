@@ -51,12 +51,34 @@ def git_commit(package_dir: Optional[Path] = None) -> Optional[str]:
     return head + ("+dirty" if changes else "")
 
 
-def command_line(argv: Optional[Sequence[str]] = None) -> str:
+FOLDER = "DIR"
+"""How the recorded command names the benchmark folder (it may be copied or moved: the record names no path of it)."""
+
+
+def _is_folder(text: str, folder: Path) -> bool:
+    try:
+        return Path(text).expanduser().resolve() == folder
+    except (OSError, RuntimeError, ValueError):
+        return False
+
+
+def command_line(argv: Optional[Sequence[str]] = None, folder: Optional[Path] = None) -> str:
     """The command line (``sys.argv``) as a shell would take it, the program by its name: ``nvsmask3d …`` also
-    when it ran as a module of the package (``python -m nvsmask3d.scripts.cli …``)."""
+    when it ran as a module of the package (``python -m nvsmask3d.scripts.cli …``); an argument that is the
+    benchmark ``folder`` (``--output X``, ``--output=X``) written as :data:`FOLDER`."""
     argv = list(sys.argv if argv is None else argv)
     if not argv:
         return ""
+    if folder is not None:
+        folder = Path(folder).expanduser().resolve()
+        args = []
+        for a in argv[1:]:
+            key, eq, value = a.partition("=")
+            if eq and key.startswith("--") and _is_folder(value, folder):
+                args.append(f"{key}={FOLDER}")
+            else:
+                args.append(FOLDER if _is_folder(a, folder) else a)
+        argv = [argv[0], *args]
     program = Path(argv[0])
     package = Path(nvsmask3d.__file__).resolve().parent
     try:
@@ -66,9 +88,10 @@ def command_line(argv: Optional[Sequence[str]] = None) -> str:
     return shlex.join(["nvsmask3d" if inside else program.name, *argv[1:]])
 
 
-def launch_record(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
-    """What launched a benchmark: ``{"command", "version", "commit"}`` (kept in benchmark.json)."""
-    return {"command": command_line(argv), "version": nvsmask3d.__version__, "commit": git_commit()}
+def launch_record(folder: Optional[Path] = None, argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
+    """What launched the benchmark of ``folder``: ``{"command", "version", "commit"}`` (kept in benchmark.json;
+    :func:`command_line`, the folder as :data:`FOLDER`)."""
+    return {"command": command_line(argv, folder), "version": nvsmask3d.__version__, "commit": git_commit()}
 
 
 def machine_name(device_type: str) -> str:

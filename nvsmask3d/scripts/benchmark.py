@@ -133,7 +133,7 @@ class Benchmark:
             clip=self._clip_with_absolute_paths(),
             train=TrainOptions(self.train_steps(), self.device, self.rasterizer, self.save_every, list(self.train_arg)),
             export_predictions=self.export_predictions, report_prompts=self.report_prompts,
-            provenance=launch_record(),
+            provenance=launch_record(Path(self.output)),
         )
 
     def train_steps(self) -> int:

@@ -164,8 +164,17 @@ def test_command_line_and_machine() -> None:
     assert prov.command_line([str(cli), "benchmark", "--collect", "b"]) == "nvsmask3d benchmark --collect b"
     assert prov.command_line(["/home/me/run.py", "x"]) == "run.py x"
     assert prov.machine_name("cpu").startswith("CPU: ") and len(prov.machine_name("cpu")) > len("CPU: ")
-    record = prov.launch_record(["nvsmask3d", "benchmark"])
+    record = prov.launch_record(argv=["nvsmask3d", "benchmark"])
     assert set(record) == {"command", "version", "commit"} and record["command"] == "nvsmask3d benchmark"
+
+
+def test_the_command_names_the_benchmark_folder_dir(tmp_path: Path) -> None:
+    """The folder may be copied or moved: its recorded command names no path of it."""
+    out = tmp_path / "bench"
+    argv = ["nvsmask3d", "benchmark", "--data", str(tmp_path / "data"), "--output", str(out), "--configs", "table2"]
+    assert prov.command_line(argv, out) == f"nvsmask3d benchmark --data {tmp_path / 'data'} --output DIR --configs table2"
+    assert prov.command_line(["nvsmask3d", "benchmark", f"--output={out}/"], out) == "nvsmask3d benchmark --output=DIR"
+    assert prov.launch_record(out, argv)["command"].endswith("--output DIR --configs table2")
 
 
 def _write_result(spec: BenchmarkSpec, scene: str, config_id: str, timings: Dict[str, float], total: float,
