@@ -29,8 +29,8 @@ from nvsmask3d.data.proposals import Proposals, filter_proposals, load_proposals
 from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.data.untrusted import allow_numpy_in_checkpoints, refused_torch_load
-from nvsmask3d.data.vocabulary import vocabulary_names
-from nvsmask3d.datasets.registry import plugin_modules
+from nvsmask3d.data.vocabulary import labelling_classes, vocabulary_names
+from nvsmask3d.datasets.registry import get_class_list, plugin_modules
 from nvsmask3d.nvs.views import SceneCameras
 from nvsmask3d.nvs.visibility import RENDER_DEPTH_CHUNK, render_depth_maps
 from nvsmask3d.settings.eval_options import EvalConfig
@@ -96,10 +96,21 @@ class TrainedScene:
 
 def run_settings(trained: TrainedScene, options: EvalConfig) -> RunSettings:
     """The scene's :class:`~nvsmask3d.settings.run.RunSettings`: the command's options with the scene's dataset
-    defaults filled in. The one place a scene's settings are resolved; results.json and the caches record it."""
+    defaults filled in. The one place a scene's settings are resolved; results.json and the caches record it.
+    Whether the scene is scored (:func:`scene_is_scored`) decides the confidence the options leave unset."""
     meta = trained.metadata
     vocabulary = tuple(vocabulary_names(options.vocabulary)) if options.vocabulary is not None else None
-    return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary)
+    return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary,
+                                scored=scene_is_scored(trained, options))
+
+
+def scene_is_scored(trained: TrainedScene, options: EvalConfig) -> bool:
+    """Whether AP is computed for the scene under ``options``: it has ground truth, and every ``--vocabulary`` name
+    is a class of its dataset's list (:func:`~nvsmask3d.data.vocabulary.labelling_classes`, as ``eval`` decides;
+    ``eval`` evaluates scored and unscored scenes only apart, so this is the command's answer too)."""
+    meta = trained.metadata
+    dataset = get_class_list(meta.defaults.class_list)
+    return labelling_classes(options.vocabulary, dataset, bool(meta.gt_path))[1] is None
 
 
 def render_locked(

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import torch
 from rich.markup import escape
@@ -21,6 +21,7 @@ from nvsmask3d.console import CONSOLE, print_warning
 from nvsmask3d.data.benchmark_io import read_ground_truth, read_ignore
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.data.ownership import PROMPTS, mark_folder
+from nvsmask3d.data.proposal_features import write_scene_features
 from nvsmask3d.data.proposals import Proposals
 from nvsmask3d.eval import feature_cache
 from nvsmask3d.eval.ap import ScenePredictions, evaluate_instances
@@ -35,7 +36,7 @@ from nvsmask3d.nvs.views import views_config as views_config_of
 from nvsmask3d.scene import TrainedScene, load_scene_proposals, run_settings
 from nvsmask3d.settings.eval_options import EvalConfig
 from nvsmask3d.settings.headline import MIXED_NOTE, leading_headline
-from nvsmask3d.settings.identity import file_stamp
+from nvsmask3d.settings.identity import clip_weights_identity, file_stamp
 from nvsmask3d.settings.run import RunSettings
 
 
@@ -71,6 +72,34 @@ class SceneResult:
     """What the scene was labelled with, every value resolved."""
     unseen_class0: int = 0
     """Proposals no camera sees that were given the list's first class (``unseen`` 'class0')."""
+    fused: Optional[FusedFeatures] = None
+    """[P, D] the fused CLIP feature of every proposal of the scene (the rows of ``load_scene_proposals``, labelled
+    or not; NaN rows where ``has_features`` is False) and its view counts: what ``--export-features`` writes."""
+    scene_proposal_ids: Optional[Tensor] = None
+    """[P] every proposal's column in the proposals file (the rows of ``fused``)."""
+    scene_proposal_points: Optional[Tensor] = None
+    """[P] points of every proposal (the rows of ``fused``)."""
+
+    @property
+    def features(self) -> Optional[Tensor]:
+        """[M, D] the fused feature of each labelled proposal (NaN rows for those given a class without a view,
+        ``unseen`` 'class0'); None when the result carries no features."""
+        return None if self.fused is None else self.fused.features[self.proposal_rows]
+
+    @property
+    def reference_views(self) -> Optional[Tensor]:
+        """[M] the reference (dataset) views that fed each labelled proposal's feature."""
+        return None if self.fused is None else self.fused.num_reference[self.proposal_rows]
+
+    @property
+    def interpolated_views(self) -> Optional[Tensor]:
+        """[M] the interpolated (rendered) views that fed each labelled proposal's feature."""
+        return None if self.fused is None else self.fused.num_interpolated[self.proposal_rows]
+
+    @property
+    def points(self) -> Tensor:
+        """[M] points of each labelled proposal."""
+        return self.masks.sum(dim=1)
 
 
 def features_cache_key(trained: TrainedScene, settings: RunSettings, views_config: ViewsConfig,
@@ -261,6 +290,26 @@ def evaluate_scene(
         proposal_rows=torch.nonzero(keep.cpu()).flatten(),
         settings=settings,
         unseen_class0=given,
+        fused=FusedFeatures(fused.features.cpu(), fused.has_features.cpu(), fused.num_reference.cpu(),
+                            fused.num_interpolated.cpu()),
+        scene_proposal_ids=proposals.source_index.cpu(),
+        scene_proposal_points=proposals.masks.sum(dim=1).cpu(),
+    )
+
+
+def export_scene_features(folder: Path, result: SceneResult, clip: Any, encoder: EncoderProtocol) -> Tuple[Path, Path]:
+    """Write ``result``'s fused features of every proposal into ``folder`` (``<scene>_features.npy`` and
+    ``.json``, :mod:`nvsmask3d.data.proposal_features`), with the CLIP identity of ``clip`` (a ``ClipConfig``)
+    and ``encoder``, and the scene's resolved settings. Returns (the ``.npy``, the JSON)."""
+    if result.fused is None or result.scene_proposal_ids is None or result.scene_proposal_points is None:
+        raise ValueError(f"{result.name}: the result carries no features (evaluate_scene makes them)")
+    fused = result.fused
+    return write_scene_features(
+        folder, result.name, fused.features.float().numpy(), fused.has_features.numpy(),
+        result.scene_proposal_ids.numpy(), result.scene_proposal_points.numpy(), fused.num_reference.numpy(),
+        fused.num_interpolated.numpy(), int(result.masks.shape[1]),
+        clip={"weights": clip_weights_identity(clip), "identity": encoder.cache_key()},
+        settings=result.settings.record() if result.settings is not None else {},
     )
 
 

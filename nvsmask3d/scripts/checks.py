@@ -163,6 +163,17 @@ def check_export_scene_name(name: str, where: str) -> None:
         )
 
 
+def check_features_scene_name(name: str, where: str) -> None:
+    """A scene name that can name its exported features, ``<scene>_features.npy`` and ``.json``."""
+    if not name or name in (".", "..") or "/" in name or os.sep in name or "\0" in name:
+        raise UserInputError(f"{where}: scene name {name!r} cannot name its features file; rename the scene folder, "
+                             "or drop --export-features")
+    if not fits_file_name(f"{name}_features.json"):
+        raise UserInputError(f"{where}: scene name of {len(name.encode('utf-8', 'surrogateescape'))} bytes is too "
+                             f"long for its features file (<scene>_features.json must fit in {NAME_MAX} bytes); "
+                             "rename the scene folder, or drop --export-features")
+
+
 def check_eval_settings(settings: Any) -> None:
     """An :class:`~nvsmask3d.settings.eval_options.EvalConfig`: its own checks (``validate``: option ranges,
     confidence, template), its vocabulary and SAM weights."""

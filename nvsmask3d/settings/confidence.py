@@ -15,6 +15,10 @@ CONFIDENCE_MODES: Tuple[str, ...] = get_args(Confidence)
 """The values of :data:`Confidence`, the paper's first."""
 DEFAULT_CONFIDENCE: Confidence = "one"
 """The paper's protocol (docs/method.md#evaluation-protocol)."""
+UNSCORED_CONFIDENCE: Confidence = "softmax"
+"""The confidence of scenes no AP is computed for (no ground truth, or a vocabulary it cannot score) when
+``--confidence`` is not given: CLIP's probability of the chosen class among the queried names
+(docs/evaluation.md#answers-without-ground-truth)."""
 
 
 def check_confidence(confidence: str) -> Confidence:

@@ -100,7 +100,8 @@ class EvalConfig:
     a proposal labelled with a class AP does not score, e.g. ScanNet200's wall and floor, is dropped, as
     OpenMask3D does) (default: the protocol's; paper: evaluated)."""
     confidence: Annotated[Optional[Confidence], tyro.conf.arg(metavar=_choices(Confidence))] = None
-    """Confidence written for each prediction (default: the protocol's; paper: one). 'one' (the paper's
+    """Confidence written for each prediction (default: the protocol's where AP is computed, paper: one; softmax
+    where it is not: no ground truth, or a --vocabulary it cannot score). 'one' (the paper's
     protocol): 1.0 for every prediction, as the authors and OpenMask3D write it, so AP ranks the predictions by
     file order and the ScanNet script's ties.
     'softmax': softmax(100·cos) of the chosen class; 'cosine': (1 + cos) / 2 of it. Either ranks predictions

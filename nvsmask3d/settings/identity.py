@@ -81,6 +81,33 @@ def clip_identity(clip: Any) -> Dict[str, Any]:
     return key
 
 
+def _file_name_and_size(path: Optional[os.PathLike | str]) -> Optional[List]:
+    """[file name, size] of a file (None for no path, size None when it does not exist): a stamp that a copy on
+    another machine keeps."""
+    if not path:
+        return None
+    p = Path(path)
+    return [p.name, p.stat().st_size if p.is_file() else None]
+
+
+def clip_weights_identity(clip: Any) -> Dict[str, Any]:
+    """Which CLIP weights made a feature, comparable across machines (exported features, ``query --features``):
+    the architecture name and its JSON, the pretrained tag, the checkpoint, QuickGELU and, for random weights, the
+    seed. Files by name and size (a checkpoint copied elsewhere is the same weights), not by resolved path and
+    modification time as :func:`clip_identity` keys the caches; and no precision: fp16 and fp32 features of the
+    same weights differ by rounding, not by model. ``clip``: a ClipConfig."""
+    key: Dict[str, Any] = {
+        "model": clip.model,
+        "model_config": _file_name_and_size(clip.model_config),
+        "pretrained": clip.pretrained,  # with a checkpoint too, as clip_identity: it may decide QuickGELU
+        "checkpoint": _file_name_and_size(clip.checkpoint),
+        "quick_gelu": clip.quick_gelu,
+    }
+    if clip.pretrained is None and clip.checkpoint is None:
+        key["seed"] = int(clip.seed)
+    return key
+
+
 def resolved_device(device: Optional[str]) -> str:
     """'cuda' or 'cpu' for None (torch is asked only then, and only if it is already imported or importable)."""
     if device:

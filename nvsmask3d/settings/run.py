@@ -15,12 +15,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Literal, Mapping, Optional, Tuple
 
+from nvsmask3d.settings.confidence import UNSCORED_CONFIDENCE
 from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline
 from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 from nvsmask3d.settings.protocols import with_protocol
 
-Source = Literal["option", "protocol", "dataset"]
-"""Where a resolved value came from: the command's option, the protocol, or the scene's dataset profile."""
+Source = Literal["option", "protocol", "dataset", "no-ap"]
+"""Where a resolved value came from: the command's option, the protocol, the scene's dataset profile, or (for
+``confidence`` alone) the rule for scenes no AP is computed for: their scores are CLIP's class probability
+(:data:`~nvsmask3d.settings.confidence.UNSCORED_CONFIDENCE`) unless ``--confidence`` is given."""
 
 DATASET_FIELDS: Mapping[str, str] = {"top_k": "top_k", "depth_threshold": "depth_tolerance"}
 """Options that default to the scene's dataset (``None`` in the options) → the ``DatasetDefaults`` field that
@@ -78,7 +81,8 @@ class RunSettings:
     query_names: str
     """'evaluated' (the classes AP scores are queried) or 'all' (every name of the class list)."""
     confidence: str
-    """How each prediction's confidence is computed."""
+    """How each prediction's confidence is computed: the option, else the protocol's (the paper: 'one') where AP is
+    computed, 'softmax' where it is not (source 'no-ap')."""
     drop_occluded_views: bool
     """Interpolated views cut by the occlusion test and dropped when too small."""
     min_mask_pixels: int
@@ -105,7 +109,7 @@ class RunSettings:
     """Input files keyed by content instead of size and time."""
     sources: Mapping[str, Source] = field(default_factory=dict)
     """For each value an option may leave unset (the protocol's fields, ``depth_source``, ``class_list``,
-    ``headline``): 'option', 'protocol' or 'dataset'."""
+    ``headline``): 'option', 'protocol', 'dataset' or, for ``confidence``, 'no-ap'."""
 
     @property
     def proposal_filter(self) -> ProposalFilterConfig:
@@ -122,7 +126,7 @@ class RunSettings:
 
 
 def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_depth: bool,
-                         vocabulary: Optional[Tuple[str, ...]] = None) -> RunSettings:
+                         vocabulary: Optional[Tuple[str, ...]] = None, scored: bool = True) -> RunSettings:
     """The :class:`RunSettings` of one scene: ``options`` (an ``EvalConfig``, already validated) with every
     ``None`` replaced by its protocol's value, and those the protocol leaves to the dataset by the scene's
     ``defaults`` (its ``DatasetDefaults``).
@@ -133,6 +137,9 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         dataset: the scene's dataset profile name.
         has_sensor_depth: whether the scene lists depth maps (else depth is rendered).
         vocabulary: the parsed vocabulary names, when ``options.vocabulary`` is given.
+        scored: whether AP is computed for the scene (it has ground truth that can score every class it is
+            labelled with). Unscored, the confidence the options leave to the protocol is 'softmax' (source
+            'no-ap'): with no AP to compare with the paper's, a score says how sure CLIP is, not 1.0 for all.
     """
     options, protocol_sources = with_protocol(options)
     sources: Dict[str, Source] = dict(protocol_sources)  # type: ignore[arg-type]
@@ -150,6 +157,9 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
     if headline is None:  # defaults no profile filled in (a hand-made DatasetDefaults): the scene mean
         headline = getattr(defaults, "headline", None) or DEFAULT_HEADLINE
     sam_checkpoint = options.sam_checkpoint if options.sam else None
+    confidence = options.confidence
+    if not scored and sources.get("confidence") != "option":
+        confidence, sources["confidence"] = UNSCORED_CONFIDENCE, "no-ap"
     return RunSettings(
         dataset=dataset,
         protocol=options.protocol,
@@ -175,7 +185,7 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         sam_points_per_round=int(options.sam_points_per_round),
         template=options.template,
         query_names=options.query_names,
-        confidence=options.confidence,
+        confidence=confidence,
         drop_occluded_views=bool(options.drop_occluded_views),
         min_mask_pixels=int(options.min_mask_pixels),
         view_score=options.view_score,
