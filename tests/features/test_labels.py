@@ -182,3 +182,25 @@ def test_unseen_class0_keeps_the_proposal_with_the_first_class(confidence, score
     assert new_labels.tolist() == [9, 5, 12]
     assert new_scores[1].item() == score
     assert torch.equal(new_scores[[0, 2]], scores[[0, 2]])
+
+
+def test_softmax_confidence_by_hand():
+    """f = (0.8, 0.6) against the texts e0, e1 and e0 again: cos = 0.8, 0.6, 0.8. At CLIP's scale 100 the logits are
+    80, 60, 80, so p = (1, e^-20, 1) / (2 + e^-20); the label is the first e0 (argmax), its score p0. At
+    temperature 1: (e^0.8, e^0.6, e^0.8) / (2 e^0.8 + e^0.6)."""
+    import math
+
+    texts = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    feature = torch.tensor([[0.8, 0.6]])
+    c = classify(feature, torch.tensor([True]), texts, torch.tensor([7, 8, 9]), confidence="softmax")
+    low = math.exp(-20.0)
+    assert c.label_ids.tolist() == [7]
+    assert c.probabilities[0].tolist() == pytest.approx([1 / (2 + low), low / (2 + low), 1 / (2 + low)], abs=1e-7)
+    assert float(c.probabilities[0].sum()) == pytest.approx(1.0, abs=1e-6)
+    assert float(c.scores[0]) == pytest.approx(1 / (2 + low), abs=1e-7) == float(c.class_probability[0])
+    # two classes, temperature 1: p(e0) = 1 / (1 + e^-0.2) = 0.549834
+    c1 = classify(feature, torch.tensor([True]), texts[:2], torch.tensor([0, 1]), temperature=1.0,
+                  confidence="softmax")
+    assert float(c1.scores[0]) == pytest.approx(1 / (1 + math.exp(-0.2)), abs=1e-6)
+    assert float(c1.scores[0]) == pytest.approx(0.549834, abs=1e-6)
+    assert float(c1.probabilities[0, 1]) == pytest.approx(1 - 0.549834, abs=1e-6)

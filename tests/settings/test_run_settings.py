@@ -126,3 +126,17 @@ def test_the_anchors_departures_resolve_and_key_the_caches_as_they_act():
     assert {"view_score", "clip_input"}.isdisjoint(NOT_FEATURE_FIELDS)
     assert {"unseen", "sam_reference_crops"} <= NOT_FEATURE_FIELDS
     assert {"view_score", "clip_input", "unseen", "sam_reference_crops"}.isdisjoint(NOT_LABEL_FIELDS)
+
+
+def test_an_unscored_scene_scores_by_softmax_unless_the_confidence_is_given():
+    scored = resolve_run_settings(EvalConfig(), REPLICA, "ds", has_sensor_depth=True)
+    assert (scored.confidence, scored.sources["confidence"]) == ("one", "protocol")  # the paper's, as before
+    unscored = resolve_run_settings(EvalConfig(), REPLICA, "ds", has_sensor_depth=True, scored=False)
+    assert (unscored.confidence, unscored.sources["confidence"]) == ("softmax", "no-ap")
+    assert unscored.record()["sources"]["confidence"] == "no-ap"
+    for given in ("one", "cosine"):
+        s = resolve_run_settings(EvalConfig(confidence=given), REPLICA, "ds", has_sensor_depth=True, scored=False)
+        assert (s.confidence, s.sources["confidence"]) == (given, "option")
+    # another protocol's confidence is replaced too: without AP there is no table to be comparable with
+    s = resolve_run_settings(EvalConfig(protocol="openmask3d"), REPLICA, "ds", has_sensor_depth=True, scored=False)
+    assert (s.confidence, s.sources["confidence"]) == ("softmax", "no-ap")
