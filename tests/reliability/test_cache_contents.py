@@ -72,6 +72,7 @@ def _scene_report(path: Path) -> dict:
     """results.json without the timings and whether the features came from the cache."""
     report = json.loads(path.read_text())
     report.pop("total_time_s")
+    report.pop("labels_csv")  # beside each report, named after it
     report["config"].pop("scenes")  # the run copy's path
     for scene in report["scenes"].values():
         scene.pop("timings_s")

@@ -47,6 +47,7 @@ def _scene_report(path: Path) -> dict:
     """results.json without the timings and the cache-related fields (what must not depend on the cache)."""
     report = json.loads(path.read_text())
     report.pop("total_time_s")
+    report.pop("labels_csv")  # beside each report, named after it
     report["config"].pop("use_cache")
     for scene in report["scenes"].values():
         scene.pop("timings_s")

@@ -12,6 +12,7 @@ import torch
 def _without_timings(path: Path) -> dict:
     report = json.loads(path.read_text())
     report.pop("total_time_s")
+    report.pop("labels_csv")  # beside each report, named after it
     report["config"].pop("use_cache")  # the one option the two invocations differ by
     for scene in report["scenes"].values():
         scene.pop("timings_s")

@@ -123,12 +123,15 @@ def test_full_disk_at_output_is_one_line_and_the_export_is_still_written(cli, ru
     disk = FullDisk(monkeypatch, out.parent, free=0)
     r = cli("eval", "--load-config", run_config, "--output", out, "--export-predictions", export, *tiny_clip_args)
     assert r.code == 2, r.text
-    (needed,) = disk.refused
-    assert needed > 1000  # results.json, the whole of it
-    assert _errors(r) == [f"error: {out}: no space left on the device (needs about {dio.format_bytes(needed)}, "
+    needed_csv, needed = disk.refused  # the labels CSV beside results.json, then results.json
+    assert needed > 1000 and needed_csv > 0  # results.json, the whole of it
+    csv = out.with_name("r_labels.csv")
+    assert _errors(r) == [f"error: {csv}: no space left on the device (needs about {dio.format_bytes(needed_csv)}, "
+                          "0 B free); free some space or pass another --output",
+                          f"error: {out}: no space left on the device (needs about {dio.format_bytes(needed)}, "
                           "0 B free); free some space or pass another --output"]
-    assert r.lines[-1] == _errors(r)[0]
-    assert list(out.parent.iterdir()) == []  # neither results.json nor a temporary file
+    assert r.lines[-1] == _errors(r)[1]
+    assert list(out.parent.iterdir()) == []  # neither results.json, nor the CSV, nor a temporary file
     lines = (export / "demo.txt").read_text().splitlines()
     assert len(lines) == len(list((export / "pred_mask").iterdir())) > 0
     assert [p.name for p in export.iterdir() if p.name.startswith(".")] == [".nvsmask3d-owner.json"]  # no staging
@@ -181,11 +184,12 @@ def test_full_disk_everywhere_is_one_line_per_output(cli, run_config, tiny_clip_
     r = cli("eval", "--load-config", run_config, "--output", out, "--export-predictions", export, *tiny_clip_args)
     assert r.code == 2, r.text
     errors = _errors(r)
-    assert len(errors) == 2 and r.lines[-1] == errors[1]
+    assert len(errors) == 3 and r.lines[-1] == errors[2]
     assert errors[0].startswith(f"error: {export}: no space left on the device (needs about ")
     assert errors[0].endswith(", 0 B free); free some space or pass another --export-predictions")
-    assert errors[1].startswith(f"error: {out}: no space left on the device (needs about ")
-    assert errors[1].endswith(", 0 B free); free some space or pass another --output")
+    for error, path in zip(errors[1:], (out.with_name("r_labels.csv"), out)):  # the labels CSV, results.json
+        assert error.startswith(f"error: {path}: no space left on the device (needs about ")
+        assert error.endswith(", 0 B free); free some space or pass another --output")
     assert _tree(disk_root) == {}  # nothing half-written: the export folder may exist, but empty
 
 

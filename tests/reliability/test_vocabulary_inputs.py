@@ -118,6 +118,7 @@ def _labels_report(path: Path) -> dict:
     """results.json without the timings, the cache flags, and the vocabulary and run as typed."""
     report = json.loads(path.read_text())
     report.pop("total_time_s")
+    report.pop("labels_csv")  # beside each report, named after it
     for key in ("vocabulary", "use_cache", "scenes"):
         report["config"].pop(key)
     for scene in report["scenes"].values():
@@ -136,7 +137,8 @@ def test_a_name_in_nfd_labels_as_the_same_name_in_nfc(cli, run_config, tiny_demo
                 "--output", results[form], *tiny_clip_args)
         assert r.code == 0, r.text
         assert (f"No AP computed: {NFC!r} is not a class of the ground truth's replica list, so the ground truth "
-                f"cannot score it; the labels and scores go to {results[form]}") in r.lines, r.text
+                f"cannot score it; the labels and scores go to {results[form]} and "
+                f"{results[form].with_name(form + '_labels.csv')}") in r.lines, r.text
     assert json.loads(results["nfd"].read_text())["scenes"]["demo"]["cached_features"] is False
     assert json.loads(results["nfc"].read_text())["scenes"]["demo"]["cached_features"] is True
     nfd = _labels_report(results["nfd"])
