@@ -57,9 +57,12 @@ class Proposal:
     """Its score: the confidence AP ranks by where AP is computed, else the probability of its class among the
     vocabulary (docs/evaluation.md)."""
     feature: Optional[np.ndarray] = None
-    """[D] float32 fused CLIP feature of its views (Weighted Feature Balancing), None where not kept."""
-    views: int = 0
-    """Views (reference and interpolated) whose prompts fed its feature."""
+    """[D] float32 fused CLIP feature of its views (Weighted Feature Balancing); NaN where it has none (a proposal
+    no camera sees, given the first class with ``unseen='class0'``)."""
+    reference_views: int = 0
+    """Dataset views whose prompts fed its feature."""
+    interpolated_views: int = 0
+    """Interpolated (rendered) views whose prompts fed its feature."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,18 @@ class Labels:
 
     def __len__(self) -> int:
         return len(self.proposals)
+
+    def rows(self) -> List[Dict[str, Any]]:
+        """One dict per labelled proposal, the columns of ``nvsmask3d eval``'s labels CSV, best score first."""
+        from nvsmask3d.eval.labels_table import by_score, label_rows
+
+        return by_score(label_rows(self.result, self.classes.id_to_name))
+
+    def to_csv(self, path: Union[str, Path]) -> Path:
+        """Write :meth:`rows` as ``nvsmask3d eval``'s labels CSV; returns the path."""
+        from nvsmask3d.eval.labels_table import write_labels_csv
+
+        return write_labels_csv(Path(path), self.rows())
 
     def by_class(self) -> Dict[str, List[Proposal]]:
         """The proposals of each class present, highest score first."""
@@ -260,13 +275,14 @@ def _proposals(result: SceneResult, classes: ClassList) -> List[Proposal]:
     ids = result.proposal_ids.cpu().numpy() if result.proposal_ids is not None else np.arange(masks.shape[0])
     labels = result.label_ids.cpu().numpy()
     scores = result.scores.cpu().numpy()
-    features = getattr(result, "features", None)
+    features = result.features
     features = features.cpu().numpy().astype(np.float32) if features is not None else None
-    views = getattr(result, "views", None)
-    views = views.cpu().numpy() if views is not None else np.zeros(masks.shape[0], dtype=np.int64)
+    zeros = np.zeros(masks.shape[0], dtype=np.int64)
+    ref = result.reference_views.cpu().numpy() if result.reference_views is not None else zeros
+    interp = result.interpolated_views.cpu().numpy() if result.interpolated_views is not None else zeros
     return [Proposal(int(ids[m]), np.flatnonzero(masks[m]).astype(np.int64),
                      classes.id_to_name.get(int(labels[m]), ""), int(labels[m]), float(scores[m]),
-                     None if features is None else features[m], int(views[m]))
+                     None if features is None else features[m], int(ref[m]), int(interp[m]))
             for m in range(masks.shape[0])]
 
 

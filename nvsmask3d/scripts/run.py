@@ -130,13 +130,14 @@ class RunScene:
         return config
 
     def _label(self, config_path: Path, run: Path) -> Path:
-        """``nvsmask3d eval`` of the run: results.json in the run folder, the predictions beside it."""
+        """``nvsmask3d eval`` of the run: results.json and the labels CSV in the run folder, the predictions and the
+        per-proposal features (for ``nvsmask3d query --features``) beside them."""
         from nvsmask3d.scripts.eval import Eval
 
         CONSOLE.rule("Labelling")
         output = run / "results.json"
         Eval(load_config=[config_path], settings=self.settings, clip=self.clip, output=output,
-             export_predictions=run / "predictions").main()
+             export_predictions=run / "predictions", export_features=run / "features").main()
         return output
 
     def _export(self, config_path: Path, run: Path) -> Path:
