@@ -43,7 +43,7 @@ def test_the_docs_example_runs_and_labels_as_nvsmask3d_eval(tiny_trained_demo, t
     assert f'run.label([{", ".join(repr(n) for n in VOCABULARY.split(", "))}])'.replace("'", '"') in code
     # the command first, without any cache: its labels are computed afresh
     results = tmp_path / "results.json"
-    r = cli("eval", "--load-config", config, "--vocabulary", VOCABULARY, "--top-k", "5", "--use-cache", "False",
+    r = cli("eval", "--load-config", config, "--vocabulary", VOCABULARY, "--top-k", "5", "--no-use-cache",
             "--output", results, *tiny_clip_args)
     assert r.code == 0, r.text
     expected = {i["id"]: i for i in json.loads(results.read_text())["scenes"]["demo"]["instances"]}

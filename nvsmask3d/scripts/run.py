@@ -90,7 +90,7 @@ class RunScene:
 
     # ---------------------------------------------------------------------------------------------------------
     def _profile(self) -> Tuple[DatasetProfile, Path, str]:
-        """(the dataset profile, its root, the scene name) of ``--data`` (and ``--dataparser``)."""
+        """(the dataset profile, the scene folder, the scene name) of ``--data`` (and ``--dataparser``)."""
         from nvsmask3d.datasets.registry import get_profile
 
         data = Path(self.data)
@@ -103,9 +103,11 @@ class RunScene:
                                      "the scene's dataset (e.g. --dataparser replica for data/replica/room0)")
             name = CAPTURE
         profile = get_profile(name)
-        root, scene = data.resolve().parent, data.resolve().name
-        profile.resolve_scene_dir(root, scene)  # a folder that is no scene of the dataset: one line
-        return profile, root, scene
+        # The scene folder itself is the dataparser's --data (every nvsmask3d dataparser takes a scene folder
+        # there), so the run reads, and the output checks protect, that folder, not its parent.
+        folder = data.resolve()
+        profile.resolve_scene_dir(folder, folder.name)  # a folder that is no scene of the dataset: one line
+        return profile, folder, folder.name
 
     def _trainer_config(self, steps: int, device_type: str) -> Any:
         """``ns-train nvsmask3d``'s config for the scene: the method's defaults with ``--steps``, the dataset's
@@ -113,7 +115,7 @@ class RunScene:
         from nvsmask3d.benchmark.training import apply_train_args
         from nvsmask3d.method_configs import make_trainer_config
 
-        profile, root, scene = self._profile()
+        profile, folder, scene = self._profile()
         config = make_trainer_config(max_num_iterations=steps)
         config.machine.device_type = device_type
         config.vis = "tensorboard"
@@ -123,7 +125,7 @@ class RunScene:
         config.steps_per_save = steps
         config.save_only_latest_checkpoint = True
         config.steps_per_eval_image = config.steps_per_eval_all_images = steps + 1
-        config.pipeline.datamanager.dataparser = profile.dataparser_config(root, scene, Path(self.output_dir) / scene)
+        config.pipeline.datamanager.dataparser = profile.dataparser_config(folder, scene, Path(self.output_dir) / scene)
         config.pipeline.model.rasterizer = self.rasterizer
         if self.train_arg:
             config = apply_train_args(config, self.train_arg)

@@ -53,7 +53,7 @@ def test_run_trains_labels_and_exports_the_demo_and_lists_its_files(tiny_demo_ro
             assert path.exists(), path
             assert run in path.parents
     results = json.loads((run / "results.json").read_text())
-    assert 0.0 <= results["AP"] <= 1.0 and results["scenes"]["demo"]["labelled"] > 0
+    assert 0.0 <= results["results"]["AP"] <= 1.0 and results["scenes"]["demo"]["labelled"] > 0
     assert results["scenes"]["demo"]["settings"]["top_k"] == 15  # Replica's, as eval resolves it
     assert (run / "predictions" / "demo.txt").is_file()
     assert checksums(tiny_demo_root / "demo") == before  # the user's scene is untouched
@@ -90,7 +90,7 @@ def test_run_labels_the_real_room0_capture_in_one_command(tiny_clip_args, cli, t
     run = files["training"][0].parent
     results = json.loads((run / "results.json").read_text())
     scene = results["scenes"]["room0"]
-    assert scene["labelled"] > 0 and "AP" not in results
+    assert scene["labelled"] > 0 and "AP" not in results.get("results", {})
     assert {i["label"] for i in scene["instances"]} <= {"sofa", "table", "lamp", "cushion", "vase", "picture"}
     assert {p.name for p in files["export"]} == {f"room0{s}" for s in ("_instances.ply", "_classes.ply",
                                                                        "_legend.png", "_splat.ply")}
