@@ -63,7 +63,7 @@ def test_the_docs_example_runs_and_labels_as_nvsmask3d_eval(tiny_trained_demo, t
     assert f"demo: {len(expected)} labelled proposals" in out
     assert out.count("query: ") == 3
     folder = tmp_path / "exports" / "demo"
-    assert namespace["folder"] == folder
+    assert namespace["folder"].resolve() == folder
     assert {p.name for p in folder.iterdir() if not p.name.startswith(".")} == {
         "demo_instances.ply", "demo_classes.ply", "demo_legend.png", "demo_splat.ply"}
 

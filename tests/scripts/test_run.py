@@ -90,7 +90,7 @@ def test_run_labels_the_real_room0_capture_in_one_command(tiny_clip_args, cli, t
     run = files["training"][0].parent
     results = json.loads((run / "results.json").read_text())
     scene = results["scenes"]["room0"]
-    assert scene["labelled"] > 0 and "AP" not in results.get("results", {})
+    assert scene["labelled"] > 0 and results["results"] is None  # no ground truth: no AP
     assert {i["label"] for i in scene["instances"]} <= {"sofa", "table", "lamp", "cushion", "vase", "picture"}
     assert {p.name for p in files["export"]} == {f"room0{s}" for s in ("_instances.ply", "_classes.ply",
                                                                        "_legend.png", "_splat.ply")}
