@@ -17,6 +17,8 @@ appear whole or not at all, and Ctrl-C is one line.
   unless its cache folder is set.
 * Resuming reads the checkpoint as data only (torch's ``weights_only``, with numpy numbers allowed: nerfstudio's
   schedulers store them); a checkpoint holding pickled objects is one ``error:`` line, exit 2, never unpickled.
+* The loss and metrics each step hands to nerfstudio's writer are detached once back-propagated, so logging them
+  prints no torch warning (``float()`` of a tensor that requires grad).
 * Ctrl-C while setting up or training prints one line (the step reached, the last complete checkpoint or none)
   and exits 130, instead of nerfstudio's KeyboardInterrupt traceback.
 
@@ -30,11 +32,12 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Literal, NoReturn, Optional, Set, Type
+from typing import Dict, List, Literal, NoReturn, Optional, Set, Tuple, Type
 
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.utils.decorators import check_main_thread
 from rich.markup import escape
+from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_error
 from nvsmask3d.data.io import DiskFullError, free_bytes, full_disk_cause, staging_directory
@@ -198,6 +201,11 @@ def _disk_full(err: BaseException, folder: Path) -> bool:
     return "write failed" in str(err) and free is not None and free < _FULL_AFTER_WRITE_FAILED
 
 
+def _detached(value):
+    """``value`` detached when it is a tensor, else unchanged (metrics hold plain numbers too)."""
+    return value.detach() if isinstance(value, Tensor) else value
+
+
 class NVSMask3DTrainer(Trainer):
     """nerfstudio's ``Trainer`` that refuses to replace another run's checkpoints, saves atomically and turns
     Ctrl-C into one line and exit status 130."""
@@ -262,6 +270,15 @@ class NVSMask3DTrainer(Trainer):
             return Path(self.config.load_dir) / f"step-{self.config.load_step:09d}.ckpt"
         found = checkpoints_in(self.config.load_dir)
         return found[-1] if found else self.config.load_dir
+
+    def train_iteration(self, step: int) -> Tuple[Tensor, Dict[str, Tensor], Dict[str, Tensor]]:
+        """nerfstudio's step (forward, backward, optimiser step), with the loss and metrics it hands to the writer
+        detached: they were already back-propagated, and the writer's ``float()`` of a tensor that still
+        requires grad prints torch's "Converting a tensor with requires_grad=True to a scalar" warning on every
+        logged step. Training is unchanged (the values are the same numbers)."""
+        loss, loss_dict, metrics_dict = super().train_iteration(step)
+        return _detached(loss), {k: _detached(v) for k, v in loss_dict.items()}, \
+            {k: _detached(v) for k, v in metrics_dict.items()}
 
     def train(self) -> None:
         try:

@@ -44,3 +44,17 @@ def test_eval_as_a_user_runs_it_prints_no_warning(tiny_trained_demo, tmp_path: P
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     lines = (proc.stdout + proc.stderr).splitlines()
     assert not [line for line in lines if "Warning:" in line], "\n".join(lines)
+
+
+def test_training_in_process_as_a_user_runs_it_prints_no_warning(tiny_demo_root: Path, tmp_path: Path) -> None:
+    """``nvsmask3d demo`` trains in its own process (what the benchmark and the API do too): two steps (step 0 is
+    logged, so the loss and metrics dicts go through nerfstudio's writer, ``float()`` of each) print no warning
+    line. Before the trainer detached them, torch warned "Converting a tensor with requires_grad=True to a
+    scalar" from nerfstudio/utils/writer.py on every logged step."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    proc = run_cli(["demo", "--data", str(tiny_demo_root), "--steps", "2", "--rasterizer", "torch", "--no-evaluate",
+                    "--output-dir", str(tmp_path / "out")], cwd=tmp_path, env=env)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    lines = (proc.stdout + proc.stderr).splitlines()
+    assert any("PSNR on" in line for line in lines), "\n".join(lines)  # it trained and evaluated
+    assert not [line for line in lines if "Warning:" in line or "warnings.warn" in line], "\n".join(lines)
