@@ -223,7 +223,7 @@ def full_disk_cause(exc: BaseException) -> Optional[OSError]:
 class DiskFullError(UserInputError):
     """Output that did not fit: its disk (or the user's quota) is full. Printed as the one line
     ``<path>: no space left on the device (needs about 12.3 MB, 0 B free); free some space[ or pass another
-    --option]`` and exit status 2, like every other refused input."""
+    --<option>]`` and exit status 2, like every other refused input."""
 
     def __init__(self, path: Path, needed: Optional[int] = None, code: int = errno.ENOSPC,
                  option: Optional[str] = None):
