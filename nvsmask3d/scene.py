@@ -99,7 +99,8 @@ def run_settings(trained: TrainedScene, options: EvalConfig) -> RunSettings:
     defaults filled in. The one place a scene's settings are resolved; results.json and the caches record it."""
     meta = trained.metadata
     vocabulary = tuple(vocabulary_names(options.vocabulary)) if options.vocabulary is not None else None
-    return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary)
+    return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary,
+                                unit_scale=meta.unit_scale)
 
 
 def render_locked(

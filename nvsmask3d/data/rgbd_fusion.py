@@ -216,7 +216,7 @@ def fuse_rgbd(
             rgb = read_rgb(frame.rgb_path)
             h_d, w_d = raw.shape
             h_c, w_c = rgb.shape[:2]
-            K_d = scale_intrinsics(frame.K, (w_c, h_c), (w_d, h_d)) if (w_d, h_d) != (w_c, h_c) else frame.K
+            K_d = depth_camera(frame, raw.shape, (w_c, h_c))
             depth = raw.astype(np.float64) / depth_scale
             xyz, pix = backproject_depth(depth, K_d, frame.c2w, pixel_stride=pixel_stride, max_depth=max_depth)
             if (w_d, h_d) == (w_c, h_c):
@@ -227,6 +227,39 @@ def fuse_rgbd(
                 colours = rgb[vc, uc]
             acc.add(xyz, colours)
     return acc.result()
+
+
+def depth_camera(frame: RGBDFrame, depth_shape: Tuple[int, int], colour_size: Tuple[int, int]) -> np.ndarray:
+    """[3, 3] the frame's camera matrix at its depth map's resolution (``depth_shape`` (h, w); ``colour_size``
+    (w, h) of the image the matrix is given for)."""
+    h_d, w_d = depth_shape
+    return scale_intrinsics(frame.K, colour_size, (w_d, h_d)) if (w_d, h_d) != tuple(colour_size) else frame.K
+
+
+def depth_sample_points(frames: Sequence[RGBDFrame], depth_scale: float, colour_size: Tuple[int, int],
+                        max_frames: int = 8, pixel_stride: int = 8, max_depth: Optional[float] = None) -> np.ndarray:
+    """The scene's points before fusion, cheaply: the depth maps of at most ``max_frames`` frames (evenly spaced
+    over ``frames``) back-projected at every ``pixel_stride``-th pixel.
+
+    Args:
+        frames: the frames (all with depth maps).
+        depth_scale: depth PNG value per scene unit.
+        colour_size: (w, h) of the colour images the frames' camera matrices are given for.
+        max_frames: frames read.
+        pixel_stride: pixel step in both directions.
+        max_depth: ignore depths beyond this (scene units); None keeps all.
+
+    Returns:
+        [M, 3] float64 world points (M may be 0: no valid depth).
+    """
+    picked = np.unique(np.round(np.linspace(0, len(frames) - 1, min(len(frames), max_frames))).astype(np.int64))
+    clouds = [np.zeros((0, 3))]
+    for i in picked.tolist():
+        raw = read_depth_png(frames[i].depth_path)
+        K = depth_camera(frames[i], raw.shape, colour_size)
+        xyz, _ = backproject_depth(raw.astype(np.float64) / depth_scale, K, frames[i].c2w, pixel_stride, max_depth)
+        clouds.append(xyz)
+    return np.concatenate(clouds)
 
 
 @dataclass(frozen=True)
@@ -291,7 +324,7 @@ def ply_or_fused_points(ply: Optional[Path], ply_source: str, frames: Sequence[R
                                  f"depth; check the depth maps and {scale_hint})")
         path.parent.mkdir(parents=True, exist_ok=True)
         write_ply_points(path, xyz, rgb)
-        CONSOLE.log(f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {settings.voxel_size}) in "
+        CONSOLE.log(f"Fused {len(frames)} RGB-D frames into {len(xyz)} points (voxel {settings.voxel_size:.4g}) in "
                     f"{time.perf_counter() - start:.1f} s: {escape(str(path))}")
     xyz, rgb = read_ply_points(path)
     if len(xyz) == 0:

@@ -80,6 +80,10 @@ class SceneMetadata:
     """Dataset frame name of every training camera, when the dataset names frames."""
     device: Optional[str] = None
     """ScanNet++ capture device ('dslr' or 'iphone'); None elsewhere."""
+    unit_scale: Optional[float] = None
+    """Scene units per metre when the scene's unit is not metres (a COLMAP capture: derived from its points and
+    cameras, :mod:`nvsmask3d.data.scene_scale`); the lengths given in metres (δ, the fusion voxel) are multiplied
+    by it. None: the scene is in metres (every scanned dataset, a depth device's capture)."""
     defaults: DatasetDefaults = field(kw_only=True)
     """The dataset's evaluation settings (top-k, depth tolerance, class list, export format): its profile's."""
 

@@ -90,13 +90,14 @@ def resolved_clip(clip: ClipConfig) -> Dict[str, Any]:
 
 def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:
     """The resolved value of every setting the options leave to the protocol or the dataset (the protocol's
-    fields, depth source, class list, headline): the one value when every scene ran with it, else a mapping
-    scene → value; and ``sources``, where each came from (``option``, ``protocol`` or ``dataset``)."""
+    fields, depth source, class list, headline) and the scenes' ``unit_scale``: the one value when every scene ran
+    with it, else a mapping scene → value; and ``sources``, where each came from (``option``, ``protocol``,
+    ``dataset`` or ``scene``)."""
     records = {r.name: r.settings.record() for r in results if r.settings is not None}
     if not records:
         return {}
     out: Dict[str, Any] = {}
-    for name in ("protocol", *PROTOCOL_FIELDS, "depth_source", "class_list", "headline"):
+    for name in ("protocol", *PROTOCOL_FIELDS, "depth_source", "class_list", "headline", "unit_scale"):
         values = {scene: rec[name] for scene, rec in records.items()}
         distinct = set(values.values())
         out[name] = distinct.pop() if len(distinct) == 1 else values
@@ -106,17 +107,27 @@ def resolved_settings(results: Sequence[SceneResult]) -> Dict[str, Any]:
 
 def settings_line(results: Sequence[SceneResult]) -> Optional[str]:
     """One line of the resolved top-k and δ (printed once by ``nvsmask3d eval``), e.g. "top-k 15, δ 0.4 (the
-    replica defaults)"."""
+    replica defaults)"; a δ scaled to a scene whose unit is not metres also says from how many metres and the
+    scale, e.g. "δ 0.0405 (δ: 0.05 m in the scene's unit, 1 m = 0.811 units ...)"."""
     resolved = resolved_settings(results)
     if not resolved:
         return None
-    def text(v):
-        return ", ".join(f"{k} {x}" for k, x in v.items()) if isinstance(v, dict) else str(v)
+    def text(v, digits=None):
+        def one(x):
+            return f"{x:.{digits}g}" if digits and isinstance(x, float) else str(x)
+        return ", ".join(f"{k} {one(x)}" for k, x in v.items()) if isinstance(v, dict) else one(v)
     datasets = sorted({r.dataset for r in results})
     origin = [k for k in ("top_k", "depth_threshold") if resolved["sources"].get(k) == "dataset"]
     whence = f" ({' and '.join(o.replace('_', '-').replace('depth-threshold', 'δ') for o in origin)} from the " \
              f"{', '.join(datasets)} defaults)" if origin else ""
-    return f"settings: top-k {text(resolved['top_k'])}, δ {text(resolved['depth_threshold'])}{whence}"
+    delta = text(resolved["depth_threshold"])
+    if resolved["sources"].get("depth_threshold") == "scene":
+        scale, value = resolved["unit_scale"], resolved["depth_threshold"]
+        metres = f"{value / scale:.4g} m" if not isinstance(scale, dict) and not isinstance(value, dict) else "metres"
+        delta = text(value, 4)
+        whence += (f" (δ: {metres} in the scene's unit, 1 m = {text(scale, 4)} units, from its median "
+                   "camera-to-point distance: docs/capture.md#scene-units)")
+    return f"settings: top-k {text(resolved['top_k'])}, δ {delta}{whence}"
 
 
 def scene_instances(result: SceneResult, class_list: ClassList) -> List[Dict[str, Any]]:

@@ -111,7 +111,7 @@ class ViewsConfig:
 
 def views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
     """The views and prompts of one scene's evaluation, from its resolved settings (``clip_size``: the side of the
-    encoder's square input)."""
+    encoder's square input). The occlusion test's absolute tolerance (metres) is scaled to the scene's unit."""
     return ViewsConfig(
         visibility=VisibilityConfig(delta=settings.depth_threshold, top_k=settings.top_k, score=settings.view_score),
         n_interp=settings.n_interp,
@@ -122,6 +122,7 @@ def views_config(settings: RunSettings, clip_size: int = 336) -> ViewsConfig:
             clip_input=settings.clip_input,
             drop_occluded_views=settings.drop_occluded_views,
             min_mask_pixels=settings.min_mask_pixels,
+            occlusion_abs_tol=PromptConfig.occlusion_abs_tol * settings.unit_scale,
         ),
         batched=settings.batched,
         window_renders=settings.batched,

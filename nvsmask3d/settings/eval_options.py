@@ -51,8 +51,10 @@ class EvalConfig:
     """Weighted Feature Balancing or plain averaging of all view features (default: the protocol's; paper:
     wfb)."""
     depth_threshold: Optional[float] = None
-    """Visibility depth tolerance in the scene's units, metres for the packaged datasets (default: the protocol's;
-    paper: the dataset's, from its profile; docs/datasets.md lists them)."""
+    """Visibility depth tolerance in the scene's units (default: the protocol's; paper: the dataset's, from its
+    profile; docs/datasets.md lists them; both in metres, and for a scene whose unit is not metres, a COLMAP
+    capture, scaled to it: 0.05 m × its median camera-to-point distance / 3 m, recorded with source 'scene';
+    docs/capture.md#scene-units). Given, it is used as is, in the scene's unit."""
     depth_source: Optional[Literal["sensor", "rendered"]] = None
     """Depth for visibility: sensor maps, or rendered from the Gaussians (default: sensor when the dataset has it)."""
     proposals: Literal["file", "gt"] = "file"

@@ -106,7 +106,7 @@ RANGES: Dict[str, Range] = {
     "--depth-scale": Range(0, 1_000_000, low_open=True),  # depth PNG values per metre (ScanNet 1000, Replica 6553.5)
     "--depth-unit-scale-factor": Range(0, 1_000, low_open=True),  # metres per depth unit (nerfstudio: 0.001)
     "--downscale-factor": Range(1, 64),
-    "--voxel-size": Range(0, 1, low_open=True),  # metres
+    "--voxel-size": Range(0, 1, low_open=True),  # scene units (metres but for a capture in an arbitrary unit)
     "--fusion-pixel-stride": Range(1, 64),
     "--fusion-max-depth": Range(0, 1_000, low_open=True),  # metres
     "--scene-box-margin": Range(0, 100),  # metres

@@ -19,8 +19,13 @@ from nvsmask3d.settings.headline import DEFAULT_HEADLINE, Headline
 from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 from nvsmask3d.settings.protocols import with_protocol
 
-Source = Literal["option", "protocol", "dataset"]
-"""Where a resolved value came from: the command's option, the protocol, or the scene's dataset profile."""
+Source = Literal["option", "protocol", "dataset", "scene"]
+"""Where a resolved value came from: the command's option, the protocol, the scene's dataset profile, or the scene
+itself (a length in metres of the protocol or the dataset, scaled to a scene whose unit is not metres)."""
+
+SCENE_SCALED_FIELDS: Tuple[str, ...] = ("depth_threshold", "proposal_dbscan_eps")
+"""Lengths the protocol or the dataset gives in metres; for a scene whose unit is not metres (``unit_scale``) they
+are multiplied by its units per metre (source 'scene'). A value given as an option is used as is."""
 
 DATASET_FIELDS: Mapping[str, str] = {"top_k": "top_k", "depth_threshold": "depth_tolerance"}
 """Options that default to the scene's dataset (``None`` in the options) → the ``DatasetDefaults`` field that
@@ -42,7 +47,8 @@ class RunSettings:
     top_k: int
     """Reference views per proposal."""
     depth_threshold: float
-    """Visibility depth tolerance δ, in the scene's units (metres for every packaged dataset)."""
+    """Visibility depth tolerance δ, in the scene's units (metres for every packaged dataset; for a capture whose
+    unit is not metres, the protocol's or dataset's metres × ``unit_scale``, source 'scene')."""
     depth_source: Literal["sensor", "rendered"]
     """Depth the visibility test reads: the dataset's maps, or rendered from the Gaussians."""
     alpha: float
@@ -103,9 +109,13 @@ class RunSettings:
     """Cached prompt features reused."""
     hash_inputs: bool
     """Input files keyed by content instead of size and time."""
+    unit_scale: float = 1.0
+    """Scene units per metre the metre lengths were scaled by (δ, the DBSCAN radius and the occlusion test's
+    absolute tolerance): 1.0 for a scene in metres, else derived from the scene's points and cameras
+    (:mod:`nvsmask3d.data.scene_scale`; the scaled values have source 'scene')."""
     sources: Mapping[str, Source] = field(default_factory=dict)
     """For each value an option may leave unset (the protocol's fields, ``depth_source``, ``class_list``,
-    ``headline``): 'option', 'protocol' or 'dataset'."""
+    ``headline``): 'option', 'protocol', 'dataset' or 'scene'."""
 
     @property
     def proposal_filter(self) -> ProposalFilterConfig:
@@ -122,7 +132,8 @@ class RunSettings:
 
 
 def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_depth: bool,
-                         vocabulary: Optional[Tuple[str, ...]] = None) -> RunSettings:
+                         vocabulary: Optional[Tuple[str, ...]] = None,
+                         unit_scale: Optional[float] = None) -> RunSettings:
     """The :class:`RunSettings` of one scene: ``options`` (an ``EvalConfig``, already validated) with every
     ``None`` replaced by its protocol's value, and those the protocol leaves to the dataset by the scene's
     ``defaults`` (its ``DatasetDefaults``).
@@ -133,6 +144,8 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         dataset: the scene's dataset profile name.
         has_sensor_depth: whether the scene lists depth maps (else depth is rendered).
         vocabulary: the parsed vocabulary names, when ``options.vocabulary`` is given.
+        unit_scale: the scene's units per metre when its unit is not metres (``SceneMetadata.unit_scale``); the
+            lengths of :data:`SCENE_SCALED_FIELDS` not given as options are scaled by it. None: metres.
     """
     options, protocol_sources = with_protocol(options)
     sources: Dict[str, Source] = dict(protocol_sources)  # type: ignore[arg-type]
@@ -149,6 +162,13 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
     sources["headline"] = "dataset" if headline is None else "option"
     if headline is None:  # defaults no profile filled in (a hand-made DatasetDefaults): the scene mean
         headline = getattr(defaults, "headline", None) or DEFAULT_HEADLINE
+    dbscan_eps = float(options.proposal_dbscan_eps) if options.proposal_dbscan_eps else None  # 0: off
+    resolved["proposal_dbscan_eps"] = dbscan_eps
+    if unit_scale is not None:
+        for name in SCENE_SCALED_FIELDS:
+            if sources.get(name) != "option" and resolved[name] is not None:
+                resolved[name] = float(resolved[name]) * float(unit_scale)
+                sources[name] = "scene"
     sam_checkpoint = options.sam_checkpoint if options.sam else None
     return RunSettings(
         dataset=dataset,
@@ -165,8 +185,7 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         proposal_min_points=int(options.proposal_min_points),
         proposal_nms_iou=None if options.proposal_nms_iou is None else float(options.proposal_nms_iou),
         proposal_max_count=None if options.proposal_max_count is None else int(options.proposal_max_count),
-        # 0 turns the split off under a protocol that sets it
-        proposal_dbscan_eps=float(options.proposal_dbscan_eps) if options.proposal_dbscan_eps else None,
+        proposal_dbscan_eps=resolved["proposal_dbscan_eps"],
         multi_level=bool(options.multi_level or options.sam),
         sam=bool(options.sam),
         sam_checkpoint=str(Path(sam_checkpoint)) if sam_checkpoint else None,
@@ -188,5 +207,6 @@ def resolve_run_settings(options: Any, defaults: Any, dataset: str, has_sensor_d
         batched=bool(options.batched),
         use_cache=bool(options.use_cache),
         hash_inputs=bool(options.hash_inputs),
+        unit_scale=1.0 if unit_scale is None else float(unit_scale),
         sources=sources,
     )

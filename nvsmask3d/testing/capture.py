@@ -13,17 +13,19 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from nvsmask3d.data.io import read_depth_png
+from nvsmask3d.data.io import read_depth_png, read_ply_points, write_ply_points
 from nvsmask3d.datasets.capture.transforms import NERFSTUDIO_TO_OPENCV
 from nvsmask3d.datasets.replica.dataparser import ReplicaDataParserConfig
 
 
 def write_capture_from_demo(root: Path, scene: str, out: Path, depth: bool = True, ply: bool = True,
-                            ground_truth: bool = True) -> Path:
+                            ground_truth: bool = True, colmap: bool = False) -> Path:
     """Write the Replica-layout demo scene ``root/scene`` as a capture folder ``out``; returns ``out``.
 
     ``depth``: also write the depth maps (``depth_file_path``); ``ply``: also the points (``ply_file_path``);
-    ``ground_truth``: copy the demo's ground truth to ``out/ground_truth.txt`` (it indexes the PLY's vertices).
+    ``ground_truth``: copy the demo's ground truth to ``out/ground_truth.txt`` (it indexes the PLY's vertices);
+    ``colmap``: give every frame a ``colmap_im_id``, as ns-process-data writes COLMAP's poses (whose unit counts
+    as arbitrary).
     """
     parsed = ReplicaDataParserConfig(data=Path(root), sequence=scene).setup().parsed()
     out = Path(out)
@@ -34,6 +36,8 @@ def write_capture_from_demo(root: Path, scene: str, out: Path, depth: bool = Tru
         shutil.copyfile(image, out / "images" / name)
         c2w_gl = parsed.c2w_cv[i] @ NERFSTUDIO_TO_OPENCV  # the matrix is its own inverse
         frame = {"file_path": f"images/{name}", "transform_matrix": c2w_gl.tolist()}
+        if colmap:
+            frame["colmap_im_id"] = i + 1
         if depth:
             (out / "depth").mkdir(exist_ok=True)
             metres = read_depth_png(parsed.meta.depth_filenames[i]) * parsed.meta.depth_unit_scale_factor
@@ -51,4 +55,21 @@ def write_capture_from_demo(root: Path, scene: str, out: Path, depth: bool = Tru
     (out / "transforms.json").write_text(json.dumps(meta, indent=2))
     if ground_truth and parsed.meta.gt_path is not None:
         shutil.copyfile(parsed.meta.gt_path, out / "ground_truth.txt")
+    return out
+
+
+def scale_capture(capture: Path, out: Path, factor: float) -> Path:
+    """Copy the capture folder ``capture`` to ``out`` with the world scaled by ``factor``: the camera translations
+    and the PLY's vertices multiplied by it (images, rotations and depth PNGs unchanged: read them with
+    ``depth_unit_scale_factor`` × ``factor``, so the depth in scene units scales too). Returns ``out``."""
+    shutil.copytree(capture, out)
+    meta = json.loads((out / "transforms.json").read_text())
+    for frame in meta["frames"]:
+        c2w = np.asarray(frame["transform_matrix"], dtype=np.float64)
+        c2w[:3, 3] *= factor
+        frame["transform_matrix"] = c2w.tolist()
+    (out / "transforms.json").write_text(json.dumps(meta, indent=2))
+    if "ply_file_path" in meta:
+        xyz, rgb = read_ply_points(out / meta["ply_file_path"])
+        write_ply_points(out / meta["ply_file_path"], xyz.astype(np.float64) * factor, rgb)
     return out

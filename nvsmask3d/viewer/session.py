@@ -154,7 +154,7 @@ class ViewerSession:
         resolves them."""
         meta = self.metadata
         return resolve_run_settings(features or self.config.features, meta.defaults, meta.dataset,
-                                    meta.has_sensor_depth)
+                                    meta.has_sensor_depth, unit_scale=meta.unit_scale)
 
     # ------------------------------------------------------------------ views, frustums, prompts
     def views_config(self, top_k: int, n_interp: int) -> ViewsConfig:

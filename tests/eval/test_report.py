@@ -50,6 +50,23 @@ def test_an_option_is_recorded_as_an_option() -> None:
     assert settings_line([result]) == f"settings: top-k 7, δ {delta} (δ from the replica defaults)"
 
 
+def test_a_delta_scaled_to_the_scene_is_recorded_and_printed_with_its_metres() -> None:
+    options = EvalConfig()
+    profile = get_profile("capture")
+    settings = resolve_run_settings(options, profile.defaults, "capture", False, unit_scale=0.8)
+    result = SceneResult(name="s0", dataset="capture", masks=torch.zeros(1, 4, dtype=torch.bool),
+                         label_ids=torch.zeros(1, dtype=torch.long), scores=torch.ones(1), num_proposals=1,
+                         dropped_no_view=0, gt_ids=None, ignore_path=None, settings=settings)
+    report = json.loads(json.dumps(results_report([result], None, options, ClipConfig(device="cpu"), ["s0"], False)))
+    config = report["config"]
+    assert (config["depth_threshold"], config["unit_scale"], config["sources"]["depth_threshold"]) == (
+        pytest.approx(0.04), 0.8, "scene")
+    assert report["scenes"]["s0"]["settings"]["unit_scale"] == 0.8
+    assert settings_line([result]) == (
+        "settings: top-k 5, δ 0.04 (top-k from the capture defaults) (δ: 0.05 m in the scene's unit, 1 m = 0.8 "
+        "units, from its median camera-to-point distance: docs/capture.md#scene-units)")
+
+
 def test_the_anchors_departures_reach_results_json() -> None:
     """--view-score, --clip-input, --unseen and --sam-reference-crops are recorded in config and every scene's
     settings, the paper's values by default."""

@@ -154,7 +154,7 @@ def test_the_label_cache_key_follows_the_names_of_a_vocabulary_file(tmp_path: Pa
 
     scene = SimpleNamespace(checkpoint_dir=None, image_filenames=[], depth_source="sensor", dataset="capture",
                             metadata=SimpleNamespace(proposals_path=None, gt_path=None, points_path=None,
-                                                     depth_filenames=None, has_sensor_depth=True,
+                                                     depth_filenames=None, has_sensor_depth=True, unit_scale=None,
                                                      defaults=get_profile("capture").defaults))
     words = tmp_path / "words.txt"
     words.write_text("chair\nlamp\n")

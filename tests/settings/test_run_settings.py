@@ -55,6 +55,31 @@ def test_an_unknown_headline_is_one_line():
         EvalConfig(headline="median").validate()  # type: ignore[arg-type]
 
 
+def test_a_scene_not_in_metres_scales_the_metre_lengths_and_an_option_still_wins():
+    # 1 m = 2.5 units: δ 0.05 m -> 0.125 (source 'scene'); OpenMask3D's δ 0.2 and DBSCAN radius 0.95 -> 0.5, 2.375
+    s = resolve_run_settings(EvalConfig(), SCANNETPP, "capture", True, unit_scale=2.5)
+    assert (s.depth_threshold, s.sources["depth_threshold"], s.unit_scale) == (0.125, "scene", 2.5)
+    assert s.record()["unit_scale"] == 2.5 and s.record()["sources"]["depth_threshold"] == "scene"
+    s = resolve_run_settings(EvalConfig(protocol="openmask3d"), SCANNETPP, "capture", True, unit_scale=2.5)
+    assert (s.depth_threshold, s.proposal_dbscan_eps) == (0.5, 2.375)
+    assert s.sources["depth_threshold"] == s.sources["proposal_dbscan_eps"] == "scene"
+    s = resolve_run_settings(EvalConfig(depth_threshold=0.3, proposal_dbscan_eps=0.1), SCANNETPP, "capture", True,
+                             unit_scale=2.5)
+    assert (s.depth_threshold, s.proposal_dbscan_eps, s.unit_scale) == (0.3, 0.1, 2.5)
+    assert s.sources["depth_threshold"] == s.sources["proposal_dbscan_eps"] == "option"
+    s = resolve_run_settings(EvalConfig(), SCANNETPP, "scannetpp", True)  # metres: as given, unit_scale 1
+    assert (s.depth_threshold, s.sources["depth_threshold"], s.unit_scale) == (0.05, "dataset", 1.0)
+
+
+def test_the_occlusion_tolerance_follows_the_scene_unit():
+    from nvsmask3d.nvs.views import views_config
+
+    metres = views_config(resolve_run_settings(EvalConfig(), SCANNETPP, "scannetpp", True))
+    scaled = views_config(resolve_run_settings(EvalConfig(), SCANNETPP, "capture", True, unit_scale=2.5))
+    assert (metres.prompts.occlusion_abs_tol, scaled.prompts.occlusion_abs_tol) == (0.05, 0.125)
+    assert (metres.visibility.delta, scaled.visibility.delta) == (0.05, 0.125)
+
+
 def test_without_sensor_depth_depth_is_rendered():
     assert resolve_run_settings(EvalConfig(), REPLICA, "capture", has_sensor_depth=False).depth_source == "rendered"
 

@@ -22,7 +22,7 @@ import hashlib
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import List, Optional, Tuple, Type
+from typing import List, Literal, Optional, Tuple, Type
 
 import numpy as np
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
@@ -35,8 +35,9 @@ from nvsmask3d.data.depth import check_depth_maps
 from nvsmask3d.data.geometric_proposals import GeometricProposalConfig, geometric_proposals, write_proposals_npz
 from nvsmask3d.data.images import check_listed_size, image_size
 from nvsmask3d.data.intrinsics import scale_intrinsics
-from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, ply_or_fused_points
+from nvsmask3d.data.rgbd_fusion import FusionSettings, RGBDFrame, depth_sample_points, ply_or_fused_points
 from nvsmask3d.data.scene_metadata import SceneMetadata
+from nvsmask3d.data.scene_scale import REFERENCE_DISTANCE_M, SceneUnit, scaled_length, units_per_metre
 from nvsmask3d.datasets.base import (
     ParsedScene,
     SceneDataParser,
@@ -60,6 +61,9 @@ from nvsmask3d.settings.identity import digest
 LAYOUT = "nerfstudio"
 _CACHE_VERSION = 1
 
+VOXEL_SIZE_M = 0.01
+"""Voxel side of a fused cloud in metres; ``--voxel-size`` left unset is this, in the scene's unit."""
+
 
 @dataclass
 class CaptureDataParserConfig(SceneDataParserConfig):
@@ -75,8 +79,15 @@ class CaptureDataParserConfig(SceneDataParserConfig):
     """Read the images from images_<factor>/ (ns-process-data writes images_2, _4, _8); 1: the listed ones."""
     depth_unit_scale_factor: float = 1e-3
     """Scene units per stored depth value (nerfstudio's convention: 1e-3, depth PNGs in millimetres)."""
-    voxel_size: float = 0.01
-    """Voxel side (scene units) of the cloud fused from the depth maps (only without ply_file_path)."""
+    scene_unit: Literal["auto", "metres", "arbitrary"] = "auto"
+    """Unit of the poses, points and depth maps. metres: the lengths given in metres (eval's δ, the fusion voxel)
+    are used as they are. arbitrary: they are scaled to the scene, by its median camera-to-point distance over
+    3 m (docs/capture.md#scene-units). auto: arbitrary for COLMAP's poses (frames with colmap_im_id) and for a
+    capture without depth maps, metres for one with depth maps (Record3D, Polycam: devices that track in
+    metres)."""
+    voxel_size: Optional[float] = None
+    """Voxel side (scene units) of the cloud fused from the depth maps (only without ply_file_path). None: 0.01 m
+    in the scene's unit (--scene-unit)."""
     fusion_pixel_stride: int = 2
     """Back-project every N-th depth pixel in both directions when fusing."""
     fusion_max_depth: Optional[float] = None
@@ -174,9 +185,29 @@ def usable_frames(folder: Path, listing: CaptureListing, stride: int) -> Capture
     return CaptureFrames(images, depths, c2w[finite], K, size, positions)
 
 
+def rgbd_frames(frames: CaptureFrames, train: List[int]) -> List[RGBDFrame]:
+    """The training frames as RGB-D frames to fuse (none without depth maps)."""
+    if frames.depth_paths is None:
+        return []
+    return [RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
+
+
+def capture_unit(option: str, listing: CaptureListing, frames: CaptureFrames) -> Tuple[SceneUnit, str]:
+    """The capture's unit under ``--scene-unit`` and why, in words (see :class:`CaptureDataParserConfig`)."""
+    if option != "auto":
+        return option, f"--scene-unit {option}"  # type: ignore[return-value]
+    if listing.colmap:
+        return "arbitrary", "COLMAP poses (colmap_im_id)"
+    if frames.depth_paths is None:
+        return "arbitrary", "no depth maps"
+    return "metres", "depth maps"
+
+
 def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames, train: List[int],
-                   config: CaptureDataParserConfig, name: str) -> Tuple[np.ndarray, np.ndarray, Path, str]:
-    """The points: ``ply_file_path``'s vertices, or the (cached) fusion of the training frames' depth maps.
+                   config: CaptureDataParserConfig, name: str,
+                   voxel_size: float) -> Tuple[np.ndarray, np.ndarray, Path, str]:
+    """The points: ``ply_file_path``'s vertices, or the (cached) fusion of the training frames' depth maps
+    (``voxel_size``: the voxel side in scene units).
 
     Returns:
         xyz [N, 3] float32, rgb [N, 3] uint8, the PLY they come from, and "ply" or "fused".
@@ -186,9 +217,8 @@ def capture_points(folder: Path, listing: CaptureListing, frames: CaptureFrames,
             f"{listing.path}: no ply_file_path and no depth maps, so no scene points; process the capture with "
             "COLMAP (ns-process-data writes sparse_pc.ply) or from a device with depth"
         )
-    rgbd = [] if frames.depth_paths is None else [
-        RGBDFrame(frames.image_paths[i], frames.depth_paths[i], frames.K[i], frames.c2w_cv[i]) for i in train]
-    fusion = FusionSettings(1.0 / config.depth_unit_scale_factor, config.voxel_size, config.fusion_pixel_stride,
+    rgbd = rgbd_frames(frames, train)
+    fusion = FusionSettings(1.0 / config.depth_unit_scale_factor, voxel_size, config.fusion_pixel_stride,
                             config.fusion_max_depth)
     return ply_or_fused_points(listing.ply_path, "ply", rgbd, fusion, config.cache_folder(name), name, folder,
                                f"depth_unit_scale_factor={config.depth_unit_scale_factor}")
@@ -267,7 +297,25 @@ class CaptureDataParser(SceneDataParser):
             check_sizes(frames.depth_paths, "depth map")
             check_depth_maps(frames.depth_paths, 1.0 / cfg.depth_unit_scale_factor)
         gt, gt_count = checked_ground_truth(cfg.gt_path, classes)  # before fusing or generating anything
-        xyz, rgb, points_path, source = capture_points(folder, listing, frames, train, cfg, name)
+        unit, why = capture_unit(cfg.scene_unit, listing, frames)
+        centres = frames.c2w_cv[train, :3, 3]
+        unit_scale = median = None
+        fused = listing.ply_path is None and frames.depth_paths is not None
+        if unit == "arbitrary" and fused:  # the voxel needs the scale before the points exist
+            sample = depth_sample_points(rgbd_frames(frames, train), 1.0 / cfg.depth_unit_scale_factor, frames.size,
+                                         max_depth=cfg.fusion_max_depth)
+            if len(sample) == 0:
+                raise UserInputError(f"{folder}: no valid depth in the sampled depth maps, so no scene scale (check "
+                                     f"the depth maps and depth_unit_scale_factor={cfg.depth_unit_scale_factor})")
+            unit_scale, median = units_per_metre(sample, centres)
+        voxel = cfg.voxel_size if cfg.voxel_size is not None else scaled_length(VOXEL_SIZE_M, unit_scale)
+        xyz, rgb, points_path, source = capture_points(folder, listing, frames, train, cfg, name, voxel)
+        if unit == "arbitrary" and unit_scale is None:
+            unit_scale, median = units_per_metre(xyz, centres)
+        if unit_scale is not None:
+            CONSOLE.log(f"Scene unit of {escape(name)}: not metres ({why}); 1 m = {unit_scale:.4g} units (median "
+                        f"camera-to-point distance {median:.4g} / {REFERENCE_DISTANCE_M:g} m): the lengths in metres "
+                        "(eval's δ, the fusion voxel) are scaled by it; --scene-unit metres keeps them as given")
         if gt is not None and gt_count != len(xyz):
             raise UserInputError(f"--gt-path {gt}: {gt_count} lines, expected {len(xyz)} (one per point of "
                                  f"{points_path})")
@@ -291,6 +339,7 @@ class CaptureDataParser(SceneDataParser):
             depth_unit_scale_factor=cfg.depth_unit_scale_factor,
             depth_size=depth_size,
             depth_origin="sensor" if frames.depth_paths else None,
+            unit_scale=unit_scale,
         )
         return ParsedScene(meta=meta, image_paths=frames.image_paths, c2w_cv=frames.c2w_cv, K=frames.K,
                            image_size=frames.size, xyz=xyz, rgb=rgb, train=train, evals=evals)

@@ -77,6 +77,9 @@ class CaptureListing:
     ply_path: Optional[Path]
     applied_transform: Optional[np.ndarray]
     """[3, 4] or None."""
+    colmap: bool = False
+    """The poses are COLMAP's: a frame carries ``colmap_im_id``, as ns-process-data writes it for COLMAP and hloc
+    reconstructions (whose unit is the reconstruction's own, not metres)."""
 
 
 def _number(value: Any, key: str, where: str) -> float:
@@ -147,6 +150,7 @@ def read_transforms(folder: Path, downscale_factor: int = 1) -> CaptureListing:
             "cameras (PINHOLE, OPENCV, ...): process the images with --camera-type perspective"
         )
     frames: List[CaptureFrame] = []
+    colmap = False
     for k, frame in enumerate(meta["frames"]):
         where = f"{path} frame {k}"
         if not isinstance(frame, dict):
@@ -161,9 +165,10 @@ def read_transforms(folder: Path, downscale_factor: int = 1) -> CaptureListing:
         K, size, distortion = _camera(frame, meta, where)
         c2w = _matrix(frame.get("transform_matrix"), (4, 4), "transform_matrix", where)
         frames.append(CaptureFrame(image, depth_path, c2w, K, size, distortion, str(frame.get("file_path"))))
+        colmap = colmap or "colmap_im_id" in frame
     frames.sort(key=lambda f: f.name)
     ply = meta.get("ply_file_path")
     ply_path = None if ply is None else _listed(folder, ply, "ply_file_path", str(path))
     applied = meta.get("applied_transform")
     applied = None if applied is None else _matrix(applied, (3, 4), "applied_transform", str(path))
-    return CaptureListing(path, frames, camera_model, ply_path, applied)
+    return CaptureListing(path, frames, camera_model, ply_path, applied, colmap)
