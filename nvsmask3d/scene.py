@@ -101,7 +101,7 @@ def run_settings(trained: TrainedScene, options: EvalConfig) -> RunSettings:
     meta = trained.metadata
     vocabulary = tuple(vocabulary_names(options.vocabulary)) if options.vocabulary is not None else None
     return resolve_run_settings(options, meta.defaults, trained.dataset, meta.has_sensor_depth, vocabulary,
-                                scored=scene_is_scored(trained, options))
+                                scored=scene_is_scored(trained, options), unit_scale=meta.unit_scale)
 
 
 def scene_is_scored(trained: TrainedScene, options: EvalConfig) -> bool:
