@@ -41,7 +41,9 @@ def _start(args: List[str], log: Path, ignore_sigint: bool = False) -> subproces
     as under ``&`` / ``nohup``."""
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
            "HF_HUB_OFFLINE": "1", "COLUMNS": "200"}
-    preexec = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_sigint else None
+    # Either way set explicitly: a test suite started under `&` or nohup would hand its own ignored SIGINT down.
+    action = signal.SIG_IGN if ignore_sigint else signal.SIG_DFL
+    preexec = lambda: signal.signal(signal.SIGINT, action)  # noqa: E731
     return subprocess.Popen([sys.executable, "-m", "nvsmask3d.scripts.cli", *args], stdout=log.open("w"),
                             stderr=subprocess.STDOUT, env=env, start_new_session=True, preexec_fn=preexec)
 

@@ -156,8 +156,9 @@ def test_ctrl_c_in_ns_train_is_one_line_exit_130_and_complete_checkpoints(tiny_d
     ckpt_dir = out_dir / "demo" / "nvsmask3d" / "t" / "nerfstudio_models"
     cmd = _ns_train_cmd(tiny_demo_root, out_dir, "--max-num-iterations", "1000000", "--steps-per-save", "1",
                         "--logging.steps-per-log", "1")
+    # SIGINT delivered as in a terminal, also when the suite itself runs with it ignored (under `&` or nohup)
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=_env())
+                            env=_env(), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines: List[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()
