@@ -4,13 +4,15 @@ Each :class:`PublishedRow` is one row as the paper prints it (AP / AP50 / AP25 i
 scenes: 8 Replica scenes, 50 ScanNet++ validation scenes), with its source. They are shown in tables.md and
 report.html marked *published* (not measured here) and compared in the best-value markers; docs/benchmark.md
 (``#published-numbers``) lists them with their citations, and ``tests/benchmark/test_published.py`` compares that
-table with this module row by row. Open-YOLO 3D has no row: the paper reports it on neither dataset.
+table with this module row by row. The paper reports Open-YOLO 3D on neither dataset; on ScanNet200 the anchors'
+own publications give the AP of OpenMask3D and of Open-YOLO 3D (pooled over the validation scenes, ScanNet's
+benchmark), the only number of each carried here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Tuple
+from typing import Dict, Literal, Optional, Tuple
 
 PAPER = "NVSMask3D paper"
 """How a source names the paper (docs/method.md: *NVSMask3D: Hard Visual Prompting with Camera Pose Interpolation
@@ -34,13 +36,16 @@ class PublishedRow:
     """(column, text) of the descriptive columns, the columns of that table (``grid.TABLES``)."""
     ap: float
     """AP in %, as published."""
-    ap50: float
-    """AP50 in %, as published."""
-    ap25: float
-    """AP25 in %, as published."""
+    ap50: Optional[float]
+    """AP50 in %, as published (None: not carried)."""
+    ap25: Optional[float]
+    """AP25 in %, as published (None: not carried)."""
     source: str
     """Where the numbers are printed: the paper and its table; for a method other than NVSMask3D, also whose method
     it is (the paper's reference)."""
+    block: Literal["scene_mean", "pooled"] = "scene_mean"
+    """Which of the report's blocks the numbers are: the mean over scenes (the paper's) or pooled over scenes
+    (ScanNet's benchmark, as the anchors report ScanNet200)."""
 
     @property
     def name(self) -> str:
@@ -54,8 +59,9 @@ class PublishedRow:
         return f"{self.name} ({rest})" if rest else self.name
 
     def values(self) -> Dict[str, float]:
-        """AP / AP50 / AP25 as fractions (as summary.json holds its own numbers)."""
-        return {"AP": self.ap / 100.0, "AP50": self.ap50 / 100.0, "AP25": self.ap25 / 100.0}
+        """AP / AP50 / AP25 as fractions (as summary.json holds its own numbers); those not carried left out."""
+        found = {"AP": self.ap, "AP50": self.ap50, "AP25": self.ap25}
+        return {k: v / 100.0 for k, v in found.items() if v is not None}
 
 
 _T1 = f"{PAPER}, Table 1"
@@ -111,6 +117,13 @@ PUBLISHED: Tuple[PublishedRow, ...] = (
     _t3("WFB (α = 0.5)", 1, 17.8, 21.8, 26.4),
     _t3("WFB (α = 0.5)", 2, 17.6, 21.6, 26.2),
     _t3("WFB (α = 0.5)", 3, 17.8, 21.8, 26.4),
+    # ScanNet200 (312 validation scenes, pooled): the anchors' own publications, AP only
+    PublishedRow("scannet200", "table1", (("Method", "OpenMask3D"), ("3D Mask", "Mask3D"), ("2D Mask", "SAM"),
+                                          ("Camera Interpolation", "✗")), 15.4, None, None,
+                 "OpenMask3D (Takmaz et al., NeurIPS 2023): ScanNet200 validation AP", "pooled"),
+    PublishedRow("scannet200", "table1", (("Method", "Open-YOLO 3D"), ("3D Mask", "Mask3D"), ("2D Mask", "✗"),
+                                          ("Camera Interpolation", "✗")), 24.7, None, None,
+                 "Open-YOLO 3D (Boudjoghra et al., ICLR 2025), its README: ScanNet200 validation mAP 24.7", "pooled"),
 )
 """Every published row, in the paper's order."""
 

@@ -218,6 +218,10 @@ def _published_cells(row: PublishedRow, table: str, columns: Sequence[str]) -> L
 
 def published_note(rows: Sequence[PublishedRow], dataset: str) -> str:
     """The line under a table with published rows."""
+    if not all(r.source.startswith(PAPER) for r in rows):  # the anchors' own publications (ScanNet200)
+        return ("Rows marked published: the methods' own publications, pooled over the validation scenes, not "
+                "measured here (sources: docs/benchmark.md, Published numbers). Bold: the best value of each AP "
+                "column, measured or published.")
     tables = ", ".join(dict.fromkeys(f"Table {TABLE_NUMBERS[r.table]}" for r in rows))
     scenes = PAPER_SCENES.get(dataset)
     over = f", the mean over its {scenes} {dataset} scenes" if scenes else ""
@@ -262,8 +266,9 @@ def paper_tables(spec: BenchmarkSpec, summary: Dict[str, Any]) -> List[PaperTabl
         first_published = len(rows)
         for p in published:
             numbers = []
+            values = p.values()
             for block, _ in blocks:
-                numbers += [pct(p.values()[k]) if block == "scene_mean" else "–" for k in KEYS]
+                numbers += [pct(values[k]) if block == p.block and k in values else "–" for k in KEYS]
                 numbers += ["–"] * len(KEYS) if block == "scene_mean" else []
             rows.append(_published_cells(p, name, spec_t.columns) + numbers + ["published"])
         out.append(PaperTable(spec_t.title, header, rows, len(spec_t.columns), best_cells(rows, metric_columns),

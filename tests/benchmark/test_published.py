@@ -20,14 +20,18 @@ def doc_rows() -> List[Tuple[str, ...]]:
 
 
 def test_the_docs_table_is_the_module_row_by_row() -> None:
-    expected = [(r.dataset, str(TABLE_NUMBERS[r.table]), r.label, f"{r.ap:.1f}", f"{r.ap50:.1f}", f"{r.ap25:.1f}",
-                 r.source) for r in PUBLISHED]
+    def cell(v):
+        return "–" if v is None else f"{v:.1f}"
+
+    expected = [(r.dataset, str(TABLE_NUMBERS[r.table]), r.label, cell(r.ap), cell(r.ap50), cell(r.ap25), r.source)
+                for r in PUBLISHED]
     assert doc_rows() == expected
 
 
 def test_the_headline_rows_are_the_papers_table1() -> None:
     """The paper's Table 1 rows of NVSMask3D and OpenMask3D (AP / AP50 / AP25 in %)."""
-    t1 = {(r.dataset, r.name): (r.ap, r.ap50, r.ap25) for r in PUBLISHED if r.table == "table1"}
+    paper = [r for r in PUBLISHED if r.dataset in ("replica", "scannetpp")]
+    t1 = {(r.dataset, r.name): (r.ap, r.ap50, r.ap25) for r in paper if r.table == "table1"}
     assert t1 == {
         ("replica", "OpenScene"): (10.9, 15.6, 17.3),
         ("replica", "OpenMask3D"): (13.1, 18.4, 24.2),
@@ -40,7 +44,15 @@ def test_the_headline_rows_are_the_papers_table1() -> None:
         ("scannetpp", "NVSMask3D"): (8.3, 12.4, 15.7),
         ("scannetpp", "NVSMask3D + SAM"): (12.1, 19.6, 25.4),
     }
-    assert all(r.source.startswith(f"NVSMask3D paper, Table {TABLE_NUMBERS[r.table]}") for r in PUBLISHED)
+    assert all(r.source.startswith(f"NVSMask3D paper, Table {TABLE_NUMBERS[r.table]}") for r in paper)
+    assert all(r.block == "scene_mean" for r in paper)
+
+
+def test_scannet200_rows_are_the_anchors_own_pooled_ap() -> None:
+    rows = published_rows("scannet200", "grid")
+    assert [(r.name, r.ap, r.ap50, r.ap25, r.block) for r in rows] == [
+        ("OpenMask3D", 15.4, None, None, "pooled"), ("Open-YOLO 3D", 24.7, None, None, "pooled")]
+    assert rows[1].values() == {"AP": 0.247}
 
 
 def test_every_row_has_its_tables_columns() -> None:
@@ -56,4 +68,4 @@ def test_which_rows_a_table_gets() -> None:
     assert [r.name for r in published_rows("scannetpp", "grid")] == [
         "OpenMask3D†", "OpenMask3D", "NVSMask3D", "NVSMask3D + SAM"]
     assert published_rows("scannetpp", "table2") == published_rows("scannetpp", "table1")
-    assert published_rows("scannet200", "table1") == () and published_rows("demo", "grid") == ()
+    assert published_rows("scannet", "table1") == () and published_rows("demo", "grid") == ()

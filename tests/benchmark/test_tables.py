@@ -103,7 +103,11 @@ def test_a_pooled_dataset_leads_its_tables_with_the_pooled_numbers(tmp_path: Pat
     assert header[2:] == ["AP", "AP50", "AP25", "AP scene mean", "AP50 scene mean", "AP25 scene mean",
                           "AP scene mean spread", "AP50 scene mean spread", "AP25 scene mean spread", "scenes"]
     assert rows[0][2:8] == ["9.0", "14.0", "19.0", "10.0", "15.0", "20.0"]  # pooled first, then the scene mean
-    assert not table.published and table.note is None  # the paper reports no ScanNet200 numbers
+    # the paper reports no ScanNet200 numbers; the anchors' own pooled AP fills the pooled column
+    assert table.published == frozenset({4, 5})
+    assert rows[4] == ["OpenMask3D (Table 1)", "", "15.4"] + ["–"] * 8 + ["published"]
+    assert rows[5][:3] == ["Open-YOLO 3D (Table 1)", "", "24.7"]
+    assert table.note.startswith("Rows marked published: the methods' own publications, pooled")
     note = headline_note(spec, summary)
     assert note.startswith("AP / AP50 / AP25 in %: first the headline, pooled")
     assert note in markdown(spec, summary)
