@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Union
 
 import numpy as np
+import tyro
 
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.classes import ClassList
@@ -286,6 +287,16 @@ def _proposals(result: SceneResult, classes: ClassList) -> List[Proposal]:
             for m in range(masks.shape[0])]
 
 
+@dataclass
+class _Options:
+    """The API's options as the commands declare them, so that a value out of range is named by its option."""
+
+    settings: tyro.conf.OmitArgPrefixes[EvalConfig]
+    """The evaluation settings (flags without a prefix)."""
+    clip: ClipConfig
+    """CLIP (flags under the clip prefix)."""
+
+
 def open_run(config: Union[str, Path], clip: Optional[ClipConfig] = None, settings: Optional[EvalConfig] = None,
              **options: Any) -> Run:
     """Open a trained nvsmask3d run by its ``config.yml``.
@@ -306,7 +317,6 @@ def open_run(config: Union[str, Path], clip: Optional[ClipConfig] = None, settin
                                  "of EvalConfig (nvsmask3d eval --help)")
         settings = EvalConfig(**options)
     clip = clip if clip is not None else ClipConfig()
-    check_options(settings)
-    check_options(clip, "--clip.")
+    check_options(_Options(settings, clip))  # every range, named by its command-line option as the commands do
     check_run_configs([Path(config)])  # readable, safe YAML, an nvsmask3d run
     return Run(Path(config), settings, clip)

@@ -226,7 +226,7 @@ def read_scene_features(path: Path, option: str = "--features") -> ExportedFeatu
 
 def clip_mismatch(found: Mapping[str, Any], asked: Mapping[str, Any]) -> Optional[str]:
     """Why features of CLIP ``found`` (``ExportedFeatures.clip["weights"]``) cannot be compared with texts of CLIP
-    ``asked`` (:func:`~nvsmask3d.settings.identity.clip_weights_identity` of ``--clip``), in words; None when they
+    ``asked`` (:func:`~nvsmask3d.settings.identity.clip_weights_identity` of ``--clip.*``), in words; None when they
     are the same weights."""
     if dict(found) == dict(asked):
         return None
@@ -242,4 +242,4 @@ def clip_mismatch(found: Mapping[str, Any], asked: Mapping[str, Any]) -> Optiona
         differs = sorted(k for k in set(found) | set(asked) if found.get(k) != asked.get(k))
         was, now = f"{was} ({', '.join(f'{k} {found.get(k)}' for k in differs)})", \
             f"({', '.join(f'{k} {asked.get(k)}' for k in differs)})"
-    return f"made with CLIP {was}, not --clip's {now}"
+    return f"made with CLIP {was}, not with {now}, which the --clip.* options name"

@@ -22,7 +22,7 @@ from nvsmask3d.scripts.eval import Eval
 from nvsmask3d.scripts.export_labels import Export
 from nvsmask3d.scripts.prompts import Prompts
 from nvsmask3d.scripts.query import Query
-from nvsmask3d.scripts.run import RunScene
+from nvsmask3d.scripts.run_scene import RunScene
 from nvsmask3d.scripts.score import AP
 from nvsmask3d.settings.ranges import check_options
 

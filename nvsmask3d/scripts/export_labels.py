@@ -89,7 +89,7 @@ class Export:
     _encoder = None  # built on the first scene without cached labels (not an option: no annotation)
 
     def use_encoder(self, encoder: Any) -> None:
-        """Label with this CLIP encoder (built for ``--clip`` already) where a scene has no cached labels."""
+        """Label with this CLIP encoder (built for ``--clip.*`` already) where a scene has no cached labels."""
         self._encoder = encoder
 
     def _labels(self, trained, proposals):

@@ -38,7 +38,7 @@ class Query:
     --output's points)."""
     features: Optional[Path] = None
     """A <scene>_features.npy that nvsmask3d eval --export-features wrote: the proposals are ranked from it without
-    any CLIP image pass (the --clip options must name the CLIP that made it)."""
+    any CLIP image pass (the --clip.* options must name the CLIP that made it)."""
     output: Optional[Path] = None
     """Write the scene's points as a PLY with the best match(es) coloured red (others greyed); needs
     --load-config."""
@@ -135,14 +135,14 @@ class Query:
             raise UserInputError(f"--highlight {self.highlight}: the scene has only {num_proposals} proposals")
 
     def _exported(self):
-        """The --features file, read and checked, of the CLIP --clip names (else one line)."""
+        """The --features file, read and checked, of the CLIP --clip.* names (else one line)."""
         from nvsmask3d.data.proposal_features import clip_mismatch, read_scene_features
         from nvsmask3d.settings.identity import clip_weights_identity
 
         exported = read_scene_features(self.features, "--features")
         mismatch = clip_mismatch(exported.clip["weights"], clip_weights_identity(self.clip))
         if mismatch is not None:
-            raise UserInputError(f"--features {self.features}: {mismatch}; pass the --clip options it was exported "
+            raise UserInputError(f"--features {self.features}: {mismatch}; pass the --clip.* options it was exported "
                                  "with (its JSON's clip.weights)")
         return exported
 

@@ -79,7 +79,8 @@ def test_foreign_or_edited_files_are_one_line(tmp_path: Path) -> None:
 def test_another_clip_is_named_in_words() -> None:
     assert clip_mismatch(WEIGHTS, dict(WEIGHTS)) is None
     other = clip_weights_identity(ClipConfig(model="ViT-B-32", pretrained="openai"))
-    assert clip_mismatch(WEIGHTS, other) == "made with CLIP tiny random weights (seed 3), not --clip's ViT-B-32 openai"
+    assert clip_mismatch(WEIGHTS, other) == ("made with CLIP tiny random weights (seed 3), not with ViT-B-32 "
+                                                 "openai, which the --clip.* options name")
     seed = clip_weights_identity(ClipConfig(model="tiny", pretrained=None, seed=4))
-    assert clip_mismatch(WEIGHTS, seed) == ("made with CLIP tiny random weights (seed 3), not --clip's tiny random "
-                                            "weights (seed 4)")
+    assert clip_mismatch(WEIGHTS, seed) == ("made with CLIP tiny random weights (seed 3), not with tiny random "
+                                            "weights (seed 4), which the --clip.* options name")

@@ -175,9 +175,9 @@ def test_query_refuses_features_of_another_clip(unscored, cli, tiny_clip_args) -
     npy = unscored.out / "features" / "demo_features.npy"
     r = cli("query", "--features", npy, "--text", "a chair", *tiny_clip_args, "--clip.seed", "1")
     assert r.code == 2 and r.lines == [
-        f"error: --features {npy}: made with CLIP {TINY_TEST_MODEL} random weights (seed 0), not --clip's "
-        f"{TINY_TEST_MODEL} random weights (seed 1); pass the --clip options it was exported with (its JSON's "
-        "clip.weights)"]
+        f"error: --features {npy}: made with CLIP {TINY_TEST_MODEL} random weights (seed 0), not with "
+        f"{TINY_TEST_MODEL} random weights (seed 1), which the --clip.* options name; pass the --clip.* options it "
+        "was exported with (its JSON's clip.weights)"]
 
 
 def test_where_ap_is_computed_the_papers_confidence_stays_and_the_csv_is_written(unscored, tiny_clip_args) -> None:

@@ -34,6 +34,8 @@ OTHER_PROGRAMS: Dict[str, Set[str]] = {
                  "--user-data-dir", "--window-size"},
     # the README's reinstall line
     "pip": {"--force-reinstall", "--no-deps"},
+    # benchmark/provenance.py asks git for the commit and whether tracked files changed
+    "git": {"--porcelain", "--untracked-files"},
     # docs/protocols.md cites the option of OpenMask3D's evaluation script a protocol value comes from
     "OpenMask3D's run_eval_close_vocab_inst_seg.py": {"--sentence_structure"},
 }
