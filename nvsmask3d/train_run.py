@@ -33,13 +33,14 @@ def build_trainer_config(
     experiment_name: Optional[str] = None,
     timestamp: Optional[str] = None,
     dataparser: Optional[DataParserConfig] = None,
+    full_resolution: bool = True,
 ) -> TrainerConfig:
     """The ``nvsmask3d`` TrainerConfig pointed at a scene, with short-run settings: ``dataparser`` (a dataset
     profile's, see :mod:`nvsmask3d.datasets`) or the method's default one (Replica), given ``data_root`` and
     ``sequence``.
 
-    Full-resolution training from step 0 (no coarse-to-fine: short runs would never reach full resolution), no
-    viewer, one checkpoint at the end.
+    No viewer, one checkpoint at the end; ``full_resolution``: training at full resolution from step 0 (no
+    coarse-to-fine: short runs would never reach full resolution), else the method's schedule.
     """
     from nvsmask3d.method_configs import make_trainer_config
 
@@ -64,7 +65,8 @@ def build_trainer_config(
     dataparser.eval_interval = eval_interval
     model = config.pipeline.model
     model.rasterizer = rasterizer
-    model.num_downscales = 0
+    if full_resolution:
+        model.num_downscales = 0
     return config
 
 

@@ -110,23 +110,19 @@ class RunScene:
         return profile, folder, folder.name
 
     def _trainer_config(self, steps: int, device_type: str) -> Any:
-        """``ns-train nvsmask3d``'s config for the scene: the method's defaults with ``--steps``, the dataset's
-        dataparser, no viewer, one checkpoint at the end, every frame trained on (the labels see all views)."""
+        """``ns-train nvsmask3d``'s config for the scene: the method's defaults (its resolution schedule included)
+        with ``--steps``, the dataset's dataparser, no viewer, one checkpoint at the end, every frame trained on
+        (the labels see all views)."""
         from nvsmask3d.benchmark.training import apply_train_args
-        from nvsmask3d.method_configs import make_trainer_config
+        from nvsmask3d.train_run import build_trainer_config
 
         profile, folder, scene = self._profile()
-        config = make_trainer_config(max_num_iterations=steps)
-        config.machine.device_type = device_type
-        config.vis = "tensorboard"
+        config = build_trainer_config(
+            folder, scene, self.output_dir, steps, rasterizer=self.rasterizer, device_type=device_type,
+            experiment_name=scene, dataparser=profile.dataparser_config(folder, scene, Path(self.output_dir) / scene),
+            full_resolution=False,
+        )
         config.logging.local_writer.enable = False  # the progress display shows the steps
-        config.output_dir = Path(self.output_dir)
-        config.experiment_name = scene
-        config.steps_per_save = steps
-        config.save_only_latest_checkpoint = True
-        config.steps_per_eval_image = config.steps_per_eval_all_images = steps + 1
-        config.pipeline.datamanager.dataparser = profile.dataparser_config(folder, scene, Path(self.output_dir) / scene)
-        config.pipeline.model.rasterizer = self.rasterizer
         if self.train_arg:
             config = apply_train_args(config, self.train_arg)
         return config
