@@ -13,8 +13,8 @@ degree (step >= 3000):
 
     python benchmarks/train_step.py [--out DIR] [--iters 100] [--json FILE] [--variants]
 
-``--variants``: also time ``train_iteration`` with each of a list of changes applied on top of the previous ones
-(fused Adam, plain-tensor training PSNR, ...) and report the before/after of each.
+``--variants``: also time ``train_iteration`` with the old image loss (autograd through pytorch_msssim's stacked
+SSIM), then the fused one eagerly, then compiled, and report the before/after of each and its host syncs per step.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Callable, Dict, List
+from typing import Callable, Dict, List, Optional
 
 import torch
 
@@ -53,10 +53,13 @@ def timed(fn: Callable[[int], object], iters: int, start: int, warmup: int = 5) 
     return (time.perf_counter() - t) / iters * 1e3
 
 
-def count_syncs(fn: Callable[[], object]) -> int:
-    """Host-device synchronisations torch reports during one call of fn (-1 without CUDA)."""
+def sync_origins(fn: Callable[[], object]) -> Optional[List[str]]:
+    """``file:line`` of every host-device synchronisation torch reports during one call of fn (None without CUDA).
+    gsplat 1.4.0's own (the intersection count of ``isect_tiles``, the ``torch.inverse`` of its SH directions) are
+    under its package folder."""
     if not torch.cuda.is_available():
-        return -1
+        return None
+    torch.cuda.synchronize()
     torch.cuda.set_sync_debug_mode("warn")
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -64,11 +67,23 @@ def count_syncs(fn: Callable[[], object]) -> int:
             fn()
     finally:
         torch.cuda.set_sync_debug_mode("default")
-    return sum("synchroniz" in str(w.message) for w in caught)
+    return [f"{w.filename}:{w.lineno}" for w in caught if "synchroniz" in str(w.message)]
+
+
+def count_syncs(fn: Callable[[], object]) -> int:
+    """Host-device synchronisations torch reports during one call of fn (-1 without CUDA)."""
+    found = sync_origins(fn)
+    return -1 if found is None else len(found)
 
 
 def gpu_kernel_ms(fn: Callable[[int], object], start: int, steps: int = 10) -> Dict:
-    """Summed CUDA kernel time per call and the top kernels (torch profiler)."""
+    """Summed GPU time per call and the top kernels (torch profiler).
+
+    Each kernel is counted once. In ``key_averages()`` a kernel's time appears twice: in the row of the kernel
+    itself (a device event, ``device_type`` CUDA) and in the ``self_device_time_total`` of the CPU op that launched
+    it (a CPU op's "self" device time is the time of the kernels it launched directly). Summing every row, as this
+    function did, counted most kernels twice; only the device rows (kernels, memcpys, memsets) are summed now."""
+    from torch.autograd import DeviceType
     from torch.profiler import ProfilerActivity, profile
 
     cuda = torch.cuda.is_available()
@@ -80,16 +95,31 @@ def gpu_kernel_ms(fn: Callable[[int], object], start: int, steps: int = 10) -> D
     rows = []
     total = 0.0
     for e in prof.key_averages():
+        if getattr(e, "device_type", None) != DeviceType.CUDA:
+            continue  # a CPU op: its device time is that of its kernels, which have rows of their own
         t = getattr(e, "self_device_time_total", None)
         if t is None:
             t = getattr(e, "self_cuda_time_total", 0.0)
-        if t > 0 and e.key and not e.key.startswith("ProfilerStep"):
+        if t > 0:
             rows.append((e.key, t / steps / 1e3, e.count // steps))
             total += t
     rows.sort(key=lambda r: -r[1])
     return {"kernel_ms_per_step": total / steps / 1e3, "top": rows[:25],
             "table": prof.key_averages().table(sort_by="self_cuda_time_total" if cuda else "self_cpu_time_total",
                                                row_limit=30, max_name_column_width=60)}
+
+
+def old_image_loss(model) -> Callable:
+    """The image loss before the fused one: splatfacto's L1 + pytorch_msssim's SSIM (stacked filterings) through
+    autograd, called as ``model.image_loss(pred, gt)``."""
+    lam = model.config.ssim_lambda
+
+    def loss(pred, gt):
+        l1 = torch.abs(gt - pred).mean()
+        sim = 1 - model.ssim(gt.permute(2, 0, 1)[None], pred.permute(2, 0, 1)[None])
+        return (1 - lam) * l1 + lam * sim
+
+    return loss
 
 
 def main() -> None:
@@ -170,7 +200,7 @@ def main() -> None:
 
     def gsplat_fb(_s, **extra):
         colors = torch.cat((leaves["features_dc"][:, None, :], leaves["features_rest"]), dim=1)
-        kw = dict(packed=False, sh_degree=3)
+        kw = dict(packed=False, sh_degree=3, tile_size=model.config.tile_size)
         kw.update(extra)
         rgb, alpha, _ = rasterize(
             means=leaves["means"], quats=leaves["quats"], scales=torch.exp(leaves["scales"]),
@@ -188,12 +218,12 @@ def main() -> None:
                 means=leaves["means"], quats=leaves["quats"], scales=torch.exp(leaves["scales"]),
                 opacities=torch.sigmoid(leaves["opacities"]).squeeze(-1), colors=colors, viewmats=viewmat, Ks=K,
                 width=W, height=H, packed=False, near_plane=0.01, far_plane=1e10, render_mode="RGB", sh_degree=3,
-                rasterize_mode=model.config.rasterize_mode)
+                rasterize_mode=model.config.rasterize_mode, tile_size=model.config.tile_size)
 
     res["gsplat_fwd_bwd_ms"] = timed(gsplat_fb, args.iters, S)
     res["gsplat_fwd_ms"] = timed(gsplat_fwd, args.iters, S)
     if dev.type == "cuda":  # the same render with other gsplat settings (same image up to float rounding)
-        for tile in (8, 32):
+        for tile in (16, 32):
             res[f"gsplat_fwd_bwd_tile{tile}_ms"] = timed(lambda s: gsplat_fb(s, tile_size=tile), args.iters, S)
         res["gsplat_fwd_bwd_packed_ms"] = timed(lambda s: gsplat_fb(s, packed=True), args.iters, S)
         res["gsplat_fwd_bwd_sh0_ms"] = timed(lambda s: gsplat_fb(s, sh_degree=0), args.iters, S)
@@ -201,17 +231,25 @@ def main() -> None:
     res["n_isects"] = int(info["isect_ids"].numel()) if "isect_ids" in info else None
     res["visible_gaussians"] = int((info["radii"] > 0).sum()) if "radii" in info else None
 
-    # the loss alone
+    # the loss alone: the old one (autograd through the stacked SSIM), the fused one eager and compiled
+    from nvsmask3d.render.image_loss import L1SSIMLoss
+
     pred = model.get_outputs(camera)["rgb"].detach().requires_grad_(True)
     gt = model.get_gt_img(batch["image"])
+    losses = {"old": old_image_loss(model), "fused_eager": L1SSIMLoss(model.config.ssim_lambda, compile=False),
+              "fused_compiled": L1SSIMLoss(model.config.ssim_lambda, compile=True, notice=CONSOLE.print)}
+    _sync()
+    t = time.perf_counter()
+    losses["fused_compiled"](pred, gt).backward()  # compiles (cached by inductor across runs)
+    _sync()
+    res["loss_compile_s"] = time.perf_counter() - t
+    for name, loss_fn in losses.items():
+        def loss_only(_s, loss_fn=loss_fn):
+            loss_fn(pred, gt).backward()
+            pred.grad = None
 
-    def loss_only(_s):
-        l1 = torch.abs(gt - pred).mean()
-        sim = 1 - model.ssim(gt.permute(2, 0, 1)[None], pred.permute(2, 0, 1)[None])
-        ((1 - model.config.ssim_lambda) * l1 + model.config.ssim_lambda * sim).backward()
-        pred.grad = None
-
-    res["loss_l1_ssim_fwd_bwd_ms"] = timed(loss_only, args.iters, S)
+        res[f"loss_{name}_fwd_bwd_ms"] = timed(loss_only, args.iters, S)
+        res[f"loss_{name}_syncs"] = count_syncs(lambda loss_fn=loss_fn: loss_only(0))
 
     # optimizers: as configured, then foreach vs fused on copies
     fwd_loss_bwd(S)
@@ -229,7 +267,13 @@ def main() -> None:
     CONSOLE.log("parts: " + ", ".join(f"{k} {v:.3f}" for k, v in res.items() if isinstance(v, float)))
     # ---- the whole iteration and the trainer's loop
     res["train_iteration_ms"] = timed(trainer.train_iteration, args.iters, S)
-    res["syncs_per_iteration"] = count_syncs(lambda: trainer.train_iteration(S))
+    origins = sync_origins(lambda: trainer.train_iteration(S))
+    res["syncs_per_iteration"] = -1 if origins is None else len(origins)
+    if origins is not None:
+        import gsplat
+
+        res["sync_origins"] = origins
+        res["syncs_outside_gsplat"] = sum(not o.startswith(str(Path(gsplat.__file__).parent)) for o in origins)
     prof = gpu_kernel_ms(trainer.train_iteration, S)
     print(prof["table"])
     res["gpu_kernel_ms_per_iteration"] = prof["kernel_ms_per_step"]
@@ -271,6 +315,8 @@ def main() -> None:
     for k, v in rows:
         table.add_row(k, f"{v:.3f}")
     table.add_row("syncs_per_iteration", str(res["syncs_per_iteration"]))
+    if "syncs_outside_gsplat" in res:
+        table.add_row("syncs outside gsplat", str(res["syncs_outside_gsplat"]))
     for name, before, after in res.get("variants", []):
         table.add_row(f"variant: {name}", f"{before:.3f} -> {after:.3f} ms")
     CONSOLE.print(table)
@@ -279,64 +325,31 @@ def main() -> None:
 
 
 def run_variants(trainer, iters: int, start: int) -> List:
-    """Cumulative changes to the step, each timed before/after on ``train_iteration`` (ms/step)."""
+    """The image loss in ``train_iteration``: old (autograd through the stacked SSIM) -> fused eager -> fused compiled,
+    each timed before/after (ms/step), with the host syncs per step of each."""
+    from nvsmask3d.render.image_loss import L1SSIMLoss
+
     model = trainer.pipeline.model
+    configured = model.image_loss
     out = []
+    model.image_loss = old_image_loss(model)
     before = timed(trainer.train_iteration, iters, start)
+    CONSOLE.log(f"old loss: {before:.3f} ms/step, {count_syncs(lambda: trainer.train_iteration(start))} syncs/step")
 
     def record(name: str) -> None:
         nonlocal before
         after = timed(trainer.train_iteration, iters, start)
         out.append((name, before, after))
-        CONSOLE.log(f"{name}: {before:.3f} -> {after:.3f} ms/step")
+        CONSOLE.log(f"{name}: {before:.3f} -> {after:.3f} ms/step, "
+                    f"{count_syncs(lambda: trainer.train_iteration(start))} syncs/step")
         before = after
 
-    # 1. fused Adam (one kernel per parameter group instead of a dozen passes)
-    opts = trainer.optimizers.optimizers
-    for name, opt in list(opts.items()):
-        group = opt.param_groups[0]
-        opts[name] = torch.optim.Adam(group["params"], lr=group["lr"], eps=group["eps"], fused=True)
-    record("fused Adam")
-
-    # 2. training PSNR as plain tensor ops instead of the torchmetrics metric
-    orig_metrics = model.get_metrics_dict
-
-    def light_metrics(outputs, batch):
-        if not model.training:
-            return orig_metrics(outputs, batch)
-        gt = model.composite_with_background(model.get_gt_img(batch["image"]), outputs["background"])
-        mse = torch.mean((outputs["rgb"].detach() - gt) ** 2)
-        return {"psnr": -10.0 * torch.log10(mse), "gaussian_count": model.num_points}
-
-    model.get_metrics_dict = light_metrics
-    record("plain-tensor training PSNR")
-
-    # 3. no host sync for the image size (camera sizes cached by camera index)
-    import nerfstudio.cameras.cameras as cams
-
-    sizes: Dict[int, tuple] = {}
-    orig_get_outputs = model.get_outputs
-
-    def outputs_no_sync(camera):
-        idx = (camera.metadata or {}).get("cam_idx")
-        if not model.training or idx is None:
-            return orig_get_outputs(camera)
-        if idx not in sizes:
-            sizes[idx] = (int(camera.width.item()), int(camera.height.item()))
-        W, H = sizes[idx]
-        Ks = camera.get_intrinsics_matrices()
-        c2w = model.camera_optimizer.apply_to_camera(camera)
-        render, alpha, model.info = model.rasterize(c2w.reshape(-1, 3, 4)[:1], Ks.reshape(-1, 3, 3)[:1], W, H,
-                                                     None, "RGB")
-        background = model._get_background_color()
-        rgb = torch.clamp(render[..., :3] + (1 - alpha) * background, 0.0, 1.0)
-        return {"rgb": rgb.squeeze(0), "depth": None, "accumulation": alpha.squeeze(0), "background": background}
-
-    del cams
-    model.get_outputs = outputs_no_sync
-    record("no image-size host sync")
-    CONSOLE.log(f"syncs per iteration now: {count_syncs(lambda: trainer.train_iteration(start))}")
-    model.get_metrics_dict, model.get_outputs = orig_metrics, orig_get_outputs
+    model.image_loss = L1SSIMLoss(model.config.ssim_lambda, compile=False)
+    record("fused loss (eager)")
+    model.image_loss = L1SSIMLoss(model.config.ssim_lambda, compile=True, notice=CONSOLE.print)
+    trainer.train_iteration(start)  # compiles
+    record("fused loss (compiled)")
+    model.image_loss = configured
     return out
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 import torch
-from nerfstudio.configs.base_config import ViewerConfig
+from nerfstudio.configs.base_config import LoggingConfig, ViewerConfig
 from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanagerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
@@ -59,6 +59,8 @@ def make_trainer_config(max_num_iterations: int = 10000) -> NVSMask3DTrainerConf
         steps_per_eval_all_images=1000,
         max_num_iterations=max_num_iterations,
         mixed_precision=False,
+        # the writer reads the losses and metrics back from the GPU (a wait) on each logged step: every 100 steps
+        logging=LoggingConfig(steps_per_log=100),
         pipeline=NVSMask3DPipelineConfig(
             datamanager=FullImageDatamanagerConfig(dataparser=ReplicaDataParserConfig(), cache_images_type="uint8"),
             model=NVSMask3DModelConfig(),

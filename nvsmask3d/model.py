@@ -12,7 +12,14 @@ Differences from ``SplatfactoModel`` are all made through its hooks:
 - ``get_outputs``: renders through an injectable rasterizer (gsplat on CUDA, our torch reference elsewhere), and
   reads a training camera's image size from the GPU only once (no per-step host sync);
 - ``get_metrics_dict``: the training PSNR as plain tensor arithmetic;
-- the SSIM of the loss and the metrics is pytorch_msssim's, with its filterings stacked (:class:`StackedSSIM`).
+- ``get_loss_dict``: splatfacto's losses, the image loss as one fused function
+  (:func:`nvsmask3d.render.image_loss.l1_ssim_loss`, the same values) and nothing copied from the host per step;
+- the SSIM of the metrics is pytorch_msssim's, with its filterings stacked (:class:`StackedSSIM`);
+- the initial scales come from a multi-threaded k-d tree (:func:`knn_distances`, the same distances as
+  splatfacto's scikit-learn k-NN).
+
+A training step on CUDA waits for the GPU only inside gsplat (its intersection count, and the camera inverse of its
+SH evaluation): a training camera's intrinsics, view matrix and image size are made on the GPU once and reused.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from torch.nn import Parameter
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.offline import host_unreachable
+from nvsmask3d.render.image_loss import L1SSIMLoss
 from nvsmask3d.render.projection import world_to_camera
 
 # splatfacto's eval background (viser's default background colour); also used for segmented-Gaussian prompts.
@@ -56,6 +64,12 @@ class NVSMask3DModelConfig(SplatfactoModelConfig):
     """Initial opacity of every Gaussian (stored as its logit)."""
     min_init_scale: float = 1e-4
     """Lower bound (metres) for the initial scale, so duplicate points do not start with log(0)."""
+    tile_size: int = 8
+    """Rasterizer tile size in pixels (gsplat's, and the torch rasterizer's same tile rule); 8 trains about 10 %
+    faster than gsplat's default 16 on an H100."""
+    compile_loss: bool = True
+    """On CUDA, ``torch.compile`` the image loss's elementwise parts (the same function; eager when compiling is
+    unavailable)."""
 
     def validate(self) -> None:
         """One line for an option outside its range (the opacity is stored as its logit, the scale as its log)."""
@@ -97,6 +111,24 @@ class StackedSSIM(nn.Module):
         cs_map = (2 * sigma12 + C2) / (sigma1_sq + sigma2_sq + C2)
         ssim_map = ((2 * mu1_mu2 + C1) / (mu1_sq + mu2_sq + C1)) * cs_map
         return torch.flatten(ssim_map, 2).mean(-1).mean()
+
+
+def knn_distances(points: Tensor, k: int) -> Tensor:
+    """[N, k] float32 distances from each point to its k nearest other points, nearest first: splatfacto's
+    ``k_nearest_sklearn`` distances, from scipy's k-d tree on every core.
+
+    Args:
+        points: [N, 3] points (N > k).
+        k: Neighbours per point.
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    x = points.detach().cpu().numpy()
+    assert x.ndim == 2 and x.shape[0] > k >= 1, (x.shape, k)
+    # Neighbour ranks 2..k+1: rank 1 is the point itself (or a duplicate of it, at the same distance 0).
+    distances, _ = cKDTree(x).query(x, k=list(range(2, k + 2)), workers=-1)
+    return torch.from_numpy(np.asarray(distances, dtype=np.float32))
 
 
 def lpips_backbone_weights() -> Tuple[str, Path]:
@@ -188,8 +220,7 @@ class NVSMask3DModel(SplatfactoModel):
         # receives gradients and has no optimizer.
         means = Parameter(points.clone(), requires_grad=False)
         if num_points > 1:
-            distances, _ = self.k_nearest_sklearn(points, min(3, num_points - 1))
-            avg_dist = torch.from_numpy(distances).mean(dim=-1, keepdim=True)
+            avg_dist = knn_distances(points, min(3, num_points - 1)).mean(dim=-1, keepdim=True)
         else:
             avg_dist = torch.ones(1, 1) * 0.01
         avg_dist = avg_dist.clamp_min(self.config.min_init_scale)
@@ -220,6 +251,8 @@ class NVSMask3DModel(SplatfactoModel):
 
         self.psnr = PeakSignalNoiseRatio(data_range=1.0)
         self.ssim = StackedSSIM(channel=3, data_range=1.0)  # pytorch_msssim's SSIM, fewer convolution launches
+        # splatfacto's (1 - λ) L1 + λ (1 - SSIM), fused (the same function)
+        self.image_loss = L1SSIMLoss(self.config.ssim_lambda, compile=self.config.compile_loss, notice=_notice)
         self.lpips = LazyLPIPS(enabled=self.config.compute_lpips)
         self.step = 0
         self.crop_box = None
@@ -234,6 +267,10 @@ class NVSMask3DModel(SplatfactoModel):
         self._rasterize_fn: Optional[Callable] = self._injected_rasterize_fn
         # (training camera index, downscale factor) -> (W, H): see _camera_size
         self._train_sizes: Dict[Tuple[int, float], Tuple[int, int]] = {}
+        # (training camera index, downscale factor) -> [1, 3, 3] K on the model's device; camera index -> [1, 4, 4]
+        # view matrix (without a camera optimizer): see _train_camera
+        self._train_Ks: Dict[Tuple[int, float], Tensor] = {}
+        self._train_viewmats: Dict[int, Tensor] = {}
 
     @property
     def rasterize_fn(self) -> Callable:
@@ -285,6 +322,7 @@ class NVSMask3DModel(SplatfactoModel):
         backgrounds: Optional[Tensor] = None,
         sh_degree: Optional[int] = -1,
         colours: Optional[Tensor] = None,
+        viewmats: Optional[Tensor] = None,
     ):
         """Rasterize the Gaussians (or a subset) for a batch of pinhole cameras of one size.
 
@@ -296,6 +334,8 @@ class NVSMask3DModel(SplatfactoModel):
             backgrounds: optional [C, 3] colours composited by the rasterizer.
             sh_degree: SH degree to evaluate; -1 means the model's current degree.
             colours: optional [N, 3] RGB in [0, 1] that replace the Gaussians' own colours (no SH).
+            viewmats: optional [C, 4, 4] world-to-camera matrices of ``camera_to_worlds`` on the model's device,
+                already computed (:func:`world_to_camera`).
 
         Returns:
             (render [C, H, W, D], alpha [C, H, W, 1], info dict) as gsplat's ``rasterization``.
@@ -320,7 +360,8 @@ class NVSMask3DModel(SplatfactoModel):
             colors = colours.to(self.device).float()
             colors = colors[point_mask.to(self.device)] if point_mask is not None else colors
             degree = None
-        viewmats = world_to_camera(camera_to_worlds.to(self.device))
+        if viewmats is None:
+            viewmats = world_to_camera(camera_to_worlds.to(self.device))
         return self.rasterize_fn(
             means=means,
             quats=quats,
@@ -340,6 +381,7 @@ class NVSMask3DModel(SplatfactoModel):
             absgrad=False,
             rasterize_mode=self.config.rasterize_mode,
             backgrounds=backgrounds,
+            tile_size=self.config.tile_size,
         )
 
     def _camera_size(self, camera: Cameras, scale: float) -> Tuple[int, int]:
@@ -356,6 +398,60 @@ class NVSMask3DModel(SplatfactoModel):
         if key is not None:
             self._train_sizes[key] = size
         return size
+
+    def _train_camera(
+        self, camera: Cameras, scale: float, camera_to_worlds: Tensor
+    ) -> Tuple[Tensor, int, int, Optional[Tensor]]:
+        """(K [1, 3, 3] on the model's device, W, H, view matrix [1, 4, 4] or None: computed from
+        ``camera_to_worlds``) of a one-camera batch rendered at ``1 / scale`` of its resolution.
+
+        nerfstudio builds K on the CPU from the camera's tensors (a wait for the GPU per value, and a copy back) and
+        rescales the camera through a tensor copied from the host. A training camera (``metadata["cam_idx"]``) is
+        resolved that way once per downscale factor; its K and size (and, without a camera optimizer, which would
+        move its pose, its view matrix) are then reused, so a training step queues its work without waiting."""
+        idx = (camera.metadata or {}).get("cam_idx") if self.training else None
+        key = None if idx is None else (int(idx), float(scale))
+        if key is not None and key in self._train_Ks:
+            W, H = self._train_sizes[key]
+            return self._train_Ks[key], W, H, self._train_viewmats.get(key[0])
+        camera.rescale_output_resolution(1 / scale)
+        Ks = camera.get_intrinsics_matrices().reshape(-1, 3, 3)[:1].to(self.device)
+        W, H = self._camera_size(camera, scale)
+        camera.rescale_output_resolution(scale)
+        if key is None:
+            return Ks, W, H, None
+        self._train_Ks[key] = Ks
+        if self.camera_optimizer.config.mode == "off":
+            self._train_viewmats[key[0]] = world_to_camera(camera_to_worlds.reshape(-1, 3, 4)[:1].to(self.device))
+        return Ks, W, H, self._train_viewmats.get(key[0])
+
+    def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, Tensor]:
+        """Splatfacto's losses (``main_loss``, ``scale_reg``, the camera optimizer's), the same values: the image loss
+        is the fused :func:`~nvsmask3d.render.image_loss.l1_ssim_loss`, and the steps without scale regularisation
+        make their zero on the device rather than copying one from the host (a wait for the GPU)."""
+        gt_img = self.composite_with_background(self.get_gt_img(batch["image"]), outputs["background"])
+        pred_img = outputs["rgb"]
+        # As splatfacto: the masked part of both images is set to black (also inside the SSIM windows).
+        if "mask" in batch:
+            mask = self._downscale_if_required(batch["mask"]).to(self.device)
+            assert mask.shape[:2] == gt_img.shape[:2] == pred_img.shape[:2]
+            gt_img = gt_img * mask
+            pred_img = pred_img * mask
+        main_loss = self.image_loss(pred_img, gt_img)
+        if self.config.use_scale_regularization and self.step % 10 == 0:
+            scale_exp = torch.exp(self.scales)
+            # splatfacto's expression; the ratio bound is a CPU scalar tensor, which CUDA kernels take as an argument
+            scale_reg = (
+                torch.maximum(scale_exp.amax(dim=-1) / scale_exp.amin(dim=-1), torch.tensor(self.config.max_gauss_ratio))
+                - self.config.max_gauss_ratio
+            )
+            scale_reg = 0.1 * scale_reg.mean()
+        else:
+            scale_reg = torch.zeros((), device=self.device)
+        loss_dict = {"main_loss": main_loss, "scale_reg": scale_reg}
+        if self.training:
+            self.camera_optimizer.get_loss_dict(loss_dict)
+        return loss_dict
 
     def get_metrics_dict(self, outputs, batch) -> Dict[str, Tensor]:
         """Splatfacto's metrics; while training, the PSNR is plain tensor arithmetic (the same value as the
@@ -388,16 +484,13 @@ class NVSMask3DModel(SplatfactoModel):
                 return self.get_empty_outputs(int(camera.width.item()), int(camera.height.item()), self.background_color)
 
         scale = self._get_downscale_factor()
-        camera.rescale_output_resolution(1 / scale)
-        Ks = camera.get_intrinsics_matrices()
-        W, H = self._camera_size(camera, scale)
-        camera.rescale_output_resolution(scale)
+        Ks, W, H, viewmats = self._train_camera(camera, scale, camera_to_worlds)
         self.last_size = (H, W)
 
         render_mode = "RGB+ED" if (self.config.output_depth_during_training or not self.training) else "RGB"
         render, alpha, self.info = self.rasterize(
             camera_to_worlds.reshape(-1, 3, 4)[:1], Ks.reshape(-1, 3, 3)[:1], W, H, point_mask, render_mode,
-            colours=None if self.training else self.colour_override,
+            colours=None if self.training else self.colour_override, viewmats=viewmats,
         )
         background = self._get_background_color()
         rgb = torch.clamp(render[..., :3] + (1 - alpha) * background, 0.0, 1.0)

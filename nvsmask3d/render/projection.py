@@ -223,7 +223,8 @@ def world_to_camera(c2w: Tensor) -> Tensor:
     """gsplat's world-to-camera matrices (OpenCV axes) from nerfstudio camera-to-world poses (OpenGL axes).
 
     The same maths as splatfacto's ``get_viewmat`` in plain eager ops: that one is ``torch.compile``d, which costs
-    seconds of compilation per process and per new batch size for a handful of tiny ops.
+    seconds of compilation per process and per new batch size for a handful of tiny ops. Nothing is copied from the
+    host, so on CUDA it never waits for the GPU.
 
     Args:
         c2w: [C, 3, 4] (or [C, 4, 4]) camera-to-world.
@@ -232,7 +233,9 @@ def world_to_camera(c2w: Tensor) -> Tensor:
         [C, 4, 4] world-to-camera.
     """
     assert c2w.dim() == 3 and c2w.shape[1] in (3, 4) and c2w.shape[2] == 4, tuple(c2w.shape)
-    R = c2w[:, :3, :3] * torch.tensor([1.0, -1.0, -1.0], device=c2w.device, dtype=c2w.dtype)  # OpenGL -> OpenCV
+    # OpenGL -> OpenCV: the y and z axes negated (the values of a product with (1, -1, -1), without copying that
+    # vector from the host, which waits for the GPU)
+    R = torch.cat([c2w[:, :3, :1], -c2w[:, :3, 1:3]], dim=2)
     R_inv = R.transpose(1, 2)
     viewmat = torch.zeros(c2w.shape[0], 4, 4, device=c2w.device, dtype=c2w.dtype)
     viewmat[:, :3, :3] = R_inv
