@@ -28,10 +28,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import random
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Dict, List, Optional
 
@@ -41,9 +43,10 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from clip import analytic_vit_flops, matmul_tflops  # noqa: E402
-from visibility import _cameras, _proposals, _ray_cast_depth, _surface_points, _sync  # noqa: E402
+from clip import ACTIVATIONS, analytic_vit_flops, matmul_tflops, tower_config  # noqa: E402
+from visibility import _cameras, _ray_cast_depth, _surface_points, _sync  # noqa: E402
 
+import nvsmask3d.eval.labelling as labelling_mod  # noqa: E402
 import nvsmask3d.nvs.views as views_mod  # noqa: E402
 from nvsmask3d.console import CONSOLE  # noqa: E402
 from nvsmask3d.datasets.registry import get_class_list, get_profile  # noqa: E402
@@ -52,7 +55,6 @@ from nvsmask3d.demo.generate import DemoSceneConfig, generate_demo_scene  # noqa
 from nvsmask3d.eval.labelling import evaluate_scene, score_results  # noqa: E402
 from nvsmask3d.features.clip import build_encoder  # noqa: E402
 from nvsmask3d.scene import trained_scene_from_pipeline  # noqa: E402
-from nvsmask3d.settings.clip_options import ClipConfig  # noqa: E402
 from nvsmask3d.settings.eval_options import EvalConfig  # noqa: E402
 from nvsmask3d.train_run import build_trainer_config  # noqa: E402
 
@@ -101,8 +103,38 @@ def _texture(p: torch.Tensor) -> torch.Tensor:
     return (smooth * (0.8 + 0.2 * checker)).clamp(0, 1)
 
 
+def proposal_indices(points: torch.Tensor, m: int, lo: int, hi: int, g: torch.Generator,
+                     dev: torch.device) -> List[torch.Tensor]:
+    """Each of ``m`` proposals as the indices (CPU, int64) of the n nearest points (n uniform in [lo, hi]) to a
+    random point: the sets of ``benchmarks/visibility.py``'s ``_proposals`` (same draws), computed on ``dev`` a
+    block of proposals at a time (at most ~1 GiB of distances), without an [m, N] mask."""
+    n = points.shape[0]
+    sizes = torch.randint(lo, hi + 1, (m,), generator=g)
+    centres = points[torch.randint(0, n, (m,), generator=g)]
+    pts = points.to(dev)
+    block = max(1, min(m, (1 << 26) // max(n, 1)))
+    out: List[torch.Tensor] = []
+    for b in range(0, m, block):
+        c = centres[b : b + block].to(dev)
+        d = (pts[None] - c[:, None]).square().sum(-1)
+        k = int(sizes[b : b + block].max())
+        nearest = torch.topk(d, k, dim=1, largest=False, sorted=True).indices.cpu()
+        out.extend(nearest[i, : int(sizes[b + i])] for i in range(nearest.shape[0]))
+    return out
+
+
+def _write_frame(scene_dir: Path, i: int, pose: np.ndarray, rgb: np.ndarray, depth: np.ndarray) -> None:
+    (scene_dir / "poses" / f"{i}.txt").write_text(writer.matrix_text(pose))
+    writer.write_jpeg(scene_dir / "color" / f"{i}.jpg", rgb, 95)
+    writer.write_depth_png(scene_dir / "depth" / f"{i}.png", depth)
+
+
 def build_synthetic_scene(root: Path, args, dev: torch.device) -> None:
-    """Write the synthetic scene (OpenYOLO3D layout) under ``root`` unless the same one is there already."""
+    """Write the synthetic scene (OpenYOLO3D layout) under ``root`` unless the same one is there already.
+
+    Memory-bounded at the scale row (3M points, 1000 frames at 1200x680, 1000 proposals): proposals are index
+    lists until the one [N, M] mask array the proposal file holds (N*M bytes: 3 GB there), frames are ray cast 8
+    at a time on ``dev`` and encoded (JPEG, 16-bit PNG) by a thread pool while the next 8 are cast."""
     spec = {k: getattr(args, k) for k in ("points", "frames", "width", "height", "proposals", "seed")}
     stamp = root / SCENE / "benchmark_scene.json"
     if stamp.exists() and json.loads(stamp.read_text()) == spec:
@@ -112,7 +144,9 @@ def build_synthetic_scene(root: Path, args, dev: torch.device) -> None:
     g = torch.Generator().manual_seed(args.seed)
     points = _surface_points(args.points, g)
     c2w, K = _cameras(args.frames, args.width, args.height, g)
-    masks = _proposals(points, args.proposals, 2_000, min(50_000, args.points // 4), g)
+    hi = max(1, min(50_000, args.points // 4))
+    indices = proposal_indices(points, args.proposals, min(2_000, hi), hi, g, dev)
+    t_prop = time.perf_counter() - t0
     scene_dir = root / SCENE
     for sub in ("color", "depth", "poses"):
         (scene_dir / sub).mkdir(parents=True, exist_ok=True)
@@ -126,30 +160,45 @@ def build_synthetic_scene(root: Path, args, dev: torch.device) -> None:
     # Ground truth: each patch an instance (points in several patches go to the first), Replica eval classes.
     classes = get_class_list("replica")
     owner = torch.full((args.points,), -1, dtype=torch.long)
-    for m in range(masks.shape[0] - 1, -1, -1):
-        owner[masks[m]] = m
-    label = torch.as_tensor(classes.eval_ids)[torch.arange(masks.shape[0]) % len(classes.eval_ids)]
+    for m in range(len(indices) - 1, -1, -1):
+        owner[indices[m]] = m
+    label = torch.as_tensor(classes.eval_ids)[torch.arange(len(indices)) % len(classes.eval_ids)]
     gt = torch.where(owner >= 0, label[owner.clamp_min(0)] * 1000 + owner.clamp_min(0) + 1, torch.zeros_like(owner))
     writer.write_ground_truth(root / "ground_truth" / f"{SCENE}.txt", gt.numpy())
-    scores = torch.rand(masks.shape[0], generator=g)
-    writer.write_proposals(root / "replica_masks" / f"{SCENE}.pt", masks.T.numpy(), scores.numpy())
-    # Frames: OpenCV camera-to-world poses, ray-cast texture and depth.
+    scores = torch.rand(len(indices), generator=g)
+    masks = np.zeros((args.points, len(indices)), dtype=bool)  # [N, M], as the file holds it
+    for m, idx in enumerate(indices):
+        masks[idx.numpy(), m] = True
+    writer.write_proposals(root / "replica_masks" / f"{SCENE}.pt", masks, scores.numpy())
+    del masks
+    t_static = time.perf_counter() - t0
+    # Frames: OpenCV camera-to-world poses, ray-cast texture and depth; encoding in threads (cv2 releases the GIL).
     flip = torch.tensor([1.0, -1.0, -1.0, 1.0])
-    for lo in range(0, args.frames, 8):
-        hi = min(args.frames, lo + 8)
-        depth, hits = _ray_cast_depth(c2w[lo:hi].to(dev), K[lo:hi].to(dev), args.width, args.height,
-                                      return_points=True)
-        rgb = (_texture(hits) * 255).round().to(torch.uint8).cpu().numpy()
-        depth = depth.cpu().numpy()
-        for j, i in enumerate(range(lo, hi)):
-            pose = np.eye(4)
-            pose[:3, :4] = (c2w[i] * flip).double().numpy()
-            (scene_dir / "poses" / f"{i}.txt").write_text(writer.matrix_text(pose))
-            writer.write_jpeg(scene_dir / "color" / f"{i}.jpg", rgb[j], 95)
-            writer.write_depth_png(scene_dir / "depth" / f"{i}.png", depth[j])
+    workers = max(1, min(16, os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        pending = []
+        for lo in range(0, args.frames, 8):
+            hi_f = min(args.frames, lo + 8)
+            depth, hits = _ray_cast_depth(c2w[lo:hi_f].to(dev), K[lo:hi_f].to(dev), args.width, args.height,
+                                          return_points=True)
+            rgb = (_texture(hits) * 255).round().to(torch.uint8).cpu().numpy()
+            depth = depth.cpu().numpy()
+            del hits
+            for f in pending:
+                f.result()  # at most one block of frames waits in memory
+            pending = []
+            for j, i in enumerate(range(lo, hi_f)):
+                pose = np.eye(4)
+                pose[:3, :4] = (c2w[i] * flip).double().numpy()
+                pending.append(pool.submit(_write_frame, scene_dir, i, pose, rgb[j], depth[j]))
+        for f in pending:
+            f.result()
     stamp.write_text(json.dumps(spec))
+    total = time.perf_counter() - t0
     CONSOLE.log(f"scene: {args.points} points, {args.frames} frames {args.width}x{args.height}, "
-                f"{args.proposals} proposals written in {time.perf_counter() - t0:.1f} s")
+                f"{args.proposals} proposals written in {total:.1f} s (proposals {t_prop:.1f} s, points, ground "
+                f"truth and proposal file {t_static - t_prop:.1f} s, frames {total - t_static:.1f} s with "
+                f"{workers} encoding threads)")
 
 
 # ----------------------------------------------------------------------------------------------- stages
@@ -191,12 +240,13 @@ def heldout_psnr(trainer) -> Optional[float]:
 
 
 def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device,
-                max_seconds: Optional[float] = None, eval_interval: int = 0) -> Dict:
+                max_seconds: Optional[float] = None, eval_interval: int = 0, skip: bool = False) -> Dict:
     """Train through nerfstudio's Trainer (what ``ns-train nvsmask3d`` runs); returns the trainer and numbers.
 
     ``max_seconds``: stop early (through the trainer's own stop flag) and report the steps done.
-    ``eval_interval``: hold every n-th frame out of training (0: none) and report their mean PSNR."""
-    config = build_trainer_config(root, scene, out, steps, device_type=dev.type, timestamp="bench",
+    ``eval_interval``: hold every n-th frame out of training (0: none) and report their mean PSNR.
+    ``skip``: set the trainer up (the Gaussians at their initial values) but run no step (``--skip-train``)."""
+    config = build_trainer_config(root, scene, out, max(steps, 1), device_type=dev.type, timestamp="bench",
                                   eval_interval=eval_interval)
     random.seed(0)
     np.random.seed(0)
@@ -209,6 +259,10 @@ def train_scene(root: Path, scene: str, out: Path, steps: int, dev: torch.device
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
     _sync(dev)
+    if skip:
+        psnr = heldout_psnr(trainer) if eval_interval else None
+        return {"trainer": trainer, "setup_s": t_setup, "train_s": 0.0, "steps": 0, "peak_gib": float("nan"),
+                "heldout_psnr": psnr, "eval_interval": eval_interval}
     timer = None
     if max_seconds:
         timer = threading.Timer(max_seconds, lambda: setattr(trainer, "stop_training", True))
@@ -255,6 +309,7 @@ def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -
     if dev.type == "cuda":
         torch.cuda.empty_cache()
         torch.cuda.reset_peak_memory_stats(dev)
+    start = torch.cuda.memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
     _sync(dev)
     t0 = time.perf_counter()
     trained = trained_scene_from_pipeline(trainer.pipeline)
@@ -271,8 +326,13 @@ def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -
     vis = Meter(views_mod.visibility_scores, dev)
     topk = Meter(views_mod.top_k_views, dev)
     clip = Meter(encoder.encode_images, dev, lambda images: images.shape[0])
-    saved = (views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images)
+    # evaluate_scene's own steps outside its timings, timed where it calls them (its module's names)
+    proposals = Meter(labelling_mod.load_scene_proposals, dev)
+    gt = Meter(labelling_mod.read_ground_truth, dev)
+    saved = (views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images,
+             labelling_mod.load_scene_proposals, labelling_mod.read_ground_truth)
     views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images = vis, topk, clip
+    labelling_mod.load_scene_proposals, labelling_mod.read_ground_truth = proposals, gt
     try:
         cfg = EvalConfig(prompt=args.prompt, n_interp=args.n_interp, top_k=args.top_k, use_cache=False,
                          batched=path == "batched")
@@ -281,18 +341,29 @@ def evaluate(trainer, args, dev: torch.device, path: str, encoder, class_list) -
         _sync(dev)
         t_eval = time.perf_counter() - t0
     finally:
-        views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images = saved
+        (views_mod.visibility_scores, views_mod.top_k_views, encoder.encode_images,
+         labelling_mod.load_scene_proposals, labelling_mod.read_ground_truth) = saved
     t0 = time.perf_counter()
     ap = score_results([result], class_list)
+    _sync(dev)
     t_ap = time.perf_counter() - t0
     peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
     tm = result.timings
+    stages = {"settings_s": tm.get("load", 0.0) - proposals.seconds, "proposals_s": proposals.seconds,
+              "visibility_s": vis.seconds + topk.seconds, "cameras_s": tm["views"] - vis.seconds - topk.seconds,
+              "prompts_s": tm["prompts"], "clip_s": tm["clip"], "fusion_s": tm["fusion"],
+              "labels_s": tm["labels"], "ground_truth_s": gt.seconds}
+    # what evaluate_scene does between and after those (the result's copies to the host, warnings): the rest
+    stages["rest_s"] = max(0.0, t_eval - sum(stages.values()))
+    c = int(trained.scene.c2w.shape[0])
     return {
-        "path": path, "load_s": t_load + tm.get("load", 0.0), "visibility_s": vis.seconds + topk.seconds,
-        "cameras_s": tm["views"] - vis.seconds - topk.seconds, "prompts_s": tm["prompts"],
+        "path": path, "load_s": t_load, **stages,
         "render_s": render.seconds, "renders": render.calls, "render_bytes": render.count,
-        "clip_s": tm["clip"], "images": clip.count, "fusion_s": tm["fusion"], "labels_s": tm["labels"],
-        "ap_s": t_ap, "eval_s": t_eval + t_load + t_ap, "peak_gib": peak, "num_gaussians": n,
+        "images": clip.count, "ap_s": t_ap, "eval_s": t_eval + t_load + t_ap, "peak_gib": peak,
+        "start_gib": start, "num_gaussians": n, "activation": encoder.activation,
+        "num_cameras": c, "depth_bytes": c * W * H * 4, "mask_bytes": int(result.num_proposals) * n,
+        "feature_bytes": clip.count * int(encoder.embedding_dim) * 4,
+        "ground_truth_points": n,
         "num_proposals": result.num_proposals, "labelled": int(result.label_ids.numel()),
         "labels": result.label_ids.tolist(), "scores": result.scores.tolist(),
         "ap": None if ap is None else {k: float(ap[k]) for k in ("AP", "AP50", "AP25")},
@@ -305,40 +376,65 @@ def _fmt_s(s: float) -> str:
     return f"{s:.3f} s" if s < 10 else f"{s:.1f} s"
 
 
-def report(dev_name: str, floors: Dict, train: Optional[Dict], evals: List[Dict], flops_img: float) -> Table:
+NO_FLOOR = "—"
+
+
+def report(dev_name: str, floors: Dict, train: Optional[Dict], evals: List[Dict], flops_img: float,
+           title: str = "") -> Table:
+    """The stage table: every row's time beside its floor (the stage at the card's measured peak) and the floor's
+    basis, or "—" and why no device floor applies (host work, file decoding, latency-bound bookkeeping)."""
     bw, rate = floors["bandwidth"], floors["matmul"]
-    table = Table(title=f"nvsmask3d end to end on {dev_name}")
-    for col in ("stage", "time", "throughput", "floor", "floor / time"):
-        table.add_column(col, justify="right" if col != "stage" else "left")
+    table = Table(title=f"nvsmask3d end to end on {dev_name}{title}")
+    for col in ("stage", "time", "throughput", "floor", "floor / time", "floor basis"):
+        table.add_column(col, justify="left" if col in ("stage", "floor basis") else "right")
 
-    def row(stage, seconds, throughput, floor_s):
-        frac = "-" if floor_s is None or seconds <= 0 else f"{floor_s / seconds:.0%}"
-        table.add_row(stage, _fmt_s(seconds), throughput, "-" if floor_s is None else _fmt_s(floor_s), frac)
+    def row(stage, seconds, throughput, floor_s, basis):
+        frac = NO_FLOOR if floor_s is None or seconds <= 0 else f"{floor_s / seconds:.0%}"
+        table.add_row(stage, _fmt_s(seconds), throughput, NO_FLOOR if floor_s is None else _fmt_s(floor_s), frac,
+                      basis)
 
+    gb = 1e9
     if train is not None:
         n = evals[0]["num_gaussians"] if evals else 0
         step_floor = 9 * n * BYTES_PER_GAUSSIAN / bw
-        row(f"training ({train['steps']} steps)", train["train_s"], f"{train['steps'] / train['train_s']:.0f} steps/s",
-            train["steps"] * step_floor)
-        table.add_row("  trainer set-up (images cached)", _fmt_s(train["setup_s"]), "", "", "")
+        if train["steps"] > 0:
+            row(f"training ({train['steps']} steps)", train["train_s"],
+                f"{train['steps'] / max(train['train_s'], 1e-9):.3g} steps/s", train["steps"] * step_floor,
+                "per step: parameters, gradients, Adam moments (~9 x 236 B per Gaussian) / copy bandwidth")
+        else:
+            table.add_row("training skipped (--skip-train)", "", "", NO_FLOOR, NO_FLOOR, "untrained Gaussians")
+        row("  trainer set-up (images cached)", train["setup_s"], "", None,
+            "host: reading and decoding the frames (disk, JPEG)")
         if train.get("heldout_psnr") is not None:
             table.add_row(f"  held-out PSNR (every {train['eval_interval']}th frame)",
-                          f"{train['heldout_psnr']:.2f} dB", "", "", "")
+                          f"{train['heldout_psnr']:.2f} dB", "", NO_FLOOR, NO_FLOOR, "a quality figure, not a time")
     for e in evals:
         table.add_section()
-        table.add_row(f"[bold]evaluation, {e['path']} path", "", "", "", "")
-        row("  load cameras + depth", e["load_s"], "", None)
-        row("  visibility + top-k", e["visibility_s"], f"{e['num_proposals']} proposals", None)
-        row("  medians + interpolation", e["cameras_s"], "", None)
-        row("  prompts", e["prompts_s"], f"{e['images']} prompt images", None)
-        row("    of which renders", e["render_s"], f"{e['renders']} calls, {e['render_bytes'] / 1e9:.0f} GB",
-            e["render_bytes"] / bw)
-        row("  CLIP", e["clip_s"], f"{e['images'] / max(e['clip_s'], 1e-9):.0f} img/s", e["images"] * flops_img / rate)
-        row("  fusion", e["fusion_s"], "", None)
-        row("  labels", e["labels_s"], "", None)
-        row("  AP", e["ap_s"], "", None)
+        table.add_row(f"[bold]evaluation, {e['path']} path", "", "", "", "", "")
+        row("  load cameras + depth", e["load_s"], f"{e['num_cameras']} frames", None,
+            "host: 16-bit PNG decoding of the sensor depth")
+        row("  settings + feature-cache key", e["settings_s"], "", None, "host bookkeeping")
+        row("  proposals (read + filters)", e["proposals_s"], f"{e['num_proposals']} proposals", None,
+            f"host: torch.load of the [N, M] mask file ({e['mask_bytes'] / gb:.2f} GB)")
+        vis_floor = (e["depth_bytes"] + e["mask_bytes"]) / bw
+        row("  visibility + top-k", e["visibility_s"], f"{e['num_proposals']} x {e['num_cameras']} pairs", vis_floor,
+            "depth maps and masks read once / copy bandwidth")
+        row("  medians + interpolation", e["cameras_s"], "", None, "latency-bound: a few poses per proposal")
+        prompt_floor = e["render_bytes"] / bw
+        row("  prompts", e["prompts_s"], f"{e['images']} prompt images", prompt_floor, "its renders' bytes (below)")
+        row("    of which renders", e["render_s"], f"{e['renders']} calls, {e['render_bytes'] / gb:.0f} GB",
+            prompt_floor, "Gaussians read + pixels written / copy bandwidth")
+        row("  CLIP", e["clip_s"], f"{e['images'] / max(e['clip_s'], 1e-9):.0f} img/s", e["images"] * flops_img / rate,
+            "FLOPs per image x images / measured matmul rate")
+        row("  fusion", e["fusion_s"], "", e["feature_bytes"] / bw, "prompt features read once / copy bandwidth")
+        row("  labels", e["labels_s"], "", None, "latency-bound: text tower on the class names, argmax")
+        row("  ground truth (read_ground_truth)", e["ground_truth_s"], f"{e['ground_truth_points']} points", None,
+            "host: parsing one text line per point")
+        row("  rest of evaluate_scene", e["rest_s"], "", None, "host: the result's copies, warnings")
+        row("  AP", e["ap_s"], "", None, "host: numpy over proposals x instances")
+        floored = vis_floor + prompt_floor + e["images"] * flops_img / rate + e["feature_bytes"] / bw
         row("  [bold]total", e["eval_s"], f"peak {e['peak_gib']:.1f} GiB" if not math.isnan(e["peak_gib"]) else "",
-            None)
+            floored, "sum of the floors above (host stages have none)")
     return table
 
 
@@ -364,7 +460,15 @@ def main() -> None:
     ap.add_argument("--n-interp", type=int, default=1, help="interpolated views per pair")
     ap.add_argument("--prompt", default="segmented-gaussian", choices=["crop", "blur", "segmented-gaussian"],
                     help="prompt of the interpolated views")
+    ap.add_argument("--scale-row", action="store_true",
+                    help="the scale row: --points 3000000 --frames 1000 --proposals 1000 and, unless --steps says "
+                         "otherwise, 200 training steps (it measures the evaluation)")
+    ap.add_argument("--skip-train", action="store_true",
+                    help="set the trainer up but train no step: evaluate the Gaussians as initialised")
     ap.add_argument("--clip-model", default="ViT-L-14-336", help="open_clip architecture (random weights)")
+    ap.add_argument("--activation", default="production", choices=list(ACTIVATIONS),
+                    help="CLIP activation: production (what the default pretrained openai resolves to: QuickGELU), "
+                         "quick-gelu or gelu")
     ap.add_argument("--clip-rate-model", default=None,
                     help="also time this CLIP model alone on --clip-rate-images prompt-sized images (e.g. "
                          "ViT-L-14-336 on CPU, where encoding every prompt with it takes too long)")
@@ -380,7 +484,9 @@ def main() -> None:
 
     dev = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"CPU ({torch.get_num_threads()} threads)"
-    steps = args.steps if args.steps is not None else (500 if args.demo else 10000)
+    if args.scale_row:
+        args.points, args.frames, args.proposals = 3_000_000, 1000, 1000
+    steps = args.steps if args.steps is not None else (500 if args.demo else 200 if args.scale_row else 10000)
     args.out.mkdir(parents=True, exist_ok=True)
     floors = {"bandwidth": copy_bandwidth(dev), "matmul": matmul_rate(dev)}
     CONSOLE.log(f"{dev_name}: copy {floors['bandwidth'] / 1e9:.0f} GB/s, matmul "
@@ -397,8 +503,9 @@ def main() -> None:
     if args.scene_only:
         return
 
-    CONSOLE.log(f"training {steps} steps ...")
-    train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds, args.eval_interval)
+    CONSOLE.log("trainer set-up only (--skip-train) ..." if args.skip_train else f"training {steps} steps ...")
+    train = train_scene(root, scene, args.out / "runs", steps, dev, args.max_train_seconds, args.eval_interval,
+                        skip=args.skip_train)
     peak = "" if math.isnan(train["peak_gib"]) else f", peak {train['peak_gib']:.2f} GiB"
     psnr = "" if train["heldout_psnr"] is None else f", held-out PSNR {train['heldout_psnr']:.2f} dB"
     CONSOLE.log(f"trained in {train['train_s']:.1f} s (set-up {train['setup_s']:.1f} s){peak}{psnr}")
@@ -411,9 +518,12 @@ def main() -> None:
     if args.profile:
         profile_training(train["trainer"], dev)
 
-    encoder = build_encoder(ClipConfig(model=args.clip_model, pretrained=None, device=str(dev)))
+    # the tower production builds (QuickGELU for the default openai weights), random weights
+    encoder = build_encoder(tower_config(args.clip_model, args.activation, device=str(dev)))
     warm = torch.rand(min(8, encoder.config.batch_size), 3, *encoder.image_size, device=dev)
     encoder.encode_images(warm)  # kernels and weights ready before the timed runs
+    CONSOLE.log(f"CLIP {args.clip_model} (random weights): {encoder.precision}, image tower "
+                f"{encoder.image_tower_mode}, activation {encoder.activation} (--activation {args.activation})")
     class_list = get_class_list("replica")
     evals = []
     if args.warmup if args.warmup is not None else dev.type == "cuda":
@@ -426,12 +536,19 @@ def main() -> None:
         CONSOLE.log(f"{path}: evaluation {e['eval_s']:.2f} s (load {e['load_s']:.2f}, views "
                     f"{e['visibility_s'] + e['cameras_s']:.2f}, prompts {e['prompts_s']:.2f} of which renders "
                     f"{e['render_s']:.2f} in {e['renders']} calls, CLIP {e['clip_s']:.2f} for {e['images']} images, "
-                    f"fusion+labels {e['fusion_s'] + e['labels_s']:.2f}, AP {e['ap_s']:.2f}), AP {e['ap']}")
+                    f"fusion+labels {e['fusion_s'] + e['labels_s']:.2f}, ground truth {e['ground_truth_s']:.2f}, AP "
+                    f"{e['ap_s']:.2f}), AP {e['ap']}")
+        if dev.type == "cuda":
+            CONSOLE.log(f"{path}: peak GPU memory of the evaluation {e['peak_gib']:.2f} GiB "
+                        f"(torch.cuda.max_memory_allocated, reset before it; {e['start_gib']:.2f} GiB held at its "
+                        f"start: the trained model and the trainer's cached images)")
     flops_img = clip_flops_per_image(args.clip_model)
-    table = report(dev_name, floors, train, evals, flops_img)
+    shape = "" if args.demo else (f" ({'scale row: ' if args.scale_row else ''}{args.points:,} points, {args.frames} "
+                                  f"frames at {args.width}x{args.height}, {args.proposals} proposals)")
+    table = report(dev_name, floors, train, evals, flops_img, shape)
     rate = None
     if args.clip_rate_model:
-        other = build_encoder(ClipConfig(model=args.clip_rate_model, pretrained=None, device=str(dev)))
+        other = build_encoder(tower_config(args.clip_rate_model, args.activation, device=str(dev)))
         images = torch.rand(args.clip_rate_images, 3, *other.image_size, device=dev)
         other.encode_images(images[:2])
         _sync(dev)
@@ -443,7 +560,8 @@ def main() -> None:
         floor = args.clip_rate_images * clip_flops_per_image(args.clip_rate_model) / floors["matmul"]
         table.add_section()
         table.add_row(f"CLIP {args.clip_rate_model} alone", _fmt_s(sec),
-                      f"{args.clip_rate_images / sec:.2f} img/s", _fmt_s(floor), f"{floor / sec:.0%}")
+                      f"{args.clip_rate_images / sec:.2f} img/s", _fmt_s(floor), f"{floor / sec:.0%}",
+                      f"FLOPs per image x images / measured matmul rate ({other.activation})")
     CONSOLE.print(table)
     if len(evals) == 2:
         a, b = evals

@@ -16,6 +16,8 @@ Decisions:
       GELU. ``quick_gelu=None`` follows the ``pretrained`` tag's own record (True for ``openai``), also when the
       weights come from ``checkpoint`` (the file is taken to hold the weights of that tag); set it explicitly for
       other files.
+    * Benchmarks build random weights of the tower production runs (:func:`random_weights_config`): the same
+      architecture and activation (QuickGELU for the default ``pretrained="openai"``), only the weights random.
     * Precision: open_clip's "fp16"/"bf16" modes (half-precision weights, LayerNorm in fp32: OpenAI's own
       behaviour). "auto" = fp16 on CUDA, fp32 elsewhere. Features always come back as float32.
     * Preprocessing of prompt images (already square crops in 0..1, see :mod:`nvsmask3d.nvs.prompts`): resized to
@@ -32,6 +34,7 @@ Decisions:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -48,6 +51,13 @@ from torch import Tensor
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line, print_warning, progress_bar
 from nvsmask3d.data.untrusted import refused_torch_load
 from nvsmask3d.features.encoder import EncoderProtocol
+from nvsmask3d.features.tower_kernels import (
+    activation_name,
+    attention_kernel,
+    convert_mlp_to_fp8,
+    fp8_unsupported,
+    fuse_quick_gelus,
+)
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.offline import host_unreachable
 from nvsmask3d.settings.clip_options import ClipConfig, Precision
@@ -149,6 +159,32 @@ def resolve_precision(precision: Precision, device: torch.device) -> str:
     return precision
 
 
+def _tag_config(config: ClipConfig) -> Dict[str, Any]:
+    """open_clip's record of ``config.pretrained`` for ``config.model`` ({} for no tag, a file path, or a tag
+    open_clip does not know)."""
+    if config.pretrained is None or os.path.exists(config.pretrained):
+        return {}
+    open_clip = _import_open_clip()
+    return open_clip.get_pretrained_cfg(config.model, config.pretrained) or {}
+
+
+def resolve_quick_gelu(config: ClipConfig) -> bool:
+    """Whether the image and text towers of ``config`` use QuickGELU: ``config.quick_gelu`` when set, else the
+    ``pretrained`` tag's record (True for 'openai'), else False (open_clip's plain configs use nn.GELU). Needs no
+    weights and no network."""
+    if config.quick_gelu is not None:
+        return bool(config.quick_gelu)
+    return bool(_tag_config(config).get("quick_gelu", False))
+
+
+def random_weights_config(config: ClipConfig, quick_gelu: Optional[bool] = None) -> ClipConfig:
+    """``config`` with random weights (``pretrained`` and ``checkpoint`` None) but the tower production builds
+    from ``config``: the activation :func:`resolve_quick_gelu` decides (QuickGELU for the default 'openai' tag)
+    unless ``quick_gelu`` says otherwise. Benchmarks time this tower (speed does not depend on the weights)."""
+    chosen = resolve_quick_gelu(config) if quick_gelu is None else bool(quick_gelu)
+    return dataclasses.replace(config, pretrained=None, checkpoint=None, quick_gelu=chosen)
+
+
 @dataclass(frozen=True)
 class ClipPlan:
     """What :func:`check_clip_config` resolved from a :class:`ClipConfig`: the model and the weights to load."""
@@ -197,10 +233,12 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
             f"(e.g. ViT-L-14-336)"
         )
 
+    fp8_refusal = fp8_unsupported(device, precision) if config.fp8 != "off" else None
+    if fp8_refusal is not None:
+        raise UserInputError(fp8_refusal)
+
     # Which weights, from where.
-    tag_cfg: Dict[str, Any] = {}
-    if config.pretrained is not None and not os.path.exists(config.pretrained):
-        tag_cfg = open_clip.get_pretrained_cfg(model_name, config.pretrained) or {}
+    tag_cfg = _tag_config(config)
     weights: Optional[str]
     if config.checkpoint is not None:
         ckpt = config.checkpoint.expanduser()
@@ -231,9 +269,7 @@ def check_clip_config(config: ClipConfig) -> ClipPlan:
         weights = None
         weights_source = f"{model_name} (random weights)"
 
-    quick_gelu = config.quick_gelu
-    if quick_gelu is None:
-        quick_gelu = bool(tag_cfg.get("quick_gelu", False))
+    quick_gelu = resolve_quick_gelu(config)
     return ClipPlan(model_name=model_name, weights=weights, weights_source=weights_source,
                     random_weights=weights is None and not model_name.startswith("hf-hub:"),
                     quick_gelu=bool(quick_gelu), device=device, precision=precision)
@@ -357,6 +393,18 @@ class ClipEncoder:
             mode = "fused"
         return mode
 
+    @property
+    def activation(self) -> str:
+        """The image tower's MLP activation as built: 'QuickGELU', 'QuickGELU (fused)' or 'GELU'."""
+        return activation_name(self.model.visual)
+
+    @property
+    def attention_mode(self) -> str:
+        """The attention kernel in use (``ClipConfig.attention``; 'auto' after a kernel could not run)."""
+        if getattr(self, "_attention_failed", False):
+            return "auto"
+        return getattr(self.config, "attention", "auto")
+
     def _image_tower(self):
         """The callable that maps preprocessed images [B, 3, S, S] to unnormalised features [B, D] (set up once)."""
         mode = self.image_tower_mode
@@ -364,8 +412,16 @@ class ClipEncoder:
         if cached is not None and cached[0] == mode:
             return cached[1]
         visual = self.model.visual
+        fp8 = getattr(self.config, "fp8", "off")
+        if fp8 != "off" and not getattr(self, "_fp8_done", False):
+            refusal = fp8_unsupported(self.device, self.precision)
+            if refusal is not None:
+                raise UserInputError(refusal)
+            convert_mlp_to_fp8(visual, fp8)
+            self._fp8_done = True
         if mode in ("fused", "compiled"):
             fuse_layer_norms(visual)
+            fuse_quick_gelus(visual)
         fn = visual
         if mode == "compiled":
             fn = torch.compile(visual, dynamic=False)
@@ -373,7 +429,23 @@ class ClipEncoder:
         return fn
 
     def _encode_chunk(self, x: Tensor) -> Tensor:
-        """Unnormalised features of one preprocessed chunk [B, 3, S, S], B <= batch_size."""
+        """Unnormalised features of one preprocessed chunk [B, 3, S, S], B <= batch_size, with the attention
+        kernel of ``ClipConfig.attention`` (torch's own choice after that kernel failed once, one warning)."""
+        attention = self.attention_mode
+        if attention == "auto":
+            return self._run_tower(x)
+        try:
+            with attention_kernel(attention):
+                return self._run_tower(x)
+        except torch.OutOfMemoryError:
+            raise
+        except RuntimeError as exc:
+            print_warning(f"CLIP attention kernel {attention!r} cannot run here ({exception_line(exc, 160)}); "
+                          "letting torch choose (--clip.attention auto)")
+            self._attention_failed = True
+            return self._run_tower(x)
+
+    def _run_tower(self, x: Tensor) -> Tensor:
         tower = self._image_tower()
         if self.image_tower_mode != "compiled":
             return tower(x)

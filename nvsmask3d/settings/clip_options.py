@@ -11,6 +11,13 @@ from typing import Literal, Optional
 from nvsmask3d.console import UserInputError
 
 Precision = Literal["auto", "fp32", "fp16", "bf16"]
+Attention = Literal["auto", "flash", "efficient", "cudnn", "math"]
+Fp8 = Literal["off", "per-tensor", "per-row"]
+
+ATTENTION_BACKENDS = ("auto", "flash", "efficient", "cudnn", "math")
+"""The values of ``ClipConfig.attention``."""
+FP8_MODES = ("off", "per-tensor", "per-row")
+"""The values of ``ClipConfig.fp8``."""
 
 
 @dataclass
@@ -44,7 +51,21 @@ class ClipConfig:
     copies; attention is torch's fused scaled-dot-product kernel either way. 'compiled': the fused tower through
     ``torch.compile`` (kernels fused further), run at one fixed batch shape (the last chunk is padded to
     ``batch_size``); the first call compiles (about a minute), and a failed compile falls back to 'fused'. 'auto':
-    'fused' for half precision on CUDA, 'eager' otherwise."""
+    'fused' for half precision on CUDA, 'eager' otherwise. 'fused' and 'compiled' also fuse QuickGELU
+    (``x * sigmoid(1.702 x)``, three elementwise kernels in eager) into one kernel on CUDA (a ``torch.compile``'d
+    function with a dynamic batch, compiled once on the first call); on the CPU the activation stays open_clip's."""
+    attention: Attention = "auto"
+    """Which of torch's scaled-dot-product attention kernels the image tower uses (same function): 'auto' lets
+    torch choose (nn.MultiheadAttention's fused inference path); 'flash', 'efficient', 'cudnn' or 'math' run the
+    attention through ``F.scaled_dot_product_attention`` restricted to that kernel (``sdpa_kernel``); a kernel
+    that cannot run these inputs falls back to 'auto' with one warning. ``benchmarks/clip.py --attention`` times
+    them."""
+    fp8: Fp8 = "off"
+    """FP8 linear layers in the image tower's MLPs (torchao's dynamic float8 activations and float8 weights; needs
+    ``pip install nvsmask3d[fp8]`` and a CUDA GPU of compute capability 8.9 or newer): 'per-tensor' or 'per-row'
+    scales; conv1, the LayerNorms, attention and the projections stay in ``precision``. Off by default: the
+    features change by the quantisation (``benchmarks/clip.py --fp8`` prints the error), and whether the labels
+    of real weights agree with the half-precision tower has not been checked. Part of the feature cache key."""
     model_config: Optional[Path] = None
     """An open_clip architecture JSON registered under its file stem before the model is created, for custom
     architectures (``model`` then names that stem)."""
@@ -65,3 +86,7 @@ class ClipConfig:
             self.pretrained = None
         if self.image_tower not in ("auto", "eager", "fused", "compiled"):
             raise UserInputError(f"CLIP image tower must be auto, eager, fused or compiled, got {self.image_tower!r}")
+        if self.attention not in ATTENTION_BACKENDS:
+            raise UserInputError(f"CLIP attention must be one of {', '.join(ATTENTION_BACKENDS)}, got {self.attention!r}")
+        if self.fp8 not in FP8_MODES:
+            raise UserInputError(f"CLIP fp8 must be one of {', '.join(FP8_MODES)}, got {self.fp8!r}")

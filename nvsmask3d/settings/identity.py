@@ -16,9 +16,9 @@ from typing import Any, Dict, List, Optional
 DIGEST_HEX = 16
 """Hex digits of :func:`digest` (64 bits: a collision between two settings of one scene is not a concern)."""
 
-CLIP_RUNTIME_FIELDS = ("batch_size", "device", "cache_dir", "image_tower")
-"""ClipConfig fields that say where, in what chunks and through which (numerically equivalent) tower CLIP runs,
-not which features it gives."""
+CLIP_RUNTIME_FIELDS = ("batch_size", "device", "cache_dir", "image_tower", "attention")
+"""ClipConfig fields that say where, in what chunks and through which (numerically equivalent) tower and attention
+kernel CLIP runs, not which features it gives."""
 
 
 def jsonable(value: Any) -> Any:
@@ -63,7 +63,8 @@ def clip_identity(clip: Any) -> Dict[str, Any]:
     """What decides a CLIP model's features, from its options alone (no model is built, so a cached entry is found
     without CLIP): the architecture name and JSON (by :func:`file_stamp`), the weights (pretrained tag, or the
     checkpoint by stamp, or the seed of random weights), the precision and QuickGELU as resolved, and the input
-    QuickGELU option. Not the batch size, device, cache folder or tower (:data:`CLIP_RUNTIME_FIELDS`).
+    QuickGELU option, and FP8 linears when they are on (absent when off, so keys made before the option stay
+    valid). Not the batch size, device, cache folder, tower or attention kernel (:data:`CLIP_RUNTIME_FIELDS`).
 
     ``clip``: a :class:`~nvsmask3d.settings.clip_options.ClipConfig` (its ``precision`` "auto" is resolved by
     :func:`resolved_precision`, since it means fp16 on CUDA and fp32 on the CPU)."""
@@ -78,6 +79,9 @@ def clip_identity(clip: Any) -> Dict[str, Any]:
     }
     if random_weights:
         key["seed"] = int(clip.seed)
+    fp8 = getattr(clip, "fp8", "off")
+    if fp8 != "off":  # quantised linears: other features (beyond rounding) from the same weights
+        key["fp8"] = fp8
     return key
 
 
