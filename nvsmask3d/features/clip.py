@@ -56,6 +56,7 @@ from nvsmask3d.features.tower_kernels import (
     attention_kernel,
     convert_mlp_to_fp8,
     fp8_unsupported,
+    fuse_layer_norms,
     fuse_quick_gelus,
 )
 from nvsmask3d.nvs.prompts import PromptBatch
@@ -513,53 +514,6 @@ class ClipEncoder:
 
     def __repr__(self) -> str:
         return f"ClipEncoder({self.weights_source}, {self.precision} on {self.device}, input {self.image_size})"
-
-
-#: (device type, dtype) -> whether torch's LayerNorm takes that half dtype with fp32 weight/bias on that device.
-_MIXED_LAYER_NORM: Dict[Any, bool] = {}
-
-
-def _mixed_layer_norm_ok(device: torch.device, dtype: torch.dtype) -> bool:
-    key = (device.type, dtype)
-    if key not in _MIXED_LAYER_NORM:
-        x = torch.ones(2, 8, device=device, dtype=dtype)
-        w = torch.ones(8, device=device)
-        try:
-            F.layer_norm(x, (8,), w, torch.zeros_like(w), 1e-5)
-            _MIXED_LAYER_NORM[key] = True
-        except RuntimeError:
-            _MIXED_LAYER_NORM[key] = False
-    return _MIXED_LAYER_NORM[key]
-
-
-def _layer_norm_half_io(self, x: Tensor) -> Tensor:
-    """LayerNorm of half-precision ``x`` with fp32 statistics and fp32 weight/bias, output in ``x``'s dtype: what
-    open_clip's ``LayerNormFp32`` computes, without materialising fp32 copies of the activations."""
-    weight, bias = self.weight, self.bias
-    if x.dtype != torch.float32 and not _MIXED_LAYER_NORM.get((x.device.type, x.dtype), False):
-        weight = None if weight is None else weight.to(x.dtype)  # no mixed-dtype kernel: half weights
-        bias = None if bias is None else bias.to(x.dtype)
-    return F.layer_norm(x, self.normalized_shape, weight, bias, self.eps)
-
-
-def fuse_layer_norms(module: torch.nn.Module) -> int:
-    """Make every open_clip ``LayerNormFp32`` under ``module`` run :func:`_layer_norm_half_io` (in place, once);
-    returns how many were changed. The result is the same function where torch's LayerNorm kernels take half
-    inputs with fp32 weights (they accumulate in fp32; checked once per device and dtype)."""
-    import types
-
-    from open_clip.transformer import LayerNormFp32
-
-    changed = 0
-    for m in module.modules():
-        if isinstance(m, LayerNormFp32) and not getattr(m, "_half_io", False):
-            device = m.weight.device if m.weight is not None else torch.device("cpu")
-            for dtype in (torch.float16, torch.bfloat16):
-                _mixed_layer_norm_ok(device, dtype)
-            m.forward = types.MethodType(_layer_norm_half_io, m)
-            m._half_io = True
-            changed += 1
-    return changed
 
 
 def format_text(text: str, template: Optional[str] = None) -> str:

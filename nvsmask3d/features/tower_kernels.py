@@ -2,6 +2,8 @@
 ``attention`` / ``fp8``): a fused QuickGELU, the choice of torch's attention kernel, FP8 linear layers.
 
 Each keeps the tower's function and its state dict (keys and values):
+    * :func:`fuse_layer_norms` makes open_clip's fp32 LayerNorms read and write half-precision activations
+      directly (fp32 statistics and weights) instead of through fp32 copies.
     * :class:`FusedQuickGELU` replaces open_clip's ``QuickGELU`` (``x * sigmoid(1.702 x)``: three elementwise
       kernels over [B, 577, 4096] per block of ViT-L-14-336) by one ``torch.compile``'d kernel on CUDA, compiled
       once with a dynamic batch. Elsewhere (the CPU), inside a ``torch.compile`` of the whole tower, or where
@@ -19,9 +21,11 @@ torch.compile and torchao are imported or used only when these run.
 from __future__ import annotations
 
 import contextlib
-from typing import Callable, Dict, Iterator, Optional
+import types
+from typing import Any, Callable, Dict, Iterator, Optional
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from nvsmask3d.console import exception_line, print_warning
@@ -93,6 +97,52 @@ def activation_name(module: nn.Module) -> str:
     if any(issubclass(k, nn.GELU) for k in kinds):
         return "GELU"
     return "none found"
+
+
+# ------------------------------------------------------------------------------------------------ LayerNorm
+#: (device type, dtype) -> whether torch's LayerNorm takes that half dtype with fp32 weight/bias on that device.
+_MIXED_LAYER_NORM: Dict[Any, bool] = {}
+
+
+def _mixed_layer_norm_ok(device: torch.device, dtype: torch.dtype) -> bool:
+    key = (device.type, dtype)
+    if key not in _MIXED_LAYER_NORM:
+        x = torch.ones(2, 8, device=device, dtype=dtype)
+        w = torch.ones(8, device=device)
+        try:
+            F.layer_norm(x, (8,), w, torch.zeros_like(w), 1e-5)
+            _MIXED_LAYER_NORM[key] = True
+        except RuntimeError:
+            _MIXED_LAYER_NORM[key] = False
+    return _MIXED_LAYER_NORM[key]
+
+
+def _layer_norm_half_io(self, x: Tensor) -> Tensor:
+    """LayerNorm of half-precision ``x`` with fp32 statistics and fp32 weight/bias, output in ``x``'s dtype: what
+    open_clip's ``LayerNormFp32`` computes, without materialising fp32 copies of the activations."""
+    weight, bias = self.weight, self.bias
+    if x.dtype != torch.float32 and not _MIXED_LAYER_NORM.get((x.device.type, x.dtype), False):
+        weight = None if weight is None else weight.to(x.dtype)  # no mixed-dtype kernel: half weights
+        bias = None if bias is None else bias.to(x.dtype)
+    return F.layer_norm(x, self.normalized_shape, weight, bias, self.eps)
+
+
+def fuse_layer_norms(module: torch.nn.Module) -> int:
+    """Make every open_clip ``LayerNormFp32`` under ``module`` run :func:`_layer_norm_half_io` (in place, once);
+    returns how many were changed. The result is the same function where torch's LayerNorm kernels take half
+    inputs with fp32 weights (they accumulate in fp32; checked once per device and dtype)."""
+    from open_clip.transformer import LayerNormFp32
+
+    changed = 0
+    for m in module.modules():
+        if isinstance(m, LayerNormFp32) and not getattr(m, "_half_io", False):
+            device = m.weight.device if m.weight is not None else torch.device("cpu")
+            for dtype in (torch.float16, torch.bfloat16):
+                _mixed_layer_norm_ok(device, dtype)
+            m.forward = types.MethodType(_layer_norm_half_io, m)
+            m._half_io = True
+            changed += 1
+    return changed
 
 
 # ------------------------------------------------------------------------------------------------ attention

@@ -58,13 +58,13 @@ class ClipConfig:
     """Which of torch's scaled-dot-product attention kernels the image tower uses (same function): 'auto' lets
     torch choose (nn.MultiheadAttention's fused inference path); 'flash', 'efficient', 'cudnn' or 'math' run the
     attention through ``F.scaled_dot_product_attention`` restricted to that kernel (``sdpa_kernel``); a kernel
-    that cannot run these inputs falls back to 'auto' with one warning. ``benchmarks/clip.py --attention`` times
-    them."""
+    that cannot run these inputs falls back to 'auto' with one warning. ``benchmarks/clip.py`` times
+    them all."""
     fp8: Fp8 = "off"
     """FP8 linear layers in the image tower's MLPs (torchao's dynamic float8 activations and float8 weights; needs
     ``pip install nvsmask3d[fp8]`` and a CUDA GPU of compute capability 8.9 or newer): 'per-tensor' or 'per-row'
     scales; conv1, the LayerNorms, attention and the projections stay in ``precision``. Off by default: the
-    features change by the quantisation (``benchmarks/clip.py --fp8`` prints the error), and whether the labels
+    features change by the quantisation (``benchmarks/clip.py`` prints the error), and whether the labels
     of real weights agree with the half-precision tower has not been checked. Part of the feature cache key."""
     model_config: Optional[Path] = None
     """An open_clip architecture JSON registered under its file stem before the model is created, for custom

@@ -80,11 +80,13 @@ def test_config_hash_follows_the_clip_identity_not_where_clip_runs(tmp_path: Pat
     h = chash()
     # Where and in what chunks CLIP runs does not change the result.
     assert chash(batch_size=7) == chash(device="cuda:1") == chash(cache_dir=tmp_path / "hub") == h
-    assert chash(image_tower="eager") == h
-    assert set(CLIP_RUNTIME_FIELDS) == {"batch_size", "device", "cache_dir", "image_tower"}
+    assert chash(image_tower="eager") == h == chash(attention="cudnn")
+    assert set(CLIP_RUNTIME_FIELDS) == {"batch_size", "device", "cache_dir", "image_tower", "attention"}
+    assert chash(fp8="per-row") != h  # quantised linears: other features
     identity = clip_identity(spec.clip)
     assert identity["checkpoint"] == file_stamp(weights) and identity["model_config"] == file_stamp(arch)
-    assert set(identity) == {f.name for f in dataclasses.fields(ClipConfig)} - set(CLIP_RUNTIME_FIELDS) - {"seed"}
+    # seed: only for random weights; fp8: only when on (keys made before the option stay valid)
+    assert set(identity) == {f.name for f in dataclasses.fields(ClipConfig)} - set(CLIP_RUNTIME_FIELDS) - {"seed", "fp8"}
 
 
 def test_pending_configs_needs_a_finished_run_and_matching_hashes(tmp_path: Path) -> None:
