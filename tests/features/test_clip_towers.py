@@ -16,14 +16,15 @@ from nvsmask3d.settings.clip_options import ClipConfig
 open_clip = pytest.importorskip("open_clip")
 
 
-def _pair(model: str, device: str, precision: str, towers, batch_size: int = 16):
+def _pair(model: str, device: str, precision: str, towers, batch_size: int = 16, quick_gelu=None):
     torch.manual_seed(0)
-    ref = ClipEncoder(ClipConfig(model=model, pretrained=None, device=device, precision="fp32", image_tower="eager"))
+    ref = ClipEncoder(ClipConfig(model=model, pretrained=None, device=device, precision="fp32", image_tower="eager",
+                                 quick_gelu=quick_gelu))
     weights = ref.model.state_dict()
     encs = {}
     for tower in towers:
         enc = ClipEncoder(ClipConfig(model=model, pretrained=None, device=device, precision=precision,
-                                     image_tower=tower, batch_size=batch_size))
+                                     image_tower=tower, batch_size=batch_size, quick_gelu=quick_gelu))
         enc.model.load_state_dict(weights)
         encs[tower] = enc
     return ref, encs
@@ -59,8 +60,10 @@ def test_auto_tower_is_eager_on_cpu_and_invalid_names_fail() -> None:
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 @pytest.mark.parametrize("precision", ["fp16"])
-def test_half_towers_match_eager_fp32_on_gpu(precision) -> None:
-    ref, encs = _pair("ViT-L-14-336", "cuda", precision, ["eager", "fused", "compiled"], batch_size=32)
+@pytest.mark.parametrize("quick_gelu", [False, True])  # True: the production tower (openai), fused QuickGELU
+def test_half_towers_match_eager_fp32_on_gpu(precision, quick_gelu) -> None:
+    ref, encs = _pair("ViT-L-14-336", "cuda", precision, ["eager", "fused", "compiled"], batch_size=32,
+                      quick_gelu=quick_gelu)
     images = torch.rand(40, 3, 336, 336, device="cuda", generator=torch.Generator("cuda").manual_seed(3))
     tf32 = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
     torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = False
@@ -72,5 +75,7 @@ def test_half_towers_match_eager_fp32_on_gpu(precision) -> None:
     for tower, enc in encs.items():
         f = enc.encode_images(images).double()
         assert enc.image_tower_mode == tower
+        assert enc.activation == ("QuickGELU" if quick_gelu and tower == "eager" else
+                                  "QuickGELU (fused)" if quick_gelu else "GELU")
         rel = ((f - f32).norm(dim=1) / f32.norm(dim=1)).max().item()
         assert rel <= 1e-3, (tower, rel)
