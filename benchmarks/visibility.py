@@ -2,11 +2,16 @@
 
 A synthetic room (6 x 3 x 5 m, with a pillar that occludes part of it): 1M points on its surfaces, 200 cameras at
 1200x680 (Replica's intrinsics) inside it with exact ray-cast depth maps, 100 proposals of 2k-50k points
-(spatial patches: the nearest points to a random surface point). Times ``visibility_scores`` (float64 projection,
-the default, and float32) and ``top_k_views`` on CPU, and on GPU when CUDA is available. Prints a rich table.
+(spatial patches: the nearest points to a random surface point), held as index lists. Times ``visibility_scores``
+(float64 projection, the default, and float32; the sparse count over (proposal, point) pairs, the default, and the
+dense product with ``--methods sparse dense``) and ``top_k_views`` on CPU, and on GPU when CUDA is available. Prints
+a rich table with the process's peak memory.
 
     python benchmarks/visibility.py [--points 1000000] [--cameras 200] [--proposals 100] [--repeats 1]
-                                    [--max-elements 4194304] [--devices cpu cuda] [--with-io]
+                                    [--max-elements 4194304] [--devices cpu cuda] [--methods sparse dense] [--with-io]
+
+Linear in the scene: the sparse count costs the total mask size times the cameras, so 20 times the proposals
+costs far less than 20 times the time (``--proposals 100`` against ``--proposals 2000``).
 
 ``--with-io`` also writes the depth maps as 16-bit PNGs to a temporary folder and times ``load_depth_maps``.
 """
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +31,7 @@ from rich.table import Table
 
 from nvsmask3d.console import CONSOLE
 from nvsmask3d.data.depth import load_depth_maps
+from nvsmask3d.data.proposal_index import ProposalIndex
 from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.nvs.visibility import AUTO, default_max_elements, top_k_views, visibility_scores
 
@@ -110,16 +117,22 @@ def _ray_cast_depth(
     return (out, hits) if return_points else out
 
 
-def _proposals(points: torch.Tensor, m: int, lo: int, hi: int, g: torch.Generator) -> torch.Tensor:
-    """[m, N] bool: each proposal the n nearest points (n uniform in [lo, hi]) to a random point."""
+def _proposals(points: torch.Tensor, m: int, lo: int, hi: int, g: torch.Generator) -> ProposalIndex:
+    """m proposals as index lists: each the n nearest points (n uniform in [lo, hi]) to a random point."""
     n = points.shape[0]
-    masks = torch.zeros(m, n, dtype=torch.bool)
     sizes = torch.randint(lo, hi + 1, (m,), generator=g)
     centres = points[torch.randint(0, n, (m,), generator=g)]
-    for i in range(m):  # set-up only, not timed
-        d = (points - centres[i]).square().sum(1)
-        masks[i, torch.topk(d, int(sizes[i]), largest=False).indices] = True
-    return masks
+    lists = []
+    for lo_m in range(0, m, 64):  # set-up only, not timed; 64 centres at a time keeps the process small
+        d = torch.cdist(centres[lo_m : lo_m + 64], points)  # [64, N]
+        nearest = torch.topk(d, min(n, hi), dim=1, largest=False).indices  # ascending distance
+        lists.extend(nearest[i, : int(sizes[lo_m + i])] for i in range(nearest.shape[0]))
+    return ProposalIndex.from_lists(lists, n)
+
+
+def _peak_rss_gib() -> float:
+    """The process's peak resident memory so far (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def _sync(dev: torch.device) -> None:
@@ -144,6 +157,8 @@ def main() -> None:
     ap.add_argument("--devices", nargs="+", default=None, help="default: cpu, and cuda when available")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32-projection rows")
     ap.add_argument("--with-io", action="store_true", help="also time load_depth_maps on 16-bit PNGs")
+    ap.add_argument("--methods", nargs="+", default=["sparse"], choices=["sparse", "dense"],
+                    help="how the scores are counted: over the (proposal, point) pairs, or the dense product")
     args = ap.parse_args()
 
     g = torch.Generator().manual_seed(0)
@@ -153,15 +168,17 @@ def main() -> None:
     depth = _ray_cast_depth(c2w, K, args.width, args.height)
     masks = _proposals(points, args.proposals, args.min_size, args.max_size, g)
     frames = torch.randperm(args.cameras, generator=g)
-    union = int(masks.any(0).sum())
+    union = int(masks.union().numel())
     CONSOLE.log(
         f"scene: {args.points} points ({union} in the union of {args.proposals} proposals of "
-        f"{int(masks.sum(1).min())}-{int(masks.sum(1).max())} points), {args.cameras} cameras at "
-        f"{args.width}x{args.height}; set-up {time.perf_counter() - t0:.1f} s; torch threads {torch.get_num_threads()}"
+        f"{int(masks.sizes.min())}-{int(masks.sizes.max())} points, {masks.nnz:,} in all), {args.cameras} cameras "
+        f"at {args.width}x{args.height}; set-up {time.perf_counter() - t0:.1f} s; torch threads "
+        f"{torch.get_num_threads()}; peak memory {_peak_rss_gib():.2f} GiB"
     )
 
     table = Table(title="visibility_scores + top_k_views (synthetic Replica-sized scene)")
-    columns = ("device", "projection", "max_elements", "visibility (s)", "top-k (ms)", "Mpairs/s", "peak GPU (GiB)")
+    columns = ("device", "method", "projection", "max_elements", "visibility (s)", "top-k (ms)", "Mpairs/s",
+               "peak GPU (GiB)", "peak process (GiB)")
     for col in columns + ("vs first row",):
         table.add_column(col, justify="right")
     devices = args.devices or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
@@ -186,47 +203,50 @@ def main() -> None:
     for name in devices:
         dev = torch.device(name)
         p, m, cw, k, d = points.to(dev), masks.to(dev), c2w.to(dev), K.to(dev), depth.to(dev)
-        for dtype in [torch.float64] + ([] if args.no_float32 else [torch.float32]):
-            for budget in args.max_elements:
-                if dev.type == "cuda":
-                    visibility_scores(p, m, cw, k, (args.width, args.height), d, args.delta, budget,
-                                      compute_dtype=dtype)  # warm-up
-                    torch.cuda.reset_peak_memory_stats(dev)
-                best_v = best_k = float("inf")
-                for _ in range(args.repeats):
-                    _sync(dev)
-                    t = time.perf_counter()
-                    scores = visibility_scores(p, m, cw, k, (args.width, args.height), d, args.delta, budget,
-                                               compute_dtype=dtype)
-                    _sync(dev)
-                    best_v = min(best_v, time.perf_counter() - t)
-                    t = time.perf_counter()
-                    views, valid = top_k_views(scores, args.top_k, frames.to(dev))
-                    _sync(dev)
-                    best_k = min(best_k, time.perf_counter() - t)
-                scores = scores.cpu()
-                if reference is None:
-                    reference = scores
-                    CONSOLE.log(
-                        f"proposals with no view: {int((~valid.any(1)).sum())}; mean valid views "
-                        f"{valid.sum(1).float().mean().item():.1f}; mean score of the best view "
-                        f"{scores.max(1).values.float().mean().item():.0f}"
-                    )
-                same = bool(torch.equal(scores, reference))
-                n_diff = int((scores != reference).sum())
-                max_diff = int((scores - reference).abs().max())
-                peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
-                rows.append(dict(dev=name, dtype=dtype, same=same))
-                table.add_row(
-                    name,
-                    str(dtype).replace("torch.", ""),
-                    f"{budget or default_max_elements(dev):,}" + (" (default)" if budget == AUTO else ""),
-                    f"{best_v:.3f}",
-                    f"{best_k * 1e3:.2f}",
-                    f"{union * args.cameras / best_v / 1e6:.0f}",
-                    "-" if math.isnan(peak) else f"{peak:.2f}",
-                    "identical" if same else f"{n_diff} scores differ (max {max_diff})",
+        for method, dtype, budget in [(me, dt, b) for me in args.methods
+                                      for dt in [torch.float64] + ([] if args.no_float32 else [torch.float32])
+                                      for b in args.max_elements]:
+            if dev.type == "cuda":
+                visibility_scores(p, m, cw, k, (args.width, args.height), d, args.delta, budget,
+                                  compute_dtype=dtype, method=method)  # warm-up
+                torch.cuda.reset_peak_memory_stats(dev)
+            best_v = best_k = float("inf")
+            for _ in range(args.repeats):
+                _sync(dev)
+                t = time.perf_counter()
+                scores = visibility_scores(p, m, cw, k, (args.width, args.height), d, args.delta, budget,
+                                           compute_dtype=dtype, method=method)
+                _sync(dev)
+                best_v = min(best_v, time.perf_counter() - t)
+                t = time.perf_counter()
+                views, valid = top_k_views(scores, args.top_k, frames.to(dev))
+                _sync(dev)
+                best_k = min(best_k, time.perf_counter() - t)
+            scores = scores.cpu()
+            if reference is None:
+                reference = scores
+                CONSOLE.log(
+                    f"proposals with no view: {int((~valid.any(1)).sum())}; mean valid views "
+                    f"{valid.sum(1).float().mean().item():.1f}; mean score of the best view "
+                    f"{scores.max(1).values.float().mean().item():.0f}"
                 )
+            same = bool(torch.equal(scores, reference))
+            n_diff = int((scores != reference).sum())
+            max_diff = int((scores - reference).abs().max())
+            peak = torch.cuda.max_memory_allocated(dev) / 2**30 if dev.type == "cuda" else float("nan")
+            rows.append(dict(dev=name, dtype=dtype, same=same))
+            table.add_row(
+                name,
+                method,
+                str(dtype).replace("torch.", ""),
+                f"{budget or default_max_elements(dev):,}" + (" (default)" if budget == AUTO else ""),
+                f"{best_v:.3f}",
+                f"{best_k * 1e3:.2f}",
+                f"{union * args.cameras / best_v / 1e6:.0f}",
+                "-" if math.isnan(peak) else f"{peak:.2f}",
+                f"{_peak_rss_gib():.2f}",
+                "identical" if same else f"{n_diff} scores differ (max {max_diff})",
+            )
     CONSOLE.print(table)
     same64 = all(r["same"] for r in rows if r["dtype"] == torch.float64)
     CONSOLE.print(

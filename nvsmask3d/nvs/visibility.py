@@ -43,6 +43,7 @@ Typical use::
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, List, Literal, NamedTuple, Optional, Sequence, Tuple, Union
 
@@ -52,6 +53,7 @@ from torch import Tensor
 
 from nvsmask3d.console import progress_bar
 from nvsmask3d.data.intrinsics import scale_intrinsics
+from nvsmask3d.data.proposal_index import ProposalIndex, ProposalMasks, as_index
 from nvsmask3d.nvs.cameras import project_points
 
 # A float32 sum of 0/1 values is exact while the count stays below 2**24.
@@ -59,6 +61,11 @@ _EXACT_FLOAT32_COUNT = 1 << 24
 AUTO = 0  # max_elements: the device's default budget
 DEFAULT_MAX_ELEMENTS = {"cpu": 1 << 20, "cuda": 1 << 24}
 DEFAULT_MAX_ELEMENTS_OTHER = 1 << 22
+
+ScoreMethod = Literal["sparse", "dense"]
+"""How :func:`visibility_scores` counts: over the (proposal, point) pairs ('sparse': total mask size × cameras, the
+default) or as a product of dense [M, U] masks with the visibility ('dense': proposals × points × cameras; kept as
+the reference the sparse count is tested against)."""
 
 ViewScore = Literal["points", "pixels"]
 """What a view's visibility score counts: the visible points (the paper) or the distinct pixels they hit
@@ -309,7 +316,7 @@ def _chunk_sizes(
 
 def visibility_scores(
     points: Float[Tensor, "n 3"],
-    masks: Bool[Tensor, "m n"],
+    masks: ProposalMasks,
     c2w: Float[Tensor, "c 3 4"],
     K: Float[Tensor, "c 3 3"],
     image_size: Tuple[int, int],
@@ -323,25 +330,30 @@ def visibility_scores(
     progress: bool = False,
     depth_K: Optional[Float[Tensor, "c 3 3"]] = None,
     score: ViewScore = "points",
+    method: ScoreMethod = "sparse",
 ) -> Int[Tensor, "m c"]:
     """Camera pose visibility scores: S[m, c] = number of proposal m's points visible from camera c (``score``
     'points', the paper), or the number of distinct image pixels (floor(u), floor(v)) those visible points fall in
     (``score`` 'pixels', OpenMask3D's count: points that share a pixel count once).
 
     Only the union of the masks' points is projected; for every chunk of it and of the cameras the visibility
-    [c, p] is built once and counted for all proposals at once, ``S[:, c] += masks[:, p] @ visible.T`` (a float32
-    product of 0/1 matrices, exact since point chunks hold fewer than 2**24 points). For 'pixels' every visible
-    (proposal, camera, pixel) triple of a chunk becomes one linear key, the keys of a camera chunk are made unique
-    over all point chunks (cameras are then the outer loop) and counted per (proposal, camera).
+    [c, p] is built once and counted for all proposals at once. ``method`` 'sparse' (the default) gathers the
+    visibility of a camera chunk over the union, [U, c], and multiplies it by the masks as a sparse [M, U] matrix
+    (CSR; float32 counts, exact): the cost is the total mask size times the cameras, linear in the scene.
+    'dense' counts ``S[:, c] += masks[:, p] @ visible.T``, proposals × points × cameras; both give the same integers.
+    For 'pixels' every visible (proposal, camera, pixel) triple of a chunk becomes one linear key, the keys of a
+    camera chunk are made unique over all point chunks (cameras are then the outer loop) and counted per (proposal,
+    camera).
 
     Args:
         points: [N, 3] world points (the scene cloud; row i = point i of every mask).
-        masks: [M, N] bool proposals.
+        masks: [M, N] bool proposals, or their index lists (:class:`~nvsmask3d.data.proposal_index.ProposalIndex`).
         c2w: [C, 3, 4] or [C, 4, 4] camera-to-world (OpenGL axes).
         K: [C, 3, 3] camera matrices at ``image_size``.
         image_size: (W, H) of the RGB images.
         depth: [C, Hd, Wd] depth in metres (0 = invalid), any resolution (K is scaled to it); may live on another
-            device than the points (e.g. CPU while computing on GPU; chunks are moved).
+            device than the points (e.g. CPU while computing on GPU; chunks are moved). Integer depth (uint16
+            millimetres, say) is not taken: convert it per chunk before calling.
         delta: depth tolerance in metres.
         max_elements: memory budget in (camera, point) pairs per chunk; 0: the device's default (2**20 on CPU,
             2**24 on GPU); None: one chunk.
@@ -351,6 +363,7 @@ def visibility_scores(
         progress: show a progress bar over the chunks.
         depth_K: [C, 3, 3] the depth camera at the depth resolution (ScanNet's depth sensor); None: K scaled.
         score: 'points' or 'pixels' (see above).
+        method: 'sparse' or 'dense' (see above).
 
     Returns:
         [M, C] int64 scores on the points' device. A proposal without points gets a zero row.
@@ -362,24 +375,33 @@ def visibility_scores(
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be [N, 3], got {tuple(points.shape)}")
     n = points.shape[0]
-    if masks.ndim != 2 or masks.shape[1] != n:
-        raise ValueError(
-            f"masks must be [M, N] with N = {n} points, got masks {tuple(masks.shape)} for points {tuple(points.shape)}"
-        )
-    if masks.dtype != torch.bool:
-        raise ValueError(f"masks must be bool, got {masks.dtype}")
+    if isinstance(masks, ProposalIndex):
+        if masks.num_points != n:
+            raise ValueError(f"the proposals' index lists are over {masks.num_points} points, the scene has {n}")
+    else:
+        if masks.ndim != 2 or masks.shape[1] != n:
+            raise ValueError(f"masks must be [M, N] with N = {n} points, got masks {tuple(masks.shape)} for points "
+                             f"{tuple(points.shape)}")
+        if masks.dtype != torch.bool:
+            raise ValueError(f"masks must be bool, got {masks.dtype}")
+    if method not in ("sparse", "dense"):
+        raise ValueError(f"method must be 'sparse' or 'dense', got {method!r}")
     if not (delta >= 0):
         raise ValueError(f"delta must be >= 0, got {delta}")
     if score not in ("points", "pixels"):
         raise ValueError(f"score must be 'points' or 'pixels', got {score!r}")
     c = _check_cameras(c2w, K)
     _check_depth(depth, c)
-    m = masks.shape[0]
+    m = masks.num_proposals if isinstance(masks, ProposalIndex) else masks.shape[0]
     dev = points.device
     scores = torch.zeros((m, c), dtype=torch.long, device=dev)
     if m == 0 or c == 0 or n == 0:
         return scores
-    masks = masks.to(dev)
+    if method == "sparse":
+        return _sparse_scores(points, as_index(masks.to(dev)), c2w, K, image_size, depth, delta, scores,
+                              _budget(max_elements, dev), point_chunk, camera_chunk, compute_dtype, progress,
+                              depth_K, score)
+    masks = (masks.to_dense() if isinstance(masks, ProposalIndex) else masks).to(dev)
     union = masks.any(dim=0).nonzero().flatten()  # [U]
     nu = int(union.numel())
     if nu == 0:
@@ -422,6 +444,85 @@ def visibility_scores(
 
     if progress:
 
+        with progress_bar("visibility scores", unit="chunks", disable=len(chunks) < 2) as bar:
+            task = bar.add_task("visibility", total=len(chunks))
+            run(lambda: bar.advance(task))
+    else:
+        run(lambda: None)
+    return scores
+
+
+def _sparse_scores(
+    points: Tensor, index: ProposalIndex, c2w: Tensor, K: Tensor, image_size: Tuple[int, int], depth: Tensor,
+    delta: float, scores: Tensor, budget: Optional[int], point_chunk: Optional[int], camera_chunk: Optional[int],
+    compute_dtype: torch.dtype, progress: bool, depth_K: Optional[Tensor], score: ViewScore,
+) -> Tensor:
+    """:func:`visibility_scores` over the (proposal, point) pairs (``method`` 'sparse'); fills ``scores`` [M, C].
+
+    'points': the visibility of a camera chunk over the whole union, [U, c] 0/1, is multiplied by the masks as a
+    sparse [M, U] matrix (CSR): nnz · c multiply-adds, exact in float32 while every proposal has fewer than 2**24
+    points (float64 beyond). 'pixels': every visible pair's (proposal, camera, pixel) key, made unique per camera
+    chunk."""
+    dev = points.device
+    m, c = scores.shape
+    if index.nnz == 0:
+        return scores
+    union, pos = torch.unique(index.indices, return_inverse=True)  # [U]; every pair's place in the union
+    nu = int(union.numel())
+    pts = points[union].to(compute_dtype)
+    c2w_ = c2w.to(device=dev, dtype=compute_dtype)
+    K_ = K.to(device=dev, dtype=compute_dtype)
+    Kd = None if depth_K is None else depth_K.to(device=dev, dtype=compute_dtype)
+    w, h = int(image_size[0]), int(image_size[1])
+    pc, cc = _chunk_sizes(nu, c, 1, budget, point_chunk, camera_chunk)
+    chunks = [(c0, p0) for c0 in range(0, c, cc) for p0 in range(0, nu, pc)]  # cameras outer: depth moves once
+    if score == "points":
+        exact = torch.float32 if int(index.sizes.max()) < _EXACT_FLOAT32_COUNT else torch.float64
+        with warnings.catch_warnings():  # torch calls its sparse CSR tensors beta; the product is all we use
+            warnings.simplefilter("ignore", UserWarning)
+            # indices ascend within a proposal and the union is sorted, so ``pos`` ascends within each row too
+            csr = torch.sparse_csr_tensor(index.indptr, pos, torch.ones(index.nnz, dtype=exact, device=dev),
+                                          size=(m, nu), check_invariants=False)
+    else:
+        order = torch.argsort(pos, stable=True)  # the pairs by point: each point chunk's pairs are one slice
+        pair_pos, pair_row = pos[order], index.row_of[order]
+        starts = torch.searchsorted(pair_pos, torch.arange(0, nu + pc, pc, device=dev).clamp_(max=nu)).tolist()
+        pair_budget = max(1, (budget or index.nnz * c) // max(1, min(cc, c)))  # pairs at once per camera chunk
+
+    def run(advance: Callable[[], None]) -> None:
+        depth_at = -1
+        d = vis_t = torch.empty(0)
+        keys: List[Tensor] = []  # 'pixels': the unique (proposal, camera, pixel) keys of the camera chunk so far
+        for i, (c0, p0) in enumerate(chunks):
+            c1, p1 = min(c, c0 + cc), min(nu, p0 + pc)
+            span = c1 - c0
+            last_of_cameras = i + 1 == len(chunks) or chunks[i + 1][0] != c0
+            if depth_at != c0:
+                d, depth_at = depth[c0:c1].to(dev), c0
+                if score == "points":
+                    vis_t = torch.zeros((nu, span), dtype=exact, device=dev)
+            pixels: Optional[List[Tensor]] = [] if score == "pixels" else None
+            vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
+                                 None if Kd is None else Kd[c0:c1], pixels)  # [span, p]
+            if pixels is None:
+                vis_t[p0:p1] = vis.T
+                if last_of_cameras:
+                    scores[:, c0:c1] += torch.sparse.mm(csr, vis_t).to(torch.long)
+            else:
+                vis_p, pix_p = vis.T.contiguous(), pixels[0].T.contiguous()  # [p, span]
+                a, b = starts[p0 // pc], starts[p0 // pc + 1]
+                for q0 in range(a, b, pair_budget):  # the chunk's pairs, a bounded number at a time
+                    at, row = pair_pos[q0:min(b, q0 + pair_budget)] - p0, pair_row[q0:min(b, q0 + pair_budget)]
+                    qi, ci = torch.nonzero(vis_p[at], as_tuple=True)
+                    keys.append(torch.unique((row[qi] * span + ci) * (w * h) + pix_p[at[qi], ci]))
+                if last_of_cameras:
+                    if keys:
+                        cell = torch.div(torch.unique(torch.cat(keys)), w * h, rounding_mode="floor")  # m·span + c
+                        scores[:, c0:c1] += torch.bincount(cell, minlength=m * span).view(m, span)
+                    keys = []
+            advance()
+
+    if progress:
         with progress_bar("visibility scores", unit="chunks", disable=len(chunks) < 2) as bar:
             task = bar.add_task("visibility", total=len(chunks))
             run(lambda: bar.advance(task))
@@ -523,6 +624,7 @@ def top_k_views(
 
 
 __all__: List[str] = [
+    "ScoreMethod",
     "TopKViews",
     "VisibilityConfig",
     "default_max_elements",

@@ -11,6 +11,8 @@ import torch
 from nvsmask3d.console import UserInputError
 from nvsmask3d.data.depth import load_depth_maps, sensor_depth
 from nvsmask3d.data.intrinsics import integer_centre_to_continuous, scale_intrinsics
+from nvsmask3d.data.proposal_index import ProposalIndex
+from nvsmask3d.data.proposals import proposals_from_ground_truth
 from nvsmask3d.data.scene_metadata import SceneMetadata
 from nvsmask3d.nvs.visibility import (
     default_max_elements,
@@ -539,3 +541,84 @@ def test_view_score_pixels_on_gpu_equals_cpu():
     gpu = visibility_scores(points.cuda(), masks.cuda(), c2w.cuda(), K.cuda(), (16, 12), depth.cuda(), 1.5,
                             score="pixels")
     assert cpu.sum() > 0 and torch.equal(cpu, gpu.cpu())
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The sparse count (over (proposal, point) pairs) against the dense product: the same integers everywhere
+# ----------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("score", ["points", "pixels"])
+@pytest.mark.parametrize("chunks", [{}, {"point_chunk": 1, "camera_chunk": 1}, {"point_chunk": 3},
+                                    {"max_elements": 5}])
+def test_hand_scene_sparse_equals_dense(score, chunks):
+    pts, c2w, K, depth = hand_scene()
+    masks = masks_of(GROUPS)
+    dense = visibility_scores(pts, masks, c2w, K, (W, H), depth, DELTA, score=score, method="dense", **chunks)
+    sparse = visibility_scores(pts, masks, c2w, K, (W, H), depth, DELTA, score=score, **chunks)
+    by_index = visibility_scores(pts, ProposalIndex.from_dense(masks), c2w, K, (W, H), depth, DELTA, score=score,
+                                 **chunks)
+    assert torch.equal(sparse, dense) and torch.equal(by_index, dense)
+    if score == "points":
+        assert torch.equal(sparse, expected_scores(GROUPS))
+
+
+def _random_scene(seed: int, n: int, m: int, c: int, density: float):
+    g = torch.Generator().manual_seed(seed)
+    points = torch.rand((n, 3), generator=g, dtype=torch.float64) * torch.tensor([4.0, 3.0, 2.0],
+                                                                                 dtype=torch.float64)
+    points -= torch.tensor([2.0, 1.5, 4.0], dtype=torch.float64)  # in front of cameras looking down -z
+    # overlapping proposals of random sizes, some empty, some holding everything
+    masks = torch.rand((m, n), generator=g) < density * torch.rand((m, 1), generator=g)
+    masks[0] = False
+    masks[-1] = True
+    c2w = torch.eye(4)[:3].repeat(c, 1, 1)
+    c2w[:, :3, 3] = (torch.rand((c, 3), generator=g) - 0.5) * 0.6
+    K = torch.tensor([[12.0, 0.0, 8.0], [0.0, 12.0, 6.0], [0.0, 0.0, 1.0]]).repeat(c, 1, 1)
+    depth = 2.0 + 3.0 * torch.rand((c, 12, 16), generator=g)
+    depth[torch.rand((c, 12, 16), generator=g) < 0.1] = 0.0  # holes
+    return points, masks, c2w, K, depth
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_scenes_sparse_equals_dense(seed):
+    n, m, c = [(500, 9, 5), (2000, 40, 7), (64, 1, 3), (3000, 3, 11), (1500, 25, 1), (700, 60, 4)][seed]
+    points, masks, c2w, K, depth = _random_scene(seed, n, m, c, density=0.6)
+    for score in ("points", "pixels"):
+        dense = visibility_scores(points, masks, c2w, K, (16, 12), depth, 1.0, score=score, method="dense")
+        assert int(dense.sum()) > 0
+        for chunks in ({}, {"point_chunk": 97, "camera_chunk": 2}, {"max_elements": 1000}, {"max_elements": None}):
+            sparse = visibility_scores(points, masks, c2w, K, (16, 12), depth, 1.0, score=score, **chunks)
+            assert torch.equal(sparse, dense), (score, chunks)
+        # float32 projection and depth at half resolution: still the same integers either way
+        half = depth[:, ::2, ::2].contiguous()
+        for kw in ({"compute_dtype": torch.float32}, {}):
+            d = visibility_scores(points, masks, c2w, K, (16, 12), half, 1.0, score=score, method="dense", **kw)
+            s = visibility_scores(points, ProposalIndex.from_dense(masks), c2w, K, (16, 12), half, 1.0, score=score,
+                                  **kw)
+            assert torch.equal(s, d)
+
+
+def test_demo_scene_sparse_equals_dense(tiny_demo_scene):
+    outputs, points, gt = tiny_demo_scene
+    cams = outputs.cameras
+    meta = SceneMetadata.of(outputs.metadata)
+    depth = sensor_depth(meta, num_cameras=len(cams))
+    masks = proposals_from_ground_truth(gt).masks
+    args = (points, masks, cams.camera_to_worlds.float(), cams.get_intrinsics_matrices().float(),
+            (int(cams.width[0]), int(cams.height[0])), depth, 0.05)
+    dense = visibility_scores(*args, method="dense")
+    sparse = visibility_scores(*args)
+    assert masks.shape[0] > 5 and int(dense.sum()) > 0
+    assert torch.equal(sparse, dense)
+    assert torch.equal(visibility_scores(*args, score="pixels"), visibility_scores(*args, score="pixels",
+                                                                                   method="dense"))
+
+
+def test_index_lists_over_another_point_count_are_refused():
+    pts, c2w, K, depth = hand_scene()
+    index = ProposalIndex.from_dense(torch.ones((2, pts.shape[0] + 1), dtype=torch.bool))
+    with pytest.raises(ValueError, match="index lists are over 11 points, the scene has 10"):
+        visibility_scores(pts, index, c2w, K, (W, H), depth, DELTA)
+    with pytest.raises(ValueError, match="method must be 'sparse' or 'dense'"):
+        visibility_scores(pts, masks_of(GROUPS), c2w, K, (W, H), depth, DELTA, method="csr")
