@@ -78,7 +78,8 @@ class ProposalIndex:
     @classmethod
     def from_lists(cls, lists: List[Union[Tensor, np.ndarray, List[int]]], num_points: int) -> "ProposalIndex":
         """Index lists from one list of point indices per proposal (sorted and made distinct here)."""
-        parts = [torch.unique(torch.as_tensor(np.asarray(x), dtype=torch.int64)) for x in lists]
+        parts = [torch.unique((x.cpu() if isinstance(x, Tensor) else torch.from_numpy(np.ascontiguousarray(x)))
+                              .to(torch.int64)) for x in lists]
         for i, p in enumerate(parts):
             if p.numel() and (int(p[0]) < 0 or int(p[-1]) >= num_points):
                 raise ValueError(f"proposal {i} has point indices outside [0, {num_points})")

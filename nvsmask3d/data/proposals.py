@@ -8,21 +8,22 @@ Accepted files (all in the scene's point order, one row per point):
 Files are read as data only: a ``.pt`` holding pickled Python objects (anything beyond tensors, numpy arrays, numbers
 and containers) is refused, never unpickled, and ``.npy``/``.npz`` are read without pickles.
 
-Inside the package proposals are ``[M, N]`` boolean masks (instances × points): row i of the file is point i is
-Gaussian i. Filters are off by default, as in the paper.
+Inside the package proposals are index lists (:class:`~nvsmask3d.data.proposal_index.ProposalIndex`, instances ×
+points as compressed rows), read from the file's [N, M] array as it lies; ``Proposals.masks`` gives the dense
+[M, N] bool form. Row i of the file is point i is Gaussian i. Filters are off by default, as in the paper.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, print_warning
+from nvsmask3d.data.proposal_index import ProposalIndex
 from nvsmask3d.data.untrusted import load_torch_file
 from nvsmask3d.settings.proposal_filter import ProposalFilterConfig
 
@@ -30,43 +31,64 @@ PLAIN_FORMATS = "pass the masks as a .npy or .npz array, or torch.save only tens
 """What a proposals file must be, for messages."""
 
 
-@dataclass
 class Proposals:
-    """Instance proposals as masks over the scene's points."""
+    """Instance proposals over the scene's points, held as index lists (:class:`ProposalIndex`): their size is the
+    total mask size, not proposals × points. ``masks``, the dense [M, N] bool form, is made on first use and kept
+    (for the steps that still read masks whole)."""
 
-    masks: Tensor
-    """[M, N] bool: proposal m contains point n."""
+    index: ProposalIndex
+    """The points of every proposal (compressed rows over the N scene points)."""
     scores: Tensor
     """[M] float32 class-agnostic confidence (1.0 when the file has none)."""
     source_index: Tensor
     """[M] int64: the proposal's column in the file (stable ids across filters); a piece of a mask the DBSCAN split
     cut takes a new id after the file's largest (:func:`split_by_dbscan`)."""
-    source: str = ""
+    source: str
     """Where the proposals came from (a path, or "gt" for oracle proposals)."""
-    gt_labels: Optional[Tensor] = None
+    gt_labels: Optional[Tensor]
     """[M] int64 ground-truth label ids, only for oracle proposals made from the ground truth."""
-    parent_index: Optional[Tensor] = None
+    parent_index: Optional[Tensor]
     """[M] int64: the file column each proposal was cut from by the DBSCAN split (None: no split, each proposal is
     its column ``source_index``)."""
 
-    def __post_init__(self) -> None:
-        assert self.masks.ndim == 2 and self.masks.dtype == torch.bool, (self.masks.shape, self.masks.dtype)
-        M = self.masks.shape[0]
+    def __init__(self, masks: Union[Tensor, ProposalIndex], scores: Tensor, source_index: Tensor, source: str = "",
+                 gt_labels: Optional[Tensor] = None, parent_index: Optional[Tensor] = None) -> None:
+        """``masks``: [M, N] bool masks or their index lists."""
+        if isinstance(masks, ProposalIndex):
+            self.index, self._dense = masks, None
+        else:
+            assert masks.ndim == 2 and masks.dtype == torch.bool, (masks.shape, masks.dtype)
+            self.index, self._dense = ProposalIndex.from_dense(masks), masks
+        self.scores, self.source_index, self.source = scores, source_index, source
+        self.gt_labels, self.parent_index = gt_labels, parent_index
+        M = self.index.num_proposals
         assert self.scores.shape == (M,) and self.source_index.shape == (M,), (self.scores.shape, self.source_index.shape)
         assert self.parent_index is None or self.parent_index.shape == (M,), self.parent_index.shape
 
     @property
+    def masks(self) -> Tensor:
+        """[M, N] bool: proposal m contains point n (made from the index lists on first use)."""
+        if self._dense is None:
+            self._dense = self.index.to_dense()
+        return self._dense
+
+    @property
     def num_proposals(self) -> int:
-        return int(self.masks.shape[0])
+        return self.index.num_proposals
 
     @property
     def num_points(self) -> int:
-        return int(self.masks.shape[1])
+        return self.index.num_points
+
+    @property
+    def sizes(self) -> Tensor:
+        """[M] int64 points per proposal."""
+        return self.index.sizes
 
     def subset(self, keep: Tensor) -> "Proposals":
         """The proposals selected by ``keep`` ([M] bool or indices), in their order."""
         return Proposals(
-            masks=self.masks[keep],
+            self.index.subset(keep) if self._dense is None else self._dense[keep],
             scores=self.scores[keep],
             source_index=self.source_index[keep],
             source=self.source,
@@ -135,8 +157,8 @@ def load_proposals(path: Path, num_points: int) -> Proposals:
     if masks.dtype != bool and not np.isin(values, (0.0, 1.0)).all():
         bad = values[~np.isin(values, (0.0, 1.0))]
         raise UserInputError(f"{path}: proposal masks must be binary (0/1); found values such as {float(bad[0]):g}")
-    bool_masks = torch.from_numpy(np.ascontiguousarray(values.astype(bool).T))  # [M, N]
-    M = bool_masks.shape[0]
+    index = ProposalIndex.from_point_major(values)  # [N, M] read row block by row block: no transposed copy
+    M = index.num_proposals
     if scores is None:
         score_t = torch.ones(M, dtype=torch.float32)
     else:
@@ -151,8 +173,8 @@ def load_proposals(path: Path, num_points: int) -> Proposals:
                 + (f" ({bad.size} such proposals)" if bad.size > 1 else "")
             )
         score_t = torch.from_numpy(scores.astype(np.float32))
-    proposals = Proposals(bool_masks, score_t, torch.arange(M), source=str(path))
-    counts = bool_masks.sum(dim=1)
+    proposals = Proposals(index, score_t, torch.arange(M), source=str(path))
+    counts = index.sizes
     empty = counts == 0
     if bool(empty.all()):
         raise UserInputError(f"{path}: all {M} proposals are empty (no points)")
@@ -206,28 +228,26 @@ def split_by_dbscan(proposals: Proposals, points: Tensor | np.ndarray, eps: floa
     xyz = points.detach().cpu().numpy() if isinstance(points, Tensor) else np.asarray(points)
     assert xyz.shape == (proposals.num_points, 3), (xyz.shape, proposals.num_points)
     xyz = xyz.astype(np.float64, copy=False)
-    masks_np = proposals.masks.cpu().numpy()
+    index = proposals.index.to("cpu")
     parents = proposals.source_index if proposals.parent_index is None else proposals.parent_index
     next_id = int(proposals.source_index.max()) + 1
     pieces, scores, ids, parent_ids = [], [], [], []
     for m in range(proposals.num_proposals):  # a loop over proposals; DBSCAN does the points
-        members = np.flatnonzero(masks_np[m])
+        members = index.members(m).numpy()
         labels = (DBSCAN(eps=eps, min_samples=DBSCAN_MIN_SAMPLES).fit(xyz[members]).labels_ if members.size
                   else np.zeros(0, dtype=np.int64))
         k = max(int(labels.max()) + 1 if labels.size else 1, 1)  # min_samples 1: no noise, labels 0..k-1
         if k == 1:
-            pieces.append(proposals.masks[m : m + 1].cpu())
+            pieces.append(members)
             ids.append(int(proposals.source_index[m]))
         else:
-            block = np.zeros((k, proposals.num_points), dtype=bool)
-            block[labels, members] = True
-            pieces.append(torch.from_numpy(block))
+            pieces.extend(members[labels == j] for j in range(k))
             ids.extend(range(next_id, next_id + k))
             next_id += k
         scores.extend([float(proposals.scores[m])] * k)
         parent_ids.extend([int(parents[m])] * k)
     return Proposals(
-        masks=torch.cat(pieces).to(proposals.masks.device),
+        ProposalIndex.from_lists(pieces, proposals.num_points).to(proposals.index.device),
         scores=torch.tensor(scores, dtype=proposals.scores.dtype),
         source_index=torch.tensor(ids, dtype=torch.int64),
         source=proposals.source,
@@ -257,7 +277,7 @@ def filter_proposals(proposals: Proposals, config: ProposalFilterConfig,
     keep = torch.ones(proposals.num_proposals, dtype=torch.bool)
     reasons = []
     if config.min_points > 0:
-        drop = proposals.masks.sum(dim=1) < config.min_points
+        drop = proposals.sizes < config.min_points
         reasons.append((f"fewer than {config.min_points} points", int((drop & keep).sum())))
         keep &= ~drop
     if config.score_threshold is not None:
@@ -308,9 +328,13 @@ def proposals_from_ground_truth(gt_ids: Tensor | np.ndarray, evaluated_label_ids
         unique = unique[torch.tensor([int(u) // 1000 in evaluated_label_ids for u in unique.tolist()], dtype=torch.bool)]
     if unique.numel() == 0:
         raise UserInputError("the ground truth has no instances (no id >= 1000) to make oracle proposals from")
-    masks = ids[None, :] == unique[:, None]
+    # each instance's points, ascending: the instance points sorted by id (stable), cut at the id changes
+    points = torch.nonzero(torch.isin(ids, unique)).flatten()
+    order = torch.argsort(ids[points], stable=True)
+    indptr = torch.zeros(len(unique) + 1, dtype=torch.int64)
+    indptr[1:] = torch.cumsum(torch.bincount(torch.searchsorted(unique, ids[points]), minlength=len(unique)), 0)
     return Proposals(
-        masks=masks,
+        ProposalIndex(indptr, points[order], int(ids.numel())),
         scores=torch.ones(len(unique)),
         source_index=unique.clone(),
         source="gt",

@@ -106,7 +106,7 @@ class Query:
             with torch.no_grad():
                 sf = scene_features(trained, encoder, self.settings)
             name, features, has, masks = trained.name, sf.fused.features, sf.fused.has_features, sf.proposals.masks
-            ids, points = sf.proposals.source_index.tolist(), sf.proposals.masks.sum(dim=1).tolist()
+            ids, points = sf.proposals.source_index.tolist(), sf.proposals.sizes.tolist()
         with torch.no_grad():
             ranked = query(features, has, encoder, self.text, negatives=self.negatives)
             labels = self._vocabulary_labels(features, has, encoder) if self.settings.vocabulary else None
@@ -160,7 +160,7 @@ class Query:
         proposals = load_scene_proposals(trained, str(recorded.get("proposals", "file")), filters=filters)
         same = (trained.name == exported.scene and int(trained.scene.points.shape[0]) == exported.num_points
                 and proposals.source_index.tolist() == exported.proposal_ids.tolist()
-                and proposals.masks.sum(dim=1).tolist() == exported.points.tolist())
+                and proposals.sizes.tolist() == exported.points.tolist())
         if not same:
             raise UserInputError(f"--features {self.features}: exported from scene {exported.scene} with "
                                  f"{len(exported.proposal_ids)} proposals over {exported.num_points} points, not from "

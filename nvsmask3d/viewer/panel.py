@@ -170,7 +170,7 @@ class NVSMask3DPanel:
 
     def _instance_label(self, m: int) -> str:
         s = self.session
-        text = f"{int(s.proposals.source_index[m])} · {int(s.proposals.masks[m].sum())} pts"
+        text = f"{int(s.proposals.source_index[m])} · {int(s.proposals.sizes[m])} pts"
         if s.labels is not None:
             lab = s.labels[m]
             text += f" · {lab.name} {lab.score:.2f}" if lab.name is not None else " · (no view)"
@@ -325,7 +325,7 @@ class NVSMask3DPanel:
             s = self.session
             rows = ["| # | id | points | score |", "|---|---|---|---|"]
             for rank, (m, score) in enumerate(ranked, start=1):
-                rows.append(f"| {rank} | {int(s.proposals.source_index[m])} | {int(s.proposals.masks[m].sum())} "
+                rows.append(f"| {rank} | {int(s.proposals.source_index[m])} | {int(s.proposals.sizes[m])} "
                             f"| {score:.3f} |")
             self.results_markdown.content = f"**'{text}'**\n\n" + "\n".join(rows)
             self.set_highlight(ranked[0][0])

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from nvsmask3d.console import UserInputError
+from nvsmask3d.data.proposal_index import ProposalIndex
 from nvsmask3d.data.proposals import (
     filter_proposals,
     load_proposals,
@@ -45,8 +46,15 @@ def test_every_form_reads_the_same(tmp_path: Path, form: str) -> None:
         path = tmp_path / "p.pt"
         torch.save({"masks": torch.from_numpy(masks), "scores": torch.from_numpy(scores)}, path)
     p = load_proposals(path, num_points=50)
+    # read as index lists straight from the [N, M] file array: each proposal's points, ascending
+    assert p.index.num_proposals == 4 and p.index.num_points == 50 and p.index.nnz == int(masks.sum())
+    for m in range(4):
+        assert p.index.members(m).tolist() == np.flatnonzero(masks[:, m]).tolist()
+    assert p.sizes.tolist() == masks.sum(0).tolist()
+    # and back: the dense masks are the file's columns, and they give the same index lists again
     assert p.masks.shape == (4, 50) and p.masks.dtype == torch.bool
     assert torch.equal(p.masks, torch.from_numpy(masks.T.copy()))
+    assert ProposalIndex.from_dense(p.masks).equals(p.index)
     expected_scores = scores if form in ("openyolo3d", "npz", "dict") else np.ones(4, np.float32)
     assert torch.equal(p.scores, torch.from_numpy(expected_scores))
     assert p.source_index.tolist() == [0, 1, 2, 3]
@@ -123,3 +131,36 @@ def test_oracle_proposals_from_ground_truth() -> None:
     assert proposals_from_ground_truth(gt, evaluated_label_ids={7}).source_index.tolist() == [7001]
     with pytest.raises(UserInputError):
         proposals_from_ground_truth(np.array([0, 5, 999]))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_index_lists_round_trip(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, m = [(1, 1), (37, 5), (1000, 60), (513, 3)][seed]
+    masks = rng.random((n, m)) < rng.random(m)  # some columns dense, some (nearly) empty
+    masks[:, 0] = False  # an empty proposal
+    index = ProposalIndex.from_point_major(masks, chunk=7)  # row blocks that split the array unevenly
+    dense = torch.from_numpy(masks.T.copy())
+    assert index.equals(ProposalIndex.from_dense(dense))
+    assert torch.equal(index.to_dense(), dense)
+    assert index.equals(ProposalIndex.from_lists([np.flatnonzero(c)[::-1] for c in masks.T], n))  # any order in
+    assert index.sizes.tolist() == masks.sum(0).tolist() and index.nnz == int(masks.sum())
+    assert index.union().tolist() == np.flatnonzero(masks.any(1)).tolist()
+    assert torch.equal(index.row_of, torch.nonzero(dense)[:, 0])
+    keep = torch.from_numpy(rng.random(m) < 0.5)
+    assert torch.equal(index.subset(keep).to_dense(), dense[keep])
+    order = torch.from_numpy(rng.permutation(m))
+    assert torch.equal(index.subset(order).to_dense(), dense[order])
+
+
+def test_proposals_hold_index_lists_and_make_masks_on_demand() -> None:
+    from nvsmask3d.data.proposals import Proposals
+
+    masks = torch.from_numpy(_masks(n=20, m=3).T.copy())
+    p = Proposals(ProposalIndex.from_dense(masks), torch.ones(3), torch.arange(3))
+    assert p._dense is None  # nothing dense until asked
+    q = p.subset(torch.tensor([2, 0]))
+    assert q._dense is None and torch.equal(q.masks, masks[[2, 0]])
+    assert torch.equal(p.masks, masks) and p.num_points == 20 and p.num_proposals == 3
+    with pytest.raises(ValueError, match="outside"):
+        ProposalIndex.from_lists([[0, 20]], 20)
