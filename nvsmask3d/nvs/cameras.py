@@ -34,6 +34,8 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
+from nvsmask3d.data.proposal_index import ProposalIndex
+
 # Weiszfeld settings from the authors' code (docs/method.md#cameras).
 WEISZFELD_MAX_ITERS = 1000
 WEISZFELD_REL_TOL = 1e-5  # stop when the step < REL_TOL · mean(per-axis std of the instance's points)
@@ -53,7 +55,7 @@ _COMPACT_FRACTION = 0.25
 
 def geometric_median(
     points: Union[Float[Tensor, "n 3"], Float[Tensor, "m p 3"], Sequence[Float[Tensor, "_ 3"]]],
-    mask: Optional[Union[Bool[Tensor, "m n"], Bool[Tensor, "m p"]]] = None,
+    mask: Optional[Union[Bool[Tensor, "m n"], Bool[Tensor, "m p"], ProposalIndex]] = None,
     *,
     max_iters: int = WEISZFELD_MAX_ITERS,
     rel_tol: float = WEISZFELD_REL_TOL,
@@ -68,7 +70,8 @@ def geometric_median(
     instances are frozen and dropped from their block. Computed in float64, returned in the points' dtype.
 
     Input forms:
-        * ``points`` [N, 3] and ``mask`` [M, N] bool: M instances as masks over one point cloud (production).
+        * ``points`` [N, 3] and ``mask`` [M, N] bool: M instances as masks over one point cloud, or ``mask`` their
+          index lists (:class:`~nvsmask3d.data.proposal_index.ProposalIndex`, production).
         * ``points`` [N, 3] and no mask: one instance made of all points (returns [1, 3]).
         * ``points`` [M, P, 3] and ``mask`` [M, P] bool (or None: all valid): a padded batch.
         * ``points`` a sequence of M tensors [Nᵢ, 3].
@@ -126,6 +129,17 @@ class _PointGroups:
             assert points.shape[-1] == 3 and points.ndim in (2, 3), tuple(points.shape)
             self.device = points.device
             dtype = points.dtype
+            if isinstance(mask, ProposalIndex):  # index lists over the cloud: the pairs as they are
+                assert points.ndim == 2 and mask.num_points == points.shape[0], (mask.num_points, tuple(points.shape))
+                assert mask.device == points.device, (mask.device, points.device)
+                self.sets = None
+                self.counts = mask.sizes
+                self.starts = mask.indptr[:-1]
+                self.source = mask.indices
+                self.points = torch.cat([points.to(torch.float64), points.new_zeros((1, 3), dtype=torch.float64)])
+                self.num_instances = int(self.counts.shape[0])
+                self.out_dtype = dtype if dtype.is_floating_point else torch.float32
+                return
             if points.ndim == 2 and mask is None:
                 mask = torch.ones((1, points.shape[0]), dtype=torch.bool, device=points.device)
             elif points.ndim == 3 and mask is None:

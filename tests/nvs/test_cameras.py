@@ -523,3 +523,17 @@ def test_gpu_matches_cpu():
     a = interpolate_poses(refs, cpu[0].float(), 2)[0]
     b = interpolate_poses(refs.cuda(), cpu[0].float().cuda(), 2)[0]
     assert torch.allclose(b.cpu(), a, atol=1e-6)
+
+
+def test_geometric_median_of_index_lists_equals_masks():
+    from nvsmask3d.data.proposal_index import ProposalIndex
+
+    g = torch.Generator().manual_seed(4)
+    points = torch.randn((3000, 3), generator=g)
+    masks = torch.rand((30, 3000), generator=g) < torch.rand((30, 1), generator=g) * 0.5
+    masks[:, 0] = True  # no empty instance
+    dense = geometric_median(points, masks)
+    index = geometric_median(points, ProposalIndex.from_dense(masks))
+    assert torch.equal(dense, index)
+    small = geometric_median(points, ProposalIndex.from_dense(masks), max_chunk_bytes=1 << 16)  # many blocks
+    assert torch.equal(small, dense)

@@ -622,3 +622,19 @@ def test_index_lists_over_another_point_count_are_refused():
         visibility_scores(pts, index, c2w, K, (W, H), depth, DELTA)
     with pytest.raises(ValueError, match="method must be 'sparse' or 'dense'"):
         visibility_scores(pts, masks_of(GROUPS), c2w, K, (W, H), depth, DELTA, method="csr")
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_sparse_on_gpu_equals_dense_on_cpu():
+    points, masks, c2w, K, depth = _random_scene(3, 3000, 40, 9, density=0.6)
+    cpu = visibility_scores(points, masks, c2w, K, (16, 12), depth, 1.0, method="dense")
+    cuda = torch.device("cuda")
+    for chunks in ({}, {"point_chunk": 211, "camera_chunk": 2}):
+        gpu = visibility_scores(points.to(cuda), ProposalIndex.from_dense(masks).to(cuda), c2w.to(cuda),
+                                K.to(cuda), (16, 12), depth.to(cuda), 1.0, **chunks)
+        assert gpu.device.type == "cuda" and torch.equal(gpu.cpu(), cpu)
+        pix = visibility_scores(points.to(cuda), masks.to(cuda), c2w.to(cuda), K.to(cuda), (16, 12), depth, 1.0,
+                                score="pixels", **chunks)
+        assert torch.equal(pix.cpu(), visibility_scores(points, masks, c2w, K, (16, 12), depth, 1.0, score="pixels",
+                                                        method="dense"))
