@@ -120,7 +120,7 @@ class ScenePredictions:
             masks = np.asarray(masks)
             if masks.ndim != 2:
                 raise ValueError(f"prediction masks must be [M, N], got shape {masks.shape}")
-            masks = sp.csr_matrix(masks != 0)
+            masks = dense_to_csr(masks)
         masks.eliminate_zeros()
         labels = np.asarray(self.labels).reshape(-1)
         if labels.size and not np.all(np.equal(np.mod(labels, 1), 0)):
@@ -167,6 +167,21 @@ class ScenePredictions:
 
 
 PredictionsLike = Union[ScenePredictions, Sequence[Tuple[np.ndarray, int, float]]]
+
+
+def dense_to_csr(masks: np.ndarray) -> sp.csr_matrix:
+    """[M, N] dense masks (any dtype, ``!= 0`` is True) as a bool CSR matrix, built from the flat indices of the
+    non-zero entries (row-major, so already in CSR order) instead of scipy's dense-to-COO-to-CSR conversion."""
+    masks = np.asarray(masks)
+    nonzero = masks if masks.dtype == np.bool_ else masks != 0
+    M, N = nonzero.shape
+    counts = np.count_nonzero(nonzero, axis=1) if M else np.zeros(0, np.int64)
+    flat = np.flatnonzero(nonzero)
+    if N > 0:
+        np.mod(flat, N, out=flat)
+    indptr = np.zeros(M + 1, np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    return sp.csr_matrix((np.ones(flat.size, bool), flat, indptr), shape=(M, N))
 
 
 def as_predictions(predictions: Optional[PredictionsLike], num_points: int) -> ScenePredictions:
@@ -233,7 +248,8 @@ def match_scene(
 
     ``gt_ids`` [N] ints (label_id * 1000 + instance); ``predictions`` masks over the same N points; ``class_ids``
     the evaluated label ids (their order defines class indices); ``ignore`` [N] bool, points removed from ground truth
-    and predictions before evaluation. All predictions × ground-truth intersections come from one sparse product.
+    and predictions before evaluation. All predictions × ground-truth intersections are one ``bincount`` over
+    the masks' (prediction, point) entries keyed by (prediction, instance).
     """
     gt_ids = np.asarray(gt_ids)
     if gt_ids.ndim != 1:
@@ -242,13 +258,20 @@ def match_scene(
     num_points = gt_ids.shape[0]
     preds = as_predictions(predictions, num_points)
     masks = preds.masks
+    # Every (prediction, point) entry of the masks: its row and its point (CSR order; duplicates count, as in a
+    # product of the matrix).
+    entry_row = np.repeat(np.arange(masks.shape[0], dtype=np.int64), np.diff(masks.indptr))
+    entry_point = masks.indices.astype(np.int64, copy=False)
     if ignore is not None:
         ignore = np.asarray(ignore).reshape(-1)
         if ignore.shape[0] != num_points:
             raise ValueError(f"ignore mask has {ignore.shape[0]} points, the ground truth {num_points}")
-        keep = np.flatnonzero(~ignore.astype(bool))
+        kept_points = ~ignore.astype(bool)
+        keep = np.flatnonzero(kept_points)
         gt_ids = gt_ids[keep]
-        masks = masks[:, keep]
+        on_kept = kept_points[entry_point]
+        entry_row = entry_row[on_kept]
+        entry_point = (np.cumsum(kept_points) - 1)[entry_point[on_kept]]  # the point's index among the kept ones
     class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
     num_classes = class_ids.shape[0]
     class_sorter = np.argsort(class_ids, kind="stable")
@@ -278,18 +301,22 @@ def match_scene(
 
     # Predictions: evaluated label and at least min_region_size points; decreasing confidence (stable).
     pred_valid, pred_cls = class_index(preds.labels)
-    pred_count = np.diff(masks.indptr).astype(np.int64)
+    pred_count = np.bincount(entry_row, minlength=masks.shape[0]).astype(np.int64)
     kept = np.flatnonzero(pred_valid & (pred_count >= min_region_size))
     kept = kept[np.argsort(-preds.scores[kept], kind="stable")]
-    masks = masks[kept]
 
-    one_hot = sp.csr_matrix(
-        (np.ones(points.shape[0], np.int64), (points, col[points])), shape=(gt_ids.shape[0], num_gt)
-    )
-    intersection = np.asarray((masks.astype(np.int64) @ one_hot).todense(), dtype=np.int64).reshape(kept.size, num_gt)
+    # Intersections as counts of (kept prediction, ground-truth instance) keys over the entries on ground truth.
+    rank = np.full(masks.shape[0], -1, np.int64)
+    rank[kept] = np.arange(kept.size)
+    entry_rank = rank[entry_row]
+    counted = entry_rank >= 0
+    entry_rank, entry_point = entry_rank[counted], entry_point[counted]
+    on = on_gt[entry_point]
+    keys = entry_rank[on] * num_gt + col[entry_point[on]]
+    intersection = np.bincount(keys, minlength=kept.size * num_gt).astype(np.int64).reshape(kept.size, num_gt)
     pred_class = pred_cls[kept].astype(np.int64)
     intersection[pred_class[:, None] != inst_class[None, :]] = 0
-    pred_void = np.asarray(masks.astype(np.int64) @ void.astype(np.int64)).reshape(-1).astype(np.int64)
+    pred_void = np.bincount(entry_rank[void[entry_point]], minlength=kept.size).astype(np.int64)
     return SceneMatches(
         gt_ids=inst_ids,
         gt_class=inst_class.astype(np.int64),
