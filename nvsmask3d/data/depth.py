@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence, Tuple, Union
+from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
-from jaxtyping import Float
+from jaxtyping import Float, UInt16
 from torch import Tensor
 
 from nvsmask3d.console import UserInputError, progress_bar
@@ -21,6 +22,54 @@ from nvsmask3d.data.images import image_size as read_image_size
 from nvsmask3d.data.images import open_image
 from nvsmask3d.data.io import read_depth_png
 from nvsmask3d.data.scene_metadata import SceneMetadata
+
+
+def _checked_paths(paths: Optional[Sequence[Optional[Union[str, Path]]]], unit_scale: float) -> List[Path]:
+    if paths is None or len(paths) == 0:
+        raise UserInputError("sensor depth requested but the cameras have no depth maps (use depth_source='rendered')")
+    missing = [i for i, p in enumerate(paths) if p is None]
+    if missing:
+        raise UserInputError(
+            f"sensor depth requested but camera(s) {missing[:10]}{' ...' if len(missing) > 10 else ''} have no depth "
+            "map (use depth_source='rendered')"
+        )
+    if not (unit_scale > 0 and math.isfinite(unit_scale)):
+        raise ValueError(f"load_depth_maps: unit_scale must be a positive number, got {unit_scale}")
+    out = [Path(p) for p in paths]
+    for p in out:
+        if not p.is_file():
+            raise UserInputError(f"{p}: depth map not found")
+    return out
+
+
+def _read_all(paths: List[Path], size: Optional[Tuple[int, int]], num_workers: int, dtype: torch.dtype,
+              store: Callable[[np.ndarray, np.ndarray], None]) -> Tensor:
+    """[C, Hd, Wd] of ``dtype``, ``store(raw [Hd, Wd] uint16, out_i as numpy)`` filling each map, read in parallel."""
+    if size is None:
+        size = read_image_size(paths[0], "depth map")
+    wd, hd = int(size[0]), int(size[1])
+    out = torch.empty((len(paths), hd, wd), dtype=dtype)
+
+    def read(i: int) -> None:
+        raw = read_depth_png(paths[i])
+        if raw.shape != (hd, wd):
+            raise UserInputError(
+                f"{paths[i]}: depth map is {raw.shape[1]}x{raw.shape[0]}, expected {wd}x{hd} like the other frames"
+            )
+        store(raw, out[i].numpy())
+
+    with progress_bar("reading depth maps", unit="maps") as progress:
+        task = progress.add_task("depth", total=len(paths))
+        with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
+            futures = [pool.submit(read, i) for i in range(len(paths))]
+            try:
+                for fut in futures:
+                    fut.result()  # re-raises the first failure in camera order
+                    progress.advance(task)
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+    return out
 
 
 def load_depth_maps(
@@ -47,47 +96,83 @@ def load_depth_maps(
         UserInputError: no depth maps, a missing or unreadable file, or a file of unexpected size (the message
             names the file).
     """
-
-    if paths is None or len(paths) == 0:
-        raise UserInputError("sensor depth requested but the cameras have no depth maps (use depth_source='rendered')")
-    missing = [i for i, p in enumerate(paths) if p is None]
-    if missing:
-        raise UserInputError(
-            f"sensor depth requested but camera(s) {missing[:10]}{' ...' if len(missing) > 10 else ''} have no depth "
-            "map (use depth_source='rendered')"
-        )
-    if not (unit_scale > 0 and math.isfinite(unit_scale)):
-        raise ValueError(f"load_depth_maps: unit_scale must be a positive number, got {unit_scale}")
-    paths = [Path(p) for p in paths]
-    for p in paths:
-        if not p.is_file():
-            raise UserInputError(f"{p}: depth map not found")
-    if size is None:
-        size = read_image_size(paths[0], "depth map")
-    wd, hd = int(size[0]), int(size[1])
-    out = torch.empty((len(paths), hd, wd), dtype=torch.float32)
+    files = _checked_paths(paths, unit_scale)
     scale = np.float32(unit_scale)
 
-    def read(i: int) -> None:
-        raw = read_depth_png(paths[i])
-        if raw.shape != (hd, wd):
-            raise UserInputError(
-                f"{paths[i]}: depth map is {raw.shape[1]}x{raw.shape[0]}, expected {wd}x{hd} like the other frames"
-            )
-        np.multiply(raw, scale, out=out[i].numpy(), dtype=np.float32, casting="unsafe")
+    def store(raw: np.ndarray, out: np.ndarray) -> None:
+        np.multiply(raw, scale, out=out, dtype=np.float32, casting="unsafe")
 
-    with progress_bar("reading depth maps", unit="maps") as progress:
-        task = progress.add_task("depth", total=len(paths))
-        with ThreadPoolExecutor(max_workers=max(1, min(num_workers, len(paths)))) as pool:
-            futures = [pool.submit(read, i) for i in range(len(paths))]
-            try:
-                for fut in futures:
-                    fut.result()  # re-raises the first failure in camera order
-                    progress.advance(task)
-            except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
+    out = _read_all(files, size, num_workers, torch.float32, store)
     return out if device is None else out.to(device)
+
+
+@dataclass(frozen=True)
+class RawDepth:
+    """A scene's depth maps as the files store them: 16-bit values, ``unit_scale`` metres per value, 0 = none."""
+
+    values: UInt16[Tensor, "c hd wd"]
+    """[C, Hd, Wd] torch.uint16 stored values."""
+    unit_scale: float
+    """Metres per stored value (1 / the dataset's depth scale, e.g. 1 / 6553.5 for Replica, 0.001 for mm)."""
+
+    def __post_init__(self) -> None:
+        if self.values.dtype != torch.uint16 or self.values.ndim != 3:
+            raise ValueError(f"RawDepth.values must be [C, Hd, Wd] uint16, got {tuple(self.values.shape)} "
+                             f"{self.values.dtype}")
+        if not (self.unit_scale > 0 and math.isfinite(self.unit_scale)):
+            raise ValueError(f"RawDepth.unit_scale must be a positive number, got {self.unit_scale}")
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.values.shape
+
+    @property
+    def device(self) -> torch.device:
+        return self.values.device
+
+    def to(self, device: Union[str, torch.device]) -> "RawDepth":
+        """The same maps on ``device`` (still 16-bit)."""
+        return RawDepth(self.values.to(device), self.unit_scale)
+
+    def metres(self, index: Union[slice, Tensor, int, None] = None) -> Float[Tensor, "k hd wd"]:
+        """float32 metres of the maps ``index`` selects (all when None), on the maps' device: exactly
+        :func:`load_depth_maps`' values."""
+        raw = self.values if index is None else self.values[index]
+        return depth_to_metres(raw, self.unit_scale)
+
+
+def depth_to_metres(raw: UInt16[Tensor, "..."], unit_scale: float) -> Float[Tensor, "..."]:
+    """float32 metres of stored 16-bit depth values: value · float32(unit_scale) in float32, the product
+    :func:`load_depth_maps` computes (bit-identical), on the values' device. 0 stays 0 (no measurement)."""
+    if raw.dtype != torch.uint16:
+        raise ValueError(f"depth_to_metres: expected uint16 stored values, got {raw.dtype}")
+    return raw.to(torch.float32) * torch.tensor(unit_scale, dtype=torch.float32, device=raw.device)
+
+
+def load_raw_depth_maps(
+    paths: Optional[Sequence[Optional[Union[str, Path]]]],
+    unit_scale: float,
+    device: Optional[Union[str, torch.device]] = None,
+    size: Optional[Tuple[int, int]] = None,
+    num_workers: int = 8,
+) -> RawDepth:
+    """:func:`load_depth_maps` keeping the 16-bit values (half the memory; :meth:`RawDepth.metres` converts a chunk
+    where it is read, bit-identical). Same arguments and errors."""
+    files = _checked_paths(paths, unit_scale)
+
+    def store(raw: np.ndarray, out: np.ndarray) -> None:
+        out[...] = raw
+
+    values = _read_all(files, size, num_workers, torch.uint16, store)
+    return RawDepth(values if device is None else values.to(device), float(unit_scale))
+
+
+def sensor_depth_raw(
+    meta: SceneMetadata, num_cameras: Optional[int] = None, device: Optional[Union[str, torch.device]] = None
+) -> RawDepth:
+    """:func:`sensor_depth` as :class:`RawDepth` (16-bit values and the scene's ``depth_unit_scale_factor``)."""
+    paths = _sensor_paths(meta, num_cameras)
+    return load_raw_depth_maps(paths, float(meta.depth_unit_scale_factor), device=device, size=meta.depth_size)
 
 PLAUSIBLE_DEPTH_M = (0.05, 100.0)
 """The median measured depth of a scene's maps, in metres, lies in this range for any indoor or outdoor capture; one
@@ -144,9 +229,14 @@ def sensor_depth(
     Raises:
         UserInputError: the dataset has no sensor depth, or the number of depth maps differs from ``num_cameras``.
     """
+    paths = _sensor_paths(meta, num_cameras)
+    return load_depth_maps(paths, float(meta.depth_unit_scale_factor), device=device, size=meta.depth_size)
+
+
+def _sensor_paths(meta: SceneMetadata, num_cameras: Optional[int]) -> Sequence:
     paths = meta.depth_filenames
     if not paths:
         raise UserInputError("sensor depth requested but the dataset has no depth maps (use depth_source='rendered')")
     if num_cameras is not None and len(paths) != num_cameras:
         raise UserInputError(f"{paths[0]}: the dataset lists {len(paths)} depth maps for {num_cameras} cameras")
-    return load_depth_maps(paths, float(meta.depth_unit_scale_factor), device=device, size=meta.depth_size)
+    return paths
