@@ -8,7 +8,11 @@ device: visibility scores + top-k, geometric medians, interpolated poses, and se
 full-scene occlusion renders). Prints a rich table.
 
     python benchmarks/views.py [--devices cpu cuda] [--prompt-proposals 100] [--n-interp 1] [--top-k 15]
-                               [--drop-occluded-views]
+                               [--drop-occluded-views] [--group-views 64]
+
+The prompts are also built group by group as the streamed evaluation builds them (``iter_view_prompts``, each
+group's prompts freed before the next): its time and, on CUDA, the peak GPU memory of each way and the host
+syncs of the streamed one (``torch.cuda.set_sync_debug_mode``).
 
 On CPU, prompt building at 1200x680 with 1M Gaussians takes seconds per proposal: ``--prompt-proposals`` limits
 how many proposals it is timed on (the table says how many).
@@ -32,7 +36,7 @@ from nvsmask3d.console import CONSOLE  # noqa: E402
 from nvsmask3d.datasets.registry import get_profile
 from nvsmask3d.nvs.cameras import geometric_median, interpolate_poses_batched  # noqa: E402
 from nvsmask3d.nvs.prompts import SEGMENTED_BACKGROUND, PromptConfig  # noqa: E402
-from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts  # noqa: E402
+from nvsmask3d.nvs.views import SceneCameras, ViewsConfig, build_view_prompts, iter_view_prompts  # noqa: E402
 from nvsmask3d.nvs.visibility import VisibilityConfig, top_k_views, visibility_scores  # noqa: E402
 from nvsmask3d.render import get_rasterizer  # noqa: E402
 from nvsmask3d.render.projection import world_to_camera  # noqa: E402
@@ -92,6 +96,8 @@ def main() -> None:
     ap.add_argument("--devices", nargs="+", default=None)
     ap.add_argument("--drop-occluded-views", action="store_true",
                     help="occlusion-aware masks and drops of interpolated views (full-scene depth renders)")
+    ap.add_argument("--group-views", type=int, default=ViewsConfig.group_views,
+                    help="interpolated views per group of proposals (the batched path)")
     args = ap.parse_args()
     g = torch.Generator().manual_seed(0)
     CONSOLE.print("building the synthetic scene ...")
@@ -114,7 +120,8 @@ def main() -> None:
         scene = SceneCameras(pts, c2w.to(dev), K.to(dev), (args.width, args.height), depth.to(dev))
         config = ViewsConfig(visibility=VisibilityConfig(delta=args.delta, top_k=args.top_k), n_interp=args.n_interp,
                              prompts=PromptConfig(kind="segmented-gaussian",
-                                                  drop_occluded_views=args.drop_occluded_views))
+                                                  drop_occluded_views=args.drop_occluded_views),
+                             group_views=args.group_views)
         scores, t_vis = _time(
             lambda: visibility_scores(pts, m, scene.c2w, scene.K, scene.image_size, scene.depth, args.delta), dev
         )
@@ -136,12 +143,44 @@ def main() -> None:
         views = ObjectViews(scores[keep], type(top)(top.views[keep], top.valid[keep]), med[keep], sub_interp,
                             scene.K[top.views.clamp_min(0)[sub_interp.instance, sub_interp.ref_index]])
         renderer = SplatRenderer(pts, colors.to(dev))
-        batch, t_prompt = _time(lambda: build_view_prompts(scene, m[keep], views, renderer,
-                                                           lambda c: images[c], config, progress=False), dev)
-        table.add_row(name, "prompts (render + masks + crops)", f"{t_prompt:.2f} s",
-                      f"{t_prompt / n_prompt * 1e3:.0f} ms", f"{n_prompt} proposals, {len(batch)} prompts")
+        args_ = (scene, m[keep], views, renderer, lambda c: images[c], config)
         if dev.type == "cuda":
-            table.add_row(name, "peak GPU memory", f"{torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB", "", "")
+            torch.cuda.reset_peak_memory_stats(dev)
+        batch, t_prompt = _time(lambda: build_view_prompts(*args_, progress=False), dev)
+        n_prompts = len(batch)
+        del batch
+        table.add_row(name, "prompts (render + masks + crops)", f"{t_prompt:.2f} s",
+                      f"{t_prompt / n_prompt * 1e3:.0f} ms", f"{n_prompt} proposals, {n_prompts} prompts")
+        if dev.type == "cuda":
+            table.add_row(name, "peak GPU memory, all prompts held",
+                          f"{torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB", "", "")
+            torch.cuda.reset_peak_memory_stats(dev)
+
+        def streamed():
+            groups = 0
+            for group in iter_view_prompts(*args_, progress=False):
+                groups += 1
+                del group
+            return groups
+
+        syncs = []
+        if dev.type == "cuda":
+            import warnings
+
+            torch.cuda.set_sync_debug_mode("warn")
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                groups, t_stream = _time(streamed, dev)
+            torch.cuda.set_sync_debug_mode("default")
+            syncs = [w for w in caught if "synchroniz" in str(w.message)]
+        else:
+            groups, t_stream = _time(streamed, dev)
+        table.add_row(name, "prompts, group by group (streamed)", f"{t_stream:.2f} s",
+                      f"{t_stream / n_prompt * 1e3:.0f} ms",
+                      f"{groups} groups" + (f", {len(syncs)} host syncs" if dev.type == "cuda" else ""))
+        if dev.type == "cuda":
+            table.add_row(name, "peak GPU memory, one group held",
+                          f"{torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB", "", "")
     CONSOLE.print(table)
 
 

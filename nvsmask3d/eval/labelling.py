@@ -4,6 +4,13 @@
 ``evaluate_scene`` labels one scene's proposals; ``score_results`` scores several scenes together (pooled, as the
 benchmark does, and per scene, as the paper reports). Per-scene prompt features are cached next to the checkpoint,
 keyed by everything that produced them.
+
+The evaluation is streamed: the prompts are built group by group (:func:`nvsmask3d.nvs.views.iter_view_prompts`) and
+handed to CLIP as they come (:class:`PromptStream`), so only one group's prompts (and fewer than
+:data:`STREAM_IMAGES` waiting ones) are held at a time, whatever the number of proposals. The features are those of
+one call over all prompts, in the same order: the encoder is called on runs of a multiple of :data:`STREAM_IMAGES`
+prompts, so its own chunks of ``batch_size`` prompts are those of that one call. On CUDA the encoder runs on a
+stream of its own, so the CLIP of one group overlaps the building of the next.
 """
 
 from __future__ import annotations
@@ -11,7 +18,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Optional, Tuple
 
 import torch
 from rich.markup import escape
@@ -31,7 +38,7 @@ from nvsmask3d.features.labels import classify, text_features_for_classes, unsee
 from nvsmask3d.nvs.contact_sheet import save_contact_sheets
 from nvsmask3d.nvs.prompts import PromptBatch
 from nvsmask3d.nvs.sam import SamRefiner, sam_config
-from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, select_views
+from nvsmask3d.nvs.views import ViewsConfig, build_view_prompts, iter_view_prompts, select_views
 from nvsmask3d.nvs.views import views_config as views_config_of
 from nvsmask3d.scene import TrainedScene, load_scene_proposals, run_settings
 from nvsmask3d.settings.eval_options import EvalConfig
@@ -146,12 +153,142 @@ def expected_entry(trained: TrainedScene, encoder: EncoderProtocol, proposals: P
         num_interpolated=proposals.num_proposals * n_interp * max(k - 1, 0))
 
 
+STREAM_IMAGES = 1024
+"""Prompts the streamed evaluation hands the encoder per call (a run of a multiple of it; the rest waits for the
+next group): a multiple of every power-of-two CLIP batch size (``--clip.batch-size``, 128 by default), so the
+encoder's chunks, and so its features to the bit, are those of one call over all the scene's prompts. With a batch
+size that does not divide it the features may differ from one call's in their last bits."""
+
+
+def _prompt_rows(batch: PromptBatch, start: int, stop: int) -> PromptBatch:
+    """Prompts ``start:stop`` of ``batch`` (views of its tensors), nothing dropped."""
+    none = batch.dropped_instance[:0]
+    return PromptBatch(
+        images=batch.images[start:stop], is_interpolated=batch.is_interpolated[start:stop],
+        instance=batch.instance[start:stop], camera=batch.camera[start:stop], level=batch.level[start:stop],
+        kind=batch.kind[start:stop], dropped_instance=none, dropped_camera=none,
+        dropped_is_interpolated=batch.dropped_is_interpolated[:0],
+    )
+
+
+class PromptStream:
+    """Prompt batches encoded as they come, in order: :meth:`add` each group's batch, :meth:`finish` for the features
+    of all of them (what ``encoder.encode_prompts`` of their concatenation gives, see the module docstring).
+
+    Args:
+        encoder: the image encoder.
+        granule: the encoder is called on runs of a multiple of this many prompts (:data:`STREAM_IMAGES`); fewer
+            wait for the next batch. It bounds the prompts held besides the group being built.
+        overlap: on CUDA, encode on a second stream (the caller's stream waits for it only in :meth:`finish`, and
+            every prompt tensor is recorded on it, so its memory is not reused before CLIP has read it). Off, or on
+            a CPU, the same calls run in order on the current stream.
+    """
+
+    def __init__(self, encoder: EncoderProtocol, granule: int = STREAM_IMAGES, overlap: bool = True) -> None:
+        if granule < 1:
+            raise ValueError(f"PromptStream granule must be >= 1, got {granule}")
+        self.encoder, self.granule, self.overlap = encoder, int(granule), overlap
+        self._pending: List[PromptBatch] = []
+        self._num_pending = 0
+        self._features: List[Tensor] = []
+        self._members: List[Tuple[Tensor, Tensor, Tensor]] = []
+        self._side = None
+        self.seconds = 0.0
+        """Seconds spent in the encoder's calls (and, in :meth:`finish`, waiting for its results)."""
+        self.calls = 0
+        """Calls of ``encoder.encode_prompts`` so far."""
+
+    def add(self, batch: PromptBatch) -> None:
+        """Queue one batch (its prompts follow those of the batches added before)."""
+        self._members.append((batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()))
+        if len(batch) == 0:
+            return
+        self._pending.append(batch)
+        self._num_pending += len(batch)
+        if self._num_pending >= self.granule:
+            whole = self._num_pending // self.granule * self.granule
+            merged = self._pending[0] if len(self._pending) == 1 else PromptBatch.cat(self._pending)
+            self._encode(_prompt_rows(merged, 0, whole))
+            rest = self._num_pending - whole
+            self._pending = [self._clone(_prompt_rows(merged, whole, self._num_pending))] if rest else []
+            self._num_pending = rest
+
+    @staticmethod
+    def _clone(batch: PromptBatch) -> PromptBatch:
+        return PromptBatch(**{n: getattr(batch, n).clone() for n in batch.__dataclass_fields__})
+
+    def _encode(self, batch: PromptBatch) -> None:
+        t = time.perf_counter()
+        images = batch.images
+        if self._side is None and self.overlap and images.is_cuda:
+            self._side = torch.cuda.Stream(device=images.device)
+        if self._side is not None:
+            # The prompts were written on the caller's stream: CLIP's stream starts after them.
+            self._side.wait_stream(torch.cuda.current_stream(images.device))
+            with torch.cuda.stream(self._side):
+                features = self.encoder.encode_prompts(batch)
+            for name in batch.__dataclass_fields__:
+                tensor = getattr(batch, name)
+                if tensor.is_cuda:
+                    tensor.record_stream(self._side)  # not reused by the next group before CLIP has read it
+        else:
+            features = self.encoder.encode_prompts(batch)
+        self._features.append(features)
+        self.calls += 1
+        self.seconds += time.perf_counter() - t
+
+    def finish(self) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(features [P, D] float32 on the CPU, is_interpolated [P], instance [P], camera [P]) of every prompt
+        added, in order."""
+        if self._pending:
+            merged = self._pending[0] if len(self._pending) == 1 else PromptBatch.cat(self._pending)
+            self._pending, self._num_pending = [], 0
+            self._encode(merged)
+        t = time.perf_counter()
+        if self._side is not None:
+            current = torch.cuda.current_stream(self._side.device)
+            current.wait_stream(self._side)
+            for f in self._features:
+                if f.is_cuda:
+                    f.record_stream(current)
+        if self._features:
+            feats = torch.cat([f.float().cpu() for f in self._features])
+        else:
+            feats = torch.zeros(0, int(self.encoder.embedding_dim))
+        self._features = []
+        self.seconds += time.perf_counter() - t
+        long0, bool0 = torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.bool)
+        members = self._members or [(bool0, long0, long0)]
+        is_interp, instance, camera = (torch.cat([m[i] for m in members]) for i in range(3))
+        return feats, is_interp, instance, camera
+
+
+def encode_stream(encoder: EncoderProtocol, batches: Iterable[PromptBatch], granule: int = STREAM_IMAGES,
+                  overlap: bool = True) -> Tuple[Tuple[Tensor, Tensor, Tensor, Tensor], float, float]:
+    """Every batch of ``batches`` (an iterator building them, e.g. :func:`iter_view_prompts`) through a
+    :class:`PromptStream`, each encoded (and freed) before the next is built. Returns the stream's
+    :meth:`PromptStream.finish`, the seconds spent building the batches and the seconds spent in CLIP."""
+    stream = PromptStream(encoder, granule, overlap)
+    built = 0.0
+    it = iter(batches)
+    while True:
+        t = time.perf_counter()
+        batch = next(it, None)
+        built += time.perf_counter() - t
+        if batch is None:
+            break
+        stream.add(batch)
+        del batch
+    return stream.finish(), built, stream.seconds
+
+
 def scene_features(
     trained: TrainedScene,
     encoder: EncoderProtocol,
     config: EvalConfig | RunSettings,
     refiner_override: Optional[SamRefiner] = None,
     on_prompts: Optional[Callable[[Proposals, PromptBatch], None]] = None,
+    stream_images: Optional[int] = None,
 ) -> SceneFeatures:
     """Views → prompts → CLIP features (cached next to the checkpoint) → fused feature per proposal.
 
@@ -159,6 +296,10 @@ def scene_features(
     ``refiner_override``: a SAM refiner to use instead of building one from ``config`` (tests, shared models).
     ``on_prompts``: called with the proposals and the prompt batch that is encoded. The cache holds features, not
     images, so with ``on_prompts`` the cache is not read: the prompts are recomputed (and the cache rewritten).
+    The hook is given every prompt of the scene in one batch (a debug path: contact sheets), which is then encoded
+    as the streamed evaluation encodes it; without it the prompts are streamed group by group to CLIP (see the
+    module docstring), never all held at once.
+    ``stream_images``: prompts handed to CLIP per call (None: :data:`STREAM_IMAGES`, the same features as one call).
     """
     timings: Dict[str, float] = {}
     t0 = time.perf_counter()
@@ -186,17 +327,23 @@ def scene_features(
         t = time.perf_counter()
         views = select_views(trained.scene, masks, views_config)
         timings["views"] = time.perf_counter() - t
-        t = time.perf_counter()
-        batch = build_view_prompts(
-            trained.scene, masks, views, trained.render, trained.load_image, views_config, refiner=refiner
-        )
-        timings["prompts"] = time.perf_counter() - t
-        if on_prompts is not None:
+        args = (trained.scene, masks, views, trained.render, trained.load_image, views_config)
+        if on_prompts is not None:  # the hook sees every prompt in one batch
+            t = time.perf_counter()
+            batch = build_view_prompts(*args, refiner=refiner)
+            timings["prompts"] = time.perf_counter() - t
             on_prompts(proposals, batch)
-        t = time.perf_counter()
-        feats = encoder.encode_prompts(batch).float().cpu()
-        timings["clip"] = time.perf_counter() - t
-        is_interp, instance, camera = batch.is_interpolated.cpu(), batch.instance.cpu(), batch.camera.cpu()
+            batches: Iterable[PromptBatch] = [batch]
+            del batch
+        else:
+            batches = iter_view_prompts(*args, refiner=refiner)
+        (feats, is_interp, instance, camera), built, clip_seconds = encode_stream(
+            encoder, batches, STREAM_IMAGES if stream_images is None else stream_images)
+        del batches
+        # Streamed, the two stages interleave: "prompts" is the time spent building them, "clip" the time in the
+        # encoder's calls and waiting for its last features (on CUDA, its work overlaps the building).
+        timings["prompts"] = timings.get("prompts", 0.0) + built
+        timings["clip"] = clip_seconds
         if cache_file is not None:
             feature_cache.store_entry(cache_file, feats, is_interp, instance, camera)
     t = time.perf_counter()

@@ -16,7 +16,7 @@ docs/method.md#cameras, pixels docs/method.md#conventions.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Protocol, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
 
 import torch
 from jaxtyping import Bool, Float, Int
@@ -275,7 +275,11 @@ def _as_float_image(image: Tensor) -> Tensor:
 
 @dataclass
 class _ViewSet:
-    """The views of one or more proposals, ready for :func:`build_prompts`."""
+    """The views of one or more proposals, ready for :func:`build_prompts`.
+
+    Reference views either carry their images (the straightforward path) or, with ``add_reference``, index the
+    dataset images of ``source`` (the batched path's uint8 stack on the device: no copy, and only the crops are
+    converted to float)."""
 
     images: List[Tensor]
     masks: List[Tensor]
@@ -284,10 +288,16 @@ class _ViewSet:
     is_interpolated: List[Tensor]
     instance: List[Tensor]
     camera: List[Tensor]
+    source: Optional[Tensor] = None
+    """[I, H, W, 3] the dataset images reference views index (``add_reference``)."""
+    ref_masks: List[Tensor] = field(default_factory=list)
+    ref_index: List[Tensor] = field(default_factory=list)
+    ref_instance: List[Tensor] = field(default_factory=list)
+    ref_camera: List[Tensor] = field(default_factory=list)
 
     @classmethod
-    def empty(cls) -> "_ViewSet":
-        return cls([], [], [], [], [], [], [])
+    def empty(cls, source: Optional[Tensor] = None) -> "_ViewSet":
+        return cls([], [], [], [], [], [], [], source)
 
     def add(self, images, masks, object_images, object_masks, interpolated: bool, instance: int, camera) -> None:
         n = images.shape[0]
@@ -300,17 +310,55 @@ class _ViewSet:
         self.instance.append(torch.full((n,), instance, dtype=torch.long, device=dev))
         self.camera.append(camera.to(dev))
 
+    def add_reference(self, index: Tensor, masks: Tensor, instance: int, camera: Tensor) -> None:
+        """Reference views of proposal ``instance``: dataset images ``source[index]``, their masks and cameras."""
+        dev = masks.device
+        self.ref_masks.append(masks)
+        self.ref_index.append(index.to(dev))
+        self.ref_instance.append(torch.full((masks.shape[0],), instance, dtype=torch.long, device=dev))
+        self.ref_camera.append(camera.to(dev))
+
     def prompts(self, config: PromptConfig) -> PromptBatch:
-        return build_prompts(
-            torch.cat(self.images),
-            torch.cat(self.masks),
-            torch.cat(self.is_interpolated),
-            torch.cat(self.instance),
-            torch.cat(self.camera),
-            config,
-            object_images=torch.cat(self.object_images),
-            object_masks=torch.cat(self.object_masks),
-        )
+        parts = []
+        if self.ref_masks:
+            masks = torch.cat(self.ref_masks)
+            parts.append(build_prompts(
+                self.source, masks, torch.zeros(masks.shape[0], dtype=torch.bool, device=masks.device),
+                torch.cat(self.ref_instance), torch.cat(self.ref_camera), config,
+                image_index=torch.cat(self.ref_index),
+            ))
+        if self.images:
+            images = _cat(self.images)
+            same = all(o is i for o, i in zip(self.object_images, self.images))  # one copy of the images
+            parts.append(build_prompts(
+                images,
+                _cat(self.masks),
+                _cat(self.is_interpolated),
+                _cat(self.instance),
+                _cat(self.camera),
+                config,
+                object_images=images if same else _cat(self.object_images),
+                object_masks=_cat(self.object_masks),
+            ))
+        if len(parts) == 1:
+            return parts[0]
+        return _in_view_order(PromptBatch.cat(parts))
+
+
+def _cat(tensors: List[Tensor]) -> Tensor:
+    """``torch.cat``, without a copy for a single tensor."""
+    return tensors[0] if len(tensors) == 1 else torch.cat(tensors)
+
+
+def _in_view_order(batch: PromptBatch) -> PromptBatch:
+    """A group's reference and interpolated prompts (built apart) in the order of one :func:`build_prompts` over its
+    views: proposal by proposal (increasing ids), its reference views, then its interpolated views, and the
+    dropped views in the same order (the sorts are stable, so each part keeps its own order)."""
+    order = torch.argsort(batch.instance * 2 + batch.is_interpolated.long(), stable=True)
+    dorder = torch.argsort(batch.dropped_instance * 2 + batch.dropped_is_interpolated.long(), stable=True)
+    kept = {n: getattr(batch, n)[order] for n in ("images", "is_interpolated", "instance", "camera", "level", "kind")}
+    dropped = {n: getattr(batch, n)[dorder] for n in ("dropped_instance", "dropped_camera", "dropped_is_interpolated")}
+    return PromptBatch(**kept, **dropped)
 
 
 class _Stages:
@@ -323,24 +371,36 @@ class _Stages:
         self.dev = scene.points.device
         self.W, self.H = int(scene.image_size[0]), int(scene.image_size[1])
 
-    def reference(self, m: int, out: _ViewSet) -> None:
-        """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
+    def reference_masks(self, m: int, pts: Optional[Tensor] = None, ref: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+        """(dataset cameras [k_m] on the device, pixel masks [k_m, H, W] of the projected depth-validated points)
+        of proposal m's reference views; ``pts`` (its points) and ``ref`` (its top-k cameras) when known."""
         scene, cfg = self.scene, self.config
-        pts = scene.points[self.masks[m].to(self.dev)]
-        ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
+        if pts is None:
+            pts = scene.points[self.masks[m].to(self.dev)]
+        if ref is None:
+            ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
+        ref = ref.to(scene.c2w.device)
         visible = visible_points(
             pts, scene.c2w[ref], scene.K[ref], scene.image_size, self.depth[ref.to(self.depth.device)],
             cfg.visibility.delta, max_elements=cfg.visibility.max_elements,
             depth_K=None if scene.depth_K is None else scene.depth_K[ref],
         )
         uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
-        ref_masks = object_pixel_masks(uv, visible, self.H, self.W)
+        return ref, object_pixel_masks(uv, visible, self.H, self.W)
+
+    def refined(self, images: Tensor, ref_masks: Tensor) -> Tensor:
+        """The reference masks refined by SAM (the projected mask kept where SAM returns nothing)."""
+        sam_masks, _ = self.refiner.refine(images, ref_masks)
+        sam_masks = sam_masks.to(self.dev)
+        found = sam_masks.flatten(1).any(dim=1)
+        return torch.where(found[:, None, None], sam_masks, ref_masks)
+
+    def reference(self, m: int, out: _ViewSet) -> None:
+        """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
+        ref, ref_masks = self.reference_masks(m)
         ref_images = self.image(ref)
         if self.refiner is not None:
-            sam_masks, _ = self.refiner.refine(ref_images, ref_masks)
-            sam_masks = sam_masks.to(self.dev)
-            found = sam_masks.flatten(1).any(dim=1)
-            ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
+            ref_masks = self.refined(ref_images, ref_masks)
         out.add(ref_images, ref_masks, ref_images, ref_masks, False, m, ref)
 
     @property
@@ -360,6 +420,7 @@ class _Stages:
         if not _object_render_needed(self.config.prompts):
             return {}
         interp = self.views.interpolated
+        rows = rows.to(interp.poses.device)
         return _render_chunked(self.render, interp.poses[rows], self.views.interpolated_K[rows], self.W, self.H,
                                self.masks[m].to(self.dev), self.config.render_chunk)
 
@@ -371,6 +432,7 @@ class _Stages:
         keys = _scene_render_keys(cfg.prompts)
         if not keys:
             return {}
+        rows = rows.to(interp.poses.device)
         c2w, K = interp.poses[rows], self.views.interpolated_K[rows]
         if self.windowed:
             windows = torch.cat([object_windows(a, cfg.prompts.alpha_threshold) for a in object_alphas])
@@ -378,14 +440,17 @@ class _Stages:
         return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk, keys)
 
     def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], obj: Dict[str, Tensor],
-                     out: _ViewSet) -> None:
+                     out: _ViewSet, pts: Optional[Tensor] = None) -> None:
         """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the masks
-        (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views."""
+        (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views; ``pts``: its points, when known."""
         pcfg, dev = self.config.prompts, self.dev
+        rows = rows.to(self.views.interpolated.poses.device)
         c2w_i, K_i = self.views.interpolated.poses[rows], self.views.interpolated_K[rows]
         extra = {}
         if _points_needed(pcfg):
-            extra["uv"], extra["z"] = project_points(self.scene.points[self.masks[m].to(dev)], c2w_i, K_i)
+            if pts is None:
+                pts = self.scene.points[self.masks[m].to(dev)]
+            extra["uv"], extra["z"] = project_points(pts, c2w_i, K_i)
         int_masks = interpolated_prompt_masks(
             pcfg,
             H=self.H,
@@ -439,7 +504,8 @@ def build_view_prompts(
     progress: bool = True,
     refiner=None,
 ) -> PromptBatch:
-    """Stage 4: the prompt images of every proposal's reference and interpolated views.
+    """Stage 4: the prompt images of every proposal's reference and interpolated views, in one batch (the
+    concatenation of :func:`iter_view_prompts`' batches).
 
     ``PromptBatch.camera`` indexes the dataset cameras for reference views and ``views.interpolated.poses`` for
     interpolated views (``is_interpolated`` says which). Proposals without views contribute nothing; views the
@@ -459,18 +525,34 @@ def build_view_prompts(
         refiner: optional SAM refiner (``nvsmask3d.nvs.sam.SamRefiner``): reference-view masks become SAM's mask
             prompted from the projected 3D mask (the projected mask is kept where SAM returns nothing).
     """
+    batches = list(iter_view_prompts(scene, masks, views, render, load_image, config, progress, refiner))
+    if not batches:
+        return PromptBatch.empty(config.prompts.clip_size, device=scene.points.device)
+    return PromptBatch.cat(batches)
+
+
+def iter_view_prompts(
+    scene: SceneCameras,
+    masks: Bool[Tensor, "m n"],
+    views: ObjectViews,
+    render: Optional[RenderFn],
+    load_image: ImageLoader,
+    config: ViewsConfig,
+    progress: bool = True,
+    refiner=None,
+) -> Iterator[PromptBatch]:
+    """:func:`build_view_prompts` one batch at a time: the prompts of one group of proposals (batched path: at most
+    ``config.group_views`` interpolated views; straightforward path: one proposal) per batch, groups in increasing
+    proposal order, so the batches concatenated are :func:`build_view_prompts`' batch. A consumer that encodes and
+    frees each batch holds the prompts of one group at a time (the streamed evaluation,
+    :func:`nvsmask3d.eval.labelling.scene_features`). Same arguments."""
     W, H = int(scene.image_size[0]), int(scene.image_size[1])
     interp = views.interpolated
     if interp.poses.shape[0] > 0 and render is None:
         raise ValueError("interpolated views need a renderer (the trained model's render_poses)")
     todo = torch.nonzero(views.has_views).flatten().tolist()
-    if config.batched:
-        batches = _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
-    else:
-        batches = _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
-    if not batches:
-        return PromptBatch.empty(config.prompts.clip_size, device=scene.points.device)
-    return PromptBatch.cat(batches)
+    path = _batched if config.batched else _one_by_one
+    yield from path(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
 
 
 def _checked(img: Tensor, c: int, W: int, H: int) -> Tensor:
@@ -479,7 +561,8 @@ def _checked(img: Tensor, c: int, W: int, H: int) -> Tensor:
     return img
 
 
-def _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+def _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H
+                ) -> Iterator[PromptBatch]:
     """The straightforward path: each proposal on its own, images loaded on first use."""
     dev = scene.points.device
     image_cache: Dict[int, Tensor] = {}
@@ -492,7 +575,6 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
 
     stages = _Stages(scene, masks, views, render, config, refiner, image, scene.depth)
     interp = views.interpolated
-    batches: List[PromptBatch] = []
     with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
@@ -502,20 +584,38 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
             if rows.numel() > 0:
                 obj = stages.object_render(m, rows)
                 stages.interpolated(m, rows, stages.scene_render(rows, [obj.get("alpha")]), obj, out)
-            batches.append(out.prompts(config.prompts))
             bar.advance(task)
-    return batches
+            yield out.prompts(config.prompts)
 
 
-def _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+def proposal_groups(sizes: Sequence[int], group_views: int) -> List[List[int]]:
+    """Consecutive positions of ``sizes`` (each proposal's interpolated views) in groups of at most
+    ``group_views`` views (a proposal with more views is a group of its own)."""
+    groups: List[List[int]] = []
+    n_group = 0
+    for i, n in enumerate(sizes):
+        if not groups or n_group + n > group_views:
+            groups.append([])
+            n_group = 0
+        groups[-1].append(i)
+        n_group += n
+    return groups
+
+
+def _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H
+             ) -> Iterator[PromptBatch]:
     """The batched path: images decoded once (in parallel) into a uint8 tensor on the device; proposals in groups
-    of at most ``config.group_views`` interpolated views, whose full-scene renders share calls; one
-    :func:`build_prompts` per group."""
+    of at most ``config.group_views`` interpolated views, whose full-scene renders share calls; per group, the
+    proposals' points gathered once, reference prompts cropped straight from the uint8 images (only the crops are
+    converted to float) and one :func:`build_prompts` for the reference and one for the interpolated views."""
     from concurrent.futures import ThreadPoolExecutor
 
     dev = scene.points.device
     interp = views.interpolated
-    needed = torch.unique(views.top_k.views[views.has_views][views.top_k.valid[views.has_views]]).tolist()
+    # What the host needs is read once: every proposal's reference cameras and interpolated rows.
+    top_views, top_valid = views.top_k.views.cpu(), views.top_k.valid.cpu()
+    ref_of = {m: top_views[m][top_valid[m]] for m in todo}
+    needed = torch.unique(torch.cat([ref_of[m] for m in todo])).tolist() if todo else []
     slot = torch.full((scene.c2w.shape[0],), -1, dtype=torch.long)
     slot[torch.as_tensor(needed, dtype=torch.long)] = torch.arange(len(needed))
     with ThreadPoolExecutor(max_workers=config.image_workers) as pool:
@@ -528,42 +628,62 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
     if stack is not None and stack.numel() * stack.element_size() <= config.image_cache_bytes:
         stack = stack.to(dev)
 
-    def image(cams: Tensor) -> Tensor:
+    def image(cams: Tensor) -> Tensor:  # float images of cameras (SAM's input)
         return _as_float_image(stack[slot[cams.cpu()].to(stack.device)].to(dev))
 
     depth = scene.depth.to(dev)  # read once onto the device
     stages = _Stages(scene, masks, views, render, config, refiner, image, depth)
-    rows_of = {m: torch.nonzero(interp.instance == m).flatten() for m in todo}
-    groups: List[List[int]] = []
-    n_group = 0
-    for m in todo:
-        n = int(rows_of[m].numel())
-        if not groups or n_group + n > config.group_views:
-            groups.append([])
-            n_group = 0
-        groups[-1].append(m)
-        n_group += n
-    batches: List[PromptBatch] = []
+    instance = interp.instance.cpu()
+    order = torch.argsort(instance, stable=True)
+    num_rows = torch.bincount(instance, minlength=masks.shape[0]).tolist() if instance.numel() else [0] * len(masks)
+    starts = [0]
+    for n in num_rows:
+        starts.append(starts[-1] + n)
+    rows_of = {m: order[starts[m] : starts[m + 1]] for m in todo}  # host indices, increasing
+    groups = [[todo[i] for i in g] for g in proposal_groups([num_rows[m] for m in todo], config.group_views)]
     with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
+            # Each proposal's points, gathered once for the group (one read of their counts).
+            group_masks = masks[torch.as_tensor(group, device=masks.device)]
+            point_ids = torch.nonzero(group_masks)[:, 1].to(scene.points.device)
+            sizes = group_masks.sum(dim=1).tolist()
+            del group_masks
+            pts_of, o = {}, 0
+            for m, n in zip(group, sizes):
+                pts_of[m] = scene.points[point_ids[o : o + n]]
+                o += n
+            del point_ids
             # Object renders first (their windows bound the scene renders), then the group's scene renders in
             # shared calls.
-            with_views = [m for m in group if rows_of[m].numel() > 0]
+            with_views = [m for m in group if num_rows[m] > 0]
             objs = {m: stages.object_render(m, rows_of[m]) for m in with_views}
             full = {}
             if with_views:
                 all_rows = torch.cat([rows_of[m] for m in with_views])
                 full = stages.scene_render(all_rows, [objs[m].get("alpha") for m in with_views])
-            out = _ViewSet.empty()
+            on_device = stack.device == torch.device(dev)
+            out = _ViewSet.empty(stack if on_device else None)
+            group_refs = []
             offset = 0
             for m in group:
-                stages.reference(m, out)
+                ref, ref_masks = stages.reference_masks(m, pts_of[m], ref_of[m])
+                if refiner is not None:
+                    ref_masks = stages.refined(image(ref_of[m]), ref_masks)
+                group_refs.append((m, ref, ref_masks))
                 r = rows_of[m]
                 if r.numel() > 0:
                     part = {k: v[offset : offset + r.numel()] for k, v in full.items()}
                     offset += r.numel()
-                    stages.interpolated(m, r, part, objs.pop(m), out)
+                    stages.interpolated(m, r, part, objs.pop(m), out, pts=pts_of[m])
                 bar.advance(task)
-            batches.append(out.prompts(config.prompts))
-    return batches
+            if not on_device:  # the images stay in host memory: the group's images copied over, once each
+                used = torch.unique(torch.cat([slot[ref_of[m]] for m, _, _ in group_refs]))
+                out.source = stack[used].to(dev)
+                local = torch.full((len(needed),), -1, dtype=torch.long)
+                local[used] = torch.arange(used.numel())
+            for m, ref, ref_masks in group_refs:
+                index = slot[ref_of[m]] if on_device else local[slot[ref_of[m]]]
+                out.add_reference(index, ref_masks, m, ref)
+            del full, objs, pts_of, group_refs
+            yield out.prompts(config.prompts)

@@ -315,3 +315,57 @@ def test_the_anchors_departures_reach_the_view_and_prompt_settings() -> None:
     departed = views_config(resolve_run_settings(EvalConfig(view_score="pixels", clip_input="center-crop"),
                                                  replica, "replica", True))
     assert (departed.visibility.score, departed.prompts.clip_input) == ("pixels", "center-crop")
+
+
+@pytest.mark.slow
+def test_streamed_evaluation_equals_every_prompt_encoded_at_once(demo_eval, monkeypatch) -> None:
+    """Prompts built group by group and encoded as they come (groups of a few proposals, the encoder called on runs
+    of 8 prompts) give the features, labels, scores and AP of every prompt built first and encoded in one call (the
+    evaluation before streaming, which the --save-prompts hook still sees)."""
+    import dataclasses
+
+    from nvsmask3d.eval import labelling
+    from nvsmask3d.eval.labelling import evaluate_scene, score_results
+    from nvsmask3d.scene import load_scene_proposals
+    from nvsmask3d.settings.eval_options import EvalConfig
+
+    trained, classes = demo_eval.trained, demo_eval.classes
+    gt = torch.from_numpy(demo_eval.gt)
+    masks = load_scene_proposals(trained).masks
+    calls = []
+
+    class Recording(PixelOracle):
+        def encode_prompts(self, batch):
+            calls.append(len(batch))
+            return super().encode_prompts(batch)
+
+    double = Recording(classes.eval_names, majority_labels(masks, gt, classes), classes, pixels=3 * 32 * 32)
+    real = labelling.views_config_of
+    monkeypatch.setattr(labelling, "views_config_of", lambda s, size: dataclasses.replace(real(s, size), group_views=6))
+    groups = []
+    real_iter = labelling.iter_view_prompts
+
+    def counting(*args, **kwargs):
+        for batch in real_iter(*args, **kwargs):
+            groups.append(len(batch))
+            yield batch
+
+    monkeypatch.setattr(labelling, "iter_view_prompts", counting)
+    cfg = EvalConfig(top_k=15, n_interp=1, use_cache=False, confidence="softmax")
+    seen = []
+    whole = evaluate_scene(trained, double, cfg, classes, on_prompts=lambda proposals, batch: seen.append(batch))
+    assert calls == [len(seen[0])] and not groups  # one batch, one call
+    calls.clear()
+    monkeypatch.setattr(labelling, "STREAM_IMAGES", 8)
+    streamed = evaluate_scene(trained, double, cfg, classes)
+    assert len(groups) > 3 and sum(groups) == len(seen[0])
+    assert len(calls) > 3 and all(n % 8 == 0 for n in calls[:-1]) and sum(calls) == len(seen[0])
+    assert torch.equal(streamed.fused.features, whole.fused.features)
+    assert torch.equal(streamed.fused.num_reference, whole.fused.num_reference)
+    assert torch.equal(streamed.fused.num_interpolated, whole.fused.num_interpolated)
+    assert torch.equal(streamed.label_ids, whole.label_ids) and torch.equal(streamed.scores, whole.scores)
+    assert torch.equal(streamed.masks, whole.masks)
+    ap_whole, ap_streamed = score_results([whole], classes), score_results([streamed], classes)
+    for key in ("AP", "AP50", "AP25"):
+        assert ap_streamed[key] == ap_whole[key]
+    assert 0.05 < ap_whole["AP50"] < 0.999

@@ -11,7 +11,7 @@ and blurs only the square plus a margin, with the full image's result.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Optional, Protocol
 
 import torch
 import torch.nn.functional as F
@@ -112,8 +112,12 @@ def blur_prompts(
     idx: Int[Tensor, " n"],
     boxes: Int[Tensor, "n 4"],
     config: BlurSettings,
+    image_index: Optional[Int[Tensor, " n"]] = None,
 ) -> Float[Tensor, "n 3 s s"]:
     """Blur-reverse-mask prompts of views ``idx`` (their tight mask boxes ``boxes``), S = config.clip_size.
+    ``images`` float 0..1, or uint8 (each patch converted as ``image.float() / 255`` would convert it);
+    ``image_index`` [n]: the image of each view (``images[image_index[k]]`` with mask ``masks[idx[k]]``), None:
+    ``images[idx[k]]``.
 
     Equal to ``crop_and_resize(blur_reverse_mask(images, close_mask(masks)), blur_crop_boxes(boxes))`` on the full
     images, but only the square plus a margin (the blur radius, and the closing's reach) is closed and blurred: a
@@ -121,8 +125,9 @@ def blur_prompts(
     and where the margin is cut by the image border the patch edge is that image edge, so the border rules
     (reflect-101 for the blur, no erosion from outside for the closing) are the full image's.
     """
-    V, H, W, _ = images.shape
+    _, H, W, _ = images.shape
     S = config.clip_size
+    img_of = idx if image_index is None else image_index.to(device=idx.device, dtype=torch.long)
     sq = blur_crop_boxes(boxes, W, H, config.blur_square_scale)  # [n, 4]
     margin = max(config.blur_kernel // 2, 2 * (config.closing_kernel // 2))
     lim = torch.tensor([W, H, W, H], device=sq.device)
@@ -131,17 +136,20 @@ def blur_prompts(
     side = torch.maximum(rw, rh)
     order = torch.argsort(side, descending=True, stable=True)  # similar sizes share a chunk
     sides = side[order].tolist()
-    elem = torch.finfo(images.dtype).bits // 8
+    out_dtype = images.dtype if images.dtype.is_floating_point else torch.float32  # uint8 images: 0..255
+    elem = torch.finfo(out_dtype).bits // 8
     pad = config.blur_kernel // 2
     flat_img = images.reshape(-1, 3)
     flat_mask = masks.reshape(-1, 1)
-    out = torch.empty((idx.numel(), 3, S, S), dtype=images.dtype, device=images.device)
+    out = torch.empty((idx.numel(), 3, S, S), dtype=out_dtype, device=images.device)
     c0 = 0
     while c0 < len(order):
         per_view = (12 * elem + 16) * (sides[c0] + 2 * pad) ** 2  # the chunk's largest patch, padded
         step = views_per_chunk(per_view, config.max_chunk_bytes)
         sel = order[c0 : c0 + step]
-        img_patch, ox, oy = gather_patches(flat_img, idx[sel], region[sel], H, W)
+        img_patch, ox, oy = gather_patches(flat_img, img_of[sel], region[sel], H, W)
+        if not images.dtype.is_floating_point:  # only the patch is converted, as the whole image would be
+            img_patch = img_patch.to(out_dtype) / 255.0
         mask_patch, _, _ = gather_patches(flat_mask, idx[sel], region[sel], H, W)
         closed = close_mask(mask_patch[..., 0], config.closing_kernel, max_chunk_bytes=config.max_chunk_bytes)
         blurred = blur_reverse_mask(img_patch, closed, config.blur_kernel, config.blur_sigma)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import List, Optional, Tuple
 
+import numpy as np
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
@@ -42,6 +43,7 @@ def build_prompts(
     *,
     object_images: Optional[Float[Tensor, "v h w 3"]] = None,
     object_masks: Optional[Bool[Tensor, "v h w"]] = None,
+    image_index: Optional[Int[Tensor, " v"]] = None,
 ) -> PromptBatch:
     """Turn V views (of any number of proposals, one image size) into the prompts CLIP is shown.
 
@@ -52,8 +54,9 @@ def build_prompts(
     docstring). Output order: view order, then level.
 
     Args:
-        images: [V, H, W, 3] float 0..1: dataset images for reference views, full-scene renders for interpolated
-            (unused at segmented-Gaussian views: any image will do there).
+        images: [V, H, W, 3] float 0..1 or uint8 (only the crops are converted, as ``image.float() / 255``):
+            dataset images for reference views, full-scene renders for interpolated (unused at segmented-Gaussian
+            views: any image will do there). With ``image_index``, [I, H, W, 3]: any number of images.
         masks: [V, H, W] bool, the object's pixels in every view (reference: ``object_pixel_masks`` of the
             depth-validated points; interpolated: ``interpolated_prompt_masks``). Gives the crop box, the blur
             mask (closed here) and the drop decision.
@@ -65,16 +68,22 @@ def build_prompts(
             config.kind is 'segmented-gaussian', ignored otherwise.
         object_masks: optional [V, H, W] bool silhouettes of the object in ``object_images`` (object_alpha >
             threshold); the segmented-Gaussian crop is the tight box of ``masks | object_masks``.
+        image_index: optional [V] long, the image of every view: view v shows ``images[image_index[v]]`` (views
+            of the same dataset image then share it, no copy); None: ``images[v]``.
 
     Returns:
         :class:`PromptBatch` of [P, 3, S, S] images, S = config.clip_size.
     """
-    assert images.ndim == 4 and images.shape[-1] == 3 and images.dtype.is_floating_point, (
-        tuple(images.shape),
-        images.dtype,
-    )
-    V, H, W, _ = images.shape
+    assert images.ndim == 4 and images.shape[-1] == 3, tuple(images.shape)
+    assert images.dtype.is_floating_point or images.dtype == torch.uint8, images.dtype
+    _, H, W, _ = images.shape
+    V = masks.shape[0]
     dev = images.device
+    if image_index is None:
+        assert images.shape[0] == V, (tuple(images.shape), V)
+    else:
+        image_index = image_index.to(device=dev, dtype=torch.long).reshape(-1)
+        assert image_index.shape == (V,), (tuple(image_index.shape), V)
     assert masks.shape == (V, H, W) and masks.dtype == torch.bool, (tuple(masks.shape), masks.dtype)
     masks = masks.to(dev)
     is_interpolated = is_interpolated.to(dev)
@@ -96,17 +105,20 @@ def build_prompts(
         torch.full((V,), config.spec.code, device=dev),
         torch.full((V,), PROMPT_KINDS[config.reference_kind].code, device=dev),
     )
+    # Which views are kept, and their kinds, read to the host once: the views of each kind are then host indices.
+    keep_h, kinds_h = (t.numpy() for t in torch.stack([keep.long(), kinds.long()]).cpu())
+    keep_h = keep_h.astype(bool)
     boxes, _ = mask_boxes(masks)
-    views = KindInputs(images, masks, boxes, object_images, object_masks)
+    views = KindInputs(images, masks, boxes, object_images, object_masks, image_index)
 
     # Each kind's views through its builder (PROMPT_KINDS, in code order).
     parts: List[Tuple[Tensor, Tensor, Tensor]] = []  # (view index [n], level [n], images [n, 3, S, S])
     for spec in PROMPT_KINDS.values():
-        idx = torch.nonzero(keep & (kinds == spec.code)).flatten()
-        if idx.numel() > 0:
-            parts.append(spec.build(views, idx, config))
+        host_idx = np.flatnonzero(keep_h & (kinds_h == spec.code))
+        if host_idx.size > 0:
+            parts.append(spec.build(views, torch.from_numpy(host_idx).to(dev), config))
 
-    dropped = ~keep
+    dropped = torch.from_numpy(np.flatnonzero(~keep_h)).to(dev)
     if parts:
         view = torch.cat([p[0] for p in parts])
         level = torch.cat([p[1] for p in parts])
@@ -116,7 +128,8 @@ def build_prompts(
     else:
         view = torch.zeros(0, dtype=torch.long, device=dev)
         level = view.clone()
-        imgs = torch.zeros((0, 3, S, S), dtype=images.dtype, device=dev)
+        imgs = torch.zeros((0, 3, S, S), dtype=images.dtype if images.dtype.is_floating_point else torch.float32,
+                           device=dev)
     return PromptBatch(
         images=imgs,
         is_interpolated=is_interpolated[view],

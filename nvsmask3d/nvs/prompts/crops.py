@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from typing import Literal, Optional, Tuple, Union
 
+import numpy as np
 import torch
 from jaxtyping import Float, Int
 from torch import Tensor
@@ -142,30 +143,35 @@ def crop_and_resize(
     out = torch.empty((P, 3, size, size), dtype=out_dtype, device=dev)
     if P == 0:
         return out
-    w, h = box_wh(boxes)
-    bad = (w <= 0) | (h <= 0) | (boxes[:, 0] < 0) | (boxes[:, 1] < 0) | (boxes[:, 2] > W) | (boxes[:, 3] > H)
-    if bool(bad.any()):
-        i = int(torch.nonzero(bad)[0])
-        raise ValueError(f"crop_and_resize: box {i} {boxes[i].tolist()} is empty or outside the {W}x{H} image")
-    side = torch.maximum(w, h)
+    # The boxes are read to the host once: the checks, the supersampling factors and the chunks are host
+    # arithmetic, so the crops cost no further host sync.
+    hb = boxes.cpu().numpy()
+    w, h = hb[:, 2] - hb[:, 0], hb[:, 3] - hb[:, 1]
+    bad = (w <= 0) | (h <= 0) | (hb[:, 0] < 0) | (hb[:, 1] < 0) | (hb[:, 2] > W) | (hb[:, 3] > H)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"crop_and_resize: box {i} {hb[i].tolist()} is empty or outside the {W}x{H} image")
+    side = np.maximum(w, h)
     if antialias:
-        ss = torch.div(side + size - 1, size, rounding_mode="floor").clamp_(1, _MAX_SUPERSAMPLE)
+        ss = np.clip((side + size - 1) // size, 1, _MAX_SUPERSAMPLE)
     else:
-        ss = torch.ones_like(w)
+        ss = np.ones_like(w)
     flat = images.reshape(-1, 3)
     elem = torch.finfo(out_dtype).bits // 8
     budget = (1 << 62) if max_chunk_bytes is None else int(max_chunk_bytes)
-    for s in torch.unique(ss).tolist():
-        sel = torch.nonzero(ss == s).flatten()
-        sel = sel[torch.argsort(side[sel], descending=True, stable=True)]  # similar sizes share a chunk
-        sides = side[sel].tolist()
+    for s in np.unique(ss).tolist():
+        sel = np.flatnonzero(ss == s)
+        sel = sel[np.argsort(-side[sel], kind="stable")]  # similar sizes share a chunk
+        sides = side[sel]
         c0 = 0
         while c0 < len(sel):
-            m = sides[c0]  # the largest box of the chunk bounds every crop's working memory
+            m = int(sides[c0])  # the largest box of the chunk bounds every crop's working memory
             per_crop = m * m * 3 * elem + 2 * size * s * m * 8 + 2 * size * m * 3 * elem + size * size * 3 * elem
             step = max(1, budget // per_crop)
-            idx = sel[c0 : c0 + step]
-            out[idx] = _crop_chunk(flat, image_index[idx], boxes[idx], H, W, size, s, out_dtype)
+            host_idx = sel[c0 : c0 + step]
+            idx = torch.from_numpy(host_idx).to(dev)
+            patch_hw = (min(H, int(h[host_idx].max())), min(W, int(w[host_idx].max())))
+            out[idx] = _crop_chunk(flat, image_index[idx], boxes[idx], H, W, size, s, out_dtype, patch_hw)
             c0 += step
     return out
 
@@ -191,18 +197,24 @@ def _resample_matrix(lo: Tensor, hi: Tensor, length: int, size: int, ss: int, dt
     return M.view(c, size, ss, length).mean(dim=2).to(dtype)
 
 
-def gather_patches(flat: Tensor, img: Tensor, boxes: Tensor, H: int, W: int) -> Tuple[Tensor, Tensor, Tensor]:
+def gather_patches(flat: Tensor, img: Tensor, boxes: Tensor, H: int, W: int,
+                   patch_hw: Optional[Tuple[int, int]] = None) -> Tuple[Tensor, Tensor, Tensor]:
     """Gather one patch per box, all of the largest box's size, each shifted to stay inside its image.
 
     Args:
         flat: [V·H·W, ...] pixels of V images; img: [c] image indices; boxes: [c, 4] long inside the images.
+        patch_hw: the patch size (min(H, largest box height), min(W, largest box width)) when the caller knows it
+            (no read of the boxes from the device); None: computed here.
 
     Returns:
         (patches [c, hm, wm, ...], ox [c], oy [c]) with patch pixel (i, j) = image pixel (oy + i, ox + j); every
         box lies inside its patch, and a patch edge is an image edge wherever its box reaches that image edge.
     """
     x0, y0, x1, y1 = boxes.unbind(1)
-    hm, wm = min(H, int((y1 - y0).max())), min(W, int((x1 - x0).max()))
+    if patch_hw is None:
+        hm, wm = min(H, int((y1 - y0).max())), min(W, int((x1 - x0).max()))
+    else:
+        hm, wm = patch_hw
     oy = torch.minimum(y0, torch.full_like(y0, H - hm)).clamp_(min=0)
     ox = torch.minimum(x0, torch.full_like(x0, W - wm)).clamp_(min=0)
     rows = oy[:, None] + torch.arange(hm, device=boxes.device)  # [c, hm]
@@ -212,7 +224,8 @@ def gather_patches(flat: Tensor, img: Tensor, boxes: Tensor, H: int, W: int) -> 
 
 
 def _crop_chunk(
-    flat: Tensor, img: Tensor, boxes: Tensor, H: int, W: int, size: int, ss: int, dtype: torch.dtype
+    flat: Tensor, img: Tensor, boxes: Tensor, H: int, W: int, size: int, ss: int, dtype: torch.dtype,
+    patch_hw: Optional[Tuple[int, int]] = None,
 ) -> Tensor:
     """flat [V·H·W, 3] pixels, img [c] image indices, boxes [c, 4] -> [c, 3, size, size].
 
@@ -220,9 +233,9 @@ def _crop_chunk(
     resampled separably with two batched matrix products (fast on CPU and GPU alike).
     """
     c = boxes.shape[0]
-    patch, ox, oy = gather_patches(flat, img, boxes, H, W)
+    patch, ox, oy = gather_patches(flat, img, boxes, H, W, patch_hw)
     hm, wm = patch.shape[1], patch.shape[2]
-    patch = patch.to(dtype)
+    patch = patch.to(dtype)  # only the crop's pixels are converted (uint8 images stay uint8)
     if not flat.dtype.is_floating_point:
         patch = patch / 255.0
     x0, y0, x1, y1 = boxes.unbind(1)

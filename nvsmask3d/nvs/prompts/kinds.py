@@ -46,6 +46,12 @@ class KindInputs:
     """Object-only renders (kinds with ``object_render``)."""
     object_masks: Optional[Bool[Tensor, "v h w"]] = None
     """The object's silhouettes in ``object_images`` (object alpha above the threshold), when known."""
+    image_index: Optional[Int[Tensor, " v"]] = None
+    """The image of every view (view v shows ``images[image_index[v]]``); None: ``images[v]``."""
+
+    def image_of(self, idx: Tensor) -> Tensor:
+        """The images (indices into ``images``) of views ``idx``."""
+        return idx if self.image_index is None else self.image_index[idx]
 
 
 class BuildSettings(BlurSettings, Protocol):
@@ -106,13 +112,13 @@ class PromptKindSpec:
 
 def _crop(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
     """The view's own image cropped on the tight (or multi-level) box of its mask."""
-    V, H, W, _ = views.images.shape
+    _, H, W, _ = views.images.shape
     L = config.num_levels
     boxes = views.boxes[idx]
     b = multi_level_boxes(boxes, W, H, L, config.level_expansion) if L > 1 else boxes[:, None]
     imgs = crop_and_resize(
         views.images, b.reshape(-1, 4), config.clip_size,
-        image_index=idx.repeat_interleave(L), max_chunk_bytes=config.max_chunk_bytes, clip_input=config.clip_input,
+        image_index=views.image_of(idx).repeat_interleave(L), max_chunk_bytes=config.max_chunk_bytes, clip_input=config.clip_input,
     )
     levels = torch.arange(L, device=idx.device).repeat(idx.numel())
     return idx.repeat_interleave(L), levels, imgs
@@ -120,7 +126,8 @@ def _crop(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor
 
 def _blur(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
     """Closed mask, blurred outside, square crop around the box."""
-    return idx, torch.zeros_like(idx), blur_prompts(views.images, views.masks, idx, views.boxes[idx], config)
+    imgs = blur_prompts(views.images, views.masks, idx, views.boxes[idx], config, image_index=views.image_of(idx))
+    return idx, torch.zeros_like(idx), imgs
 
 
 def _segmented(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[Tensor, Tensor, Tensor]:
@@ -128,14 +135,16 @@ def _segmented(views: KindInputs, idx: Tensor, config: BuildSettings) -> Tuple[T
     images, masks = views.images, views.masks
     if views.object_images is None:
         raise ValueError("kind='segmented-gaussian' needs object_images (object-only renders of the views)")
-    assert views.object_images.shape == images.shape, (tuple(views.object_images.shape), tuple(images.shape))
+    assert views.object_images.shape == (*masks.shape, 3), (tuple(views.object_images.shape), tuple(masks.shape))
     b = views.boxes[idx]
     if views.object_masks is not None:
         assert views.object_masks.shape == masks.shape and views.object_masks.dtype == torch.bool, tuple(
             views.object_masks.shape
         )
         b, _ = mask_boxes(views.object_masks.to(masks.device)[idx] | masks[idx])
-    src = views.object_images.to(device=images.device, dtype=images.dtype)
+    src = views.object_images.to(device=images.device)
+    if images.dtype.is_floating_point:  # the renders in the images' precision (uint8 images: kept as they are)
+        src = src.to(images.dtype)
     imgs = crop_and_resize(src, b, config.clip_size, image_index=idx, max_chunk_bytes=config.max_chunk_bytes,
                            clip_input=config.clip_input)
     return idx, torch.zeros_like(idx), imgs
