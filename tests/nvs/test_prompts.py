@@ -579,3 +579,28 @@ def test_center_crop_reaches_every_prompt_kind():
     assert torch.equal(crop.images[0], images[0, 4:8, 6:10].permute(2, 0, 1))  # box x 2..14 → square x 6..10
     with pytest.raises(ValueError, match="clip_input"):
         PromptConfig(clip_input="pad")
+
+
+@pytest.mark.parametrize("kind", ["crop", "blur"])
+@pytest.mark.parametrize("multi_level", [False, True])
+def test_prompts_from_indexed_uint8_images_equal_those_of_float_copies(kind: str, multi_level: bool) -> None:
+    """Reference views cropped straight from shared uint8 images (``image_index``; only the crops converted) give
+    bit-equal prompts to views each holding its own float copy (``image.float() / 255``)."""
+    from nvsmask3d.nvs.prompts import PromptConfig, build_prompts
+
+    g = torch.Generator().manual_seed(0)
+    H, W = 40, 56
+    stack = (torch.rand(4, H, W, 3, generator=g) * 255).to(torch.uint8)
+    index = torch.tensor([0, 2, 2, 1, 3, 0, 1])
+    masks = torch.zeros(7, H, W, dtype=torch.bool)
+    for v, (y0, x0, h, w) in enumerate([(3, 4, 10, 20), (0, 0, 40, 56), (20, 30, 15, 20), (5, 5, 2, 2),
+                                        (30, 1, 9, 50), (10, 10, 25, 8), (0, 40, 12, 16)]):
+        masks[v, y0 : y0 + h, x0 : x0 + w] = torch.rand(h, w, generator=g) < 0.8
+    is_interp = torch.zeros(7, dtype=torch.bool)
+    ids = torch.arange(7)
+    cfg = PromptConfig(kind="crop", reference_kind=kind, multi_level=multi_level, clip_size=24, min_mask_pixels=5)
+    got = build_prompts(stack, masks, is_interp, ids // 2, ids, cfg, image_index=index)
+    ref = build_prompts(stack[index].float() / 255.0, masks, is_interp, ids // 2, ids, cfg)
+    assert len(ref) > 0 and ref.num_dropped == 1  # the 2x2 view
+    for name in ref.__dataclass_fields__:
+        assert torch.equal(getattr(got, name), getattr(ref, name)), name
