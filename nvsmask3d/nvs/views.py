@@ -27,11 +27,11 @@ from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpola
 from nvsmask3d.nvs.prompts import (
     PromptBatch,
     PromptConfig,
-    build_prompts,
     interpolated_prompt_masks,
     object_pixel_masks,
     view_maps,
 )
+from nvsmask3d.nvs.view_set import ViewSet
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
 from nvsmask3d.settings.run import RunSettings
 
@@ -273,94 +273,6 @@ def _as_float_image(image: Tensor) -> Tensor:
     return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
 
 
-@dataclass
-class _ViewSet:
-    """The views of one or more proposals, ready for :func:`build_prompts`.
-
-    Reference views either carry their images (the straightforward path) or, with ``add_reference``, index the
-    dataset images of ``source`` (the batched path's uint8 stack on the device: no copy, and only the crops are
-    converted to float)."""
-
-    images: List[Tensor]
-    masks: List[Tensor]
-    object_images: List[Tensor]
-    object_masks: List[Tensor]
-    is_interpolated: List[Tensor]
-    instance: List[Tensor]
-    camera: List[Tensor]
-    source: Optional[Tensor] = None
-    """[I, H, W, 3] the dataset images reference views index (``add_reference``)."""
-    ref_masks: List[Tensor] = field(default_factory=list)
-    ref_index: List[Tensor] = field(default_factory=list)
-    ref_instance: List[Tensor] = field(default_factory=list)
-    ref_camera: List[Tensor] = field(default_factory=list)
-
-    @classmethod
-    def empty(cls, source: Optional[Tensor] = None) -> "_ViewSet":
-        return cls([], [], [], [], [], [], [], source)
-
-    def add(self, images, masks, object_images, object_masks, interpolated: bool, instance: int, camera) -> None:
-        n = images.shape[0]
-        dev = images.device
-        self.images.append(images)
-        self.masks.append(masks)
-        self.object_images.append(object_images)
-        self.object_masks.append(object_masks)
-        self.is_interpolated.append(torch.full((n,), interpolated, dtype=torch.bool, device=dev))
-        self.instance.append(torch.full((n,), instance, dtype=torch.long, device=dev))
-        self.camera.append(camera.to(dev))
-
-    def add_reference(self, index: Tensor, masks: Tensor, instance: int, camera: Tensor) -> None:
-        """Reference views of proposal ``instance``: dataset images ``source[index]``, their masks and cameras."""
-        dev = masks.device
-        self.ref_masks.append(masks)
-        self.ref_index.append(index.to(dev))
-        self.ref_instance.append(torch.full((masks.shape[0],), instance, dtype=torch.long, device=dev))
-        self.ref_camera.append(camera.to(dev))
-
-    def prompts(self, config: PromptConfig) -> PromptBatch:
-        parts = []
-        if self.ref_masks:
-            masks = torch.cat(self.ref_masks)
-            parts.append(build_prompts(
-                self.source, masks, torch.zeros(masks.shape[0], dtype=torch.bool, device=masks.device),
-                torch.cat(self.ref_instance), torch.cat(self.ref_camera), config,
-                image_index=torch.cat(self.ref_index),
-            ))
-        if self.images:
-            images = _cat(self.images)
-            same = all(o is i for o, i in zip(self.object_images, self.images))  # one copy of the images
-            parts.append(build_prompts(
-                images,
-                _cat(self.masks),
-                _cat(self.is_interpolated),
-                _cat(self.instance),
-                _cat(self.camera),
-                config,
-                object_images=images if same else _cat(self.object_images),
-                object_masks=_cat(self.object_masks),
-            ))
-        if len(parts) == 1:
-            return parts[0]
-        return _in_view_order(PromptBatch.cat(parts))
-
-
-def _cat(tensors: List[Tensor]) -> Tensor:
-    """``torch.cat``, without a copy for a single tensor."""
-    return tensors[0] if len(tensors) == 1 else torch.cat(tensors)
-
-
-def _in_view_order(batch: PromptBatch) -> PromptBatch:
-    """A group's reference and interpolated prompts (built apart) in the order of one :func:`build_prompts` over its
-    views: proposal by proposal (increasing ids), its reference views, then its interpolated views, and the
-    dropped views in the same order (the sorts are stable, so each part keeps its own order)."""
-    order = torch.argsort(batch.instance * 2 + batch.is_interpolated.long(), stable=True)
-    dorder = torch.argsort(batch.dropped_instance * 2 + batch.dropped_is_interpolated.long(), stable=True)
-    kept = {n: getattr(batch, n)[order] for n in ("images", "is_interpolated", "instance", "camera", "level", "kind")}
-    dropped = {n: getattr(batch, n)[dorder] for n in ("dropped_instance", "dropped_camera", "dropped_is_interpolated")}
-    return PromptBatch(**kept, **dropped)
-
-
 class _Stages:
     """The per-proposal pieces of stage 4, shared by the straightforward and the batched path."""
 
@@ -395,7 +307,7 @@ class _Stages:
         found = sam_masks.flatten(1).any(dim=1)
         return torch.where(found[:, None, None], sam_masks, ref_masks)
 
-    def reference(self, m: int, out: _ViewSet) -> None:
+    def reference(self, m: int, out: ViewSet) -> None:
         """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
         ref, ref_masks = self.reference_masks(m)
         ref_images = self.image(ref)
@@ -440,7 +352,7 @@ class _Stages:
         return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk, keys)
 
     def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], obj: Dict[str, Tensor],
-                     out: _ViewSet, pts: Optional[Tensor] = None) -> None:
+                     out: ViewSet, pts: Optional[Tensor] = None) -> None:
         """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the masks
         (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views; ``pts``: its points, when known."""
         pcfg, dev = self.config.prompts, self.dev
@@ -541,11 +453,10 @@ def iter_view_prompts(
     progress: bool = True,
     refiner=None,
 ) -> Iterator[PromptBatch]:
-    """:func:`build_view_prompts` one batch at a time: the prompts of one group of proposals (batched path: at most
-    ``config.group_views`` interpolated views; straightforward path: one proposal) per batch, groups in increasing
-    proposal order, so the batches concatenated are :func:`build_view_prompts`' batch. A consumer that encodes and
-    frees each batch holds the prompts of one group at a time (the streamed evaluation,
-    :func:`nvsmask3d.eval.labelling.scene_features`). Same arguments."""
+    """:func:`build_view_prompts` one batch per group of proposals (at most ``config.group_views`` interpolated
+    views; one proposal on the straightforward path), in increasing proposal order: concatenated, they are its
+    batch. A consumer that encodes and frees each batch holds one group's prompts at a time (the streamed
+    evaluation, :func:`nvsmask3d.eval.labelling.scene_features`). Same arguments."""
     W, H = int(scene.image_size[0]), int(scene.image_size[1])
     interp = views.interpolated
     if interp.poses.shape[0] > 0 and render is None:
@@ -578,7 +489,7 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
     with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
-            out = _ViewSet.empty()
+            out = ViewSet.empty()
             stages.reference(m, out)
             rows = torch.nonzero(interp.instance == m).flatten()
             if rows.numel() > 0:
@@ -663,7 +574,7 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
                 all_rows = torch.cat([rows_of[m] for m in with_views])
                 full = stages.scene_render(all_rows, [objs[m].get("alpha") for m in with_views])
             on_device = stack.device == torch.device(dev)
-            out = _ViewSet.empty(stack if on_device else None)
+            out = ViewSet.empty(stack if on_device else None)
             group_refs = []
             offset = 0
             for m in group:
