@@ -16,23 +16,24 @@ docs/method.md#cameras, pixels docs/method.md#conventions.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple, Union
 
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import progress_bar
+from nvsmask3d.data.depth import RawDepth
 from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpolate_poses_batched, project_points
 from nvsmask3d.nvs.prompts import (
     PromptBatch,
     PromptConfig,
     interpolated_prompt_masks,
     object_pixel_masks,
-    view_maps,
 )
 from nvsmask3d.nvs.view_set import ViewSet
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
+from nvsmask3d.nvs.windows import WINDOW_ALIGN, object_windows, render_scene_windows  # noqa: F401 (re-exported)
 from nvsmask3d.settings.run import RunSettings
 
 
@@ -141,8 +142,10 @@ class SceneCameras:
     """Intrinsics at image_size."""
     image_size: Tuple[int, int]
     """(W, H) of the dataset images (all cameras share it)."""
-    depth: Float[Tensor, "c hd wd"]
-    """Depth per camera in metres, 0 = invalid (sensor depth read once, or rendered)."""
+    depth: Union[Float[Tensor, "c hd wd"], RawDepth]
+    """Depth per camera in metres, 0 = invalid (sensor depth read once, or rendered), or the sensor depth as the
+    files' 16-bit values (:class:`~nvsmask3d.data.depth.RawDepth`, half the memory), converted where it is read
+    with bit-identical metres."""
     frame_indices: Optional[Int[Tensor, " c"]] = None
     """Dataset frame number of every camera (time order for the top-k); None: camera order."""
     depth_K: Optional[Float[Tensor, "c 3 3"]] = None
@@ -154,7 +157,7 @@ class SceneCameras:
         assert self.points.ndim == 2 and self.points.shape[1] == 3, tuple(self.points.shape)
         assert self.c2w.shape == (C, 3, 4), tuple(self.c2w.shape)
         assert self.K.shape == (C, 3, 3), tuple(self.K.shape)
-        assert self.depth.ndim == 3 and self.depth.shape[0] == C, tuple(self.depth.shape)
+        assert len(self.depth.shape) == 3 and self.depth.shape[0] == C, tuple(self.depth.shape)
 
 
 @dataclass
@@ -181,12 +184,15 @@ class ObjectViews:
 def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsConfig) -> ObjectViews:
     """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once."""
     vis = config.visibility
+    # visibility_scores reads float metres: 16-bit depth is converted for this stage (the same scores).
+    depth = scene.depth.metres() if isinstance(scene.depth, RawDepth) else scene.depth
     scores = visibility_scores(
-        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
+        scene.points, masks, scene.c2w, scene.K, scene.image_size, depth, vis.delta, vis.max_elements,
         depth_K=scene.depth_K,
         progress=True,
         score=vis.score,
     )
+    del depth
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
     medians = torch.full((masks.shape[0], 3), float("nan"), dtype=scene.points.dtype, device=scene.points.device)
@@ -210,63 +216,10 @@ def _render_chunked(
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
-#: Windows start on gsplat's 16-pixel tile grid where they can, so their pixels see the tiles of the full frame.
-WINDOW_ALIGN = 16
-
-
-def object_windows(object_alpha: Float[Tensor, "v h w 1"], threshold: float, align: int = WINDOW_ALIGN
-                   ) -> Int[Tensor, "v 4"]:
-    """(x0, y0, x1, y1) pixel windows (half-open, inside the image) holding every pixel whose object alpha is above
-    ``threshold``, grown outwards to multiples of ``align``; (0, 0, 0, 0) where a view has no such pixel. On CPU."""
-    a = view_maps(object_alpha, "object_alpha")
-    V, H, W = a.shape
-    inside = a > threshold
-    cols = inside.any(dim=1).to(torch.uint8)  # [v, W]
-    rows = inside.any(dim=2).to(torch.uint8)  # [v, H]
-    has = inside.flatten(1).any(dim=1)
-    # argmax returns the first maximum: the first and (on the flipped axis) the last covered column / row
-    x_first, x_last = cols.argmax(dim=1), W - 1 - cols.flip(1).argmax(dim=1)
-    y_first, y_last = rows.argmax(dim=1), H - 1 - rows.flip(1).argmax(dim=1)
-    x0 = torch.div(x_first, align, rounding_mode="floor") * align
-    y0 = torch.div(y_first, align, rounding_mode="floor") * align
-    x1 = torch.clamp(torch.div(x_last + align, align, rounding_mode="floor") * align, max=W)
-    y1 = torch.clamp(torch.div(y_last + align, align, rounding_mode="floor") * align, max=H)
-    windows = torch.stack([x0, y0, x1, y1], dim=1)
-    return torch.where(has[:, None], windows, torch.zeros_like(windows)).cpu()
-
-
-def render_scene_windows(
-    render: RenderFn, c2w: Float[Tensor, "v 3 4"], K: Float[Tensor, "v 3 3"], W: int, H: int,
-    windows: Int[Tensor, "v 4"], chunk: int,
-) -> Dict[str, Tensor]:
-    """Full-scene depth and alpha [v, H, W, 1] rendered only inside each view's window (0 elsewhere).
-
-    Views are rendered ``chunk`` at a time at the chunk's largest window size (largest windows first, so a chunk's
-    windows are alike); a window is a camera whose principal point is moved by the window's corner, shifted left /
-    up where the chunk's size would run past the image."""
-    V = c2w.shape[0]
-    ww, hh = windows[:, 2] - windows[:, 0], windows[:, 3] - windows[:, 1]
-    live = torch.nonzero((ww > 0) & (hh > 0)).flatten()
-    order = live[torch.argsort(ww[live] * hh[live], descending=True, stable=True)]
-    out: Dict[str, Tensor] = {}
-    for i in range(0, order.numel(), chunk):
-        idx = order[i : i + chunk]
-        w, h = int(ww[idx].max()), int(hh[idx].max())
-        x0 = torch.clamp(windows[idx, 0], max=W - w)
-        y0 = torch.clamp(windows[idx, 1], max=H - h)
-        dev_idx = idx.to(c2w.device)
-        Kw = K[dev_idx].clone()
-        Kw[:, 0, 2] -= x0.to(Kw)
-        Kw[:, 1, 2] -= y0.to(Kw)
-        part = render(c2w[dev_idx], Kw, w, h, None, depth_only=True)
-        if not out:
-            out = {k: part[k].new_zeros((V, H, W, 1)) for k in ("depth", "alpha")}
-        for j, (v, xs, ys) in enumerate(zip(idx.tolist(), x0.tolist(), y0.tolist())):
-            for k in out:
-                out[k][v, ys : ys + h, xs : xs + w] = part[k][j]
-    if not out:  # no view shows its object: nothing to render
-        out = {k: torch.zeros((V, H, W, 1), device=c2w.device) for k in ("depth", "alpha")}
-    return out
+def _depth_maps(depth: Union[Tensor, RawDepth], cams: Tensor) -> Tensor:
+    """Float metres of cameras ``cams``' depth maps (16-bit depth converted for these maps only)."""
+    cams = cams.to(depth.device)
+    return depth.metres(cams) if isinstance(depth, RawDepth) else depth[cams]
 
 
 def _as_float_image(image: Tensor) -> Tensor:
@@ -293,7 +246,7 @@ class _Stages:
             ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
         ref = ref.to(scene.c2w.device)
         visible = visible_points(
-            pts, scene.c2w[ref], scene.K[ref], scene.image_size, self.depth[ref.to(self.depth.device)],
+            pts, scene.c2w[ref], scene.K[ref], scene.image_size, _depth_maps(self.depth, ref),
             cfg.visibility.delta, max_elements=cfg.visibility.max_elements,
             depth_K=None if scene.depth_K is None else scene.depth_K[ref],
         )

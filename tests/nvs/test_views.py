@@ -308,3 +308,34 @@ def test_interpolated_view_behind_a_wall(batched) -> None:
     assert torch.allclose(c.images[2], torch.full((3, 8, 8), 0.5), atol=1e-6)  # the wall in front of the object
     dc, _ = run("crop", True)
     assert dc.is_interpolated.tolist() == [False, False] and dc.dropped_is_interpolated.tolist() == [True]
+
+
+def test_16_bit_depth_gives_the_views_and_prompts_of_float_depth(demo_views, tiny_demo_scene) -> None:
+    """The scene's sensor depth kept as the files' 16-bit values (RawDepth, converted where it is read) gives the
+    scores, top-k views and reference prompts of the float32 metres, bit for bit (no interpolated views: no
+    renderer needed)."""
+    import dataclasses
+
+    from nvsmask3d.data.depth import RawDepth, sensor_depth_raw
+
+    scene, proposals, config, _ = demo_views
+    outputs, _, _ = tiny_demo_scene
+    raw = sensor_depth_raw(SceneMetadata.of(outputs.metadata), num_cameras=scene.c2w.shape[0])
+    assert isinstance(raw, RawDepth) and torch.equal(raw.metres(), scene.depth)
+    raw_scene = dataclasses.replace(scene, depth=raw)
+    cfg = dataclasses.replace(config, n_interp=0, prompts=PromptConfig(kind="crop", clip_size=16))
+    masks = proposals.masks
+    a, b = select_views(scene, masks, cfg), select_views(raw_scene, masks, cfg)
+    assert torch.equal(a.scores, b.scores) and torch.equal(a.top_k.views, b.top_k.views)
+    image = torch.zeros(scene.image_size[1], scene.image_size[0], 3, dtype=torch.uint8)
+
+    def load_image(c: int) -> torch.Tensor:
+        return image + c
+
+    for batched in (True, False):
+        c = dataclasses.replace(cfg, batched=batched)
+        pa = build_view_prompts(scene, masks, a, None, load_image, c, progress=False)
+        pb = build_view_prompts(raw_scene, masks, b, None, load_image, c, progress=False)
+        assert len(pa) > 0
+        for name in pa.__dataclass_fields__:
+            assert torch.equal(getattr(pa, name), getattr(pb, name)), name
