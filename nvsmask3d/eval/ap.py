@@ -75,7 +75,6 @@ from dataclasses import dataclass
 from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-import scipy.sparse as sp
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -84,6 +83,7 @@ from nvsmask3d.console import CONSOLE, progress_bar
 from nvsmask3d.data.classes import ClassList
 from nvsmask3d.datasets.registry import get_class_list
 from nvsmask3d.eval.ap_groups import group_scores
+from nvsmask3d.eval.ap_predictions import PredictionsLike, ScenePredictions, as_predictions, dense_to_csr
 from nvsmask3d.settings.headline import DEFAULT_HEADLINE, RESULT_KEYS, Headline, check_headline
 
 OVERLAPS: np.ndarray = np.append(np.arange(0.5, 0.95, 0.05), 0.25)
@@ -97,89 +97,9 @@ _O50 = np.flatnonzero(np.isclose(OVERLAPS, 0.5))
 _O25 = np.flatnonzero(np.isclose(OVERLAPS, 0.25))
 _O_AP = np.flatnonzero(~np.isclose(OVERLAPS, 0.25))
 
-
-# --------------------------------------------------------------------------------------------------------------------
-# Predictions
-# --------------------------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ScenePredictions:
-    """Instance predictions of one scene: ``masks`` [M, N] (dense or scipy-sparse; stored as CSR bool),
-    ``labels`` [M] label ids, ``scores`` [M] confidences (finite)."""
-
-    masks: sp.csr_matrix
-    labels: np.ndarray
-    scores: np.ndarray
-
-    def __post_init__(self) -> None:
-        masks = self.masks
-        if sp.issparse(masks):
-            masks = sp.csr_matrix(masks).astype(bool)
-        else:
-            masks = np.asarray(masks)
-            if masks.ndim != 2:
-                raise ValueError(f"prediction masks must be [M, N], got shape {masks.shape}")
-            masks = sp.csr_matrix(masks != 0)
-        masks.eliminate_zeros()
-        labels = np.asarray(self.labels).reshape(-1)
-        if labels.size and not np.all(np.equal(np.mod(labels, 1), 0)):
-            raise ValueError("prediction label ids must be integers")
-        labels = labels.astype(np.int64)
-        scores = np.asarray(self.scores, dtype=np.float64).reshape(-1)
-        if not (masks.shape[0] == labels.shape[0] == scores.shape[0]):
-            raise ValueError(
-                f"{masks.shape[0]} prediction masks but {labels.shape[0]} labels and {scores.shape[0]} scores"
-            )
-        if not np.all(np.isfinite(scores)):
-            raise ValueError("prediction confidences must be finite")
-        object.__setattr__(self, "masks", masks)
-        object.__setattr__(self, "labels", labels)
-        object.__setattr__(self, "scores", scores)
-
-    def __len__(self) -> int:
-        return int(self.masks.shape[0])
-
-    @property
-    def num_points(self) -> int:
-        return int(self.masks.shape[1])
-
-    @classmethod
-    def empty(cls, num_points: int) -> "ScenePredictions":
-        return cls(sp.csr_matrix((0, int(num_points)), dtype=bool), np.zeros(0, np.int64), np.zeros(0))
-
-    @classmethod
-    def from_list(cls, items: Sequence[Tuple[np.ndarray, int, float]], num_points: int) -> "ScenePredictions":
-        """From ``[(mask [N], label_id, confidence), ...]``."""
-        if len(items) == 0:
-            return cls.empty(num_points)
-        rows = []
-        for mask, _, _ in items:
-            m = (
-                sp.csr_matrix(mask).reshape(1, -1)
-                if sp.issparse(mask)
-                else sp.csr_matrix(np.asarray(mask).reshape(1, -1) != 0)
-            )
-            if m.shape[1] != num_points:
-                raise ValueError(f"a prediction mask has {m.shape[1]} points, the ground truth {num_points}")
-            rows.append(m.astype(bool))
-        return cls(sp.vstack(rows, format="csr"), [it[1] for it in items], [it[2] for it in items])
-
-
-PredictionsLike = Union[ScenePredictions, Sequence[Tuple[np.ndarray, int, float]]]
-
-
-def as_predictions(predictions: Optional[PredictionsLike], num_points: int) -> ScenePredictions:
-    """``ScenePredictions`` from itself, a list of ``(mask, label_id, confidence)`` or ``None`` (no predictions)."""
-    if predictions is None:
-        return ScenePredictions.empty(num_points)
-    if isinstance(predictions, ScenePredictions):
-        preds = predictions
-    else:
-        preds = ScenePredictions.from_list(list(predictions), num_points)
-    if preds.num_points != num_points:
-        raise ValueError(f"prediction masks have {preds.num_points} points, the ground truth {num_points}")
-    return preds
+__all__ = ["OVERLAPS", "PredictionsLike", "ScenePredictions", "SceneMatches", "ap_matrix", "as_predictions",
+           "dense_to_csr", "evaluate_instances", "integrate_ap", "jsonable", "match_scene", "print_ap_table",
+           "summarise"]
 
 
 # --------------------------------------------------------------------------------------------------------------------
@@ -233,7 +153,8 @@ def match_scene(
 
     ``gt_ids`` [N] ints (label_id * 1000 + instance); ``predictions`` masks over the same N points; ``class_ids``
     the evaluated label ids (their order defines class indices); ``ignore`` [N] bool, points removed from ground truth
-    and predictions before evaluation. All predictions × ground-truth intersections come from one sparse product.
+    and predictions before evaluation. All predictions × ground-truth intersections are one ``bincount`` over
+    the masks' (prediction, point) entries keyed by (prediction, instance).
     """
     gt_ids = np.asarray(gt_ids)
     if gt_ids.ndim != 1:
@@ -242,13 +163,20 @@ def match_scene(
     num_points = gt_ids.shape[0]
     preds = as_predictions(predictions, num_points)
     masks = preds.masks
+    # Every (prediction, point) entry of the masks: its row and its point (CSR order; duplicates count, as in a
+    # product of the matrix).
+    entry_row = np.repeat(np.arange(masks.shape[0], dtype=np.int64), np.diff(masks.indptr))
+    entry_point = masks.indices.astype(np.int64, copy=False)
     if ignore is not None:
         ignore = np.asarray(ignore).reshape(-1)
         if ignore.shape[0] != num_points:
             raise ValueError(f"ignore mask has {ignore.shape[0]} points, the ground truth {num_points}")
-        keep = np.flatnonzero(~ignore.astype(bool))
+        kept_points = ~ignore.astype(bool)
+        keep = np.flatnonzero(kept_points)
         gt_ids = gt_ids[keep]
-        masks = masks[:, keep]
+        on_kept = kept_points[entry_point]
+        entry_row = entry_row[on_kept]
+        entry_point = (np.cumsum(kept_points) - 1)[entry_point[on_kept]]  # the point's index among the kept ones
     class_ids = np.asarray(class_ids, dtype=np.int64).reshape(-1)
     num_classes = class_ids.shape[0]
     class_sorter = np.argsort(class_ids, kind="stable")
@@ -278,18 +206,22 @@ def match_scene(
 
     # Predictions: evaluated label and at least min_region_size points; decreasing confidence (stable).
     pred_valid, pred_cls = class_index(preds.labels)
-    pred_count = np.diff(masks.indptr).astype(np.int64)
+    pred_count = np.bincount(entry_row, minlength=masks.shape[0]).astype(np.int64)
     kept = np.flatnonzero(pred_valid & (pred_count >= min_region_size))
     kept = kept[np.argsort(-preds.scores[kept], kind="stable")]
-    masks = masks[kept]
 
-    one_hot = sp.csr_matrix(
-        (np.ones(points.shape[0], np.int64), (points, col[points])), shape=(gt_ids.shape[0], num_gt)
-    )
-    intersection = np.asarray((masks.astype(np.int64) @ one_hot).todense(), dtype=np.int64).reshape(kept.size, num_gt)
+    # Intersections as counts of (kept prediction, ground-truth instance) keys over the entries on ground truth.
+    rank = np.full(masks.shape[0], -1, np.int64)
+    rank[kept] = np.arange(kept.size)
+    entry_rank = rank[entry_row]
+    counted = entry_rank >= 0
+    entry_rank, entry_point = entry_rank[counted], entry_point[counted]
+    on = on_gt[entry_point]
+    keys = entry_rank[on] * num_gt + col[entry_point[on]]
+    intersection = np.bincount(keys, minlength=kept.size * num_gt).astype(np.int64).reshape(kept.size, num_gt)
     pred_class = pred_cls[kept].astype(np.int64)
     intersection[pred_class[:, None] != inst_class[None, :]] = 0
-    pred_void = np.asarray(masks.astype(np.int64) @ void.astype(np.int64)).reshape(-1).astype(np.int64)
+    pred_void = np.bincount(entry_rank[void[entry_point]], minlength=kept.size).astype(np.int64)
     return SceneMatches(
         gt_ids=inst_ids,
         gt_class=inst_class.astype(np.int64),

@@ -16,23 +16,24 @@ docs/method.md#cameras, pixels docs/method.md#conventions.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Protocol, Tuple
+from typing import Callable, Dict, Iterator, List, Optional, Protocol, Sequence, Tuple, Union
 
 import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import progress_bar
+from nvsmask3d.data.depth import RawDepth
 from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpolate_poses_batched, project_points
 from nvsmask3d.nvs.prompts import (
     PromptBatch,
     PromptConfig,
-    build_prompts,
     interpolated_prompt_masks,
     object_pixel_masks,
-    view_maps,
 )
+from nvsmask3d.nvs.view_set import ViewSet
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
+from nvsmask3d.nvs.windows import WINDOW_ALIGN, object_windows, render_scene_windows  # noqa: F401 (re-exported)
 from nvsmask3d.settings.run import RunSettings
 
 
@@ -141,8 +142,10 @@ class SceneCameras:
     """Intrinsics at image_size."""
     image_size: Tuple[int, int]
     """(W, H) of the dataset images (all cameras share it)."""
-    depth: Float[Tensor, "c hd wd"]
-    """Depth per camera in metres, 0 = invalid (sensor depth read once, or rendered)."""
+    depth: Union[Float[Tensor, "c hd wd"], RawDepth]
+    """Depth per camera in metres, 0 = invalid (sensor depth read once, or rendered), or the sensor depth as the
+    files' 16-bit values (:class:`~nvsmask3d.data.depth.RawDepth`, half the memory), converted where it is read
+    with bit-identical metres."""
     frame_indices: Optional[Int[Tensor, " c"]] = None
     """Dataset frame number of every camera (time order for the top-k); None: camera order."""
     depth_K: Optional[Float[Tensor, "c 3 3"]] = None
@@ -154,7 +157,7 @@ class SceneCameras:
         assert self.points.ndim == 2 and self.points.shape[1] == 3, tuple(self.points.shape)
         assert self.c2w.shape == (C, 3, 4), tuple(self.c2w.shape)
         assert self.K.shape == (C, 3, 3), tuple(self.K.shape)
-        assert self.depth.ndim == 3 and self.depth.shape[0] == C, tuple(self.depth.shape)
+        assert len(self.depth.shape) == 3 and self.depth.shape[0] == C, tuple(self.depth.shape)
 
 
 @dataclass
@@ -181,12 +184,15 @@ class ObjectViews:
 def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsConfig) -> ObjectViews:
     """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once."""
     vis = config.visibility
+    # visibility_scores reads float metres: 16-bit depth is converted for this stage (the same scores).
+    depth = scene.depth.metres() if isinstance(scene.depth, RawDepth) else scene.depth
     scores = visibility_scores(
-        scene.points, masks, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
+        scene.points, masks, scene.c2w, scene.K, scene.image_size, depth, vis.delta, vis.max_elements,
         depth_K=scene.depth_K,
         progress=True,
         score=vis.score,
     )
+    del depth
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
     medians = torch.full((masks.shape[0], 3), float("nan"), dtype=scene.points.dtype, device=scene.points.device)
@@ -210,107 +216,14 @@ def _render_chunked(
     return {key: torch.cat([p[key] for p in parts]) for key in keys}
 
 
-#: Windows start on gsplat's 16-pixel tile grid where they can, so their pixels see the tiles of the full frame.
-WINDOW_ALIGN = 16
-
-
-def object_windows(object_alpha: Float[Tensor, "v h w 1"], threshold: float, align: int = WINDOW_ALIGN
-                   ) -> Int[Tensor, "v 4"]:
-    """(x0, y0, x1, y1) pixel windows (half-open, inside the image) holding every pixel whose object alpha is above
-    ``threshold``, grown outwards to multiples of ``align``; (0, 0, 0, 0) where a view has no such pixel. On CPU."""
-    a = view_maps(object_alpha, "object_alpha")
-    V, H, W = a.shape
-    inside = a > threshold
-    cols = inside.any(dim=1).to(torch.uint8)  # [v, W]
-    rows = inside.any(dim=2).to(torch.uint8)  # [v, H]
-    has = inside.flatten(1).any(dim=1)
-    # argmax returns the first maximum: the first and (on the flipped axis) the last covered column / row
-    x_first, x_last = cols.argmax(dim=1), W - 1 - cols.flip(1).argmax(dim=1)
-    y_first, y_last = rows.argmax(dim=1), H - 1 - rows.flip(1).argmax(dim=1)
-    x0 = torch.div(x_first, align, rounding_mode="floor") * align
-    y0 = torch.div(y_first, align, rounding_mode="floor") * align
-    x1 = torch.clamp(torch.div(x_last + align, align, rounding_mode="floor") * align, max=W)
-    y1 = torch.clamp(torch.div(y_last + align, align, rounding_mode="floor") * align, max=H)
-    windows = torch.stack([x0, y0, x1, y1], dim=1)
-    return torch.where(has[:, None], windows, torch.zeros_like(windows)).cpu()
-
-
-def render_scene_windows(
-    render: RenderFn, c2w: Float[Tensor, "v 3 4"], K: Float[Tensor, "v 3 3"], W: int, H: int,
-    windows: Int[Tensor, "v 4"], chunk: int,
-) -> Dict[str, Tensor]:
-    """Full-scene depth and alpha [v, H, W, 1] rendered only inside each view's window (0 elsewhere).
-
-    Views are rendered ``chunk`` at a time at the chunk's largest window size (largest windows first, so a chunk's
-    windows are alike); a window is a camera whose principal point is moved by the window's corner, shifted left /
-    up where the chunk's size would run past the image."""
-    V = c2w.shape[0]
-    ww, hh = windows[:, 2] - windows[:, 0], windows[:, 3] - windows[:, 1]
-    live = torch.nonzero((ww > 0) & (hh > 0)).flatten()
-    order = live[torch.argsort(ww[live] * hh[live], descending=True, stable=True)]
-    out: Dict[str, Tensor] = {}
-    for i in range(0, order.numel(), chunk):
-        idx = order[i : i + chunk]
-        w, h = int(ww[idx].max()), int(hh[idx].max())
-        x0 = torch.clamp(windows[idx, 0], max=W - w)
-        y0 = torch.clamp(windows[idx, 1], max=H - h)
-        dev_idx = idx.to(c2w.device)
-        Kw = K[dev_idx].clone()
-        Kw[:, 0, 2] -= x0.to(Kw)
-        Kw[:, 1, 2] -= y0.to(Kw)
-        part = render(c2w[dev_idx], Kw, w, h, None, depth_only=True)
-        if not out:
-            out = {k: part[k].new_zeros((V, H, W, 1)) for k in ("depth", "alpha")}
-        for j, (v, xs, ys) in enumerate(zip(idx.tolist(), x0.tolist(), y0.tolist())):
-            for k in out:
-                out[k][v, ys : ys + h, xs : xs + w] = part[k][j]
-    if not out:  # no view shows its object: nothing to render
-        out = {k: torch.zeros((V, H, W, 1), device=c2w.device) for k in ("depth", "alpha")}
-    return out
+def _depth_maps(depth: Union[Tensor, RawDepth], cams: Tensor) -> Tensor:
+    """Float metres of cameras ``cams``' depth maps (16-bit depth converted for these maps only)."""
+    cams = cams.to(depth.device)
+    return depth.metres(cams) if isinstance(depth, RawDepth) else depth[cams]
 
 
 def _as_float_image(image: Tensor) -> Tensor:
     return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
-
-
-@dataclass
-class _ViewSet:
-    """The views of one or more proposals, ready for :func:`build_prompts`."""
-
-    images: List[Tensor]
-    masks: List[Tensor]
-    object_images: List[Tensor]
-    object_masks: List[Tensor]
-    is_interpolated: List[Tensor]
-    instance: List[Tensor]
-    camera: List[Tensor]
-
-    @classmethod
-    def empty(cls) -> "_ViewSet":
-        return cls([], [], [], [], [], [], [])
-
-    def add(self, images, masks, object_images, object_masks, interpolated: bool, instance: int, camera) -> None:
-        n = images.shape[0]
-        dev = images.device
-        self.images.append(images)
-        self.masks.append(masks)
-        self.object_images.append(object_images)
-        self.object_masks.append(object_masks)
-        self.is_interpolated.append(torch.full((n,), interpolated, dtype=torch.bool, device=dev))
-        self.instance.append(torch.full((n,), instance, dtype=torch.long, device=dev))
-        self.camera.append(camera.to(dev))
-
-    def prompts(self, config: PromptConfig) -> PromptBatch:
-        return build_prompts(
-            torch.cat(self.images),
-            torch.cat(self.masks),
-            torch.cat(self.is_interpolated),
-            torch.cat(self.instance),
-            torch.cat(self.camera),
-            config,
-            object_images=torch.cat(self.object_images),
-            object_masks=torch.cat(self.object_masks),
-        )
 
 
 class _Stages:
@@ -323,24 +236,36 @@ class _Stages:
         self.dev = scene.points.device
         self.W, self.H = int(scene.image_size[0]), int(scene.image_size[1])
 
-    def reference(self, m: int, out: _ViewSet) -> None:
-        """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
+    def reference_masks(self, m: int, pts: Optional[Tensor] = None, ref: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+        """(dataset cameras [k_m] on the device, pixel masks [k_m, H, W] of the projected depth-validated points)
+        of proposal m's reference views; ``pts`` (its points) and ``ref`` (its top-k cameras) when known."""
         scene, cfg = self.scene, self.config
-        pts = scene.points[self.masks[m].to(self.dev)]
-        ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
+        if pts is None:
+            pts = scene.points[self.masks[m].to(self.dev)]
+        if ref is None:
+            ref = self.views.top_k.views[m][self.views.top_k.valid[m]]  # [k_m] dataset cameras
+        ref = ref.to(scene.c2w.device)
         visible = visible_points(
-            pts, scene.c2w[ref], scene.K[ref], scene.image_size, self.depth[ref.to(self.depth.device)],
+            pts, scene.c2w[ref], scene.K[ref], scene.image_size, _depth_maps(self.depth, ref),
             cfg.visibility.delta, max_elements=cfg.visibility.max_elements,
             depth_K=None if scene.depth_K is None else scene.depth_K[ref],
         )
         uv, _ = project_points(pts, scene.c2w[ref], scene.K[ref])
-        ref_masks = object_pixel_masks(uv, visible, self.H, self.W)
+        return ref, object_pixel_masks(uv, visible, self.H, self.W)
+
+    def refined(self, images: Tensor, ref_masks: Tensor) -> Tensor:
+        """The reference masks refined by SAM (the projected mask kept where SAM returns nothing)."""
+        sam_masks, _ = self.refiner.refine(images, ref_masks)
+        sam_masks = sam_masks.to(self.dev)
+        found = sam_masks.flatten(1).any(dim=1)
+        return torch.where(found[:, None, None], sam_masks, ref_masks)
+
+    def reference(self, m: int, out: ViewSet) -> None:
+        """Reference views of proposal m: the dataset images; the masks of the projected depth-validated points."""
+        ref, ref_masks = self.reference_masks(m)
         ref_images = self.image(ref)
         if self.refiner is not None:
-            sam_masks, _ = self.refiner.refine(ref_images, ref_masks)
-            sam_masks = sam_masks.to(self.dev)
-            found = sam_masks.flatten(1).any(dim=1)
-            ref_masks = torch.where(found[:, None, None], sam_masks, ref_masks)
+            ref_masks = self.refined(ref_images, ref_masks)
         out.add(ref_images, ref_masks, ref_images, ref_masks, False, m, ref)
 
     @property
@@ -360,6 +285,7 @@ class _Stages:
         if not _object_render_needed(self.config.prompts):
             return {}
         interp = self.views.interpolated
+        rows = rows.to(interp.poses.device)
         return _render_chunked(self.render, interp.poses[rows], self.views.interpolated_K[rows], self.W, self.H,
                                self.masks[m].to(self.dev), self.config.render_chunk)
 
@@ -371,6 +297,7 @@ class _Stages:
         keys = _scene_render_keys(cfg.prompts)
         if not keys:
             return {}
+        rows = rows.to(interp.poses.device)
         c2w, K = interp.poses[rows], self.views.interpolated_K[rows]
         if self.windowed:
             windows = torch.cat([object_windows(a, cfg.prompts.alpha_threshold) for a in object_alphas])
@@ -378,14 +305,17 @@ class _Stages:
         return _render_chunked(self.render, c2w, K, self.W, self.H, None, cfg.render_chunk, keys)
 
     def interpolated(self, m: int, rows: Tensor, full: Dict[str, Tensor], obj: Dict[str, Tensor],
-                     out: _ViewSet) -> None:
+                     out: ViewSet, pts: Optional[Tensor] = None) -> None:
         """Interpolated views ``rows`` of proposal m, given their full-scene and object-only renders: the masks
-        (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views."""
+        (:func:`~nvsmask3d.nvs.prompts.interpolated_prompt_masks`) and the views; ``pts``: its points, when known."""
         pcfg, dev = self.config.prompts, self.dev
+        rows = rows.to(self.views.interpolated.poses.device)
         c2w_i, K_i = self.views.interpolated.poses[rows], self.views.interpolated_K[rows]
         extra = {}
         if _points_needed(pcfg):
-            extra["uv"], extra["z"] = project_points(self.scene.points[self.masks[m].to(dev)], c2w_i, K_i)
+            if pts is None:
+                pts = self.scene.points[self.masks[m].to(dev)]
+            extra["uv"], extra["z"] = project_points(pts, c2w_i, K_i)
         int_masks = interpolated_prompt_masks(
             pcfg,
             H=self.H,
@@ -439,7 +369,8 @@ def build_view_prompts(
     progress: bool = True,
     refiner=None,
 ) -> PromptBatch:
-    """Stage 4: the prompt images of every proposal's reference and interpolated views.
+    """Stage 4: the prompt images of every proposal's reference and interpolated views, in one batch (the
+    concatenation of :func:`iter_view_prompts`' batches).
 
     ``PromptBatch.camera`` indexes the dataset cameras for reference views and ``views.interpolated.poses`` for
     interpolated views (``is_interpolated`` says which). Proposals without views contribute nothing; views the
@@ -459,18 +390,33 @@ def build_view_prompts(
         refiner: optional SAM refiner (``nvsmask3d.nvs.sam.SamRefiner``): reference-view masks become SAM's mask
             prompted from the projected 3D mask (the projected mask is kept where SAM returns nothing).
     """
+    batches = list(iter_view_prompts(scene, masks, views, render, load_image, config, progress, refiner))
+    if not batches:
+        return PromptBatch.empty(config.prompts.clip_size, device=scene.points.device)
+    return PromptBatch.cat(batches)
+
+
+def iter_view_prompts(
+    scene: SceneCameras,
+    masks: Bool[Tensor, "m n"],
+    views: ObjectViews,
+    render: Optional[RenderFn],
+    load_image: ImageLoader,
+    config: ViewsConfig,
+    progress: bool = True,
+    refiner=None,
+) -> Iterator[PromptBatch]:
+    """:func:`build_view_prompts` one batch per group of proposals (at most ``config.group_views`` interpolated
+    views; one proposal on the straightforward path), in increasing proposal order: concatenated, they are its
+    batch. A consumer that encodes and frees each batch holds one group's prompts at a time (the streamed
+    evaluation, :func:`nvsmask3d.eval.labelling.scene_features`). Same arguments."""
     W, H = int(scene.image_size[0]), int(scene.image_size[1])
     interp = views.interpolated
     if interp.poses.shape[0] > 0 and render is None:
         raise ValueError("interpolated views need a renderer (the trained model's render_poses)")
     todo = torch.nonzero(views.has_views).flatten().tolist()
-    if config.batched:
-        batches = _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
-    else:
-        batches = _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
-    if not batches:
-        return PromptBatch.empty(config.prompts.clip_size, device=scene.points.device)
-    return PromptBatch.cat(batches)
+    path = _batched if config.batched else _one_by_one
+    yield from path(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H)
 
 
 def _checked(img: Tensor, c: int, W: int, H: int) -> Tensor:
@@ -479,7 +425,8 @@ def _checked(img: Tensor, c: int, W: int, H: int) -> Tensor:
     return img
 
 
-def _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+def _one_by_one(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H
+                ) -> Iterator[PromptBatch]:
     """The straightforward path: each proposal on its own, images loaded on first use."""
     dev = scene.points.device
     image_cache: Dict[int, Tensor] = {}
@@ -492,30 +439,47 @@ def _one_by_one(scene, masks, views, render, load_image, config, progress, refin
 
     stages = _Stages(scene, masks, views, render, config, refiner, image, scene.depth)
     interp = views.interpolated
-    batches: List[PromptBatch] = []
     with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for m in todo:
-            out = _ViewSet.empty()
+            out = ViewSet.empty()
             stages.reference(m, out)
             rows = torch.nonzero(interp.instance == m).flatten()
             if rows.numel() > 0:
                 obj = stages.object_render(m, rows)
                 stages.interpolated(m, rows, stages.scene_render(rows, [obj.get("alpha")]), obj, out)
-            batches.append(out.prompts(config.prompts))
             bar.advance(task)
-    return batches
+            yield out.prompts(config.prompts)
 
 
-def _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H) -> List[PromptBatch]:
+def proposal_groups(sizes: Sequence[int], group_views: int) -> List[List[int]]:
+    """Consecutive positions of ``sizes`` (each proposal's interpolated views) in groups of at most
+    ``group_views`` views (a proposal with more views is a group of its own)."""
+    groups: List[List[int]] = []
+    n_group = 0
+    for i, n in enumerate(sizes):
+        if not groups or n_group + n > group_views:
+            groups.append([])
+            n_group = 0
+        groups[-1].append(i)
+        n_group += n
+    return groups
+
+
+def _batched(scene, masks, views, render, load_image, config, progress, refiner, todo, W, H
+             ) -> Iterator[PromptBatch]:
     """The batched path: images decoded once (in parallel) into a uint8 tensor on the device; proposals in groups
-    of at most ``config.group_views`` interpolated views, whose full-scene renders share calls; one
-    :func:`build_prompts` per group."""
+    of at most ``config.group_views`` interpolated views, whose full-scene renders share calls; per group, the
+    proposals' points gathered once, reference prompts cropped straight from the uint8 images (only the crops are
+    converted to float) and one :func:`build_prompts` for the reference and one for the interpolated views."""
     from concurrent.futures import ThreadPoolExecutor
 
     dev = scene.points.device
     interp = views.interpolated
-    needed = torch.unique(views.top_k.views[views.has_views][views.top_k.valid[views.has_views]]).tolist()
+    # What the host needs is read once: every proposal's reference cameras and interpolated rows.
+    top_views, top_valid = views.top_k.views.cpu(), views.top_k.valid.cpu()
+    ref_of = {m: top_views[m][top_valid[m]] for m in todo}
+    needed = torch.unique(torch.cat([ref_of[m] for m in todo])).tolist() if todo else []
     slot = torch.full((scene.c2w.shape[0],), -1, dtype=torch.long)
     slot[torch.as_tensor(needed, dtype=torch.long)] = torch.arange(len(needed))
     with ThreadPoolExecutor(max_workers=config.image_workers) as pool:
@@ -528,42 +492,62 @@ def _batched(scene, masks, views, render, load_image, config, progress, refiner,
     if stack is not None and stack.numel() * stack.element_size() <= config.image_cache_bytes:
         stack = stack.to(dev)
 
-    def image(cams: Tensor) -> Tensor:
+    def image(cams: Tensor) -> Tensor:  # float images of cameras (SAM's input)
         return _as_float_image(stack[slot[cams.cpu()].to(stack.device)].to(dev))
 
     depth = scene.depth.to(dev)  # read once onto the device
     stages = _Stages(scene, masks, views, render, config, refiner, image, depth)
-    rows_of = {m: torch.nonzero(interp.instance == m).flatten() for m in todo}
-    groups: List[List[int]] = []
-    n_group = 0
-    for m in todo:
-        n = int(rows_of[m].numel())
-        if not groups or n_group + n > config.group_views:
-            groups.append([])
-            n_group = 0
-        groups[-1].append(m)
-        n_group += n
-    batches: List[PromptBatch] = []
+    instance = interp.instance.cpu()
+    order = torch.argsort(instance, stable=True)
+    num_rows = torch.bincount(instance, minlength=masks.shape[0]).tolist() if instance.numel() else [0] * len(masks)
+    starts = [0]
+    for n in num_rows:
+        starts.append(starts[-1] + n)
+    rows_of = {m: order[starts[m] : starts[m + 1]] for m in todo}  # host indices, increasing
+    groups = [[todo[i] for i in g] for g in proposal_groups([num_rows[m] for m in todo], config.group_views)]
     with progress_bar("views and prompts", unit="proposals", disable=not progress) as bar:
         task = bar.add_task("prompts", total=len(todo))
         for group in groups:
+            # Each proposal's points, gathered once for the group (one read of their counts).
+            group_masks = masks[torch.as_tensor(group, device=masks.device)]
+            point_ids = torch.nonzero(group_masks)[:, 1].to(scene.points.device)
+            sizes = group_masks.sum(dim=1).tolist()
+            del group_masks
+            pts_of, o = {}, 0
+            for m, n in zip(group, sizes):
+                pts_of[m] = scene.points[point_ids[o : o + n]]
+                o += n
+            del point_ids
             # Object renders first (their windows bound the scene renders), then the group's scene renders in
             # shared calls.
-            with_views = [m for m in group if rows_of[m].numel() > 0]
+            with_views = [m for m in group if num_rows[m] > 0]
             objs = {m: stages.object_render(m, rows_of[m]) for m in with_views}
             full = {}
             if with_views:
                 all_rows = torch.cat([rows_of[m] for m in with_views])
                 full = stages.scene_render(all_rows, [objs[m].get("alpha") for m in with_views])
-            out = _ViewSet.empty()
+            on_device = stack.device == torch.device(dev)
+            out = ViewSet.empty(stack if on_device else None)
+            group_refs = []
             offset = 0
             for m in group:
-                stages.reference(m, out)
+                ref, ref_masks = stages.reference_masks(m, pts_of[m], ref_of[m])
+                if refiner is not None:
+                    ref_masks = stages.refined(image(ref_of[m]), ref_masks)
+                group_refs.append((m, ref, ref_masks))
                 r = rows_of[m]
                 if r.numel() > 0:
                     part = {k: v[offset : offset + r.numel()] for k, v in full.items()}
                     offset += r.numel()
-                    stages.interpolated(m, r, part, objs.pop(m), out)
+                    stages.interpolated(m, r, part, objs.pop(m), out, pts=pts_of[m])
                 bar.advance(task)
-            batches.append(out.prompts(config.prompts))
-    return batches
+            if not on_device:  # the images stay in host memory: the group's images copied over, once each
+                used = torch.unique(torch.cat([slot[ref_of[m]] for m, _, _ in group_refs]))
+                out.source = stack[used].to(dev)
+                local = torch.full((len(needed),), -1, dtype=torch.long)
+                local[used] = torch.arange(used.numel())
+            for m, ref, ref_masks in group_refs:
+                index = slot[ref_of[m]] if on_device else local[slot[ref_of[m]]]
+                out.add_reference(index, ref_masks, m, ref)
+            del full, objs, pts_of, group_refs
+            yield out.prompts(config.prompts)
