@@ -67,9 +67,12 @@ class NVSMask3DModelConfig(SplatfactoModelConfig):
     tile_size: int = 8
     """Rasterizer tile size in pixels (gsplat's, and the torch rasterizer's same tile rule); 8 trains about 10 %
     faster than gsplat's default 16 on an H100."""
+    fused_loss: bool = True
+    """The image loss as one function with a written-out backward (:mod:`nvsmask3d.render.image_loss`); False:
+    splatfacto's expression through autograd, with the stacked SSIM (the same values)."""
     compile_loss: bool = True
-    """On CUDA, ``torch.compile`` the image loss's elementwise parts (the same function; eager when compiling is
-    unavailable)."""
+    """On CUDA, ``torch.compile`` the fused image loss's elementwise parts (the same function; eager when compiling
+    is unavailable)."""
 
     def validate(self) -> None:
         """One line for an option outside its range (the opacity is stored as its logit, the scale as its log)."""
@@ -437,7 +440,12 @@ class NVSMask3DModel(SplatfactoModel):
             assert mask.shape[:2] == gt_img.shape[:2] == pred_img.shape[:2]
             gt_img = gt_img * mask
             pred_img = pred_img * mask
-        main_loss = self.image_loss(pred_img, gt_img)
+        if self.config.fused_loss:
+            main_loss = self.image_loss(pred_img, gt_img)
+        else:  # splatfacto's expression
+            l1 = torch.abs(gt_img - pred_img).mean()
+            ssim = self.ssim(gt_img.permute(2, 0, 1)[None, ...], pred_img.permute(2, 0, 1)[None, ...])
+            main_loss = (1 - self.config.ssim_lambda) * l1 + self.config.ssim_lambda * (1 - ssim)
         if self.config.use_scale_regularization and self.step % 10 == 0:
             scale_exp = torch.exp(self.scales)
             # splatfacto's expression; the ratio bound is a CPU scalar tensor, which CUDA kernels take as an argument

@@ -23,7 +23,7 @@ from torch import Tensor
 
 from nvsmask3d.console import CONSOLE, UserInputError, exception_line
 from nvsmask3d.data.benchmark_io import read_ids
-from nvsmask3d.data.depth import sensor_depth
+from nvsmask3d.data.depth import sensor_depth_raw
 from nvsmask3d.data.io import read_ply_points
 from nvsmask3d.data.proposals import Proposals, filter_proposals, load_proposals, proposals_from_ground_truth
 from nvsmask3d.data.run_config_yaml import MAX_BYTES, load_run_config_text
@@ -289,7 +289,7 @@ def trained_scene_from_pipeline(
     if depth_source is None:
         depth_source = "sensor" if meta.has_sensor_depth else "rendered"
     if depth_source == "sensor":
-        depth = sensor_depth(meta, num_cameras=len(cams))
+        depth = sensor_depth_raw(meta, num_cameras=len(cams))  # 16-bit, as stored: converted where read
     else:
         CONSOLE.print("Depth: rendered from the trained Gaussians")
 

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from nvsmask3d.console import progress_bar
 from nvsmask3d.data.depth import RawDepth
+from nvsmask3d.data.proposal_index import ProposalMasks, as_index
 from nvsmask3d.nvs.cameras import InterpolatedPoses, geometric_median, interpolate_poses_batched, project_points
 from nvsmask3d.nvs.prompts import (
     PromptBatch,
@@ -181,23 +182,24 @@ class ObjectViews:
         return self.top_k.valid.any(dim=1)
 
 
-def select_views(scene: SceneCameras, masks: Bool[Tensor, "m n"], config: ViewsConfig) -> ObjectViews:
-    """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once."""
+def select_views(scene: SceneCameras, masks: ProposalMasks, config: ViewsConfig) -> ObjectViews:
+    """Stages 1–3: visibility scores, top-k, medians and interpolated poses for all proposals at once.
+
+    ``masks``: [M, N] bool, or the proposals' index lists (what the scene's proposals hold: no dense masks)."""
     vis = config.visibility
-    # visibility_scores reads float metres: 16-bit depth is converted for this stage (the same scores).
-    depth = scene.depth.metres() if isinstance(scene.depth, RawDepth) else scene.depth
-    scores = visibility_scores(
-        scene.points, masks, scene.c2w, scene.K, scene.image_size, depth, vis.delta, vis.max_elements,
+    index = as_index(masks).to(scene.points.device)
+    scores = visibility_scores(  # 16-bit depth is converted chunk by chunk where it is read (the same metres)
+        scene.points, index, scene.c2w, scene.K, scene.image_size, scene.depth, vis.delta, vis.max_elements,
         depth_K=scene.depth_K,
         progress=True,
         score=vis.score,
     )
-    del depth
     top = top_k_views(scores, vis.top_k, scene.frame_indices)
     has = top.valid.any(dim=1)
-    medians = torch.full((masks.shape[0], 3), float("nan"), dtype=scene.points.dtype, device=scene.points.device)
+    medians = torch.full((index.num_proposals, 3), float("nan"), dtype=scene.points.dtype,
+                         device=scene.points.device)
     if bool(has.any()):
-        medians[has] = geometric_median(scene.points, masks[has].to(scene.points.device))
+        medians[has] = geometric_median(scene.points, index.subset(has))
     views = top.views.clamp_min(0)  # −1 (no view) → 0, masked out by `valid` below
     ref_c2w = scene.c2w[views]  # [M, k, 3, 4]
     safe_medians = torch.where(has[:, None], medians, torch.zeros_like(medians))

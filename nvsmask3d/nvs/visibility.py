@@ -52,6 +52,7 @@ from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from nvsmask3d.console import progress_bar
+from nvsmask3d.data.depth import RawDepth, depth_to_metres
 from nvsmask3d.data.intrinsics import scale_intrinsics
 from nvsmask3d.data.proposal_index import ProposalIndex, ProposalMasks, as_index
 from nvsmask3d.nvs.cameras import project_points
@@ -179,9 +180,23 @@ def _check_cameras(c2w: Tensor, K: Tensor) -> int:
     return c
 
 
-def _check_depth(depth: Tensor, c: int) -> Tuple[int, int]:
-    if depth.ndim != 3 or depth.shape[0] != c:
+DepthMaps = Union[Float[Tensor, "c hd wd"], RawDepth]
+"""Depth in metres, or the files' 16-bit values (:class:`~nvsmask3d.data.depth.RawDepth`: half the memory),
+converted chunk by chunk where they are read (the same float32 metres)."""
+
+
+def _depth_chunk(depth: DepthMaps, c0: int, c1: int, device: torch.device) -> Tensor:
+    """float32 (or the given float) metres of cameras c0..c1 on ``device``."""
+    if isinstance(depth, RawDepth):
+        return depth_to_metres(depth.values[c0:c1].to(device), depth.unit_scale)
+    return depth[c0:c1].to(device)
+
+
+def _check_depth(depth: DepthMaps, c: int) -> Tuple[int, int]:
+    if len(depth.shape) != 3 or depth.shape[0] != c:
         raise ValueError(f"depth must be [C, Hd, Wd] with C = {c} cameras, got {tuple(depth.shape)}")
+    if isinstance(depth, RawDepth):
+        return int(depth.shape[2]), int(depth.shape[1])
     if not depth.dtype.is_floating_point:
         raise ValueError(f"depth must be floating point metres (0 = invalid), got {depth.dtype}")
     return int(depth.shape[2]), int(depth.shape[1])
@@ -230,7 +245,7 @@ def visible_points(
     c2w: Float[Tensor, "c 3 4"],
     K: Float[Tensor, "c 3 3"],
     image_size: Tuple[int, int],
-    depth: Float[Tensor, "c hd wd"],
+    depth: DepthMaps,
     delta: float,
     *,
     max_elements: Optional[int] = AUTO,
@@ -277,7 +292,7 @@ def visible_points(
     pc, cc = _chunk_sizes(n, c, 1, _budget(max_elements, dev), None, None)
     for c0 in range(0, c, cc):
         c1 = min(c, c0 + cc)
-        d = depth[c0:c1].to(dev)
+        d = _depth_chunk(depth, c0, c1, dev)
         for p0 in range(0, n, pc):
             p1 = min(n, p0 + pc)
             out[c0:c1, p0:p1] = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
@@ -320,7 +335,7 @@ def visibility_scores(
     c2w: Float[Tensor, "c 3 4"],
     K: Float[Tensor, "c 3 3"],
     image_size: Tuple[int, int],
-    depth: Float[Tensor, "c hd wd"],
+    depth: DepthMaps,
     delta: float,
     max_elements: Optional[int] = AUTO,
     *,
@@ -426,7 +441,7 @@ def visibility_scores(
             if block_at != p0:  # the point chunk's proposal columns as a 0/1 float matrix [M, p]
                 block, block_at = masks[:, union[p0:p1]].to(torch.float32), p0
             if depth_at != c0:
-                d, depth_at = depth[c0:c1].to(dev), c0
+                d, depth_at = _depth_chunk(depth, c0, c1, dev), c0
             pixels: Optional[List[Tensor]] = [] if score == "pixels" else None
             vis = _visible_chunk(pts[p0:p1], c2w_[c0:c1], K_[c0:c1], w, h, d, delta,
                                  None if Kd is None else Kd[c0:c1], pixels)  # [c, p]
@@ -498,7 +513,7 @@ def _sparse_scores(
             span = c1 - c0
             last_of_cameras = i + 1 == len(chunks) or chunks[i + 1][0] != c0
             if depth_at != c0:
-                d, depth_at = depth[c0:c1].to(dev), c0
+                d, depth_at = _depth_chunk(depth, c0, c1, dev), c0
                 if score == "points":
                     vis_t = torch.zeros((nu, span), dtype=exact, device=dev)
             pixels: Optional[List[Tensor]] = [] if score == "pixels" else None

@@ -64,12 +64,15 @@ def gaussian_filter(x: Tensor) -> Tensor:
 
 def gaussian_filter_transposed(y: Tensor, height: int, width: int) -> Tensor:
     """The adjoint of :func:`gaussian_filter` for an input of size (height, width): [B, G, h, w] -> [B, G, H, W]."""
+    # The window is symmetric, so the adjoint of a valid correlation is the full correlation: the same depthwise
+    # conv2d with WIN_SIZE - 1 zeros of padding (cuDNN's fast depthwise forward kernel; its transposed
+    # convolution was measured three times slower on an H100).
     w = _weights(y.device, y.dtype, y.shape[1])
     out = y
     if width >= WIN_SIZE:
-        out = F.conv_transpose2d(out, w, groups=y.shape[1])
+        out = F.conv2d(out, w, padding=(0, WIN_SIZE - 1), groups=y.shape[1])
     if height >= WIN_SIZE:
-        out = F.conv_transpose2d(out, w.transpose(2, 3), groups=y.shape[1])
+        out = F.conv2d(out, w.transpose(2, 3), padding=(WIN_SIZE - 1, 0), groups=y.shape[1])
     return out
 
 
