@@ -68,11 +68,12 @@ class NVSMask3DModelConfig(SplatfactoModelConfig):
     """Rasterizer tile size in pixels (gsplat's, and the torch rasterizer's same tile rule); 8 trains about 10 %
     faster than gsplat's default 16 on an H100."""
     fused_loss: bool = True
-    """The image loss as one function with a written-out backward (:mod:`nvsmask3d.render.image_loss`); False:
-    splatfacto's expression through autograd, with the stacked SSIM (the same values)."""
-    compile_loss: bool = True
+    """The image loss as one function with a written-out backward (:mod:`nvsmask3d.render.image_loss`, the same
+    values, no host sync); False: splatfacto's expression through autograd with the stacked SSIM (faster alone, 2.9
+    against 3.7 ms forward and backward at 1200x680 on an H100, but it waits for the GPU once a step)."""
+    compile_loss: bool = False
     """On CUDA, ``torch.compile`` the fused image loss's elementwise parts (the same function; eager when compiling
-    is unavailable)."""
+    is unavailable). Off by default: it measured no faster on an H100 and costs a few seconds of compiling."""
 
     def validate(self) -> None:
         """One line for an option outside its range (the opacity is stored as its logit, the scale as its log)."""

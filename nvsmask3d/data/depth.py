@@ -137,8 +137,10 @@ class RawDepth:
     def metres(self, index: Union[slice, Tensor, int, None] = None) -> Float[Tensor, "k hd wd"]:
         """float32 metres of the maps ``index`` selects (all when None), on the maps' device: exactly
         :func:`load_depth_maps`' values."""
-        raw = self.values if index is None else self.values[index]
-        return depth_to_metres(raw, self.unit_scale)
+        if index is None:
+            return depth_to_metres(self.values, self.unit_scale)
+        # CUDA has no gather kernels for uint16: gather the same bits as int16
+        return depth_to_metres(self.values.view(torch.int16)[index].view(torch.uint16), self.unit_scale)
 
 
 def depth_to_metres(raw: UInt16[Tensor, "..."], unit_scale: float) -> Float[Tensor, "..."]:
@@ -146,7 +148,9 @@ def depth_to_metres(raw: UInt16[Tensor, "..."], unit_scale: float) -> Float[Tens
     :func:`load_depth_maps` computes (bit-identical), on the values' device. 0 stays 0 (no measurement)."""
     if raw.dtype != torch.uint16:
         raise ValueError(f"depth_to_metres: expected uint16 stored values, got {raw.dtype}")
-    return raw.to(torch.float32) * torch.tensor(unit_scale, dtype=torch.float32, device=raw.device)
+    # uint16 -> int32 through the int16 bits (CUDA lacks most uint16 kernels): exact, as every value is an integer
+    value = raw.view(torch.int16).to(torch.int32).bitwise_and_(0xFFFF).to(torch.float32)
+    return value * torch.tensor(unit_scale, dtype=torch.float32, device=raw.device)
 
 
 def load_raw_depth_maps(
