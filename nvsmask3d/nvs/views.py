@@ -31,6 +31,7 @@ from nvsmask3d.nvs.prompts import (
     PromptConfig,
     interpolated_prompt_masks,
     object_pixel_masks,
+    unit_float,
 )
 from nvsmask3d.nvs.view_set import ViewSet
 from nvsmask3d.nvs.visibility import TopKViews, VisibilityConfig, top_k_views, visibility_scores, visible_points
@@ -225,7 +226,7 @@ def _depth_maps(depth: Union[Tensor, RawDepth], cams: Tensor) -> Tensor:
 
 
 def _as_float_image(image: Tensor) -> Tensor:
-    return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
+    return unit_float(image) if image.dtype == torch.uint8 else image.float()
 
 
 class _Stages:

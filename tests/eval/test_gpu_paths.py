@@ -20,7 +20,7 @@ pytestmark = [
 #: Largest difference allowed between the two paths' prompt images (0..1 floats). The paths render the same
 #: Gaussians at the same poses; the batched path renders the occlusion depth only inside each object's window,
 #: aligned to gsplat's 16-pixel tiles, so every pixel sees the same Gaussians in the same order.
-PROMPT_ATOL = 0.0
+PROMPT_ATOL = 0.0  # uint8 pixels are divided by 255 as an IEEE division on every device (prompts.unit_float)
 
 
 @pytest.fixture(scope="module")

@@ -54,7 +54,15 @@ from nvsmask3d.nvs.prompts.kinds import (
     kind_code,
     prompt_kind,
 )
-from nvsmask3d.nvs.prompts.masks import box_wh, close_mask, mask_boxes, object_pixel_masks, pixel_index, view_maps
+from nvsmask3d.nvs.prompts.masks import (
+    box_wh,
+    close_mask,
+    mask_boxes,
+    object_pixel_masks,
+    pixel_index,
+    unit_float,
+    view_maps,
+)
 from nvsmask3d.nvs.prompts.occlusion import (
     interpolated_prompt_masks,
     interpolated_view_masks,
@@ -65,6 +73,7 @@ from nvsmask3d.nvs.prompts.occlusion import (
 )
 
 __all__ = [
+    "unit_float",
     "DEFAULT_MAX_CHUNK_BYTES",
     "KIND_BLUR",
     "KIND_CROP",

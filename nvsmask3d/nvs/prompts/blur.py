@@ -20,7 +20,7 @@ from torch import Tensor
 
 from nvsmask3d.nvs.prompts.batch import views_per_chunk
 from nvsmask3d.nvs.prompts.crops import ClipInput, crop_and_resize, gather_patches
-from nvsmask3d.nvs.prompts.masks import box_wh, close_mask
+from nvsmask3d.nvs.prompts.masks import box_wh, close_mask, unit_float
 
 
 class BlurSettings(Protocol):
@@ -149,7 +149,7 @@ def blur_prompts(
         sel = order[c0 : c0 + step]
         img_patch, ox, oy = gather_patches(flat_img, img_of[sel], region[sel], H, W)
         if not images.dtype.is_floating_point:  # only the patch is converted, as the whole image would be
-            img_patch = img_patch.to(out_dtype) / 255.0
+            img_patch = unit_float(img_patch, out_dtype)
         mask_patch, _, _ = gather_patches(flat_mask, idx[sel], region[sel], H, W)
         closed = close_mask(mask_patch[..., 0], config.closing_kernel, max_chunk_bytes=config.max_chunk_bytes)
         blurred = blur_reverse_mask(img_patch, closed, config.blur_kernel, config.blur_sigma)

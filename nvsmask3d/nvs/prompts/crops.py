@@ -32,7 +32,7 @@ from jaxtyping import Float, Int
 from torch import Tensor
 
 from nvsmask3d.nvs.prompts.batch import DEFAULT_MAX_CHUNK_BYTES
-from nvsmask3d.nvs.prompts.masks import box_wh
+from nvsmask3d.nvs.prompts.masks import box_wh, unit_float
 
 _MAX_SUPERSAMPLE = 8
 
@@ -235,9 +235,8 @@ def _crop_chunk(
     c = boxes.shape[0]
     patch, ox, oy = gather_patches(flat, img, boxes, H, W, patch_hw)
     hm, wm = patch.shape[1], patch.shape[2]
-    patch = patch.to(dtype)  # only the crop's pixels are converted (uint8 images stay uint8)
-    if not flat.dtype.is_floating_point:
-        patch = patch / 255.0
+    # only the crop's pixels are converted (uint8 images stay uint8)
+    patch = patch.to(dtype) if flat.dtype.is_floating_point else unit_float(patch, dtype)
     x0, y0, x1, y1 = boxes.unbind(1)
     Ry = _resample_matrix(y0 - oy, y1 - oy, hm, size, ss, dtype)  # [c, S, hm]
     Rx = _resample_matrix(x0 - ox, x1 - ox, wm, size, ss, dtype)  # [c, S, wm]

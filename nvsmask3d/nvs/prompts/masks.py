@@ -128,3 +128,10 @@ def mask_boxes(mask: Bool[Tensor, "v h w"]) -> Tuple[Int[Tensor, "v 4"], Bool[Te
 def box_wh(boxes: Int[Tensor, "... 4"]) -> Tuple[Int[Tensor, "..."], Int[Tensor, "..."]]:
     """Width x1 − x0 and height y1 − y0 of exclusive boxes."""
     return boxes[..., 2] - boxes[..., 0], boxes[..., 3] - boxes[..., 1]
+
+
+def unit_float(image: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
+    """uint8 pixels as ``dtype`` in 0..1, divided by 255 as an IEEE division on every device. (CUDA divides by a
+    Python number as a product with its reciprocal, one rounding off the CPU's division: the same pixels would
+    differ in their last bit between a crop converted on the GPU and an image converted on the host.)"""
+    return image.to(dtype) / torch.full((), 255.0, dtype=dtype, device=image.device)
