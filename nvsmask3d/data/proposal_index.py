@@ -63,15 +63,19 @@ class ProposalIndex:
         if array.ndim != 2:
             raise ValueError(f"expected an [N, M] array, got shape {tuple(array.shape)}")
         n, m = array.shape
-        points: List[np.ndarray] = []
-        props: List[np.ndarray] = []
-        for lo in range(0, n, chunk):
-            p, q = np.nonzero(array[lo : lo + chunk])  # sorted by point, then proposal
-            points.append(p.astype(np.int64) + lo)
-            props.append(q.astype(np.int64))
-        point = np.concatenate(points) if points else np.zeros(0, np.int64)
-        prop = np.concatenate(props) if props else np.zeros(0, np.int64)
-        order = np.argsort(prop, kind="stable")  # by proposal; points stay ascending within one
+        table = torch.from_numpy(np.ascontiguousarray(array))  # no copy for a C-ordered array
+        points: List[Tensor] = []
+        props: List[Tensor] = []
+        for lo in range(0, n, chunk):  # torch's nonzero runs on every core (numpy's on one)
+            pairs = torch.nonzero(table[lo : lo + chunk])  # sorted by point, then proposal
+            points.append(pairs[:, 0] + lo)
+            props.append(pairs[:, 1])
+        point = torch.cat(points).numpy() if points else np.zeros(0, np.int64)
+        prop = torch.cat(props).numpy() if props else np.zeros(0, np.int64)
+        # by proposal, points ascending within one: a stable sort on the narrowest integer (numpy's radix sort
+        # for 16-bit keys)
+        key = prop.astype(np.int16 if m <= np.iinfo(np.int16).max else np.int32)
+        order = np.argsort(key, kind="stable")
         rows = torch.from_numpy(prop[order])
         return cls(_indptr_of(rows, m), torch.from_numpy(point[order]), int(n))
 
