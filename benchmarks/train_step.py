@@ -23,7 +23,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
@@ -34,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from replica_scale import SCENE, build_synthetic_scene  # noqa: E402
 
 from nvsmask3d.console import CONSOLE  # noqa: E402
+from nvsmask3d.testing.cuda_syncs import cuda_syncs  # noqa: E402
 
 
 def _sync() -> None:
@@ -59,15 +59,7 @@ def sync_origins(fn: Callable[[], object]) -> Optional[List[str]]:
     under its package folder."""
     if not torch.cuda.is_available():
         return None
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("warn")
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            fn()
-    finally:
-        torch.cuda.set_sync_debug_mode("default")
-    return [f"{w.filename}:{w.lineno}" for w in caught if "synchroniz" in str(w.message)]
+    return [f"{file}:{line}" for file, line in cuda_syncs(fn)]
 
 
 def count_syncs(fn: Callable[[], object]) -> int:

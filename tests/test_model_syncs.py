@@ -13,11 +13,12 @@ optimiser step) is queued without a wait; the writer's reads happen only on logg
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 
 import pytest
 import torch
+
+from nvsmask3d.testing.cuda_syncs import cuda_syncs
 
 pytestmark = [
     pytest.mark.gpu,
@@ -30,15 +31,7 @@ GSPLAT_SYNCS = 2
 
 def _syncs(fn) -> list:
     """(file, line) of every synchronising CUDA operation torch reports while fn runs."""
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("warn")
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            fn()
-    finally:
-        torch.cuda.set_sync_debug_mode("default")
-    return [(w.filename, w.lineno) for w in caught if "synchroniz" in str(w.message)]
+    return cuda_syncs(fn)
 
 
 def test_training_step_waits_only_inside_gsplat(tiny_demo_root: Path, tmp_path: Path) -> None:
