@@ -124,7 +124,9 @@ class ProposalIndex:
 
     def union(self) -> Int[Tensor, " u"]:
         """[U] the points that belong to any proposal, ascending."""
-        return torch.unique(self.indices)
+        member = torch.zeros(self.num_points, dtype=torch.bool, device=self.device)
+        member[self.indices] = True
+        return member.nonzero().flatten()
 
     def to(self, device: Union[str, torch.device]) -> "ProposalIndex":
         return ProposalIndex(self.indptr.to(device), self.indices.to(device), self.num_points)

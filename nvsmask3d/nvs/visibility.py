@@ -477,7 +477,11 @@ def _sparse_scores(
     m, c = scores.shape
     if index.nnz == 0:
         return scores
-    union, pos = torch.unique(index.indices, return_inverse=True)  # [U]; every pair's place in the union
+    # the union [U] and every pair's place in it, through an [N] table (linear; a sort of the pairs is not)
+    member = torch.zeros(index.num_points, dtype=torch.bool, device=dev)
+    member[index.indices] = True
+    union = member.nonzero().flatten()
+    pos = (torch.cumsum(member, 0) - 1)[index.indices]
     nu = int(union.numel())
     pts = points[union].to(compute_dtype)
     c2w_ = c2w.to(device=dev, dtype=compute_dtype)
