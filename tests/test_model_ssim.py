@@ -28,3 +28,28 @@ def test_stacked_ssim_is_pytorch_msssim(shape, seed) -> None:
 def test_model_uses_stacked_ssim(tiny_trained_demo) -> None:
     model, _ = tiny_trained_demo
     assert isinstance(model.ssim, StackedSSIM)
+
+
+@pytest.mark.parametrize("step", [100_001, 100_000])  # without and with splatfacto's scale regularisation
+def test_fused_and_autograd_image_losses_agree(tiny_trained_demo, step) -> None:
+    model, _ = tiny_trained_demo
+    g = torch.Generator().manual_seed(0)
+    gt = torch.rand(48, 64, 3, generator=g)
+    saved = model.step, model.config.fused_loss
+    model.step = step  # past the resolution schedule: full-size images
+    losses, grads = {}, {}
+    try:
+        for fused in (True, False):
+            model.config.fused_loss = fused
+            pred = (gt + 0.1 * torch.randn(48, 64, 3, generator=torch.Generator().manual_seed(1))).clamp(0, 1)
+            pred.requires_grad_(True)
+            out = model.get_loss_dict({"rgb": pred, "background": torch.zeros(3)}, {"image": gt})
+            losses[fused] = out
+            out["main_loss"].backward()
+            grads[fused] = pred.grad
+    finally:
+        model.step, model.config.fused_loss = saved
+    assert set(losses[True]) == set(losses[False])
+    for key in losses[True]:
+        assert torch.allclose(losses[True][key], losses[False][key], rtol=0, atol=1e-6), key
+    assert torch.allclose(grads[True], grads[False], rtol=0, atol=1e-5 * float(grads[False].abs().max()))
