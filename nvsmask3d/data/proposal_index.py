@@ -17,7 +17,7 @@ device, no nerfstudio.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Union
+from typing import List, Tuple, Union
 
 import numpy as np
 import torch
@@ -124,9 +124,14 @@ class ProposalIndex:
 
     def union(self) -> Int[Tensor, " u"]:
         """[U] the points that belong to any proposal, ascending."""
+        return self.union_positions()[0]
+
+    def union_positions(self) -> Tuple[Tensor, Tensor]:
+        """([U] the union, ascending; [nnz] every pair's place in it), through an [N] table (linear in N + nnz;
+        a sort of the pairs is not)."""
         member = torch.zeros(self.num_points, dtype=torch.bool, device=self.device)
         member[self.indices] = True
-        return member.nonzero().flatten()
+        return member.nonzero().flatten(), (torch.cumsum(member, 0) - 1)[self.indices]
 
     def to(self, device: Union[str, torch.device]) -> "ProposalIndex":
         return ProposalIndex(self.indptr.to(device), self.indices.to(device), self.num_points)

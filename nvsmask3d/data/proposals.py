@@ -87,14 +87,17 @@ class Proposals:
 
     def subset(self, keep: Tensor) -> "Proposals":
         """The proposals selected by ``keep`` ([M] bool or indices), in their order."""
-        return Proposals(
-            self.index.subset(keep) if self._dense is None else self._dense[keep],
+        out = Proposals(
+            self.index.subset(keep),
             scores=self.scores[keep],
             source_index=self.source_index[keep],
             source=self.source,
             gt_labels=None if self.gt_labels is None else self.gt_labels[keep],
             parent_index=None if self.parent_index is None else self.parent_index[keep],
         )
+        if self._dense is not None:  # keep the dense form already made (rather than rebuilding either from the other)
+            out._dense = self._dense[keep]
+        return out
 
 
 def _to_numpy(obj, path: Path) -> np.ndarray:

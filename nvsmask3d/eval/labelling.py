@@ -325,7 +325,7 @@ def scene_features(
         )
     else:
         t = time.perf_counter()
-        views = select_views(trained.scene, masks, views_config)
+        views = select_views(trained.scene, proposals.index, views_config)  # the index lists as held
         timings["views"] = time.perf_counter() - t
         args = (trained.scene, masks, views, trained.render, trained.load_image, views_config)
         if on_prompts is not None:  # the hook sees every prompt in one batch
@@ -440,7 +440,7 @@ def evaluate_scene(
         fused=FusedFeatures(fused.features.cpu(), fused.has_features.cpu(), fused.num_reference.cpu(),
                             fused.num_interpolated.cpu()),
         scene_proposal_ids=proposals.source_index.cpu(),
-        scene_proposal_points=proposals.masks.sum(dim=1).cpu(),
+        scene_proposal_points=proposals.sizes.cpu(),
     )
 
 

@@ -368,8 +368,8 @@ def visibility_scores(
         K: [C, 3, 3] camera matrices at ``image_size``.
         image_size: (W, H) of the RGB images.
         depth: [C, Hd, Wd] depth in metres (0 = invalid), any resolution (K is scaled to it); may live on another
-            device than the points (e.g. CPU while computing on GPU; chunks are moved). Integer depth (uint16
-            millimetres, say) is not taken: convert it per chunk before calling.
+            device than the points (e.g. CPU while computing on GPU; chunks are moved); or the files' 16-bit values
+            (:class:`~nvsmask3d.data.depth.RawDepth`), converted chunk by chunk to the same metres.
         delta: depth tolerance in metres.
         max_elements: memory budget in (camera, point) pairs per chunk; 0: the device's default (2**20 on CPU,
             2**24 on GPU); None: one chunk.
@@ -477,11 +477,7 @@ def _sparse_scores(
     m, c = scores.shape
     if index.nnz == 0:
         return scores
-    # the union [U] and every pair's place in it, through an [N] table (linear; a sort of the pairs is not)
-    member = torch.zeros(index.num_points, dtype=torch.bool, device=dev)
-    member[index.indices] = True
-    union = member.nonzero().flatten()
-    pos = (torch.cumsum(member, 0) - 1)[index.indices]
+    union, pos = index.union_positions()  # [U], and every pair's place in it
     nu = int(union.numel())
     pts = points[union].to(compute_dtype)
     c2w_ = c2w.to(device=dev, dtype=compute_dtype)

@@ -60,7 +60,7 @@ class Prompts:
         config = views_config(run_settings(trained, self.settings))
         t0 = time.perf_counter()
         masks = proposals.masks.to(trained.scene.points.device)
-        views = select_views(trained.scene, masks, config)
+        views = select_views(trained.scene, proposals.index, config)
         no_view = int((~views.has_views).sum())
         if no_view:
             CONSOLE.print(f"[yellow]{no_view} of {proposals.num_proposals} proposals have no view that sees them; skipped")
