@@ -414,10 +414,7 @@ class ClipEncoder:
             return cached[1]
         visual = self.model.visual
         fp8 = getattr(self.config, "fp8", "off")
-        if fp8 != "off" and not getattr(self, "_fp8_done", False):
-            refusal = fp8_unsupported(self.device, self.precision)
-            if refusal is not None:
-                raise UserInputError(refusal)
+        if fp8 != "off" and not getattr(self, "_fp8_done", False):  # check_clip_config refused unsupported devices
             convert_mlp_to_fp8(visual, fp8)
             self._fp8_done = True
         if mode in ("fused", "compiled"):
