@@ -103,15 +103,8 @@ def gpu_kernel_ms(fn: Callable[[int], object], start: int, steps: int = 10) -> D
 
 def old_image_loss(model) -> Callable:
     """The image loss before the fused one: splatfacto's L1 + pytorch_msssim's SSIM (stacked filterings) through
-    autograd, called as ``model.image_loss(pred, gt)``."""
-    lam = model.config.ssim_lambda
-
-    def loss(pred, gt):
-        l1 = torch.abs(gt - pred).mean()
-        sim = 1 - model.ssim(gt.permute(2, 0, 1)[None], pred.permute(2, 0, 1)[None])
-        return (1 - lam) * l1 + lam * sim
-
-    return loss
+    autograd (the model's own ``autograd_image_loss``), called as ``model.image_loss(pred, gt)``."""
+    return model.autograd_image_loss
 
 
 def main() -> None:

@@ -429,6 +429,13 @@ class NVSMask3DModel(SplatfactoModel):
             self._train_viewmats[key[0]] = world_to_camera(camera_to_worlds.reshape(-1, 3, 4)[:1].to(self.device))
         return Ks, W, H, self._train_viewmats.get(key[0])
 
+    def autograd_image_loss(self, pred: Tensor, gt: Tensor) -> Tensor:
+        """splatfacto's image loss of [H, W, 3] images as splatfacto writes it, through autograd with the stacked
+        SSIM (``fused_loss`` False; the fused loss's reference in ``benchmarks/train_step.py``)."""
+        l1 = torch.abs(gt - pred).mean()
+        ssim = self.ssim(gt.permute(2, 0, 1)[None, ...], pred.permute(2, 0, 1)[None, ...])
+        return (1 - self.config.ssim_lambda) * l1 + self.config.ssim_lambda * (1 - ssim)
+
     def get_loss_dict(self, outputs, batch, metrics_dict=None) -> Dict[str, Tensor]:
         """Splatfacto's losses (``main_loss``, ``scale_reg``, the camera optimizer's), the same values: the image loss
         is the fused :func:`~nvsmask3d.render.image_loss.l1_ssim_loss`, and the steps without scale regularisation
@@ -441,12 +448,8 @@ class NVSMask3DModel(SplatfactoModel):
             assert mask.shape[:2] == gt_img.shape[:2] == pred_img.shape[:2]
             gt_img = gt_img * mask
             pred_img = pred_img * mask
-        if self.config.fused_loss:
-            main_loss = self.image_loss(pred_img, gt_img)
-        else:  # splatfacto's expression
-            l1 = torch.abs(gt_img - pred_img).mean()
-            ssim = self.ssim(gt_img.permute(2, 0, 1)[None, ...], pred_img.permute(2, 0, 1)[None, ...])
-            main_loss = (1 - self.config.ssim_lambda) * l1 + self.config.ssim_lambda * (1 - ssim)
+        image_loss = self.image_loss if self.config.fused_loss else self.autograd_image_loss
+        main_loss = image_loss(pred_img, gt_img)
         if self.config.use_scale_regularization and self.step % 10 == 0:
             scale_exp = torch.exp(self.scales)
             # splatfacto's expression; the ratio bound is a CPU scalar tensor, which CUDA kernels take as an argument
